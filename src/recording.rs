@@ -1,0 +1,78 @@
+//! Typed streams of one recording: the vocabulary every stage shares.
+//!
+//! `ingest` produces these from EuRoC files, `log` writes them to MCAP and
+//! reads them back, `dataset` turns them into windows. Timestamps stay
+//! integer nanoseconds end to end (never f32, never seconds as f64 in storage).
+
+/// One IMU sample in the sensor frame S (EuRoC `imu0/data.csv`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImuSample {
+    pub t_ns: i64,
+    /// w_RS_S [rad/s]
+    pub gyro: [f64; 3],
+    /// a_RS_S [m/s^2]
+    pub accel: [f64; 3],
+}
+
+/// One ground-truth state: body pose in the world frame R, plus the
+/// estimator's velocity and biases when the source has them (EuRoC CSV does,
+/// a TUM file does not).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GroundTruthSample {
+    pub t_ns: i64,
+    /// p_RS_R [m]
+    pub position: [f64; 3],
+    /// q_RS, stored w-first as in EuRoC CSV.
+    pub orientation_wxyz: [f64; 4],
+    /// v_RS_R [m/s]
+    pub velocity: Option<[f64; 3]>,
+    /// b_w_RS_S [rad/s]
+    pub gyro_bias: Option<[f64; 3]>,
+    /// b_a_RS_S [m/s^2]
+    pub accel_bias: Option<[f64; 3]>,
+}
+
+/// A pose from a motion-capture system (EuRoC `vicon0`, V* sequences).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseSample {
+    pub t_ns: i64,
+    pub position: [f64; 3],
+    pub orientation_wxyz: [f64; 4],
+}
+
+/// A position from a laser tracker (EuRoC `leica0`, MH* sequences).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PositionSample {
+    pub t_ns: i64,
+    pub position: [f64; 3],
+}
+
+/// One camera frame as listed in `camN/data.csv`; the PNG bytes are read
+/// lazily from the source so a recording never holds all frames at once.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameRef {
+    pub t_ns: i64,
+    /// File name as listed in data.csv, e.g. `1403715273262142976.png`.
+    pub file_name: String,
+}
+
+/// The index of one camera stream.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraStream {
+    /// `cam0` or `cam1`.
+    pub name: String,
+    pub frames: Vec<FrameRef>,
+}
+
+/// One `sensor.yaml` or `body.yaml`, kept verbatim plus the parsed extrinsics.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SensorConfig {
+    /// Folder name (`imu0`, `cam0`, ...) or `body` for `mav0/body.yaml`.
+    pub name: String,
+    /// The file text exactly as it was read.
+    pub yaml_text: String,
+    /// Flat key/value view of the top-level scalars and lists, for MCAP metadata.
+    pub fields: Vec<(String, String)>,
+    /// T_BS, sensor to body, row-major 4x4, when the file has one.
+    pub t_bs: Option<[f64; 16]>,
+}
