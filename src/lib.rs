@@ -7,6 +7,7 @@
 //! -> `dataset` (windows) -> `models` + `train` -> `eval` -> `log::annotate`
 //! and `report`.
 
+pub mod eval;
 pub mod fixtures;
 pub mod interrupt;
 pub mod recording;

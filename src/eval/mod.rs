@@ -1,0 +1,260 @@
+//! Evaluation stage: turns per-window displacement predictions into
+//! trajectories, drift and step metrics, and provides the baselines every
+//! model is judged against (see `PROTOCOL.md`, "kanodo's protocol").
+//!
+//! Inputs are plain slices so this stage knows nothing about files or MCAP:
+//! an aligned per-sample position series (world frame, metres), the index of
+//! each test window's first sample, and per-window displacements
+//! `dp = p(s + W - 1) - p(s)` as `[x, y, z]` rows (use [`rows_from_array`] to
+//! convert an `(n, 3)` ndarray).
+//!
+//! Two integration modes are reported side by side because they answer
+//! different questions: [`Integration::Chained`] (windows meeting end to
+//! start, zero drift for perfect predictions) measures odometry quality;
+//! [`Integration::Overlapping`] reproduces the study's sum over windows that
+//! overlap by W-1 samples, which counts each displacement about W-1 times and
+//! therefore drifts even for perfect predictions.
+
+mod baselines;
+mod tum;
+
+pub use baselines::{dead_reckoning, training_mean, zero_motion, GRAVITY_M_S2};
+pub use tum::write_tum;
+
+use anyhow::{bail, ensure, Result};
+use ndarray::ArrayView2;
+use serde::{Deserialize, Serialize};
+
+/// How window displacements are accumulated into a trajectory.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Integration {
+    /// kanodo's default: every (W-1)-th window from the first, so consecutive
+    /// chained windows share exactly one sample; p_hat starts at the true
+    /// position of the first window's start and each chained dp moves it to
+    /// that window's end, where it is compared with the truth.
+    Chained,
+    /// The study's (paper-compatible) sum: p_hat(0) = p*(0) and
+    /// p_hat(t) = p_hat(t-1) + dp_hat_t for every window t >= 1, where p*(t)
+    /// is the true position at window t's FIRST sample; dp_hat_0 is never
+    /// used. This convention reproduces the study's figures on V1_01_easy.
+    Overlapping,
+}
+
+impl Integration {
+    /// Both modes, in the order summaries report them.
+    pub const ALL: [Integration; 2] = [Integration::Chained, Integration::Overlapping];
+}
+
+/// Test-split metrics of one predictor under one integration mode.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Metrics {
+    /// sqrt(mean |dp_hat - dp|^2) over ALL test windows (mode-independent).
+    pub drmse_m: f64,
+    /// mean |dp_hat - dp| over ALL test windows (mode-independent).
+    pub dmae_m: f64,
+    /// Median drift over the trajectory points (linear interpolation).
+    pub p50_m: f64,
+    /// 90th-percentile drift over the trajectory points (linear interpolation).
+    pub p90_m: f64,
+    /// Drift at the last trajectory point.
+    pub final_m: f64,
+}
+
+/// Metrics under both integration modes, shaped as the summary JSON's
+/// `"metrics": {"chained": M, "overlapping": M}`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ModeMetrics {
+    pub chained: Metrics,
+    pub overlapping: Metrics,
+}
+
+/// An integrated trajectory, one entry per point, ready to be logged.
+///
+/// Point 0 is the anchor (estimate = truth, drift 0) in both modes and is
+/// included in the drift percentiles, as in the study's d(t) for t = 0..T.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trajectory {
+    pub integration: Integration,
+    /// Index into the aligned per-sample series of the sample each point
+    /// refers to (map it to a timestamp with the series' `t_ns`).
+    pub sample_indices: Vec<usize>,
+    pub estimated: Vec<[f64; 3]>,
+    pub truth: Vec<[f64; 3]>,
+    /// |estimated - truth| per point [m].
+    pub drift_m: Vec<f64>,
+}
+
+/// The test windows of one split, validated once so every consumer can index
+/// without further checks.
+#[derive(Debug, Clone, Copy)]
+pub struct TestWindows<'a> {
+    starts: &'a [usize],
+    positions: &'a [[f64; 3]],
+    dp_true: &'a [[f64; 3]],
+    window: usize,
+}
+
+impl<'a> TestWindows<'a> {
+    /// `starts`: first sample of each window, consecutive (stride 1);
+    /// `positions`: true world position of every aligned sample; `dp_true`:
+    /// one row per window; `window`: W, samples per window (at least 2).
+    pub fn new(
+        starts: &'a [usize],
+        positions: &'a [[f64; 3]],
+        dp_true: &'a [[f64; 3]],
+        window: usize,
+    ) -> Result<Self> {
+        ensure!(window >= 2, "window must span at least 2 samples, got {window}");
+        let Some(&last_start) = starts.last() else {
+            bail!("no test windows to evaluate");
+        };
+        if let Some(gap) = starts.windows(2).position(|pair| pair[1] != pair[0] + 1) {
+            bail!(
+                "window starts must be consecutive (stride 1): window {} starts at {}, window {} at {}",
+                gap,
+                starts[gap],
+                gap + 1,
+                starts[gap + 1]
+            );
+        }
+        let last_sample = last_start + window - 1;
+        ensure!(
+            last_sample < positions.len(),
+            "last window ends at sample {last_sample} but only {} positions were given",
+            positions.len()
+        );
+        ensure!(
+            dp_true.len() == starts.len(),
+            "{} true displacements for {} windows",
+            dp_true.len(),
+            starts.len()
+        );
+        Ok(Self { starts, positions, dp_true, window })
+    }
+
+    /// Number of windows.
+    pub fn len(&self) -> usize {
+        self.starts.len()
+    }
+
+    /// Always false: construction rejects an empty split.
+    pub fn is_empty(&self) -> bool {
+        self.starts.is_empty()
+    }
+
+    /// Samples per window (W).
+    pub fn window(&self) -> usize {
+        self.window
+    }
+
+    /// First sample of each window.
+    pub fn starts(&self) -> &'a [usize] {
+        self.starts
+    }
+
+    /// True displacement of each window.
+    pub fn dp_true(&self) -> &'a [[f64; 3]] {
+        self.dp_true
+    }
+
+    fn check_predictions(&self, dp_pred: &[[f64; 3]]) -> Result<()> {
+        ensure!(
+            dp_pred.len() == self.len(),
+            "{} predicted displacements for {} windows",
+            dp_pred.len(),
+            self.len()
+        );
+        if let Some(bad) = dp_pred.iter().position(|dp| dp.iter().any(|v| !v.is_finite())) {
+            bail!("predicted displacement of window {bad} is not finite: {:?}", dp_pred[bad]);
+        }
+        Ok(())
+    }
+}
+
+/// Converts an `(n, 3)` array of displacements into rows.
+pub fn rows_from_array(array: ArrayView2<f64>) -> Result<Vec<[f64; 3]>> {
+    ensure!(array.ncols() == 3, "displacements must have 3 columns, got shape {:?}", array.shape());
+    Ok(array.rows().into_iter().map(|row| [row[0], row[1], row[2]]).collect())
+}
+
+/// |dp_hat - dp| per window [m].
+pub fn step_errors(windows: &TestWindows, dp_pred: &[[f64; 3]]) -> Result<Vec<f64>> {
+    windows.check_predictions(dp_pred)?;
+    Ok(windows.dp_true.iter().zip(dp_pred).map(|(truth, pred)| distance(truth, pred)).collect())
+}
+
+/// Integrates the predictions into a trajectory under `integration`.
+pub fn trajectory(
+    windows: &TestWindows,
+    dp_pred: &[[f64; 3]],
+    integration: Integration,
+) -> Result<Trajectory> {
+    windows.check_predictions(dp_pred)?;
+    let first = windows.starts[0];
+    // (window whose dp moves the estimate, sample the result is compared at)
+    let steps: Vec<(usize, usize)> = match integration {
+        Integration::Chained => (0..windows.len())
+            .step_by(windows.window - 1)
+            .map(|w| (w, windows.starts[w] + windows.window - 1))
+            .collect(),
+        Integration::Overlapping => (1..windows.len()).map(|w| (w, windows.starts[w])).collect(),
+    };
+    let mut estimate = windows.positions[first];
+    let mut sample_indices = vec![first];
+    let mut estimated = vec![estimate];
+    for &(w, sample) in &steps {
+        for (axis, value) in estimate.iter_mut().enumerate() {
+            *value += dp_pred[w][axis];
+        }
+        sample_indices.push(sample);
+        estimated.push(estimate);
+    }
+    let truth: Vec<[f64; 3]> = sample_indices.iter().map(|&s| windows.positions[s]).collect();
+    let drift_m = estimated.iter().zip(&truth).map(|(e, t)| distance(e, t)).collect();
+    Ok(Trajectory { integration, sample_indices, estimated, truth, drift_m })
+}
+
+/// Step and drift metrics of the predictions under one integration mode.
+pub fn metrics(
+    windows: &TestWindows,
+    dp_pred: &[[f64; 3]],
+    integration: Integration,
+) -> Result<Metrics> {
+    let errors = step_errors(windows, dp_pred)?;
+    let n = errors.len() as f64;
+    let drift = trajectory(windows, dp_pred, integration)?.drift_m;
+    // The anchor point guarantees a non-empty trajectory.
+    let final_m = *drift.last().expect("trajectory holds at least its anchor point");
+    let mut sorted = drift;
+    sorted.sort_by(f64::total_cmp);
+    Ok(Metrics {
+        drmse_m: (errors.iter().map(|e| e * e).sum::<f64>() / n).sqrt(),
+        dmae_m: errors.iter().sum::<f64>() / n,
+        p50_m: percentile_of_sorted(&sorted, 0.5),
+        p90_m: percentile_of_sorted(&sorted, 0.9),
+        final_m,
+    })
+}
+
+/// Metrics under both integration modes.
+pub fn evaluate(windows: &TestWindows, dp_pred: &[[f64; 3]]) -> Result<ModeMetrics> {
+    Ok(ModeMetrics {
+        chained: metrics(windows, dp_pred, Integration::Chained)?,
+        overlapping: metrics(windows, dp_pred, Integration::Overlapping)?,
+    })
+}
+
+/// Percentile with linear interpolation between closest ranks (numpy's
+/// default): rank h = (n - 1) q. `sorted` is ascending and non-empty,
+/// `q` in [0, 1].
+fn percentile_of_sorted(sorted: &[f64], q: f64) -> f64 {
+    let rank = (sorted.len() - 1) as f64 * q;
+    let below = rank.floor() as usize;
+    let above = (below + 1).min(sorted.len() - 1);
+    sorted[below] + (rank - below as f64) * (sorted[above] - sorted[below])
+}
+
+fn distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt()
+}
