@@ -258,3 +258,180 @@ fn percentile_of_sorted(sorted: &[f64], q: f64) -> f64 {
 fn distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn along_x(values: &[f64]) -> Vec<[f64; 3]> {
+        values.iter().map(|&x| [x, 0.0, 0.0]).collect()
+    }
+
+    /// Six samples at x = 0..5, W = 3, four windows each truly moving 2 m.
+    struct HandExample {
+        starts: Vec<usize>,
+        positions: Vec<[f64; 3]>,
+        dp_true: Vec<[f64; 3]>,
+    }
+
+    impl HandExample {
+        fn new() -> Self {
+            Self {
+                starts: vec![0, 1, 2, 3],
+                positions: along_x(&[0.0, 1.0, 2.0, 3.0, 4.0, 5.0]),
+                dp_true: along_x(&[2.0; 4]),
+            }
+        }
+
+        fn windows(&self) -> TestWindows<'_> {
+            TestWindows::new(&self.starts, &self.positions, &self.dp_true, 3).unwrap()
+        }
+    }
+
+    fn assert_metrics(actual: Metrics, expected: Metrics) {
+        let pairs = [
+            (actual.drmse_m, expected.drmse_m),
+            (actual.dmae_m, expected.dmae_m),
+            (actual.p50_m, expected.p50_m),
+            (actual.p90_m, expected.p90_m),
+            (actual.final_m, expected.final_m),
+        ];
+        for (a, e) in pairs {
+            assert!((a - e).abs() < 1e-12, "{actual:?} != {expected:?}");
+        }
+    }
+
+    #[test]
+    fn metrics_match_values_worked_out_by_hand() {
+        let example = HandExample::new();
+        let windows = example.windows();
+        // Step errors 1, 0, 1, 0.
+        let pred = along_x(&[1.0, 2.0, 3.0, 2.0]);
+        let both = evaluate(&windows, &pred).unwrap();
+        // Overlapping: estimates 0, 0+2, 2+3, 5+2 against x = 0, 1, 2, 3
+        // (each window's first sample): drift 0, 1, 3, 4.
+        assert_metrics(
+            both.overlapping,
+            Metrics { drmse_m: 0.5f64.sqrt(), dmae_m: 0.5, p50_m: 2.0, p90_m: 3.7, final_m: 4.0 },
+        );
+        // Chained: windows 0 and 2; estimates 0, 1, 4 against x = 0, 2, 4:
+        // drift 0, 1, 0 -> sorted 0, 0, 1.
+        assert_metrics(
+            both.chained,
+            Metrics { drmse_m: 0.5f64.sqrt(), dmae_m: 0.5, p50_m: 0.0, p90_m: 0.8, final_m: 0.0 },
+        );
+        let chained = trajectory(&windows, &pred, Integration::Chained).unwrap();
+        assert_eq!(chained.sample_indices, vec![0, 2, 4]);
+        assert_eq!(chained.estimated, along_x(&[0.0, 1.0, 4.0]));
+        assert_eq!(chained.truth, along_x(&[0.0, 2.0, 4.0]));
+        assert_eq!(chained.drift_m, vec![0.0, 1.0, 0.0]);
+        let overlapping = trajectory(&windows, &pred, Integration::Overlapping).unwrap();
+        assert_eq!(overlapping.sample_indices, vec![0, 1, 2, 3]);
+        assert_eq!(overlapping.drift_m, vec![0.0, 1.0, 3.0, 4.0]);
+    }
+
+    /// A helix sampled at 200 Hz with W = 10 windows over part of it.
+    fn helix(samples: usize) -> Vec<[f64; 3]> {
+        (0..samples)
+            .map(|i| {
+                let t = i as f64 * 0.005;
+                [t.cos(), (1.3 * t).sin(), 0.2 * t]
+            })
+            .collect()
+    }
+
+    fn true_dp(starts: &[usize], positions: &[[f64; 3]], window: usize) -> Vec<[f64; 3]> {
+        starts
+            .iter()
+            .map(|&s| {
+                let (a, b) = (positions[s], positions[s + window - 1]);
+                [b[0] - a[0], b[1] - a[1], b[2] - a[2]]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn perfect_predictions_have_zero_chained_drift_but_overlapping_drifts() {
+        let positions = helix(700);
+        let starts: Vec<usize> = (37..600).collect();
+        let dp = true_dp(&starts, &positions, 10);
+        let windows = TestWindows::new(&starts, &positions, &dp, 10).unwrap();
+        let both = evaluate(&windows, &dp).unwrap();
+        assert_eq!(both.chained.drmse_m, 0.0);
+        assert!(both.chained.final_m < 1e-12 && both.chained.p90_m < 1e-12, "{both:?}");
+        assert!(both.overlapping.final_m > 1.0, "{both:?}");
+        let chained = trajectory(&windows, &dp, Integration::Chained).unwrap();
+        // 563 windows chained at stride 9: windows 0, 9, ..., 558 plus the anchor.
+        assert_eq!(chained.sample_indices.len(), 1 + 63);
+        assert_eq!(chained.sample_indices[1], 37 + 9);
+    }
+
+    #[test]
+    fn overlapping_counts_each_displacement_w_minus_1_times() {
+        // Constant velocity v per sample: every true dp is (W-1) v, so the
+        // study's sum after t windows is (W-1) v t against a true v t,
+        // drift (W-2) |v| t.
+        let window = 10;
+        let v = [0.01, -0.02, 0.005];
+        let positions: Vec<[f64; 3]> =
+            (0..300).map(|i| v.map(|component| component * i as f64)).collect();
+        let starts: Vec<usize> = (0..200).collect();
+        let dp = true_dp(&starts, &positions, window);
+        let windows = TestWindows::new(&starts, &positions, &dp, window).unwrap();
+        let speed = distance(&v, &[0.0; 3]);
+        let traj = trajectory(&windows, &dp, Integration::Overlapping).unwrap();
+        assert_eq!(traj.drift_m.len(), 200);
+        for (t, drift) in traj.drift_m.iter().enumerate() {
+            let expected = (window - 2) as f64 * speed * t as f64;
+            assert!((drift - expected).abs() < 1e-9, "t {t}: {drift} vs {expected}");
+        }
+    }
+
+    #[test]
+    fn percentile_interpolates_linearly_like_numpy() {
+        let sorted = [1.0, 2.0, 4.0, 8.0, 16.0];
+        assert_eq!(percentile_of_sorted(&sorted, 0.5), 4.0);
+        // numpy.percentile([1, 2, 4, 8, 16], 90) == 12.8
+        assert!((percentile_of_sorted(&sorted, 0.9) - 12.8).abs() < 1e-12);
+        assert_eq!(percentile_of_sorted(&[3.0], 0.9), 3.0);
+    }
+
+    #[test]
+    fn malformed_windows_and_predictions_are_errors() {
+        let example = HandExample::new();
+        let (s, p, d) = (&example.starts[..], &example.positions[..], &example.dp_true[..]);
+        let message = |r: Result<TestWindows>| r.err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(message(TestWindows::new(&[], p, &[], 3)).contains("no test windows"));
+        assert!(message(TestWindows::new(s, p, d, 1)).contains("at least 2"));
+        assert!(message(TestWindows::new(&[0, 2, 3, 4], p, d, 2)).contains("consecutive"));
+        assert!(message(TestWindows::new(s, p, d, 4)).contains("ends at sample 6"));
+        assert!(message(TestWindows::new(s, p, &d[..3], 3)).contains("3 true displacements"));
+        let windows = example.windows();
+        let short = along_x(&[0.0; 3]);
+        assert!(metrics(&windows, &short, Integration::Chained).is_err());
+        let mut nan = along_x(&[0.0; 4]);
+        nan[2][1] = f64::NAN;
+        let err = evaluate(&windows, &nan).unwrap_err().to_string();
+        assert!(err.contains("window 2 is not finite"), "{err}");
+    }
+
+    #[test]
+    fn mode_metrics_serialize_as_the_summary_shape() {
+        let m = Metrics { drmse_m: 0.1, dmae_m: 0.2, p50_m: 0.3, p90_m: 0.4, final_m: 0.5 };
+        let both = ModeMetrics { chained: m, overlapping: m };
+        let json = serde_json::to_value(both).unwrap();
+        assert_eq!(json["chained"]["drmse_m"], 0.1);
+        assert_eq!(json["overlapping"]["final_m"], 0.5);
+        let back: ModeMetrics = serde_json::from_value(json).unwrap();
+        assert_eq!(back, both);
+        assert_eq!(serde_json::to_string(&Integration::Overlapping).unwrap(), "\"overlapping\"");
+    }
+
+    #[test]
+    fn displacement_arrays_convert_to_rows() {
+        let array = ndarray::array![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]];
+        assert_eq!(rows_from_array(array.view()).unwrap(), vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]);
+        let wrong = ndarray::Array2::<f64>::zeros((2, 2));
+        assert!(rows_from_array(wrong.view()).unwrap_err().to_string().contains("3 columns"));
+    }
+}

@@ -20,3 +20,22 @@ pub fn write_tum<W: Write>(mut writer: W, poses: &[(i64, [f64; 3], [f64; 4])]) -
     }
     writer.flush().context("flushing TUM trajectory")
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn poses_are_written_as_tum_lines_with_exact_timestamps() {
+        let poses = [
+            (1_403_715_274_302_142_976, [0.5, -1.25, 2.0], [0.0, 0.0, 0.0, 1.0]),
+            (-1_500_000_000, [0.0, 0.0, 0.0], [0.5, 0.5, 0.5, 0.5]),
+        ];
+        let mut out = Vec::new();
+        write_tum(&mut out, &poses).unwrap();
+        assert_eq!(
+            String::from_utf8(out).unwrap(),
+            "1403715274.302142976 0.5 -1.25 2 0 0 0 1\n-1.500000000 0 0 0 0.5 0.5 0.5 0.5\n"
+        );
+    }
+}
