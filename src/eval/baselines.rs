@@ -70,11 +70,7 @@ pub fn dead_reckoning(
 
 /// Integrates `imu` from the ground-truth state at aligned sample `first`
 /// (`imu[0]` is that sample); one position per IMU sample.
-fn strapdown(
-    imu: &[ImuSample],
-    ground_truth: &[GroundTruthSample],
-    first: usize,
-) -> Result<Vec<[f64; 3]>> {
+fn strapdown(imu: &[ImuSample], ground_truth: &[GroundTruthSample], first: usize) -> Result<Vec<[f64; 3]>> {
     let start = &ground_truth[first];
     let [w, x, y, z] = start.orientation_wxyz;
     let raw = Quaternion::new(w, x, y, z);
@@ -100,12 +96,7 @@ fn strapdown(
     positions.push(position.into());
     for pair in imu.windows(2) {
         let (now, next) = (&pair[0], &pair[1]);
-        ensure!(
-            next.t_ns > now.t_ns,
-            "IMU timestamps must increase: {} then {}",
-            now.t_ns,
-            next.t_ns
-        );
+        ensure!(next.t_ns > now.t_ns, "IMU timestamps must increase: {} then {}", now.t_ns, next.t_ns);
         let dt = (next.t_ns - now.t_ns) as f64 * 1e-9;
         let rate = (Vector3::from(now.gyro) + Vector3::from(next.gyro)) * 0.5 - gyro_bias;
         let next_orientation = orientation * UnitQuaternion::from_scaled_axis(rate * dt);
@@ -161,8 +152,7 @@ mod tests {
     ) -> Synthetic {
         let initial = UnitQuaternion::from_euler_angles(0.3, -0.2, 1.1);
         let gravity = Vector3::new(0.0, 0.0, -GRAVITY_M_S2);
-        let mut synthetic =
-            Synthetic { imu: Vec::new(), ground_truth: Vec::new(), positions: Vec::new() };
+        let mut synthetic = Synthetic { imu: Vec::new(), ground_truth: Vec::new(), positions: Vec::new() };
         for &t_ns in times_ns {
             let t = t_ns as f64 * 1e-9;
             let (position, velocity, accel) = motion(t);
@@ -189,11 +179,7 @@ mod tests {
 
     fn constant_acceleration(t: f64) -> ([f64; 3], [f64; 3], [f64; 3]) {
         let (p0, v0, a) = ([1.0, -2.0, 0.5], [0.4, 0.1, -0.3], [0.8, -0.5, 0.2]);
-        (
-            [0, 1, 2].map(|i| p0[i] + v0[i] * t + 0.5 * a[i] * t * t),
-            [0, 1, 2].map(|i| v0[i] + a[i] * t),
-            a,
-        )
+        ([0, 1, 2].map(|i| p0[i] + v0[i] * t + 0.5 * a[i] * t * t), [0, 1, 2].map(|i| v0[i] + a[i] * t), a)
     }
 
     /// Test windows of W = 10 over samples `first..` of the synthetic series.
@@ -289,13 +275,8 @@ mod tests {
 
     #[test]
     fn dead_reckoning_rejects_mismatched_series_and_bad_timestamps() {
-        let mut synthetic = synthesize(
-            &uniform_times(30),
-            &constant_acceleration,
-            Vector3::zeros(),
-            [0.0; 3],
-            [0.0; 3],
-        );
+        let mut synthetic =
+            synthesize(&uniform_times(30), &constant_acceleration, Vector3::zeros(), [0.0; 3], [0.0; 3]);
         let starts: Vec<usize> = (0..21).collect();
         let dp = vec![[0.0; 3]; 21];
         let windows = TestWindows::new(&starts, &synthetic.positions, &dp, 10).unwrap();

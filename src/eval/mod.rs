@@ -216,11 +216,7 @@ pub fn trajectory(
 }
 
 /// Step and drift metrics of the predictions under one integration mode.
-pub fn metrics(
-    windows: &TestWindows,
-    dp_pred: &[[f64; 3]],
-    integration: Integration,
-) -> Result<Metrics> {
+pub fn metrics(windows: &TestWindows, dp_pred: &[[f64; 3]], integration: Integration) -> Result<Metrics> {
     let errors = step_errors(windows, dp_pred)?;
     let n = errors.len() as f64;
     let drift = trajectory(windows, dp_pred, integration)?.drift_m;
@@ -373,8 +369,7 @@ mod tests {
         // drift (W-2) |v| t.
         let window = 10;
         let v = [0.01, -0.02, 0.005];
-        let positions: Vec<[f64; 3]> =
-            (0..300).map(|i| v.map(|component| component * i as f64)).collect();
+        let positions: Vec<[f64; 3]> = (0..300).map(|i| v.map(|component| component * i as f64)).collect();
         let starts: Vec<usize> = (0..200).collect();
         let dp = true_dp(&starts, &positions, window);
         let windows = TestWindows::new(&starts, &positions, &dp, window).unwrap();
