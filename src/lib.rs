@@ -9,4 +9,5 @@
 
 pub mod fixtures;
 pub mod interrupt;
+pub mod log;
 pub mod recording;

@@ -1,0 +1,255 @@
+//! Reading MCAP files back: the summary first, then only the chunks that hold
+//! the wanted channels, through positioned reads of the file (no mapping, so
+//! a file truncated by another process is an error, not a SIGBUS).
+
+use super::schemas::{pose_parts, xyzw_to_wxyz, RosFloat64MultiArray, RosImu};
+use super::{topics, RECORDING_METADATA};
+use crate::recording::{GroundTruthSample, ImuSample};
+use anyhow::{bail, Context, Result};
+use foxglove::schemas::PoseInFrame;
+use foxglove::Decode;
+use mcap::records::MessageHeader;
+use mcap::sans_io::indexed_reader::{IndexedReadEvent, IndexedReader, IndexedReaderOptions, ReadOrder};
+use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
+use mcap::Channel;
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::{Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+
+/// The streams `evaluate` needs, read back from a file [`super::LogWriter`] wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoggedRecording {
+    pub imu: Vec<ImuSample>,
+    /// Poses joined by timestamp with velocity and biases where present.
+    pub ground_truth: Vec<GroundTruthSample>,
+    /// From the `recording` metadata record, when the file has one.
+    pub sequence: Option<String>,
+    /// Names of all metadata records, in file order.
+    pub metadata_names: Vec<String>,
+}
+
+/// The longest record any reader here accepts, so a corrupt length field is
+/// an error instead of a huge allocation. No record of a sound file is longer
+/// than the file, except one inside a chunk that compresses extremely well,
+/// which the 1 GiB floor covers (our chunks hold a few MB).
+fn record_length_limit(file_size: u64) -> usize {
+    usize::try_from(file_size).unwrap_or(usize::MAX).max(1 << 30)
+}
+
+/// An open MCAP file with its summary parsed.
+pub(super) struct McapFile {
+    file: File,
+    size: u64,
+    pub path: PathBuf,
+    pub summary: mcap::Summary,
+}
+
+impl McapFile {
+    pub fn open(path: &Path) -> Result<Self> {
+        let mut file = File::open(path).with_context(|| format!("opening {}", path.display()))?;
+        let size = file.metadata().with_context(|| format!("reading the size of {}", path.display()))?.len();
+        let mut reader = SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(size).with_record_length_limit(record_length_limit(size)));
+        while let Some(event) = reader.next_event() {
+            match event.with_context(|| format!("{} is not a complete MCAP file (truncated or corrupt)", path.display()))? {
+                SummaryReadEvent::ReadRequest(need) => {
+                    let read = file.read(reader.insert(need)).with_context(|| format!("reading {}", path.display()))?;
+                    reader.notify_read(read);
+                }
+                SummaryReadEvent::SeekRequest(to) => {
+                    let position = file.seek(to).with_context(|| format!("seeking in {}", path.display()))?;
+                    reader.notify_seeked(position);
+                }
+            }
+        }
+        let Some(summary) = reader.finish() else {
+            bail!("{} has no MCAP summary section (was it written to the end?)", path.display());
+        };
+        Ok(Self { file, size, path: path.to_path_buf(), summary })
+    }
+
+    /// Reads `length` bytes at `offset`.
+    pub fn read_at(&mut self, offset: u64, length: usize, buffer: &mut Vec<u8>) -> Result<()> {
+        buffer.resize(length, 0);
+        self.file.seek(SeekFrom::Start(offset)).with_context(|| format!("seeking in {}", self.path.display()))?;
+        self.file
+            .read_exact(buffer)
+            .with_context(|| format!("{} ends inside a record at offset {offset} (truncated)", self.path.display()))
+    }
+
+    /// Calls `visit` for every message in file order, of the channels whose
+    /// topic is in `topics` (all channels when `None`), decompressing only the
+    /// chunks whose message index names one of them. `visit` also gets the
+    /// number of chunks read so far, which changes exactly when a message
+    /// comes from the next chunk (chunks are loaded one at a time in file
+    /// order). Returns the number of chunks read.
+    pub fn for_each_message(&mut self, topics: Option<&[&str]>, mut visit: impl FnMut(&Channel<'static>, &MessageHeader, &[u8], usize) -> Result<()>) -> Result<usize> {
+        let mut options = IndexedReaderOptions::new().with_order(ReadOrder::File).with_record_length_limit(record_length_limit(self.size));
+        if let Some(topics) = topics {
+            options = options.include_topics(topics.iter().copied());
+        }
+        let mut reader = IndexedReader::new_with_options(&self.summary, options)
+            .with_context(|| format!("indexing the chunks of {}", self.path.display()))?;
+        let mut buffer = Vec::new();
+        let mut chunks_read = 0;
+        while let Some(event) = reader.next_event() {
+            match event.with_context(|| format!("reading messages of {}", self.path.display()))? {
+                IndexedReadEvent::ReadChunkRequest { offset, length } => {
+                    self.read_at(offset, length, &mut buffer)?;
+                    reader
+                        .insert_chunk_record_data(offset, &buffer)
+                        .with_context(|| format!("decompressing the chunk at offset {offset} of {}", self.path.display()))?;
+                    chunks_read += 1;
+                }
+                IndexedReadEvent::Message { header, data } => {
+                    let channel = self.summary.channels.get(&header.channel_id).with_context(|| {
+                        format!("{}: message on channel {} that the summary does not list", self.path.display(), header.channel_id)
+                    })?;
+                    visit(channel, &header, data, chunks_read)?;
+                }
+            }
+        }
+        Ok(chunks_read)
+    }
+
+    /// Names of the metadata records, in file order.
+    pub fn metadata_names(&self) -> Vec<String> {
+        let mut indexes: Vec<_> = self.summary.metadata_indexes.iter().collect();
+        indexes.sort_by_key(|index| index.offset);
+        indexes.iter().map(|index| index.name.clone()).collect()
+    }
+
+    /// Reads one metadata record through its index.
+    pub fn metadata(&mut self, index: &mcap::records::MetadataIndex) -> Result<mcap::records::Metadata> {
+        match self.indexed_record(index.offset, index.length, "metadata")? {
+            mcap::records::Record::Metadata(metadata) => Ok(metadata),
+            _ => bail!("{}: the metadata index at offset {} points at another record", self.path.display(), index.offset),
+        }
+    }
+
+    /// Reads one attachment record through its index.
+    pub fn attachment(&mut self, index: &mcap::records::AttachmentIndex) -> Result<mcap::Attachment<'static>> {
+        match self.indexed_record(index.offset, index.length, "attachment")? {
+            mcap::records::Record::Attachment { header, data, .. } => Ok(mcap::Attachment {
+                log_time: header.log_time,
+                create_time: header.create_time,
+                name: header.name,
+                media_type: header.media_type,
+                data: std::borrow::Cow::Owned(data.into_owned()),
+            }),
+            _ => bail!("{}: the attachment index at offset {} points at another record", self.path.display(), index.offset),
+        }
+    }
+
+    /// The library field of the Header record, which follows the magic.
+    pub fn header_library(&mut self) -> Result<String> {
+        let mut prefix = Vec::new();
+        self.read_at(mcap::MAGIC.len() as u64, 9, &mut prefix)?;
+        // read_at filled exactly 9 bytes: the opcode, then the u64 body length.
+        let body_length = u64::from_le_bytes(prefix[1..9].try_into().expect("8 bytes"));
+        if prefix[0] != mcap::records::op::HEADER || body_length > 1 << 20 {
+            bail!("{} does not start with an MCAP header record", self.path.display());
+        }
+        match self.indexed_record(mcap::MAGIC.len() as u64, 9 + body_length, "header")? {
+            mcap::records::Record::Header(header) => Ok(header.library),
+            _ => bail!("{} does not start with an MCAP header record", self.path.display()),
+        }
+    }
+
+    fn indexed_record(&mut self, offset: u64, length: u64, what: &str) -> Result<mcap::records::Record<'static>> {
+        // Opcode (1 byte) and record length (8 bytes) precede the body.
+        let length = usize::try_from(length).context("record longer than memory")?;
+        if length < 9 {
+            bail!("{}: {what} index at offset {offset} has length {length}", self.path.display());
+        }
+        let mut buffer = Vec::new();
+        self.read_at(offset, length, &mut buffer)?;
+        let record = mcap::parse_record(buffer[0], &buffer[9..]).with_context(|| format!("parsing the {what} record at offset {offset} of {}", self.path.display()))?;
+        Ok(record.into_owned())
+    }
+}
+
+/// Reads IMU and ground truth back, bit-identical to what was written.
+pub fn read_recording(path: &Path) -> Result<LoggedRecording> {
+    let mut file = McapFile::open(path)?;
+    let mut imu = Vec::new();
+    let mut poses = Vec::new();
+    let mut vectors: HashMap<&'static str, BTreeMap<i64, [f64; 3]>> = HashMap::new();
+    let wanted = [
+        topics::IMU,
+        topics::GROUND_TRUTH_POSE,
+        topics::GROUND_TRUTH_VELOCITY,
+        topics::GROUND_TRUTH_GYRO_BIAS,
+        topics::GROUND_TRUTH_ACCEL_BIAS,
+    ];
+    let display = path.display().to_string();
+    file.for_each_message(Some(&wanted), |channel, header, data, _| {
+        let t_ns = i64::try_from(header.log_time).with_context(|| format!("{display}: log time {} beyond i64", header.log_time))?;
+        let context = || format!("{display}: decoding the message on {} at {t_ns} ns", channel.topic);
+        match channel.topic.as_str() {
+            topics::IMU => {
+                let message: RosImu = cdr::deserialize(data).with_context(context)?;
+                imu.push(ImuSample { t_ns, gyro: message.angular_velocity.to_array(), accel: message.linear_acceleration.to_array() });
+            }
+            topics::GROUND_TRUTH_POSE => {
+                let message = PoseInFrame::decode(data).with_context(context)?;
+                let (position, orientation) = pose_parts(message.pose.as_ref()).with_context(context)?;
+                poses.push((t_ns, position, orientation));
+            }
+            topic => {
+                let message: RosFloat64MultiArray = cdr::deserialize(data).with_context(context)?;
+                let vector: [f64; 3] = message.data.as_slice().try_into().with_context(|| format!("{}: expected 3 values, found {}", context(), message.data.len()))?;
+                // `wanted` lists every topic that reaches this arm.
+                let key = wanted.iter().find(|w| **w == topic).expect("topic is one of the wanted ones");
+                vectors.entry(key).or_default().insert(t_ns, vector);
+            }
+        }
+        Ok(())
+    })?;
+    let lookup = |topic: &str, t_ns: i64| vectors.get(topic).and_then(|m| m.get(&t_ns)).copied();
+    let ground_truth = poses
+        .into_iter()
+        .map(|(t_ns, position, orientation)| GroundTruthSample {
+            t_ns,
+            position,
+            orientation_wxyz: xyzw_to_wxyz(orientation),
+            velocity: lookup(topics::GROUND_TRUTH_VELOCITY, t_ns),
+            gyro_bias: lookup(topics::GROUND_TRUTH_GYRO_BIAS, t_ns),
+            accel_bias: lookup(topics::GROUND_TRUTH_ACCEL_BIAS, t_ns),
+        })
+        .collect();
+    let sequence = match file.summary.metadata_indexes.iter().find(|index| index.name == RECORDING_METADATA).cloned() {
+        Some(index) => file.metadata(&index)?.metadata.get("sequence").cloned(),
+        None => None,
+    };
+    Ok(LoggedRecording { imu, ground_truth, sequence, metadata_names: file.metadata_names() })
+}
+
+/// Checks the whole file: structure, every chunk CRC, the data-section CRC and
+/// the summary CRC.
+pub fn validate(path: &Path) -> Result<()> {
+    let mut file = File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let size = file.metadata().with_context(|| format!("reading the size of {}", path.display()))?.len();
+    let options = LinearReaderOptions::default()
+        .with_record_length_limit(record_length_limit(size))
+        .with_validate_chunk_crcs(true)
+        .with_validate_data_section_crc(true)
+        .with_validate_summary_section_crc(true)
+        .with_check_finishes_after_end_magic(true);
+    let mut reader = LinearReader::new_with_options(options);
+    let mut footer_seen = false;
+    while let Some(event) = reader.next_event() {
+        match event.with_context(|| format!("{} fails validation", path.display()))? {
+            LinearReadEvent::ReadRequest(need) => {
+                let read = file.read(reader.insert(need)).with_context(|| format!("reading {}", path.display()))?;
+                reader.notify_read(read);
+            }
+            LinearReadEvent::Record { opcode, .. } => footer_seen |= opcode == mcap::records::op::FOOTER,
+        }
+    }
+    if !footer_seen {
+        bail!("{} fails validation: no footer record", path.display());
+    }
+    Ok(())
+}
