@@ -24,7 +24,7 @@ const FRAME_BYTES: usize = 360_000;
 
 /// Incompressible bytes (xorshift), behind a PNG signature.
 fn frame_payload(seed: u64) -> Vec<u8> {
-    let mut state = seed | 1;
+    let mut state = seed * 2 + 1;
     let mut bytes = b"\x89PNG\r\n\x1a\n".to_vec();
     while bytes.len() < FRAME_BYTES {
         state ^= state << 13;
