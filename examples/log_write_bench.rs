@@ -37,7 +37,11 @@ fn frame_payload(seed: u64) -> Vec<u8> {
 
 fn imu(i: i64) -> ImuSample {
     let x = i as f64 * 1e-3;
-    ImuSample { t_ns: T0 + i * 5_000_000, gyro: [x.sin(), x.cos(), 0.1], accel: [0.2, x.sin(), 9.81] }
+    ImuSample {
+        t_ns: T0 + i * 5_000_000,
+        gyro: [x.sin(), x.cos(), 0.1],
+        accel: [0.2, x.sin(), 9.81],
+    }
 }
 
 fn ground_truth(i: i64) -> GroundTruthSample {
@@ -62,7 +66,11 @@ fn bench_imu(dir: &Path) -> Result<()> {
     }
     let stats = writer.finish()?;
     let seconds = start.elapsed().as_secs_f64();
-    println!("IMU: {IMU_SAMPLES} messages in {seconds:.3} s = {:.0} messages/s ({} bytes)", IMU_SAMPLES as f64 / seconds, stats.bytes);
+    println!(
+        "IMU: {IMU_SAMPLES} messages in {seconds:.3} s = {:.0} messages/s ({} bytes)",
+        IMU_SAMPLES as f64 / seconds,
+        stats.bytes
+    );
     Ok(())
 }
 
@@ -84,7 +92,11 @@ fn bench_images(dir: &Path) -> Result<()> {
     let mut writer = LogWriter::create(&path)?;
     for camera in ["cam0", "cam1"] {
         for i in 0..FRAMES_PER_CAMERA {
-            writer.write_frame(camera, T0 + i * 50_000_000, &payloads[i as usize % payloads.len()])?;
+            writer.write_frame(
+                camera,
+                T0 + i * 50_000_000,
+                &payloads[i as usize % payloads.len()],
+            )?;
         }
         writer.end_stream()?;
     }
@@ -105,10 +117,17 @@ fn sample_file(dir: &Path) -> Result<()> {
     let path = dir.join("sample.mcap");
     let mut writer = LogWriter::create(&path)?;
     writer.write_recording_info("sample", &BTreeMap::new())?;
-    let t_bs = [0.0, -1.0, 0.0, 0.1, 1.0, 0.0, 0.0, 0.2, 0.0, 0.0, 1.0, 0.3, 0.0, 0.0, 0.0, 1.0];
+    let t_bs = [
+        0.0, -1.0, 0.0, 0.1, 1.0, 0.0, 0.0, 0.2, 0.0, 0.0, 1.0, 0.3, 0.0, 0.0, 0.0, 1.0,
+    ];
     let configs: Vec<SensorConfig> = ["imu0", "cam0", "cam1"]
         .iter()
-        .map(|name| SensorConfig { name: name.to_string(), yaml_text: format!("sensor: {name}\n"), fields: vec![], t_bs: Some(t_bs) })
+        .map(|name| SensorConfig {
+            name: name.to_string(),
+            yaml_text: format!("sensor: {name}\n"),
+            fields: vec![],
+            t_bs: Some(t_bs),
+        })
         .collect();
     writer.write_sensor_configs(&configs, T0)?;
     for i in 0..400 {
@@ -120,7 +139,11 @@ fn sample_file(dir: &Path) -> Result<()> {
     }
     writer.end_stream()?;
     for i in 0..20 {
-        writer.write_vicon(&kanodo::recording::PoseSample { t_ns: T0 + i * 100_000_000, position: [0.0, 0.0, 1.0], orientation_wxyz: [1.0, 0.0, 0.0, 0.0] })?;
+        writer.write_vicon(&kanodo::recording::PoseSample {
+            t_ns: T0 + i * 100_000_000,
+            position: [0.0, 0.0, 1.0],
+            orientation_wxyz: [1.0, 0.0, 0.0, 0.0],
+        })?;
     }
     writer.end_stream()?;
     let png = frame_payload(1);
@@ -131,21 +154,44 @@ fn sample_file(dir: &Path) -> Result<()> {
 
     let mut ann = Annotations::new();
     let model = "/kanodo/kan";
-    ann.scalars(&format!("{model}/dp"), (0..40).map(|i| (T0 + i * 50_000_000, vec![0.01 * i as f64, 0.0, -0.01])).collect());
-    let poses: Vec<_> = (0..40).map(|i| ground_truth(i * 10)).map(|g| (g.t_ns, g.position, [0.0, 0.0, 0.0, 1.0])).collect();
+    ann.scalars(
+        &format!("{model}/dp"),
+        (0..40)
+            .map(|i| (T0 + i * 50_000_000, vec![0.01 * i as f64, 0.0, -0.01]))
+            .collect(),
+    );
+    let poses: Vec<_> = (0..40)
+        .map(|i| ground_truth(i * 10))
+        .map(|g| (g.t_ns, g.position, [0.0, 0.0, 0.0, 1.0]))
+        .collect();
     ann.poses(&format!("{model}/pose"), "world", poses.clone());
     ann.transforms(&format!("{model}/tf"), "world", "kan_body", poses.clone());
-    ann.path(&format!("{model}/trajectory"), "world", T0, poses.iter().map(|(_, p, q)| (*p, *q)).collect());
+    ann.path(
+        &format!("{model}/trajectory"),
+        "world",
+        T0,
+        poses.iter().map(|(_, p, q)| (*p, *q)).collect(),
+    );
     ann.log_text("/kanodo/summary", T0, "kanodo", "kan: dRMSE 0.02 m");
-    ann.attachment("kanodo/summary.json", "application/json", T0, b"{\"ok\": true}".to_vec());
-    ann.metadata("kanodo/summary", BTreeMap::from([("kan.drmse_m".to_string(), "0.02".to_string())]));
+    ann.attachment(
+        "kanodo/summary.json",
+        "application/json",
+        T0,
+        b"{\"ok\": true}".to_vec(),
+    );
+    ann.metadata(
+        "kanodo/summary",
+        BTreeMap::from([("kan.drmse_m".to_string(), "0.02".to_string())]),
+    );
     annotate(&path, &path, &[format!("{model}/")], &ann)?;
     println!("sample file with every channel kind: {}", path.display());
     Ok(())
 }
 
 fn main() -> Result<()> {
-    let dir = std::env::args().nth(1).context("usage: log_write_bench DIR")?;
+    let dir = std::env::args()
+        .nth(1)
+        .context("usage: log_write_bench DIR")?;
     let dir = Path::new(&dir);
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     bench_imu(dir)?;

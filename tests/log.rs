@@ -14,7 +14,7 @@ const T0: i64 = 1_403_715_273_262_142_976;
 /// negative zero, a subnormal.
 fn awkward(i: usize, k: usize) -> f64 {
     let value = pose_value(i, k);
-    if (i + k) % 11 == 0 {
+    if (i + k).is_multiple_of(11) {
         -0.0
     } else {
         value
@@ -44,39 +44,90 @@ struct Streams {
 
 fn streams() -> Streams {
     let imu = (0..2000)
-        .map(|i| ImuSample { t_ns: T0 + i as i64 * 5_000_000 + (i as i64 % 3), gyro: [awkward(i, 0), awkward(i, 1), awkward(i, 2)], accel: [awkward(i, 3), awkward(i, 4), awkward(i, 5)] })
+        .map(|i| ImuSample {
+            t_ns: T0 + i as i64 * 5_000_000 + (i as i64 % 3),
+            gyro: [awkward(i, 0), awkward(i, 1), awkward(i, 2)],
+            accel: [awkward(i, 3), awkward(i, 4), awkward(i, 5)],
+        })
         .collect();
     let ground_truth = (0..1000)
         .map(|i| GroundTruthSample {
             t_ns: T0 + i as i64 * 5_000_000 + 1,
             position: [pose_value(i, 0), pose_value(i, 2), pose_value(i, 4)],
-            orientation_wxyz: [pose_value(i, 1), pose_value(i, 3), pose_value(i, 5), pose_value(i, 6)],
+            orientation_wxyz: [
+                pose_value(i, 1),
+                pose_value(i, 3),
+                pose_value(i, 5),
+                pose_value(i, 6),
+            ],
             // The first samples lack the estimator's extras, as a TUM source would.
             velocity: (i >= 10).then(|| [awkward(i, 6), awkward(i, 5), awkward(i, 4)]),
             gyro_bias: (i >= 10).then(|| [awkward(i, 3), awkward(i, 2), awkward(i, 1)]),
             accel_bias: (i >= 20).then(|| [awkward(i, 0), awkward(i, 6), awkward(i, 3)]),
         })
         .collect();
-    let vicon = (0..100).map(|i| PoseSample { t_ns: T0 + i * 10_000_000, position: [1.0, 2.0, 3.0], orientation_wxyz: [1.0, 0.0, 0.0, 0.0] }).collect();
-    let leica = (0..50).map(|i| PositionSample { t_ns: T0 + i * 50_000_000, position: [4.0, 5.0, 6.0] }).collect();
+    let vicon = (0..100)
+        .map(|i| PoseSample {
+            t_ns: T0 + i * 10_000_000,
+            position: [1.0, 2.0, 3.0],
+            orientation_wxyz: [1.0, 0.0, 0.0, 0.0],
+        })
+        .collect();
+    let leica = (0..50)
+        .map(|i| PositionSample {
+            t_ns: T0 + i * 50_000_000,
+            position: [4.0, 5.0, 6.0],
+        })
+        .collect();
     let frames = ["cam0", "cam1"]
         .iter()
-        .flat_map(|camera| (0..20).map(move |i| (camera.to_string(), T0 + i * 50_000_000, (0..(3000 + i as usize * 17)).map(|b| (b * 31 + i as usize) as u8).collect())))
+        .flat_map(|camera| {
+            (0..20).map(move |i| {
+                (
+                    camera.to_string(),
+                    T0 + i * 50_000_000,
+                    (0..(3000 + i as usize * 17))
+                        .map(|b| (b * 31 + i as usize) as u8)
+                        .collect(),
+                )
+            })
+        })
         .collect();
-    let t_bs = [0.0, -1.0, 0.0, 0.1, 1.0, 0.0, 0.0, 0.2, 0.0, 0.0, 1.0, 0.3, 0.0, 0.0, 0.0, 1.0];
+    let t_bs = [
+        0.0, -1.0, 0.0, 0.1, 1.0, 0.0, 0.0, 0.2, 0.0, 0.0, 1.0, 0.3, 0.0, 0.0, 0.0, 1.0,
+    ];
     let config = |name: &str, t_bs: Option<[f64; 16]>| SensorConfig {
         name: name.to_string(),
         yaml_text: format!("sensor_type: {name}\nrate_hz: 20\n"),
-        fields: vec![("sensor_type".to_string(), name.to_string()), ("rate_hz".to_string(), "20".to_string())],
+        fields: vec![
+            ("sensor_type".to_string(), name.to_string()),
+            ("rate_hz".to_string(), "20".to_string()),
+        ],
         t_bs,
     };
-    let configs = vec![config("body", None), config("imu0", Some(t_bs)), config("cam0", Some(t_bs)), config("cam1", Some(t_bs))];
-    Streams { imu, ground_truth, vicon, leica, frames, configs }
+    let configs = vec![
+        config("body", None),
+        config("imu0", Some(t_bs)),
+        config("cam0", Some(t_bs)),
+        config("cam1", Some(t_bs)),
+    ];
+    Streams {
+        imu,
+        ground_truth,
+        vicon,
+        leica,
+        frames,
+        configs,
+    }
 }
 
 fn write_recording(path: &Path, s: &Streams) -> kanodo::log::WriteStats {
     let mut w = LogWriter::create(path).unwrap();
-    w.write_recording_info("V9_99_synthetic", &BTreeMap::from([("source".to_string(), "test".to_string())])).unwrap();
+    w.write_recording_info(
+        "V9_99_synthetic",
+        &BTreeMap::from([("source".to_string(), "test".to_string())]),
+    )
+    .unwrap();
     w.write_sensor_configs(&s.configs, T0).unwrap();
     for sample in &s.imu {
         w.write_imu(sample).unwrap();
@@ -114,7 +165,10 @@ fn round_trip_is_bit_identical_counted_and_validates() {
     assert_eq!(stats.messages_per_topic[topics::GROUND_TRUTH_POSE], 1000);
     assert_eq!(stats.messages_per_topic[topics::TF], 1000);
     assert_eq!(stats.messages_per_topic[topics::GROUND_TRUTH_VELOCITY], 990);
-    assert_eq!(stats.messages_per_topic[topics::GROUND_TRUTH_ACCEL_BIAS], 980);
+    assert_eq!(
+        stats.messages_per_topic[topics::GROUND_TRUTH_ACCEL_BIAS],
+        980
+    );
     assert_eq!(stats.messages_per_topic[topics::TF_STATIC], 1);
     assert_eq!(stats.messages_per_topic[topics::VICON_POSE], 100);
     assert_eq!(stats.messages_per_topic[topics::LEICA_POSITION], 50);
@@ -131,13 +185,25 @@ fn round_trip_is_bit_identical_counted_and_validates() {
     assert_eq!(back.ground_truth.len(), s.ground_truth.len());
     for (a, b) in back.ground_truth.iter().zip(&s.ground_truth) {
         assert_eq!(a.t_ns, b.t_ns);
-        assert_eq!((bits(a.position), bits(a.orientation_wxyz)), (bits(b.position), bits(b.orientation_wxyz)));
+        assert_eq!(
+            (bits(a.position), bits(a.orientation_wxyz)),
+            (bits(b.position), bits(b.orientation_wxyz))
+        );
         assert_eq!(a.velocity.map(bits), b.velocity.map(bits));
         assert_eq!(a.gyro_bias.map(bits), b.gyro_bias.map(bits));
         assert_eq!(a.accel_bias.map(bits), b.accel_bias.map(bits));
     }
     assert_eq!(back.sequence.as_deref(), Some("V9_99_synthetic"));
-    assert_eq!(back.metadata_names, ["recording", "sensor/body", "sensor/imu0", "sensor/cam0", "sensor/cam1"]);
+    assert_eq!(
+        back.metadata_names,
+        [
+            "recording",
+            "sensor/body",
+            "sensor/imu0",
+            "sensor/cam0",
+            "sensor/cam1"
+        ]
+    );
 }
 
 /// Every message of the file as (topic, log time, publish time, sequence, bytes).
@@ -147,7 +213,13 @@ fn all_messages(path: &Path) -> Vec<(String, u64, u64, u32, Vec<u8>)> {
         .unwrap()
         .map(|m| {
             let m = m.unwrap();
-            (m.channel.topic.clone(), m.log_time, m.publish_time, m.sequence, m.data.into_owned())
+            (
+                m.channel.topic.clone(),
+                m.log_time,
+                m.publish_time,
+                m.sequence,
+                m.data.into_owned(),
+            )
         })
         .collect()
 }
@@ -158,14 +230,22 @@ fn images_come_back_byte_identical_with_header_fields() {
     let path = dir.path().join("run.mcap");
     let s = streams();
     write_recording(&path, &s);
-    let images: Vec<_> = all_messages(&path).into_iter().filter(|m| m.0.ends_with("/image_raw")).collect();
+    let images: Vec<_> = all_messages(&path)
+        .into_iter()
+        .filter(|m| m.0.ends_with("/image_raw"))
+        .collect();
     assert_eq!(images.len(), s.frames.len());
-    for ((topic, log_time, publish_time, _, data), (camera, t_ns, png)) in images.iter().zip(&s.frames) {
+    for ((topic, log_time, publish_time, _, data), (camera, t_ns, png)) in
+        images.iter().zip(&s.frames)
+    {
         assert_eq!(topic, &format!("/{camera}/image_raw"));
         assert_eq!((*log_time, *publish_time), (*t_ns as u64, *t_ns as u64));
         let image = CompressedImage::decode(&data[..]).unwrap();
         assert_eq!(&image.data[..], &png[..]);
-        assert_eq!((image.format.as_str(), image.frame_id.as_str()), ("png", camera.as_str()));
+        assert_eq!(
+            (image.format.as_str(), image.frame_id.as_str()),
+            ("png", camera.as_str())
+        );
         assert_eq!(image.timestamp.unwrap().total_nanos(), *t_ns as u64);
     }
 }
@@ -176,7 +256,11 @@ fn header_and_summary_follow_the_viewer_conventions() {
     let path = dir.path().join("run.mcap");
     write_recording(&path, &streams());
     let bytes = std::fs::read(&path).unwrap();
-    let header = mcap::read::LinearReader::new(&bytes).unwrap().next().unwrap().unwrap();
+    let header = mcap::read::LinearReader::new(&bytes)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap();
     match header {
         mcap::records::Record::Header(h) => {
             assert_eq!(h.profile, "");
@@ -185,16 +269,54 @@ fn header_and_summary_follow_the_viewer_conventions() {
         other => panic!("first record is {other:?}"),
     }
     let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
-    assert!(summary.chunk_indexes.iter().all(|c| c.compression == "zstd" && !c.message_index_offsets.is_empty()));
+    assert!(summary
+        .chunk_indexes
+        .iter()
+        .all(|c| c.compression == "zstd" && !c.message_index_offsets.is_empty()));
     // end_stream keeps IMU and image messages in different chunks.
-    let imu = summary.channels.values().find(|c| c.topic == topics::IMU).unwrap().id;
-    let cam = summary.channels.values().find(|c| c.topic == "/cam0/image_raw").unwrap().id;
-    assert!(summary.chunk_indexes.iter().all(|c| !(c.message_index_offsets.contains_key(&imu) && c.message_index_offsets.contains_key(&cam))));
-    let schema = |topic: &str| summary.channels.values().find(|c| c.topic == topic).unwrap().schema.clone().unwrap();
-    assert_eq!((schema(topics::IMU).name.as_str(), schema(topics::IMU).encoding.as_str()), ("sensor_msgs/msg/Imu", "ros2msg"));
-    assert_eq!(schema(topics::GROUND_TRUTH_POSE).name, "foxglove.PoseInFrame");
+    let imu = summary
+        .channels
+        .values()
+        .find(|c| c.topic == topics::IMU)
+        .unwrap()
+        .id;
+    let cam = summary
+        .channels
+        .values()
+        .find(|c| c.topic == "/cam0/image_raw")
+        .unwrap()
+        .id;
+    assert!(summary
+        .chunk_indexes
+        .iter()
+        .all(|c| !(c.message_index_offsets.contains_key(&imu)
+            && c.message_index_offsets.contains_key(&cam))));
+    let schema = |topic: &str| {
+        summary
+            .channels
+            .values()
+            .find(|c| c.topic == topic)
+            .unwrap()
+            .schema
+            .clone()
+            .unwrap()
+    };
+    assert_eq!(
+        (
+            schema(topics::IMU).name.as_str(),
+            schema(topics::IMU).encoding.as_str()
+        ),
+        ("sensor_msgs/msg/Imu", "ros2msg")
+    );
+    assert_eq!(
+        schema(topics::GROUND_TRUTH_POSE).name,
+        "foxglove.PoseInFrame"
+    );
     assert_eq!(schema(topics::TF).name, "foxglove.FrameTransforms");
-    assert_eq!(schema(topics::GROUND_TRUTH_VELOCITY).name, "std_msgs/msg/Float64MultiArray");
+    assert_eq!(
+        schema(topics::GROUND_TRUTH_VELOCITY).name,
+        "std_msgs/msg/Float64MultiArray"
+    );
     assert_eq!(schema("/cam1/image_raw").name, "foxglove.CompressedImage");
 }
 
@@ -208,19 +330,47 @@ fn info_lists_channels_time_range_and_metadata() {
     ann.attachment("summary.json", "application/json", T0, b"{}".to_vec());
     annotate(&path, &path, &[], &ann).unwrap();
     let file_info = info(&path).unwrap();
-    let imu = file_info.channels.iter().find(|c| c.topic == topics::IMU).unwrap();
-    assert_eq!((imu.schema_name.as_str(), imu.message_encoding.as_str(), imu.message_count), ("sensor_msgs/msg/Imu", "cdr", 2000));
+    let imu = file_info
+        .channels
+        .iter()
+        .find(|c| c.topic == topics::IMU)
+        .unwrap();
+    assert_eq!(
+        (
+            imu.schema_name.as_str(),
+            imu.message_encoding.as_str(),
+            imu.message_count
+        ),
+        ("sensor_msgs/msg/Imu", "cdr", 2000)
+    );
     let last = s.imu.last().unwrap().t_ns;
     assert_eq!(file_info.time_range_ns, Some((T0 as u64, last as u64)));
     assert_eq!(file_info.attachment_names, ["summary.json"]);
     let text = file_info.to_string();
-    let pose_line = text.lines().find(|l| l.trim_start().starts_with("/groundtruth/pose ")).unwrap();
+    let pose_line = text
+        .lines()
+        .find(|l| l.trim_start().starts_with("/groundtruth/pose "))
+        .unwrap();
     let columns: Vec<&str> = pose_line.split_whitespace().collect();
-    assert_eq!(columns, ["/groundtruth/pose", "foxglove.PoseInFrame", "protobuf", "1000"]);
+    assert_eq!(
+        columns,
+        [
+            "/groundtruth/pose",
+            "foxglove.PoseInFrame",
+            "protobuf",
+            "1000"
+        ]
+    );
     assert!(text.contains("1403715273.262142976 .. "), "{text}");
-    assert!(text.contains("metadata:    recording, sensor/body, sensor/imu0, sensor/cam0, sensor/cam1"), "{text}");
+    assert!(
+        text.contains("metadata:    recording, sensor/body, sensor/imu0, sensor/cam0, sensor/cam1"),
+        "{text}"
+    );
     assert!(text.contains("attachments: summary.json"), "{text}");
-    let imu_line = text.lines().find(|l| l.trim_start().starts_with("/imu0 ")).unwrap();
+    let imu_line = text
+        .lines()
+        .find(|l| l.trim_start().starts_with("/imu0 "))
+        .unwrap();
     assert!(imu_line.trim_end().ends_with(" 2000"), "{imu_line}");
 }
 
@@ -234,7 +384,10 @@ fn truncated_or_corrupt_files_are_clear_errors() {
     let truncated = dir.path().join("truncated.mcap");
     std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
     let error = format!("{:#}", read_recording(&truncated).unwrap_err());
-    assert!(error.contains("truncated.mcap") && error.contains("truncated"), "{error}");
+    assert!(
+        error.contains("truncated.mcap") && error.contains("truncated"),
+        "{error}"
+    );
     assert!(validate(&truncated).is_err());
     assert!(info(&truncated).is_err());
 
@@ -254,14 +407,60 @@ fn truncated_or_corrupt_files_are_clear_errors() {
 
 fn annotations(tag: f64) -> Annotations {
     let mut ann = Annotations::new();
-    let prefix = if tag < 10.0 { "/kanodo/mlp" } else { "/kanodo/kan" };
-    ann.scalars(&format!("{prefix}/dp"), (0..30).map(|i| (T0 + i * 1_000_000, vec![tag, i as f64, -tag])).collect());
-    ann.poses(&format!("{prefix}/pose"), "world", (0..30).map(|i| (T0 + i * 1_000_000, [tag, 0.0, i as f64], [0.0, 0.0, 0.0, 1.0])).collect());
-    ann.path(&format!("{prefix}/path"), "world", T0, (0..30).map(|i| ([tag, i as f64, 0.0], [0.0, 0.0, 0.0, 1.0])).collect());
-    ann.transforms(&format!("{prefix}/tf"), "world", &format!("{prefix}/body"), vec![(T0, [tag, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])]);
-    ann.log_text(&format!("{prefix}/log"), T0, "kanodo", &format!("tag {tag}"));
-    ann.attachment(&format!("{prefix}/summary.json"), "application/json", T0, format!("{{\"tag\": {tag}}}").into_bytes());
-    ann.metadata(&format!("{prefix}/summary"), BTreeMap::from([("tag".to_string(), tag.to_string())]));
+    let prefix = if tag < 10.0 {
+        "/kanodo/mlp"
+    } else {
+        "/kanodo/kan"
+    };
+    ann.scalars(
+        &format!("{prefix}/dp"),
+        (0..30)
+            .map(|i| (T0 + i * 1_000_000, vec![tag, i as f64, -tag]))
+            .collect(),
+    );
+    ann.poses(
+        &format!("{prefix}/pose"),
+        "world",
+        (0..30)
+            .map(|i| {
+                (
+                    T0 + i * 1_000_000,
+                    [tag, 0.0, i as f64],
+                    [0.0, 0.0, 0.0, 1.0],
+                )
+            })
+            .collect(),
+    );
+    ann.path(
+        &format!("{prefix}/path"),
+        "world",
+        T0,
+        (0..30)
+            .map(|i| ([tag, i as f64, 0.0], [0.0, 0.0, 0.0, 1.0]))
+            .collect(),
+    );
+    ann.transforms(
+        &format!("{prefix}/tf"),
+        "world",
+        &format!("{prefix}/body"),
+        vec![(T0, [tag, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])],
+    );
+    ann.log_text(
+        &format!("{prefix}/log"),
+        T0,
+        "kanodo",
+        &format!("tag {tag}"),
+    );
+    ann.attachment(
+        &format!("{prefix}/summary.json"),
+        "application/json",
+        T0,
+        format!("{{\"tag\": {tag}}}").into_bytes(),
+    );
+    ann.metadata(
+        &format!("{prefix}/summary"),
+        BTreeMap::from([("tag".to_string(), tag.to_string())]),
+    );
     ann
 }
 
@@ -280,19 +479,42 @@ fn annotate_replaces_by_prefix_and_keeps_originals_byte_identical() {
     validate(&path).unwrap();
 
     let after = all_messages(&path);
-    let originals: Vec<_> = after.iter().filter(|m| !m.0.starts_with("/kanodo/")).cloned().collect();
+    let originals: Vec<_> = after
+        .iter()
+        .filter(|m| !m.0.starts_with("/kanodo/"))
+        .cloned()
+        .collect();
     assert_eq!(originals, original);
     let on = |topic: &str| after.iter().filter(|m| m.0 == topic).count();
     assert_eq!((on("/kanodo/mlp/dp"), on("/kanodo/kan/dp")), (30, 30));
-    assert_eq!((on("/kanodo/mlp/path"), on("/kanodo/mlp/path_points"), on("/kanodo/mlp/tf"), on("/kanodo/mlp/log")), (1, 1, 1, 1));
-    let dp: kanodo_cdr_check::Array = cdr::deserialize(&after.iter().find(|m| m.0 == "/kanodo/mlp/dp").unwrap().4).unwrap();
+    assert_eq!(
+        (
+            on("/kanodo/mlp/path"),
+            on("/kanodo/mlp/path_points"),
+            on("/kanodo/mlp/tf"),
+            on("/kanodo/mlp/log")
+        ),
+        (1, 1, 1, 1)
+    );
+    let dp: kanodo_cdr_check::Array =
+        cdr::deserialize(&after.iter().find(|m| m.0 == "/kanodo/mlp/dp").unwrap().4).unwrap();
     assert_eq!(dp.data, [2.0, 0.0, -2.0]);
 
     let file_info = info(&path).unwrap();
     let mut attachments = file_info.attachment_names.clone();
     attachments.sort();
-    assert_eq!(attachments, ["/kanodo/kan/summary.json", "/kanodo/mlp/summary.json"]);
-    assert_eq!(file_info.metadata_names.iter().filter(|n| n.starts_with("/kanodo/")).count(), 2);
+    assert_eq!(
+        attachments,
+        ["/kanodo/kan/summary.json", "/kanodo/mlp/summary.json"]
+    );
+    assert_eq!(
+        file_info
+            .metadata_names
+            .iter()
+            .filter(|n| n.starts_with("/kanodo/"))
+            .count(),
+        2
+    );
     // The read-back path is unaffected.
     assert_eq!(read_recording(&path).unwrap().imu.len(), 2000);
     // Nothing but the file itself is left in the folder.
@@ -323,7 +545,16 @@ fn annotate_on_a_truncated_file_errors_and_changes_nothing() {
     let mut bytes = std::fs::read(&path).unwrap();
     bytes.truncate(bytes.len() - 100);
     std::fs::write(&path, &bytes).unwrap();
-    let error = format!("{:#}", annotate(&path, &path, &["/kanodo/mlp/".to_string()], &annotations(1.0)).unwrap_err());
+    let error = format!(
+        "{:#}",
+        annotate(
+            &path,
+            &path,
+            &["/kanodo/mlp/".to_string()],
+            &annotations(1.0)
+        )
+        .unwrap_err()
+    );
     assert!(error.contains("run.mcap"), "{error}");
     assert_eq!(std::fs::read(&path).unwrap(), bytes);
     let other = dir.path().join("other.mcap");
@@ -356,7 +587,12 @@ fn schemas_folder_equals_what_is_written() {
             std::fs::write(&file, &schema.data).unwrap();
         }
         let on_disk = std::fs::read(&file).unwrap_or_else(|e| panic!("{}: {e}", file.display()));
-        assert!(on_disk == schema.data.as_ref(), "{} differs from the schema written for {}", file.display(), schema.name);
+        assert!(
+            on_disk == schema.data.as_ref(),
+            "{} differs from the schema written for {}",
+            file.display(),
+            schema.name
+        );
         expected_files.push(file);
     }
     expected_files.sort();
@@ -371,5 +607,8 @@ fn schemas_folder_equals_what_is_written() {
         }
     }
     on_disk.sort();
-    assert_eq!(on_disk, expected_files, "schemas/ has files no written schema uses, or misses some");
+    assert_eq!(
+        on_disk, expected_files,
+        "schemas/ has files no written schema uses, or misses some"
+    );
 }

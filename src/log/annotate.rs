@@ -2,12 +2,17 @@
 //! topics replaced, renamed over the destination only once complete.
 
 use super::reader::McapFile;
-use super::schemas::{float64_array, foxglove_pose, foxglove_time, log_time, FLOAT64_MULTI_ARRAY_SCHEMA};
+use super::schemas::{
+    float64_array, foxglove_pose, foxglove_time, log_time, FLOAT64_MULTI_ARRAY_SCHEMA,
+};
 use super::sink::McapSink;
 use super::writer::frame_transform;
 use crate::interrupt;
 use anyhow::{bail, Context, Result};
-use foxglove::schemas::{log::Level, packed_element_field::NumericType, FrameTransforms, Log, PackedElementField, PointCloud, PoseInFrame, PosesInFrame};
+use foxglove::schemas::{
+    log::Level, packed_element_field::NumericType, FrameTransforms, Log, PackedElementField,
+    PointCloud, PoseInFrame, PosesInFrame,
+};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
@@ -17,11 +22,33 @@ type OrientationXyzw = [f64; 4];
 
 #[derive(Debug, Clone, PartialEq)]
 enum Annotation {
-    Scalars { topic: String, samples: Vec<(i64, Vec<f64>)> },
-    Poses { topic: String, frame_id: String, poses: Vec<(i64, Position, OrientationXyzw)> },
-    Path { topic: String, frame_id: String, t_ns: i64, poses: Vec<(Position, OrientationXyzw)> },
-    Transforms { topic: String, parent: String, child: String, transforms: Vec<(i64, Position, OrientationXyzw)> },
-    LogText { topic: String, t_ns: i64, name: String, text: String },
+    Scalars {
+        topic: String,
+        samples: Vec<(i64, Vec<f64>)>,
+    },
+    Poses {
+        topic: String,
+        frame_id: String,
+        poses: Vec<(i64, Position, OrientationXyzw)>,
+    },
+    Path {
+        topic: String,
+        frame_id: String,
+        t_ns: i64,
+        poses: Vec<(Position, OrientationXyzw)>,
+    },
+    Transforms {
+        topic: String,
+        parent: String,
+        child: String,
+        transforms: Vec<(i64, Position, OrientationXyzw)>,
+    },
+    LogText {
+        topic: String,
+        t_ns: i64,
+        name: String,
+        text: String,
+    },
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -47,39 +74,86 @@ impl Annotations {
 
     /// One `std_msgs/msg/Float64MultiArray` per sample (plottable series).
     pub fn scalars(&mut self, topic: &str, samples: Vec<(i64, Vec<f64>)>) {
-        self.messages.push(Annotation::Scalars { topic: topic.to_string(), samples });
+        self.messages.push(Annotation::Scalars {
+            topic: topic.to_string(),
+            samples,
+        });
     }
 
     /// One `foxglove.PoseInFrame` per sample.
-    pub fn poses(&mut self, topic: &str, frame_id: &str, poses: Vec<(i64, Position, OrientationXyzw)>) {
-        self.messages.push(Annotation::Poses { topic: topic.to_string(), frame_id: frame_id.to_string(), poses });
+    pub fn poses(
+        &mut self,
+        topic: &str,
+        frame_id: &str,
+        poses: Vec<(i64, Position, OrientationXyzw)>,
+    ) {
+        self.messages.push(Annotation::Poses {
+            topic: topic.to_string(),
+            frame_id: frame_id.to_string(),
+            poses,
+        });
     }
 
     /// A whole trajectory at `t_ns`: one `foxglove.PosesInFrame` on `topic`,
     /// and the positions as a `foxglove.PointCloud` (x, y, z float32) on
     /// `<topic>_points`, which Rerun draws as points without any setup.
-    pub fn path(&mut self, topic: &str, frame_id: &str, t_ns: i64, poses: Vec<(Position, OrientationXyzw)>) {
-        self.messages.push(Annotation::Path { topic: topic.to_string(), frame_id: frame_id.to_string(), t_ns, poses });
+    pub fn path(
+        &mut self,
+        topic: &str,
+        frame_id: &str,
+        t_ns: i64,
+        poses: Vec<(Position, OrientationXyzw)>,
+    ) {
+        self.messages.push(Annotation::Path {
+            topic: topic.to_string(),
+            frame_id: frame_id.to_string(),
+            t_ns,
+            poses,
+        });
     }
 
     /// One `foxglove.FrameTransforms` (parent -> child) per sample.
-    pub fn transforms(&mut self, topic: &str, parent: &str, child: &str, transforms: Vec<(i64, Position, OrientationXyzw)>) {
-        self.messages.push(Annotation::Transforms { topic: topic.to_string(), parent: parent.to_string(), child: child.to_string(), transforms });
+    pub fn transforms(
+        &mut self,
+        topic: &str,
+        parent: &str,
+        child: &str,
+        transforms: Vec<(i64, Position, OrientationXyzw)>,
+    ) {
+        self.messages.push(Annotation::Transforms {
+            topic: topic.to_string(),
+            parent: parent.to_string(),
+            child: child.to_string(),
+            transforms,
+        });
     }
 
     /// One `foxglove.Log` message at info level.
     pub fn log_text(&mut self, topic: &str, t_ns: i64, name: &str, text: &str) {
-        self.messages.push(Annotation::LogText { topic: topic.to_string(), t_ns, name: name.to_string(), text: text.to_string() });
+        self.messages.push(Annotation::LogText {
+            topic: topic.to_string(),
+            t_ns,
+            name: name.to_string(),
+            text: text.to_string(),
+        });
     }
 
     /// An attachment; one of the same name already in the file is replaced.
     pub fn attachment(&mut self, name: &str, media_type: &str, t_ns: i64, data: Vec<u8>) {
-        self.attachments.push(PendingAttachment { name: name.to_string(), media_type: media_type.to_string(), t_ns, data });
+        self.attachments.push(PendingAttachment {
+            name: name.to_string(),
+            media_type: media_type.to_string(),
+            t_ns,
+            data,
+        });
     }
 
     /// A metadata record; one of the same name already in the file is replaced.
     pub fn metadata(&mut self, name: &str, map: BTreeMap<String, String>) {
-        self.metadata.push(mcap::records::Metadata { name: name.to_string(), metadata: map });
+        self.metadata.push(mcap::records::Metadata {
+            name: name.to_string(),
+            metadata: map,
+        });
     }
 
     /// Writes every message annotation through `sink`, each on its own chunks.
@@ -89,31 +163,75 @@ impl Annotations {
                 Annotation::Scalars { topic, samples } => {
                     for (t_ns, values) in samples {
                         interrupt::check()?;
-                        sink.write_cdr(topic, *t_ns, &FLOAT64_MULTI_ARRAY_SCHEMA, &float64_array(values.clone())?)?;
+                        sink.write_cdr(
+                            topic,
+                            *t_ns,
+                            &FLOAT64_MULTI_ARRAY_SCHEMA,
+                            &float64_array(values.clone())?,
+                        )?;
                     }
                 }
-                Annotation::Poses { topic, frame_id, poses } => {
+                Annotation::Poses {
+                    topic,
+                    frame_id,
+                    poses,
+                } => {
                     for (t_ns, position, orientation) in poses {
                         interrupt::check()?;
-                        let message = PoseInFrame { timestamp: Some(foxglove_time(*t_ns)?), frame_id: frame_id.clone(), pose: Some(foxglove_pose(*position, *orientation)) };
+                        let message = PoseInFrame {
+                            timestamp: Some(foxglove_time(*t_ns)?),
+                            frame_id: frame_id.clone(),
+                            pose: Some(foxglove_pose(*position, *orientation)),
+                        };
                         sink.write_protobuf(topic, *t_ns, &message)?;
                     }
                 }
-                Annotation::Path { topic, frame_id, t_ns, poses } => {
+                Annotation::Path {
+                    topic,
+                    frame_id,
+                    t_ns,
+                    poses,
+                } => {
                     interrupt::check()?;
                     let timestamp = Some(foxglove_time(*t_ns)?);
-                    let path = PosesInFrame { timestamp, frame_id: frame_id.clone(), poses: poses.iter().map(|(p, q)| foxglove_pose(*p, *q)).collect() };
+                    let path = PosesInFrame {
+                        timestamp,
+                        frame_id: frame_id.clone(),
+                        poses: poses.iter().map(|(p, q)| foxglove_pose(*p, *q)).collect(),
+                    };
                     sink.write_protobuf(topic, *t_ns, &path)?;
-                    sink.write_protobuf(&format!("{topic}_points"), *t_ns, &point_cloud(timestamp, frame_id, poses))?;
+                    sink.write_protobuf(
+                        &format!("{topic}_points"),
+                        *t_ns,
+                        &point_cloud(timestamp, frame_id, poses),
+                    )?;
                 }
-                Annotation::Transforms { topic, parent, child, transforms } => {
+                Annotation::Transforms {
+                    topic,
+                    parent,
+                    child,
+                    transforms,
+                } => {
                     for (t_ns, translation, rotation) in transforms {
                         interrupt::check()?;
-                        let message = FrameTransforms { transforms: vec![frame_transform(*t_ns, parent, child, *translation, *rotation)?] };
+                        let message = FrameTransforms {
+                            transforms: vec![frame_transform(
+                                *t_ns,
+                                parent,
+                                child,
+                                *translation,
+                                *rotation,
+                            )?],
+                        };
                         sink.write_protobuf(topic, *t_ns, &message)?;
                     }
                 }
-                Annotation::LogText { topic, t_ns, name, text } => {
+                Annotation::LogText {
+                    topic,
+                    t_ns,
+                    name,
+                    text,
+                } => {
                     interrupt::check()?;
                     let message = Log {
                         timestamp: Some(foxglove_time(*t_ns)?),
@@ -134,14 +252,22 @@ impl Annotations {
 
 /// Positions as packed little-endian float32 x, y, z; float32 is what
 /// viewers draw and is precise to well under a millimetre at room scale.
-fn point_cloud(timestamp: Option<foxglove::schemas::Timestamp>, frame_id: &str, poses: &[(Position, OrientationXyzw)]) -> PointCloud {
+fn point_cloud(
+    timestamp: Option<foxglove::schemas::Timestamp>,
+    frame_id: &str,
+    poses: &[(Position, OrientationXyzw)],
+) -> PointCloud {
     let mut data = Vec::with_capacity(poses.len() * 12);
     for (position, _) in poses {
         for value in position {
             data.extend_from_slice(&(*value as f32).to_le_bytes());
         }
     }
-    let field = |name: &str, offset| PackedElementField { name: name.to_string(), offset, r#type: NumericType::Float32 as i32 };
+    let field = |name: &str, offset| PackedElementField {
+        name: name.to_string(),
+        offset,
+        r#type: NumericType::Float32 as i32,
+    };
     PointCloud {
         timestamp,
         frame_id: frame_id.to_string(),
@@ -161,48 +287,99 @@ fn point_cloud(timestamp: Option<foxglove::schemas::Timestamp>, frame_id: &str, 
 /// Atomic: the copy is written to a temporary file beside `output` and renamed
 /// over it only when complete and synced; on any error or Ctrl-C (polled
 /// between messages) the temporary file is deleted and nothing changes.
-pub fn annotate(input: &Path, output: &Path, replace_prefixes: &[String], annotations: &Annotations) -> Result<()> {
+pub fn annotate(
+    input: &Path,
+    output: &Path,
+    replace_prefixes: &[String],
+    annotations: &Annotations,
+) -> Result<()> {
     let mut source = McapFile::open(input)?;
     let directory = match output.parent() {
         Some(parent) if !parent.as_os_str().is_empty() => parent,
         _ => Path::new("."),
     };
-    let temporary = tempfile::NamedTempFile::new_in(directory).with_context(|| format!("creating a temporary file in {}", directory.display()))?;
-    let file = temporary.as_file().try_clone().with_context(|| format!("opening {}", temporary.path().display()))?;
+    let temporary = tempfile::NamedTempFile::new_in(directory)
+        .with_context(|| format!("creating a temporary file in {}", directory.display()))?;
+    let file = temporary
+        .as_file()
+        .try_clone()
+        .with_context(|| format!("opening {}", temporary.path().display()))?;
     let mut sink = McapSink::new(file, temporary.path())?;
-    let replaced = |topic: &str| replace_prefixes.iter().any(|prefix| topic.starts_with(prefix.as_str()));
+    let replaced = |topic: &str| {
+        replace_prefixes
+            .iter()
+            .any(|prefix| topic.starts_with(prefix.as_str()))
+    };
 
     // Original schemas and channels under their original ids.
-    let mut kept_channels: Vec<_> = source.summary.channels.values().filter(|c| !replaced(&c.topic)).cloned().collect();
+    let mut kept_channels: Vec<_> = source
+        .summary
+        .channels
+        .values()
+        .filter(|c| !replaced(&c.topic))
+        .cloned()
+        .collect();
     kept_channels.sort_by_key(|c| c.id);
     for channel in &kept_channels {
         let schema_id = match &channel.schema {
             Some(schema) => sink
                 .mcap()
                 .add_schema_with_id(schema.id, &schema.name, &schema.encoding, &schema.data)
-                .with_context(|| format!("copying schema {} of {}", schema.name, input.display()))?,
+                .with_context(|| {
+                    format!("copying schema {} of {}", schema.name, input.display())
+                })?,
             None => 0,
         };
         sink.mcap()
-            .add_channel_with_id(channel.id, schema_id, &channel.topic, &channel.message_encoding, &channel.metadata)
+            .add_channel_with_id(
+                channel.id,
+                schema_id,
+                &channel.topic,
+                &channel.message_encoding,
+                &channel.metadata,
+            )
             .with_context(|| format!("copying channel {} of {}", channel.topic, input.display()))?;
     }
 
-    let new_metadata: BTreeSet<&str> = annotations.metadata.iter().map(|m| m.name.as_str()).collect();
-    let mut metadata_indexes: Vec<_> = source.summary.metadata_indexes.iter().filter(|i| !new_metadata.contains(i.name.as_str())).cloned().collect();
+    let new_metadata: BTreeSet<&str> = annotations
+        .metadata
+        .iter()
+        .map(|m| m.name.as_str())
+        .collect();
+    let mut metadata_indexes: Vec<_> = source
+        .summary
+        .metadata_indexes
+        .iter()
+        .filter(|i| !new_metadata.contains(i.name.as_str()))
+        .cloned()
+        .collect();
     metadata_indexes.sort_by_key(|index| index.offset);
     for index in &metadata_indexes {
         interrupt::check()?;
         let metadata = source.metadata(index)?;
-        sink.mcap().write_metadata(&metadata).with_context(|| format!("copying metadata {}", index.name))?;
+        sink.mcap()
+            .write_metadata(&metadata)
+            .with_context(|| format!("copying metadata {}", index.name))?;
     }
-    let new_attachments: BTreeSet<&str> = annotations.attachments.iter().map(|a| a.name.as_str()).collect();
-    let mut attachment_indexes: Vec<_> = source.summary.attachment_indexes.iter().filter(|i| !new_attachments.contains(i.name.as_str())).cloned().collect();
+    let new_attachments: BTreeSet<&str> = annotations
+        .attachments
+        .iter()
+        .map(|a| a.name.as_str())
+        .collect();
+    let mut attachment_indexes: Vec<_> = source
+        .summary
+        .attachment_indexes
+        .iter()
+        .filter(|i| !new_attachments.contains(i.name.as_str()))
+        .cloned()
+        .collect();
     attachment_indexes.sort_by_key(|index| index.offset);
     for index in &attachment_indexes {
         interrupt::check()?;
         let attachment = source.attachment(index)?;
-        sink.mcap().attach(&attachment).with_context(|| format!("copying attachment {}", index.name))?;
+        sink.mcap()
+            .attach(&attachment)
+            .with_context(|| format!("copying attachment {}", index.name))?;
     }
 
     let mut seen_messages = 0u64;
@@ -218,9 +395,15 @@ pub fn annotate(input: &Path, output: &Path, replace_prefixes: &[String], annota
             sink.end_chunk()?;
             current_chunk = chunk;
         }
-        sink.mcap().write_to_known_channel(header, data).with_context(|| format!("copying a message on {}", channel.topic))
+        sink.mcap()
+            .write_to_known_channel(header, data)
+            .with_context(|| format!("copying a message on {}", channel.topic))
     })?;
-    let indexed_messages = source.summary.stats.as_ref().map_or(0, |stats| stats.message_count);
+    let indexed_messages = source
+        .summary
+        .stats
+        .as_ref()
+        .map_or(0, |stats| stats.message_count);
     if seen_messages != indexed_messages {
         bail!("{}: its statistics count {indexed_messages} messages but its chunk indexes reach {seen_messages}; annotate needs a fully indexed file", input.display());
     }
@@ -228,10 +411,13 @@ pub fn annotate(input: &Path, output: &Path, replace_prefixes: &[String], annota
 
     annotations.write_messages(&mut sink)?;
     for metadata in &annotations.metadata {
-        sink.mcap().write_metadata(metadata).with_context(|| format!("writing metadata {}", metadata.name))?;
+        sink.mcap()
+            .write_metadata(metadata)
+            .with_context(|| format!("writing metadata {}", metadata.name))?;
     }
     for attachment in &annotations.attachments {
-        let time = log_time(attachment.t_ns).with_context(|| format!("attachment {}", attachment.name))?;
+        let time =
+            log_time(attachment.t_ns).with_context(|| format!("attachment {}", attachment.name))?;
         let record = mcap::Attachment {
             log_time: time,
             create_time: time,
@@ -239,12 +425,19 @@ pub fn annotate(input: &Path, output: &Path, replace_prefixes: &[String], annota
             media_type: attachment.media_type.clone(),
             data: std::borrow::Cow::Borrowed(&attachment.data),
         };
-        sink.mcap().attach(&record).with_context(|| format!("writing attachment {}", attachment.name))?;
+        sink.mcap()
+            .attach(&record)
+            .with_context(|| format!("writing attachment {}", attachment.name))?;
     }
     interrupt::check()?;
     let finished = sink.finish()?;
-    finished.file.sync_all().with_context(|| format!("syncing {}", temporary.path().display()))?;
+    finished
+        .file
+        .sync_all()
+        .with_context(|| format!("syncing {}", temporary.path().display()))?;
     drop(finished);
-    temporary.persist(output).with_context(|| format!("replacing {} with the annotated copy", output.display()))?;
+    temporary
+        .persist(output)
+        .with_context(|| format!("replacing {} with the annotated copy", output.display()))?;
     Ok(())
 }

@@ -36,16 +36,28 @@ pub struct FileInfo {
 /// Describes the MCAP file at `path` (summary only; no chunk is read).
 pub fn info(path: &Path) -> Result<FileInfo> {
     let mut file = McapFile::open(path)?;
-    let stats = file.summary.stats.clone().with_context(|| format!("{} has no statistics record", path.display()))?;
+    let stats = file
+        .summary
+        .stats
+        .clone()
+        .with_context(|| format!("{} has no statistics record", path.display()))?;
     let mut channels: Vec<ChannelInfo> = file
         .summary
         .channels
         .values()
         .map(|channel| ChannelInfo {
             topic: channel.topic.clone(),
-            schema_name: channel.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
+            schema_name: channel
+                .schema
+                .as_ref()
+                .map(|s| s.name.clone())
+                .unwrap_or_default(),
             message_encoding: channel.message_encoding.clone(),
-            message_count: stats.channel_message_counts.get(&channel.id).copied().unwrap_or(0),
+            message_count: stats
+                .channel_message_counts
+                .get(&channel.id)
+                .copied()
+                .unwrap_or(0),
         })
         .collect();
     channels.sort_by(|a, b| (&a.topic, &a.schema_name).cmp(&(&b.topic, &b.schema_name)));
@@ -54,12 +66,15 @@ pub fn info(path: &Path) -> Result<FileInfo> {
     attachments.sort_by_key(|index| index.offset);
     Ok(FileInfo {
         path: path.to_path_buf(),
-        bytes: std::fs::metadata(path).with_context(|| format!("reading the size of {}", path.display()))?.len(),
+        bytes: std::fs::metadata(path)
+            .with_context(|| format!("reading the size of {}", path.display()))?
+            .len(),
         library,
         channels,
         message_count: stats.message_count,
         chunk_count: stats.chunk_count,
-        time_range_ns: (stats.message_count > 0).then_some((stats.message_start_time, stats.message_end_time)),
+        time_range_ns: (stats.message_count > 0)
+            .then_some((stats.message_start_time, stats.message_end_time)),
         metadata_names: file.metadata_names(),
         attachment_names: attachments.iter().map(|index| index.name.clone()).collect(),
     })
@@ -75,21 +90,68 @@ impl fmt::Display for FileInfo {
         writeln!(f, "{:<12} {}", "file:", self.path.display())?;
         writeln!(f, "{:<12} {} bytes", "size:", self.bytes)?;
         writeln!(f, "{:<12} {}", "library:", self.library)?;
-        writeln!(f, "{:<12} {} in {} chunks", "messages:", self.message_count, self.chunk_count)?;
+        writeln!(
+            f,
+            "{:<12} {} in {} chunks",
+            "messages:", self.message_count, self.chunk_count
+        )?;
         match self.time_range_ns {
-            Some((start, end)) => writeln!(f, "{:<12} {} .. {} s ({} s)", "time range:", seconds(start), seconds(end), seconds(end - start))?,
+            Some((start, end)) => writeln!(
+                f,
+                "{:<12} {} .. {} s ({} s)",
+                "time range:",
+                seconds(start),
+                seconds(end),
+                seconds(end - start)
+            )?,
             None => writeln!(f, "{:<12} none", "time range:")?,
         }
-        let topic_width = self.channels.iter().map(|c| c.topic.len()).chain(["topic".len()]).max().unwrap_or(0);
-        let schema_width = self.channels.iter().map(|c| c.schema_name.len()).chain(["schema".len()]).max().unwrap_or(0);
-        let encoding_width = self.channels.iter().map(|c| c.message_encoding.len()).chain(["encoding".len()]).max().unwrap_or(0);
+        let topic_width = self
+            .channels
+            .iter()
+            .map(|c| c.topic.len())
+            .chain(["topic".len()])
+            .max()
+            .unwrap_or(0);
+        let schema_width = self
+            .channels
+            .iter()
+            .map(|c| c.schema_name.len())
+            .chain(["schema".len()])
+            .max()
+            .unwrap_or(0);
+        let encoding_width = self
+            .channels
+            .iter()
+            .map(|c| c.message_encoding.len())
+            .chain(["encoding".len()])
+            .max()
+            .unwrap_or(0);
         writeln!(f, "{:<12} {}", "channels:", self.channels.len())?;
-        writeln!(f, "  {:<topic_width$}  {:<schema_width$}  {:<encoding_width$}  {:>10}", "topic", "schema", "encoding", "messages")?;
+        writeln!(
+            f,
+            "  {:<topic_width$}  {:<schema_width$}  {:<encoding_width$}  {:>10}",
+            "topic", "schema", "encoding", "messages"
+        )?;
         for c in &self.channels {
-            writeln!(f, "  {:<topic_width$}  {:<schema_width$}  {:<encoding_width$}  {:>10}", c.topic, c.schema_name, c.message_encoding, c.message_count)?;
+            writeln!(
+                f,
+                "  {:<topic_width$}  {:<schema_width$}  {:<encoding_width$}  {:>10}",
+                c.topic, c.schema_name, c.message_encoding, c.message_count
+            )?;
         }
-        writeln!(f, "{:<12} {}", "metadata:", list_or_none(&self.metadata_names))?;
-        write!(f, "{:<12} {}", "attachments:", list_or_none(&self.attachment_names))
+        writeln!(
+            f,
+            "{:<12} {}",
+            "metadata:",
+            list_or_none(&self.metadata_names)
+        )?;
+        write!(
+            f,
+            "{:<12} {}",
+            "attachments:",
+            list_or_none(&self.attachment_names)
+        )
     }
 }
 

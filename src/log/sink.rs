@@ -57,7 +57,12 @@ impl McapSink {
         let writer = options
             .create(BufWriter::with_capacity(1 << 20, file))
             .with_context(|| format!("starting MCAP file {}", path.display()))?;
-        Ok(Self { writer, channels: HashMap::new(), buffer: Vec::with_capacity(1 << 16), path: path.to_path_buf() })
+        Ok(Self {
+            writer,
+            channels: HashMap::new(),
+            buffer: Vec::with_capacity(1 << 16),
+            path: path.to_path_buf(),
+        })
     }
 
     pub fn create(path: &Path) -> Result<Self> {
@@ -75,7 +80,12 @@ impl McapSink {
     }
 
     /// Returns the slot of `topic`, adding schema and channel on first use.
-    fn channel(&mut self, topic: &str, schema: impl FnOnce() -> Result<(String, String, Vec<u8>)>, message_encoding: &str) -> Result<&mut ChannelSlot> {
+    fn channel(
+        &mut self,
+        topic: &str,
+        schema: impl FnOnce() -> Result<(String, String, Vec<u8>)>,
+        message_encoding: &str,
+    ) -> Result<&mut ChannelSlot> {
         if !self.channels.contains_key(topic) {
             let (name, encoding, data) = schema()?;
             let schema_id = self
@@ -86,25 +96,52 @@ impl McapSink {
                 .writer
                 .add_channel(schema_id, topic, message_encoding, &BTreeMap::new())
                 .with_context(|| format!("adding channel {topic} to {}", self.path.display()))?;
-            self.channels.insert(topic.to_string(), ChannelSlot { id, next_sequence: 0 });
+            self.channels.insert(
+                topic.to_string(),
+                ChannelSlot {
+                    id,
+                    next_sequence: 0,
+                },
+            );
         }
         // Inserted just above when it was missing.
         Ok(self.channels.get_mut(topic).expect("channel slot present"))
     }
 
     /// Writes `self.buffer` as one message on `topic`.
-    fn write_buffer(&mut self, topic: &str, t_ns: i64, schema: impl FnOnce() -> Result<(String, String, Vec<u8>)>, message_encoding: &str) -> Result<()> {
+    fn write_buffer(
+        &mut self,
+        topic: &str,
+        t_ns: i64,
+        schema: impl FnOnce() -> Result<(String, String, Vec<u8>)>,
+        message_encoding: &str,
+    ) -> Result<()> {
         let time = log_time(t_ns).with_context(|| format!("message on {topic}"))?;
         let slot = self.channel(topic, schema, message_encoding)?;
-        let header = MessageHeader { channel_id: slot.id, sequence: slot.next_sequence, log_time: time, publish_time: time };
+        let header = MessageHeader {
+            channel_id: slot.id,
+            sequence: slot.next_sequence,
+            log_time: time,
+            publish_time: time,
+        };
         slot.next_sequence = slot.next_sequence.wrapping_add(1);
         self.writer
             .write_to_known_channel(&header, &self.buffer)
-            .with_context(|| format!("writing a message on {topic} at {t_ns} ns to {}", self.path.display()))
+            .with_context(|| {
+                format!(
+                    "writing a message on {topic} at {t_ns} ns to {}",
+                    self.path.display()
+                )
+            })
     }
 
     /// Writes a Foxglove protobuf message.
-    pub fn write_protobuf<T: foxglove::Encode>(&mut self, topic: &str, t_ns: i64, message: &T) -> Result<()> {
+    pub fn write_protobuf<T: foxglove::Encode>(
+        &mut self,
+        topic: &str,
+        t_ns: i64,
+        message: &T,
+    ) -> Result<()> {
         self.encode_protobuf(topic, message)?;
         self.write_buffer(topic, t_ns, protobuf_schema::<T>, "protobuf")
     }
@@ -113,7 +150,14 @@ impl McapSink {
     /// left empty in `message` and appended here from `bytes`: protobuf
     /// accepts fields in any order, and this saves copying large payloads
     /// (images) into an owned `Bytes` first.
-    pub fn write_protobuf_with_bytes<T: foxglove::Encode>(&mut self, topic: &str, t_ns: i64, message: &T, field_number: u32, bytes: &[u8]) -> Result<()> {
+    pub fn write_protobuf_with_bytes<T: foxglove::Encode>(
+        &mut self,
+        topic: &str,
+        t_ns: i64,
+        message: &T,
+        field_number: u32,
+        bytes: &[u8],
+    ) -> Result<()> {
         self.encode_protobuf(topic, message)?;
         append_bytes_field(&mut self.buffer, field_number, bytes);
         self.write_buffer(topic, t_ns, protobuf_schema::<T>, "protobuf")
@@ -121,26 +165,47 @@ impl McapSink {
 
     fn encode_protobuf<T: foxglove::Encode>(&mut self, topic: &str, message: &T) -> Result<()> {
         self.buffer.clear();
-        message.encode(&mut self.buffer).map_err(|e| anyhow::anyhow!("{e}")).with_context(|| format!("encoding a message on {topic}"))
+        message
+            .encode(&mut self.buffer)
+            .map_err(|e| anyhow::anyhow!("{e}"))
+            .with_context(|| format!("encoding a message on {topic}"))
     }
 
     /// Writes a ROS 2 message in CDR little-endian.
-    pub fn write_cdr<T: serde::Serialize>(&mut self, topic: &str, t_ns: i64, spec: &SchemaSpec, message: &T) -> Result<()> {
+    pub fn write_cdr<T: serde::Serialize>(
+        &mut self,
+        topic: &str,
+        t_ns: i64,
+        spec: &SchemaSpec,
+        message: &T,
+    ) -> Result<()> {
         self.buffer.clear();
-        cdr::serialize_into::<_, _, _, cdr::CdrLe>(&mut self.buffer, message, cdr::Infinite).with_context(|| format!("encoding a message on {topic}"))?;
-        let schema = || Ok((spec.name.to_string(), spec.encoding.to_string(), spec.data.to_vec()));
+        cdr::serialize_into::<_, _, _, cdr::CdrLe>(&mut self.buffer, message, cdr::Infinite)
+            .with_context(|| format!("encoding a message on {topic}"))?;
+        let schema = || {
+            Ok((
+                spec.name.to_string(),
+                spec.encoding.to_string(),
+                spec.data.to_vec(),
+            ))
+        };
         self.write_buffer(topic, t_ns, schema, spec.message_encoding)
     }
 
     /// Closes the current chunk so the next messages start a new one.
     pub fn end_chunk(&mut self) -> Result<()> {
-        self.writer.flush().with_context(|| format!("closing a chunk of {}", self.path.display()))
+        self.writer
+            .flush()
+            .with_context(|| format!("closing a chunk of {}", self.path.display()))
     }
 
     /// Writes the summary and footer and flushes everything to the file.
     pub fn finish(mut self) -> Result<Finished> {
         let path = self.path.clone();
-        let summary = self.writer.finish().with_context(|| format!("finishing {}", path.display()))?;
+        let summary = self
+            .writer
+            .finish()
+            .with_context(|| format!("finishing {}", path.display()))?;
         let file = self
             .writer
             .into_inner()
@@ -180,7 +245,12 @@ mod tests {
     #[test]
     fn appended_bytes_field_decodes_as_the_message_field() {
         let payload: Vec<u8> = (0..1000u32).map(|i| (i * 7 % 251) as u8).collect();
-        let message = CompressedImage { timestamp: None, frame_id: "cam0".into(), data: Default::default(), format: "png".into() };
+        let message = CompressedImage {
+            timestamp: None,
+            frame_id: "cam0".into(),
+            data: Default::default(),
+            format: "png".into(),
+        };
         let mut buffer = Vec::new();
         foxglove::Encode::encode(&message, &mut buffer).unwrap();
         append_bytes_field(&mut buffer, 2, &payload);
