@@ -10,4 +10,5 @@
 pub mod eval;
 pub mod fixtures;
 pub mod interrupt;
+pub mod log;
 pub mod recording;
