@@ -8,5 +8,6 @@
 //! and `report`.
 
 pub mod fixtures;
+pub mod ingest;
 pub mod interrupt;
 pub mod recording;

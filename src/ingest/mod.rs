@@ -1,0 +1,220 @@
+//! Ingest: a EuRoC MAV recording (official ASL zip or extracted folder) into
+//! the typed streams of [`crate::recording`].
+//!
+//! Only the small text files (CSV, YAML) are read up front; camera frames
+//! stay in the [`Source`] and are read one at a time with
+//! [`Source::read_frame`], so memory does not grow with the recording.
+//!
+//! ```no_run
+//! use kanodo::ingest::{open, IngestOptions};
+//! let (recording, mut source) = open("V1_01_easy.zip".as_ref(), &IngestOptions::default())?;
+//! for camera in &recording.cameras {
+//!     for frame in &camera.frames {
+//!         let png = source.read_frame(&camera.name, &frame.file_name)?;
+//!         assert!(!png.is_empty());
+//!     }
+//! }
+//! # anyhow::Ok(())
+//! ```
+
+mod cleanup;
+mod sensor_yaml;
+mod source;
+mod streams;
+mod table;
+
+pub use source::Source;
+
+use crate::recording::{CameraStream, GroundTruthSample, ImuSample, PoseSample, PositionSample, SensorConfig};
+use anyhow::{bail, Context, Result};
+use std::path::{Path, PathBuf};
+use streams::Parsed;
+use table::TextFile;
+
+/// Choices the user makes about how a recording is read.
+#[derive(Debug, Clone, Default)]
+pub struct IngestOptions {
+    /// A TUM or EuRoC ground-truth CSV that supplies or replaces the
+    /// recording's own `state_groundtruth_estimate0` (format auto-detected).
+    pub ground_truth: Option<PathBuf>,
+    /// Skip rows holding NaN or infinite values (counted in
+    /// [`StreamCleanup::bad_rows_skipped`]) instead of failing. Malformed
+    /// rows are an error either way.
+    pub skip_bad_rows: bool,
+}
+
+/// What was repaired in one stream while reading it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StreamCleanup {
+    /// `imu0`, `state_groundtruth_estimate0`, `vicon0`, `leica0`, `cam0`, `cam1`.
+    pub stream: String,
+    /// Samples stamped earlier than a sample before them in the file.
+    pub reordered: usize,
+    /// Samples whose stamp repeated an earlier one (the first is kept).
+    pub duplicates_dropped: usize,
+    /// Rows skipped for NaN/inf values (only with `skip_bad_rows`).
+    pub bad_rows_skipped: usize,
+}
+
+impl StreamCleanup {
+    /// True when the stream was read as it was, nothing repaired or skipped.
+    pub fn is_clean(&self) -> bool {
+        self.reordered == 0 && self.duplicates_dropped == 0 && self.bad_rows_skipped == 0
+    }
+}
+
+/// Every stream of one recording, sorted by time, frames by reference.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Recording {
+    /// Folder name or zip stem, e.g. `V1_01_easy`.
+    pub sequence: String,
+    pub imu: Vec<ImuSample>,
+    /// Empty when the recording has none and no override was given.
+    pub ground_truth: Vec<GroundTruthSample>,
+    pub vicon: Vec<PoseSample>,
+    pub leica: Vec<PositionSample>,
+    /// `cam0`, `cam1`, for those that have a `data.csv`.
+    pub cameras: Vec<CameraStream>,
+    /// `body` (from `mav0/body.yaml`) first, then every `mav0/*/sensor.yaml` by folder name.
+    pub sensors: Vec<SensorConfig>,
+    /// Optional streams this recording lacks, in [`OPTIONAL_STREAMS`] order.
+    pub missing_streams: Vec<String>,
+    /// One entry per stream read, in the order they were read.
+    pub cleanup: Vec<StreamCleanup>,
+}
+
+/// The streams a EuRoC recording may have besides the required `imu0`.
+pub const OPTIONAL_STREAMS: [&str; 5] = ["state_groundtruth_estimate0", "vicon0", "leica0", "cam0", "cam1"];
+
+const CAMERAS: [&str; 2] = ["cam0", "cam1"];
+
+/// Opens a EuRoC recording: a zip (with `mav0/` at its root or inside one top
+/// folder) or a folder. Returns the parsed streams and the source that serves
+/// the camera frames.
+pub fn open(path: &Path, opts: &IngestOptions) -> Result<(Recording, Source)> {
+    let mut source = Source::open(path)?;
+    let recording = read_recording(&mut source, opts)?;
+    Ok((recording, source))
+}
+
+fn read_recording(source: &mut Source, opts: &IngestOptions) -> Result<Recording> {
+    let mut cleanup = Vec::new();
+    let mut missing_streams = Vec::new();
+
+    let imu_path = "mav0/imu0/data.csv";
+    let Some(imu_text) = source.read_text(imu_path)? else {
+        bail!("{}: missing {imu_path} (the IMU stream is required)", source.path().display());
+    };
+    let imu_file = TextFile { label: &source.describe(imu_path), text: &imu_text };
+    let imu = streams::parse_imu(&imu_file, opts.skip_bad_rows)?;
+    if imu.samples.is_empty() {
+        bail!("{}: no IMU samples", imu_file.label);
+    }
+    let imu = sorted("imu0", imu, |s| s.t_ns, &mut cleanup);
+
+    let ground_truth_stream = "state_groundtruth_estimate0";
+    let ground_truth = match &opts.ground_truth {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading ground truth {}", path.display()))?;
+            let label = path.display().to_string();
+            let parsed = streams::parse_ground_truth_file(&TextFile { label: &label, text: &text }, opts.skip_bad_rows)?;
+            Some(sorted(ground_truth_stream, parsed, |s| s.t_ns, &mut cleanup))
+        }
+        None => read_optional(source, ground_truth_stream, opts, streams::parse_euroc_ground_truth, |s| s.t_ns, &mut cleanup)?,
+    };
+    let vicon = read_optional(source, "vicon0", opts, streams::parse_vicon, |s| s.t_ns, &mut cleanup)?;
+    let leica = read_optional(source, "leica0", opts, streams::parse_leica, |s| s.t_ns, &mut cleanup)?;
+
+    let mut cameras = Vec::new();
+    for camera in CAMERAS {
+        if let Some(stream) = read_camera(source, camera, &mut cleanup)? {
+            cameras.push(stream);
+        }
+    }
+
+    for stream in OPTIONAL_STREAMS {
+        let present = match stream {
+            "state_groundtruth_estimate0" => ground_truth.is_some(),
+            "vicon0" => vicon.is_some(),
+            "leica0" => leica.is_some(),
+            camera => cameras.iter().any(|c| c.name == camera),
+        };
+        if !present {
+            missing_streams.push(stream.to_string());
+        }
+    }
+
+    Ok(Recording {
+        sequence: source.sequence_name(),
+        imu,
+        ground_truth: ground_truth.unwrap_or_default(),
+        vicon: vicon.unwrap_or_default(),
+        leica: leica.unwrap_or_default(),
+        cameras,
+        sensors: read_sensors(source)?,
+        missing_streams,
+        cleanup,
+    })
+}
+
+/// Sorts a parsed stream and records what was repaired.
+fn sorted<T>(stream: &str, parsed: Parsed<T>, t_ns: impl Fn(&T) -> i64, cleanup: &mut Vec<StreamCleanup>) -> Vec<T> {
+    let mut samples = parsed.samples;
+    let repair = cleanup::sort_and_dedupe(&mut samples, t_ns);
+    cleanup.push(StreamCleanup {
+        stream: stream.to_string(),
+        reordered: repair.reordered,
+        duplicates_dropped: repair.duplicates_dropped,
+        bad_rows_skipped: parsed.bad_rows_skipped,
+    });
+    samples
+}
+
+/// Reads `mav0/<stream>/data.csv` when the recording has it.
+fn read_optional<T>(
+    source: &mut Source,
+    stream: &str,
+    opts: &IngestOptions,
+    parse: fn(&TextFile, bool) -> Result<Parsed<T>>,
+    t_ns: fn(&T) -> i64,
+    cleanup: &mut Vec<StreamCleanup>,
+) -> Result<Option<Vec<T>>> {
+    let path = format!("mav0/{stream}/data.csv");
+    let Some(text) = source.read_text(&path)? else {
+        return Ok(None);
+    };
+    let parsed = parse(&TextFile { label: &source.describe(&path), text: &text }, opts.skip_bad_rows)?;
+    Ok(Some(sorted(stream, parsed, t_ns, cleanup)))
+}
+
+/// A camera's frame index from `camN/data.csv`; a camera folder without one
+/// (only `sensor.yaml`, as in the bundled V1_01_easy) counts as missing.
+/// Every listed frame is checked to exist now, so a conversion fails before
+/// it has spent minutes streaming frames.
+fn read_camera(source: &mut Source, camera: &str, cleanup: &mut Vec<StreamCleanup>) -> Result<Option<CameraStream>> {
+    let path = format!("mav0/{camera}/data.csv");
+    let Some(text) = source.read_text(&path)? else {
+        return Ok(None);
+    };
+    let frames = streams::parse_camera_index(&TextFile { label: &source.describe(&path), text: &text })?;
+    let frames = sorted(camera, Parsed { samples: frames, bad_rows_skipped: 0 }, |f| f.t_ns, cleanup);
+    source.check_frames_exist(camera, &frames)?;
+    Ok(Some(CameraStream { name: camera.to_string(), frames }))
+}
+
+/// `mav0/body.yaml` as `body`, then every `mav0/<folder>/sensor.yaml`.
+fn read_sensors(source: &mut Source) -> Result<Vec<SensorConfig>> {
+    let mut files = vec![("body".to_string(), "mav0/body.yaml".to_string())];
+    for folder in source.mav0_folders()? {
+        let path = format!("mav0/{folder}/sensor.yaml");
+        files.push((folder, path));
+    }
+    let mut sensors = Vec::new();
+    for (name, path) in files {
+        if let Some(text) = source.read_text(&path)? {
+            sensors.push(sensor_yaml::parse_sensor_config(&name, &source.describe(&path), text)?);
+        }
+    }
+    Ok(sensors)
+}

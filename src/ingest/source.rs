@@ -1,0 +1,222 @@
+//! Access to a EuRoC recording's files, whether it is an official ASL zip or
+//! the same tree extracted into a folder. Everything above this module names
+//! files by their path inside the recording (`mav0/imu0/data.csv`).
+
+use crate::recording::FrameRef;
+use anyhow::{bail, Context, Result};
+use std::collections::BTreeSet;
+use std::fs::{self, File};
+use std::io::{BufReader, ErrorKind, Read};
+use std::path::{Path, PathBuf};
+use zip::result::ZipError;
+use zip::ZipArchive;
+
+/// Largest buffer reserved up front from a zip entry's declared size, so a
+/// corrupt header claiming gigabytes cannot make us allocate them.
+const MAX_PREALLOCATION: u64 = 64 << 20;
+
+/// An opened recording: a folder or a zip, read lazily so camera frames are
+/// streamed one at a time.
+pub struct Source {
+    path: PathBuf,
+    backing: Backing,
+}
+
+enum Backing {
+    /// `root` is the folder that holds `mav0/`.
+    Folder { root: PathBuf },
+    /// `prefix` is `""` (mav0/ at the archive root) or `"<top>/"`.
+    Zip { archive: ZipArchive<BufReader<File>>, prefix: String },
+}
+
+impl Source {
+    /// Opens `path` as a folder (holding `mav0/`, directly or inside one
+    /// subfolder) or, when it is a file, as a zip.
+    pub(crate) fn open(path: &Path) -> Result<Source> {
+        let metadata = fs::metadata(path).with_context(|| format!("opening {}", path.display()))?;
+        let backing = if metadata.is_dir() {
+            Backing::Folder { root: folder_root(path)? }
+        } else {
+            open_zip(path)?
+        };
+        Ok(Source { path: path.to_path_buf(), backing })
+    }
+
+    /// The path the recording was opened from.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The recording's name: the folder name or the zip's file stem.
+    pub(crate) fn sequence_name(&self) -> String {
+        let named = match self.backing {
+            Backing::Folder { .. } => self.path.file_name(),
+            Backing::Zip { .. } => self.path.file_stem(),
+        };
+        named
+            .map(|n| n.to_string_lossy().into_owned())
+            .or_else(|| {
+                let absolute = fs::canonicalize(&self.path).ok()?;
+                Some(absolute.file_name()?.to_string_lossy().into_owned())
+            })
+            .unwrap_or_default()
+    }
+
+    /// How messages name a file of the recording: its full path for a
+    /// folder, `archive.zip:inner/path` for a zip.
+    pub(crate) fn describe(&self, inner: &str) -> String {
+        match &self.backing {
+            Backing::Folder { root } => root.join(inner).display().to_string(),
+            Backing::Zip { prefix, .. } => format!("{}:{prefix}{inner}", self.path.display()),
+        }
+    }
+
+    /// Whether the recording holds the file `inner`.
+    pub(crate) fn has_file(&self, inner: &str) -> bool {
+        match &self.backing {
+            Backing::Folder { root } => root.join(inner).is_file(),
+            Backing::Zip { archive, prefix } => archive.index_for_name(&format!("{prefix}{inner}")).is_some(),
+        }
+    }
+
+    /// The bytes of `inner`, or `None` when the recording lacks it. A zip
+    /// entry's CRC is checked as it is read, so corruption is an error here.
+    pub(crate) fn read(&mut self, inner: &str) -> Result<Option<Vec<u8>>> {
+        let described = self.describe(inner);
+        match &mut self.backing {
+            Backing::Folder { root } => match fs::read(root.join(inner)) {
+                Ok(bytes) => Ok(Some(bytes)),
+                Err(e) if e.kind() == ErrorKind::NotFound => Ok(None),
+                Err(e) => Err(e).with_context(|| format!("reading {described}")),
+            },
+            Backing::Zip { archive, prefix } => {
+                let mut entry = match archive.by_name(&format!("{prefix}{inner}")) {
+                    Ok(entry) => entry,
+                    Err(ZipError::FileNotFound) => return Ok(None),
+                    Err(e) => return Err(e).with_context(|| format!("reading {described}")),
+                };
+                let mut bytes = Vec::with_capacity(entry.size().min(MAX_PREALLOCATION) as usize);
+                entry
+                    .read_to_end(&mut bytes)
+                    .with_context(|| format!("reading {described} (corrupt zip entry)"))?;
+                Ok(Some(bytes))
+            }
+        }
+    }
+
+    /// Like [`Source::read`] but as UTF-8 text.
+    pub(crate) fn read_text(&mut self, inner: &str) -> Result<Option<String>> {
+        let Some(bytes) = self.read(inner)? else {
+            return Ok(None);
+        };
+        match String::from_utf8(bytes) {
+            Ok(text) => Ok(Some(text)),
+            Err(e) => bail!("{}: not UTF-8 text (byte {})", self.describe(inner), e.utf8_error().valid_up_to()),
+        }
+    }
+
+    /// Names of the folders directly under `mav0/`, sorted.
+    pub(crate) fn mav0_folders(&self) -> Result<Vec<String>> {
+        let names: BTreeSet<String> = match &self.backing {
+            Backing::Folder { root } => {
+                let mav0 = root.join("mav0");
+                let mut names = BTreeSet::new();
+                for entry in fs::read_dir(&mav0).with_context(|| format!("listing {}", mav0.display()))? {
+                    let entry = entry.with_context(|| format!("listing {}", mav0.display()))?;
+                    if entry.path().is_dir() {
+                        names.insert(entry.file_name().to_string_lossy().into_owned());
+                    }
+                }
+                names
+            }
+            Backing::Zip { archive, prefix } => archive
+                .file_names()
+                .filter_map(|name| name.strip_prefix(prefix.as_str())?.strip_prefix("mav0/"))
+                .filter_map(|rest| rest.split_once('/').map(|(folder, _)| folder.to_string()))
+                .filter(|folder| !folder.is_empty())
+                .collect(),
+        };
+        Ok(names.into_iter().collect())
+    }
+
+    /// The PNG bytes of one frame exactly as stored. A frame listed in
+    /// `data.csv` but absent is an error naming the camera and the file.
+    pub fn read_frame(&mut self, camera: &str, file_name: &str) -> Result<Vec<u8>> {
+        let inner = frame_path(camera, file_name);
+        match self.read(&inner)? {
+            Some(bytes) => Ok(bytes),
+            None => Err(self.missing_frame(camera, file_name)),
+        }
+    }
+
+    /// Fails on the first listed frame the recording does not hold; a cheap
+    /// index or stat lookup per frame, no frame data is read.
+    pub(crate) fn check_frames_exist(&self, camera: &str, frames: &[FrameRef]) -> Result<()> {
+        match frames.iter().find(|f| !self.has_file(&frame_path(camera, &f.file_name))) {
+            Some(absent) => Err(self.missing_frame(camera, &absent.file_name)),
+            None => Ok(()),
+        }
+    }
+
+    fn missing_frame(&self, camera: &str, file_name: &str) -> anyhow::Error {
+        anyhow::anyhow!(
+            "{camera}: frame {file_name} listed in {camera}/data.csv is missing ({})",
+            self.describe(&frame_path(camera, file_name))
+        )
+    }
+}
+
+/// Where a camera's frame lives inside the recording.
+fn frame_path(camera: &str, file_name: &str) -> String {
+    format!("mav0/{camera}/data/{file_name}")
+}
+
+/// The folder holding `mav0/`: `path` itself or its only subfolder that has one
+/// (an official zip extracted with its top folder).
+fn folder_root(path: &Path) -> Result<PathBuf> {
+    if path.join("mav0").is_dir() {
+        return Ok(path.to_path_buf());
+    }
+    let mut candidates = Vec::new();
+    for entry in fs::read_dir(path).with_context(|| format!("listing {}", path.display()))? {
+        let entry = entry.with_context(|| format!("listing {}", path.display()))?;
+        if entry.path().join("mav0").is_dir() {
+            candidates.push(entry.path());
+        }
+    }
+    match candidates.len() {
+        1 => Ok(candidates.remove(0)),
+        0 => bail!("{}: no mav0/ folder (expected the EuRoC ASL layout, mav0/imu0/data.csv ...)", path.display()),
+        _ => bail!("{}: several subfolders hold a mav0/ folder; point at one of them", path.display()),
+    }
+}
+
+fn open_zip(path: &Path) -> Result<Backing> {
+    let file = File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let archive = ZipArchive::new(BufReader::new(file))
+        .with_context(|| format!("{}: not a readable zip archive (truncated or corrupt)", path.display()))?;
+    let prefix = zip_prefix(&archive, path)?;
+    Ok(Backing::Zip { archive, prefix })
+}
+
+/// `""` when `mav0/` sits at the archive root, `"<top>/"` when it sits inside
+/// exactly one top folder.
+fn zip_prefix(archive: &ZipArchive<BufReader<File>>, path: &Path) -> Result<String> {
+    let mut tops = BTreeSet::new();
+    for name in archive.file_names() {
+        if name.starts_with("mav0/") {
+            return Ok(String::new());
+        }
+        if let Some((top, rest)) = name.split_once('/') {
+            if rest.starts_with("mav0/") {
+                tops.insert(top);
+            }
+        }
+    }
+    let tops: Vec<&str> = tops.into_iter().collect();
+    match tops.as_slice() {
+        [top] => Ok(format!("{top}/")),
+        [] => bail!("{}: no mav0/ folder in the zip (expected the EuRoC ASL layout)", path.display()),
+        _ => bail!("{}: several top folders hold mav0/ ({})", path.display(), tops.join(", ")),
+    }
+}
