@@ -25,7 +25,9 @@ mod table;
 
 pub use source::Source;
 
-use crate::recording::{CameraStream, GroundTruthSample, ImuSample, PoseSample, PositionSample, SensorConfig};
+use crate::recording::{
+    CameraStream, GroundTruthSample, ImuSample, PoseSample, PositionSample, SensorConfig,
+};
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use streams::Parsed;
@@ -84,7 +86,13 @@ pub struct Recording {
 }
 
 /// The streams a EuRoC recording may have besides the required `imu0`.
-pub const OPTIONAL_STREAMS: [&str; 5] = ["state_groundtruth_estimate0", "vicon0", "leica0", "cam0", "cam1"];
+pub const OPTIONAL_STREAMS: [&str; 5] = [
+    "state_groundtruth_estimate0",
+    "vicon0",
+    "leica0",
+    "cam0",
+    "cam1",
+];
 
 const CAMERAS: [&str; 2] = ["cam0", "cam1"];
 
@@ -103,9 +111,15 @@ fn read_recording(source: &mut Source, opts: &IngestOptions) -> Result<Recording
 
     let imu_path = "mav0/imu0/data.csv";
     let Some(imu_text) = source.read_text(imu_path)? else {
-        bail!("{}: missing {imu_path} (the IMU stream is required)", source.path().display());
+        bail!(
+            "{}: missing {imu_path} (the IMU stream is required)",
+            source.path().display()
+        );
     };
-    let imu_file = TextFile { label: &source.describe(imu_path), text: &imu_text };
+    let imu_file = TextFile {
+        label: &source.describe(imu_path),
+        text: &imu_text,
+    };
     let imu = streams::parse_imu(&imu_file, opts.skip_bad_rows)?;
     if imu.samples.is_empty() {
         bail!("{}: no IMU samples", imu_file.label);
@@ -118,13 +132,45 @@ fn read_recording(source: &mut Source, opts: &IngestOptions) -> Result<Recording
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("reading ground truth {}", path.display()))?;
             let label = path.display().to_string();
-            let parsed = streams::parse_ground_truth_file(&TextFile { label: &label, text: &text }, opts.skip_bad_rows)?;
-            Some(sorted(ground_truth_stream, parsed, |s| s.t_ns, &mut cleanup))
+            let parsed = streams::parse_ground_truth_file(
+                &TextFile {
+                    label: &label,
+                    text: &text,
+                },
+                opts.skip_bad_rows,
+            )?;
+            Some(sorted(
+                ground_truth_stream,
+                parsed,
+                |s| s.t_ns,
+                &mut cleanup,
+            ))
         }
-        None => read_optional(source, ground_truth_stream, opts, streams::parse_euroc_ground_truth, |s| s.t_ns, &mut cleanup)?,
+        None => read_optional(
+            source,
+            ground_truth_stream,
+            opts,
+            streams::parse_euroc_ground_truth,
+            |s| s.t_ns,
+            &mut cleanup,
+        )?,
     };
-    let vicon = read_optional(source, "vicon0", opts, streams::parse_vicon, |s| s.t_ns, &mut cleanup)?;
-    let leica = read_optional(source, "leica0", opts, streams::parse_leica, |s| s.t_ns, &mut cleanup)?;
+    let vicon = read_optional(
+        source,
+        "vicon0",
+        opts,
+        streams::parse_vicon,
+        |s| s.t_ns,
+        &mut cleanup,
+    )?;
+    let leica = read_optional(
+        source,
+        "leica0",
+        opts,
+        streams::parse_leica,
+        |s| s.t_ns,
+        &mut cleanup,
+    )?;
 
     let mut cameras = Vec::new();
     for camera in CAMERAS {
@@ -159,7 +205,12 @@ fn read_recording(source: &mut Source, opts: &IngestOptions) -> Result<Recording
 }
 
 /// Sorts a parsed stream and records what was repaired.
-fn sorted<T>(stream: &str, parsed: Parsed<T>, t_ns: impl Fn(&T) -> i64, cleanup: &mut Vec<StreamCleanup>) -> Vec<T> {
+fn sorted<T>(
+    stream: &str,
+    parsed: Parsed<T>,
+    t_ns: impl Fn(&T) -> i64,
+    cleanup: &mut Vec<StreamCleanup>,
+) -> Vec<T> {
     let mut samples = parsed.samples;
     let repair = cleanup::sort_and_dedupe(&mut samples, t_ns);
     cleanup.push(StreamCleanup {
@@ -184,7 +235,13 @@ fn read_optional<T>(
     let Some(text) = source.read_text(&path)? else {
         return Ok(None);
     };
-    let parsed = parse(&TextFile { label: &source.describe(&path), text: &text }, opts.skip_bad_rows)?;
+    let parsed = parse(
+        &TextFile {
+            label: &source.describe(&path),
+            text: &text,
+        },
+        opts.skip_bad_rows,
+    )?;
     Ok(Some(sorted(stream, parsed, t_ns, cleanup)))
 }
 
@@ -192,15 +249,33 @@ fn read_optional<T>(
 /// (only `sensor.yaml`, as in the bundled V1_01_easy) counts as missing.
 /// Every listed frame is checked to exist now, so a conversion fails before
 /// it has spent minutes streaming frames.
-fn read_camera(source: &mut Source, camera: &str, cleanup: &mut Vec<StreamCleanup>) -> Result<Option<CameraStream>> {
+fn read_camera(
+    source: &mut Source,
+    camera: &str,
+    cleanup: &mut Vec<StreamCleanup>,
+) -> Result<Option<CameraStream>> {
     let path = format!("mav0/{camera}/data.csv");
     let Some(text) = source.read_text(&path)? else {
         return Ok(None);
     };
-    let frames = streams::parse_camera_index(&TextFile { label: &source.describe(&path), text: &text })?;
-    let frames = sorted(camera, Parsed { samples: frames, bad_rows_skipped: 0 }, |f| f.t_ns, cleanup);
+    let frames = streams::parse_camera_index(&TextFile {
+        label: &source.describe(&path),
+        text: &text,
+    })?;
+    let frames = sorted(
+        camera,
+        Parsed {
+            samples: frames,
+            bad_rows_skipped: 0,
+        },
+        |f| f.t_ns,
+        cleanup,
+    );
     source.check_frames_exist(camera, &frames)?;
-    Ok(Some(CameraStream { name: camera.to_string(), frames }))
+    Ok(Some(CameraStream {
+        name: camera.to_string(),
+        frames,
+    }))
 }
 
 /// `mav0/body.yaml` as `body`, then every `mav0/<folder>/sensor.yaml`.
@@ -213,7 +288,11 @@ fn read_sensors(source: &mut Source) -> Result<Vec<SensorConfig>> {
     let mut sensors = Vec::new();
     for (name, path) in files {
         if let Some(text) = source.read_text(&path)? {
-            sensors.push(sensor_yaml::parse_sensor_config(&name, &source.describe(&path), text)?);
+            sensors.push(sensor_yaml::parse_sensor_config(
+                &name,
+                &source.describe(&path),
+                text,
+            )?);
         }
     }
     Ok(sensors)
