@@ -105,72 +105,65 @@ pub fn open(path: &Path, opts: &IngestOptions) -> Result<(Recording, Source)> {
     Ok((recording, source))
 }
 
+const GROUND_TRUTH_STREAM: &str = "state_groundtruth_estimate0";
+
 fn read_recording(source: &mut Source, opts: &IngestOptions) -> Result<Recording> {
     let mut cleanup = Vec::new();
     let mut missing_streams = Vec::new();
+    let skip = opts.skip_bad_rows;
 
     let imu_path = "mav0/imu0/data.csv";
-    let Some(imu_text) = source.read_text(imu_path)? else {
+    let Some(imu_text) = load(source, imu_path)? else {
         bail!(
             "{}: missing {imu_path} (the IMU stream is required)",
             source.path().display()
         );
     };
-    let imu_file = TextFile {
-        label: &source.describe(imu_path),
-        text: &imu_text,
-    };
-    let imu = streams::parse_imu(&imu_file, opts.skip_bad_rows)?;
+    type Parser<T> = fn(&TextFile, bool) -> Result<Parsed<T>>;
+    let (ground_truth_text, ground_truth_parser): (_, Parser<GroundTruthSample>) =
+        match &opts.ground_truth {
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("reading ground truth {}", path.display()))?;
+                let label = path.display().to_string();
+                (
+                    Some(Loaded { label, text }),
+                    streams::parse_ground_truth_file,
+                )
+            }
+            None => (
+                load(source, &stream_csv(GROUND_TRUTH_STREAM))?,
+                streams::parse_euroc_ground_truth,
+            ),
+        };
+    let vicon_text = load(source, &stream_csv("vicon0"))?;
+    let leica_text = load(source, &stream_csv("leica0"))?;
+
+    // The files are independent and reading them from a zip is sequential,
+    // but parsing them concurrently shortens open() on a multi-core machine.
+    let (imu, (ground_truth, (vicon, leica))) = rayon::join(
+        || streams::parse_imu(&imu_text.file(), skip),
+        || {
+            rayon::join(
+                || parse_loaded(&ground_truth_text, ground_truth_parser, skip),
+                || {
+                    rayon::join(
+                        || parse_loaded(&vicon_text, streams::parse_vicon, skip),
+                        || parse_loaded(&leica_text, streams::parse_leica, skip),
+                    )
+                },
+            )
+        },
+    );
+    let imu = imu?;
     if imu.samples.is_empty() {
-        bail!("{}: no IMU samples", imu_file.label);
+        bail!("{}: no IMU samples", imu_text.label);
     }
     let imu = sorted("imu0", imu, |s| s.t_ns, &mut cleanup);
-
-    let ground_truth_stream = "state_groundtruth_estimate0";
-    let ground_truth = match &opts.ground_truth {
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("reading ground truth {}", path.display()))?;
-            let label = path.display().to_string();
-            let parsed = streams::parse_ground_truth_file(
-                &TextFile {
-                    label: &label,
-                    text: &text,
-                },
-                opts.skip_bad_rows,
-            )?;
-            Some(sorted(
-                ground_truth_stream,
-                parsed,
-                |s| s.t_ns,
-                &mut cleanup,
-            ))
-        }
-        None => read_optional(
-            source,
-            ground_truth_stream,
-            opts,
-            streams::parse_euroc_ground_truth,
-            |s| s.t_ns,
-            &mut cleanup,
-        )?,
-    };
-    let vicon = read_optional(
-        source,
-        "vicon0",
-        opts,
-        streams::parse_vicon,
-        |s| s.t_ns,
-        &mut cleanup,
-    )?;
-    let leica = read_optional(
-        source,
-        "leica0",
-        opts,
-        streams::parse_leica,
-        |s| s.t_ns,
-        &mut cleanup,
-    )?;
+    let ground_truth =
+        ground_truth?.map(|p| sorted(GROUND_TRUTH_STREAM, p, |s| s.t_ns, &mut cleanup));
+    let vicon = vicon?.map(|p| sorted("vicon0", p, |s| s.t_ns, &mut cleanup));
+    let leica = leica?.map(|p| sorted("leica0", p, |s| s.t_ns, &mut cleanup));
 
     let mut cameras = Vec::new();
     for camera in CAMERAS {
@@ -181,7 +174,7 @@ fn read_recording(source: &mut Source, opts: &IngestOptions) -> Result<Recording
 
     for stream in OPTIONAL_STREAMS {
         let present = match stream {
-            "state_groundtruth_estimate0" => ground_truth.is_some(),
+            GROUND_TRUTH_STREAM => ground_truth.is_some(),
             "vicon0" => vicon.is_some(),
             "leica0" => leica.is_some(),
             camera => cameras.iter().any(|c| c.name == camera),
@@ -222,27 +215,42 @@ fn sorted<T>(
     samples
 }
 
-/// Reads `mav0/<stream>/data.csv` when the recording has it.
-fn read_optional<T>(
-    source: &mut Source,
-    stream: &str,
-    opts: &IngestOptions,
+/// A text file read from the recording, or the ground-truth override.
+struct Loaded {
+    label: String,
+    text: String,
+}
+
+impl Loaded {
+    fn file(&self) -> TextFile<'_> {
+        TextFile {
+            label: &self.label,
+            text: &self.text,
+        }
+    }
+}
+
+/// Reads `inner` from the recording, `None` when it lacks the file.
+fn load(source: &mut Source, inner: &str) -> Result<Option<Loaded>> {
+    Ok(source.read_text(inner)?.map(|text| Loaded {
+        label: source.describe(inner),
+        text,
+    }))
+}
+
+fn stream_csv(stream: &str) -> String {
+    format!("mav0/{stream}/data.csv")
+}
+
+fn parse_loaded<T>(
+    loaded: &Option<Loaded>,
     parse: fn(&TextFile, bool) -> Result<Parsed<T>>,
-    t_ns: fn(&T) -> i64,
-    cleanup: &mut Vec<StreamCleanup>,
-) -> Result<Option<Vec<T>>> {
-    let path = format!("mav0/{stream}/data.csv");
-    let Some(text) = source.read_text(&path)? else {
-        return Ok(None);
-    };
-    let parsed = parse(
-        &TextFile {
-            label: &source.describe(&path),
-            text: &text,
-        },
-        opts.skip_bad_rows,
-    )?;
-    Ok(Some(sorted(stream, parsed, t_ns, cleanup)))
+    skip_bad_rows: bool,
+) -> Result<Option<Parsed<T>>> {
+    loaded
+        .as_ref()
+        .map(|loaded| parse(&loaded.file(), skip_bad_rows))
+        .transpose()
 }
 
 /// A camera's frame index from `camN/data.csv`; a camera folder without one
@@ -254,14 +262,10 @@ fn read_camera(
     camera: &str,
     cleanup: &mut Vec<StreamCleanup>,
 ) -> Result<Option<CameraStream>> {
-    let path = format!("mav0/{camera}/data.csv");
-    let Some(text) = source.read_text(&path)? else {
+    let Some(listing) = load(source, &stream_csv(camera))? else {
         return Ok(None);
     };
-    let frames = streams::parse_camera_index(&TextFile {
-        label: &source.describe(&path),
-        text: &text,
-    })?;
+    let frames = streams::parse_camera_index(&listing.file())?;
     let frames = sorted(
         camera,
         Parsed {

@@ -149,6 +149,16 @@ pub fn synthetic_imu(index: usize) -> ImuSample {
     }
 }
 
+/// Rounds to the 6 decimals of the real ground-truth and vicon files, so the
+/// synthetic CSVs are as long as real ones (parse time scales with digits).
+fn six_decimals<const N: usize>(values: [f64; N]) -> [f64; N] {
+    values.map(|v| {
+        format!("{v:.6}")
+            .parse()
+            .expect("formatted f64 parses back")
+    })
+}
+
 /// Ground-truth state `index` (200 Hz, from 1 s after `SYNTHETIC_T0_NS`).
 pub fn synthetic_ground_truth(index: usize) -> GroundTruthSample {
     let t_ns = SYNTHETIC_T0_NS + (index as i64 + 200) * IMU_PERIOD_NS;
@@ -161,9 +171,9 @@ pub fn synthetic_ground_truth(index: usize) -> GroundTruthSample {
     ];
     GroundTruthSample {
         t_ns,
-        position,
-        orientation_wxyz,
-        velocity: Some(velocity),
+        position: six_decimals(position),
+        orientation_wxyz: six_decimals(orientation_wxyz),
+        velocity: Some(six_decimals(velocity)),
         gyro_bias: Some([-0.002153, 0.020744, 0.075806]),
         accel_bias: Some([-0.013337, 0.103464, 0.093086]),
     }
@@ -175,8 +185,8 @@ pub fn synthetic_vicon(index: usize) -> PoseSample {
     let (position, orientation_wxyz) = pose_at(t_ns);
     PoseSample {
         t_ns,
-        position,
-        orientation_wxyz,
+        position: six_decimals(position),
+        orientation_wxyz: six_decimals(orientation_wxyz),
     }
 }
 
