@@ -209,6 +209,14 @@ fn small_synthetic(tmp: &Path, frames: usize) -> PathBuf {
     synthetic_recording(tmp, frames, 64, 48)
 }
 
+/// A frameless synthetic recording for the CSV and YAML cases; the folder
+/// lives as long as the returned `TempDir`.
+fn synthetic_without_frames() -> (TempDir, PathBuf) {
+    let tmp = TempDir::new().unwrap();
+    let sequence_dir = small_synthetic(tmp.path(), 0);
+    (tmp, sequence_dir)
+}
+
 fn assert_synthetic_streams(recording: &Recording, frames: usize) {
     let counts = synthetic_counts(frames);
     assert_eq!(recording.sequence, SYNTHETIC_SEQUENCE);
@@ -309,8 +317,7 @@ fn set_field(line: &str, field: usize, value: &str) -> String {
 
 #[test]
 fn malformed_csv_row_names_file_line_and_field() {
-    let tmp = TempDir::new().unwrap();
-    let sequence_dir = small_synthetic(tmp.path(), 0);
+    let (_tmp, sequence_dir) = synthetic_without_frames();
     let imu_csv = sequence_dir.join("mav0/imu0/data.csv");
     let original = fs::read_to_string(&imu_csv).unwrap();
     edit_line(&imu_csv, 5, |l| set_field(l, 3, "0.07x"));
@@ -331,8 +338,7 @@ fn malformed_csv_row_names_file_line_and_field() {
 
 #[test]
 fn imu_with_only_a_header_is_an_error() {
-    let tmp = TempDir::new().unwrap();
-    let sequence_dir = small_synthetic(tmp.path(), 0);
+    let (_tmp, sequence_dir) = synthetic_without_frames();
     let imu_csv = sequence_dir.join("mav0/imu0/data.csv");
     fs::write(&imu_csv, "#timestamp [ns],w_RS_S_x [rad s^-1]\r\n").unwrap();
     let message = open_err(&sequence_dir, &IngestOptions::default());
@@ -341,8 +347,7 @@ fn imu_with_only_a_header_is_an_error() {
 
 #[test]
 fn bad_timestamp_names_its_column() {
-    let tmp = TempDir::new().unwrap();
-    let sequence_dir = small_synthetic(tmp.path(), 0);
+    let (_tmp, sequence_dir) = synthetic_without_frames();
     let gt_csv = sequence_dir.join("mav0/state_groundtruth_estimate0/data.csv");
     edit_line(&gt_csv, 3, |l| set_field(l, 0, "14037152.5"));
     let message = open_err(&sequence_dir, &IngestOptions::default());
@@ -357,8 +362,7 @@ fn bad_timestamp_names_its_column() {
 
 #[test]
 fn nan_or_inf_is_an_error_unless_skip_bad_rows() {
-    let tmp = TempDir::new().unwrap();
-    let sequence_dir = small_synthetic(tmp.path(), 0);
+    let (_tmp, sequence_dir) = synthetic_without_frames();
     let imu_csv = sequence_dir.join("mav0/imu0/data.csv");
     edit_line(&imu_csv, 4, |l| set_field(l, 5, "NaN"));
     edit_line(&imu_csv, 9, |l| set_field(l, 1, "-inf"));
@@ -399,8 +403,7 @@ fn nan_or_inf_is_an_error_unless_skip_bad_rows() {
 
 #[test]
 fn out_of_order_and_duplicate_stamps_are_sorted_keeping_the_first() {
-    let tmp = TempDir::new().unwrap();
-    let sequence_dir = small_synthetic(tmp.path(), 0);
+    let (_tmp, sequence_dir) = synthetic_without_frames();
     let imu_csv = sequence_dir.join("mav0/imu0/data.csv");
     let text = fs::read_to_string(&imu_csv).unwrap();
     let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
@@ -485,8 +488,7 @@ fn corrupt_zip_entry_is_an_error_naming_the_entry() {
 
 #[test]
 fn missing_imu_is_an_error() {
-    let tmp = TempDir::new().unwrap();
-    let sequence_dir = small_synthetic(tmp.path(), 0);
+    let (_tmp, sequence_dir) = synthetic_without_frames();
     fs::remove_file(sequence_dir.join("mav0/imu0/data.csv")).unwrap();
     let message = open_err(&sequence_dir, &IngestOptions::default());
     assert_eq!(
@@ -549,8 +551,7 @@ fn missing_png_listed_in_data_csv_is_an_error() {
 
 #[test]
 fn unreadable_yaml_is_an_error() {
-    let tmp = TempDir::new().unwrap();
-    let sequence_dir = small_synthetic(tmp.path(), 0);
+    let (_tmp, sequence_dir) = synthetic_without_frames();
     let yaml = sequence_dir.join("mav0/cam0/sensor.yaml");
     fs::write(&yaml, "sensor_type: camera\nT_BS: [1.0, 2.0\nrate_hz: 20\n").unwrap();
     let message = open_err(&sequence_dir, &IngestOptions::default());
