@@ -9,6 +9,7 @@
 
 pub mod eval;
 pub mod fixtures;
+pub mod ingest;
 pub mod interrupt;
 pub mod log;
 pub mod recording;
