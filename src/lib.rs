@@ -2,14 +2,22 @@
 //! (MLP and KAN) trained and evaluated in Rust, and the results written back
 //! into the same MCAP for Foxglove and Rerun.
 //!
-//! Data flows one way through the modules:
+//! Data flows one way through the stage modules:
 //! `ingest` (EuRoC zip/folder) -> `recording` (typed streams) -> `log` (MCAP)
 //! -> `dataset` (windows) -> `models` + `train` -> `eval` -> `log::annotate`
-//! and `report`.
+//! and `report`. `pipeline` wires them together for each command; `main.rs`
+//! only parses flags.
 
-pub mod eval;
-pub mod fixtures;
-pub mod ingest;
-pub mod interrupt;
-pub mod log;
+// The stages, in data-flow order.
 pub mod recording;
+pub mod ingest;
+pub mod log;
+pub mod eval;
+pub mod report;
+
+// Orchestration and the small shared services it uses.
+pub mod pipeline;
+pub mod atomic;
+pub mod fixtures;
+pub mod interrupt;
+pub mod progress;

@@ -34,7 +34,7 @@ mod writer;
 
 pub use annotate::{annotate, Annotations};
 pub use info::{info, ChannelInfo, FileInfo};
-pub use reader::{read_recording, validate, LoggedRecording};
+pub use reader::{read_images, read_metadata, read_recording, validate, LoggedFrame, LoggedRecording};
 pub use writer::{LogWriter, WriteStats};
 
 /// Topic names written by [`LogWriter`] and read back by [`read_recording`].
@@ -59,6 +59,9 @@ pub mod frames {
     /// The IMU's sensor frame S, also the `frame_id` of IMU messages.
     pub const IMU: &str = "imu0";
 }
+
+/// Camera topics are `/<camera>` followed by this suffix.
+pub const IMAGE_TOPIC_SUFFIX: &str = "/image_raw";
 
 /// Name of the metadata record that [`LogWriter::write_recording_info`] writes.
 pub const RECORDING_METADATA: &str = "recording";

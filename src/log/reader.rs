@@ -3,10 +3,10 @@
 //! a file truncated by another process is an error, not a SIGBUS).
 
 use super::schemas::{pose_parts, xyzw_to_wxyz, RosFloat64MultiArray, RosImu};
-use super::{topics, RECORDING_METADATA};
+use super::{topics, IMAGE_TOPIC_SUFFIX, RECORDING_METADATA};
 use crate::recording::{GroundTruthSample, ImuSample};
 use anyhow::{bail, Context, Result};
-use foxglove::schemas::PoseInFrame;
+use foxglove::schemas::{CompressedImage, PoseInFrame};
 use foxglove::Decode;
 use mcap::records::MessageHeader;
 use mcap::sans_io::indexed_reader::{
@@ -340,6 +340,50 @@ pub fn read_recording(path: &Path) -> Result<LoggedRecording> {
         sequence,
         metadata_names: file.metadata_names(),
     })
+}
+
+/// The key/value pairs of the last metadata record called `name`, if any.
+pub fn read_metadata(path: &Path, name: &str) -> Result<Option<BTreeMap<String, String>>> {
+    let mut file = McapFile::open(path)?;
+    let last = file.summary.metadata_indexes.iter().filter(|index| index.name == name).max_by_key(|index| index.offset).cloned();
+    match last {
+        Some(index) => Ok(Some(file.metadata(&index)?.metadata)),
+        None => Ok(None),
+    }
+}
+
+/// One camera frame read back from a file, with the PNG bytes as stored.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoggedFrame {
+    /// `cam0` or `cam1`: the topic `/<camera>/image_raw` without decoration.
+    pub camera: String,
+    pub t_ns: i64,
+    pub png: Vec<u8>,
+}
+
+/// Reads every camera frame back (all in memory: for tests and small files).
+pub fn read_images(path: &Path) -> Result<Vec<LoggedFrame>> {
+    let mut file = McapFile::open(path)?;
+    let image_topics: Vec<String> = file
+        .summary
+        .channels
+        .values()
+        .filter(|c| c.topic.ends_with(IMAGE_TOPIC_SUFFIX))
+        .map(|c| c.topic.clone())
+        .collect();
+    let wanted: Vec<&str> = image_topics.iter().map(String::as_str).collect();
+    let mut frames = Vec::new();
+    let display = path.display().to_string();
+    file.for_each_message(Some(&wanted), |channel, header, data, _| {
+        let image = CompressedImage::decode(data)
+            .with_context(|| format!("{display}: decoding the image on {} at {} ns", channel.topic, header.log_time))?;
+        let camera = channel.topic.trim_start_matches('/').trim_end_matches(IMAGE_TOPIC_SUFFIX).to_string();
+        let t_ns = i64::try_from(header.log_time)
+            .with_context(|| format!("{display}: log time {} beyond i64", header.log_time))?;
+        frames.push(LoggedFrame { camera, t_ns, png: image.data.to_vec() });
+        Ok(())
+    })?;
+    Ok(frames)
 }
 
 /// Checks the whole file: structure, every chunk CRC, the data-section CRC and

@@ -5,7 +5,7 @@ use super::schemas::{
     RosQuaternion, RosVector3, FLOAT64_MULTI_ARRAY_SCHEMA, IMU_SCHEMA, NO_ORIENTATION_COVARIANCE,
 };
 use super::sink::McapSink;
-use super::{frames, topics, RECORDING_METADATA, SENSOR_METADATA_PREFIX};
+use super::{frames, topics, IMAGE_TOPIC_SUFFIX, RECORDING_METADATA, SENSOR_METADATA_PREFIX};
 use crate::recording::{GroundTruthSample, ImuSample, PoseSample, PositionSample, SensorConfig};
 use anyhow::{bail, Context, Result};
 use foxglove::schemas::{
@@ -158,7 +158,7 @@ impl LogWriter {
     pub fn write_frame(&mut self, camera: &str, t_ns: i64, png: &[u8]) -> Result<()> {
         if !self.image_topics.contains_key(camera) {
             self.image_topics
-                .insert(camera.to_string(), format!("/{camera}/image_raw"));
+                .insert(camera.to_string(), format!("/{camera}{IMAGE_TOPIC_SUFFIX}"));
         }
         // Inserted just above when it was missing.
         let topic = self.image_topics.get(camera).expect("image topic present");

@@ -1,0 +1,101 @@
+//! `kanodo convert`: a EuRoC recording (zip or folder) into an indexed MCAP.
+
+use crate::atomic::{refuse_overwrite_of_input, AtomicOutput};
+use crate::ingest::{self, IngestOptions};
+use crate::interrupt;
+use crate::log::LogWriter;
+use crate::progress;
+use anyhow::{Context, Result};
+use std::path::PathBuf;
+use std::time::Instant;
+
+pub struct ConvertOptions {
+    pub input: PathBuf,
+    pub output: PathBuf,
+    pub ingest: IngestOptions,
+    pub quiet: bool,
+}
+
+/// What one conversion wrote, for the final line.
+pub struct ConvertSummary {
+    pub line: String,
+}
+
+pub fn convert(opts: &ConvertOptions) -> Result<ConvertSummary> {
+    let started = Instant::now();
+    refuse_overwrite_of_input(&opts.input, &opts.output)?;
+    let (recording, mut source) = ingest::open(&opts.input, &opts.ingest)?;
+    let output = AtomicOutput::new(&opts.output)?;
+    let mut writer = LogWriter::create(output.temp_path())?;
+
+    // Streams are written one after another, each closing its chunk, so
+    // evaluate can later read IMU and ground truth without touching image chunks.
+    let t0 = recording.imu.first().map(|s| s.t_ns).unwrap_or_default();
+    let mut info = std::collections::BTreeMap::new();
+    info.insert("source".to_string(), opts.input.display().to_string());
+    if let Some(gt) = &opts.ingest.ground_truth {
+        info.insert("ground_truth".to_string(), gt.display().to_string());
+    }
+    writer.write_recording_info(&recording.sequence, &info)?;
+    writer.write_sensor_configs(&recording.sensors, t0)?;
+    for s in &recording.imu {
+        writer.write_imu(s)?;
+    }
+    writer.end_stream()?;
+    for s in &recording.ground_truth {
+        writer.write_ground_truth(s)?;
+    }
+    writer.end_stream()?;
+    for s in &recording.vicon {
+        writer.write_vicon(s)?;
+    }
+    writer.end_stream()?;
+    for s in &recording.leica {
+        writer.write_leica(s)?;
+    }
+    writer.end_stream()?;
+    interrupt::check()?;
+
+    let total_frames: usize = recording.cameras.iter().map(|c| c.frames.len()).sum();
+    let bar = progress::bar(total_frames as u64, "frames", opts.quiet);
+    bar.set_message("images");
+    let mut image_bytes: u64 = 0;
+    for camera in &recording.cameras {
+        for frame in &camera.frames {
+            interrupt::check()?;
+            let png = source.read_frame(&camera.name, &frame.file_name)?;
+            image_bytes += png.len() as u64;
+            writer.write_frame(&camera.name, frame.t_ns, &png)?;
+            bar.inc(1);
+        }
+        writer.end_stream()?;
+    }
+    bar.finish_and_clear();
+    interrupt::check()?;
+
+    let stats = writer.finish().with_context(|| format!("finishing {}", opts.output.display()))?;
+    output.commit()?;
+
+    let mut line = format!("wrote {}: ", opts.output.display());
+    let counts: Vec<String> =
+        stats.messages_per_topic.iter().map(|(topic, n)| format!("{topic} {n}")).collect();
+    line.push_str(&counts.join(", "));
+    line.push_str(&format!(
+        "; {} bytes ({} of images) in {:.2} s",
+        stats.bytes,
+        image_bytes,
+        started.elapsed().as_secs_f64()
+    ));
+    if !recording.missing_streams.is_empty() {
+        line.push_str(&format!("; missing: {}", recording.missing_streams.join(", ")));
+    }
+    for c in &recording.cleanup {
+        if c.reordered + c.duplicates_dropped + c.bad_rows_skipped > 0 {
+            line.push_str(&format!(
+                "; {}: {} reordered, {} duplicate stamps dropped, {} bad rows skipped",
+                c.stream, c.reordered, c.duplicates_dropped, c.bad_rows_skipped
+            ));
+        }
+    }
+    Ok(ConvertSummary { line })
+}
