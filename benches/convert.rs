@@ -1,0 +1,82 @@
+//! `cargo bench --bench convert`: conversion speed and memory against the
+//! named references of the convert issue.
+//!
+//! 1. The real V1_01_easy IMU + ground truth (no images): seconds, goal well
+//!    under one second.
+//! 2. A full-size synthetic recording (2 x 2,912 PNG frames of 752x480, about
+//!    1.2 GB zipped, generated once into target/bench-data): conversion speed
+//!    against `cat zip > /dev/null` in the same run (goal: ratio >= 0.5), and
+//!    the converter's peak resident memory (goal: under 200 MB).
+//!
+//! Set KANODO_BENCH_FRAMES to use fewer frames per camera for a quick look.
+
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+fn kanodo_binary() -> PathBuf {
+    // Benches build in release; the binary sits beside the bench's deps folder.
+    let exe = std::env::current_exe().expect("bench executable path");
+    let dir = exe.parent().and_then(Path::parent).expect("target/release");
+    let bin = dir.join("kanodo");
+    assert!(bin.is_file(), "build the binary first: cargo build --release ({})", bin.display());
+    bin
+}
+
+/// Runs a command, returning (seconds, peak RSS in MB of the child).
+fn timed(cmd: &mut Command) -> (f64, f64) {
+    let started = Instant::now();
+    let status = cmd.status().expect("command starts");
+    let seconds = started.elapsed().as_secs_f64();
+    assert!(status.success(), "{cmd:?} failed");
+    (seconds, peak_child_rss_mb())
+}
+
+/// Largest resident set of any child waited for so far, from getrusage.
+fn peak_child_rss_mb() -> f64 {
+    // SAFETY: getrusage writes into the zeroed struct we pass and nothing else.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut usage) };
+    usage.ru_maxrss as f64 / 1024.0
+}
+
+fn main() {
+    let bin = kanodo_binary();
+    let work = Path::new(env!("CARGO_MANIFEST_DIR")).join("target").join("bench-data");
+    std::fs::create_dir_all(&work).expect("bench folder");
+
+    // 1. Real IMU + ground truth.
+    let real = kanodo::fixtures::materialize("V1_01_easy", &work).expect("bundled V1_01_easy");
+    let out = work.join("V1_01_easy.mcap");
+    let tum = real.join("groundtruth.tum");
+    let mut best = f64::INFINITY;
+    for _ in 0..5 {
+        let (s, _) = timed(Command::new(&bin).args(["convert", "--quiet"]).arg(&real).arg(&out).arg("--groundtruth").arg(&tum).stdout(std::process::Stdio::null()));
+        best = best.min(s);
+    }
+    println!("real V1_01_easy IMU+GT convert: {best:.3} s (best of 5, whole process; goal < 1 s)");
+
+    // 2. Full-size synthetic recording with images.
+    let frames: usize = std::env::var("KANODO_BENCH_FRAMES").ok().and_then(|v| v.parse().ok()).unwrap_or(2912);
+    let zip = work.join(format!("synthetic_{frames}.zip"));
+    if !zip.is_file() {
+        println!("generating {} frames per camera into {} (once)...", frames, zip.display());
+        let seq_dir = work.join(format!("synthetic_{frames}"));
+        let seq = common::synthetic_recording(&seq_dir, frames, 752, 480);
+        common::official_zip(&seq, &zip, false);
+        std::fs::remove_dir_all(&seq_dir).expect("remove generated folder");
+    }
+    let zip_bytes = std::fs::metadata(&zip).expect("zip").len() as f64;
+    let (cat_s, _) = timed(Command::new("sh").arg("-c").arg(format!("cat '{}' > /dev/null", zip.display())));
+    let out = work.join("synthetic.mcap");
+    let (conv_s, rss_mb) = timed(Command::new(&bin).args(["convert", "--quiet"]).arg(&zip).arg(&out).stdout(std::process::Stdio::null()));
+    let mb = zip_bytes / 1e6;
+    println!("synthetic zip: {mb:.0} MB, {frames} frames per camera");
+    println!("cat zip > /dev/null: {cat_s:.2} s ({:.0} MB/s)", mb / cat_s);
+    println!("kanodo convert:      {conv_s:.2} s ({:.0} MB/s)", mb / conv_s);
+    println!("speed ratio convert/cat: {:.2} (goal >= 0.5)", cat_s / conv_s);
+    println!("peak memory of convert: {rss_mb:.0} MB (goal < 200 MB)");
+}

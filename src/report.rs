@@ -1,0 +1,153 @@
+//! The summary of an evaluation: its JSON shape (the contract of
+//! `kanodo summary --json`) and the table laid out like the study's Table 2,
+//! with the baselines beside the models.
+
+use crate::eval::ModeMetrics;
+use serde::{Deserialize, Serialize};
+use std::fmt::Write as _;
+
+/// Bumped when the summary layout changes incompatibly.
+pub const SUMMARY_FORMAT: u32 = 1;
+/// Name of the metadata record and attachment holding the summary.
+pub const SUMMARY_NAME: &str = "kanodo.summary";
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Summary {
+    pub format: u32,
+    pub sequence: String,
+    pub protocol: String,
+    pub window: usize,
+    pub rate_hz: u32,
+    pub splits: Splits,
+    pub models: Vec<ModelSummary>,
+    pub baselines: Vec<BaselineSummary>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Splits {
+    pub train_windows: usize,
+    pub val_windows: usize,
+    pub test_windows: usize,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct ParamCounts {
+    pub trainable: usize,
+    pub pykan_equivalent: Option<usize>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct TrainingSummary {
+    pub epochs: usize,
+    pub best_epoch: usize,
+    pub best_val_mse: f64,
+    pub seconds: f64,
+    /// False when the weights were loaded (`--weights`) rather than trained here.
+    pub trained_here: bool,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct ModelSummary {
+    pub name: String,
+    pub params: ParamCounts,
+    pub training: TrainingSummary,
+    pub metrics: ModeMetrics,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct BaselineSummary {
+    pub name: String,
+    pub metrics: ModeMetrics,
+}
+
+impl Summary {
+    /// Puts `model` in place of an earlier result of the same name, keeping
+    /// the order models were first added in.
+    pub fn upsert_model(&mut self, model: ModelSummary) {
+        match self.models.iter_mut().find(|m| m.name == model.name) {
+            Some(slot) => *slot = model,
+            None => self.models.push(model),
+        }
+    }
+
+    /// Whether both summaries describe the same windows, so their model rows
+    /// can stand in one table.
+    pub fn same_protocol(&self, other: &Summary) -> bool {
+        self.sequence == other.sequence
+            && self.protocol == other.protocol
+            && self.window == other.window
+            && self.rate_hz == other.rate_hz
+            && self.splits == other.splits
+    }
+
+    /// The plain-text table: one row per model and baseline, Table 2's
+    /// columns, for both integration modes, then a verdict sentence per model.
+    pub fn table(&self) -> String {
+        let mut out = String::new();
+        // Writing into a String cannot fail.
+        let _ = writeln!(
+            out,
+            "{}  protocol {}  W={} at {} Hz  windows train {} / val {} / test {}",
+            self.sequence,
+            self.protocol,
+            self.window,
+            self.rate_hz,
+            self.splits.train_windows,
+            self.splits.val_windows,
+            self.splits.test_windows
+        );
+        for (mode, pick) in [
+            ("chained (kanodo default: windows end to start)", 0usize),
+            ("overlapping (the study's sum of every window)", 1),
+        ] {
+            let _ = writeln!(out, "\n{mode}");
+            let _ = writeln!(
+                out,
+                "{:<16} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
+                "model", "params", "dRMSE m", "dMAE m", "P50 m", "P90 m", "final m", "val MSE"
+            );
+            let rows = self
+                .models
+                .iter()
+                .map(|m| (m.name.as_str(), Some(m.params.trainable), &m.metrics, Some(m.training.best_val_mse)))
+                .chain(self.baselines.iter().map(|b| (b.name.as_str(), None, &b.metrics, None)));
+            for (name, params, metrics, val) in rows {
+                let m = if pick == 0 { &metrics.chained } else { &metrics.overlapping };
+                let params = params.map_or("-".to_string(), |p| p.to_string());
+                let val = val.map_or("-".to_string(), |v| format!("{v:.3}"));
+                let _ = writeln!(
+                    out,
+                    "{:<16} {:>9} {:>9.4} {:>9.4} {:>9.3} {:>9.3} {:>9.3} {:>9}",
+                    name, params, m.drmse_m, m.dmae_m, m.p50_m, m.p90_m, m.final_m, val
+                );
+            }
+        }
+        for model in &self.models {
+            if let Some(p) = model.params.pykan_equivalent {
+                let _ = writeln!(
+                    out,
+                    "\n{}: {} trainable parameters; pykan counts {} (it adds masks, knot grids and the unused symbolic branch).",
+                    model.name, model.params.trainable, p
+                );
+            }
+        }
+        if let Some(zero) = self.baselines.iter().find(|b| b.name == "zero") {
+            for model in &self.models {
+                if model.metrics.chained.drmse_m >= zero.metrics.chained.drmse_m {
+                    let _ = writeln!(
+                        out,
+                        "\n{} does not beat zero motion: its dRMSE {:.4} m is no better than predicting no movement ({:.4} m) on the same test windows.",
+                        model.name, model.metrics.chained.drmse_m, zero.metrics.chained.drmse_m
+                    );
+                } else {
+                    let _ = writeln!(
+                        out,
+                        "\n{} beats zero motion: dRMSE {:.4} m against {:.4} m on the same test windows.",
+                        model.name, model.metrics.chained.drmse_m, zero.metrics.chained.drmse_m
+                    );
+                }
+            }
+        }
+        out
+    }
+}
