@@ -1,15 +1,16 @@
 #!/usr/bin/env bash
 # The whole test suite, as CI runs it (.ci/run calls this file).
 # Installs what the tests need beyond the Rust toolchain: the Rerun CLI from the
-# rerun-sdk wheel, for the viewer-compatibility test. Set KANODO_SKIP_RERUN=1 to
+# rerun-sdk wheel (and the Python mcap reader), for the viewer-compatibility
+# test (tests/viewers.rs). Set KANODO_SKIP_RERUN=1 to
 # run without it (that test then says it was skipped).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if [[ "${KANODO_SKIP_RERUN:-0}" != 1 ]]; then
-  if [[ ! -x venv/bin/rerun ]]; then
+  if [[ ! -x venv/bin/rerun || ! -x venv/bin/python ]]; then
     python3 -m venv venv
-    venv/bin/pip install --quiet --disable-pip-version-check rerun-sdk
+    venv/bin/pip install --quiet --disable-pip-version-check rerun-sdk mcap
   fi
-  export KANODO_RERUN="$PWD/venv/bin/rerun"
+  export RERUN_VENV="$PWD/venv"
 fi
 cargo test --release --locked
