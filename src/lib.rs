@@ -10,3 +10,6 @@
 pub mod fixtures;
 pub mod interrupt;
 pub mod recording;
+pub mod dataset;
+pub mod models;
+pub mod train;

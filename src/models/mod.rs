@@ -1,0 +1,198 @@
+//! The study's two models behind one small trait, so that the trainer, the
+//! model file and the benchmark never name a concrete model.
+//!
+//! Models are generic over the float type: training runs in `f32` (twice the
+//! SIMD lanes and half the memory traffic of `f64`, and what PyTorch uses),
+//! while the finite-difference checks and the reference fixture run the very
+//! same code in `f64`, where central differences are accurate to ~1e-8.
+
+pub mod kan;
+pub mod layers;
+pub mod mlp;
+pub mod saved;
+
+use anyhow::{bail, ensure, Result};
+use ndarray::{Array2, ArrayView2};
+use serde::{Deserialize, Serialize};
+
+pub use kan::{Kan, KanConfig};
+pub use mlp::{Mlp, MlpConfig};
+pub use saved::{TrainedModel, MODEL_FORMAT_VERSION};
+
+/// The float types the models run in.
+pub trait Real: ndarray::NdFloat + num_traits::Float + Default + Send + Sync {
+    fn from_f64(v: f64) -> Self;
+    fn to_f64(self) -> f64;
+}
+
+impl Real for f32 {
+    fn from_f64(v: f64) -> Self {
+        v as f32
+    }
+    fn to_f64(self) -> f64 {
+        f64::from(self)
+    }
+}
+
+impl Real for f64 {
+    fn from_f64(v: f64) -> Self {
+        v
+    }
+    fn to_f64(self) -> f64 {
+        self
+    }
+}
+
+/// Training mode uses batch statistics and dropout; evaluation uses running
+/// statistics and no dropout (PyTorch's `train()` / `eval()`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    Train,
+    Eval,
+}
+
+/// One trainable tensor and its accumulated gradient, flat, for the optimiser.
+pub struct Parameter<'a, F> {
+    pub value: &'a mut [F],
+    pub grad: &'a [F],
+}
+
+/// A named tensor of a model's state, as stored in the model file (f64, so
+/// f32 weights round-trip exactly).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NamedTensor {
+    pub name: String,
+    pub shape: Vec<usize>,
+    pub data: Vec<f64>,
+}
+
+impl NamedTensor {
+    pub fn new<F: Real>(name: impl Into<String>, shape: &[usize], data: impl IntoIterator<Item = F>) -> NamedTensor {
+        NamedTensor { name: name.into(), shape: shape.to_vec(), data: data.into_iter().map(Real::to_f64).collect() }
+    }
+}
+
+/// Finds tensor `name` of the given shape in `tensors` and copies it into `dst`.
+pub(crate) fn load_tensor<F: Real>(tensors: &[NamedTensor], name: &str, shape: &[usize], dst: &mut [F]) -> Result<()> {
+    let Some(t) = tensors.iter().find(|t| t.name == name) else {
+        bail!("model state has no tensor {name:?}");
+    };
+    ensure!(
+        t.shape == shape && t.data.len() == dst.len(),
+        "tensor {name:?} has shape {:?} with {} values; this architecture needs {shape:?}",
+        t.shape,
+        t.data.len()
+    );
+    for (d, s) in dst.iter_mut().zip(&t.data) {
+        *d = F::from_f64(*s);
+    }
+    Ok(())
+}
+
+/// The architecture of a model, enough to rebuild it before loading weights.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum Architecture {
+    Mlp(MlpConfig),
+    Kan(KanConfig),
+}
+
+impl Architecture {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Architecture::Mlp(_) => "mlp",
+            Architecture::Kan(_) => "kan",
+        }
+    }
+
+    /// A freshly initialised model of this architecture.
+    pub fn build<F: Real>(&self, seed: u64) -> Result<Box<dyn Model<F>>> {
+        Ok(match self {
+            Architecture::Mlp(c) => Box::new(Mlp::new(c.clone(), seed)?),
+            Architecture::Kan(c) => Box::new(Kan::new(c.clone(), seed)?),
+        })
+    }
+}
+
+/// What the trainer, the model file and the benchmark need from a model.
+pub trait Model<F: Real>: Send {
+    fn architecture(&self) -> Architecture;
+
+    /// Runs a batch (rows are samples) and keeps what `backward` needs.
+    fn forward(&mut self, input: ArrayView2<F>, mode: Mode) -> Array2<F>;
+
+    /// Back-propagates `grad_output` (d loss / d output of the last
+    /// `forward`), adding parameter gradients to the accumulated ones.
+    /// Returns d loss / d input when `want_input_grad`.
+    fn backward(&mut self, grad_output: ArrayView2<F>, want_input_grad: bool) -> Option<Array2<F>>;
+
+    fn zero_grad(&mut self);
+
+    /// Trainable tensors in a fixed order, with their gradients.
+    fn parameters(&mut self) -> Vec<Parameter<'_, F>>;
+
+    /// Count of values that receive a gradient.
+    fn trainable_parameters(&self) -> usize;
+
+    /// What pykan's `sum(p.numel() for p in model.parameters())` would count
+    /// for the same model (the study's 8,444), where that applies.
+    fn pykan_equivalent_parameters(&self) -> Option<usize>;
+
+    /// Full state (weights and non-trainable state such as knots and
+    /// running statistics).
+    fn tensors(&self) -> Vec<NamedTensor>;
+
+    /// Restores state written by `tensors`; names and shapes must match.
+    fn load_tensors(&mut self, tensors: &[NamedTensor]) -> Result<()>;
+}
+
+/// Mean squared error over all elements (PyTorch's `MSELoss`) and its
+/// gradient with respect to `prediction`.
+pub fn mse_loss<F: Real>(prediction: ArrayView2<F>, target: ArrayView2<F>) -> (F, Array2<F>) {
+    let n = F::from_f64(prediction.len().max(1) as f64);
+    let diff = &prediction - &target;
+    let loss = diff.iter().fold(F::zero(), |acc, d| acc + *d * *d) / n;
+    let grad = diff * (F::from_f64(2.0) / n);
+    (loss, grad)
+}
+
+#[cfg(test)]
+pub(crate) mod gradcheck {
+    //! Central finite differences in f64, shared by every layer's test.
+    use ndarray::{Array2, ArrayView2};
+
+    /// Largest relative error between `analytic` and the central difference
+    /// of `loss` with respect to each value of `values` (h = 1e-6).
+    pub fn check(values: &mut [f64], analytic: &[f64], mut loss: impl FnMut(&[f64]) -> f64) -> f64 {
+        assert_eq!(values.len(), analytic.len());
+        let h = 1e-6;
+        let mut worst: f64 = 0.0;
+        for i in 0..values.len() {
+            let orig = values[i];
+            values[i] = orig + h;
+            let up = loss(values);
+            values[i] = orig - h;
+            let down = loss(values);
+            values[i] = orig;
+            let numeric = (up - down) / (2.0 * h);
+            let err = (numeric - analytic[i]).abs() / (numeric.abs().max(analytic[i].abs()).max(1e-4));
+            worst = worst.max(err);
+        }
+        worst
+    }
+
+    /// A fixed projection of a layer's output to a scalar, so every output
+    /// element gets a distinct gradient.
+    pub fn projection(rows: usize, cols: usize) -> Array2<f64> {
+        Array2::from_shape_fn((rows, cols), |(r, c)| ((r * 7 + c * 3) % 11) as f64 / 11.0 - 0.4)
+    }
+
+    pub fn project(out: ArrayView2<f64>, proj: &Array2<f64>) -> f64 {
+        (&out * proj).sum()
+    }
+
+    /// Deterministic inputs spread over [-scale, scale].
+    pub fn inputs(rows: usize, cols: usize, scale: f64) -> Array2<f64> {
+        Array2::from_shape_fn((rows, cols), |(r, c)| scale * (((r * 31 + c * 17 + 5) % 97) as f64 / 48.0 - 1.0))
+    }
+}

@@ -1,0 +1,189 @@
+//! A trained model as one JSON file: architecture, every tensor (weights,
+//! knots, running statistics), scalers, window settings, training options
+//! and the training report. Schema: `schemas/model.schema.json`.
+
+use super::{Architecture, Model, NamedTensor};
+use crate::dataset::{DatasetOptions, Scaler, SplitWindows, CHANNELS};
+use crate::train::{predict_dp, TrainOptions, TrainReport};
+use anyhow::{bail, ensure, Context, Result};
+use ndarray::Array2;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Bumped whenever the file layout changes incompatibly.
+pub const MODEL_FORMAT_VERSION: u32 = 1;
+const FORMAT_NAME: &str = "kanodo-model";
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ParameterCounts {
+    /// Values that receive a gradient.
+    pub trainable: usize,
+    /// pykan's `sum(p.numel() for p in model.parameters())`, KAN only.
+    pub pykan_equivalent: Option<usize>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct ModelFile {
+    format: String,
+    format_version: u32,
+    architecture: Architecture,
+    parameter_counts: ParameterCounts,
+    tensors: Vec<NamedTensor>,
+    feature_scaler: Scaler,
+    target_scaler: Scaler,
+    dataset: DatasetOptions,
+    training: TrainOptions,
+    report: TrainReport,
+}
+
+/// A model with everything needed to apply it to new windows.
+pub struct TrainedModel {
+    pub model: Box<dyn Model<f32>>,
+    pub feature_scaler: Scaler,
+    pub target_scaler: Scaler,
+    pub dataset: DatasetOptions,
+    pub training: TrainOptions,
+    pub report: TrainReport,
+}
+
+impl TrainedModel {
+    pub fn parameter_counts(&self) -> ParameterCounts {
+        ParameterCounts {
+            trainable: self.model.trainable_parameters(),
+            pykan_equivalent: self.model.pykan_equivalent_parameters(),
+        }
+    }
+
+    /// Predicted displacement [m] for each window.
+    pub fn predict_dp(&mut self, windows: &SplitWindows) -> Result<Array2<f64>> {
+        let expected = CHANNELS * self.dataset.window;
+        ensure!(
+            windows.features.ncols() == expected,
+            "windows have {} features but the model was trained on windows of {} samples ({expected} features)",
+            windows.features.ncols(),
+            self.dataset.window
+        );
+        Ok(predict_dp(self.model.as_mut(), windows, &self.feature_scaler, &self.target_scaler))
+    }
+
+    pub fn to_json(&self) -> Result<String> {
+        let file = ModelFile {
+            format: FORMAT_NAME.to_string(),
+            format_version: MODEL_FORMAT_VERSION,
+            architecture: self.model.architecture(),
+            parameter_counts: self.parameter_counts(),
+            tensors: self.model.tensors(),
+            feature_scaler: self.feature_scaler.clone(),
+            target_scaler: self.target_scaler.clone(),
+            dataset: self.dataset.clone(),
+            training: self.training.clone(),
+            report: self.report.clone(),
+        };
+        Ok(serde_json::to_string(&file)?)
+    }
+
+    /// Parses a model file; `origin` names it in errors.
+    pub fn from_json(text: &str, origin: &str) -> Result<TrainedModel> {
+        let value: serde_json::Value =
+            serde_json::from_str(text).with_context(|| format!("{origin}: not valid JSON (corrupt model file?)"))?;
+        let format = value.get("format").and_then(|v| v.as_str());
+        ensure!(format == Some(FORMAT_NAME), "{origin}: not a kanodo model file (format field is {format:?})");
+        let version = value.get("format_version").and_then(|v| v.as_u64());
+        if version != Some(u64::from(MODEL_FORMAT_VERSION)) {
+            bail!("{origin}: model format version {version:?}; this kanodo reads version {MODEL_FORMAT_VERSION}");
+        }
+        let file: ModelFile = serde_json::from_value(value).with_context(|| format!("{origin}: malformed model file"))?;
+        let mut model = file.architecture.build::<f32>(0).with_context(|| format!("{origin}: bad architecture"))?;
+        model.load_tensors(&file.tensors).with_context(|| format!("{origin}: tensors do not fit the {} architecture", file.architecture.name()))?;
+        ensure!(
+            file.feature_scaler.mean.len() == CHANNELS && file.target_scaler.mean.len() == 3,
+            "{origin}: scalers must have {CHANNELS} feature and 3 target columns"
+        );
+        Ok(TrainedModel {
+            model,
+            feature_scaler: file.feature_scaler,
+            target_scaler: file.target_scaler,
+            dataset: file.dataset,
+            training: file.training,
+            report: file.report,
+        })
+    }
+
+    pub fn save(&self, path: &Path) -> Result<()> {
+        std::fs::write(path, self.to_json()?).with_context(|| format!("writing model file {}", path.display()))
+    }
+
+    pub fn load(path: &Path) -> Result<TrainedModel> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading model file {}", path.display()))?;
+        Self::from_json(&text, &path.display().to_string())
+    }
+
+    /// Loads and checks that the file holds the expected kind (`mlp`, `kan`).
+    pub fn load_kind(path: &Path, kind: &str) -> Result<TrainedModel> {
+        let loaded = Self::load(path)?;
+        let found = loaded.model.architecture().name();
+        ensure!(found == kind, "{}: holds a {found} model, expected {kind}", path.display());
+        Ok(loaded)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::models::{Kan, KanConfig, Mlp, MlpConfig};
+    use crate::train::{tests::learnable_dataset, train, Progress};
+
+    fn trained(model: Box<dyn Model<f32>>) -> (TrainedModel, crate::dataset::Dataset) {
+        let data = learnable_dataset(600, 4);
+        let mut model = model;
+        let training = TrainOptions { max_epochs: 2, batch_size: 32, ..TrainOptions::for_architecture(&model.architecture()) };
+        let report = train(model.as_mut(), &data, &training, Progress::Hidden).unwrap();
+        let t = TrainedModel {
+            model,
+            feature_scaler: data.feature_scaler.clone(),
+            target_scaler: data.target_scaler.clone(),
+            dataset: data.options.clone(),
+            training,
+            report,
+        };
+        (t, data)
+    }
+
+    #[test]
+    fn model_file_round_trips_predictions_exactly() {
+        let dir = tempfile::tempdir().unwrap();
+        let mlp = Mlp::<f32>::new(MlpConfig { inputs: 24, hidden: vec![8], ..MlpConfig::default() }, 1).unwrap();
+        let kan = Kan::<f32>::new(KanConfig { width: vec![24, 3, 3], ..KanConfig::default() }, 1).unwrap();
+        for model in [Box::new(mlp) as Box<dyn Model<f32>>, Box::new(kan)] {
+            let (mut t, data) = trained(model);
+            let kind = t.model.architecture().name();
+            let path = dir.path().join(format!("{kind}.json"));
+            t.save(&path).unwrap();
+            let mut back = TrainedModel::load_kind(&path, kind).unwrap();
+            assert_eq!(back.predict_dp(&data.test).unwrap(), t.predict_dp(&data.test).unwrap());
+            assert_eq!(back.report, t.report);
+            assert_eq!(back.parameter_counts(), t.parameter_counts());
+            let other = if kind == "mlp" { "kan" } else { "mlp" };
+            let err = TrainedModel::load_kind(&path, other).err().unwrap().to_string();
+            assert!(err.contains("expected"), "{err}");
+        }
+    }
+
+    #[test]
+    fn wrong_version_corrupt_file_and_mismatched_tensors_are_clear_errors() {
+        let (t, _) = trained(Box::new(Kan::<f32>::new(KanConfig { width: vec![24, 3], ..KanConfig::default() }, 1).unwrap()));
+        let json = t.to_json().unwrap();
+        let mut value: serde_json::Value = serde_json::from_str(&json).unwrap();
+        value["format_version"] = serde_json::json!(99);
+        let err = TrainedModel::from_json(&value.to_string(), "m.json").err().unwrap().to_string();
+        assert!(err.contains("version Some(99)"), "{err}");
+        let err = TrainedModel::from_json(&json[..json.len() / 2], "m.json").err().unwrap().to_string();
+        assert!(err.contains("not valid JSON"), "{err}");
+        let mut value: serde_json::Value = serde_json::from_str(&json).unwrap();
+        value["architecture"]["width"] = serde_json::json!([24, 4]);
+        let err = format!("{:#}", TrainedModel::from_json(&value.to_string(), "m.json").err().unwrap());
+        assert!(err.contains("do not fit") && err.contains("shape"), "{err}");
+        let err = TrainedModel::from_json("{\"format\":\"other\"}", "m.json").err().unwrap().to_string();
+        assert!(err.contains("not a kanodo model"), "{err}");
+    }
+}

@@ -1,0 +1,428 @@
+//! Training as the study does it, with PyTorch's semantics: Adam, MSE on
+//! standardized targets, ReduceLROnPlateau on validation MSE, early
+//! stopping, best weights kept. Runs in f32.
+//!
+//! Deterministic: the model's initial weights come from its own seed, the
+//! batch order from `TrainOptions::seed`, and every parallel reduction inside
+//! the models has a fixed order, so the same inputs give bit-identical
+//! weights whatever the thread count.
+
+use crate::dataset::{Dataset, Scaler, SplitWindows};
+use crate::models::{mse_loss, Architecture, Mode, Model, NamedTensor};
+use anyhow::{ensure, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use ndarray::{s, Array2, ArrayView2, Axis};
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+/// Rows per forward pass when evaluating (bounds memory, not results).
+const EVAL_BATCH: usize = 4096;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainOptions {
+    pub learning_rate: f64,
+    /// Not given by the study; 64 by default, a common choice for ~19k
+    /// windows that keeps ~290 updates per epoch.
+    pub batch_size: usize,
+    pub max_epochs: usize,
+    /// Stop after this many epochs without a validation improvement larger
+    /// than `early_stop_min_delta`.
+    pub early_stop_patience: usize,
+    pub early_stop_min_delta: f64,
+    pub plateau_factor: f64,
+    pub plateau_patience: usize,
+    /// PyTorch's relative threshold: better means < best * (1 - threshold).
+    pub plateau_threshold: f64,
+    pub min_learning_rate: f64,
+    pub adam_beta1: f64,
+    pub adam_beta2: f64,
+    pub adam_eps: f64,
+    /// Seeds the batch order (the model's initial weights have their own).
+    pub seed: u64,
+}
+
+impl TrainOptions {
+    /// The study's settings, with its learning rate for this architecture
+    /// (1e-3 MLP, 5e-4 KAN).
+    pub fn for_architecture(architecture: &Architecture) -> TrainOptions {
+        let learning_rate = match architecture {
+            Architecture::Mlp(_) => 1e-3,
+            Architecture::Kan(_) => 5e-4,
+        };
+        TrainOptions {
+            learning_rate,
+            batch_size: 64,
+            max_epochs: 2000,
+            early_stop_patience: 80,
+            early_stop_min_delta: 1e-5,
+            plateau_factor: 0.5,
+            plateau_patience: 20,
+            plateau_threshold: 1e-4,
+            min_learning_rate: 1e-5,
+            adam_beta1: 0.9,
+            adam_beta2: 0.999,
+            adam_eps: 1e-8,
+            seed: 42,
+        }
+    }
+}
+
+/// Whether to draw a progress bar (it is also hidden when stderr is not a
+/// terminal).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Progress {
+    Bar,
+    Hidden,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    EarlyStop,
+    MaxEpochs,
+    Interrupted,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpochRecord {
+    pub epoch: usize,
+    /// Mean training MSE over the epoch's batches (standardized units).
+    pub train_mse: f64,
+    pub val_mse: f64,
+    /// Learning rate used during this epoch.
+    pub learning_rate: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainReport {
+    pub epochs_run: usize,
+    /// 1-based epoch whose weights were kept.
+    pub best_epoch: usize,
+    /// Validation MSE of the kept weights (standardized units).
+    pub best_val_mse: f64,
+    pub seconds: f64,
+    pub stop_reason: StopReason,
+    pub history: Vec<EpochRecord>,
+}
+
+/// Adam with PyTorch's update (bias corrections folded into step and denominator).
+struct Adam {
+    first: Vec<Vec<f32>>,
+    second: Vec<Vec<f32>>,
+    steps: i32,
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+}
+
+impl Adam {
+    fn new(model: &mut dyn Model<f32>, options: &TrainOptions) -> Adam {
+        let sizes: Vec<usize> = model.parameters().iter().map(|p| p.value.len()).collect();
+        Adam {
+            first: sizes.iter().map(|&n| vec![0.0; n]).collect(),
+            second: sizes.iter().map(|&n| vec![0.0; n]).collect(),
+            steps: 0,
+            beta1: options.adam_beta1,
+            beta2: options.adam_beta2,
+            eps: options.adam_eps,
+        }
+    }
+
+    fn step(&mut self, model: &mut dyn Model<f32>, learning_rate: f64) {
+        self.steps += 1;
+        let correction1 = 1.0 - self.beta1.powi(self.steps);
+        let correction2_sqrt = (1.0 - self.beta2.powi(self.steps)).sqrt();
+        let step_size = (learning_rate / correction1) as f32;
+        let (b1, b2) = (self.beta1 as f32, self.beta2 as f32);
+        let (inv_c2, eps) = ((1.0 / correction2_sqrt) as f32, self.eps as f32);
+        for (k, p) in model.parameters().into_iter().enumerate() {
+            let (m, v) = (&mut self.first[k], &mut self.second[k]);
+            for (((w, &g), m), v) in p.value.iter_mut().zip(p.grad).zip(m.iter_mut()).zip(v.iter_mut()) {
+                *m = b1 * *m + (1.0 - b1) * g;
+                *v = b2 * *v + (1.0 - b2) * g * g;
+                *w -= step_size * *m / (v.sqrt() * inv_c2 + eps);
+            }
+        }
+    }
+}
+
+/// PyTorch's ReduceLROnPlateau (mode min, relative threshold, no cooldown).
+struct Plateau {
+    best: f64,
+    bad_epochs: usize,
+}
+
+impl Plateau {
+    fn step(&mut self, val: f64, learning_rate: &mut f64, options: &TrainOptions) {
+        if val < self.best * (1.0 - options.plateau_threshold) {
+            self.best = val;
+            self.bad_epochs = 0;
+        } else {
+            self.bad_epochs += 1;
+        }
+        if self.bad_epochs > options.plateau_patience {
+            let reduced = (*learning_rate * options.plateau_factor).max(options.min_learning_rate);
+            if *learning_rate - reduced > 1e-8 {
+                *learning_rate = reduced;
+            }
+            self.bad_epochs = 0;
+        }
+    }
+}
+
+/// Trains `model` on `data.train`, selects on `data.val`, and leaves the
+/// best weights in the model.
+pub fn train(model: &mut dyn Model<f32>, data: &Dataset, options: &TrainOptions, progress: Progress) -> Result<TrainReport> {
+    ensure!(options.batch_size >= 2, "batch size must be at least 2 (BatchNorm needs two samples), got {}", options.batch_size);
+    ensure!(options.max_epochs >= 1, "max_epochs must be at least 1");
+    let x_train = data.feature_scaler.transform_f32(data.train.features.view());
+    let y_train = data.target_scaler.transform_f32(data.train.dp.view());
+    let x_val = data.feature_scaler.transform_f32(data.val.features.view());
+    let y_val = data.target_scaler.transform_f32(data.val.dp.view());
+    ensure!(x_train.nrows() >= 2 && x_val.nrows() >= 1, "need at least 2 training and 1 validation windows");
+
+    let started = Instant::now();
+    let bar = match progress {
+        Progress::Bar => ProgressBar::new(options.max_epochs as u64),
+        Progress::Hidden => ProgressBar::hidden(),
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} epoch {pos}/{len} {msg} [{elapsed_precise}]")
+            .expect("the template is a valid constant"),
+    );
+    bar.set_prefix(model.architecture().name());
+
+    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
+    let mut adam = Adam::new(model, options);
+    let mut plateau = Plateau { best: f64::INFINITY, bad_epochs: 0 };
+    let mut learning_rate = options.learning_rate;
+    let mut order: Vec<usize> = (0..x_train.nrows()).collect();
+    let mut history = Vec::new();
+    let (mut best_val, mut best_epoch, mut best_state): (f64, usize, Vec<NamedTensor>) = (f64::INFINITY, 0, model.tensors());
+    let mut stop_reason = StopReason::MaxEpochs;
+
+    for epoch in 1..=options.max_epochs {
+        if crate::interrupt::requested() {
+            stop_reason = StopReason::Interrupted;
+            break;
+        }
+        order.shuffle(&mut rng);
+        let train_mse = run_epoch(model, &mut adam, x_train.view(), y_train.view(), &order, options.batch_size, learning_rate);
+        let val_mse = evaluate_mse(model, x_val.view(), y_val.view());
+        history.push(EpochRecord { epoch, train_mse, val_mse, learning_rate });
+        if val_mse < best_val - options.early_stop_min_delta {
+            best_val = val_mse;
+            best_epoch = epoch;
+            best_state = model.tensors();
+        }
+        plateau.step(val_mse, &mut learning_rate, options);
+        bar.set_position(epoch as u64);
+        bar.set_message(format!("train {train_mse:.4} val {val_mse:.4} (best {best_val:.4} @ {best_epoch}) lr {learning_rate:.1e}"));
+        if epoch - best_epoch >= options.early_stop_patience {
+            stop_reason = StopReason::EarlyStop;
+            break;
+        }
+    }
+    bar.finish_and_clear();
+    model.load_tensors(&best_state)?;
+    Ok(TrainReport {
+        epochs_run: history.len(),
+        best_epoch,
+        best_val_mse: best_val,
+        seconds: started.elapsed().as_secs_f64(),
+        stop_reason,
+        history,
+    })
+}
+
+/// One pass over the training rows in `order`; returns the sample-weighted
+/// mean batch MSE. A trailing batch of one sample is skipped, since
+/// BatchNorm cannot normalise a single sample (PyTorch raises there).
+fn run_epoch(
+    model: &mut dyn Model<f32>,
+    adam: &mut Adam,
+    x: ArrayView2<f32>,
+    y: ArrayView2<f32>,
+    order: &[usize],
+    batch_size: usize,
+    learning_rate: f64,
+) -> f64 {
+    let mut total = 0.0;
+    let mut seen = 0;
+    for batch in order.chunks(batch_size).filter(|b| b.len() >= 2) {
+        let xb = x.select(Axis(0), batch);
+        let yb = y.select(Axis(0), batch);
+        let out = model.forward(xb.view(), Mode::Train);
+        let (loss, grad) = mse_loss(out.view(), yb.view());
+        model.zero_grad();
+        model.backward(grad.view(), false);
+        adam.step(model, learning_rate);
+        total += f64::from(loss) * batch.len() as f64;
+        seen += batch.len();
+    }
+    total / seen.max(1) as f64
+}
+
+/// Predictions in evaluation mode, in bounded batches.
+pub fn predict_standardized(model: &mut dyn Model<f32>, x: ArrayView2<f32>) -> Array2<f32> {
+    let mut out = Array2::<f32>::zeros((x.nrows(), 0));
+    let mut start = 0;
+    while start < x.nrows() {
+        let end = (start + EVAL_BATCH).min(x.nrows());
+        let part = model.forward(x.slice(s![start..end, ..]), Mode::Eval);
+        if out.ncols() != part.ncols() {
+            out = Array2::zeros((x.nrows(), part.ncols()));
+        }
+        out.slice_mut(s![start..end, ..]).assign(&part);
+        start = end;
+    }
+    out
+}
+
+/// Mean squared error in standardized units, evaluation mode.
+pub fn evaluate_mse(model: &mut dyn Model<f32>, x: ArrayView2<f32>, y: ArrayView2<f32>) -> f64 {
+    let pred = predict_standardized(model, x);
+    let sum: f64 = pred.iter().zip(y.iter()).map(|(p, t)| f64::from(p - t).powi(2)).sum();
+    sum / y.len().max(1) as f64
+}
+
+/// Predicted displacement in metres for every window of a split: features
+/// scaled in, targets unscaled out.
+pub fn predict_dp(model: &mut dyn Model<f32>, windows: &SplitWindows, feature_scaler: &Scaler, target_scaler: &Scaler) -> Array2<f64> {
+    let x = feature_scaler.transform_f32(windows.features.view());
+    target_scaler.inverse(predict_standardized(model, x.view()).view())
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::dataset::{build, DatasetOptions};
+    use crate::models::{Kan, KanConfig, Mlp, MlpConfig};
+    use crate::recording::{GroundTruthSample, ImuSample};
+
+    /// A recording whose displacement is a smooth function of the IMU, so a
+    /// model can learn it: position integrates gyro x.
+    pub(crate) fn learnable_dataset(n: usize, window: usize) -> Dataset {
+        let mut p = 0.0;
+        let mut imu = Vec::new();
+        let mut gt = Vec::new();
+        for i in 0..n {
+            let t = i as f64 * 0.005;
+            let w = (t * 1.3).sin() + 0.5 * (t * 3.7).cos();
+            imu.push(ImuSample { t_ns: i as i64 * 5_000_000, gyro: [w, (t * 0.7).sin(), 0.1], accel: [0.2, -w, 9.81] });
+            gt.push(GroundTruthSample {
+                t_ns: i as i64 * 5_000_000,
+                position: [p, 0.5 * p, -p],
+                orientation_wxyz: [1.0, 0.0, 0.0, 0.0],
+                velocity: None,
+                gyro_bias: None,
+                accel_bias: None,
+            });
+            p += 0.005 * w;
+        }
+        build(&imu, &gt, &DatasetOptions { window, ..DatasetOptions::default() }).unwrap()
+    }
+
+    fn small_mlp() -> Mlp<f32> {
+        Mlp::new(MlpConfig { inputs: 24, hidden: vec![16, 8], outputs: 3, ..MlpConfig::default() }, 42).unwrap()
+    }
+
+    fn small_kan() -> Kan<f32> {
+        Kan::new(KanConfig { width: vec![24, 4, 3], ..KanConfig::default() }, 42).unwrap()
+    }
+
+    fn quick_options(model: &dyn Model<f32>, epochs: usize) -> TrainOptions {
+        TrainOptions { max_epochs: epochs, batch_size: 32, ..TrainOptions::for_architecture(&model.architecture()) }
+    }
+
+    #[test]
+    fn training_beats_predicting_the_mean_for_both_models() {
+        let data = learnable_dataset(1500, 4);
+        for mut model in [Box::new(small_mlp()) as Box<dyn Model<f32>>, Box::new(small_kan())] {
+            let opts = TrainOptions { learning_rate: 1e-2, ..quick_options(model.as_ref(), 30) };
+            let report = train(model.as_mut(), &data, &opts, Progress::Hidden).unwrap();
+            assert_eq!(report.epochs_run, 30);
+            assert_eq!(report.history.len(), 30);
+            // Predicting the training mean scores ~1.0 in standardized units.
+            assert!(report.best_val_mse < 0.3, "{} val mse {}", model.architecture().name(), report.best_val_mse);
+            // The kept weights are the best epoch's.
+            let x = data.feature_scaler.transform_f32(data.val.features.view());
+            let y = data.target_scaler.transform_f32(data.val.dp.view());
+            let again = evaluate_mse(model.as_mut(), x.view(), y.view());
+            assert!((again - report.best_val_mse).abs() < 1e-9, "{again} vs {}", report.best_val_mse);
+            let dp = predict_dp(model.as_mut(), &data.val, &data.feature_scaler, &data.target_scaler);
+            let rmse = ((&dp - &data.val.dp).mapv(|v| v * v).mean().unwrap()).sqrt();
+            let spread = data.val.dp.std(0.0);
+            assert!(rmse < spread, "metre predictions {rmse} vs spread {spread}");
+        }
+    }
+
+    #[test]
+    fn training_is_bit_identical_across_runs_and_thread_counts() {
+        let data = learnable_dataset(800, 4);
+        let run = |threads: usize, kan: bool| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let mut model: Box<dyn Model<f32>> = if kan { Box::new(small_kan()) } else { Box::new(small_mlp()) };
+                let opts = quick_options(model.as_ref(), 3);
+                train(model.as_mut(), &data, &opts, Progress::Hidden).unwrap();
+                model.tensors()
+            })
+        };
+        for kan in [false, true] {
+            let one = run(1, kan);
+            assert_eq!(one, run(1, kan), "same thread count, kan={kan}");
+            assert_eq!(one, run(2, kan), "1 vs 2 threads, kan={kan}");
+        }
+    }
+
+    #[test]
+    fn early_stopping_and_plateau_follow_their_patience() {
+        let opts = TrainOptions::for_architecture(&Architecture::Mlp(MlpConfig::default()));
+        let mut plateau = Plateau { best: f64::INFINITY, bad_epochs: 0 };
+        let mut lr = 1e-3;
+        plateau.step(1.0, &mut lr, &opts);
+        // Within the relative threshold is not an improvement.
+        for _ in 0..20 {
+            plateau.step(0.99995, &mut lr, &opts);
+        }
+        assert_eq!(lr, 1e-3, "patience 20 not yet exceeded");
+        plateau.step(0.99995, &mut lr, &opts);
+        assert_eq!(lr, 5e-4);
+        let mut lr = 1.5e-5;
+        let mut p = Plateau { best: 1.0, bad_epochs: 21 };
+        p.step(2.0, &mut lr, &opts);
+        assert_eq!(lr, 1e-5, "clamped at min lr");
+
+        // A model that cannot improve stops after `early_stop_patience` epochs.
+        let data = learnable_dataset(600, 4);
+        let mut model = small_kan();
+        let opts = TrainOptions { learning_rate: 0.0, early_stop_patience: 3, ..quick_options(&model, 50) };
+        let report = train(&mut model, &data, &opts, Progress::Hidden).unwrap();
+        assert_eq!((report.best_epoch, report.epochs_run, report.stop_reason), (1, 4, StopReason::EarlyStop));
+    }
+
+    #[test]
+    fn adam_matches_pytorch_first_steps() {
+        // One parameter, constant gradient 0.5: PyTorch's first Adam step
+        // moves it by exactly lr (m_hat / sqrt(v_hat) = 1).
+        let mut kan = Kan::<f32>::new(KanConfig { width: vec![1, 1], grid: 1, ..KanConfig::default() }, 1).unwrap();
+        let opts = TrainOptions::for_architecture(&kan.architecture());
+        let mut adam = Adam::new(&mut kan, &opts);
+        let before: Vec<f32> = kan.parameters().iter().flat_map(|p| p.value.to_vec()).collect();
+        let x = Array2::from_elem((2, 1), 0.3f32);
+        kan.forward(x.view(), Mode::Train);
+        kan.zero_grad();
+        kan.backward(Array2::from_elem((2, 1), 0.25f32).view(), false);
+        let grads: Vec<f32> = kan.parameters().iter().flat_map(|p| p.grad.to_vec()).collect();
+        adam.step(&mut kan, 1e-3);
+        let after: Vec<f32> = kan.parameters().iter().flat_map(|p| p.value.to_vec()).collect();
+        for ((b, a), g) in before.iter().zip(&after).zip(&grads) {
+            let expected = if *g == 0.0 { 0.0 } else { 1e-3 * g.signum() * (g.abs() / (g.abs() + 1e-8)) };
+            assert!(((b - a) - expected).abs() < 1e-7, "step {} vs {expected}", b - a);
+        }
+    }
+}
