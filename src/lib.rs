@@ -13,3 +13,4 @@ pub mod recording;
 pub mod dataset;
 pub mod models;
 pub mod train;
+pub mod bench;

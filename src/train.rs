@@ -266,6 +266,22 @@ fn run_epoch(
     total / seen.max(1) as f64
 }
 
+/// Seconds for each of `epochs` training epochs over (x, y) with the
+/// trainer's own batching and Adam step (what `bench` measures).
+pub fn time_epochs(model: &mut dyn Model<f32>, x: ArrayView2<f32>, y: ArrayView2<f32>, options: &TrainOptions, epochs: usize) -> Vec<f64> {
+    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
+    let mut adam = Adam::new(model, options);
+    let mut order: Vec<usize> = (0..x.nrows()).collect();
+    (0..epochs)
+        .map(|_| {
+            order.shuffle(&mut rng);
+            let started = Instant::now();
+            run_epoch(model, &mut adam, x, y, &order, options.batch_size, options.learning_rate);
+            started.elapsed().as_secs_f64()
+        })
+        .collect()
+}
+
 /// Predictions in evaluation mode, in bounded batches.
 pub fn predict_standardized(model: &mut dyn Model<f32>, x: ArrayView2<f32>) -> Array2<f32> {
     let mut out = Array2::<f32>::zeros((x.nrows(), 0));

@@ -4,33 +4,37 @@
 //! incoming edges (pykan's node/subnode scale and bias are fixed at 1 and 0
 //! and not trainable, so they are left out; no other biases are added).
 //!
-//! Speed comes from sparsity and layout, as in efficient-kan: a cubic spline
-//! has only 4 non-zero bases at any x, so each input touches 5 weight rows
-//! (silu + 4 bases). Before each forward the products w_s * c are folded into
-//! one table of rows `[input][row][output, padded to 8 lanes]`, so the inner
-//! loops are fixed-width multiply-adds the compiler vectorises, and the
-//! reciprocals of all knot differences the Cox-de Boor recursion divides by
-//! are precomputed per knot span. Samples are processed in fixed chunks on
-//! rayon; chunk partial gradients are summed in chunk order, so results do
-//! not depend on the number of threads.
+//! Speed comes from sparsity and layout. On one knot span only 4 cubic
+//! bases are non-zero, and there the whole spline sum_m w_s c_m B_m(x) of an
+//! edge is a single cubic in u = x - t_j. So each layer keeps, per knot
+//! change, the monomial coefficients of the 4 bases on every span, and per
+//! forward folds them with w_s * c into rows `[input][span][power][output]`
+//! (outputs padded to 8 lanes). A sample then costs, per input, one exp, a
+//! span lookup and 5 fixed-width multiply-add rows (silu and u^0..u^3); the
+//! backward pass accumulates into the same row layout and unfolds to w_b,
+//! w_s and c once per batch. Samples are processed in fixed chunks (on rayon
+//! when a pass is big enough); chunk partial gradients are summed in chunk
+//! order, so results do not depend on the number of threads.
 
 use super::{load_tensor, Architecture, Mode, Model, NamedTensor, Parameter, Real};
 use anyhow::{ensure, Result};
+use nalgebra::{Matrix4, Vector4};
 use ndarray::{Array2, ArrayView2};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-/// Cubic splines only: the sparse kernels are written for k + 1 = 4 bases.
+/// Cubic splines only: the kernels are written for k + 1 = 4 bases per span.
 pub const SPLINE_ORDER: usize = 3;
 /// Output columns are padded to a multiple of this many lanes.
 const LANES: usize = 8;
 /// Samples per work unit; fixed so that reduction order is too.
-const CHUNK: usize = 16;
-/// Reciprocal knot differences per span: rounds r = 1..=3 of Cox-de Boor
-/// use r of them each.
-const RECIPROCALS: usize = 6;
+const CHUNK: usize = 32;
+/// Multiply-adds per layer pass below which it runs on the calling thread.
+const PARALLEL_MIN_WORK: usize = 16_384;
+/// Rows per span in the folded table: u^0, u^1, u^2, u^3.
+const POWERS: usize = 4;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct KanConfig {
@@ -60,10 +64,10 @@ impl Default for KanConfig {
 /// What the forward pass keeps per (sample, input) for the backward pass.
 #[derive(Debug, Clone, Copy, Default)]
 struct InputCache<F> {
-    /// First of the 4 spline rows touched (= knot span index).
+    /// Knot span of x; `n_knots - 1` (an all-zero span) outside the knots.
     span: usize,
-    basis: [F; 4],
-    dbasis: [F; 4],
+    /// x - t_span.
+    u: F,
     silu: F,
     dsilu: F,
 }
@@ -84,13 +88,13 @@ pub struct KanLayer<F> {
     grad_coef: Vec<F>,
     grad_scale_base: Vec<F>,
     grad_scale_sp: Vec<F>,
-    /// Two extra knots each side so the 4-basis recursion needs no edge cases.
-    padded_knots: Vec<F>,
-    /// Per (input, span): 1 / knot differences of Cox-de Boor.
-    reciprocals: Vec<[F; RECIPROCALS]>,
-    /// Folded weights: per input, row 0 = w_b, row 1 + m + 3 = w_s * c_m,
-    /// other rows zero (bases outside the knot vector); `outputs` padded.
-    folded: Vec<F>,
+    /// Per (input, span, q, power): monomial coefficients in u of basis
+    /// m = span - 3 + q on that span.
+    basis_poly: Vec<[[F; POWERS]; 4]>,
+    /// Folded weights: per input, row 0 = w_b, then per span POWERS rows of
+    /// sum_q w_s c_{span-3+q} * basis_poly; each row is `groups` lane arrays
+    /// of outputs (padded with zeros).
+    folded: Vec<[F; LANES]>,
     cache: Vec<InputCache<F>>,
 }
 
@@ -117,12 +121,11 @@ impl<F: Real> KanLayer<F> {
             grad_coef: vec![F::zero(); inputs * outputs * n_basis],
             grad_scale_base: vec![F::zero(); inputs * outputs],
             grad_scale_sp: vec![F::zero(); inputs * outputs],
-            padded_knots: Vec::new(),
-            reciprocals: Vec::new(),
+            basis_poly: Vec::new(),
             folded: Vec::new(),
             cache: Vec::new(),
         };
-        layer.derive_knot_tables();
+        layer.derive_basis_polynomials();
         layer
     }
 
@@ -134,204 +137,240 @@ impl<F: Real> KanLayer<F> {
         self.n_knots() - SPLINE_ORDER - 1
     }
 
-    /// Row 0 is silu; the 4 bases of span j use rows 1 + j .. 1 + j + 4.
+    /// Spans between knots, plus one all-zero span for x outside them.
+    fn spans(&self) -> usize {
+        self.n_knots()
+    }
+
     fn rows(&self) -> usize {
-        1 + self.n_knots() + 2
+        1 + self.spans() * POWERS
     }
 
-    fn padded_outputs(&self) -> usize {
-        self.outputs.div_ceil(LANES) * LANES
+    /// Lane arrays per row.
+    fn groups(&self) -> usize {
+        self.outputs.div_ceil(LANES)
     }
 
-    /// Recomputes the padded knots and the reciprocal tables from `knots`.
-    fn derive_knot_tables(&mut self) {
+    /// Index of the lane array holding row `r` of input `i`, group `g`.
+    fn lane_index(&self, i: usize, r: usize, g: usize) -> usize {
+        (i * self.rows() + r) * self.groups() + g
+    }
+
+    /// Computes `basis_poly` from `knots`: the 4 bases of each span are
+    /// evaluated (Cox-de Boor, f64) at 4 interior points and interpolated.
+    fn derive_basis_polynomials(&mut self) {
         let nk = self.n_knots();
-        self.padded_knots.clear();
-        self.reciprocals.clear();
+        self.basis_poly.clear();
         for t in self.knots.rows() {
-            let (first_gap, last_gap) = (t[1] - t[0], t[nk - 1] - t[nk - 2]);
-            let two = F::from_f64(2.0);
-            self.padded_knots.extend([t[0] - two * first_gap, t[0] - first_gap]);
-            self.padded_knots.extend(t.iter().copied());
-            self.padded_knots.extend([t[nk - 1] + last_gap, t[nk - 1] + two * last_gap]);
-        }
-        let stride = nk + 4;
-        for i in 0..self.inputs {
-            // Knot `a` (may be -2..nk+2) of input i.
-            let knot = |a: isize| self.padded_knots[i * stride + (a + 2) as usize];
+            let t: Vec<f64> = t.iter().map(|&k| Real::to_f64(k)).collect();
             for j in 0..nk - 1 {
-                let j = j as isize;
-                let mut inv = [F::zero(); RECIPROCALS];
-                for r in 1..=3isize {
-                    for s in 0..r {
-                        let idx = (r * (r - 1) / 2 + s) as usize;
-                        inv[idx] = F::one() / (knot(j + s + 1) - knot(j + 1 - r + s));
+                let h = t[j + 1] - t[j];
+                let points: [f64; 4] = std::array::from_fn(|k| h * (k as f64 + 0.5) / 4.0);
+                let vandermonde = Matrix4::from_fn(|r, c| points[r].powi(c as i32));
+                let lu = vandermonde.lu();
+                let values: Vec<[f64; 4]> = points.iter().map(|u| span_bases(&t, j, t[j] + u)).collect();
+                let mut poly = [[F::zero(); POWERS]; 4];
+                for (q, row) in poly.iter_mut().enumerate() {
+                    let rhs = Vector4::from_fn(|r, _| values[r][q]);
+                    // Four distinct points: the Vandermonde matrix is invertible.
+                    let c = lu.solve(&rhs).expect("distinct interpolation points");
+                    for d in 0..POWERS {
+                        row[d] = F::from_f64(c[d]);
                     }
                 }
-                self.reciprocals.push(inv);
+                self.basis_poly.push(poly);
             }
+            self.basis_poly.push([[F::zero(); POWERS]; 4]);
         }
     }
 
-    /// Folds w_b and w_s * c into the padded row table used by both passes.
+    /// Folds w_b and w_s * c with the basis polynomials into `folded`.
     fn fold_weights(&mut self) {
-        let (rows, op, nb) = (self.rows(), self.padded_outputs(), self.n_basis());
-        self.folded.clear();
-        self.folded.resize(self.inputs * rows * op, F::zero());
+        let (rows, groups, nb, spans) = (self.rows(), self.groups(), self.n_basis(), self.spans());
+        let mut folded = std::mem::take(&mut self.folded);
+        folded.resize(self.inputs * rows * groups, [F::zero(); LANES]);
+        // w_s * c of one input and lane group, per basis m.
+        let mut effective = vec![[F::zero(); LANES]; nb];
         for i in 0..self.inputs {
-            for o in 0..self.outputs {
-                let edge = i * self.outputs + o;
-                self.folded[(i * rows) * op + o] = self.scale_base[edge];
-                for m in 0..nb {
-                    self.folded[(i * rows + 1 + m + 3) * op + o] = self.scale_sp[edge] * self.coef[edge * nb + m];
+            for g in 0..groups {
+                let mut base = [F::zero(); LANES];
+                effective.fill([F::zero(); LANES]);
+                for (l, o) in (g * LANES..self.outputs.min((g + 1) * LANES)).enumerate() {
+                    let edge = i * self.outputs + o;
+                    base[l] = self.scale_base[edge];
+                    for (m, e) in effective.iter_mut().enumerate() {
+                        e[l] = self.scale_sp[edge] * self.coef[edge * nb + m];
+                    }
+                }
+                folded[self.lane_index(i, 0, g)] = base;
+                for j in 0..spans {
+                    let mut power_rows = [[F::zero(); LANES]; POWERS];
+                    for (q, p) in self.basis_poly[i * spans + j].iter().enumerate() {
+                        let Some(e) = (j + q).checked_sub(SPLINE_ORDER).and_then(|m| effective.get(m)) else { continue };
+                        for (row, &pd) in power_rows.iter_mut().zip(p) {
+                            lane_axpy(row, pd, e);
+                        }
+                    }
+                    for (d, row) in power_rows.into_iter().enumerate() {
+                        folded[self.lane_index(i, 1 + j * POWERS + d, g)] = row;
+                    }
                 }
             }
         }
+        self.folded = folded;
     }
 
-    /// silu and the 4 cubic bases (with derivatives) at x for input i.
     fn evaluate(&self, i: usize, x: F) -> InputCache<F> {
         let sig = F::one() / (F::one() + (-x).exp());
-        let mut c = InputCache {
-            span: 0,
-            basis: [F::zero(); 4],
-            dbasis: [F::zero(); 4],
-            silu: x * sig,
-            dsilu: sig * (F::one() + x * (F::one() - sig)),
-        };
         let nk = self.n_knots();
-        let t = &self.padded_knots[i * (nk + 4) + 2..i * (nk + 4) + 2 + nk];
+        let t = &self.knots.as_slice().expect("knots are kept in standard layout")[i * nk..(i + 1) * nk];
         // Outside [t_0, t_last) every basis is zero (pykan's half-open
         // indicator at degree 0); NaN lands here too.
-        if !(x >= t[0] && x < t[nk - 1]) {
-            return c;
-        }
-        let j = t.partition_point(|&k| k <= x) - 1;
-        let p = &self.padded_knots[i * (nk + 4) + j..]; // p[2] = t_j
-        let inv = &self.reciprocals[i * (nk - 1) + j];
-        let left = [F::zero(), x - p[2], x - p[1], x - p[0]];
-        let right = [F::zero(), p[3] - x, p[4] - x, p[5] - x];
-        let mut n = [F::one(), F::zero(), F::zero(), F::zero()];
-        let mut last_temps = [F::zero(); 3];
-        for r in 1..=3 {
-            let mut saved = F::zero();
-            for s in 0..r {
-                let temp = n[s] * inv[r * (r - 1) / 2 + s];
-                if r == 3 {
-                    last_temps[s] = temp;
-                }
-                n[s] = saved + right[s + 1] * temp;
-                saved = left[r - s] * temp;
-            }
-            n[r] = saved;
-        }
-        // B'_m = 3 (B_{m,2} / (t_{m+3} - t_m) - B_{m+1,2} / (t_{m+4} - t_{m+1})).
-        let three = F::from_f64(3.0);
-        let [a, b, d] = last_temps;
-        c.span = j;
-        c.basis = n;
-        c.dbasis = [-three * a, three * (a - b), three * (b - d), three * d];
-        c
+        let (span, u) = if x >= t[0] && x < t[nk - 1] {
+            let j = t[..nk - 1].iter().map(|&k| usize::from(k <= x)).sum::<usize>() - 1;
+            (j, x - t[j])
+        } else {
+            (nk - 1, F::zero())
+        };
+        InputCache { span, u, silu: x * sig, dsilu: sig * (F::one() + x * (F::one() - sig)) }
     }
 
     fn forward(&mut self, x: ArrayView2<F>) -> Array2<F> {
         assert_eq!(x.ncols(), self.inputs, "KAN layer input width");
         self.fold_weights();
-        let (batch, rows, op) = (x.nrows(), self.rows(), self.padded_outputs());
+        let (batch, inputs, groups) = (x.nrows(), self.inputs, self.groups());
         let mut cache = std::mem::take(&mut self.cache);
         cache.clear();
-        cache.resize(batch * self.inputs, InputCache::default());
-        let mut out = vec![F::zero(); batch * op];
+        cache.resize(batch * inputs, InputCache::default());
+        let mut out = vec![[F::zero(); LANES]; batch * groups];
         let this = &*self;
-        cache.par_chunks_mut(CHUNK * this.inputs).zip(out.par_chunks_mut(CHUNK * op)).enumerate().for_each(
-            |(chunk, (cache, out))| {
-                for (s, (cache, acc)) in cache.chunks_mut(this.inputs).zip(out.chunks_mut(op)).enumerate() {
-                    let row = x.row(chunk * CHUNK + s);
-                    for (i, (slot, &xi)) in cache.iter_mut().zip(row.iter()).enumerate() {
-                        let c = this.evaluate(i, xi);
-                        let w = &this.folded[i * rows * op..(i + 1) * rows * op];
-                        axpy(acc, c.silu, &w[..op]);
-                        for q in 0..4 {
-                            let r = 1 + c.span + q;
-                            axpy(acc, c.basis[q], &w[r * op..(r + 1) * op]);
-                        }
-                        *slot = c;
-                    }
+        let run_chunk = |(chunk, (cache, out)): (usize, (&mut [InputCache<F>], &mut [[F; LANES]]))| {
+            for (s, (cache, out)) in cache.chunks_mut(inputs).zip(out.chunks_mut(groups)).enumerate() {
+                for (i, (slot, &xi)) in cache.iter_mut().zip(x.row(chunk * CHUNK + s).iter()).enumerate() {
+                    *slot = this.evaluate(i, xi);
                 }
-            },
-        );
+                for (g, out) in out.iter_mut().enumerate() {
+                    // A local accumulator stays in registers; one in `out`
+                    // would be stored back before every bounds check.
+                    let mut acc = [F::zero(); LANES];
+                    for (i, c) in cache.iter().enumerate() {
+                        let [w_base, w0, w1, w2, w3] = this.touched_rows(i, c.span, g);
+                        lane_axpy(&mut acc, c.silu, &this.folded[w_base]);
+                        lane_axpy(&mut acc, F::one(), &this.folded[w0]);
+                        lane_axpy(&mut acc, c.u, &this.folded[w1]);
+                        lane_axpy(&mut acc, c.u * c.u, &this.folded[w2]);
+                        lane_axpy(&mut acc, c.u * c.u * c.u, &this.folded[w3]);
+                    }
+                    *out = acc;
+                }
+            }
+        };
+        if worth_parallel(batch, inputs, groups) {
+            cache.par_chunks_mut(CHUNK * inputs).zip(out.par_chunks_mut(CHUNK * groups)).enumerate().for_each(run_chunk);
+        } else {
+            cache.chunks_mut(CHUNK * inputs).zip(out.chunks_mut(CHUNK * groups)).enumerate().for_each(run_chunk);
+        }
         self.cache = cache;
-        Array2::from_shape_fn((batch, self.outputs), |(s, o)| out[s * op + o])
+        Array2::from_shape_fn((batch, self.outputs), |(s, o)| out[s * groups + o / LANES][o % LANES])
+    }
+
+    /// Lane arrays a sample touches for input i on `span`: silu, u^0..u^3.
+    #[inline(always)]
+    fn touched_rows(&self, i: usize, span: usize, g: usize) -> [usize; 5] {
+        let r = 1 + span * POWERS;
+        [
+            self.lane_index(i, 0, g),
+            self.lane_index(i, r, g),
+            self.lane_index(i, r + 1, g),
+            self.lane_index(i, r + 2, g),
+            self.lane_index(i, r + 3, g),
+        ]
     }
 
     fn backward(&mut self, dy: ArrayView2<F>, want_input_grad: bool) -> Option<Array2<F>> {
-        let (batch, rows, op, inputs) = (dy.nrows(), self.rows(), self.padded_outputs(), self.inputs);
+        let (batch, groups, inputs) = (dy.nrows(), self.groups(), self.inputs);
         assert_eq!(self.cache.len(), batch * inputs, "backward without a matching forward");
-        let mut grad_in = vec![F::zero(); if want_input_grad { batch * inputs } else { 0 }];
         let this = &*self;
-        let n_chunks = batch.div_ceil(CHUNK);
-        let partials: Vec<Vec<F>> = (0..n_chunks)
-            .into_par_iter()
-            .map(|chunk| {
-                let mut dfolded = vec![F::zero(); inputs * rows * op];
-                let mut dxs = Vec::new();
-                let mut g = vec![F::zero(); op];
-                for s in chunk * CHUNK..((chunk + 1) * CHUNK).min(batch) {
-                    for (o, v) in g.iter_mut().take(this.outputs).enumerate() {
-                        *v = dy[[s, o]];
-                    }
+        let table = self.folded.len();
+        let (two, three) = (F::from_f64(2.0), F::from_f64(3.0));
+        // Per chunk: its partial d loss / d folded, then its input gradients.
+        let run_chunk = |chunk: usize| {
+            let mut dfolded = vec![[F::zero(); LANES]; table];
+            let samples = chunk * CHUNK..((chunk + 1) * CHUNK).min(batch);
+            let mut dx = vec![F::zero(); if want_input_grad { samples.len() * inputs } else { 0 }];
+            for (k, s) in samples.enumerate() {
+                for g in 0..groups {
+                    let grad: [F; LANES] = std::array::from_fn(|l| {
+                        let o = g * LANES + l;
+                        if o < this.outputs { dy[[s, o]] } else { F::zero() }
+                    });
                     for i in 0..inputs {
                         let c = &this.cache[s * inputs + i];
-                        let base = i * rows * op;
-                        axpy(&mut dfolded[base..base + op], c.silu, &g);
-                        for q in 0..4 {
-                            let r = base + (1 + c.span + q) * op;
-                            axpy(&mut dfolded[r..r + op], c.basis[q], &g);
-                        }
+                        let [w_base, w0, w1, w2, w3] = this.touched_rows(i, c.span, g);
+                        lane_axpy(&mut dfolded[w_base], c.silu, &grad);
+                        lane_axpy(&mut dfolded[w0], F::one(), &grad);
+                        lane_axpy(&mut dfolded[w1], c.u, &grad);
+                        lane_axpy(&mut dfolded[w2], c.u * c.u, &grad);
+                        lane_axpy(&mut dfolded[w3], c.u * c.u * c.u, &grad);
                         if want_input_grad {
-                            let w = &this.folded[base..base + rows * op];
-                            let mut d = c.dsilu * dot(&w[..op], &g);
-                            for q in 0..4 {
-                                let r = (1 + c.span + q) * op;
-                                d += c.dbasis[q] * dot(&w[r..r + op], &g);
-                            }
-                            dxs.push(d);
+                            let w = &this.folded;
+                            dx[k * inputs + i] += c.dsilu * lane_dot(&w[w_base], &grad)
+                                + lane_dot(&w[w1], &grad)
+                                + two * c.u * lane_dot(&w[w2], &grad)
+                                + three * c.u * c.u * lane_dot(&w[w3], &grad);
                         }
                     }
                 }
-                dfolded.extend(dxs);
-                dfolded
-            })
-            .collect();
-        let table = inputs * rows * op;
-        let mut dfolded = vec![F::zero(); table];
-        for (chunk, part) in partials.iter().enumerate() {
-            for (a, b) in dfolded.iter_mut().zip(&part[..table]) {
-                *a += *b;
             }
-            if want_input_grad {
-                let start = chunk * CHUNK * inputs;
-                grad_in[start..start + part.len() - table].copy_from_slice(&part[table..]);
+            (dfolded, dx)
+        };
+        let n_chunks = batch.div_ceil(CHUNK);
+        let partials: Vec<(Vec<[F; LANES]>, Vec<F>)> = if worth_parallel(batch, inputs, groups) {
+            (0..n_chunks).into_par_iter().map(run_chunk).collect()
+        } else {
+            (0..n_chunks).map(run_chunk).collect()
+        };
+        let mut dfolded = vec![[F::zero(); LANES]; table];
+        let mut grad_in = Vec::with_capacity(if want_input_grad { batch * inputs } else { 0 });
+        for (part, dx) in &partials {
+            for (a, b) in dfolded.iter_mut().zip(part) {
+                lane_axpy(a, F::one(), b);
             }
+            grad_in.extend_from_slice(dx);
         }
         self.unfold_gradients(&dfolded);
         want_input_grad.then(|| Array2::from_shape_vec((batch, inputs), grad_in).expect("batch x inputs values"))
     }
 
     /// Chain rule from the folded rows back to w_b, w_s and c.
-    fn unfold_gradients(&mut self, dfolded: &[F]) {
-        let (rows, op, nb) = (self.rows(), self.padded_outputs(), self.n_basis());
+    fn unfold_gradients(&mut self, dfolded: &[[F; LANES]]) {
+        let (groups, nb, spans) = (self.groups(), self.n_basis(), self.spans());
+        // d loss / d (w_s c_m) of one input and lane group, per basis m.
+        let mut d_effective = vec![[F::zero(); LANES]; nb];
         for i in 0..self.inputs {
-            for o in 0..self.outputs {
-                let edge = i * self.outputs + o;
-                self.grad_scale_base[edge] += dfolded[(i * rows) * op + o];
-                let mut d_scale_sp = F::zero();
-                for m in 0..nb {
-                    let d = dfolded[(i * rows + 1 + m + 3) * op + o];
-                    self.grad_coef[edge * nb + m] += self.scale_sp[edge] * d;
-                    d_scale_sp += self.coef[edge * nb + m] * d;
+            for g in 0..groups {
+                d_effective.fill([F::zero(); LANES]);
+                for j in 0..spans {
+                    let power_rows: [[F; LANES]; POWERS] =
+                        std::array::from_fn(|d| dfolded[self.lane_index(i, 1 + j * POWERS + d, g)]);
+                    for (q, p) in self.basis_poly[i * spans + j].iter().enumerate() {
+                        let Some(e) = (j + q).checked_sub(SPLINE_ORDER).and_then(|m| d_effective.get_mut(m)) else { continue };
+                        for (row, &pd) in power_rows.iter().zip(p) {
+                            lane_axpy(e, pd, row);
+                        }
+                    }
                 }
-                self.grad_scale_sp[edge] += d_scale_sp;
+                let d_base = dfolded[self.lane_index(i, 0, g)];
+                for (l, o) in (g * LANES..self.outputs.min((g + 1) * LANES)).enumerate() {
+                    let edge = i * self.outputs + o;
+                    self.grad_scale_base[edge] += d_base[l];
+                    let mut d_scale_sp = F::zero();
+                    for (m, d) in d_effective.iter().enumerate() {
+                        self.grad_coef[edge * nb + m] += self.scale_sp[edge] * d[l];
+                        d_scale_sp += self.coef[edge * nb + m] * d[l];
+                    }
+                    self.grad_scale_sp[edge] += d_scale_sp;
+                }
             }
         }
     }
@@ -341,26 +380,61 @@ impl<F: Real> KanLayer<F> {
     }
 }
 
-/// acc += a * w, in fixed-width lanes.
-#[inline(always)]
-fn axpy<F: Real>(acc: &mut [F], a: F, w: &[F]) {
-    for (acc, w) in acc.chunks_exact_mut(LANES).zip(w.chunks_exact(LANES)) {
-        for l in 0..LANES {
-            acc[l] += a * w[l];
+/// The 4 cubic bases B_{j-3..=j} non-zero on span j at x (Cox-de Boor in
+/// the triangular form of The NURBS Book, A2.2). Knots beyond the ends are
+/// extrapolated; they only enter bases outside the knot vector, which the
+/// caller drops.
+fn span_bases(t: &[f64], j: usize, x: f64) -> [f64; 4] {
+    let nk = t.len();
+    let knot = |a: isize| -> f64 {
+        if a < 0 {
+            t[0] + a as f64 * (t[1] - t[0])
+        } else if a as usize >= nk {
+            t[nk - 1] + (a as usize - (nk - 1)) as f64 * (t[nk - 1] - t[nk - 2])
+        } else {
+            t[a as usize]
         }
+    };
+    let j = j as isize;
+    let mut n = [1.0, 0.0, 0.0, 0.0];
+    for r in 1..=3usize {
+        let mut saved = 0.0;
+        for s in 0..r {
+            let right = knot(j + s as isize + 1) - x;
+            let left = x - knot(j + 1 + s as isize - r as isize);
+            let temp = n[s] / (right + left);
+            n[s] = saved + right * temp;
+            saved = left * temp;
+        }
+        n[r] = saved;
+    }
+    n
+}
+
+/// acc += a * w on one lane array (fixed width: packed multiply-adds,
+/// the accumulator stays in registers).
+#[inline(always)]
+fn lane_axpy<F: Real>(acc: &mut [F; LANES], a: F, w: &[F; LANES]) {
+    for l in 0..LANES {
+        acc[l] += a * w[l];
     }
 }
 
-/// Dot product with a fixed summation order (lane-wise, then lanes in order).
+/// Dot product of two lane arrays in a fixed summation order.
 #[inline(always)]
-fn dot<F: Real>(a: &[F], b: &[F]) -> F {
-    let mut lanes = [F::zero(); LANES];
-    for (a, b) in a.chunks_exact(LANES).zip(b.chunks_exact(LANES)) {
-        for l in 0..LANES {
-            lanes[l] += a[l] * b[l];
-        }
+fn lane_dot<F: Real>(a: &[F; LANES], b: &[F; LANES]) -> F {
+    let mut sum = F::zero();
+    for l in 0..LANES {
+        sum += a[l] * b[l];
     }
-    lanes.iter().fold(F::zero(), |s, v| s + *v)
+    sum
+}
+
+/// Whether a layer pass is big enough to pay for handing chunks to rayon
+/// (the small inner layers are not); either way chunks and their
+/// reduction order are the same.
+fn worth_parallel(batch: usize, inputs: usize, groups: usize) -> bool {
+    batch > CHUNK && batch * inputs * groups * LANES >= PARALLEL_MIN_WORK
 }
 
 /// The KAN model: layers applied in sequence, node sums passed on as they are.
@@ -397,7 +471,7 @@ impl<F: Real> Kan<F> {
         for (dst, &k) in l.knots.row_mut(input).iter_mut().zip(knots) {
             *dst = F::from_f64(k);
         }
-        l.derive_knot_tables();
+        l.derive_basis_polynomials();
         Ok(())
     }
 
@@ -486,7 +560,7 @@ impl<F: Real> Model<F> for Kan<F> {
             load_tensor(tensors, &format!("act_fun.{l}.coef"), &[i, o, nb], &mut layer.coef)?;
             load_tensor(tensors, &format!("act_fun.{l}.scale_base"), &[i, o], &mut layer.scale_base)?;
             load_tensor(tensors, &format!("act_fun.{l}.scale_sp"), &[i, o], &mut layer.scale_sp)?;
-            layer.derive_knot_tables();
+            layer.derive_basis_polynomials();
         }
         Ok(())
     }
@@ -526,29 +600,31 @@ mod tests {
     }
 
     #[test]
-    fn sparse_bases_and_derivatives_match_the_full_recursion() {
+    fn span_polynomials_and_derivatives_match_the_full_recursion() {
         let kan = small_kan();
         let layer = &kan.layers[0];
+        let spans = layer.spans();
         for input in [0, 1] {
             let t: Vec<f64> = layer.knots.row(input).to_vec();
             for step in 0..400 {
                 let x = -3.2 + step as f64 * 0.016;
                 let full = cox_de_boor(&t, x);
                 let c = layer.evaluate(input, x);
-                let mut sparse = vec![0.0; full.len()];
-                let mut dsparse = vec![0.0; full.len()];
-                for q in 0..4 {
+                let poly = &layer.basis_poly[input * spans + c.span];
+                let mut value = vec![0.0; full.len()];
+                let mut slope = vec![0.0; full.len()];
+                for (q, p) in poly.iter().enumerate() {
                     let m = c.span as isize + q as isize - 3;
                     if (0..full.len() as isize).contains(&m) {
-                        sparse[m as usize] = c.basis[q];
-                        dsparse[m as usize] = c.dbasis[q];
+                        value[m as usize] = p[0] + c.u * (p[1] + c.u * (p[2] + c.u * p[3]));
+                        slope[m as usize] = p[1] + c.u * (2.0 * p[2] + 3.0 * c.u * p[3]);
                     }
                 }
                 for m in 0..full.len() {
-                    assert!((sparse[m] - full[m]).abs() < 1e-12, "B_{m}({x}) {} vs {}", sparse[m], full[m]);
+                    assert!((value[m] - full[m]).abs() < 1e-12, "B_{m}({x}) {} vs {}", value[m], full[m]);
                     let h = 1e-6;
                     let numeric = (cox_de_boor(&t, x + h)[m] - cox_de_boor(&t, x - h)[m]) / (2.0 * h);
-                    assert!((dsparse[m] - numeric).abs() < 1e-5, "B'_{m}({x}) {} vs {numeric}", dsparse[m]);
+                    assert!((slope[m] - numeric).abs() < 1e-5, "B'_{m}({x}) {} vs {numeric}", slope[m]);
                 }
             }
         }
