@@ -4,8 +4,8 @@
 use super::{load_tensor, NamedTensor, Parameter, Real};
 use anyhow::Result;
 use ndarray::linalg::general_mat_mul;
-use ndarray::{Array1, Array2, ArrayView2, Axis, Zip};
-use rand::Rng;
+use ndarray::{Array1, Array2, ArrayView2, Axis};
+use rand::{Rng, RngCore};
 use rand_chacha::ChaCha8Rng;
 
 /// y = x W^T + b, with W stored (out, in) as PyTorch does so that the
@@ -133,60 +133,86 @@ impl<F: Real> BatchNorm1d<F> {
     }
 
     pub fn forward(&mut self, x: ArrayView2<F>, train: bool) -> Array2<F> {
+        let (n, c) = x.dim();
+        let x = x.as_standard_layout();
+        let xs = x.as_slice().expect("standard layout");
         let (mean, inv_std) = if train {
-            let n = F::from_f64(x.nrows() as f64);
-            let mean = x.sum_axis(Axis(0)) / n;
-            let mut var = Array1::<F>::zeros(mean.len());
-            for row in x.rows() {
-                Zip::from(&mut var).and(&row).and(&mean).for_each(|v, &xi, &m| *v += (xi - m) * (xi - m));
+            let count = F::from_f64(n as f64);
+            let mut mean = vec![F::zero(); c];
+            for row in xs.chunks_exact(c) {
+                mean.iter_mut().zip(row).for_each(|(m, &v)| *m += v);
             }
-            var /= n;
-            let unbiased = n / (n - F::one()).max(F::one());
+            mean.iter_mut().for_each(|m| *m /= count);
+            let mut var = vec![F::zero(); c];
+            for row in xs.chunks_exact(c) {
+                var.iter_mut().zip(row).zip(&mean).for_each(|((s, &v), &m)| *s += (v - m) * (v - m));
+            }
+            var.iter_mut().for_each(|v| *v /= count);
+            let unbiased = count / (count - F::one()).max(F::one());
             let m = self.momentum;
-            Zip::from(&mut self.running_mean).and(&mean).for_each(|r, &b| *r = (F::one() - m) * *r + m * b);
-            Zip::from(&mut self.running_var).and(&var).for_each(|r, &b| *r = (F::one() - m) * *r + m * b * unbiased);
-            let inv_std = var.mapv(|v| F::one() / (v + self.eps).sqrt());
+            for (k, (&bm, &bv)) in mean.iter().zip(&var).enumerate() {
+                self.running_mean[k] = (F::one() - m) * self.running_mean[k] + m * bm;
+                self.running_var[k] = (F::one() - m) * self.running_var[k] + m * bv * unbiased;
+            }
+            let inv_std: Vec<F> = var.iter().map(|&v| F::one() / (v + self.eps).sqrt()).collect();
             (mean, inv_std)
         } else {
-            (self.running_mean.clone(), self.running_var.mapv(|v| F::one() / (v + self.eps).sqrt()))
+            (self.running_mean.to_vec(), self.running_var.iter().map(|&v| F::one() / (v + self.eps).sqrt()).collect())
         };
-        let mut x_hat = x.to_owned();
-        for mut row in x_hat.rows_mut() {
-            Zip::from(&mut row).and(&mean).and(&inv_std).for_each(|v, &m, &s| *v = (*v - m) * s);
+        let gamma = self.gamma.as_slice().expect(CONTIGUOUS);
+        let beta = self.beta.as_slice().expect(CONTIGUOUS);
+        let mut x_hat = vec![F::zero(); n * c];
+        let mut y = vec![F::zero(); n * c];
+        for ((row, xh), yr) in xs.chunks_exact(c).zip(x_hat.chunks_exact_mut(c)).zip(y.chunks_exact_mut(c)) {
+            for k in 0..c {
+                let h = (row[k] - mean[k]) * inv_std[k];
+                xh[k] = h;
+                yr[k] = h * gamma[k] + beta[k];
+            }
         }
-        let mut y = x_hat.clone();
-        for mut row in y.rows_mut() {
-            Zip::from(&mut row).and(&self.gamma).and(&self.beta).for_each(|v, &g, &b| *v = *v * g + b);
-        }
-        self.x_hat = x_hat;
-        self.inv_std = inv_std;
+        self.x_hat = Array2::from_shape_vec((n, c), x_hat).expect("n * c values");
+        self.inv_std = Array1::from(inv_std);
         self.last_mode_train = train;
-        y
+        Array2::from_shape_vec((n, c), y).expect("n * c values")
     }
 
     pub fn backward(&mut self, dy: ArrayView2<F>) -> Array2<F> {
-        let sum_dy = dy.sum_axis(Axis(0));
-        let sum_dy_xhat = (&dy * &self.x_hat).sum_axis(Axis(0));
-        self.grad_gamma += &sum_dy_xhat;
-        self.grad_beta += &sum_dy;
-        let scale = &self.gamma * &self.inv_std;
-        let mut dx = dy.to_owned();
-        if self.last_mode_train {
-            // Batch statistics depend on every input of the batch.
-            let n = F::from_f64(dy.nrows() as f64);
-            let mean_dy = sum_dy / n;
-            let mean_dy_xhat = sum_dy_xhat / n;
-            for (mut row, xh) in dx.rows_mut().into_iter().zip(self.x_hat.rows()) {
-                Zip::from(&mut row).and(&xh).and(&mean_dy).and(&mean_dy_xhat).and(&scale).for_each(
-                    |d, &x, &md, &mdx, &s| *d = s * (*d - md - x * mdx),
-                );
-            }
-        } else {
-            for mut row in dx.rows_mut() {
-                row *= &scale;
+        let (n, c) = dy.dim();
+        let dy = dy.as_standard_layout();
+        let dys = dy.as_slice().expect("standard layout");
+        let xh = self.x_hat.as_slice().expect(CONTIGUOUS);
+        let mut sum_dy = vec![F::zero(); c];
+        let mut sum_dy_xhat = vec![F::zero(); c];
+        for (d, h) in dys.chunks_exact(c).zip(xh.chunks_exact(c)) {
+            for k in 0..c {
+                sum_dy[k] += d[k];
+                sum_dy_xhat[k] += d[k] * h[k];
             }
         }
-        dx
+        for k in 0..c {
+            self.grad_gamma[k] += sum_dy_xhat[k];
+            self.grad_beta[k] += sum_dy[k];
+        }
+        let scale: Vec<F> = (0..c).map(|k| self.gamma[k] * self.inv_std[k]).collect();
+        let mut dx = vec![F::zero(); n * c];
+        if self.last_mode_train {
+            // Batch statistics depend on every input of the batch.
+            let count = F::from_f64(n as f64);
+            let mean_dy: Vec<F> = sum_dy.iter().map(|&v| v / count).collect();
+            let mean_dy_xhat: Vec<F> = sum_dy_xhat.iter().map(|&v| v / count).collect();
+            for ((out, d), h) in dx.chunks_exact_mut(c).zip(dys.chunks_exact(c)).zip(xh.chunks_exact(c)) {
+                for k in 0..c {
+                    out[k] = scale[k] * (d[k] - mean_dy[k] - h[k] * mean_dy_xhat[k]);
+                }
+            }
+        } else {
+            for (out, d) in dx.chunks_exact_mut(c).zip(dys.chunks_exact(c)) {
+                for k in 0..c {
+                    out[k] = scale[k] * d[k];
+                }
+            }
+        }
+        Array2::from_shape_vec((n, c), dx).expect("n * c values")
     }
 
     pub fn zero_grad(&mut self) {
@@ -238,22 +264,26 @@ impl<F: Real> ReluDropout<F> {
         ReluDropout { p, mask: Array2::zeros((0, 0)) }
     }
 
-    /// The dropout factors PyTorch would draw: 0 with probability p, else
-    /// 1/(1-p).
+    /// Dropout factors with PyTorch's distribution: 0 with probability p,
+    /// else 1/(1-p) (one 32-bit draw per value).
     pub fn draw_dropout_mask(&self, shape: (usize, usize), rng: &mut ChaCha8Rng) -> Array2<F> {
         let keep = F::from_f64(1.0 / (1.0 - self.p));
-        Array2::from_shape_simple_fn(shape, || if rng.gen::<f64>() < self.p { F::zero() } else { keep })
+        let threshold = (self.p * 4_294_967_296.0) as u64;
+        Array2::from_shape_simple_fn(shape, || if u64::from(rng.next_u32()) < threshold { F::zero() } else { keep })
     }
 
     /// ReLU, then multiplication by `dropout` when given (training).
     pub fn forward(&mut self, x: ArrayView2<F>, dropout: Option<&Array2<F>>) -> Array2<F> {
-        let mut mask = x.mapv(|v| if v > F::zero() { F::one() } else { F::zero() });
+        let x = x.as_standard_layout();
+        let xs = x.as_slice().expect("standard layout");
+        let mut mask: Vec<F> = xs.iter().map(|&v| if v > F::zero() { F::one() } else { F::zero() }).collect();
         if let Some(d) = dropout {
-            mask *= d;
+            let d = d.as_slice().expect(CONTIGUOUS);
+            mask.iter_mut().zip(d).for_each(|(m, &f)| *m *= f);
         }
-        let y = &x * &mask;
-        self.mask = mask;
-        y
+        let y: Vec<F> = xs.iter().zip(&mask).map(|(&v, &m)| v * m).collect();
+        self.mask = Array2::from_shape_vec(x.raw_dim(), mask).expect("same shape as x");
+        Array2::from_shape_vec(x.raw_dim(), y).expect("same shape as x")
     }
 
     pub fn backward(&self, dy: ArrayView2<F>) -> Array2<F> {
