@@ -12,11 +12,15 @@
 pub mod recording;
 pub mod ingest;
 pub mod log;
+pub mod dataset;
+pub mod models;
+pub mod train;
 pub mod eval;
 pub mod report;
 
 // Orchestration and the small shared services it uses.
 pub mod pipeline;
+pub mod bench;
 pub mod atomic;
 pub mod fixtures;
 pub mod interrupt;

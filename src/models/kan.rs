@@ -1,0 +1,693 @@
+//! Kolmogorov-Arnold network as pykan 0.2 defines it: every edge (i -> o)
+//! of a layer is phi(x) = w_b[i,o] * silu(x) + w_s[i,o] * sum_m c[i,o,m] B_m(x)
+//! with cubic B-splines B_m on knots stored per input node; a node sums its
+//! incoming edges (pykan's node/subnode scale and bias are fixed at 1 and 0
+//! and not trainable, so they are left out; no other biases are added).
+//!
+//! Speed comes from sparsity and layout. On one knot span only 4 cubic
+//! bases are non-zero, and there the whole spline sum_m w_s c_m B_m(x) of an
+//! edge is a single cubic in u = x - t_j. So each layer keeps, per knot
+//! change, the monomial coefficients of the 4 bases on every span, and per
+//! forward folds them with w_s * c into rows `[input][span][power][output]`
+//! (outputs padded to 8 lanes). A sample then costs, per input, one exp, a
+//! span lookup and 5 fixed-width multiply-add rows (silu and u^0..u^3); the
+//! backward pass accumulates into the same row layout and unfolds to w_b,
+//! w_s and c once per batch. Samples are processed in fixed chunks (on rayon
+//! when a pass is big enough); chunk partial gradients are summed in chunk
+//! order, so results do not depend on the number of threads.
+
+use super::{load_tensor, Architecture, Mode, Model, NamedTensor, Parameter, Real};
+use anyhow::{ensure, Result};
+use nalgebra::{Matrix4, Vector4};
+use ndarray::{Array2, ArrayView2};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Cubic splines only: the kernels are written for k + 1 = 4 bases per span.
+pub const SPLINE_ORDER: usize = 3;
+/// Output columns are padded to a multiple of this many lanes.
+const LANES: usize = 8;
+/// Samples per work unit; fixed so that reduction order is too.
+const CHUNK: usize = 32;
+/// Multiply-adds per layer pass below which it runs on the calling thread.
+const PARALLEL_MIN_WORK: usize = 16_384;
+/// Rows per span in the folded table: u^0, u^1, u^2, u^3.
+const POWERS: usize = 4;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct KanConfig {
+    /// Nodes per layer, input first: the study's [60, 7, 5, 3].
+    pub width: Vec<usize>,
+    /// Grid intervals G inside `grid_range`.
+    pub grid: usize,
+    /// Always 3 (cubic); stored so the file says what it holds.
+    pub spline_order: usize,
+    /// Initial uniform grid (pykan's default [-1, 1]); knots can later be
+    /// replaced per input node with `Kan::set_knots`.
+    pub grid_range: [f64; 2],
+    /// Initial spline coefficients are U(-1/2, 1/2) * noise_scale / G, the
+    /// spread of pykan's initial noise curves (pykan then least-squares fits
+    /// them; drawing the coefficients directly gives the same scale).
+    pub noise_scale: f64,
+}
+
+impl Default for KanConfig {
+    /// The study's KAN with pykan's `MultKAN` defaults for what it leaves
+    /// unsaid (`grid_range=[-1, 1]`, `noise_scale=0.3`).
+    fn default() -> Self {
+        KanConfig { width: vec![60, 7, 5, 3], grid: 5, spline_order: SPLINE_ORDER, grid_range: [-1.0, 1.0], noise_scale: 0.3 }
+    }
+}
+
+/// What the forward pass keeps per (sample, input) for the backward pass.
+#[derive(Debug, Clone, Copy, Default)]
+struct InputCache<F> {
+    /// Knot span of x; `n_knots - 1` (an all-zero span) outside the knots.
+    span: usize,
+    /// x - t_span.
+    u: F,
+    silu: F,
+    dsilu: F,
+}
+
+/// One KAN layer with `inputs x outputs` edges.
+#[derive(Debug, Clone)]
+pub struct KanLayer<F> {
+    inputs: usize,
+    outputs: usize,
+    /// Knots per input node, (inputs, G + 2k + 1), strictly increasing.
+    knots: Array2<F>,
+    /// Spline coefficients c, (inputs, outputs, G + k), pykan's layout.
+    coef: Vec<F>,
+    /// w_b, (inputs, outputs).
+    scale_base: Vec<F>,
+    /// w_s, (inputs, outputs).
+    scale_sp: Vec<F>,
+    grad_coef: Vec<F>,
+    grad_scale_base: Vec<F>,
+    grad_scale_sp: Vec<F>,
+    /// Per (input, span, q, power): monomial coefficients in u of basis
+    /// m = span - 3 + q on that span.
+    basis_poly: Vec<[[F; POWERS]; 4]>,
+    /// Folded weights: per input, row 0 = w_b, then per span POWERS rows of
+    /// sum_q w_s c_{span-3+q} * basis_poly; each row is `groups` lane arrays
+    /// of outputs (padded with zeros).
+    folded: Vec<[F; LANES]>,
+    cache: Vec<InputCache<F>>,
+}
+
+impl<F: Real> KanLayer<F> {
+    fn new(inputs: usize, outputs: usize, config: &KanConfig, rng: &mut ChaCha8Rng) -> KanLayer<F> {
+        let n_basis = config.grid + SPLINE_ORDER;
+        let coef_bound = 0.5 * config.noise_scale / config.grid as f64;
+        let coef = (0..inputs * outputs * n_basis).map(|_| F::from_f64(rng.gen_range(-coef_bound..=coef_bound))).collect();
+        // pykan: scale_base = U(-1, 1) / sqrt(in), scale_sp = 1 / sqrt(in).
+        let root = (inputs as f64).sqrt();
+        let scale_base = (0..inputs * outputs).map(|_| F::from_f64(rng.gen_range(-1.0..=1.0) / root)).collect();
+        let scale_sp = vec![F::from_f64(1.0 / root); inputs * outputs];
+        let n_knots = config.grid + 2 * SPLINE_ORDER + 1;
+        let [lo, hi] = config.grid_range;
+        let h = (hi - lo) / config.grid as f64;
+        let uniform: Vec<F> = (0..n_knots).map(|m| F::from_f64(lo + (m as f64 - SPLINE_ORDER as f64) * h)).collect();
+        let mut layer = KanLayer {
+            inputs,
+            outputs,
+            knots: Array2::from_shape_fn((inputs, n_knots), |(_, m)| uniform[m]),
+            coef,
+            scale_base,
+            scale_sp,
+            grad_coef: vec![F::zero(); inputs * outputs * n_basis],
+            grad_scale_base: vec![F::zero(); inputs * outputs],
+            grad_scale_sp: vec![F::zero(); inputs * outputs],
+            basis_poly: Vec::new(),
+            folded: Vec::new(),
+            cache: Vec::new(),
+        };
+        layer.derive_basis_polynomials();
+        layer
+    }
+
+    fn n_knots(&self) -> usize {
+        self.knots.ncols()
+    }
+
+    fn n_basis(&self) -> usize {
+        self.n_knots() - SPLINE_ORDER - 1
+    }
+
+    /// Spans between knots, plus one all-zero span for x outside them.
+    fn spans(&self) -> usize {
+        self.n_knots()
+    }
+
+    fn rows(&self) -> usize {
+        1 + self.spans() * POWERS
+    }
+
+    /// Lane arrays per row.
+    fn groups(&self) -> usize {
+        self.outputs.div_ceil(LANES)
+    }
+
+    /// Index of the lane array holding row `r` of input `i`, group `g`.
+    fn lane_index(&self, i: usize, r: usize, g: usize) -> usize {
+        (i * self.rows() + r) * self.groups() + g
+    }
+
+    /// Computes `basis_poly` from `knots`: the 4 bases of each span are
+    /// evaluated (Cox-de Boor, f64) at 4 interior points and interpolated.
+    fn derive_basis_polynomials(&mut self) {
+        let nk = self.n_knots();
+        self.basis_poly.clear();
+        for t in self.knots.rows() {
+            let t: Vec<f64> = t.iter().map(|&k| Real::to_f64(k)).collect();
+            for j in 0..nk - 1 {
+                let h = t[j + 1] - t[j];
+                let points: [f64; 4] = std::array::from_fn(|k| h * (k as f64 + 0.5) / 4.0);
+                let vandermonde = Matrix4::from_fn(|r, c| points[r].powi(c as i32));
+                let lu = vandermonde.lu();
+                let values: Vec<[f64; 4]> = points.iter().map(|u| span_bases(&t, j, t[j] + u)).collect();
+                let mut poly = [[F::zero(); POWERS]; 4];
+                for (q, row) in poly.iter_mut().enumerate() {
+                    let rhs = Vector4::from_fn(|r, _| values[r][q]);
+                    // Four distinct points: the Vandermonde matrix is invertible.
+                    let c = lu.solve(&rhs).expect("distinct interpolation points");
+                    for d in 0..POWERS {
+                        row[d] = F::from_f64(c[d]);
+                    }
+                }
+                self.basis_poly.push(poly);
+            }
+            self.basis_poly.push([[F::zero(); POWERS]; 4]);
+        }
+    }
+
+    /// Folds w_b and w_s * c with the basis polynomials into `folded`.
+    fn fold_weights(&mut self) {
+        let (rows, groups, nb, spans) = (self.rows(), self.groups(), self.n_basis(), self.spans());
+        let mut folded = std::mem::take(&mut self.folded);
+        folded.resize(self.inputs * rows * groups, [F::zero(); LANES]);
+        // w_s * c of one input and lane group, per basis m.
+        let mut effective = vec![[F::zero(); LANES]; nb];
+        for i in 0..self.inputs {
+            for g in 0..groups {
+                let mut base = [F::zero(); LANES];
+                effective.fill([F::zero(); LANES]);
+                for (l, o) in (g * LANES..self.outputs.min((g + 1) * LANES)).enumerate() {
+                    let edge = i * self.outputs + o;
+                    base[l] = self.scale_base[edge];
+                    for (m, e) in effective.iter_mut().enumerate() {
+                        e[l] = self.scale_sp[edge] * self.coef[edge * nb + m];
+                    }
+                }
+                folded[self.lane_index(i, 0, g)] = base;
+                for j in 0..spans {
+                    let mut power_rows = [[F::zero(); LANES]; POWERS];
+                    for (q, p) in self.basis_poly[i * spans + j].iter().enumerate() {
+                        let Some(e) = (j + q).checked_sub(SPLINE_ORDER).and_then(|m| effective.get(m)) else { continue };
+                        for (row, &pd) in power_rows.iter_mut().zip(p) {
+                            lane_axpy(row, pd, e);
+                        }
+                    }
+                    for (d, row) in power_rows.into_iter().enumerate() {
+                        folded[self.lane_index(i, 1 + j * POWERS + d, g)] = row;
+                    }
+                }
+            }
+        }
+        self.folded = folded;
+    }
+
+    fn evaluate(&self, i: usize, x: F) -> InputCache<F> {
+        let sig = F::one() / (F::one() + (-x).exp());
+        let nk = self.n_knots();
+        let t = &self.knots.as_slice().expect("knots are kept in standard layout")[i * nk..(i + 1) * nk];
+        // Outside [t_0, t_last) every basis is zero (pykan's half-open
+        // indicator at degree 0); NaN lands here too.
+        let (span, u) = if x >= t[0] && x < t[nk - 1] {
+            let j = t[..nk - 1].iter().map(|&k| usize::from(k <= x)).sum::<usize>() - 1;
+            (j, x - t[j])
+        } else {
+            (nk - 1, F::zero())
+        };
+        InputCache { span, u, silu: x * sig, dsilu: sig * (F::one() + x * (F::one() - sig)) }
+    }
+
+    fn forward(&mut self, x: ArrayView2<F>) -> Array2<F> {
+        assert_eq!(x.ncols(), self.inputs, "KAN layer input width");
+        self.fold_weights();
+        let (batch, inputs, groups) = (x.nrows(), self.inputs, self.groups());
+        let mut cache = std::mem::take(&mut self.cache);
+        cache.clear();
+        cache.resize(batch * inputs, InputCache::default());
+        let mut out = vec![[F::zero(); LANES]; batch * groups];
+        let this = &*self;
+        let run_chunk = |(chunk, (cache, out)): (usize, (&mut [InputCache<F>], &mut [[F; LANES]]))| {
+            for (s, (cache, out)) in cache.chunks_mut(inputs).zip(out.chunks_mut(groups)).enumerate() {
+                for (i, (slot, &xi)) in cache.iter_mut().zip(x.row(chunk * CHUNK + s).iter()).enumerate() {
+                    *slot = this.evaluate(i, xi);
+                }
+                for (g, out) in out.iter_mut().enumerate() {
+                    // A local accumulator stays in registers; one in `out`
+                    // would be stored back before every bounds check.
+                    let mut acc = [F::zero(); LANES];
+                    for (i, c) in cache.iter().enumerate() {
+                        let [w_base, w0, w1, w2, w3] = this.touched_rows(i, c.span, g);
+                        lane_axpy(&mut acc, c.silu, &this.folded[w_base]);
+                        lane_axpy(&mut acc, F::one(), &this.folded[w0]);
+                        lane_axpy(&mut acc, c.u, &this.folded[w1]);
+                        lane_axpy(&mut acc, c.u * c.u, &this.folded[w2]);
+                        lane_axpy(&mut acc, c.u * c.u * c.u, &this.folded[w3]);
+                    }
+                    *out = acc;
+                }
+            }
+        };
+        if worth_parallel(batch, inputs, groups) {
+            cache.par_chunks_mut(CHUNK * inputs).zip(out.par_chunks_mut(CHUNK * groups)).enumerate().for_each(run_chunk);
+        } else {
+            cache.chunks_mut(CHUNK * inputs).zip(out.chunks_mut(CHUNK * groups)).enumerate().for_each(run_chunk);
+        }
+        self.cache = cache;
+        Array2::from_shape_fn((batch, self.outputs), |(s, o)| out[s * groups + o / LANES][o % LANES])
+    }
+
+    /// Lane arrays a sample touches for input i on `span`: silu, u^0..u^3.
+    #[inline(always)]
+    fn touched_rows(&self, i: usize, span: usize, g: usize) -> [usize; 5] {
+        let r = 1 + span * POWERS;
+        [
+            self.lane_index(i, 0, g),
+            self.lane_index(i, r, g),
+            self.lane_index(i, r + 1, g),
+            self.lane_index(i, r + 2, g),
+            self.lane_index(i, r + 3, g),
+        ]
+    }
+
+    fn backward(&mut self, dy: ArrayView2<F>, want_input_grad: bool) -> Option<Array2<F>> {
+        let (batch, groups, inputs) = (dy.nrows(), self.groups(), self.inputs);
+        assert_eq!(self.cache.len(), batch * inputs, "backward without a matching forward");
+        let this = &*self;
+        let table = self.folded.len();
+        let (two, three) = (F::from_f64(2.0), F::from_f64(3.0));
+        // Per chunk: its partial d loss / d folded, then its input gradients.
+        let run_chunk = |chunk: usize| {
+            let mut dfolded = vec![[F::zero(); LANES]; table];
+            let samples = chunk * CHUNK..((chunk + 1) * CHUNK).min(batch);
+            let mut dx = vec![F::zero(); if want_input_grad { samples.len() * inputs } else { 0 }];
+            for (k, s) in samples.enumerate() {
+                for g in 0..groups {
+                    let grad: [F; LANES] = std::array::from_fn(|l| {
+                        let o = g * LANES + l;
+                        if o < this.outputs { dy[[s, o]] } else { F::zero() }
+                    });
+                    for i in 0..inputs {
+                        let c = &this.cache[s * inputs + i];
+                        let [w_base, w0, w1, w2, w3] = this.touched_rows(i, c.span, g);
+                        lane_axpy(&mut dfolded[w_base], c.silu, &grad);
+                        lane_axpy(&mut dfolded[w0], F::one(), &grad);
+                        lane_axpy(&mut dfolded[w1], c.u, &grad);
+                        lane_axpy(&mut dfolded[w2], c.u * c.u, &grad);
+                        lane_axpy(&mut dfolded[w3], c.u * c.u * c.u, &grad);
+                        if want_input_grad {
+                            let w = &this.folded;
+                            dx[k * inputs + i] += c.dsilu * lane_dot(&w[w_base], &grad)
+                                + lane_dot(&w[w1], &grad)
+                                + two * c.u * lane_dot(&w[w2], &grad)
+                                + three * c.u * c.u * lane_dot(&w[w3], &grad);
+                        }
+                    }
+                }
+            }
+            (dfolded, dx)
+        };
+        let n_chunks = batch.div_ceil(CHUNK);
+        let partials: Vec<(Vec<[F; LANES]>, Vec<F>)> = if worth_parallel(batch, inputs, groups) {
+            (0..n_chunks).into_par_iter().map(run_chunk).collect()
+        } else {
+            (0..n_chunks).map(run_chunk).collect()
+        };
+        let mut dfolded = vec![[F::zero(); LANES]; table];
+        let mut grad_in = Vec::with_capacity(if want_input_grad { batch * inputs } else { 0 });
+        for (part, dx) in &partials {
+            for (a, b) in dfolded.iter_mut().zip(part) {
+                lane_axpy(a, F::one(), b);
+            }
+            grad_in.extend_from_slice(dx);
+        }
+        self.unfold_gradients(&dfolded);
+        want_input_grad.then(|| Array2::from_shape_vec((batch, inputs), grad_in).expect("batch x inputs values"))
+    }
+
+    /// Chain rule from the folded rows back to w_b, w_s and c.
+    fn unfold_gradients(&mut self, dfolded: &[[F; LANES]]) {
+        let (groups, nb, spans) = (self.groups(), self.n_basis(), self.spans());
+        // d loss / d (w_s c_m) of one input and lane group, per basis m.
+        let mut d_effective = vec![[F::zero(); LANES]; nb];
+        for i in 0..self.inputs {
+            for g in 0..groups {
+                d_effective.fill([F::zero(); LANES]);
+                for j in 0..spans {
+                    let power_rows: [[F; LANES]; POWERS] =
+                        std::array::from_fn(|d| dfolded[self.lane_index(i, 1 + j * POWERS + d, g)]);
+                    for (q, p) in self.basis_poly[i * spans + j].iter().enumerate() {
+                        let Some(e) = (j + q).checked_sub(SPLINE_ORDER).and_then(|m| d_effective.get_mut(m)) else { continue };
+                        for (row, &pd) in power_rows.iter().zip(p) {
+                            lane_axpy(e, pd, row);
+                        }
+                    }
+                }
+                let d_base = dfolded[self.lane_index(i, 0, g)];
+                for (l, o) in (g * LANES..self.outputs.min((g + 1) * LANES)).enumerate() {
+                    let edge = i * self.outputs + o;
+                    self.grad_scale_base[edge] += d_base[l];
+                    let mut d_scale_sp = F::zero();
+                    for (m, d) in d_effective.iter().enumerate() {
+                        self.grad_coef[edge * nb + m] += self.scale_sp[edge] * d[l];
+                        d_scale_sp += self.coef[edge * nb + m] * d[l];
+                    }
+                    self.grad_scale_sp[edge] += d_scale_sp;
+                }
+            }
+        }
+    }
+
+    fn edges(&self) -> usize {
+        self.inputs * self.outputs
+    }
+}
+
+/// The 4 cubic bases B_{j-3..=j} non-zero on span j at x (Cox-de Boor in
+/// the triangular form of The NURBS Book, A2.2). Knots beyond the ends are
+/// extrapolated; they only enter bases outside the knot vector, which the
+/// caller drops.
+fn span_bases(t: &[f64], j: usize, x: f64) -> [f64; 4] {
+    let nk = t.len();
+    let knot = |a: isize| -> f64 {
+        if a < 0 {
+            t[0] + a as f64 * (t[1] - t[0])
+        } else if a as usize >= nk {
+            t[nk - 1] + (a as usize - (nk - 1)) as f64 * (t[nk - 1] - t[nk - 2])
+        } else {
+            t[a as usize]
+        }
+    };
+    let j = j as isize;
+    let mut n = [1.0, 0.0, 0.0, 0.0];
+    for r in 1..=3usize {
+        let mut saved = 0.0;
+        for s in 0..r {
+            let right = knot(j + s as isize + 1) - x;
+            let left = x - knot(j + 1 + s as isize - r as isize);
+            let temp = n[s] / (right + left);
+            n[s] = saved + right * temp;
+            saved = left * temp;
+        }
+        n[r] = saved;
+    }
+    n
+}
+
+/// acc += a * w on one lane array (fixed width: packed multiply-adds,
+/// the accumulator stays in registers).
+#[inline(always)]
+fn lane_axpy<F: Real>(acc: &mut [F; LANES], a: F, w: &[F; LANES]) {
+    for l in 0..LANES {
+        acc[l] += a * w[l];
+    }
+}
+
+/// Dot product of two lane arrays in a fixed summation order.
+#[inline(always)]
+fn lane_dot<F: Real>(a: &[F; LANES], b: &[F; LANES]) -> F {
+    let mut sum = F::zero();
+    for l in 0..LANES {
+        sum += a[l] * b[l];
+    }
+    sum
+}
+
+/// Whether a layer pass is big enough to pay for handing chunks to rayon
+/// (the small inner layers are not); either way chunks and their
+/// reduction order are the same.
+fn worth_parallel(batch: usize, inputs: usize, groups: usize) -> bool {
+    batch > CHUNK && batch * inputs * groups * LANES >= PARALLEL_MIN_WORK
+}
+
+/// The KAN model: layers applied in sequence, node sums passed on as they are.
+#[derive(Debug, Clone)]
+pub struct Kan<F> {
+    config: KanConfig,
+    layers: Vec<KanLayer<F>>,
+}
+
+impl<F: Real> Kan<F> {
+    pub fn new(config: KanConfig, seed: u64) -> Result<Kan<F>> {
+        ensure!(config.width.len() >= 2, "KAN width needs at least an input and an output layer: {:?}", config.width);
+        ensure!(config.width.iter().all(|&w| w > 0), "KAN widths must be positive: {:?}", config.width);
+        ensure!(config.spline_order == SPLINE_ORDER, "only cubic splines (k = 3) are implemented, got k = {}", config.spline_order);
+        ensure!(config.grid >= 1, "KAN grid needs at least one interval");
+        let [lo, hi] = config.grid_range;
+        ensure!(lo.is_finite() && hi.is_finite() && lo < hi, "KAN grid range must be increasing and finite: [{lo}, {hi}]");
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let layers = config.width.windows(2).map(|w| KanLayer::new(w[0], w[1], &config, &mut rng)).collect();
+        Ok(Kan { config, layers })
+    }
+
+    /// Replaces the knots of input node `input` of layer `layer` (for a
+    /// data-adaptive grid); they must be strictly increasing, G + 2k + 1 of them.
+    pub fn set_knots(&mut self, layer: usize, input: usize, knots: &[f64]) -> Result<()> {
+        ensure!(layer < self.layers.len(), "KAN has {} layers, no layer {layer}", self.layers.len());
+        let l = &mut self.layers[layer];
+        ensure!(input < l.inputs, "KAN layer {layer} has {} inputs, no input {input}", l.inputs);
+        ensure!(knots.len() == l.n_knots(), "need {} knots, got {}", l.n_knots(), knots.len());
+        ensure!(
+            knots.windows(2).all(|w| w[0] < w[1]) && knots.iter().all(|k| k.is_finite()),
+            "knots must be finite and strictly increasing: {knots:?}"
+        );
+        for (dst, &k) in l.knots.row_mut(input).iter_mut().zip(knots) {
+            *dst = F::from_f64(k);
+        }
+        l.derive_basis_polynomials();
+        Ok(())
+    }
+
+    pub fn knots(&self, layer: usize) -> ArrayView2<'_, F> {
+        self.layers[layer].knots.view()
+    }
+}
+
+impl<F: Real> Model<F> for Kan<F> {
+    fn architecture(&self) -> Architecture {
+        Architecture::Kan(self.config.clone())
+    }
+
+    /// A KAN has no mode-dependent layers.
+    fn forward(&mut self, input: ArrayView2<F>, _mode: Mode) -> Array2<F> {
+        let mut x = input.to_owned();
+        for layer in &mut self.layers {
+            x = layer.forward(x.view());
+        }
+        x
+    }
+
+    fn backward(&mut self, grad_output: ArrayView2<F>, want_input_grad: bool) -> Option<Array2<F>> {
+        let mut grad = grad_output.to_owned();
+        for (l, layer) in self.layers.iter_mut().enumerate().rev() {
+            match layer.backward(grad.view(), l > 0 || want_input_grad) {
+                Some(g) => grad = g,
+                None => return None,
+            }
+        }
+        Some(grad)
+    }
+
+    fn zero_grad(&mut self) {
+        for l in &mut self.layers {
+            l.grad_coef.fill(F::zero());
+            l.grad_scale_base.fill(F::zero());
+            l.grad_scale_sp.fill(F::zero());
+        }
+    }
+
+    fn parameters(&mut self) -> Vec<Parameter<'_, F>> {
+        let mut out = Vec::new();
+        for l in &mut self.layers {
+            out.push(Parameter { value: &mut l.coef, grad: &l.grad_coef });
+            out.push(Parameter { value: &mut l.scale_base, grad: &l.grad_scale_base });
+            out.push(Parameter { value: &mut l.scale_sp, grad: &l.grad_scale_sp });
+        }
+        out
+    }
+
+    /// Per edge: G + k coefficients, w_b and w_s (4,700 for the study's KAN).
+    fn trainable_parameters(&self) -> usize {
+        self.layers.iter().map(|l| l.edges() * (l.n_basis() + 2)).sum()
+    }
+
+    /// pykan also counts per edge a mask, 4 symbolic affine values and a
+    /// symbolic mask, the knot grid of every input node, and node/subnode
+    /// scale and bias per output node (8,444 for the study's KAN).
+    fn pykan_equivalent_parameters(&self) -> Option<usize> {
+        Some(self.layers.iter().map(|l| l.edges() * (l.n_basis() + 2 + 6) + l.inputs * l.n_knots() + 4 * l.outputs).sum())
+    }
+
+    /// Names follow pykan's `state_dict` (`act_fun.{l}.coef`, ...).
+    fn tensors(&self) -> Vec<NamedTensor> {
+        let mut out = Vec::new();
+        for (l, layer) in self.layers.iter().enumerate() {
+            let (i, o, nb) = (layer.inputs, layer.outputs, layer.n_basis());
+            out.push(NamedTensor::new(format!("act_fun.{l}.grid"), &[i, layer.n_knots()], layer.knots.iter().copied()));
+            out.push(NamedTensor::new(format!("act_fun.{l}.coef"), &[i, o, nb], layer.coef.iter().copied()));
+            out.push(NamedTensor::new(format!("act_fun.{l}.scale_base"), &[i, o], layer.scale_base.iter().copied()));
+            out.push(NamedTensor::new(format!("act_fun.{l}.scale_sp"), &[i, o], layer.scale_sp.iter().copied()));
+        }
+        out
+    }
+
+    fn load_tensors(&mut self, tensors: &[NamedTensor]) -> Result<()> {
+        for (l, layer) in self.layers.iter_mut().enumerate() {
+            let (i, o, nb, nk) = (layer.inputs, layer.outputs, layer.n_basis(), layer.n_knots());
+            let mut knots = vec![F::zero(); i * nk];
+            load_tensor(tensors, &format!("act_fun.{l}.grid"), &[i, nk], &mut knots)?;
+            for row in knots.chunks(nk) {
+                ensure!(row.windows(2).all(|w| w[0] < w[1]), "layer {l} knots are not strictly increasing");
+            }
+            layer.knots = Array2::from_shape_vec((i, nk), knots).expect("i * nk knots");
+            load_tensor(tensors, &format!("act_fun.{l}.coef"), &[i, o, nb], &mut layer.coef)?;
+            load_tensor(tensors, &format!("act_fun.{l}.scale_base"), &[i, o], &mut layer.scale_base)?;
+            load_tensor(tensors, &format!("act_fun.{l}.scale_sp"), &[i, o], &mut layer.scale_sp)?;
+            layer.derive_basis_polynomials();
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::models::gradcheck::{check, inputs, project, projection};
+
+    /// Plain Cox-de Boor recursion over the whole knot vector, as pykan's
+    /// `B_batch` computes it: the independent reference for `evaluate`.
+    fn cox_de_boor(t: &[f64], x: f64) -> Vec<f64> {
+        let mut b: Vec<f64> = t.windows(2).map(|w| if x >= w[0] && x < w[1] { 1.0 } else { 0.0 }).collect();
+        for k in 1..=SPLINE_ORDER {
+            b = (0..b.len() - 1)
+                .map(|m| {
+                    (x - t[m]) / (t[m + k] - t[m]) * b[m] + (t[m + k + 1] - x) / (t[m + k + 1] - t[m + 1]) * b[m + 1]
+                })
+                .collect();
+        }
+        b
+    }
+
+    fn small_kan() -> Kan<f64> {
+        let config = KanConfig { width: vec![4, 3, 2], ..KanConfig::default() };
+        let mut kan = Kan::<f64>::new(config, 5).unwrap();
+        // Non-uniform knots on one node, so the general recursion is exercised.
+        kan.set_knots(0, 1, &[-2.5, -1.9, -1.0, -0.6, -0.1, 0.3, 0.45, 1.2, 1.6, 2.0, 2.9, 3.1]).unwrap();
+        // Larger coefficients than the initial noise, so splines matter.
+        for p in kan.parameters() {
+            for (k, v) in p.value.iter_mut().enumerate() {
+                *v += ((k * 37 % 13) as f64 / 13.0 - 0.5) * 0.8;
+            }
+        }
+        kan
+    }
+
+    #[test]
+    fn span_polynomials_and_derivatives_match_the_full_recursion() {
+        let kan = small_kan();
+        let layer = &kan.layers[0];
+        let spans = layer.spans();
+        for input in [0, 1] {
+            let t: Vec<f64> = layer.knots.row(input).to_vec();
+            for step in 0..400 {
+                let x = -3.2 + step as f64 * 0.016;
+                let full = cox_de_boor(&t, x);
+                let c = layer.evaluate(input, x);
+                let poly = &layer.basis_poly[input * spans + c.span];
+                let mut value = vec![0.0; full.len()];
+                let mut slope = vec![0.0; full.len()];
+                for (q, p) in poly.iter().enumerate() {
+                    let m = c.span as isize + q as isize - 3;
+                    if (0..full.len() as isize).contains(&m) {
+                        value[m as usize] = p[0] + c.u * (p[1] + c.u * (p[2] + c.u * p[3]));
+                        slope[m as usize] = p[1] + c.u * (2.0 * p[2] + 3.0 * c.u * p[3]);
+                    }
+                }
+                for m in 0..full.len() {
+                    assert!((value[m] - full[m]).abs() < 1e-12, "B_{m}({x}) {} vs {}", value[m], full[m]);
+                    let h = 1e-6;
+                    let numeric = (cox_de_boor(&t, x + h)[m] - cox_de_boor(&t, x - h)[m]) / (2.0 * h);
+                    assert!((slope[m] - numeric).abs() < 1e-5, "B'_{m}({x}) {} vs {numeric}", slope[m]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn study_kan_counts_4700_trainable_and_8444_pykan_equivalent() {
+        let mut kan = Kan::<f32>::new(KanConfig::default(), 42).unwrap();
+        assert_eq!(kan.trainable_parameters(), 4_700);
+        assert_eq!(kan.pykan_equivalent_parameters(), Some(8_444));
+        assert_eq!(kan.parameters().iter().map(|p| p.value.len()).sum::<usize>(), 4_700);
+        assert_eq!(kan.knots(0).dim(), (60, 12));
+        assert!((kan.knots(0)[[3, 0]] - -2.2).abs() < 1e-6 && (kan.knots(0)[[3, 11]] - 2.2).abs() < 1e-6);
+    }
+
+    #[test]
+    fn kan_backward_matches_finite_differences_for_every_parameter_and_the_input() {
+        let kan = small_kan();
+        // Inputs spread beyond the knots, so the silu-only region is covered too.
+        let x = inputs(37, 4, 3.0);
+        let proj = projection(37, 2);
+        let loss = |m: &Kan<f64>, x: &Array2<f64>| project(m.clone().forward(x.view(), Mode::Train).view(), &proj);
+        let mut trained = kan.clone();
+        trained.forward(x.view(), Mode::Train);
+        let dx = trained.backward(proj.view(), true).unwrap();
+        let mut xv = x.clone().into_raw_vec_and_offset().0;
+        let err = check(&mut xv, dx.as_slice().unwrap(), |v| loss(&kan, &Array2::from_shape_vec((37, 4), v.to_vec()).unwrap()));
+        assert!(err < 1e-5, "input grad {err}");
+        let grads: Vec<Vec<f64>> = trained.parameters().iter().map(|p| p.grad.to_vec()).collect();
+        assert_eq!(grads.len(), 6, "coef, scale_base, scale_sp per layer");
+        for (k, g) in grads.iter().enumerate() {
+            assert!(g.iter().any(|v| v.abs() > 1e-3), "parameter {k} got no gradient");
+            let mut probe = kan.clone();
+            let mut values = probe.parameters()[k].value.to_vec();
+            let err = check(&mut values, g, |v| {
+                probe.parameters()[k].value.copy_from_slice(v);
+                loss(&probe, &x)
+            });
+            assert!(err < 1e-6, "parameter {k} grad {err}");
+        }
+    }
+
+    #[test]
+    fn gradients_accumulate_until_zeroed() {
+        let mut kan = small_kan();
+        let x = inputs(5, 4, 1.0);
+        let proj = projection(5, 2);
+        kan.forward(x.view(), Mode::Train);
+        kan.backward(proj.view(), false);
+        let once: Vec<f64> = kan.parameters()[0].grad.to_vec();
+        kan.forward(x.view(), Mode::Train);
+        kan.backward(proj.view(), false);
+        let twice: Vec<f64> = kan.parameters()[0].grad.to_vec();
+        assert!(once.iter().zip(&twice).all(|(a, b)| (2.0 * a - b).abs() < 1e-12));
+        kan.zero_grad();
+        assert!(kan.parameters()[0].grad.iter().all(|&g| g == 0.0));
+    }
+
+    #[test]
+    fn bad_knots_are_rejected() {
+        let mut kan = small_kan();
+        assert!(kan.set_knots(0, 0, &[0.0; 12]).is_err());
+        assert!(kan.set_knots(0, 9, &[0.0; 12]).is_err());
+        assert!(Kan::<f32>::new(KanConfig { spline_order: 2, ..KanConfig::default() }, 1).is_err());
+    }
+}
