@@ -206,6 +206,22 @@ fn round_trip_is_bit_identical_counted_and_validates() {
     );
 }
 
+/// Asserts that every chunk holding `channel` is compressed with
+/// `compression` (`""` = stored) and that there is at least one.
+fn assert_chunk_compression(summary: &mcap::Summary, channel: u16, compression: &str) {
+    let chunks: Vec<&str> = summary
+        .chunk_indexes
+        .iter()
+        .filter(|c| c.message_index_offsets.contains_key(&channel))
+        .map(|c| c.compression.as_str())
+        .collect();
+    assert!(!chunks.is_empty(), "no chunk holds channel {channel}");
+    assert!(
+        chunks.iter().all(|c| *c == compression),
+        "channel {channel}: chunks {chunks:?}, expected {compression:?}"
+    );
+}
+
 /// Every message of the file as (topic, log time, publish time, sequence, bytes).
 fn all_messages(path: &Path) -> Vec<(String, u64, u64, u32, Vec<u8>)> {
     let bytes = std::fs::read(path).unwrap();
@@ -272,7 +288,7 @@ fn header_and_summary_follow_the_viewer_conventions() {
     assert!(summary
         .chunk_indexes
         .iter()
-        .all(|c| c.compression == "zstd" && !c.message_index_offsets.is_empty()));
+        .all(|c| !c.message_index_offsets.is_empty()));
     // end_stream keeps IMU and image messages in different chunks.
     let imu = summary
         .channels
@@ -291,6 +307,8 @@ fn header_and_summary_follow_the_viewer_conventions() {
         .iter()
         .all(|c| !(c.message_index_offsets.contains_key(&imu)
             && c.message_index_offsets.contains_key(&cam))));
+    assert_chunk_compression(&summary, imu, "zstd");
+    assert_chunk_compression(&summary, cam, "");
     let schema = |topic: &str| {
         summary
             .channels
@@ -515,6 +533,21 @@ fn annotate_replaces_by_prefix_and_keeps_originals_byte_identical() {
             .count(),
         2
     );
+    // Copied chunks keep their compression: images stored, IMU zstd.
+    let summary = mcap::Summary::read(&std::fs::read(&path).unwrap())
+        .unwrap()
+        .unwrap();
+    let channel_id = |topic: &str| {
+        summary
+            .channels
+            .values()
+            .find(|c| c.topic == topic)
+            .unwrap()
+            .id
+    };
+    assert_chunk_compression(&summary, channel_id(topics::IMU), "zstd");
+    assert_chunk_compression(&summary, channel_id("/cam0/image_raw"), "");
+    assert_chunk_compression(&summary, channel_id("/kanodo/mlp/dp"), "zstd");
     // The read-back path is unaffected.
     assert_eq!(read_recording(&path).unwrap().imu.len(), 2000);
     // Nothing but the file itself is left in the folder.

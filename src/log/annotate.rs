@@ -5,7 +5,7 @@ use super::reader::McapFile;
 use super::schemas::{
     float64_array, foxglove_pose, foxglove_time, log_time, FLOAT64_MULTI_ARRAY_SCHEMA,
 };
-use super::sink::McapSink;
+use super::sink::{ChunkCompression, McapSink};
 use super::writer::frame_transform;
 use crate::interrupt;
 use anyhow::{bail, Context, Result};
@@ -321,23 +321,25 @@ pub fn annotate(
         .collect();
     kept_channels.sort_by_key(|c| c.id);
     for channel in &kept_channels {
-        let schema_id = match &channel.schema {
-            Some(schema) => sink
-                .mcap()
-                .add_schema_with_id(schema.id, &schema.name, &schema.encoding, &schema.data)
-                .with_context(|| {
-                    format!("copying schema {} of {}", schema.name, input.display())
-                })?,
-            None => 0,
+        // Copied image channels stay stored, everything else zstd.
+        let (schema_id, compression) = match &channel.schema {
+            Some(schema) => (
+                sink.add_schema_with_id(schema.id, &schema.name, &schema.encoding, &schema.data)
+                    .with_context(|| {
+                        format!("copying schema {} of {}", schema.name, input.display())
+                    })?,
+                ChunkCompression::for_schema(&schema.name),
+            ),
+            None => (0, ChunkCompression::Zstd),
         };
-        sink.mcap()
-            .add_channel_with_id(
-                channel.id,
-                schema_id,
-                &channel.topic,
-                &channel.message_encoding,
-                &channel.metadata,
-            )
+        sink.add_channel_with_id(
+            channel.id,
+            schema_id,
+            &channel.topic,
+            &channel.message_encoding,
+            &channel.metadata,
+            compression,
+        )
             .with_context(|| format!("copying channel {} of {}", channel.topic, input.display()))?;
     }
 
@@ -357,8 +359,7 @@ pub fn annotate(
     for index in &metadata_indexes {
         interrupt::check()?;
         let metadata = source.metadata(index)?;
-        sink.mcap()
-            .write_metadata(&metadata)
+        sink.write_metadata(&metadata)
             .with_context(|| format!("copying metadata {}", index.name))?;
     }
     let new_attachments: BTreeSet<&str> = annotations
@@ -377,8 +378,7 @@ pub fn annotate(
     for index in &attachment_indexes {
         interrupt::check()?;
         let attachment = source.attachment(index)?;
-        sink.mcap()
-            .attach(&attachment)
+        sink.attach(&attachment)
             .with_context(|| format!("copying attachment {}", index.name))?;
     }
 
@@ -395,8 +395,7 @@ pub fn annotate(
             sink.end_chunk()?;
             current_chunk = chunk;
         }
-        sink.mcap()
-            .write_to_known_channel(header, data)
+        sink.write_copied_message(header, data)
             .with_context(|| format!("copying a message on {}", channel.topic))
     })?;
     let indexed_messages = source
@@ -411,8 +410,7 @@ pub fn annotate(
 
     annotations.write_messages(&mut sink)?;
     for metadata in &annotations.metadata {
-        sink.mcap()
-            .write_metadata(metadata)
+        sink.write_metadata(metadata)
             .with_context(|| format!("writing metadata {}", metadata.name))?;
     }
     for attachment in &annotations.attachments {
@@ -425,8 +423,7 @@ pub fn annotate(
             media_type: attachment.media_type.clone(),
             data: std::borrow::Cow::Borrowed(&attachment.data),
         };
-        sink.mcap()
-            .attach(&record)
+        sink.attach(&record)
             .with_context(|| format!("writing attachment {}", attachment.name))?;
     }
     interrupt::check()?;

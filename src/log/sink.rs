@@ -1,68 +1,229 @@
-//! The one place that turns typed messages into MCAP records: channels are
-//! created on first use per topic, and one encode buffer is reused for every
-//! message, so the per-message cost is a hash lookup, an encode and a copy.
+//! The one place that turns typed messages into MCAP records.
+//!
+//! The records are written here rather than through `mcap::Writer`, because
+//! that writer fixes one compression for all chunks, and images need another
+//! than the rest: PNG bytes do not compress (zstd saves ~5% at 2-3x the time),
+//! IMU, ground truth and poses shrink ~3x. Each channel says how its chunks are
+//! stored ([`ChunkCompression`]); a chunk only ever holds messages of one kind.
+//!
+//! Messages are encoded straight into the open chunk's buffer, so the
+//! per-message cost is a hash lookup, an encode and no allocation; a stored
+//! chunk's CRC is computed once and reused for the data-section CRC.
+//!
+//! Everything `mcap::Writer` gave is kept: empty profile, library field,
+//! message indexes after each chunk, chunk, metadata and attachment indexes,
+//! statistics, summary offsets and every CRC (chunk, attachment, data section,
+//! summary).
 
 use super::schemas::{log_time, SchemaSpec};
-use anyhow::{Context, Result};
-use mcap::records::MessageHeader;
-use mcap::{WriteOptions, Writer};
+use anyhow::{bail, Context, Result};
+use binrw::{BinWrite, Endian};
+use mcap::records::{self, op, MessageHeader, MessageIndexEntry};
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufWriter, Cursor, Write};
 use std::path::{Path, PathBuf};
 
 /// Uncompressed chunk size: big enough for zstd to work well, small enough to
 /// keep memory bounded and to let readers skip what they do not need.
-const CHUNK_SIZE: u64 = 4 * 1024 * 1024;
+const CHUNK_SIZE: usize = 4 * 1024 * 1024;
+
+/// Room for the message that takes a chunk past [`CHUNK_SIZE`] (a camera
+/// frame is ~0.2 MB), so the chunk buffer does not double to 8 MiB.
+const CHUNK_SLACK: usize = 1024 * 1024;
 
 /// The MCAP header's library field.
 pub const LIBRARY: &str = concat!("kanodo ", env!("CARGO_PKG_VERSION"));
 
+/// Schemas whose messages carry an already-compressed payload (PNG, JPEG,
+/// H.264), which zstd cannot shrink.
+const PRECOMPRESSED_SCHEMAS: &[&str] = &["foxglove.CompressedImage", "foxglove.CompressedVideo"];
+
+/// How the chunks of a channel are stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ChunkCompression {
+    /// zstd: for ordinary messages, which shrink about 3x.
+    Zstd,
+    /// As they are: for payloads that are compressed already.
+    Stored,
+}
+
+impl ChunkCompression {
+    /// The Chunk record's `compression` field.
+    fn name(self) -> &'static str {
+        match self {
+            ChunkCompression::Zstd => "zstd",
+            ChunkCompression::Stored => "",
+        }
+    }
+
+    /// [`ChunkCompression::Stored`] for the schemas of already-compressed
+    /// payloads (`foxglove.CompressedImage`, ...), zstd for everything else.
+    pub fn for_schema(schema_name: &str) -> Self {
+        if PRECOMPRESSED_SCHEMAS.contains(&schema_name) {
+            ChunkCompression::Stored
+        } else {
+            ChunkCompression::Zstd
+        }
+    }
+}
+
 struct ChannelSlot {
-    id: u16,
+    record: records::Channel,
+    compression: ChunkCompression,
     next_sequence: u32,
+    message_count: u64,
+    /// This channel's messages in the open chunk; emptied (capacity kept)
+    /// when the chunk is written.
+    index: Vec<MessageIndexEntry>,
+}
+
+#[derive(PartialEq, Eq, Hash)]
+struct SchemaContent {
+    name: String,
+    encoding: String,
+    data: Vec<u8>,
+}
+
+/// The file, its write position, and the CRC of everything written since
+/// the last [`Output::take_crc`].
+struct Output {
+    file: BufWriter<File>,
+    position: u64,
+    crc: crc32fast::Hasher,
+}
+
+impl Output {
+    fn write(&mut self, bytes: &[u8]) -> std::io::Result<()> {
+        self.file.write_all(bytes)?;
+        self.crc.update(bytes);
+        self.position += bytes.len() as u64;
+        Ok(())
+    }
+
+    /// Writes `bytes` whose CRC the caller has already computed in `hasher`,
+    /// so large payloads are not read a second time.
+    fn write_hashed(&mut self, bytes: &[u8], hasher: &crc32fast::Hasher) -> std::io::Result<()> {
+        self.file.write_all(bytes)?;
+        self.crc.combine(hasher);
+        self.position += bytes.len() as u64;
+        Ok(())
+    }
+
+    /// Opcode and length of a record whose body follows.
+    fn record_start(&mut self, opcode: u8, body_length: u64) -> std::io::Result<()> {
+        let mut start = [0u8; 9];
+        start[0] = opcode;
+        start[1..].copy_from_slice(&body_length.to_le_bytes());
+        self.write(&start)
+    }
+
+    fn record(&mut self, opcode: u8, body: &[u8]) -> std::io::Result<()> {
+        self.record_start(opcode, body.len() as u64)?;
+        self.write(body)
+    }
+
+    fn take_crc(&mut self) -> u32 {
+        std::mem::take(&mut self.crc).finalize()
+    }
+}
+
+/// The chunk being filled: its records, uncompressed.
+struct OpenChunk {
+    records: Vec<u8>,
+    compression: ChunkCompression,
+    /// Smallest and largest log time in the chunk.
+    bounds: Option<(u64, u64)>,
 }
 
 pub struct McapSink {
-    writer: Writer<BufWriter<File>>,
-    channels: HashMap<String, ChannelSlot>,
-    /// Reused for every message's encoding.
-    buffer: Vec<u8>,
+    out: Output,
     path: PathBuf,
+    chunk: OpenChunk,
+    /// Compressed chunk bytes, reused for every chunk.
+    compressed: Vec<u8>,
+    zstd: zstd::bulk::Compressor<'static>,
+    /// Record bodies other than messages, reused.
+    scratch: Vec<u8>,
+    channels: Vec<ChannelSlot>,
+    channel_by_topic: HashMap<String, usize>,
+    channel_by_id: HashMap<u16, usize>,
+    /// How channels created later on a topic store their chunks.
+    topic_compression: HashMap<String, ChunkCompression>,
+    schemas: BTreeMap<u16, SchemaContent>,
+    schema_by_content: HashMap<SchemaContent, u16>,
+    next_schema_id: u16,
+    next_channel_id: u16,
+    bounds: Option<(u64, u64)>,
+    chunk_indexes: Vec<records::ChunkIndex>,
+    metadata_indexes: Vec<records::MetadataIndex>,
+    attachment_indexes: Vec<records::AttachmentIndex>,
 }
 
-/// The finished file and what the writer counted.
+/// The finished file and what was written to it.
 pub struct Finished {
     pub file: File,
-    pub summary: mcap::Summary,
+    /// Messages per topic, for topics with at least one message.
+    pub messages_per_topic: BTreeMap<String, u64>,
+}
+
+/// Serialises an MCAP record body (little-endian, as the spec says) into
+/// `buffer`, replacing what it held.
+fn encode_body<T>(buffer: &mut Vec<u8>, value: &T) -> Result<()>
+where
+    T: for<'a> BinWrite<Args<'a> = ()>,
+{
+    buffer.clear();
+    value.write_options(&mut Cursor::new(buffer), Endian::Little, ()).context("encoding an MCAP record")
+}
+
+fn extend_bounds(bounds: &mut Option<(u64, u64)>, time: u64) {
+    *bounds = Some(match *bounds {
+        None => (time, time),
+        Some((start, end)) => (start.min(time), end.max(time)),
+    });
 }
 
 impl McapSink {
     /// Starts an MCAP file on `file`; `path` is only used in error messages.
     pub fn new(file: File, path: &Path) -> Result<Self> {
-        // The header profile stays empty: `ros2` would claim every channel is CDR.
-        let options = WriteOptions::new()
-            .compression(Some(mcap::Compression::Zstd))
-            .profile("")
-            .library(LIBRARY)
-            .chunk_size(Some(CHUNK_SIZE))
-            .emit_statistics(true)
-            .emit_message_indexes(true)
-            .emit_chunk_indexes(true)
-            .emit_summary_offsets(true)
-            .calculate_chunk_crcs(true)
-            .calculate_data_section_crc(true)
-            .calculate_summary_section_crc(true)
-            .calculate_attachment_crcs(true);
-        let writer = options
-            .create(BufWriter::with_capacity(1 << 20, file))
-            .with_context(|| format!("starting MCAP file {}", path.display()))?;
-        Ok(Self {
-            writer,
-            channels: HashMap::new(),
-            buffer: Vec::with_capacity(1 << 16),
+        let mut sink = Self {
+            out: Output {
+                file: BufWriter::with_capacity(1 << 20, file),
+                position: 0,
+                crc: crc32fast::Hasher::new(),
+            },
             path: path.to_path_buf(),
-        })
+            chunk: OpenChunk {
+                records: Vec::with_capacity(CHUNK_SIZE + CHUNK_SLACK),
+                compression: ChunkCompression::Zstd,
+                bounds: None,
+            },
+            compressed: Vec::new(),
+            // Level 0 is zstd's default level.
+            zstd: zstd::bulk::Compressor::new(0).context("starting the zstd compressor")?,
+            scratch: Vec::with_capacity(1 << 12),
+            channels: Vec::new(),
+            channel_by_topic: HashMap::new(),
+            channel_by_id: HashMap::new(),
+            topic_compression: HashMap::new(),
+            schemas: BTreeMap::new(),
+            schema_by_content: HashMap::new(),
+            next_schema_id: 1,
+            next_channel_id: 1,
+            bounds: None,
+            chunk_indexes: Vec::new(),
+            metadata_indexes: Vec::new(),
+            attachment_indexes: Vec::new(),
+        };
+        // The header profile stays empty: `ros2` would claim every channel is CDR.
+        let header = records::Header { profile: String::new(), library: LIBRARY.to_string() };
+        encode_body(&mut sink.scratch, &header)?;
+        sink.out
+            .write(mcap::MAGIC)
+            .and_then(|()| sink.out.record(op::HEADER, &sink.scratch))
+            .with_context(|| format!("starting MCAP file {}", path.display()))?;
+        Ok(sink)
     }
 
     pub fn create(path: &Path) -> Result<Self> {
@@ -70,13 +231,112 @@ impl McapSink {
         Self::new(file, path)
     }
 
-    /// The underlying writer, for copying records with their original ids.
-    pub fn mcap(&mut self) -> &mut Writer<BufWriter<File>> {
-        &mut self.writer
-    }
-
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// Sets how the chunks of `topic`'s channel are stored (zstd unless set),
+    /// whether or not the channel exists yet.
+    pub fn set_topic_compression(&mut self, topic: &str, compression: ChunkCompression) {
+        self.topic_compression.insert(topic.to_string(), compression);
+        if let Some(&slot) = self.channel_by_topic.get(topic) {
+            self.channels[slot].compression = compression;
+        }
+    }
+
+    /// Adds a schema under `id`, as a copied file had it. Adding the same
+    /// content under the same id again is a no-op.
+    pub fn add_schema_with_id(&mut self, id: u16, name: &str, encoding: &str, data: &[u8]) -> Result<u16> {
+        let content =
+            SchemaContent { name: name.to_string(), encoding: encoding.to_string(), data: data.to_vec() };
+        match self.schemas.get(&id) {
+            Some(existing) if *existing == content => Ok(id),
+            Some(_) => {
+                bail!("schema id {id} ({name}) is already used by another schema in {}", self.path.display())
+            }
+            None if id == 0 => bail!("schema {name}: id 0 means `no schema` in MCAP"),
+            None => {
+                self.insert_schema(id, content)?;
+                Ok(id)
+            }
+        }
+    }
+
+    /// The id of a schema with this content, adding it on first use.
+    fn schema_id(&mut self, content: SchemaContent) -> Result<u16> {
+        if let Some(&id) = self.schema_by_content.get(&content) {
+            return Ok(id);
+        }
+        let id = self.next_schema_id;
+        if id == 0 {
+            bail!("more than 65535 schemas in {}", self.path.display());
+        }
+        self.insert_schema(id, content)?;
+        Ok(id)
+    }
+
+    fn insert_schema(&mut self, id: u16, content: SchemaContent) -> Result<()> {
+        // The Schema record is its header followed by the length-prefixed data.
+        let header =
+            records::SchemaHeader { id, name: content.name.clone(), encoding: content.encoding.clone() };
+        encode_body(&mut self.scratch, &header)?;
+        self.scratch.extend_from_slice(&(content.data.len() as u32).to_le_bytes());
+        self.scratch.extend_from_slice(&content.data);
+        self.out
+            .record(op::SCHEMA, &self.scratch)
+            .with_context(|| format!("adding schema {} to {}", content.name, self.path.display()))?;
+        self.next_schema_id = self.next_schema_id.max(id.wrapping_add(1));
+        // A copied file may hold one content under two ids; new channels use the first.
+        self.schema_by_content
+            .entry(SchemaContent {
+                name: content.name.clone(),
+                encoding: content.encoding.clone(),
+                data: content.data.clone(),
+            })
+            .or_insert(id);
+        self.schemas.insert(id, content);
+        Ok(())
+    }
+
+    /// Adds a channel under `id`, as a copied file had it.
+    pub fn add_channel_with_id(
+        &mut self,
+        id: u16,
+        schema_id: u16,
+        topic: &str,
+        message_encoding: &str,
+        metadata: &BTreeMap<String, String>,
+        compression: ChunkCompression,
+    ) -> Result<()> {
+        if self.channel_by_id.contains_key(&id) {
+            bail!("channel id {id} ({topic}) added twice to {}", self.path.display());
+        }
+        if schema_id != 0 && !self.schemas.contains_key(&schema_id) {
+            bail!("channel {topic} names schema {schema_id}, which was never added");
+        }
+        let record = records::Channel {
+            id,
+            schema_id,
+            topic: topic.to_string(),
+            message_encoding: message_encoding.to_string(),
+            metadata: metadata.clone(),
+        };
+        encode_body(&mut self.scratch, &record)?;
+        self.out
+            .record(op::CHANNEL, &self.scratch)
+            .with_context(|| format!("adding channel {topic} to {}", self.path.display()))?;
+        let slot = self.channels.len();
+        self.channels.push(ChannelSlot {
+            record,
+            compression,
+            next_sequence: 0,
+            message_count: 0,
+            index: Vec::new(),
+        });
+        self.channel_by_id.insert(id, slot);
+        self.channel_by_topic.entry(topic.to_string()).or_insert(slot);
+        self.next_channel_id = self.next_channel_id.max(id.wrapping_add(1));
+        Ok(())
     }
 
     /// Returns the slot of `topic`, adding schema and channel on first use.
@@ -85,65 +345,100 @@ impl McapSink {
         topic: &str,
         schema: impl FnOnce() -> Result<(String, String, Vec<u8>)>,
         message_encoding: &str,
-    ) -> Result<&mut ChannelSlot> {
-        if !self.channels.contains_key(topic) {
-            let (name, encoding, data) = schema()?;
-            let schema_id = self
-                .writer
-                .add_schema(&name, &encoding, &data)
-                .with_context(|| format!("adding schema {name} to {}", self.path.display()))?;
-            let id = self
-                .writer
-                .add_channel(schema_id, topic, message_encoding, &BTreeMap::new())
-                .with_context(|| format!("adding channel {topic} to {}", self.path.display()))?;
-            self.channels.insert(
-                topic.to_string(),
-                ChannelSlot {
-                    id,
-                    next_sequence: 0,
-                },
-            );
+    ) -> Result<usize> {
+        if let Some(&slot) = self.channel_by_topic.get(topic) {
+            return Ok(slot);
         }
-        // Inserted just above when it was missing.
-        Ok(self.channels.get_mut(topic).expect("channel slot present"))
+        let (name, encoding, data) = schema()?;
+        let schema_id = self.schema_id(SchemaContent { name, encoding, data })?;
+        let id = self.next_channel_id;
+        if id == 0 || self.channel_by_id.contains_key(&id) {
+            bail!("no channel id left for {topic} in {}", self.path.display());
+        }
+        let compression = self.topic_compression.get(topic).copied().unwrap_or(ChunkCompression::Zstd);
+        self.add_channel_with_id(id, schema_id, topic, message_encoding, &BTreeMap::new(), compression)?;
+        Ok(self.channels.len() - 1)
     }
 
-    /// Writes `self.buffer` as one message on `topic`.
-    fn write_buffer(
+    /// Appends one Message record to the open chunk, its data written by
+    /// `encode` straight into the chunk buffer. Starts a new chunk when the
+    /// open one is full or stores its chunks differently.
+    fn append_message(
+        &mut self,
+        slot: usize,
+        header: MessageHeader,
+        encode: impl FnOnce(&mut Vec<u8>) -> Result<()>,
+    ) -> Result<()> {
+        let compression = self.channels[slot].compression;
+        let chunk = &self.chunk;
+        if !chunk.records.is_empty() && (chunk.compression != compression || chunk.records.len() > CHUNK_SIZE)
+        {
+            self.end_chunk()?;
+        }
+        self.chunk.compression = compression;
+        let records = &mut self.chunk.records;
+        let start = records.len();
+        records.push(op::MESSAGE);
+        records.extend_from_slice(&[0; 8]); // length, set below
+        records.extend_from_slice(&header.channel_id.to_le_bytes());
+        records.extend_from_slice(&header.sequence.to_le_bytes());
+        records.extend_from_slice(&header.log_time.to_le_bytes());
+        records.extend_from_slice(&header.publish_time.to_le_bytes());
+        if let Err(e) = encode(records) {
+            records.truncate(start);
+            return Err(e);
+        }
+        let length = (records.len() - start - 9) as u64;
+        records[start + 1..start + 9].copy_from_slice(&length.to_le_bytes());
+        extend_bounds(&mut self.chunk.bounds, header.log_time);
+        extend_bounds(&mut self.bounds, header.log_time);
+        let channel = &mut self.channels[slot];
+        channel.message_count += 1;
+        channel.index.push(MessageIndexEntry { log_time: header.log_time, offset: start as u64 });
+        Ok(())
+    }
+
+    /// Writes a message on `topic` at `t_ns` (log and publish time), its data
+    /// encoded by `encode`.
+    fn write_message(
         &mut self,
         topic: &str,
         t_ns: i64,
         schema: impl FnOnce() -> Result<(String, String, Vec<u8>)>,
         message_encoding: &str,
+        encode: impl FnOnce(&mut Vec<u8>) -> Result<()>,
     ) -> Result<()> {
         let time = log_time(t_ns).with_context(|| format!("message on {topic}"))?;
         let slot = self.channel(topic, schema, message_encoding)?;
+        let channel = &mut self.channels[slot];
         let header = MessageHeader {
-            channel_id: slot.id,
-            sequence: slot.next_sequence,
+            channel_id: channel.record.id,
+            sequence: channel.next_sequence,
             log_time: time,
             publish_time: time,
         };
-        slot.next_sequence = slot.next_sequence.wrapping_add(1);
-        self.writer
-            .write_to_known_channel(&header, &self.buffer)
-            .with_context(|| {
-                format!(
-                    "writing a message on {topic} at {t_ns} ns to {}",
-                    self.path.display()
-                )
-            })
+        channel.next_sequence = channel.next_sequence.wrapping_add(1);
+        self.append_message(slot, header, encode)
+            .with_context(|| format!("writing a message on {topic} at {t_ns} ns to {}", self.path.display()))
+    }
+
+    /// Copies a message as it was, onto a channel added with
+    /// [`McapSink::add_channel_with_id`].
+    pub fn write_copied_message(&mut self, header: &MessageHeader, data: &[u8]) -> Result<()> {
+        let Some(&slot) = self.channel_by_id.get(&header.channel_id) else {
+            bail!("message {} names channel {}, which was never added", header.sequence, header.channel_id);
+        };
+        self.append_message(slot, *header, |records| {
+            records.extend_from_slice(data);
+            Ok(())
+        })
     }
 
     /// Writes a Foxglove protobuf message.
-    pub fn write_protobuf<T: foxglove::Encode>(
-        &mut self,
-        topic: &str,
-        t_ns: i64,
-        message: &T,
-    ) -> Result<()> {
-        self.encode_protobuf(topic, message)?;
-        self.write_buffer(topic, t_ns, protobuf_schema::<T>, "protobuf")
+    pub fn write_protobuf<T: foxglove::Encode>(&mut self, topic: &str, t_ns: i64, message: &T) -> Result<()> {
+        self.write_message(topic, t_ns, protobuf_schema::<T>, "protobuf", |records| {
+            encode_protobuf(records, topic, message)
+        })
     }
 
     /// Writes a Foxglove protobuf message whose bytes field `field_number` is
@@ -158,17 +453,11 @@ impl McapSink {
         field_number: u32,
         bytes: &[u8],
     ) -> Result<()> {
-        self.encode_protobuf(topic, message)?;
-        append_bytes_field(&mut self.buffer, field_number, bytes);
-        self.write_buffer(topic, t_ns, protobuf_schema::<T>, "protobuf")
-    }
-
-    fn encode_protobuf<T: foxglove::Encode>(&mut self, topic: &str, message: &T) -> Result<()> {
-        self.buffer.clear();
-        message
-            .encode(&mut self.buffer)
-            .map_err(|e| anyhow::anyhow!("{e}"))
-            .with_context(|| format!("encoding a message on {topic}"))
+        self.write_message(topic, t_ns, protobuf_schema::<T>, "protobuf", |records| {
+            encode_protobuf(records, topic, message)?;
+            append_bytes_field(records, field_number, bytes);
+            Ok(())
+        })
     }
 
     /// Writes a ROS 2 message in CDR little-endian.
@@ -179,46 +468,269 @@ impl McapSink {
         spec: &SchemaSpec,
         message: &T,
     ) -> Result<()> {
-        self.buffer.clear();
-        cdr::serialize_into::<_, _, _, cdr::CdrLe>(&mut self.buffer, message, cdr::Infinite)
-            .with_context(|| format!("encoding a message on {topic}"))?;
-        let schema = || {
-            Ok((
-                spec.name.to_string(),
-                spec.encoding.to_string(),
-                spec.data.to_vec(),
-            ))
+        let schema = || Ok((spec.name.to_string(), spec.encoding.to_string(), spec.data.to_vec()));
+        self.write_message(topic, t_ns, schema, spec.message_encoding, |records| {
+            cdr::serialize_into::<_, _, _, cdr::CdrLe>(records, message, cdr::Infinite)
+                .with_context(|| format!("encoding a message on {topic}"))
+        })
+    }
+
+    /// A Metadata record, outside any chunk.
+    pub fn write_metadata(&mut self, metadata: &records::Metadata) -> Result<()> {
+        let offset = self.out.position;
+        encode_body(&mut self.scratch, metadata)?;
+        self.out
+            .record(op::METADATA, &self.scratch)
+            .with_context(|| format!("writing metadata {} to {}", metadata.name, self.path.display()))?;
+        self.metadata_indexes.push(records::MetadataIndex {
+            offset,
+            length: self.out.position - offset,
+            name: metadata.name.clone(),
+        });
+        Ok(())
+    }
+
+    /// An Attachment record with its CRC, outside any chunk.
+    pub fn attach(&mut self, attachment: &mcap::Attachment) -> Result<()> {
+        let offset = self.out.position;
+        let header = records::AttachmentHeader {
+            log_time: attachment.log_time,
+            create_time: attachment.create_time,
+            name: attachment.name.clone(),
+            media_type: attachment.media_type.clone(),
         };
-        self.write_buffer(topic, t_ns, schema, spec.message_encoding)
+        encode_body(&mut self.scratch, &header)?;
+        let data: &[u8] = &attachment.data;
+        self.scratch.extend_from_slice(&(data.len() as u64).to_le_bytes());
+        // The attachment CRC covers every field before it.
+        let mut crc = crc32fast::Hasher::new();
+        crc.update(&self.scratch);
+        crc.update(data);
+        let crc = crc.finalize();
+        let body_length = self.scratch.len() + data.len() + 4;
+        let out = &mut self.out;
+        out.record_start(op::ATTACHMENT, body_length as u64)
+            .and_then(|()| out.write(&self.scratch))
+            .and_then(|()| out.write(data))
+            .and_then(|()| out.write(&crc.to_le_bytes()))
+            .with_context(|| format!("writing attachment {} to {}", attachment.name, self.path.display()))?;
+        self.attachment_indexes.push(records::AttachmentIndex {
+            offset,
+            length: self.out.position - offset,
+            log_time: attachment.log_time,
+            create_time: attachment.create_time,
+            data_size: data.len() as u64,
+            name: attachment.name.clone(),
+            media_type: attachment.media_type.clone(),
+        });
+        Ok(())
     }
 
-    /// Closes the current chunk so the next messages start a new one.
+    /// Writes the open chunk, if it holds anything, followed by its message
+    /// indexes, so the next messages start a new chunk.
     pub fn end_chunk(&mut self) -> Result<()> {
-        self.writer
-            .flush()
-            .with_context(|| format!("closing a chunk of {}", self.path.display()))
+        if self.chunk.records.is_empty() {
+            return Ok(());
+        }
+        self.write_chunk().with_context(|| format!("writing a chunk to {}", self.path.display()))
     }
 
-    /// Writes the summary and footer and flushes everything to the file.
+    fn write_chunk(&mut self) -> Result<()> {
+        let chunk_start = self.out.position;
+        let records = &self.chunk.records;
+        let mut records_crc = crc32fast::Hasher::new();
+        records_crc.update(records);
+        let compression = self.chunk.compression;
+        let payload: &[u8] = match compression {
+            ChunkCompression::Stored => records,
+            ChunkCompression::Zstd => {
+                self.compressed.clear();
+                self.compressed.reserve(zstd::zstd_safe::compress_bound(records.len()));
+                self.zstd
+                    .compress_to_buffer(records, &mut self.compressed)
+                    .context("zstd-compressing a chunk")?;
+                &self.compressed
+            }
+        };
+        let (start_time, end_time) = self.chunk.bounds.unwrap_or((0, 0));
+        let header = records::ChunkHeader {
+            message_start_time: start_time,
+            message_end_time: end_time,
+            uncompressed_size: records.len() as u64,
+            uncompressed_crc: records_crc.clone().finalize(),
+            compression: compression.name().to_string(),
+            compressed_size: payload.len() as u64,
+        };
+        encode_body(&mut self.scratch, &header)?;
+        let out = &mut self.out;
+        out.record_start(op::CHUNK, (self.scratch.len() + payload.len()) as u64)?;
+        out.write(&self.scratch)?;
+        match compression {
+            // Stored bytes are the records, whose CRC is already known.
+            ChunkCompression::Stored => out.write_hashed(payload, &records_crc)?,
+            ChunkCompression::Zstd => out.write(payload)?,
+        }
+        let chunk_length = out.position - chunk_start;
+
+        // One MessageIndex per channel in the chunk, in channel id order.
+        let index_start = out.position;
+        let mut in_chunk: Vec<usize> =
+            (0..self.channels.len()).filter(|&slot| !self.channels[slot].index.is_empty()).collect();
+        in_chunk.sort_by_key(|&slot| self.channels[slot].record.id);
+        let mut message_index_offsets = BTreeMap::new();
+        for slot in in_chunk {
+            let channel = &mut self.channels[slot];
+            let index = records::MessageIndex {
+                channel_id: channel.record.id,
+                records: std::mem::take(&mut channel.index),
+            };
+            message_index_offsets.insert(index.channel_id, out.position);
+            encode_body(&mut self.scratch, &index)?;
+            out.record(op::MESSAGE_INDEX, &self.scratch)?;
+            channel.index = index.records;
+            channel.index.clear();
+        }
+        self.chunk_indexes.push(records::ChunkIndex {
+            message_start_time: start_time,
+            message_end_time: end_time,
+            chunk_start_offset: chunk_start,
+            chunk_length,
+            message_index_offsets,
+            message_index_length: out.position - index_start,
+            compression: header.compression,
+            compressed_size: header.compressed_size,
+            uncompressed_size: header.uncompressed_size,
+        });
+        self.chunk.records.clear();
+        self.chunk.bounds = None;
+        Ok(())
+    }
+
+    /// Writes the last chunk, DataEnd, the summary (schemas, channels,
+    /// statistics, chunk, attachment and metadata indexes, summary offsets)
+    /// and the footer, and flushes everything to the file.
     pub fn finish(mut self) -> Result<Finished> {
+        self.end_chunk()?;
         let path = self.path.clone();
-        let summary = self
-            .writer
-            .finish()
-            .with_context(|| format!("finishing {}", path.display()))?;
+        self.write_summary().with_context(|| format!("finishing {}", path.display()))?;
         let file = self
-            .writer
-            .into_inner()
+            .out
+            .file
             .into_inner()
             .map_err(|e| e.into_error())
             .with_context(|| format!("flushing {}", path.display()))?;
-        Ok(Finished { file, summary })
+        let mut messages_per_topic = BTreeMap::new();
+        for channel in self.channels.iter().filter(|c| c.message_count > 0) {
+            *messages_per_topic.entry(channel.record.topic.clone()).or_insert(0) += channel.message_count;
+        }
+        Ok(Finished { file, messages_per_topic })
+    }
+
+    fn write_summary(&mut self) -> Result<()> {
+        let data_section_crc = self.out.take_crc();
+        encode_body(&mut self.scratch, &records::DataEnd { data_section_crc })?;
+        self.out.record(op::DATA_END, &self.scratch)?;
+        // The summary CRC starts here.
+        self.out.take_crc();
+        let summary_start = self.out.position;
+        let mut groups = Vec::new();
+
+        let mut group_start = self.out.position;
+        for (&id, schema) in &self.schemas {
+            let header =
+                records::SchemaHeader { id, name: schema.name.clone(), encoding: schema.encoding.clone() };
+            encode_body(&mut self.scratch, &header)?;
+            self.scratch.extend_from_slice(&(schema.data.len() as u32).to_le_bytes());
+            self.scratch.extend_from_slice(&schema.data);
+            self.out.record(op::SCHEMA, &self.scratch)?;
+        }
+        self.close_group(op::SCHEMA, &mut group_start, &mut groups);
+
+        let mut by_id: Vec<&ChannelSlot> = self.channels.iter().collect();
+        by_id.sort_by_key(|c| c.record.id);
+        for channel in &by_id {
+            encode_body(&mut self.scratch, &channel.record)?;
+            self.out.record(op::CHANNEL, &self.scratch)?;
+        }
+        self.close_group(op::CHANNEL, &mut group_start, &mut groups);
+
+        let (message_start_time, message_end_time) = self.bounds.unwrap_or((0, 0));
+        let statistics = records::Statistics {
+            message_count: self.channels.iter().map(|c| c.message_count).sum(),
+            schema_count: self.schemas.len() as u16,
+            channel_count: self.channels.len() as u32,
+            attachment_count: self.attachment_indexes.len() as u32,
+            metadata_count: self.metadata_indexes.len() as u32,
+            chunk_count: self.chunk_indexes.len() as u32,
+            message_start_time,
+            message_end_time,
+            channel_message_counts: self
+                .channels
+                .iter()
+                .filter(|c| c.message_count > 0)
+                .map(|c| (c.record.id, c.message_count))
+                .collect(),
+        };
+        encode_body(&mut self.scratch, &statistics)?;
+        self.out.record(op::STATISTICS, &self.scratch)?;
+        self.close_group(op::STATISTICS, &mut group_start, &mut groups);
+
+        for index in &self.chunk_indexes {
+            encode_body(&mut self.scratch, index)?;
+            self.out.record(op::CHUNK_INDEX, &self.scratch)?;
+        }
+        self.close_group(op::CHUNK_INDEX, &mut group_start, &mut groups);
+        for index in &self.attachment_indexes {
+            encode_body(&mut self.scratch, index)?;
+            self.out.record(op::ATTACHMENT_INDEX, &self.scratch)?;
+        }
+        self.close_group(op::ATTACHMENT_INDEX, &mut group_start, &mut groups);
+        for index in &self.metadata_indexes {
+            encode_body(&mut self.scratch, index)?;
+            self.out.record(op::METADATA_INDEX, &self.scratch)?;
+        }
+        self.close_group(op::METADATA_INDEX, &mut group_start, &mut groups);
+
+        let summary_offset_start = self.out.position;
+        for group in &groups {
+            encode_body(&mut self.scratch, group)?;
+            self.out.record(op::SUMMARY_OFFSET, &self.scratch)?;
+        }
+        // The summary CRC covers the footer up to the CRC field itself.
+        self.out.record_start(op::FOOTER, 8 + 8 + 4)?;
+        self.out.write(&summary_start.to_le_bytes())?;
+        self.out.write(&summary_offset_start.to_le_bytes())?;
+        let summary_crc = self.out.take_crc();
+        self.out.write(&summary_crc.to_le_bytes())?;
+        self.out.write(mcap::MAGIC)?;
+        Ok(())
+    }
+
+    /// Ends a group of summary records of one opcode, noting its place for
+    /// the Summary Offset records when it holds any.
+    fn close_group(&self, opcode: u8, start: &mut u64, groups: &mut Vec<records::SummaryOffset>) {
+        let end = self.out.position;
+        if end > *start {
+            groups.push(records::SummaryOffset {
+                group_opcode: opcode,
+                group_start: *start,
+                group_length: end - *start,
+            });
+        }
+        *start = end;
     }
 }
 
 fn protobuf_schema<T: foxglove::Encode>() -> Result<(String, String, Vec<u8>)> {
     let schema = super::schemas::foxglove_schema::<T>()?;
     Ok((schema.name, schema.encoding, schema.data.into_owned()))
+}
+
+fn encode_protobuf<T: foxglove::Encode>(buffer: &mut Vec<u8>, topic: &str, message: &T) -> Result<()> {
+    message
+        .encode(buffer)
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .with_context(|| format!("encoding a message on {topic}"))
 }
 
 /// Appends a length-delimited protobuf field (wire type 2).

@@ -4,7 +4,7 @@ use super::schemas::{
     float64_array, foxglove_pose, foxglove_time, ros_time, wxyz_to_xyzw, RosHeader, RosImu,
     RosQuaternion, RosVector3, FLOAT64_MULTI_ARRAY_SCHEMA, IMU_SCHEMA, NO_ORIENTATION_COVARIANCE,
 };
-use super::sink::McapSink;
+use super::sink::{ChunkCompression, McapSink};
 use super::{frames, topics, IMAGE_TOPIC_SUFFIX, RECORDING_METADATA, SENSOR_METADATA_PREFIX};
 use crate::recording::{GroundTruthSample, ImuSample, PoseSample, PositionSample, SensorConfig};
 use anyhow::{bail, Context, Result};
@@ -157,8 +157,11 @@ impl LogWriter {
     /// the PNG bytes go in as given, never re-encoded.
     pub fn write_frame(&mut self, camera: &str, t_ns: i64, png: &[u8]) -> Result<()> {
         if !self.image_topics.contains_key(camera) {
-            self.image_topics
-                .insert(camera.to_string(), format!("/{camera}{IMAGE_TOPIC_SUFFIX}"));
+            let topic = format!("/{camera}{IMAGE_TOPIC_SUFFIX}");
+            // PNG is compressed already: zstd would cost 2-3x the time to save ~5%.
+            self.sink
+                .set_topic_compression(&topic, ChunkCompression::Stored);
+            self.image_topics.insert(camera.to_string(), topic);
         }
         // Inserted just above when it was missing.
         let topic = self.image_topics.get(camera).expect("image topic present");
@@ -192,14 +195,7 @@ impl LogWriter {
             metadata.insert("yaml".to_string(), config.yaml_text.clone());
             let name = format!("{SENSOR_METADATA_PREFIX}{}", config.name);
             self.sink
-                .mcap()
-                .write_metadata(&mcap::records::Metadata {
-                    name: name.clone(),
-                    metadata,
-                })
-                .with_context(|| {
-                    format!("writing metadata {name} to {}", self.sink.path().display())
-                })?;
+                .write_metadata(&mcap::records::Metadata { name, metadata })?;
             if let (Some(t_bs), true) = (config.t_bs, config.name != frames::BODY) {
                 let (translation, rotation) =
                     split_transform(&t_bs).with_context(|| format!("T_BS of {}", config.name))?;
@@ -228,18 +224,10 @@ impl LogWriter {
     ) -> Result<()> {
         let mut metadata = extra.clone();
         metadata.insert("sequence".to_string(), sequence.to_string());
-        self.sink
-            .mcap()
-            .write_metadata(&mcap::records::Metadata {
-                name: RECORDING_METADATA.to_string(),
-                metadata,
-            })
-            .with_context(|| {
-                format!(
-                    "writing metadata {RECORDING_METADATA} to {}",
-                    self.sink.path().display()
-                )
-            })
+        self.sink.write_metadata(&mcap::records::Metadata {
+            name: RECORDING_METADATA.to_string(),
+            metadata,
+        })
     }
 
     /// Closes the current chunk, so the next stream starts its own chunks
@@ -252,27 +240,13 @@ impl LogWriter {
     pub fn finish(self) -> Result<WriteStats> {
         let path = self.sink.path().to_path_buf();
         let finished = self.sink.finish()?;
-        let stats = finished
-            .summary
-            .stats
-            .as_ref()
-            .context("the MCAP writer kept no statistics")?;
-        let mut messages_per_topic = BTreeMap::new();
-        for (channel_id, count) in &stats.channel_message_counts {
-            let channel = finished
-                .summary
-                .channels
-                .get(channel_id)
-                .context("statistics name an unknown channel")?;
-            *messages_per_topic.entry(channel.topic.clone()).or_insert(0) += count;
-        }
         let bytes = finished
             .file
             .metadata()
             .with_context(|| format!("reading the size of {}", path.display()))?
             .len();
         Ok(WriteStats {
-            messages_per_topic,
+            messages_per_topic: finished.messages_per_topic,
             bytes,
         })
     }
