@@ -71,12 +71,19 @@ fn main() {
     }
     let zip_bytes = std::fs::metadata(&zip).expect("zip").len() as f64;
     let (cat_s, _) = timed(Command::new("sh").arg("-c").arg(format!("cat '{}' > /dev/null", zip.display())));
+    // The floor of any converter that writes the bytes out once: the same
+    // size copied into a new file (page-cache writes cost far more than reads).
+    let copy = work.join("synthetic_copy.zip");
+    let (copy_s, _) = timed(Command::new("cp").arg(&zip).arg(&copy));
+    std::fs::remove_file(&copy).expect("remove the copy");
     let out = work.join("synthetic.mcap");
     let (conv_s, rss_mb) = timed(Command::new(&bin).args(["convert", "--quiet"]).arg(&zip).arg(&out).stdout(std::process::Stdio::null()));
     let mb = zip_bytes / 1e6;
     println!("synthetic zip: {mb:.0} MB, {frames} frames per camera");
     println!("cat zip > /dev/null: {cat_s:.2} s ({:.0} MB/s)", mb / cat_s);
+    println!("cp zip new-file:     {copy_s:.2} s ({:.0} MB/s, ratio to cat {:.2})", mb / copy_s, cat_s / copy_s);
     println!("kanodo convert:      {conv_s:.2} s ({:.0} MB/s)", mb / conv_s);
     println!("speed ratio convert/cat: {:.2} (goal >= 0.5)", cat_s / conv_s);
+    println!("convert / cp: {:.2} (1.0 = as fast as copying the zip)", copy_s / conv_s);
     println!("peak memory of convert: {rss_mb:.0} MB (goal < 200 MB)");
 }

@@ -177,6 +177,27 @@ where
     value.write_options(&mut Cursor::new(buffer), Endian::Little, ()).context("encoding an MCAP record")
 }
 
+/// A Schema record body: its header followed by the length-prefixed data.
+fn encode_schema(buffer: &mut Vec<u8>, id: u16, schema: &SchemaContent) -> Result<()> {
+    let header = records::SchemaHeader { id, name: schema.name.clone(), encoding: schema.encoding.clone() };
+    encode_body(buffer, &header)?;
+    buffer.extend_from_slice(&(schema.data.len() as u32).to_le_bytes());
+    buffer.extend_from_slice(&schema.data);
+    Ok(())
+}
+
+/// One record of `opcode` per item, each body serialised through `scratch`.
+fn write_all_records<T>(out: &mut Output, scratch: &mut Vec<u8>, opcode: u8, items: &[T]) -> Result<()>
+where
+    T: for<'a> BinWrite<Args<'a> = ()>,
+{
+    for item in items {
+        encode_body(scratch, item)?;
+        out.record(opcode, scratch)?;
+    }
+    Ok(())
+}
+
 fn extend_bounds(bounds: &mut Option<(u64, u64)>, time: u64) {
     *bounds = Some(match *bounds {
         None => (time, time),
@@ -276,12 +297,7 @@ impl McapSink {
     }
 
     fn insert_schema(&mut self, id: u16, content: SchemaContent) -> Result<()> {
-        // The Schema record is its header followed by the length-prefixed data.
-        let header =
-            records::SchemaHeader { id, name: content.name.clone(), encoding: content.encoding.clone() };
-        encode_body(&mut self.scratch, &header)?;
-        self.scratch.extend_from_slice(&(content.data.len() as u32).to_le_bytes());
-        self.scratch.extend_from_slice(&content.data);
+        encode_schema(&mut self.scratch, id, &content)?;
         self.out
             .record(op::SCHEMA, &self.scratch)
             .with_context(|| format!("adding schema {} to {}", content.name, self.path.display()))?;
@@ -637,11 +653,7 @@ impl McapSink {
 
         let mut group_start = self.out.position;
         for (&id, schema) in &self.schemas {
-            let header =
-                records::SchemaHeader { id, name: schema.name.clone(), encoding: schema.encoding.clone() };
-            encode_body(&mut self.scratch, &header)?;
-            self.scratch.extend_from_slice(&(schema.data.len() as u32).to_le_bytes());
-            self.scratch.extend_from_slice(&schema.data);
+            encode_schema(&mut self.scratch, id, schema)?;
             self.out.record(op::SCHEMA, &self.scratch)?;
         }
         self.close_group(op::SCHEMA, &mut group_start, &mut groups);
@@ -675,27 +687,15 @@ impl McapSink {
         self.out.record(op::STATISTICS, &self.scratch)?;
         self.close_group(op::STATISTICS, &mut group_start, &mut groups);
 
-        for index in &self.chunk_indexes {
-            encode_body(&mut self.scratch, index)?;
-            self.out.record(op::CHUNK_INDEX, &self.scratch)?;
-        }
+        write_all_records(&mut self.out, &mut self.scratch, op::CHUNK_INDEX, &self.chunk_indexes)?;
         self.close_group(op::CHUNK_INDEX, &mut group_start, &mut groups);
-        for index in &self.attachment_indexes {
-            encode_body(&mut self.scratch, index)?;
-            self.out.record(op::ATTACHMENT_INDEX, &self.scratch)?;
-        }
+        write_all_records(&mut self.out, &mut self.scratch, op::ATTACHMENT_INDEX, &self.attachment_indexes)?;
         self.close_group(op::ATTACHMENT_INDEX, &mut group_start, &mut groups);
-        for index in &self.metadata_indexes {
-            encode_body(&mut self.scratch, index)?;
-            self.out.record(op::METADATA_INDEX, &self.scratch)?;
-        }
+        write_all_records(&mut self.out, &mut self.scratch, op::METADATA_INDEX, &self.metadata_indexes)?;
         self.close_group(op::METADATA_INDEX, &mut group_start, &mut groups);
 
         let summary_offset_start = self.out.position;
-        for group in &groups {
-            encode_body(&mut self.scratch, group)?;
-            self.out.record(op::SUMMARY_OFFSET, &self.scratch)?;
-        }
+        write_all_records(&mut self.out, &mut self.scratch, op::SUMMARY_OFFSET, &groups)?;
         // The summary CRC covers the footer up to the CRC field itself.
         self.out.record_start(op::FOOTER, 8 + 8 + 4)?;
         self.out.write(&summary_start.to_le_bytes())?;
