@@ -7,10 +7,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if [[ "${KANODO_SKIP_RERUN:-0}" != 1 ]]; then
-  if [[ ! -x venv/bin/rerun || ! -x venv/bin/python ]]; then
-    python3 -m venv venv
-    venv/bin/pip install --quiet --disable-pip-version-check rerun-sdk mcap
+  if [[ ! -x venv-viewer/bin/rerun || ! -x venv-viewer/bin/python ]]; then
+    python3 -m venv venv-viewer
+    venv-viewer/bin/pip install --quiet --disable-pip-version-check rerun-sdk mcap
   fi
-  export RERUN_VENV="$PWD/venv"
+  export RERUN_VENV="$PWD/venv-viewer"
 fi
 cargo test --release --locked

@@ -151,3 +151,77 @@ impl Summary {
         out
     }
 }
+
+/// One row of the study's Table 2 (V1_01_easy, W = 10), as published. Its
+/// drift columns use the overlapping sum.
+pub struct StudyRow {
+    pub name: &'static str,
+    pub params: usize,
+    pub drmse_m: f64,
+    pub dmae_m: f64,
+    pub p50_m: f64,
+    pub p90_m: f64,
+    pub final_m: f64,
+}
+
+/// The study's Table 2 (PROTOCOL.md), the reference kanodo's rows stand beside.
+pub const STUDY_TABLE2: [StudyRow; 2] = [
+    StudyRow { name: "mlp", params: 57_859, drmse_m: 0.023, dmae_m: 0.021, p50_m: 5.18, p90_m: 10.06, final_m: 17.23 },
+    StudyRow { name: "kan", params: 8_444, drmse_m: 0.022, dmae_m: 0.019, p50_m: 3.22, p90_m: 6.96, final_m: 9.61 },
+];
+
+/// The study's rows next to kanodo's measured ones (overlapping mode, which
+/// is how the study integrates), baselines included.
+pub fn study_comparison(summary: &Summary) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "Beside the study's Table 2 (overlapping integration, as the study does it; {} protocol):", summary.protocol);
+    let _ = writeln!(
+        out,
+        "{:<22} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
+        "row", "params", "dRMSE m", "dMAE m", "P50 m", "P90 m", "final m"
+    );
+    for study in &STUDY_TABLE2 {
+        let _ = writeln!(
+            out,
+            "{:<22} {:>9} {:>9.3} {:>9.3} {:>9.2} {:>9.2} {:>9.2}",
+            format!("study {}", study.name),
+            study.params,
+            study.drmse_m,
+            study.dmae_m,
+            study.p50_m,
+            study.p90_m,
+            study.final_m
+        );
+        if let Some(ours) = summary.models.iter().find(|m| m.name == study.name) {
+            let m = &ours.metrics.overlapping;
+            let params = ours.params.pykan_equivalent.unwrap_or(ours.params.trainable);
+            let _ = writeln!(
+                out,
+                "{:<22} {:>9} {:>9.3} {:>9.3} {:>9.2} {:>9.2} {:>9.2}",
+                format!("kanodo {}", ours.name),
+                params,
+                m.drmse_m,
+                m.dmae_m,
+                m.p50_m,
+                m.p90_m,
+                m.final_m
+            );
+        }
+    }
+    for baseline in &summary.baselines {
+        let m = &baseline.metrics.overlapping;
+        let _ = writeln!(
+            out,
+            "{:<22} {:>9} {:>9.3} {:>9.3} {:>9.2} {:>9.2} {:>9.2}",
+            format!("baseline {}", baseline.name),
+            "-",
+            m.drmse_m,
+            m.dmae_m,
+            m.p50_m,
+            m.p90_m,
+            m.final_m
+        );
+    }
+    out
+}
+

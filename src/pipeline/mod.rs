@@ -3,3 +3,5 @@
 //! The CLI in main.rs only parses flags and calls these.
 
 pub mod convert;
+pub mod evaluate;
+pub mod demo;

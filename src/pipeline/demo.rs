@@ -1,0 +1,62 @@
+//! `kanodo demo`: the whole pipeline on the real V1_01_easy bundled under
+//! `fixtures/`, so a fresh clone shows what kanodo does with no download.
+
+use super::convert::{convert, ConvertOptions};
+use super::evaluate::{evaluate, EvaluateOptions, MODEL_NAMES};
+use crate::dataset::{Alignment, DatasetOptions};
+use crate::fixtures;
+use crate::ingest::IngestOptions;
+use crate::report::study_comparison;
+use anyhow::{Context, Result};
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// The study's sequence, and the one bundled for the demo.
+pub const DEMO_SEQUENCE: &str = "V1_01_easy";
+
+pub struct DemoOptions {
+    pub out: PathBuf,
+    pub alignment: Alignment,
+    pub max_epochs: Option<usize>,
+    pub quiet: bool,
+}
+
+/// Runs convert, evaluate (every model) and summary; returns what to print.
+pub fn run_demo(opts: &DemoOptions) -> Result<String> {
+    let started = Instant::now();
+    std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
+    let sequence = fixtures::materialize(DEMO_SEQUENCE, &opts.out)?;
+    let mcap = opts.out.join(format!("{DEMO_SEQUENCE}.mcap"));
+    let converted = convert(&ConvertOptions {
+        input: sequence.clone(),
+        output: mcap.clone(),
+        // The bundled recording's ground truth exists only as TUM (fixtures/euroc/PROVENANCE.md).
+        ingest: IngestOptions { ground_truth: Some(sequence.join("groundtruth.tum")), skip_bad_rows: false },
+        quiet: opts.quiet,
+    })?;
+    let summary = evaluate(&EvaluateOptions {
+        input: mcap.clone(),
+        output: None,
+        models: MODEL_NAMES.iter().map(|m| m.to_string()).collect(),
+        weights: None,
+        save_model: None,
+        dataset: DatasetOptions { alignment: opts.alignment, ..DatasetOptions::default() },
+        batch_size: None,
+        max_epochs: opts.max_epochs,
+        seed: 42,
+        quiet: opts.quiet,
+    })?;
+    let mut text = String::new();
+    // Writing into a String cannot fail.
+    let _ = writeln!(text, "{}\n", converted.line);
+    let _ = writeln!(text, "{}", summary.table());
+    let _ = writeln!(text, "{}", study_comparison(&summary));
+    let _ = writeln!(
+        text,
+        "demo finished in {:.1} s; open {} in Foxglove (layout: viewers/foxglove-layout.json) or Rerun (scripts/rerun_view.py)",
+        started.elapsed().as_secs_f64(),
+        mcap.display()
+    );
+    Ok(text)
+}
