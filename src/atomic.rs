@@ -37,9 +37,14 @@ impl AtomicOutput {
         self.temp.path()
     }
 
-    /// Renames the finished temporary file over the destination.
+    /// Flushes the finished temporary file to disk and renames it over the
+    /// destination, so a crash right after never leaves an empty file there.
     pub fn commit(self) -> Result<()> {
         let destination = self.destination;
+        self.temp
+            .as_file()
+            .sync_all()
+            .with_context(|| format!("syncing {}", self.temp.path().display()))?;
         self.temp
             .persist(&destination)
             .map_err(|e| e.error)

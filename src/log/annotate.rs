@@ -7,6 +7,7 @@ use super::schemas::{
 };
 use super::sink::{ChunkCompression, McapSink};
 use super::writer::frame_transform;
+use crate::atomic::AtomicOutput;
 use crate::interrupt;
 use anyhow::{bail, Context, Result};
 use foxglove::schemas::{
@@ -294,17 +295,8 @@ pub fn annotate(
     annotations: &Annotations,
 ) -> Result<()> {
     let mut source = McapFile::open(input)?;
-    let directory = match output.parent() {
-        Some(parent) if !parent.as_os_str().is_empty() => parent,
-        _ => Path::new("."),
-    };
-    let temporary = tempfile::NamedTempFile::new_in(directory)
-        .with_context(|| format!("creating a temporary file in {}", directory.display()))?;
-    let file = temporary
-        .as_file()
-        .try_clone()
-        .with_context(|| format!("opening {}", temporary.path().display()))?;
-    let mut sink = McapSink::new(file, temporary.path())?;
+    let destination = AtomicOutput::new(output)?;
+    let mut sink = McapSink::create(destination.temp_path())?;
     let replaced = |topic: &str| {
         replace_prefixes
             .iter()
@@ -427,14 +419,6 @@ pub fn annotate(
             .with_context(|| format!("writing attachment {}", attachment.name))?;
     }
     interrupt::check()?;
-    let finished = sink.finish()?;
-    finished
-        .file
-        .sync_all()
-        .with_context(|| format!("syncing {}", temporary.path().display()))?;
-    drop(finished);
-    temporary
-        .persist(output)
-        .with_context(|| format!("replacing {} with the annotated copy", output.display()))?;
-    Ok(())
+    drop(sink.finish()?);
+    destination.commit()
 }

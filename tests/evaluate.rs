@@ -1,0 +1,238 @@
+//! `kanodo evaluate` and `kanodo summary` end to end through the binary: the
+//! sanity anchors on the real V1_01_easy, replacing annotations, zero-shot
+//! weights, bad input that must leave the file untouched, and a process
+//! killed mid-write that must leave a valid file behind.
+
+mod common;
+
+use kanodo::log::{read_recording, validate, LogWriter};
+use serde_json::Value;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::Instant;
+
+fn kanodo(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).output().expect("the kanodo binary runs")
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = kanodo(args);
+    assert!(out.status.success(), "kanodo {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+fn fails(args: &[&str]) -> String {
+    let out = kanodo(args);
+    assert!(!out.status.success(), "kanodo {args:?} should fail");
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("temp paths are UTF-8")
+}
+
+/// The real V1_01_easy converted with its TUM ground truth.
+fn real_mcap(dir: &Path) -> PathBuf {
+    let seq = kanodo::fixtures::materialize("V1_01_easy", dir).unwrap();
+    let mcap = dir.join("V1_01_easy.mcap");
+    ok(&["convert", s(&seq), s(&mcap), "--groundtruth", s(&seq.join("groundtruth.tum")), "--quiet"]);
+    mcap
+}
+
+fn summary_json(mcap: &Path) -> Value {
+    serde_json::from_str(&ok(&["summary", s(mcap), "--json"])).expect("summary --json is JSON")
+}
+
+fn metric(entry: &Value, mode: &str, name: &str) -> f64 {
+    entry["metrics"][mode][name].as_f64().unwrap_or_else(|| panic!("{mode}.{name} in {entry}"))
+}
+
+fn named<'a>(list: &'a Value, name: &str) -> &'a Value {
+    list.as_array().unwrap().iter().find(|e| e["name"] == name).unwrap_or_else(|| panic!("{name} in {list}"))
+}
+
+fn assert_near(actual: f64, expected: f64, tolerance: f64, what: &str) {
+    assert!((actual - expected).abs() <= tolerance, "{what}: {actual} vs {expected}");
+}
+
+#[test]
+fn paper_protocol_on_real_v1_01_easy_meets_the_sanity_anchors() {
+    let dir = tempfile::tempdir().unwrap();
+    let mcap = real_mcap(dir.path());
+    let original = read_recording(&mcap).unwrap();
+    let table = ok(&["evaluate", s(&mcap), "--model", "all", "--protocol", "paper", "--max-epochs", "2", "--quiet"]);
+    assert!(table.contains("zero") && table.contains("dead_reckoning"), "{table}");
+
+    let summary = summary_json(&mcap);
+    assert_eq!(summary["sequence"], "V1_01_easy");
+    assert_eq!(summary["protocol"], "paper");
+    assert_eq!(summary["splits"]["train_windows"], 18_629);
+    assert_eq!(summary["splits"]["val_windows"], 4_658);
+    assert_eq!(summary["splits"]["test_windows"], 5_815);
+    let zero = named(&summary["baselines"], "zero");
+    assert_near(metric(zero, "chained", "drmse_m"), 0.0215, 5e-5, "zero dRMSE");
+    assert_near(metric(zero, "chained", "dmae_m"), 0.0179, 5e-5, "zero dMAE");
+    assert_near(metric(zero, "overlapping", "final_m"), 1.375, 5e-4, "zero overlapping final");
+    named(&summary["baselines"], "mean");
+    named(&summary["baselines"], "dead_reckoning");
+    let mlp = named(&summary["models"], "mlp");
+    assert_eq!(mlp["params"]["trainable"], 57_859);
+    let kan = named(&summary["models"], "kan");
+    assert_eq!(kan["params"]["pykan_equivalent"], 8_444);
+    assert_eq!(kan["training"]["epochs"], 2);
+    for entry in [mlp, kan] {
+        for mode in ["chained", "overlapping"] {
+            for m in ["drmse_m", "dmae_m", "p50_m", "p90_m", "final_m"] {
+                assert!(metric(entry, mode, m).is_finite());
+            }
+        }
+    }
+
+    // Evaluating one model again replaces its annotations, keeps the other's,
+    // and leaves every original message as it was.
+    let before = kanodo::log::info(&mcap).unwrap();
+    ok(&["evaluate", s(&mcap), "--model", "kan", "--protocol", "paper", "--max-epochs", "1", "--quiet"]);
+    let after = kanodo::log::info(&mcap).unwrap();
+    let counts = |i: &kanodo::log::FileInfo| {
+        i.channels.iter().map(|c| (c.topic.clone(), c.message_count)).collect::<Vec<_>>()
+    };
+    assert_eq!(counts(&before), counts(&after));
+    let again = read_recording(&mcap).unwrap();
+    assert!(again.imu == original.imu && again.ground_truth == original.ground_truth, "originals changed");
+    validate(&mcap).unwrap();
+    let summary = summary_json(&mcap);
+    assert_eq!(named(&summary["models"], "kan")["training"]["epochs"], 1);
+    assert_eq!(named(&summary["models"], "mlp")["training"]["epochs"], 2);
+    let text = ok(&["summary", s(&mcap)]);
+    assert!(text.contains("zero motion"), "the table says how models compare with zero motion: {text}");
+}
+
+#[test]
+fn saved_weights_evaluate_zero_shot_and_wrong_architecture_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = common::synthetic_recording(dir.path(), 2, 16, 8);
+    let mcap = dir.path().join("train.mcap");
+    ok(&["convert", s(&seq), s(&mcap), "--quiet"]);
+    let weights = dir.path().join("kan.json");
+    ok(&["evaluate", s(&mcap), "--model", "kan", "--max-epochs", "2", "--save-model", s(&weights), "--quiet"]);
+    let trained = summary_json(&mcap);
+
+    let copy = dir.path().join("zero_shot.mcap");
+    ok(&["evaluate", s(&mcap), "--model", "kan", "--weights", s(&weights), "--out", s(&copy), "--quiet"]);
+    let zero_shot = summary_json(&copy);
+    let (a, b) = (named(&trained["models"], "kan"), named(&zero_shot["models"], "kan"));
+    assert_eq!(a["metrics"], b["metrics"], "the saved model predicts what the trained one did");
+    assert_eq!(b["training"]["trained_here"], false);
+
+    let before = fs::read(&mcap).unwrap();
+    let err = fails(&["evaluate", s(&mcap), "--model", "mlp", "--weights", s(&weights), "--quiet"]);
+    assert!(err.contains("kan.json"), "{err}");
+    assert_eq!(fs::read(&mcap).unwrap(), before, "file untouched");
+}
+
+#[test]
+fn missing_ground_truth_too_few_samples_and_truncated_files_are_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    // The bundled V1_01_easy without --groundtruth has IMU only.
+    let seq = kanodo::fixtures::materialize("V1_01_easy", dir.path()).unwrap();
+    let imu_only = dir.path().join("imu_only.mcap");
+    ok(&["convert", s(&seq), s(&imu_only), "--quiet"]);
+    let before = fs::read(&imu_only).unwrap();
+    let err = fails(&["evaluate", s(&imu_only), "--quiet"]);
+    assert!(err.contains("ground truth") && err.contains("imu_only.mcap"), "{err}");
+    assert_eq!(fs::read(&imu_only).unwrap(), before);
+
+    // A handful of samples: not one window per split.
+    let tiny = dir.path().join("tiny.mcap");
+    let mut writer = LogWriter::create(&tiny).unwrap();
+    for i in 0..12 {
+        writer.write_imu(&common::synthetic_imu(i)).unwrap();
+    }
+    writer.end_stream().unwrap();
+    for i in 0..12 {
+        writer.write_ground_truth(&common::synthetic_ground_truth(i)).unwrap();
+    }
+    writer.finish().unwrap();
+    let before = fs::read(&tiny).unwrap();
+    let err = fails(&["evaluate", s(&tiny), "--quiet"]);
+    assert!(err.contains("tiny.mcap") && err.contains("window"), "{err}");
+    assert_eq!(fs::read(&tiny).unwrap(), before);
+
+    let cut = dir.path().join("cut.mcap");
+    fs::write(&cut, &before[..before.len() / 2]).unwrap();
+    let err = fails(&["evaluate", s(&cut), "--quiet"]);
+    assert!(err.contains("cut.mcap"), "{err}");
+    assert_eq!(fs::read(&cut).unwrap(), &before[..before.len() / 2]);
+}
+
+/// Kills evaluate at several points of its run, including while it writes
+/// the new file; every time the file must be the old one, whole, or the new
+/// one, whole.
+#[test]
+fn killed_mid_write_leaves_a_valid_file() {
+    let dir = tempfile::tempdir().unwrap();
+    // Images make the rewrite long enough to be caught in the middle.
+    let seq = common::synthetic_recording(dir.path(), 120, 752, 480);
+    let mcap = dir.path().join("big.mcap");
+    ok(&["convert", s(&seq), s(&mcap), "--quiet"]);
+    let original = fs::read(&mcap).unwrap();
+    let args = ["evaluate", s(&mcap), "--model", "kan", "--max-epochs", "1", "--quiet"];
+
+    let copy = dir.path().join("copy.mcap");
+    fs::write(&copy, &original).unwrap();
+    let started = Instant::now();
+    ok(&["evaluate", s(&copy), "--model", "kan", "--max-epochs", "1", "--quiet"]);
+    let full = started.elapsed();
+
+    for fraction in [0.5, 0.7, 0.8, 0.9, 0.95] {
+        fs::write(&mcap, &original).unwrap();
+        let mut child = Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).spawn().unwrap();
+        std::thread::sleep(full.mul_f64(fraction));
+        // The run may already have finished; then kill is a no-op error.
+        let _ = child.kill();
+        child.wait().unwrap();
+        validate(&mcap).unwrap_or_else(|e| panic!("killed at {fraction}: {e:#}"));
+        let now = fs::read(&mcap).unwrap();
+        if now != original {
+            assert!(kanodo::log::read_metadata(&mcap, "kanodo.summary").unwrap().is_some());
+        }
+    }
+
+    // Ctrl-C is an error, not a kill: the temporary file is removed too.
+    let partials = || {
+        fs::read_dir(dir.path())
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().ends_with(".partial"))
+            .count()
+    };
+    for fraction in [0.3, 0.8] {
+        let partials_before = partials();
+        fs::write(&mcap, &original).unwrap();
+        let mut child = Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).spawn().unwrap();
+        std::thread::sleep(full.mul_f64(fraction));
+        // SAFETY: sends SIGINT to our own child, whose pid we hold.
+        unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) };
+        let status = child.wait().unwrap();
+        validate(&mcap).unwrap();
+        if !status.success() {
+            assert_eq!(fs::read(&mcap).unwrap(), original, "interrupted run changed the file");
+        }
+        // Earlier SIGKILLed runs may have left theirs; an interrupted one adds none.
+        assert_eq!(partials(), partials_before, "Ctrl-C left a temporary file");
+    }
+}
+
+#[test]
+fn demo_runs_the_whole_pipeline_on_the_bundled_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("demo");
+    let text = ok(&["demo", "--out", s(&out_dir), "--max-epochs", "1", "--quiet"]);
+    for needle in ["wrote", "study mlp", "kanodo kan", "baseline zero", "chained"] {
+        assert!(text.contains(needle), "demo output has {needle:?}:\n{text}");
+    }
+    let mcap = out_dir.join("V1_01_easy.mcap");
+    validate(&mcap).unwrap();
+    let summary = summary_json(&mcap);
+    assert_eq!(summary["models"].as_array().unwrap().len(), 2);
+}
