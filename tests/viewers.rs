@@ -49,4 +49,53 @@ fn converted_recording_reads_in_rerun_as_the_expected_archetypes() {
     // paths, point clouds and the summary log.
     kanodo(&["evaluate", mcap.to_str().unwrap(), "--model", "all", "--max-epochs", "1", "--quiet"]);
     viewer_check(&venv, &mcap, &["Scalars", "InstancePoses3D", "Transform3D", "EncodedImage", "Points3D", "TextLog"]);
+
+    // The shipped blueprint builds with this Rerun.
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("viewers").join("rerun_view.py");
+    let rbl = dir.path().join("viewer.rbl");
+    let out = Command::new(venv.join("bin").join("python"))
+        .arg(script)
+        .arg(&mcap)
+        .arg("--save")
+        .arg(&rbl)
+        .env("RERUN_ANALYTICS", "0")
+        .output()
+        .expect("python runs");
+    assert!(out.status.success(), "rerun_view.py --save: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(std::fs::metadata(&rbl).unwrap().len() > 1000);
+}
+
+/// Every topic the shipped Foxglove layout refers to is one that convert or
+/// evaluate writes, so renaming a topic cannot silently empty a panel.
+#[test]
+fn foxglove_layout_names_only_topics_the_files_have() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = common::synthetic_recording(dir.path(), 4, 32, 24);
+    let mcap = dir.path().join("layout.mcap");
+    kanodo(&["convert", seq.to_str().unwrap(), mcap.to_str().unwrap(), "--quiet"]);
+    kanodo(&["evaluate", mcap.to_str().unwrap(), "--model", "all", "--max-epochs", "1", "--quiet"]);
+    let info = kanodo::log::info(&mcap).unwrap();
+    let topics: Vec<&str> = info.channels.iter().map(|c| c.topic.as_str()).collect();
+
+    let layout_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("viewers").join("foxglove-layout.json");
+    let layout: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(layout_path).unwrap()).unwrap();
+    let mut referenced = Vec::new();
+    for panel in layout["configById"].as_object().unwrap().values() {
+        if let Some(shown) = panel["topics"].as_object() {
+            referenced.extend(shown.keys().cloned());
+        }
+        for path in panel["paths"].as_array().into_iter().flatten() {
+            // A message path: the topic, then `.field[index]`.
+            let value = path["value"].as_str().unwrap();
+            referenced.push(value.split('.').next().unwrap().to_string());
+        }
+        for key in ["imageTopic", "topicToRender"] {
+            let topic = panel["imageMode"][key].as_str().or(panel[key].as_str());
+            referenced.extend(topic.map(str::to_string));
+        }
+    }
+    assert!(referenced.len() > 10, "{referenced:?}");
+    for topic in &referenced {
+        assert!(topics.contains(&topic.as_str()), "layout refers to {topic}, which the file lacks: {topics:?}");
+    }
 }

@@ -54,7 +54,7 @@ pub fn run_demo(opts: &DemoOptions) -> Result<String> {
     let _ = writeln!(text, "{}", study_comparison(&summary));
     let _ = writeln!(
         text,
-        "demo finished in {:.1} s; open {} in Foxglove (layout: viewers/foxglove-layout.json) or Rerun (scripts/rerun_view.py)",
+        "demo finished in {:.1} s; open {} in Foxglove (import viewers/foxglove-layout.json) or Rerun (viewers/rerun_view.py)",
         started.elapsed().as_secs_f64(),
         mcap.display()
     );
