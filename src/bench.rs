@@ -32,7 +32,13 @@ pub struct BenchOptions {
 
 impl Default for BenchOptions {
     fn default() -> Self {
-        BenchOptions { rows: 18_629, features: 60, batch_sizes: vec![64, 256], epochs: 5, reference_python: reference_python() }
+        BenchOptions {
+            rows: 18_629,
+            features: 60,
+            batch_sizes: vec![64, 256],
+            epochs: 5,
+            reference_python: reference_python(),
+        }
     }
 }
 
@@ -70,10 +76,16 @@ impl fmt::Display for BenchReport {
         for m in &self.models {
             let r = self.reference.iter().find(|r| r.name == m.name && r.batch_size == m.batch_size);
             let (rs, ratio) = match r {
-                Some(r) => (format!("{:.4}", r.epoch_seconds), format!("{:.1}x", r.epoch_seconds / m.epoch_seconds)),
+                Some(r) => {
+                    (format!("{:.4}", r.epoch_seconds), format!("{:.1}x", r.epoch_seconds / m.epoch_seconds))
+                }
                 None => ("-".into(), "-".into()),
             };
-            writeln!(f, "{:<6} {:>6} {:>12.4} {:>12} {:>9}", m.name, m.batch_size, m.epoch_seconds, rs, ratio)?;
+            writeln!(
+                f,
+                "{:<6} {:>6} {:>12.4} {:>12} {:>9}",
+                m.name, m.batch_size, m.epoch_seconds, rs, ratio
+            )?;
         }
         if self.reference.is_empty() {
             writeln!(f, "(no reference: set KANODO_REFERENCE_PYTHON or run scripts/reference/setup.sh)")?;
@@ -93,7 +105,8 @@ pub fn reference_python() -> Option<PathBuf> {
 
 pub fn run_bench(options: &BenchOptions) -> Result<BenchReport> {
     let mut rng = ChaCha8Rng::seed_from_u64(7);
-    let x = Array2::<f32>::from_shape_simple_fn((options.rows, options.features), || rng.gen_range(-2.0..2.0));
+    let x =
+        Array2::<f32>::from_shape_simple_fn((options.rows, options.features), || rng.gen_range(-2.0..2.0));
     let y = Array2::<f32>::from_shape_simple_fn((options.rows, 3), || rng.gen_range(-1.0..1.0));
     let architectures = [
         Architecture::Mlp(MlpConfig { inputs: options.features, ..MlpConfig::default() }),
@@ -106,7 +119,11 @@ pub fn run_bench(options: &BenchOptions) -> Result<BenchReport> {
             let training = TrainOptions { batch_size, ..TrainOptions::for_architecture(architecture) };
             let mut seconds = time_epochs(model.as_mut(), x.view(), y.view(), &training, options.epochs + 1);
             seconds.remove(0); // warm-up: first-touch allocations and caches
-            models.push(BenchRow { name: architecture.name().to_string(), batch_size, epoch_seconds: median(&mut seconds) });
+            models.push(BenchRow {
+                name: architecture.name().to_string(),
+                batch_size,
+                epoch_seconds: median(&mut seconds),
+            });
         }
     }
     let reference = match &options.reference_python {
@@ -130,7 +147,9 @@ fn run_reference(python: &Path, options: &BenchOptions) -> Result<Vec<BenchRow>>
         .args(["--epochs", &options.epochs.to_string(), "--batch-sizes"])
         .args(&batches)
         .output()
-        .with_context(|| format!("running reference benchmark {} with {}", script.display(), python.display()))?;
+        .with_context(|| {
+            format!("running reference benchmark {} with {}", script.display(), python.display())
+        })?;
     if !output.status.success() {
         bail!(
             "reference benchmark {} failed ({}): {}",
@@ -140,7 +159,8 @@ fn run_reference(python: &Path, options: &BenchOptions) -> Result<Vec<BenchRow>>
         );
     }
     let stdout = String::from_utf8_lossy(&output.stdout);
-    serde_json::from_str(stdout.trim()).with_context(|| format!("reference benchmark printed unexpected output: {stdout}"))
+    serde_json::from_str(stdout.trim())
+        .with_context(|| format!("reference benchmark printed unexpected output: {stdout}"))
 }
 
 #[cfg(test)]
@@ -149,8 +169,13 @@ mod tests {
 
     #[test]
     fn bench_times_both_models_and_serialises_as_documented() {
-        let options =
-            BenchOptions { rows: 300, features: 12, batch_sizes: vec![64], epochs: 1, reference_python: None };
+        let options = BenchOptions {
+            rows: 300,
+            features: 12,
+            batch_sizes: vec![64],
+            epochs: 1,
+            reference_python: None,
+        };
         let report = run_bench(&options).unwrap();
         let names: Vec<_> = report.models.iter().map(|m| (m.name.as_str(), m.batch_size)).collect();
         assert_eq!(names, [("mlp", 64), ("kan", 64)]);
@@ -159,7 +184,11 @@ mod tests {
         assert_eq!(json["models"][1]["name"], "kan");
         assert!(json["models"][0]["epoch_seconds"].is_f64() && json["reference"].is_array());
         let with_ref = BenchReport {
-            reference: vec![BenchRow { name: "kan".into(), batch_size: 64, epoch_seconds: report.models[1].epoch_seconds * 20.0 }],
+            reference: vec![BenchRow {
+                name: "kan".into(),
+                batch_size: 64,
+                epoch_seconds: report.models[1].epoch_seconds * 20.0,
+            }],
             ..report
         };
         let speedups = with_ref.speedups();

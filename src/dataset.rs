@@ -188,14 +188,18 @@ fn align(imu: &[ImuSample], gt: &[GroundTruthSample], opts: &DatasetOptions) -> 
     let mut imu: Vec<ImuSample> =
         imu.iter().filter(|s| s.gyro.iter().chain(&s.accel).all(|v| v.is_finite())).copied().collect();
     imu.sort_by_key(|s| s.t_ns);
-    let mut gt: Vec<&GroundTruthSample> = gt.iter().filter(|g| g.position.iter().all(|v| v.is_finite())).collect();
+    let mut gt: Vec<&GroundTruthSample> =
+        gt.iter().filter(|g| g.position.iter().all(|v| v.is_finite())).collect();
     gt.sort_by_key(|g| g.t_ns);
     ensure!(!gt.is_empty(), "no ground-truth rows with finite positions to align the IMU to");
     let step = (NATIVE_IMU_RATE_HZ / opts.rate_hz) as usize;
     let tolerance_ns = match opts.alignment {
         Alignment::Paper => i64::MAX,
         Alignment::Sound => {
-            ensure!(gt.len() >= 2, "sound alignment needs at least two ground-truth rows to know their period");
+            ensure!(
+                gt.len() >= 2,
+                "sound alignment needs at least two ground-truth rows to know their period"
+            );
             let mut gaps: Vec<i64> = gt.windows(2).map(|w| w[1].t_ns - w[0].t_ns).collect();
             gaps.sort_unstable();
             gaps[gaps.len() / 2] / 2
@@ -311,14 +315,21 @@ pub(crate) mod tests {
     pub(crate) fn v1_01_easy() -> (Vec<ImuSample>, Vec<GroundTruthSample>) {
         let dir = tempfile::tempdir().unwrap();
         let seq = crate::fixtures::materialize("V1_01_easy", dir.path()).unwrap();
-        (read_euroc_imu_for_test(&seq.join("mav0/imu0/data.csv")), read_tum_for_test(&seq.join("groundtruth.tum")))
+        (
+            read_euroc_imu_for_test(&seq.join("mav0/imu0/data.csv")),
+            read_tum_for_test(&seq.join("groundtruth.tum")),
+        )
     }
 
     /// 200 Hz IMU from t=0 and 200 Hz ground truth from `gt_offset_ns`, moving
     /// along x at 1 m/s.
     fn synthetic(n_imu: usize, n_gt: usize, gt_offset_ns: i64) -> (Vec<ImuSample>, Vec<GroundTruthSample>) {
         let imu = (0..n_imu)
-            .map(|i| ImuSample { t_ns: i as i64 * 5_000_000, gyro: [i as f64, 0.0, 1.0], accel: [0.0, 2.0 * i as f64, 9.8] })
+            .map(|i| ImuSample {
+                t_ns: i as i64 * 5_000_000,
+                gyro: [i as f64, 0.0, 1.0],
+                accel: [0.0, 2.0 * i as f64, 9.8],
+            })
             .collect();
         let gt = (0..n_gt)
             .map(|i| {
@@ -387,7 +398,8 @@ pub(crate) mod tests {
     fn sound_alignment_drops_samples_outside_ground_truth_and_paper_keeps_them() {
         // Ground truth starts 50 IMU periods late.
         let (imu, gt) = synthetic(300, 250, 250_000_000);
-        let paper = build(&imu, &gt, &DatasetOptions { alignment: Alignment::Paper, ..Default::default() }).unwrap();
+        let paper =
+            build(&imu, &gt, &DatasetOptions { alignment: Alignment::Paper, ..Default::default() }).unwrap();
         let sound = build(&imu, &gt, &DatasetOptions::default()).unwrap();
         assert_eq!(paper.aligned.imu.len(), 300);
         assert_eq!(paper.aligned.gt_index[0], 0);

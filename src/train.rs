@@ -175,8 +175,17 @@ impl Plateau {
 
 /// Trains `model` on `data.train`, selects on `data.val`, and leaves the
 /// best weights in the model.
-pub fn train(model: &mut dyn Model<f32>, data: &Dataset, options: &TrainOptions, progress: Progress) -> Result<TrainReport> {
-    ensure!(options.batch_size >= 2, "batch size must be at least 2 (BatchNorm needs two samples), got {}", options.batch_size);
+pub fn train(
+    model: &mut dyn Model<f32>,
+    data: &Dataset,
+    options: &TrainOptions,
+    progress: Progress,
+) -> Result<TrainReport> {
+    ensure!(
+        options.batch_size >= 2,
+        "batch size must be at least 2 (BatchNorm needs two samples), got {}",
+        options.batch_size
+    );
     ensure!(options.max_epochs >= 1, "max_epochs must be at least 1");
     let x_train = data.feature_scaler.transform_f32(data.train.features.view());
     let y_train = data.target_scaler.transform_f32(data.train.dp.view());
@@ -201,7 +210,8 @@ pub fn train(model: &mut dyn Model<f32>, data: &Dataset, options: &TrainOptions,
     let mut learning_rate = options.learning_rate;
     let mut order: Vec<usize> = (0..x_train.nrows()).collect();
     let mut history = Vec::new();
-    let (mut best_val, mut best_epoch, mut best_state): (f64, usize, Vec<NamedTensor>) = (f64::INFINITY, 0, model.tensors());
+    let (mut best_val, mut best_epoch, mut best_state): (f64, usize, Vec<NamedTensor>) =
+        (f64::INFINITY, 0, model.tensors());
     let mut stop_reason = StopReason::MaxEpochs;
 
     for epoch in 1..=options.max_epochs {
@@ -210,7 +220,15 @@ pub fn train(model: &mut dyn Model<f32>, data: &Dataset, options: &TrainOptions,
             break;
         }
         order.shuffle(&mut rng);
-        let train_mse = run_epoch(model, &mut adam, x_train.view(), y_train.view(), &order, options.batch_size, learning_rate);
+        let train_mse = run_epoch(
+            model,
+            &mut adam,
+            x_train.view(),
+            y_train.view(),
+            &order,
+            options.batch_size,
+            learning_rate,
+        );
         let val_mse = evaluate_mse(model, x_val.view(), y_val.view());
         history.push(EpochRecord { epoch, train_mse, val_mse, learning_rate });
         if val_mse < best_val - options.early_stop_min_delta {
@@ -268,7 +286,13 @@ fn run_epoch(
 
 /// Seconds for each of `epochs` training epochs over (x, y) with the
 /// trainer's own batching and Adam step (what `bench` measures).
-pub fn time_epochs(model: &mut dyn Model<f32>, x: ArrayView2<f32>, y: ArrayView2<f32>, options: &TrainOptions, epochs: usize) -> Vec<f64> {
+pub fn time_epochs(
+    model: &mut dyn Model<f32>,
+    x: ArrayView2<f32>,
+    y: ArrayView2<f32>,
+    options: &TrainOptions,
+    epochs: usize,
+) -> Vec<f64> {
     let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
     let mut adam = Adam::new(model, options);
     let mut order: Vec<usize> = (0..x.nrows()).collect();
@@ -307,7 +331,12 @@ pub fn evaluate_mse(model: &mut dyn Model<f32>, x: ArrayView2<f32>, y: ArrayView
 
 /// Predicted displacement in metres for every window of a split: features
 /// scaled in, targets unscaled out.
-pub fn predict_dp(model: &mut dyn Model<f32>, windows: &SplitWindows, feature_scaler: &Scaler, target_scaler: &Scaler) -> Array2<f64> {
+pub fn predict_dp(
+    model: &mut dyn Model<f32>,
+    windows: &SplitWindows,
+    feature_scaler: &Scaler,
+    target_scaler: &Scaler,
+) -> Array2<f64> {
     let x = feature_scaler.transform_f32(windows.features.view());
     target_scaler.inverse(predict_standardized(model, x.view()).view())
 }
@@ -328,7 +357,11 @@ pub(crate) mod tests {
         for i in 0..n {
             let t = i as f64 * 0.005;
             let w = (t * 1.3).sin() + 0.5 * (t * 3.7).cos();
-            imu.push(ImuSample { t_ns: i as i64 * 5_000_000, gyro: [w, (t * 0.7).sin(), 0.1], accel: [0.2, -w, 9.81] });
+            imu.push(ImuSample {
+                t_ns: i as i64 * 5_000_000,
+                gyro: [w, (t * 0.7).sin(), 0.1],
+                accel: [0.2, -w, 9.81],
+            });
             gt.push(GroundTruthSample {
                 t_ns: i as i64 * 5_000_000,
                 position: [p, 0.5 * p, -p],
@@ -343,7 +376,8 @@ pub(crate) mod tests {
     }
 
     fn small_mlp() -> Mlp<f32> {
-        Mlp::new(MlpConfig { inputs: 24, hidden: vec![16, 8], outputs: 3, ..MlpConfig::default() }, 42).unwrap()
+        Mlp::new(MlpConfig { inputs: 24, hidden: vec![16, 8], outputs: 3, ..MlpConfig::default() }, 42)
+            .unwrap()
     }
 
     fn small_kan() -> Kan<f32> {
@@ -351,7 +385,11 @@ pub(crate) mod tests {
     }
 
     fn quick_options(model: &dyn Model<f32>, epochs: usize) -> TrainOptions {
-        TrainOptions { max_epochs: epochs, batch_size: 32, ..TrainOptions::for_architecture(&model.architecture()) }
+        TrainOptions {
+            max_epochs: epochs,
+            batch_size: 32,
+            ..TrainOptions::for_architecture(&model.architecture())
+        }
     }
 
     #[test]
@@ -363,7 +401,12 @@ pub(crate) mod tests {
             assert_eq!(report.epochs_run, 30);
             assert_eq!(report.history.len(), 30);
             // Predicting the training mean scores ~1.0 in standardized units.
-            assert!(report.best_val_mse < 0.3, "{} val mse {}", model.architecture().name(), report.best_val_mse);
+            assert!(
+                report.best_val_mse < 0.3,
+                "{} val mse {}",
+                model.architecture().name(),
+                report.best_val_mse
+            );
             // The kept weights are the best epoch's.
             let x = data.feature_scaler.transform_f32(data.val.features.view());
             let y = data.target_scaler.transform_f32(data.val.dp.view());
@@ -382,7 +425,8 @@ pub(crate) mod tests {
         let run = |threads: usize, kan: bool| {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             pool.install(|| {
-                let mut model: Box<dyn Model<f32>> = if kan { Box::new(small_kan()) } else { Box::new(small_mlp()) };
+                let mut model: Box<dyn Model<f32>> =
+                    if kan { Box::new(small_kan()) } else { Box::new(small_mlp()) };
                 let opts = quick_options(model.as_ref(), 3);
                 train(model.as_mut(), &data, &opts, Progress::Hidden).unwrap();
                 model.tensors()
@@ -425,7 +469,8 @@ pub(crate) mod tests {
     fn adam_matches_pytorch_first_steps() {
         // One parameter, constant gradient 0.5: PyTorch's first Adam step
         // moves it by exactly lr (m_hat / sqrt(v_hat) = 1).
-        let mut kan = Kan::<f32>::new(KanConfig { width: vec![1, 1], grid: 1, ..KanConfig::default() }, 1).unwrap();
+        let mut kan =
+            Kan::<f32>::new(KanConfig { width: vec![1, 1], grid: 1, ..KanConfig::default() }, 1).unwrap();
         let opts = TrainOptions::for_architecture(&kan.architecture());
         let mut adam = Adam::new(&mut kan, &opts);
         let before: Vec<f32> = kan.parameters().iter().flat_map(|p| p.value.to_vec()).collect();

@@ -57,7 +57,13 @@ impl Default for KanConfig {
     /// The study's KAN with pykan's `MultKAN` defaults for what it leaves
     /// unsaid (`grid_range=[-1, 1]`, `noise_scale=0.3`).
     fn default() -> Self {
-        KanConfig { width: vec![60, 7, 5, 3], grid: 5, spline_order: SPLINE_ORDER, grid_range: [-1.0, 1.0], noise_scale: 0.3 }
+        KanConfig {
+            width: vec![60, 7, 5, 3],
+            grid: 5,
+            spline_order: SPLINE_ORDER,
+            grid_range: [-1.0, 1.0],
+            noise_scale: 0.3,
+        }
     }
 }
 
@@ -71,6 +77,9 @@ struct InputCache<F> {
     silu: F,
     dsilu: F,
 }
+
+/// One forward work unit: chunk index, its caches and its output lanes.
+type ChunkOf<'a, F> = (usize, (&'a mut [InputCache<F>], &'a mut [[F; LANES]]));
 
 /// One KAN layer with `inputs x outputs` edges.
 #[derive(Debug, Clone)]
@@ -102,15 +111,19 @@ impl<F: Real> KanLayer<F> {
     fn new(inputs: usize, outputs: usize, config: &KanConfig, rng: &mut ChaCha8Rng) -> KanLayer<F> {
         let n_basis = config.grid + SPLINE_ORDER;
         let coef_bound = 0.5 * config.noise_scale / config.grid as f64;
-        let coef = (0..inputs * outputs * n_basis).map(|_| F::from_f64(rng.gen_range(-coef_bound..=coef_bound))).collect();
+        let coef = (0..inputs * outputs * n_basis)
+            .map(|_| F::from_f64(rng.gen_range(-coef_bound..=coef_bound)))
+            .collect();
         // pykan: scale_base = U(-1, 1) / sqrt(in), scale_sp = 1 / sqrt(in).
         let root = (inputs as f64).sqrt();
-        let scale_base = (0..inputs * outputs).map(|_| F::from_f64(rng.gen_range(-1.0..=1.0) / root)).collect();
+        let scale_base =
+            (0..inputs * outputs).map(|_| F::from_f64(rng.gen_range(-1.0..=1.0) / root)).collect();
         let scale_sp = vec![F::from_f64(1.0 / root); inputs * outputs];
         let n_knots = config.grid + 2 * SPLINE_ORDER + 1;
         let [lo, hi] = config.grid_range;
         let h = (hi - lo) / config.grid as f64;
-        let uniform: Vec<F> = (0..n_knots).map(|m| F::from_f64(lo + (m as f64 - SPLINE_ORDER as f64) * h)).collect();
+        let uniform: Vec<F> =
+            (0..n_knots).map(|m| F::from_f64(lo + (m as f64 - SPLINE_ORDER as f64) * h)).collect();
         let mut layer = KanLayer {
             inputs,
             outputs,
@@ -206,7 +219,9 @@ impl<F: Real> KanLayer<F> {
                 for j in 0..spans {
                     let mut power_rows = [[F::zero(); LANES]; POWERS];
                     for (q, p) in self.basis_poly[i * spans + j].iter().enumerate() {
-                        let Some(e) = (j + q).checked_sub(SPLINE_ORDER).and_then(|m| effective.get(m)) else { continue };
+                        let Some(e) = (j + q).checked_sub(SPLINE_ORDER).and_then(|m| effective.get(m)) else {
+                            continue;
+                        };
                         for (row, &pd) in power_rows.iter_mut().zip(p) {
                             lane_axpy(row, pd, e);
                         }
@@ -244,7 +259,7 @@ impl<F: Real> KanLayer<F> {
         cache.resize(batch * inputs, InputCache::default());
         let mut out = vec![[F::zero(); LANES]; batch * groups];
         let this = &*self;
-        let run_chunk = |(chunk, (cache, out)): (usize, (&mut [InputCache<F>], &mut [[F; LANES]]))| {
+        let run_chunk = |(chunk, (cache, out)): ChunkOf<'_, F>| {
             for (s, (cache, out)) in cache.chunks_mut(inputs).zip(out.chunks_mut(groups)).enumerate() {
                 for (i, (slot, &xi)) in cache.iter_mut().zip(x.row(chunk * CHUNK + s).iter()).enumerate() {
                     *slot = this.evaluate(i, xi);
@@ -266,9 +281,17 @@ impl<F: Real> KanLayer<F> {
             }
         };
         if worth_parallel(batch, inputs, groups) {
-            cache.par_chunks_mut(CHUNK * inputs).zip(out.par_chunks_mut(CHUNK * groups)).enumerate().for_each(run_chunk);
+            cache
+                .par_chunks_mut(CHUNK * inputs)
+                .zip(out.par_chunks_mut(CHUNK * groups))
+                .enumerate()
+                .for_each(run_chunk);
         } else {
-            cache.chunks_mut(CHUNK * inputs).zip(out.chunks_mut(CHUNK * groups)).enumerate().for_each(run_chunk);
+            cache
+                .chunks_mut(CHUNK * inputs)
+                .zip(out.chunks_mut(CHUNK * groups))
+                .enumerate()
+                .for_each(run_chunk);
         }
         self.cache = cache;
         Array2::from_shape_fn((batch, self.outputs), |(s, o)| out[s * groups + o / LANES][o % LANES])
@@ -302,7 +325,11 @@ impl<F: Real> KanLayer<F> {
                 for g in 0..groups {
                     let grad: [F; LANES] = std::array::from_fn(|l| {
                         let o = g * LANES + l;
-                        if o < this.outputs { dy[[s, o]] } else { F::zero() }
+                        if o < this.outputs {
+                            dy[[s, o]]
+                        } else {
+                            F::zero()
+                        }
                     });
                     for i in 0..inputs {
                         let c = &this.cache[s * inputs + i];
@@ -339,7 +366,8 @@ impl<F: Real> KanLayer<F> {
             grad_in.extend_from_slice(dx);
         }
         self.unfold_gradients(&dfolded);
-        want_input_grad.then(|| Array2::from_shape_vec((batch, inputs), grad_in).expect("batch x inputs values"))
+        want_input_grad
+            .then(|| Array2::from_shape_vec((batch, inputs), grad_in).expect("batch x inputs values"))
     }
 
     /// Chain rule from the folded rows back to w_b, w_s and c.
@@ -354,7 +382,10 @@ impl<F: Real> KanLayer<F> {
                     let power_rows: [[F; LANES]; POWERS] =
                         std::array::from_fn(|d| dfolded[self.lane_index(i, 1 + j * POWERS + d, g)]);
                     for (q, p) in self.basis_poly[i * spans + j].iter().enumerate() {
-                        let Some(e) = (j + q).checked_sub(SPLINE_ORDER).and_then(|m| d_effective.get_mut(m)) else { continue };
+                        let Some(e) = (j + q).checked_sub(SPLINE_ORDER).and_then(|m| d_effective.get_mut(m))
+                        else {
+                            continue;
+                        };
                         for (row, &pd) in power_rows.iter().zip(p) {
                             lane_axpy(e, pd, row);
                         }
@@ -399,6 +430,7 @@ fn span_bases(t: &[f64], j: usize, x: f64) -> [f64; 4] {
     let mut n = [1.0, 0.0, 0.0, 0.0];
     for r in 1..=3usize {
         let mut saved = 0.0;
+        #[allow(clippy::needless_range_loop)] // s also indexes the knots
         for s in 0..r {
             let right = knot(j + s as isize + 1) - x;
             let left = x - knot(j + 1 + s as isize - r as isize);
@@ -446,12 +478,23 @@ pub struct Kan<F> {
 
 impl<F: Real> Kan<F> {
     pub fn new(config: KanConfig, seed: u64) -> Result<Kan<F>> {
-        ensure!(config.width.len() >= 2, "KAN width needs at least an input and an output layer: {:?}", config.width);
+        ensure!(
+            config.width.len() >= 2,
+            "KAN width needs at least an input and an output layer: {:?}",
+            config.width
+        );
         ensure!(config.width.iter().all(|&w| w > 0), "KAN widths must be positive: {:?}", config.width);
-        ensure!(config.spline_order == SPLINE_ORDER, "only cubic splines (k = 3) are implemented, got k = {}", config.spline_order);
+        ensure!(
+            config.spline_order == SPLINE_ORDER,
+            "only cubic splines (k = 3) are implemented, got k = {}",
+            config.spline_order
+        );
         ensure!(config.grid >= 1, "KAN grid needs at least one interval");
         let [lo, hi] = config.grid_range;
-        ensure!(lo.is_finite() && hi.is_finite() && lo < hi, "KAN grid range must be increasing and finite: [{lo}, {hi}]");
+        ensure!(
+            lo.is_finite() && hi.is_finite() && lo < hi,
+            "KAN grid range must be increasing and finite: [{lo}, {hi}]"
+        );
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let layers = config.width.windows(2).map(|w| KanLayer::new(w[0], w[1], &config, &mut rng)).collect();
         Ok(Kan { config, layers })
@@ -532,7 +575,12 @@ impl<F: Real> Model<F> for Kan<F> {
     /// symbolic mask, the knot grid of every input node, and node/subnode
     /// scale and bias per output node (8,444 for the study's KAN).
     fn pykan_equivalent_parameters(&self) -> Option<usize> {
-        Some(self.layers.iter().map(|l| l.edges() * (l.n_basis() + 2 + 6) + l.inputs * l.n_knots() + 4 * l.outputs).sum())
+        Some(
+            self.layers
+                .iter()
+                .map(|l| l.edges() * (l.n_basis() + 2 + 6) + l.inputs * l.n_knots() + 4 * l.outputs)
+                .sum(),
+        )
     }
 
     /// Names follow pykan's `state_dict` (`act_fun.{l}.coef`, ...).
@@ -540,10 +588,22 @@ impl<F: Real> Model<F> for Kan<F> {
         let mut out = Vec::new();
         for (l, layer) in self.layers.iter().enumerate() {
             let (i, o, nb) = (layer.inputs, layer.outputs, layer.n_basis());
-            out.push(NamedTensor::new(format!("act_fun.{l}.grid"), &[i, layer.n_knots()], layer.knots.iter().copied()));
+            out.push(NamedTensor::new(
+                format!("act_fun.{l}.grid"),
+                &[i, layer.n_knots()],
+                layer.knots.iter().copied(),
+            ));
             out.push(NamedTensor::new(format!("act_fun.{l}.coef"), &[i, o, nb], layer.coef.iter().copied()));
-            out.push(NamedTensor::new(format!("act_fun.{l}.scale_base"), &[i, o], layer.scale_base.iter().copied()));
-            out.push(NamedTensor::new(format!("act_fun.{l}.scale_sp"), &[i, o], layer.scale_sp.iter().copied()));
+            out.push(NamedTensor::new(
+                format!("act_fun.{l}.scale_base"),
+                &[i, o],
+                layer.scale_base.iter().copied(),
+            ));
+            out.push(NamedTensor::new(
+                format!("act_fun.{l}.scale_sp"),
+                &[i, o],
+                layer.scale_sp.iter().copied(),
+            ));
         }
         out
     }
@@ -569,7 +629,7 @@ impl<F: Real> Model<F> for Kan<F> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::models::gradcheck::{check, inputs, project, projection};
+    use crate::models::gradcheck::{check_model, inputs, projection};
 
     /// Plain Cox-de Boor recursion over the whole knot vector, as pykan's
     /// `B_batch` computes it: the independent reference for `evaluate`.
@@ -578,7 +638,8 @@ mod tests {
         for k in 1..=SPLINE_ORDER {
             b = (0..b.len() - 1)
                 .map(|m| {
-                    (x - t[m]) / (t[m + k] - t[m]) * b[m] + (t[m + k + 1] - x) / (t[m + k + 1] - t[m + 1]) * b[m + 1]
+                    (x - t[m]) / (t[m + k] - t[m]) * b[m]
+                        + (t[m + k + 1] - x) / (t[m + k + 1] - t[m + 1]) * b[m + 1]
                 })
                 .collect();
         }
@@ -642,28 +703,13 @@ mod tests {
 
     #[test]
     fn kan_backward_matches_finite_differences_for_every_parameter_and_the_input() {
-        let kan = small_kan();
         // Inputs spread beyond the knots, so the silu-only region is covered too.
-        let x = inputs(37, 4, 3.0);
-        let proj = projection(37, 2);
-        let loss = |m: &Kan<f64>, x: &Array2<f64>| project(m.clone().forward(x.view(), Mode::Train).view(), &proj);
-        let mut trained = kan.clone();
-        trained.forward(x.view(), Mode::Train);
-        let dx = trained.backward(proj.view(), true).unwrap();
-        let mut xv = x.clone().into_raw_vec_and_offset().0;
-        let err = check(&mut xv, dx.as_slice().unwrap(), |v| loss(&kan, &Array2::from_shape_vec((37, 4), v.to_vec()).unwrap()));
-        assert!(err < 1e-5, "input grad {err}");
-        let grads: Vec<Vec<f64>> = trained.parameters().iter().map(|p| p.grad.to_vec()).collect();
-        assert_eq!(grads.len(), 6, "coef, scale_base, scale_sp per layer");
-        for (k, g) in grads.iter().enumerate() {
-            assert!(g.iter().any(|v| v.abs() > 1e-3), "parameter {k} got no gradient");
-            let mut probe = kan.clone();
-            let mut values = probe.parameters()[k].value.to_vec();
-            let err = check(&mut values, g, |v| {
-                probe.parameters()[k].value.copy_from_slice(v);
-                loss(&probe, &x)
-            });
-            assert!(err < 1e-6, "parameter {k} grad {err}");
+        let (input_err, param_errs) = check_model(&small_kan(), &inputs(37, 4, 3.0), 2);
+        assert!(input_err < 1e-5, "input grad {input_err}");
+        assert_eq!(param_errs.len(), 6, "coef, scale_base, scale_sp per layer");
+        for (k, (err, largest)) in param_errs.iter().enumerate() {
+            assert!(*largest > 1e-3, "parameter {k} got no gradient");
+            assert!(*err < 1e-6, "parameter {k} grad {err}");
         }
     }
 

@@ -58,7 +58,10 @@ impl<F: Real> Linear<F> {
     pub fn parameters(&mut self) -> [Parameter<'_, F>; 2] {
         [
             Parameter { value: slice_mut(&mut self.weight), grad: slice(&self.grad_weight) },
-            Parameter { value: slice_mut1(&mut self.bias), grad: self.grad_bias.as_slice().expect(CONTIGUOUS) },
+            Parameter {
+                value: slice_mut1(&mut self.bias),
+                grad: self.grad_bias.as_slice().expect(CONTIGUOUS),
+            },
         ]
     }
 
@@ -157,7 +160,10 @@ impl<F: Real> BatchNorm1d<F> {
             let inv_std: Vec<F> = var.iter().map(|&v| F::one() / (v + self.eps).sqrt()).collect();
             (mean, inv_std)
         } else {
-            (self.running_mean.to_vec(), self.running_var.iter().map(|&v| F::one() / (v + self.eps).sqrt()).collect())
+            (
+                self.running_mean.to_vec(),
+                self.running_var.iter().map(|&v| F::one() / (v + self.eps).sqrt()).collect(),
+            )
         };
         let gamma = self.gamma.as_slice().expect(CONTIGUOUS);
         let beta = self.beta.as_slice().expect(CONTIGUOUS);
@@ -222,8 +228,14 @@ impl<F: Real> BatchNorm1d<F> {
 
     pub fn parameters(&mut self) -> [Parameter<'_, F>; 2] {
         [
-            Parameter { value: slice_mut1(&mut self.gamma), grad: self.grad_gamma.as_slice().expect(CONTIGUOUS) },
-            Parameter { value: slice_mut1(&mut self.beta), grad: self.grad_beta.as_slice().expect(CONTIGUOUS) },
+            Parameter {
+                value: slice_mut1(&mut self.gamma),
+                grad: self.grad_gamma.as_slice().expect(CONTIGUOUS),
+            },
+            Parameter {
+                value: slice_mut1(&mut self.beta),
+                grad: self.grad_beta.as_slice().expect(CONTIGUOUS),
+            },
         ]
     }
 
@@ -269,7 +281,13 @@ impl<F: Real> ReluDropout<F> {
     pub fn draw_dropout_mask(&self, shape: (usize, usize), rng: &mut ChaCha8Rng) -> Array2<F> {
         let keep = F::from_f64(1.0 / (1.0 - self.p));
         let threshold = (self.p * 4_294_967_296.0) as u64;
-        Array2::from_shape_simple_fn(shape, || if u64::from(rng.next_u32()) < threshold { F::zero() } else { keep })
+        Array2::from_shape_simple_fn(shape, || {
+            if u64::from(rng.next_u32()) < threshold {
+                F::zero()
+            } else {
+                keep
+            }
+        })
     }
 
     /// ReLU, then multiplication by `dropout` when given (training).

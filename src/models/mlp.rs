@@ -174,13 +174,18 @@ impl<F: Real> Model<F> for Mlp<F> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::models::gradcheck::{check, inputs, project, projection};
+    use crate::models::gradcheck::{check_model, inputs};
 
     #[test]
     fn study_mlp_has_57859_trainable_parameters() {
         let mlp = Mlp::<f32>::new(MlpConfig::default(), 42).unwrap();
         assert_eq!(mlp.trainable_parameters(), 57_859);
-        let total: usize = Mlp::<f32>::new(MlpConfig::default(), 42).unwrap().parameters().iter().map(|p| p.value.len()).sum();
+        let total: usize = Mlp::<f32>::new(MlpConfig::default(), 42)
+            .unwrap()
+            .parameters()
+            .iter()
+            .map(|p| p.value.len())
+            .sum();
         assert_eq!(total, 57_859);
         assert_eq!(mlp.pykan_equivalent_parameters(), None);
     }
@@ -188,26 +193,12 @@ mod tests {
     #[test]
     fn whole_mlp_backward_matches_finite_differences_in_training_mode() {
         let config = MlpConfig { inputs: 6, hidden: vec![5, 4], outputs: 3, ..MlpConfig::default() };
-        let mlp = Mlp::<f64>::new(config, 7).unwrap();
-        let x = inputs(8, 6, 1.0);
-        let proj = projection(8, 3);
-        // A clone replays the same dropout masks, so the loss is a fixed function.
-        let loss = |m: &Mlp<f64>, x: &Array2<f64>| project(m.clone().forward(x.view(), Mode::Train).view(), &proj);
-        let mut trained = mlp.clone();
-        trained.forward(x.view(), Mode::Train);
-        let dx = trained.backward(proj.view(), true).unwrap();
-        let mut xv = x.clone().into_raw_vec_and_offset().0;
-        let err = check(&mut xv, dx.as_slice().unwrap(), |v| loss(&mlp, &Array2::from_shape_vec((8, 6), v.to_vec()).unwrap()));
-        assert!(err < 1e-5, "input grad {err}");
-        let grads: Vec<Vec<f64>> = trained.parameters().iter().map(|p| p.grad.to_vec()).collect();
-        for (k, g) in grads.iter().enumerate() {
-            let mut probe = mlp.clone();
-            let mut values = probe.parameters()[k].value.to_vec();
-            let err = check(&mut values, g, |v| {
-                probe.parameters()[k].value.copy_from_slice(v);
-                loss(&probe, &x)
-            });
-            assert!(err < 1e-5, "parameter {k} grad {err}");
+        let (input_err, param_errs) =
+            check_model(&Mlp::<f64>::new(config, 7).unwrap(), &inputs(8, 6, 1.0), 3);
+        assert!(input_err < 1e-5, "input grad {input_err}");
+        assert_eq!(param_errs.len(), 10, "weight, bias, gamma, beta per block; weight, bias of the head");
+        for (k, (err, _)) in param_errs.iter().enumerate() {
+            assert!(*err < 1e-5, "parameter {k} grad {err}");
         }
     }
 }

@@ -67,13 +67,26 @@ pub struct NamedTensor {
 }
 
 impl NamedTensor {
-    pub fn new<F: Real>(name: impl Into<String>, shape: &[usize], data: impl IntoIterator<Item = F>) -> NamedTensor {
-        NamedTensor { name: name.into(), shape: shape.to_vec(), data: data.into_iter().map(Real::to_f64).collect() }
+    pub fn new<F: Real>(
+        name: impl Into<String>,
+        shape: &[usize],
+        data: impl IntoIterator<Item = F>,
+    ) -> NamedTensor {
+        NamedTensor {
+            name: name.into(),
+            shape: shape.to_vec(),
+            data: data.into_iter().map(Real::to_f64).collect(),
+        }
     }
 }
 
 /// Finds tensor `name` of the given shape in `tensors` and copies it into `dst`.
-pub(crate) fn load_tensor<F: Real>(tensors: &[NamedTensor], name: &str, shape: &[usize], dst: &mut [F]) -> Result<()> {
+pub(crate) fn load_tensor<F: Real>(
+    tensors: &[NamedTensor],
+    name: &str,
+    shape: &[usize],
+    dst: &mut [F],
+) -> Result<()> {
     let Some(t) = tensors.iter().find(|t| t.name == name) else {
         bail!("model state has no tensor {name:?}");
     };
@@ -159,6 +172,7 @@ pub fn mse_loss<F: Real>(prediction: ArrayView2<F>, target: ArrayView2<F>) -> (F
 #[cfg(test)]
 pub(crate) mod gradcheck {
     //! Central finite differences in f64, shared by every layer's test.
+    use super::{Mode, Model};
     use ndarray::{Array2, ArrayView2};
 
     /// Largest relative error between `analytic` and the central difference
@@ -191,8 +205,47 @@ pub(crate) mod gradcheck {
         (&out * proj).sum()
     }
 
+    /// Worst relative errors of a whole model's analytic gradients (input,
+    /// then each trainable tensor in `parameters()` order, paired with the
+    /// tensor's largest gradient magnitude) against central
+    /// differences of a fixed projection of its training-mode output. Each
+    /// loss evaluation runs on a fresh clone, so random state (dropout
+    /// masks) replays identically.
+    pub fn check_model<M: Model<f64> + Clone>(
+        model: &M,
+        x: &Array2<f64>,
+        outputs: usize,
+    ) -> (f64, Vec<(f64, f64)>) {
+        let proj = projection(x.nrows(), outputs);
+        let loss = |m: &M, x: &Array2<f64>| project(m.clone().forward(x.view(), Mode::Train).view(), &proj);
+        let mut trained = model.clone();
+        trained.forward(x.view(), Mode::Train);
+        let dx = trained.backward(proj.view(), true).expect("input gradient was requested");
+        let mut xv = x.iter().copied().collect::<Vec<_>>();
+        let input_err = check(&mut xv, dx.as_slice().expect("fresh array"), |v| {
+            loss(model, &Array2::from_shape_vec(x.raw_dim(), v.to_vec()).expect("same shape"))
+        });
+        let grads: Vec<Vec<f64>> = trained.parameters().iter().map(|p| p.grad.to_vec()).collect();
+        let param_errs = grads
+            .iter()
+            .enumerate()
+            .map(|(k, g)| {
+                let mut probe = model.clone();
+                let mut values = probe.parameters()[k].value.to_vec();
+                let err = check(&mut values, g, |v| {
+                    probe.parameters()[k].value.copy_from_slice(v);
+                    loss(&probe, x)
+                });
+                (err, g.iter().fold(0.0f64, |m, v| m.max(v.abs())))
+            })
+            .collect();
+        (input_err, param_errs)
+    }
+
     /// Deterministic inputs spread over [-scale, scale].
     pub fn inputs(rows: usize, cols: usize, scale: f64) -> Array2<f64> {
-        Array2::from_shape_fn((rows, cols), |(r, c)| scale * (((r * 31 + c * 17 + 5) % 97) as f64 / 48.0 - 1.0))
+        Array2::from_shape_fn((rows, cols), |(r, c)| {
+            scale * (((r * 31 + c * 17 + 5) % 97) as f64 / 48.0 - 1.0)
+        })
     }
 }

@@ -84,17 +84,24 @@ impl TrainedModel {
 
     /// Parses a model file; `origin` names it in errors.
     pub fn from_json(text: &str, origin: &str) -> Result<TrainedModel> {
-        let value: serde_json::Value =
-            serde_json::from_str(text).with_context(|| format!("{origin}: not valid JSON (corrupt model file?)"))?;
+        let value: serde_json::Value = serde_json::from_str(text)
+            .with_context(|| format!("{origin}: not valid JSON (corrupt model file?)"))?;
         let format = value.get("format").and_then(|v| v.as_str());
-        ensure!(format == Some(FORMAT_NAME), "{origin}: not a kanodo model file (format field is {format:?})");
+        ensure!(
+            format == Some(FORMAT_NAME),
+            "{origin}: not a kanodo model file (format field is {format:?})"
+        );
         let version = value.get("format_version").and_then(|v| v.as_u64());
         if version != Some(u64::from(MODEL_FORMAT_VERSION)) {
             bail!("{origin}: model format version {version:?}; this kanodo reads version {MODEL_FORMAT_VERSION}");
         }
-        let file: ModelFile = serde_json::from_value(value).with_context(|| format!("{origin}: malformed model file"))?;
-        let mut model = file.architecture.build::<f32>(0).with_context(|| format!("{origin}: bad architecture"))?;
-        model.load_tensors(&file.tensors).with_context(|| format!("{origin}: tensors do not fit the {} architecture", file.architecture.name()))?;
+        let file: ModelFile =
+            serde_json::from_value(value).with_context(|| format!("{origin}: malformed model file"))?;
+        let mut model =
+            file.architecture.build::<f32>(0).with_context(|| format!("{origin}: bad architecture"))?;
+        model.load_tensors(&file.tensors).with_context(|| {
+            format!("{origin}: tensors do not fit the {} architecture", file.architecture.name())
+        })?;
         ensure!(
             file.feature_scaler.mean.len() == CHANNELS && file.target_scaler.mean.len() == 3,
             "{origin}: scalers must have {CHANNELS} feature and 3 target columns"
@@ -110,11 +117,13 @@ impl TrainedModel {
     }
 
     pub fn save(&self, path: &Path) -> Result<()> {
-        std::fs::write(path, self.to_json()?).with_context(|| format!("writing model file {}", path.display()))
+        std::fs::write(path, self.to_json()?)
+            .with_context(|| format!("writing model file {}", path.display()))
     }
 
     pub fn load(path: &Path) -> Result<TrainedModel> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("reading model file {}", path.display()))?;
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading model file {}", path.display()))?;
         Self::from_json(&text, &path.display().to_string())
     }
 
@@ -136,7 +145,11 @@ mod tests {
     fn trained(model: Box<dyn Model<f32>>) -> (TrainedModel, crate::dataset::Dataset) {
         let data = learnable_dataset(600, 4);
         let mut model = model;
-        let training = TrainOptions { max_epochs: 2, batch_size: 32, ..TrainOptions::for_architecture(&model.architecture()) };
+        let training = TrainOptions {
+            max_epochs: 2,
+            batch_size: 32,
+            ..TrainOptions::for_architecture(&model.architecture())
+        };
         let report = train(model.as_mut(), &data, &training, Progress::Hidden).unwrap();
         let t = TrainedModel {
             model,
@@ -152,7 +165,8 @@ mod tests {
     #[test]
     fn model_file_round_trips_predictions_exactly() {
         let dir = tempfile::tempdir().unwrap();
-        let mlp = Mlp::<f32>::new(MlpConfig { inputs: 24, hidden: vec![8], ..MlpConfig::default() }, 1).unwrap();
+        let mlp =
+            Mlp::<f32>::new(MlpConfig { inputs: 24, hidden: vec![8], ..MlpConfig::default() }, 1).unwrap();
         let kan = Kan::<f32>::new(KanConfig { width: vec![24, 3, 3], ..KanConfig::default() }, 1).unwrap();
         for model in [Box::new(mlp) as Box<dyn Model<f32>>, Box::new(kan)] {
             let (mut t, data) = trained(model);
@@ -171,7 +185,9 @@ mod tests {
 
     #[test]
     fn wrong_version_corrupt_file_and_mismatched_tensors_are_clear_errors() {
-        let (t, _) = trained(Box::new(Kan::<f32>::new(KanConfig { width: vec![24, 3], ..KanConfig::default() }, 1).unwrap()));
+        let (t, _) = trained(Box::new(
+            Kan::<f32>::new(KanConfig { width: vec![24, 3], ..KanConfig::default() }, 1).unwrap(),
+        ));
         let json = t.to_json().unwrap();
         let mut value: serde_json::Value = serde_json::from_str(&json).unwrap();
         value["format_version"] = serde_json::json!(99);
@@ -190,7 +206,12 @@ mod tests {
     /// Checks `value` against the subset of JSON Schema that
     /// `schemas/model.schema.json` uses (type, const, enum, required,
     /// additionalProperties: false, properties, items, oneOf, $ref).
-    fn conforms(value: &serde_json::Value, schema: &serde_json::Value, root: &serde_json::Value, path: &str) -> Result<()> {
+    fn conforms(
+        value: &serde_json::Value,
+        schema: &serde_json::Value,
+        root: &serde_json::Value,
+        path: &str,
+    ) -> Result<()> {
         use serde_json::Value;
         if let Some(r) = schema.get("$ref").and_then(Value::as_str) {
             let name = r.trim_start_matches("#/$defs/");
@@ -218,10 +239,14 @@ mod tests {
         };
         match schema.get("type") {
             Some(Value::String(t)) => ensure!(type_ok(t), "{path}: {value} is not {t}"),
-            Some(Value::Array(ts)) => ensure!(ts.iter().any(|t| type_ok(t.as_str().unwrap())), "{path}: type"),
+            Some(Value::Array(ts)) => {
+                ensure!(ts.iter().any(|t| type_ok(t.as_str().unwrap())), "{path}: type")
+            }
             _ => {}
         }
-        if let (Some(obj), Some(props)) = (value.as_object(), schema.get("properties").and_then(Value::as_object)) {
+        if let (Some(obj), Some(props)) =
+            (value.as_object(), schema.get("properties").and_then(Value::as_object))
+        {
             for key in schema["required"].as_array().into_iter().flatten() {
                 ensure!(obj.contains_key(key.as_str().unwrap()), "{path}: missing {key}");
             }
@@ -241,8 +266,10 @@ mod tests {
     #[test]
     fn saved_files_conform_to_the_published_schema() {
         let schema_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas/model.schema.json");
-        let schema: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(schema_path).unwrap()).unwrap();
-        let mlp = Mlp::<f32>::new(MlpConfig { inputs: 24, hidden: vec![8], ..MlpConfig::default() }, 1).unwrap();
+        let schema: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(schema_path).unwrap()).unwrap();
+        let mlp =
+            Mlp::<f32>::new(MlpConfig { inputs: 24, hidden: vec![8], ..MlpConfig::default() }, 1).unwrap();
         let kan = Kan::<f32>::new(KanConfig { width: vec![24, 3, 3], ..KanConfig::default() }, 1).unwrap();
         for model in [Box::new(mlp) as Box<dyn Model<f32>>, Box::new(kan)] {
             let (t, _) = trained(model);
