@@ -12,9 +12,10 @@
 //! (outputs padded to 8 lanes). A sample then costs, per input, one exp, a
 //! span lookup and 5 fixed-width multiply-add rows (silu and u^0..u^3); the
 //! backward pass accumulates into the same row layout and unfolds to w_b,
-//! w_s and c once per batch. Samples are processed in fixed chunks (on rayon
-//! when a pass is big enough); chunk partial gradients are summed in chunk
-//! order, so results do not depend on the number of threads.
+//! w_s and c once per batch. When a pass is big enough it runs on rayon: the
+//! forward over chunks of samples, the backward over blocks of inputs (each
+//! owns its gradient rows), so no floating-point sum depends on the number
+//! of threads.
 
 use super::{load_tensor, Architecture, Mode, Model, NamedTensor, Parameter, Real};
 use anyhow::{ensure, Result};
@@ -31,6 +32,8 @@ pub const SPLINE_ORDER: usize = 3;
 const LANES: usize = 8;
 /// Samples per work unit; fixed so that reduction order is too.
 const CHUNK: usize = 32;
+/// Inputs per backward work unit.
+const INPUT_BLOCK: usize = 8;
 /// Multiply-adds per layer pass below which it runs on the calling thread.
 const PARALLEL_MIN_WORK: usize = 16_384;
 /// Rows per span in the folded table: u^0, u^1, u^2, u^3.
@@ -100,6 +103,8 @@ pub struct KanLayer<F> {
     /// Per (input, span, q, power): monomial coefficients in u of basis
     /// m = span - 3 + q on that span.
     basis_poly: Vec<[[F; POWERS]; 4]>,
+    /// Per input: first knot and 1 / mean knot spacing, to find spans fast.
+    span_guess: Vec<(F, F)>,
     /// Folded weights: per input, row 0 = w_b, then per span POWERS rows of
     /// sum_q w_s c_{span-3+q} * basis_poly; each row is `groups` lane arrays
     /// of outputs (padded with zeros).
@@ -135,6 +140,7 @@ impl<F: Real> KanLayer<F> {
             grad_scale_base: vec![F::zero(); inputs * outputs],
             grad_scale_sp: vec![F::zero(); inputs * outputs],
             basis_poly: Vec::new(),
+            span_guess: Vec::new(),
             folded: Vec::new(),
             cache: Vec::new(),
         };
@@ -174,6 +180,12 @@ impl<F: Real> KanLayer<F> {
     fn derive_basis_polynomials(&mut self) {
         let nk = self.n_knots();
         self.basis_poly.clear();
+        self.span_guess = self
+            .knots
+            .rows()
+            .into_iter()
+            .map(|t| (t[0], F::from_f64((nk - 1) as f64) / (t[nk - 1] - t[0])))
+            .collect();
         for t in self.knots.rows() {
             let t: Vec<f64> = t.iter().map(|&k| Real::to_f64(k)).collect();
             for j in 0..nk - 1 {
@@ -242,7 +254,17 @@ impl<F: Real> KanLayer<F> {
         // Outside [t_0, t_last) every basis is zero (pykan's half-open
         // indicator at degree 0); NaN lands here too.
         let (span, u) = if x >= t[0] && x < t[nk - 1] {
-            let j = t[..nk - 1].iter().map(|&k| usize::from(k <= x)).sum::<usize>() - 1;
+            // Guess from the mean knot spacing (exact for pykan's uniform
+            // grid), then step to the span with t_j <= x < t_{j+1}.
+            let (t0, inv_spacing) = self.span_guess[i];
+            let guess = ((x - t0) * inv_spacing).to_usize().unwrap_or(0);
+            let mut j = guess.min(nk - 2);
+            while j > 0 && x < t[j] {
+                j -= 1;
+            }
+            while j < nk - 2 && x >= t[j + 1] {
+                j += 1;
+            }
             (j, x - t[j])
         } else {
             (nk - 1, F::zero())
@@ -310,60 +332,78 @@ impl<F: Real> KanLayer<F> {
         ]
     }
 
+    /// Parallel over blocks of inputs: each input owns its rows of the
+    /// gradient table, so blocks write disjoint memory, need no reduction,
+    /// and every row sums its samples in batch order whatever the threads.
     fn backward(&mut self, dy: ArrayView2<F>, want_input_grad: bool) -> Option<Array2<F>> {
-        let (batch, groups, inputs) = (dy.nrows(), self.groups(), self.inputs);
+        let (batch, groups, inputs, rows) = (dy.nrows(), self.groups(), self.inputs, self.rows());
         assert_eq!(self.cache.len(), batch * inputs, "backward without a matching forward");
+        let grad_lanes: Vec<[F; LANES]> = (0..batch * groups)
+            .map(|k| {
+                let (s, g) = (k / groups, k % groups);
+                std::array::from_fn(|l| {
+                    let o = g * LANES + l;
+                    if o < self.outputs {
+                        dy[[s, o]]
+                    } else {
+                        F::zero()
+                    }
+                })
+            })
+            .collect();
+        let mut dfolded = vec![[F::zero(); LANES]; self.folded.len()];
+        let mut grad_in = vec![F::zero(); if want_input_grad { batch * inputs } else { 0 }];
         let this = &*self;
-        let table = self.folded.len();
         let (two, three) = (F::from_f64(2.0), F::from_f64(3.0));
-        // Per chunk: its partial d loss / d folded, then its input gradients.
-        let run_chunk = |chunk: usize| {
-            let mut dfolded = vec![[F::zero(); LANES]; table];
-            let samples = chunk * CHUNK..((chunk + 1) * CHUNK).min(batch);
-            let mut dx = vec![F::zero(); if want_input_grad { samples.len() * inputs } else { 0 }];
-            for (k, s) in samples.enumerate() {
-                for g in 0..groups {
-                    let grad: [F; LANES] = std::array::from_fn(|l| {
-                        let o = g * LANES + l;
-                        if o < this.outputs {
-                            dy[[s, o]]
-                        } else {
-                            F::zero()
-                        }
-                    });
-                    for i in 0..inputs {
-                        let c = &this.cache[s * inputs + i];
-                        let [w_base, w0, w1, w2, w3] = this.touched_rows(i, c.span, g);
-                        lane_axpy(&mut dfolded[w_base], c.silu, &grad);
-                        lane_axpy(&mut dfolded[w0], F::one(), &grad);
-                        lane_axpy(&mut dfolded[w1], c.u, &grad);
-                        lane_axpy(&mut dfolded[w2], c.u * c.u, &grad);
-                        lane_axpy(&mut dfolded[w3], c.u * c.u * c.u, &grad);
+        let per_block = rows * groups * INPUT_BLOCK;
+        let run_block = |(block, table): (usize, &mut [[F; LANES]])| -> Vec<F> {
+            let first = block * INPUT_BLOCK;
+            let block_inputs = table.len() / (rows * groups);
+            let mut dx = vec![F::zero(); if want_input_grad { batch * block_inputs } else { 0 }];
+            for s in 0..batch {
+                for b in 0..block_inputs {
+                    let i = first + b;
+                    let c = &this.cache[s * inputs + i];
+                    let local = |r: usize, g: usize| (b * rows + r) * groups + g;
+                    let mut d_input = F::zero();
+                    for g in 0..groups {
+                        let grad = &grad_lanes[s * groups + g];
+                        let r = 1 + c.span * POWERS;
+                        lane_axpy(&mut table[local(0, g)], c.silu, grad);
+                        lane_axpy(&mut table[local(r, g)], F::one(), grad);
+                        lane_axpy(&mut table[local(r + 1, g)], c.u, grad);
+                        lane_axpy(&mut table[local(r + 2, g)], c.u * c.u, grad);
+                        lane_axpy(&mut table[local(r + 3, g)], c.u * c.u * c.u, grad);
                         if want_input_grad {
+                            let [w_base, _, w1, w2, w3] = this.touched_rows(i, c.span, g);
                             let w = &this.folded;
-                            dx[k * inputs + i] += c.dsilu * lane_dot(&w[w_base], &grad)
-                                + lane_dot(&w[w1], &grad)
-                                + two * c.u * lane_dot(&w[w2], &grad)
-                                + three * c.u * c.u * lane_dot(&w[w3], &grad);
+                            d_input += c.dsilu * lane_dot(&w[w_base], grad)
+                                + lane_dot(&w[w1], grad)
+                                + two * c.u * lane_dot(&w[w2], grad)
+                                + three * c.u * c.u * lane_dot(&w[w3], grad);
                         }
+                    }
+                    if want_input_grad {
+                        dx[s * block_inputs + b] = d_input;
                     }
                 }
             }
-            (dfolded, dx)
+            dx
         };
-        let n_chunks = batch.div_ceil(CHUNK);
-        let partials: Vec<(Vec<[F; LANES]>, Vec<F>)> = if worth_parallel(batch, inputs, groups) {
-            (0..n_chunks).into_par_iter().map(run_chunk).collect()
+        let blocks: Vec<Vec<F>> = if worth_parallel(batch, inputs, groups) {
+            dfolded.par_chunks_mut(per_block).enumerate().map(run_block).collect()
         } else {
-            (0..n_chunks).map(run_chunk).collect()
+            dfolded.chunks_mut(per_block).enumerate().map(run_block).collect()
         };
-        let mut dfolded = vec![[F::zero(); LANES]; table];
-        let mut grad_in = Vec::with_capacity(if want_input_grad { batch * inputs } else { 0 });
-        for (part, dx) in &partials {
-            for (a, b) in dfolded.iter_mut().zip(part) {
-                lane_axpy(a, F::one(), b);
+        if want_input_grad {
+            for (block, dx) in blocks.iter().enumerate() {
+                let first = block * INPUT_BLOCK;
+                let width = dx.len() / batch;
+                for s in 0..batch {
+                    grad_in[s * inputs + first..s * inputs + first + width]
+                        .copy_from_slice(&dx[s * width..(s + 1) * width]);
+                }
             }
-            grad_in.extend_from_slice(dx);
         }
         self.unfold_gradients(&dfolded);
         want_input_grad
