@@ -187,6 +187,14 @@ pub fn train(
         options.batch_size
     );
     ensure!(options.max_epochs >= 1, "max_epochs must be at least 1");
+    let inputs = model.architecture().inputs();
+    ensure!(
+        data.train.features.ncols() == inputs,
+        "the {} model takes {inputs} features per window but the windows have {} (window of {} samples)",
+        model.architecture().name(),
+        data.train.features.ncols(),
+        data.options.window
+    );
     let x_train = data.feature_scaler.transform_f32(data.train.features.view());
     let y_train = data.target_scaler.transform_f32(data.train.dp.view());
     let x_val = data.feature_scaler.transform_f32(data.val.features.view());
@@ -463,6 +471,15 @@ pub(crate) mod tests {
         let opts = TrainOptions { learning_rate: 0.0, early_stop_patience: 3, ..quick_options(&model, 50) };
         let report = train(&mut model, &data, &opts, Progress::Hidden).unwrap();
         assert_eq!((report.best_epoch, report.epochs_run, report.stop_reason), (1, 4, StopReason::EarlyStop));
+    }
+
+    #[test]
+    fn a_model_of_another_window_width_is_a_clear_error() {
+        let data = learnable_dataset(600, 4);
+        let mut model = Kan::<f32>::new(KanConfig::default(), 1).unwrap();
+        let opts = quick_options(&model, 1);
+        let err = train(&mut model, &data, &opts, Progress::Hidden).unwrap_err().to_string();
+        assert!(err.contains("takes 60 features") && err.contains("have 24"), "{err}");
     }
 
     #[test]

@@ -118,6 +118,14 @@ impl Architecture {
         }
     }
 
+    /// Features per sample the model takes.
+    pub fn inputs(&self) -> usize {
+        match self {
+            Architecture::Mlp(c) => c.inputs,
+            Architecture::Kan(c) => c.width[0],
+        }
+    }
+
     /// A freshly initialised model of this architecture.
     pub fn build<F: Real>(&self, seed: u64) -> Result<Box<dyn Model<F>>> {
         Ok(match self {

@@ -56,7 +56,7 @@ impl TrainedModel {
 
     /// Predicted displacement [m] for each window.
     pub fn predict_dp(&mut self, windows: &SplitWindows) -> Result<Array2<f64>> {
-        let expected = CHANNELS * self.dataset.window;
+        let expected = self.model.architecture().inputs();
         ensure!(
             windows.features.ncols() == expected,
             "windows have {} features but the model was trained on windows of {} samples ({expected} features)",
