@@ -429,13 +429,23 @@ pub(crate) mod tests {
 
     #[test]
     fn training_is_bit_identical_across_runs_and_thread_counts() {
-        let data = learnable_dataset(800, 4);
+        // 60 features and batch 64: large enough that the KAN's first layer
+        // runs its rayon path (see `kan::tests::study_sized_layers_run_in_parallel`).
+        let data = learnable_dataset(1200, 10);
         let run = |threads: usize, kan: bool| {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             pool.install(|| {
-                let mut model: Box<dyn Model<f32>> =
-                    if kan { Box::new(small_kan()) } else { Box::new(small_mlp()) };
-                let opts = quick_options(model.as_ref(), 3);
+                let mut model: Box<dyn Model<f32>> = if kan {
+                    Box::new(
+                        Kan::new(KanConfig { width: vec![60, 7, 3], ..KanConfig::default() }, 42).unwrap(),
+                    )
+                } else {
+                    Box::new(
+                        Mlp::new(MlpConfig { inputs: 60, hidden: vec![16, 8], ..MlpConfig::default() }, 42)
+                            .unwrap(),
+                    )
+                };
+                let opts = TrainOptions { batch_size: 64, ..quick_options(model.as_ref(), 3) };
                 train(model.as_mut(), &data, &opts, Progress::Hidden).unwrap();
                 model.tensors()
             })

@@ -754,6 +754,14 @@ mod tests {
     }
 
     #[test]
+    fn study_sized_layers_run_in_parallel() {
+        // The determinism test in `train` relies on this: batch 64 over 60
+        // inputs takes the rayon path, the small inner layers do not.
+        assert!(worth_parallel(64, 60, 1));
+        assert!(!worth_parallel(64, 7, 1));
+    }
+
+    #[test]
     fn gradients_accumulate_until_zeroed() {
         let mut kan = small_kan();
         let x = inputs(5, 4, 1.0);
