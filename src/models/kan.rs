@@ -12,9 +12,10 @@
 //! (outputs padded to 8 lanes). A sample then costs, per input, one exp, a
 //! span lookup and 5 fixed-width multiply-add rows (silu and u^0..u^3); the
 //! backward pass accumulates into the same row layout and unfolds to w_b,
-//! w_s and c once per batch. Samples are processed in fixed chunks (on rayon
-//! when a pass is big enough); chunk partial gradients are summed in chunk
-//! order, so results do not depend on the number of threads.
+//! w_s and c once per batch. When a pass is big enough it runs on rayon: the
+//! forward over chunks of samples, the backward over blocks of inputs (each
+//! owns its gradient rows), so no floating-point sum depends on the number
+//! of threads.
 
 use super::{load_tensor, Architecture, Mode, Model, NamedTensor, Parameter, Real};
 use anyhow::{ensure, Result};
@@ -31,6 +32,8 @@ pub const SPLINE_ORDER: usize = 3;
 const LANES: usize = 8;
 /// Samples per work unit; fixed so that reduction order is too.
 const CHUNK: usize = 32;
+/// Inputs per backward work unit.
+const INPUT_BLOCK: usize = 8;
 /// Multiply-adds per layer pass below which it runs on the calling thread.
 const PARALLEL_MIN_WORK: usize = 16_384;
 /// Rows per span in the folded table: u^0, u^1, u^2, u^3.
@@ -57,7 +60,13 @@ impl Default for KanConfig {
     /// The study's KAN with pykan's `MultKAN` defaults for what it leaves
     /// unsaid (`grid_range=[-1, 1]`, `noise_scale=0.3`).
     fn default() -> Self {
-        KanConfig { width: vec![60, 7, 5, 3], grid: 5, spline_order: SPLINE_ORDER, grid_range: [-1.0, 1.0], noise_scale: 0.3 }
+        KanConfig {
+            width: vec![60, 7, 5, 3],
+            grid: 5,
+            spline_order: SPLINE_ORDER,
+            grid_range: [-1.0, 1.0],
+            noise_scale: 0.3,
+        }
     }
 }
 
@@ -71,6 +80,9 @@ struct InputCache<F> {
     silu: F,
     dsilu: F,
 }
+
+/// One forward work unit: chunk index, its caches and its output lanes.
+type ChunkOf<'a, F> = (usize, (&'a mut [InputCache<F>], &'a mut [[F; LANES]]));
 
 /// One KAN layer with `inputs x outputs` edges.
 #[derive(Debug, Clone)]
@@ -91,6 +103,8 @@ pub struct KanLayer<F> {
     /// Per (input, span, q, power): monomial coefficients in u of basis
     /// m = span - 3 + q on that span.
     basis_poly: Vec<[[F; POWERS]; 4]>,
+    /// Per input: first knot and 1 / mean knot spacing, to find spans fast.
+    span_guess: Vec<(F, F)>,
     /// Folded weights: per input, row 0 = w_b, then per span POWERS rows of
     /// sum_q w_s c_{span-3+q} * basis_poly; each row is `groups` lane arrays
     /// of outputs (padded with zeros).
@@ -102,15 +116,19 @@ impl<F: Real> KanLayer<F> {
     fn new(inputs: usize, outputs: usize, config: &KanConfig, rng: &mut ChaCha8Rng) -> KanLayer<F> {
         let n_basis = config.grid + SPLINE_ORDER;
         let coef_bound = 0.5 * config.noise_scale / config.grid as f64;
-        let coef = (0..inputs * outputs * n_basis).map(|_| F::from_f64(rng.gen_range(-coef_bound..=coef_bound))).collect();
+        let coef = (0..inputs * outputs * n_basis)
+            .map(|_| F::from_f64(rng.gen_range(-coef_bound..=coef_bound)))
+            .collect();
         // pykan: scale_base = U(-1, 1) / sqrt(in), scale_sp = 1 / sqrt(in).
         let root = (inputs as f64).sqrt();
-        let scale_base = (0..inputs * outputs).map(|_| F::from_f64(rng.gen_range(-1.0..=1.0) / root)).collect();
+        let scale_base =
+            (0..inputs * outputs).map(|_| F::from_f64(rng.gen_range(-1.0..=1.0) / root)).collect();
         let scale_sp = vec![F::from_f64(1.0 / root); inputs * outputs];
         let n_knots = config.grid + 2 * SPLINE_ORDER + 1;
         let [lo, hi] = config.grid_range;
         let h = (hi - lo) / config.grid as f64;
-        let uniform: Vec<F> = (0..n_knots).map(|m| F::from_f64(lo + (m as f64 - SPLINE_ORDER as f64) * h)).collect();
+        let uniform: Vec<F> =
+            (0..n_knots).map(|m| F::from_f64(lo + (m as f64 - SPLINE_ORDER as f64) * h)).collect();
         let mut layer = KanLayer {
             inputs,
             outputs,
@@ -122,6 +140,7 @@ impl<F: Real> KanLayer<F> {
             grad_scale_base: vec![F::zero(); inputs * outputs],
             grad_scale_sp: vec![F::zero(); inputs * outputs],
             basis_poly: Vec::new(),
+            span_guess: Vec::new(),
             folded: Vec::new(),
             cache: Vec::new(),
         };
@@ -161,6 +180,12 @@ impl<F: Real> KanLayer<F> {
     fn derive_basis_polynomials(&mut self) {
         let nk = self.n_knots();
         self.basis_poly.clear();
+        self.span_guess = self
+            .knots
+            .rows()
+            .into_iter()
+            .map(|t| (t[0], F::from_f64((nk - 1) as f64) / (t[nk - 1] - t[0])))
+            .collect();
         for t in self.knots.rows() {
             let t: Vec<f64> = t.iter().map(|&k| Real::to_f64(k)).collect();
             for j in 0..nk - 1 {
@@ -206,7 +231,9 @@ impl<F: Real> KanLayer<F> {
                 for j in 0..spans {
                     let mut power_rows = [[F::zero(); LANES]; POWERS];
                     for (q, p) in self.basis_poly[i * spans + j].iter().enumerate() {
-                        let Some(e) = (j + q).checked_sub(SPLINE_ORDER).and_then(|m| effective.get(m)) else { continue };
+                        let Some(e) = (j + q).checked_sub(SPLINE_ORDER).and_then(|m| effective.get(m)) else {
+                            continue;
+                        };
                         for (row, &pd) in power_rows.iter_mut().zip(p) {
                             lane_axpy(row, pd, e);
                         }
@@ -227,7 +254,17 @@ impl<F: Real> KanLayer<F> {
         // Outside [t_0, t_last) every basis is zero (pykan's half-open
         // indicator at degree 0); NaN lands here too.
         let (span, u) = if x >= t[0] && x < t[nk - 1] {
-            let j = t[..nk - 1].iter().map(|&k| usize::from(k <= x)).sum::<usize>() - 1;
+            // Guess from the mean knot spacing (exact for pykan's uniform
+            // grid), then step to the span with t_j <= x < t_{j+1}.
+            let (t0, inv_spacing) = self.span_guess[i];
+            let guess = ((x - t0) * inv_spacing).to_usize().unwrap_or(0);
+            let mut j = guess.min(nk - 2);
+            while j > 0 && x < t[j] {
+                j -= 1;
+            }
+            while j < nk - 2 && x >= t[j + 1] {
+                j += 1;
+            }
             (j, x - t[j])
         } else {
             (nk - 1, F::zero())
@@ -244,7 +281,7 @@ impl<F: Real> KanLayer<F> {
         cache.resize(batch * inputs, InputCache::default());
         let mut out = vec![[F::zero(); LANES]; batch * groups];
         let this = &*self;
-        let run_chunk = |(chunk, (cache, out)): (usize, (&mut [InputCache<F>], &mut [[F; LANES]]))| {
+        let run_chunk = |(chunk, (cache, out)): ChunkOf<'_, F>| {
             for (s, (cache, out)) in cache.chunks_mut(inputs).zip(out.chunks_mut(groups)).enumerate() {
                 for (i, (slot, &xi)) in cache.iter_mut().zip(x.row(chunk * CHUNK + s).iter()).enumerate() {
                     *slot = this.evaluate(i, xi);
@@ -266,9 +303,17 @@ impl<F: Real> KanLayer<F> {
             }
         };
         if worth_parallel(batch, inputs, groups) {
-            cache.par_chunks_mut(CHUNK * inputs).zip(out.par_chunks_mut(CHUNK * groups)).enumerate().for_each(run_chunk);
+            cache
+                .par_chunks_mut(CHUNK * inputs)
+                .zip(out.par_chunks_mut(CHUNK * groups))
+                .enumerate()
+                .for_each(run_chunk);
         } else {
-            cache.chunks_mut(CHUNK * inputs).zip(out.chunks_mut(CHUNK * groups)).enumerate().for_each(run_chunk);
+            cache
+                .chunks_mut(CHUNK * inputs)
+                .zip(out.chunks_mut(CHUNK * groups))
+                .enumerate()
+                .for_each(run_chunk);
         }
         self.cache = cache;
         Array2::from_shape_fn((batch, self.outputs), |(s, o)| out[s * groups + o / LANES][o % LANES])
@@ -287,59 +332,82 @@ impl<F: Real> KanLayer<F> {
         ]
     }
 
+    /// Parallel over blocks of inputs: each input owns its rows of the
+    /// gradient table, so blocks write disjoint memory, need no reduction,
+    /// and every row sums its samples in batch order whatever the threads.
     fn backward(&mut self, dy: ArrayView2<F>, want_input_grad: bool) -> Option<Array2<F>> {
-        let (batch, groups, inputs) = (dy.nrows(), self.groups(), self.inputs);
+        let (batch, groups, inputs, rows) = (dy.nrows(), self.groups(), self.inputs, self.rows());
         assert_eq!(self.cache.len(), batch * inputs, "backward without a matching forward");
+        let grad_lanes: Vec<[F; LANES]> = (0..batch * groups)
+            .map(|k| {
+                let (s, g) = (k / groups, k % groups);
+                std::array::from_fn(|l| {
+                    let o = g * LANES + l;
+                    if o < self.outputs {
+                        dy[[s, o]]
+                    } else {
+                        F::zero()
+                    }
+                })
+            })
+            .collect();
+        let mut dfolded = vec![[F::zero(); LANES]; self.folded.len()];
+        let mut grad_in = vec![F::zero(); if want_input_grad { batch * inputs } else { 0 }];
         let this = &*self;
-        let table = self.folded.len();
         let (two, three) = (F::from_f64(2.0), F::from_f64(3.0));
-        // Per chunk: its partial d loss / d folded, then its input gradients.
-        let run_chunk = |chunk: usize| {
-            let mut dfolded = vec![[F::zero(); LANES]; table];
-            let samples = chunk * CHUNK..((chunk + 1) * CHUNK).min(batch);
-            let mut dx = vec![F::zero(); if want_input_grad { samples.len() * inputs } else { 0 }];
-            for (k, s) in samples.enumerate() {
-                for g in 0..groups {
-                    let grad: [F; LANES] = std::array::from_fn(|l| {
-                        let o = g * LANES + l;
-                        if o < this.outputs { dy[[s, o]] } else { F::zero() }
-                    });
-                    for i in 0..inputs {
-                        let c = &this.cache[s * inputs + i];
-                        let [w_base, w0, w1, w2, w3] = this.touched_rows(i, c.span, g);
-                        lane_axpy(&mut dfolded[w_base], c.silu, &grad);
-                        lane_axpy(&mut dfolded[w0], F::one(), &grad);
-                        lane_axpy(&mut dfolded[w1], c.u, &grad);
-                        lane_axpy(&mut dfolded[w2], c.u * c.u, &grad);
-                        lane_axpy(&mut dfolded[w3], c.u * c.u * c.u, &grad);
+        let per_block = rows * groups * INPUT_BLOCK;
+        let run_block = |(block, table): (usize, &mut [[F; LANES]])| -> Vec<F> {
+            let first = block * INPUT_BLOCK;
+            let block_inputs = table.len() / (rows * groups);
+            let mut dx = vec![F::zero(); if want_input_grad { batch * block_inputs } else { 0 }];
+            for s in 0..batch {
+                for b in 0..block_inputs {
+                    let i = first + b;
+                    let c = &this.cache[s * inputs + i];
+                    let local = |r: usize, g: usize| (b * rows + r) * groups + g;
+                    let mut d_input = F::zero();
+                    for g in 0..groups {
+                        let grad = &grad_lanes[s * groups + g];
+                        let r = 1 + c.span * POWERS;
+                        lane_axpy(&mut table[local(0, g)], c.silu, grad);
+                        lane_axpy(&mut table[local(r, g)], F::one(), grad);
+                        lane_axpy(&mut table[local(r + 1, g)], c.u, grad);
+                        lane_axpy(&mut table[local(r + 2, g)], c.u * c.u, grad);
+                        lane_axpy(&mut table[local(r + 3, g)], c.u * c.u * c.u, grad);
                         if want_input_grad {
+                            let [w_base, _, w1, w2, w3] = this.touched_rows(i, c.span, g);
                             let w = &this.folded;
-                            dx[k * inputs + i] += c.dsilu * lane_dot(&w[w_base], &grad)
-                                + lane_dot(&w[w1], &grad)
-                                + two * c.u * lane_dot(&w[w2], &grad)
-                                + three * c.u * c.u * lane_dot(&w[w3], &grad);
+                            d_input += c.dsilu * lane_dot(&w[w_base], grad)
+                                + lane_dot(&w[w1], grad)
+                                + two * c.u * lane_dot(&w[w2], grad)
+                                + three * c.u * c.u * lane_dot(&w[w3], grad);
                         }
+                    }
+                    if want_input_grad {
+                        dx[s * block_inputs + b] = d_input;
                     }
                 }
             }
-            (dfolded, dx)
+            dx
         };
-        let n_chunks = batch.div_ceil(CHUNK);
-        let partials: Vec<(Vec<[F; LANES]>, Vec<F>)> = if worth_parallel(batch, inputs, groups) {
-            (0..n_chunks).into_par_iter().map(run_chunk).collect()
+        let blocks: Vec<Vec<F>> = if worth_parallel(batch, inputs, groups) {
+            dfolded.par_chunks_mut(per_block).enumerate().map(run_block).collect()
         } else {
-            (0..n_chunks).map(run_chunk).collect()
+            dfolded.chunks_mut(per_block).enumerate().map(run_block).collect()
         };
-        let mut dfolded = vec![[F::zero(); LANES]; table];
-        let mut grad_in = Vec::with_capacity(if want_input_grad { batch * inputs } else { 0 });
-        for (part, dx) in &partials {
-            for (a, b) in dfolded.iter_mut().zip(part) {
-                lane_axpy(a, F::one(), b);
+        if want_input_grad {
+            for (block, dx) in blocks.iter().enumerate() {
+                let first = block * INPUT_BLOCK;
+                let width = dx.len() / batch;
+                for s in 0..batch {
+                    grad_in[s * inputs + first..s * inputs + first + width]
+                        .copy_from_slice(&dx[s * width..(s + 1) * width]);
+                }
             }
-            grad_in.extend_from_slice(dx);
         }
         self.unfold_gradients(&dfolded);
-        want_input_grad.then(|| Array2::from_shape_vec((batch, inputs), grad_in).expect("batch x inputs values"))
+        want_input_grad
+            .then(|| Array2::from_shape_vec((batch, inputs), grad_in).expect("batch x inputs values"))
     }
 
     /// Chain rule from the folded rows back to w_b, w_s and c.
@@ -354,7 +422,10 @@ impl<F: Real> KanLayer<F> {
                     let power_rows: [[F; LANES]; POWERS] =
                         std::array::from_fn(|d| dfolded[self.lane_index(i, 1 + j * POWERS + d, g)]);
                     for (q, p) in self.basis_poly[i * spans + j].iter().enumerate() {
-                        let Some(e) = (j + q).checked_sub(SPLINE_ORDER).and_then(|m| d_effective.get_mut(m)) else { continue };
+                        let Some(e) = (j + q).checked_sub(SPLINE_ORDER).and_then(|m| d_effective.get_mut(m))
+                        else {
+                            continue;
+                        };
                         for (row, &pd) in power_rows.iter().zip(p) {
                             lane_axpy(e, pd, row);
                         }
@@ -399,6 +470,7 @@ fn span_bases(t: &[f64], j: usize, x: f64) -> [f64; 4] {
     let mut n = [1.0, 0.0, 0.0, 0.0];
     for r in 1..=3usize {
         let mut saved = 0.0;
+        #[allow(clippy::needless_range_loop)] // s also indexes the knots
         for s in 0..r {
             let right = knot(j + s as isize + 1) - x;
             let left = x - knot(j + 1 + s as isize - r as isize);
@@ -446,12 +518,23 @@ pub struct Kan<F> {
 
 impl<F: Real> Kan<F> {
     pub fn new(config: KanConfig, seed: u64) -> Result<Kan<F>> {
-        ensure!(config.width.len() >= 2, "KAN width needs at least an input and an output layer: {:?}", config.width);
+        ensure!(
+            config.width.len() >= 2,
+            "KAN width needs at least an input and an output layer: {:?}",
+            config.width
+        );
         ensure!(config.width.iter().all(|&w| w > 0), "KAN widths must be positive: {:?}", config.width);
-        ensure!(config.spline_order == SPLINE_ORDER, "only cubic splines (k = 3) are implemented, got k = {}", config.spline_order);
+        ensure!(
+            config.spline_order == SPLINE_ORDER,
+            "only cubic splines (k = 3) are implemented, got k = {}",
+            config.spline_order
+        );
         ensure!(config.grid >= 1, "KAN grid needs at least one interval");
         let [lo, hi] = config.grid_range;
-        ensure!(lo.is_finite() && hi.is_finite() && lo < hi, "KAN grid range must be increasing and finite: [{lo}, {hi}]");
+        ensure!(
+            lo.is_finite() && hi.is_finite() && lo < hi,
+            "KAN grid range must be increasing and finite: [{lo}, {hi}]"
+        );
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let layers = config.width.windows(2).map(|w| KanLayer::new(w[0], w[1], &config, &mut rng)).collect();
         Ok(Kan { config, layers })
@@ -532,7 +615,12 @@ impl<F: Real> Model<F> for Kan<F> {
     /// symbolic mask, the knot grid of every input node, and node/subnode
     /// scale and bias per output node (8,444 for the study's KAN).
     fn pykan_equivalent_parameters(&self) -> Option<usize> {
-        Some(self.layers.iter().map(|l| l.edges() * (l.n_basis() + 2 + 6) + l.inputs * l.n_knots() + 4 * l.outputs).sum())
+        Some(
+            self.layers
+                .iter()
+                .map(|l| l.edges() * (l.n_basis() + 2 + 6) + l.inputs * l.n_knots() + 4 * l.outputs)
+                .sum(),
+        )
     }
 
     /// Names follow pykan's `state_dict` (`act_fun.{l}.coef`, ...).
@@ -540,10 +628,22 @@ impl<F: Real> Model<F> for Kan<F> {
         let mut out = Vec::new();
         for (l, layer) in self.layers.iter().enumerate() {
             let (i, o, nb) = (layer.inputs, layer.outputs, layer.n_basis());
-            out.push(NamedTensor::new(format!("act_fun.{l}.grid"), &[i, layer.n_knots()], layer.knots.iter().copied()));
+            out.push(NamedTensor::new(
+                format!("act_fun.{l}.grid"),
+                &[i, layer.n_knots()],
+                layer.knots.iter().copied(),
+            ));
             out.push(NamedTensor::new(format!("act_fun.{l}.coef"), &[i, o, nb], layer.coef.iter().copied()));
-            out.push(NamedTensor::new(format!("act_fun.{l}.scale_base"), &[i, o], layer.scale_base.iter().copied()));
-            out.push(NamedTensor::new(format!("act_fun.{l}.scale_sp"), &[i, o], layer.scale_sp.iter().copied()));
+            out.push(NamedTensor::new(
+                format!("act_fun.{l}.scale_base"),
+                &[i, o],
+                layer.scale_base.iter().copied(),
+            ));
+            out.push(NamedTensor::new(
+                format!("act_fun.{l}.scale_sp"),
+                &[i, o],
+                layer.scale_sp.iter().copied(),
+            ));
         }
         out
     }
@@ -569,7 +669,7 @@ impl<F: Real> Model<F> for Kan<F> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::models::gradcheck::{check, inputs, project, projection};
+    use crate::models::gradcheck::{check_model, inputs, projection};
 
     /// Plain Cox-de Boor recursion over the whole knot vector, as pykan's
     /// `B_batch` computes it: the independent reference for `evaluate`.
@@ -578,7 +678,8 @@ mod tests {
         for k in 1..=SPLINE_ORDER {
             b = (0..b.len() - 1)
                 .map(|m| {
-                    (x - t[m]) / (t[m + k] - t[m]) * b[m] + (t[m + k + 1] - x) / (t[m + k + 1] - t[m + 1]) * b[m + 1]
+                    (x - t[m]) / (t[m + k] - t[m]) * b[m]
+                        + (t[m + k + 1] - x) / (t[m + k + 1] - t[m + 1]) * b[m + 1]
                 })
                 .collect();
         }
@@ -642,29 +743,22 @@ mod tests {
 
     #[test]
     fn kan_backward_matches_finite_differences_for_every_parameter_and_the_input() {
-        let kan = small_kan();
         // Inputs spread beyond the knots, so the silu-only region is covered too.
-        let x = inputs(37, 4, 3.0);
-        let proj = projection(37, 2);
-        let loss = |m: &Kan<f64>, x: &Array2<f64>| project(m.clone().forward(x.view(), Mode::Train).view(), &proj);
-        let mut trained = kan.clone();
-        trained.forward(x.view(), Mode::Train);
-        let dx = trained.backward(proj.view(), true).unwrap();
-        let mut xv = x.clone().into_raw_vec_and_offset().0;
-        let err = check(&mut xv, dx.as_slice().unwrap(), |v| loss(&kan, &Array2::from_shape_vec((37, 4), v.to_vec()).unwrap()));
-        assert!(err < 1e-5, "input grad {err}");
-        let grads: Vec<Vec<f64>> = trained.parameters().iter().map(|p| p.grad.to_vec()).collect();
-        assert_eq!(grads.len(), 6, "coef, scale_base, scale_sp per layer");
-        for (k, g) in grads.iter().enumerate() {
-            assert!(g.iter().any(|v| v.abs() > 1e-3), "parameter {k} got no gradient");
-            let mut probe = kan.clone();
-            let mut values = probe.parameters()[k].value.to_vec();
-            let err = check(&mut values, g, |v| {
-                probe.parameters()[k].value.copy_from_slice(v);
-                loss(&probe, &x)
-            });
-            assert!(err < 1e-6, "parameter {k} grad {err}");
+        let (input_err, param_errs) = check_model(&small_kan(), &inputs(37, 4, 3.0), 2);
+        assert!(input_err < 1e-5, "input grad {input_err}");
+        assert_eq!(param_errs.len(), 6, "coef, scale_base, scale_sp per layer");
+        for (k, (err, largest)) in param_errs.iter().enumerate() {
+            assert!(*largest > 1e-3, "parameter {k} got no gradient");
+            assert!(*err < 1e-6, "parameter {k} grad {err}");
         }
+    }
+
+    #[test]
+    fn study_sized_layers_run_in_parallel() {
+        // The determinism test in `train` relies on this: batch 64 over 60
+        // inputs takes the rayon path, the small inner layers do not.
+        assert!(worth_parallel(64, 60, 1));
+        assert!(!worth_parallel(64, 7, 1));
     }
 
     #[test]
