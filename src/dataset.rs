@@ -274,51 +274,14 @@ fn windows(aligned: &AlignedSeries, starts: &[usize], window: usize) -> SplitWin
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use std::path::Path;
 
-    /// Test-only EuRoC `imu0/data.csv` reader; the real one is `ingest`'s.
-    pub(crate) fn read_euroc_imu_for_test(path: &Path) -> Vec<ImuSample> {
-        let text = std::fs::read_to_string(path).unwrap();
-        text.lines()
-            .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
-            .map(|l| {
-                let v: Vec<&str> = l.trim().split(',').collect();
-                let f = |i: usize| v[i].trim().parse::<f64>().unwrap();
-                ImuSample { t_ns: v[0].parse().unwrap(), gyro: [f(1), f(2), f(3)], accel: [f(4), f(5), f(6)] }
-            })
-            .collect()
-    }
-
-    /// Test-only TUM reader (`t[s] x y z qx qy qz qw`); seconds are parsed
-    /// as decimal text so nanoseconds stay exact.
-    pub(crate) fn read_tum_for_test(path: &Path) -> Vec<GroundTruthSample> {
-        let text = std::fs::read_to_string(path).unwrap();
-        text.lines()
-            .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
-            .map(|l| {
-                let v: Vec<&str> = l.split_whitespace().collect();
-                let (sec, frac) = v[0].split_once('.').unwrap_or((v[0], ""));
-                let frac_ns: i64 = format!("{frac:0<9}")[..9].parse().unwrap();
-                let f = |i: usize| v[i].parse::<f64>().unwrap();
-                GroundTruthSample {
-                    t_ns: sec.parse::<i64>().unwrap() * 1_000_000_000 + frac_ns,
-                    position: [f(1), f(2), f(3)],
-                    orientation_wxyz: [f(7), f(4), f(5), f(6)],
-                    velocity: None,
-                    gyro_bias: None,
-                    accel_bias: None,
-                }
-            })
-            .collect()
-    }
-
+    /// The bundled real V1_01_easy through the real ingest stage.
     pub(crate) fn v1_01_easy() -> (Vec<ImuSample>, Vec<GroundTruthSample>) {
         let dir = tempfile::tempdir().unwrap();
         let seq = crate::fixtures::materialize("V1_01_easy", dir.path()).unwrap();
-        (
-            read_euroc_imu_for_test(&seq.join("mav0/imu0/data.csv")),
-            read_tum_for_test(&seq.join("groundtruth.tum")),
-        )
+        let opts = crate::ingest::IngestOptions { ground_truth: Some(seq.join("groundtruth.tum")), skip_bad_rows: false };
+        let (recording, _) = crate::ingest::open(&seq, &opts).unwrap();
+        (recording.imu, recording.ground_truth)
     }
 
     /// 200 Hz IMU from t=0 and 200 Hz ground truth from `gt_offset_ns`, moving
