@@ -225,3 +225,46 @@ pub fn study_comparison(summary: &Summary) -> String {
     out
 }
 
+
+/// Name of the attachment holding the KAN's first-layer edge functions.
+pub const SPLINES_NAME: &str = "kanodo.kan.splines.json";
+/// IMU channels in feature order within each window sample.
+pub const CHANNEL_NAMES: [&str; 6] = ["gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z"];
+
+/// The KAN's first-layer edge functions sampled on a grid, with how much each
+/// input node contributes, so the study's interpretability claim (which IMU
+/// channels and which window positions the KAN relies on) can be looked at.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct SplinePanel {
+    /// Samples per window; input node i is channel i % 6 of sample i / 6.
+    pub window: usize,
+    /// Grid in standardized input units (the layer's own input).
+    pub x: Vec<f64>,
+    pub inputs: Vec<SplineInput>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct SplineInput {
+    pub input: usize,
+    pub channel: String,
+    /// Position of the sample within the window, 0 = oldest.
+    pub sample: usize,
+    /// Mean |phi(x)| over the training windows, summed over the node's edges:
+    /// how much this input moves the next layer.
+    pub importance: f64,
+    /// phi on `x`, one row per output node of the layer.
+    pub edges: Vec<Vec<f64>>,
+}
+
+impl SplinePanel {
+    /// Mean importance per IMU channel, over window positions.
+    pub fn channel_importance(&self) -> Vec<(String, f64)> {
+        CHANNEL_NAMES
+            .iter()
+            .map(|&name| {
+                let of: Vec<f64> = self.inputs.iter().filter(|i| i.channel == name).map(|i| i.importance).collect();
+                (name.to_string(), of.iter().sum::<f64>() / of.len().max(1) as f64)
+            })
+            .collect()
+    }
+}

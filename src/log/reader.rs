@@ -352,6 +352,16 @@ pub fn read_metadata(path: &Path, name: &str) -> Result<Option<BTreeMap<String, 
     }
 }
 
+/// The bytes of the last attachment called `name`, if any.
+pub fn read_attachment(path: &Path, name: &str) -> Result<Option<Vec<u8>>> {
+    let mut file = McapFile::open(path)?;
+    let last = file.summary.attachment_indexes.iter().filter(|index| index.name == name).max_by_key(|index| index.offset).cloned();
+    match last {
+        Some(index) => Ok(Some(file.attachment(&index)?.data.into_owned())),
+        None => Ok(None),
+    }
+}
+
 /// One camera frame read back from a file, with the PNG bytes as stored.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LoggedFrame {

@@ -446,6 +446,39 @@ impl<F: Real> KanLayer<F> {
         }
     }
 
+    /// phi(x) of edge (input i -> output o), evaluated directly from the
+    /// knots and coefficients (the reference form, not the folded fast path),
+    /// so what is shown to users is checked against the forward pass.
+    fn edge_value(&self, i: usize, o: usize, x: f64) -> f64 {
+        self.edge_value_on(&self.knots_f64(i), i, o, x)
+    }
+
+    fn knots_f64(&self, i: usize) -> Vec<f64> {
+        self.knots.row(i).iter().map(|&k| Real::to_f64(k)).collect()
+    }
+
+    /// [`Self::edge_value`] with input i's knots `t` already converted.
+    fn edge_value_on(&self, t: &[f64], i: usize, o: usize, x: f64) -> f64 {
+        let nk = t.len();
+        let edge = i * self.outputs + o;
+        let silu = x / (1.0 + (-x).exp());
+        let mut spline = 0.0;
+        // Bases vanish outside [t_0, t_last), as in the forward pass.
+        if x >= t[0] && x < t[nk - 1] {
+            let span = t.partition_point(|&knot| knot <= x) - 1;
+            let n_basis = self.n_basis();
+            for (q, basis) in span_bases(t, span, x).into_iter().enumerate() {
+                // Basis span-3+q, dropped when outside the coefficient range.
+                if let Some(m) = (span + q).checked_sub(SPLINE_ORDER).filter(|&m| m < n_basis) {
+                    spline += Real::to_f64(self.coef[edge * n_basis + m]) * basis;
+                }
+            }
+        }
+        let w_b = Real::to_f64(self.scale_base[edge]);
+        let w_s = Real::to_f64(self.scale_sp[edge]);
+        w_b * silu + w_s * spline
+    }
+
     fn edges(&self) -> usize {
         self.inputs * self.outputs
     }
@@ -563,9 +596,40 @@ impl<F: Real> Kan<F> {
     }
 }
 
+impl<F: Real> Kan<F> {
+    /// The learned edge functions of `layer` sampled at `xs` (in the layer's
+    /// input units: standardized features for layer 0), shaped
+    /// (inputs, outputs, xs): what `kanodo evaluate` writes for users to see.
+    pub fn sample_edges(&self, layer: usize, xs: &[f64]) -> Option<ndarray::Array3<f64>> {
+        let l = self.layers.get(layer)?;
+        Some(ndarray::Array3::from_shape_fn((l.inputs, l.outputs, xs.len()), |(i, o, n)| l.edge_value(i, o, xs[n])))
+    }
+
+    /// phi of every edge of `layer` at each row of `x` (samples, inputs):
+    /// (samples, inputs, outputs), what each edge passes on for those inputs.
+    pub fn edge_activations(&self, layer: usize, x: ndarray::ArrayView2<f64>) -> Option<ndarray::Array3<f64>> {
+        let l = self.layers.get(layer)?;
+        if x.ncols() != l.inputs {
+            return None;
+        }
+        let knots: Vec<Vec<f64>> = (0..l.inputs).map(|i| l.knots_f64(i)).collect();
+        Some(ndarray::Array3::from_shape_fn((x.nrows(), l.inputs, l.outputs), |(r, i, o)| {
+            l.edge_value_on(&knots[i], i, o, x[[r, i]])
+        }))
+    }
+}
+
 impl<F: Real> Model<F> for Kan<F> {
     fn architecture(&self) -> Architecture {
         Architecture::Kan(self.config.clone())
+    }
+
+    fn edge_functions(&self, layer: usize, xs: &[f64]) -> Option<ndarray::Array3<f64>> {
+        self.sample_edges(layer, xs)
+    }
+
+    fn edge_activations(&self, layer: usize, x: ArrayView2<f64>) -> Option<ndarray::Array3<f64>> {
+        Kan::edge_activations(self, layer, x)
     }
 
     /// A KAN has no mode-dependent layers.
@@ -775,6 +839,28 @@ mod tests {
         assert!(once.iter().zip(&twice).all(|(a, b)| (2.0 * a - b).abs() < 1e-12));
         kan.zero_grad();
         assert!(kan.parameters()[0].grad.iter().all(|&g| g == 0.0));
+    }
+
+    #[test]
+    fn sampled_edges_sum_to_the_forward_output() {
+        let mut kan = Kan::<f64>::new(KanConfig { width: vec![3, 2], ..KanConfig::default() }, 5).unwrap();
+        // Inputs inside and outside the knot range (only SiLU remains outside).
+        let x = ndarray::array![[0.3, -1.7, 2.9], [-0.05, 0.8, -3.5]];
+        let y = kan.forward(x.view(), Mode::Eval);
+        for (r, row) in x.rows().into_iter().enumerate() {
+            for o in 0..2 {
+                let summed: f64 = (0..3).map(|i| kan.sample_edges(0, &[row[i]]).unwrap()[[i, o, 0]]).sum();
+                assert!((summed - y[[r, o]]).abs() < 1e-12, "row {r} output {o}: {summed} vs {}", y[[r, o]]);
+            }
+        }
+        assert!(kan.sample_edges(1, &[0.0]).is_none());
+        let per_sample = kan.edge_activations(0, x.view()).unwrap();
+        for r in 0..2 {
+            for o in 0..2 {
+                let summed: f64 = (0..3).map(|i| per_sample[[r, i, o]]).sum();
+                assert!((summed - y[[r, o]]).abs() < 1e-12);
+            }
+        }
     }
 
     #[test]

@@ -159,6 +159,18 @@ pub trait Model<F: Real>: Send {
     /// for the same model (the study's 8,444), where that applies.
     fn pykan_equivalent_parameters(&self) -> Option<usize>;
 
+    /// The learned one-dimensional functions of `layer` sampled at `xs`,
+    /// (inputs, outputs, xs), for models that have such edges (the KAN).
+    fn edge_functions(&self, _layer: usize, _xs: &[f64]) -> Option<ndarray::Array3<f64>> {
+        None
+    }
+
+    /// Each edge's output for each row of `x` (samples, inputs), shaped
+    /// (samples, inputs, outputs), for models that have such edges.
+    fn edge_activations(&self, _layer: usize, _x: ArrayView2<f64>) -> Option<ndarray::Array3<f64>> {
+        None
+    }
+
     /// Full state (weights and non-trainable state such as knots and
     /// running statistics).
     fn tensors(&self) -> Vec<NamedTensor>;

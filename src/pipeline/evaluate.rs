@@ -9,7 +9,8 @@ use crate::log::{self, Annotations};
 use crate::models::{Architecture, KanConfig, MlpConfig, TrainedModel};
 use crate::recording::GroundTruthSample;
 use crate::report::{
-    BaselineSummary, ModelSummary, ParamCounts, Splits, Summary, TrainingSummary, SUMMARY_FORMAT, SUMMARY_NAME,
+    BaselineSummary, ModelSummary, ParamCounts, SplineInput, SplinePanel, Splits, Summary, TrainingSummary,
+    CHANNEL_NAMES, SPLINES_NAME, SUMMARY_FORMAT, SUMMARY_NAME,
 };
 use crate::train::{self, Progress, TrainOptions};
 use anyhow::{bail, ensure, Context, Result};
@@ -286,6 +287,9 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
         let prefix = format!("{TOPIC_ROOT}/{name}");
         annotate_predictor(&mut ann, &prefix, &prepared, &dp_test)?;
         annotate_all_splits(&mut ann, &prefix, &prepared, &mut model)?;
+        if let Some(panel) = spline_panel(&model, &prepared) {
+            annotate_splines(&mut ann, &prefix, prepared.t_ns[0], &panel)?;
+        }
         let json = model.to_json()?;
         if let Some(path) = &opts.save_model {
             model.save(path)?;
@@ -325,5 +329,54 @@ fn annotate_all_splits(ann: &mut Annotations, prefix: &str, prepared: &Prepared,
         let ends = prepared.window_end_times(&windows.start);
         ann.scalars(&format!("{prefix}/dp_pred_{split}"), series(&ends, &dp));
     }
+    Ok(())
+}
+
+/// Points of the spline grid, over the standardized inputs' usual range.
+const SPLINE_GRID_POINTS: usize = 121;
+const SPLINE_GRID_RANGE: f64 = 3.0;
+/// Training windows used for the importance scores (evenly spaced).
+const IMPORTANCE_WINDOWS: usize = 2_000;
+
+/// The first-layer edge functions of a model that has them (the KAN).
+fn spline_panel(model: &TrainedModel, prepared: &Prepared) -> Option<SplinePanel> {
+    let x: Vec<f64> = (0..SPLINE_GRID_POINTS)
+        .map(|n| -SPLINE_GRID_RANGE + 2.0 * SPLINE_GRID_RANGE * n as f64 / (SPLINE_GRID_POINTS - 1) as f64)
+        .collect();
+    let curves = model.model.edge_functions(0, &x)?;
+    let train = model.feature_scaler.transform_f32(prepared.data.train.features.view());
+    let step = (train.nrows() / IMPORTANCE_WINDOWS).max(1);
+    let sampled = train.slice(ndarray::s![..;step, ..]).mapv(f64::from);
+    let activations = model.model.edge_activations(0, sampled.view())?;
+    let (inputs, outputs, _) = curves.dim();
+    let inputs = (0..inputs)
+        .map(|i| {
+            // Mean |phi| over the sampled windows, summed over the node's edges.
+            let importance =
+                activations.slice(ndarray::s![.., i, ..]).iter().map(|v| v.abs()).sum::<f64>() / sampled.nrows() as f64;
+            SplineInput {
+                input: i,
+                channel: CHANNEL_NAMES[i % CHANNEL_NAMES.len()].to_string(),
+                sample: i / CHANNEL_NAMES.len(),
+                importance,
+                edges: (0..outputs).map(|o| curves.slice(ndarray::s![i, o, ..]).to_vec()).collect(),
+            }
+        })
+        .collect();
+    Some(SplinePanel { window: prepared.data.options.window, x, inputs })
+}
+
+/// The panel as an attachment (for `kanodo report`) and, per input node, one
+/// message whose data are its edge functions one after another (in a viewer,
+/// plot `.data[:]` against the index: `outputs` curves of `x.len()` points).
+fn annotate_splines(ann: &mut Annotations, prefix: &str, t0: i64, panel: &SplinePanel) -> Result<()> {
+    for input in &panel.inputs {
+        let topic = format!("{prefix}/spline/{}/sample{:02}", input.channel, input.sample);
+        ann.scalars(&topic, vec![(t0, input.edges.concat())]);
+    }
+    let importance: BTreeMap<String, String> =
+        panel.channel_importance().into_iter().map(|(c, v)| (c, format!("{v:.6}"))).collect();
+    ann.metadata("kanodo.kan.channel_importance", importance);
+    ann.attachment(SPLINES_NAME, "application/json", t0, serde_json::to_vec(panel)?);
     Ok(())
 }
