@@ -25,3 +25,5 @@ pub mod atomic;
 pub mod fixtures;
 pub mod interrupt;
 pub mod progress;
+#[cfg(test)]
+mod schema_check;

@@ -58,6 +58,9 @@ pub struct ModelSummary {
 pub struct BaselineSummary {
     pub name: String,
     pub metrics: ModeMetrics,
+    /// What a reader must know to judge the row (e.g. missing biases).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub note: Option<String>,
 }
 
 impl Summary {
@@ -122,30 +125,44 @@ impl Summary {
                 );
             }
         }
+        let _ = writeln!(out);
+        for model in &self.models {
+            let t = &model.training;
+            let how = if t.trained_here { "trained here" } else { "loaded from a saved model" };
+            let _ = writeln!(
+                out,
+                "{}: {} epochs, best epoch {}, best validation MSE {:.4} (standardized; 1.0 = predicting the training mean), {:.1} s, {how}.",
+                model.name, t.epochs, t.best_epoch, t.best_val_mse, t.seconds
+            );
+        }
+        for baseline in &self.baselines {
+            if let Some(note) = &baseline.note {
+                let _ = writeln!(out, "{}: {note}", baseline.name);
+            }
+        }
         for model in &self.models {
             if let Some(p) = model.params.pykan_equivalent {
                 let _ = writeln!(
                     out,
-                    "\n{}: {} trainable parameters; pykan counts {} (it adds masks, knot grids and the unused symbolic branch).",
+                    "{}: {} trainable parameters; pykan counts {} (it adds masks, knot grids and the unused symbolic branch).",
                     model.name, model.params.trainable, p
                 );
             }
         }
         if let Some(zero) = self.baselines.iter().find(|b| b.name == "zero") {
+            let z = &zero.metrics.chained;
             for model in &self.models {
-                if model.metrics.chained.drmse_m >= zero.metrics.chained.drmse_m {
-                    let _ = writeln!(
-                        out,
-                        "\n{} does not beat zero motion: its dRMSE {:.4} m is no better than predicting no movement ({:.4} m) on the same test windows.",
-                        model.name, model.metrics.chained.drmse_m, zero.metrics.chained.drmse_m
-                    );
-                } else {
-                    let _ = writeln!(
-                        out,
-                        "\n{} beats zero motion: dRMSE {:.4} m against {:.4} m on the same test windows.",
-                        model.name, model.metrics.chained.drmse_m, zero.metrics.chained.drmse_m
-                    );
-                }
+                let m = &model.metrics.chained;
+                let verdict = match (m.drmse_m < z.drmse_m, m.dmae_m < z.dmae_m) {
+                    (true, true) => "beats zero motion",
+                    (false, false) => "does not beat zero motion",
+                    _ => "beats zero motion on only one of the two step metrics",
+                };
+                let _ = writeln!(
+                    out,
+                    "\n{} {verdict}: dRMSE {:.4} m and dMAE {:.4} m against {:.4} m and {:.4} m for predicting no movement, on the same test windows.",
+                    model.name, m.drmse_m, m.dmae_m, z.drmse_m, z.dmae_m
+                );
             }
         }
         out
@@ -266,5 +283,83 @@ impl SplinePanel {
                 (name.to_string(), of.iter().sum::<f64>() / of.len().max(1) as f64)
             })
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::Metrics;
+
+    fn metrics(drmse_m: f64, dmae_m: f64) -> ModeMetrics {
+        let m = Metrics { drmse_m, dmae_m, p50_m: 1.0, p90_m: 2.0, final_m: 3.0 };
+        ModeMetrics { chained: m, overlapping: m }
+    }
+
+    fn model(name: &str, drmse: f64, dmae: f64, epochs: usize) -> ModelSummary {
+        ModelSummary {
+            name: name.to_string(),
+            params: ParamCounts { trainable: 4_700, pykan_equivalent: (name == "kan").then_some(8_444) },
+            training: TrainingSummary { epochs, best_epoch: 1, best_val_mse: 1.2, seconds: 3.0, trained_here: true },
+            metrics: metrics(drmse, dmae),
+        }
+    }
+
+    fn summary() -> Summary {
+        Summary {
+            format: SUMMARY_FORMAT,
+            sequence: "V1_01_easy".into(),
+            protocol: "paper".into(),
+            window: 10,
+            rate_hz: 200,
+            splits: Splits { train_windows: 18_629, val_windows: 4_658, test_windows: 5_815 },
+            models: vec![model("mlp", 0.023, 0.021, 5), model("kan", 0.020, 0.017, 7)],
+            baselines: vec![BaselineSummary { name: "zero".into(), metrics: metrics(0.0215, 0.0179), note: None }],
+        }
+    }
+
+    #[test]
+    fn upsert_replaces_by_name_and_keeps_order() {
+        let mut s = summary();
+        s.upsert_model(model("mlp", 0.5, 0.5, 99));
+        assert_eq!(s.models.iter().map(|m| m.name.as_str()).collect::<Vec<_>>(), ["mlp", "kan"]);
+        assert_eq!(s.models[0].training.epochs, 99);
+        let mut other = summary();
+        other.protocol = "sound".into();
+        assert!(s.same_protocol(&summary()) && !s.same_protocol(&other));
+    }
+
+    #[test]
+    fn table_states_plainly_which_model_beats_zero_motion() {
+        let mut s = summary();
+        s.models.push(model("kan", 0.021, 0.0185, 1));
+        s.models[2].name = "third".into();
+        let table = s.table();
+        assert!(table.contains("mlp does not beat zero motion"), "{table}");
+        assert!(table.contains("kan beats zero motion"), "{table}");
+        assert!(table.contains("third beats zero motion on only one"), "{table}");
+        assert!(table.contains("pykan counts 8444"), "{table}");
+        assert!(table.contains("18629") && table.contains("0.0215"), "{table}");
+    }
+
+    #[test]
+    fn json_follows_the_published_schema() {
+        let schema = crate::schema_check::load("summary.schema.json");
+        let mut s = summary();
+        s.baselines[0].note = Some("why".into());
+        let value = serde_json::to_value(&s).unwrap();
+        crate::schema_check::conforms(&value, &schema, &schema, "$").unwrap();
+        let mut broken = value.clone();
+        broken["models"][0]["metrics"]["chained"].as_object_mut().unwrap().remove("p90_m");
+        assert!(crate::schema_check::conforms(&broken, &schema, &schema, "$").is_err());
+    }
+
+    #[test]
+    fn study_comparison_puts_kanodo_rows_beside_the_study() {
+        let text = study_comparison(&summary());
+        let lines: Vec<&str> = text.lines().collect();
+        let study = lines.iter().position(|l| l.starts_with("study kan")).unwrap();
+        assert!(lines[study + 1].starts_with("kanodo kan") && lines[study + 1].contains("8444"), "{text}");
+        assert!(text.contains("baseline zero"), "{text}");
     }
 }

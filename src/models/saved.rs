@@ -203,81 +203,19 @@ mod tests {
         assert!(err.contains("not a kanodo model"), "{err}");
     }
 
-    /// Checks `value` against the subset of JSON Schema that
-    /// `schemas/model.schema.json` uses (type, const, enum, required,
-    /// additionalProperties: false, properties, items, oneOf, $ref).
-    fn conforms(
-        value: &serde_json::Value,
-        schema: &serde_json::Value,
-        root: &serde_json::Value,
-        path: &str,
-    ) -> Result<()> {
-        use serde_json::Value;
-        if let Some(r) = schema.get("$ref").and_then(Value::as_str) {
-            let name = r.trim_start_matches("#/$defs/");
-            return conforms(value, &root["$defs"][name], root, path);
-        }
-        if let Some(options) = schema.get("oneOf").and_then(Value::as_array) {
-            let matching = options.iter().filter(|o| conforms(value, o, root, path).is_ok()).count();
-            ensure!(matching == 1, "{path}: matches {matching} of the oneOf branches");
-            return Ok(());
-        }
-        if let Some(c) = schema.get("const") {
-            ensure!(value == c, "{path}: {value} is not {c}");
-        }
-        if let Some(options) = schema.get("enum").and_then(Value::as_array) {
-            ensure!(options.contains(value), "{path}: {value} not in {options:?}");
-        }
-        let type_ok = |t: &str| match t {
-            "object" => value.is_object(),
-            "array" => value.is_array(),
-            "string" => value.is_string(),
-            "integer" => value.is_u64() || value.is_i64(),
-            "number" => value.is_number(),
-            "null" => value.is_null(),
-            other => panic!("schema type {other} not handled by this checker"),
-        };
-        match schema.get("type") {
-            Some(Value::String(t)) => ensure!(type_ok(t), "{path}: {value} is not {t}"),
-            Some(Value::Array(ts)) => {
-                ensure!(ts.iter().any(|t| type_ok(t.as_str().unwrap())), "{path}: type")
-            }
-            _ => {}
-        }
-        if let (Some(obj), Some(props)) =
-            (value.as_object(), schema.get("properties").and_then(Value::as_object))
-        {
-            for key in schema["required"].as_array().into_iter().flatten() {
-                ensure!(obj.contains_key(key.as_str().unwrap()), "{path}: missing {key}");
-            }
-            for (key, v) in obj {
-                let Some(sub) = props.get(key) else { bail!("{path}: unexpected property {key}") };
-                conforms(v, sub, root, &format!("{path}.{key}"))?;
-            }
-        }
-        if let (Some(items), Some(sub)) = (value.as_array(), schema.get("items")) {
-            for (k, v) in items.iter().enumerate() {
-                conforms(v, sub, root, &format!("{path}[{k}]"))?;
-            }
-        }
-        Ok(())
-    }
-
     #[test]
     fn saved_files_conform_to_the_published_schema() {
-        let schema_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas/model.schema.json");
-        let schema: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(schema_path).unwrap()).unwrap();
+        let schema = crate::schema_check::load("model.schema.json");
         let mlp =
             Mlp::<f32>::new(MlpConfig { inputs: 24, hidden: vec![8], ..MlpConfig::default() }, 1).unwrap();
         let kan = Kan::<f32>::new(KanConfig { width: vec![24, 3, 3], ..KanConfig::default() }, 1).unwrap();
         for model in [Box::new(mlp) as Box<dyn Model<f32>>, Box::new(kan)] {
             let (t, _) = trained(model);
             let value: serde_json::Value = serde_json::from_str(&t.to_json().unwrap()).unwrap();
-            conforms(&value, &schema, &schema, "$").unwrap();
+            crate::schema_check::conforms(&value, &schema, &schema, "$").unwrap();
             let mut broken = value.clone();
             broken["dataset"]["alignment"] = serde_json::json!("nearest");
-            assert!(conforms(&broken, &schema, &schema, "$").is_err(), "the checker must reject a bad enum");
+            assert!(crate::schema_check::conforms(&broken, &schema, &schema, "$").is_err(), "the checker must reject a bad enum");
         }
     }
 }

@@ -210,10 +210,14 @@ fn baselines(prepared: &Prepared, ann: &mut Annotations) -> Result<Vec<BaselineS
             eval::dead_reckoning(&windows, &prepared.data.aligned.imu, &prepared.aligned_gt)?,
         ),
     ];
+    let without_biases = prepared.aligned_gt.iter().all(|g| g.gyro_bias.is_none() || g.accel_bias.is_none());
     let mut out = Vec::new();
     for (name, dp) in predictions {
         annotate_predictor(ann, &format!("{TOPIC_ROOT}/baseline/{name}"), prepared, &dp)?;
-        out.push(BaselineSummary { name: name.to_string(), metrics: eval::evaluate(&windows, &dp)? });
+        let note = (name == "dead_reckoning" && without_biases).then(|| {
+            "the ground truth carries no IMU bias estimates (e.g. a TUM file), so the raw IMU is integrated and drifts within seconds".to_string()
+        });
+        out.push(BaselineSummary { name: name.to_string(), metrics: eval::evaluate(&windows, &dp)?, note });
     }
     Ok(out)
 }
