@@ -183,7 +183,7 @@ fn missing_png_is_an_error_and_an_existing_output_survives() {
     let dir = tempfile::tempdir().unwrap();
     let seq = common::synthetic_recording(dir.path(), 3, 16, 8);
     let listing = fs::read_to_string(seq.join("mav0/cam1/data.csv")).unwrap();
-    let last = listing.lines().filter(|l| !l.starts_with('#')).last().unwrap();
+    let last = listing.lines().rfind(|l| !l.starts_with('#')).unwrap();
     let file = last.split(',').nth(1).unwrap().trim().to_string();
     fs::remove_file(seq.join("mav0/cam1/data").join(&file)).unwrap();
     let out = tempfile::tempdir().unwrap();
