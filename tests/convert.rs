@@ -230,3 +230,21 @@ fn output_over_input_is_refused() {
     assert!(stderr(&out).contains("refusing"), "{}", stderr(&out));
     assert_eq!(fs::read(&zip).unwrap(), before);
 }
+
+#[test]
+fn unsorted_and_duplicate_stamps_are_sorted_and_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = common::synthetic_recording(dir.path(), 2, 16, 8);
+    let csv = seq.join("mav0/imu0/data.csv");
+    let mut lines: Vec<String> = fs::read_to_string(&csv).unwrap().lines().map(String::from).collect();
+    lines.swap(3, 4);
+    let repeated = lines[6].clone();
+    lines.insert(7, repeated);
+    fs::write(&csv, lines.join("\n") + "\n").unwrap();
+    let mcap = dir.path().join("sorted.mcap");
+    let line = convert_ok(&["convert", s(&seq), s(&mcap), "--quiet"]);
+    assert!(line.contains("imu0: 1 reordered, 1 duplicate stamps dropped"), "{line}");
+    let imu = kanodo::log::read_recording(&mcap).unwrap().imu;
+    assert!(imu.windows(2).all(|w| w[0].t_ns < w[1].t_ns), "strictly increasing after cleanup");
+    assert_eq!(imu.len(), lines.len() - 2, "header and the duplicate are not samples");
+}
