@@ -98,6 +98,11 @@ fn paper_protocol_on_real_v1_01_easy_meets_the_sanity_anchors() {
         i.channels.iter().map(|c| (c.topic.clone(), c.message_count)).collect::<Vec<_>>()
     };
     assert_eq!(counts(&before), counts(&after));
+    let count = |topic: &str| after.channels.iter().find(|c| c.topic == topic).map(|c| c.message_count);
+    assert_eq!(count("/kanodo/groundtruth/dp"), Some(5_815));
+    assert_eq!(count("/kanodo/groundtruth/dp_train"), Some(18_629));
+    assert_eq!(count("/kanodo/kan/dp_pred_val"), Some(4_658));
+    assert_eq!(count("/kanodo/mlp/drift/chained"), Some(1 + 5_814 / 9 + 1));
     let again = read_recording(&mcap).unwrap();
     assert!(again.imu == original.imu && again.ground_truth == original.ground_truth, "originals changed");
     validate(&mcap).unwrap();

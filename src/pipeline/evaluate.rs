@@ -190,6 +190,11 @@ fn annotate_ground_truth(ann: &mut Annotations, prepared: &Prepared) -> Result<(
     let ends = prepared.window_end_times(windows.starts());
     let prefix = format!("{TOPIC_ROOT}/groundtruth");
     ann.scalars(&format!("{prefix}/dp"), series(&ends, &prepared.dp_test));
+    // True dp of the training and validation windows, beside `dp_pred_train`/`_val`.
+    for (split, split_windows) in [("train", &prepared.data.train), ("val", &prepared.data.val)] {
+        let dp = eval::rows_from_array(split_windows.dp.view())?;
+        ann.scalars(&format!("{prefix}/dp_{split}"), series(&prepared.window_end_times(&split_windows.start), &dp));
+    }
     // The perfect-prediction trajectory is the true chain: the reference line in 3D.
     let truth = eval::trajectory(&windows, &prepared.dp_test, Integration::Chained)?;
     let times: Vec<i64> = truth.sample_indices.iter().map(|&i| prepared.t_ns[i]).collect();
