@@ -5,6 +5,7 @@
 
 use crate::recording::{GroundTruthSample, ImuSample};
 use anyhow::{bail, ensure, Result};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use ndarray::{Array2, ArrayView2};
 use serde::{Deserialize, Serialize};
 
@@ -40,11 +41,46 @@ pub struct DatasetOptions {
     pub stride: usize,
     /// Sampling rate after decimation; one of `SUPPORTED_RATES_HZ`.
     pub rate_hz: u32,
+    /// What a window carries; absent in model files saved before it existed
+    /// (and left out when raw, so the study's model files keep their shape).
+    #[serde(default, skip_serializing_if = "FeatureSet::is_raw")]
+    pub features: FeatureSet,
+}
+
+/// The input of the models. The study gives them the raw IMU window only,
+/// which tells them nothing about attitude, so they cannot know which way
+/// gravity or the world's axes point; the other two sets add what the
+/// ground-truth orientation knows, as learned inertial odometry usually does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FeatureSet {
+    /// 6 channels per sample in the IMU frame (the study).
+    #[default]
+    Raw,
+    /// The raw window plus the direction of "up" in the IMU frame at the
+    /// window start (AirIO's attitude encoding): 6W + 3 features.
+    Attitude,
+    /// Each sample's gyro and accel rotated into the gravity-aligned world
+    /// frame by its ground-truth orientation (RoNIN's heading-agnostic frame,
+    /// with the world's yaw kept because the targets are world-frame dp).
+    GravityAligned,
+}
+
+impl FeatureSet {
+    pub fn is_raw(&self) -> bool {
+        *self == FeatureSet::Raw
+    }
 }
 
 impl Default for DatasetOptions {
     fn default() -> Self {
-        DatasetOptions { alignment: Alignment::Sound, window: 10, stride: 1, rate_hz: NATIVE_IMU_RATE_HZ }
+        DatasetOptions {
+            alignment: Alignment::Sound,
+            window: 10,
+            stride: 1,
+            rate_hz: NATIVE_IMU_RATE_HZ,
+            features: FeatureSet::Raw,
+        }
     }
 }
 
@@ -56,6 +92,8 @@ pub struct AlignedSeries {
     pub gt_index: Vec<usize>,
     /// Ground-truth position of each aligned sample [m].
     pub position: Vec<[f64; 3]>,
+    /// Ground-truth orientation (w, x, y, z) of each aligned sample: IMU frame to world.
+    pub orientation_wxyz: Vec<[f64; 4]>,
 }
 
 /// The windows of one split.
@@ -174,11 +212,16 @@ pub fn build(imu: &[ImuSample], gt: &[GroundTruthSample], opts: &DatasetOptions)
     }
     // Training IMU samples: every sample covered by a training window.
     let last_train_sample = train[train.len() - 1] + opts.window;
-    let feature_scaler = fit_imu_scaler(&aligned.imu[..last_train_sample]);
-    let train = windows(&aligned, train, opts.window);
+    let train = windows(&aligned, train, opts);
+    // Raw windows share one 6-column scaler (the study's per-channel
+    // standardisation); the other sets mix frames, so each column gets its own.
+    let feature_scaler = match opts.features {
+        FeatureSet::Raw => fit_imu_scaler(&aligned.imu[..last_train_sample]),
+        FeatureSet::Attitude | FeatureSet::GravityAligned => Scaler::fit(train.features.view()),
+    };
     let target_scaler = Scaler::fit(train.dp.view());
-    let val = windows(&aligned, val, opts.window);
-    let test = windows(&aligned, &test, opts.window);
+    let val = windows(&aligned, val, opts);
+    let test = windows(&aligned, &test, opts);
     Ok(Dataset { aligned, train, val, test, feature_scaler, target_scaler, options: opts.clone() })
 }
 
@@ -205,7 +248,8 @@ fn align(imu: &[ImuSample], gt: &[GroundTruthSample], opts: &DatasetOptions) -> 
             gaps[gaps.len() / 2] / 2
         }
     };
-    let mut aligned = AlignedSeries { imu: Vec::new(), gt_index: Vec::new(), position: Vec::new() };
+    let mut aligned =
+        AlignedSeries { imu: Vec::new(), gt_index: Vec::new(), position: Vec::new(), orientation_wxyz: Vec::new() };
     let mut next = 0; // first ground-truth row at or after the current IMU time
     for sample in imu.iter().step_by(step) {
         while next < gt.len() && gt[next].t_ns < sample.t_ns {
@@ -229,6 +273,7 @@ fn align(imu: &[ImuSample], gt: &[GroundTruthSample], opts: &DatasetOptions) -> 
             aligned.imu.push(*sample);
             aligned.gt_index.push(nearest);
             aligned.position.push(gt[nearest].position);
+            aligned.orientation_wxyz.push(gt[nearest].orientation_wxyz);
         }
     }
     Ok(aligned)
@@ -254,13 +299,41 @@ fn fit_imu_scaler(samples: &[ImuSample]) -> Scaler {
     Scaler::fit(rows.view())
 }
 
-fn windows(aligned: &AlignedSeries, starts: &[usize], window: usize) -> SplitWindows {
-    let mut features = Array2::<f64>::zeros((starts.len(), CHANNELS * window));
+/// Rotation from the IMU frame to the world frame.
+fn imu_to_world(wxyz: [f64; 4]) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_quaternion(Quaternion::new(wxyz[0], wxyz[1], wxyz[2], wxyz[3]))
+}
+
+/// A sample's channels in the world frame.
+fn world_channels(sample: &ImuSample, wxyz: [f64; 4]) -> [f64; CHANNELS] {
+    let r = imu_to_world(wxyz);
+    let gyro = r * Vector3::from(sample.gyro);
+    let accel = r * Vector3::from(sample.accel);
+    [gyro.x, gyro.y, gyro.z, accel.x, accel.y, accel.z]
+}
+
+/// Extra features after the window's samples.
+const ATTITUDE_FEATURES: usize = 3;
+
+fn windows(aligned: &AlignedSeries, starts: &[usize], opts: &DatasetOptions) -> SplitWindows {
+    let window = opts.window;
+    let extra = if opts.features == FeatureSet::Attitude { ATTITUDE_FEATURES } else { 0 };
+    let mut features = Array2::<f64>::zeros((starts.len(), CHANNELS * window + extra));
     let mut dp = Array2::<f64>::zeros((starts.len(), 3));
     for (w, &start) in starts.iter().enumerate() {
         for (j, sample) in aligned.imu[start..start + window].iter().enumerate() {
-            for (c, v) in imu_channels(sample).into_iter().enumerate() {
+            let channels = match opts.features {
+                FeatureSet::Raw | FeatureSet::Attitude => imu_channels(sample),
+                FeatureSet::GravityAligned => world_channels(sample, aligned.orientation_wxyz[start + j]),
+            };
+            for (c, v) in channels.into_iter().enumerate() {
                 features[[w, j * CHANNELS + c]] = v;
+            }
+        }
+        if extra > 0 {
+            let up_in_imu = imu_to_world(aligned.orientation_wxyz[start]).inverse() * Vector3::z();
+            for axis in 0..ATTITUDE_FEATURES {
+                features[[w, CHANNELS * window + axis]] = up_in_imu[axis];
             }
         }
         let (p0, p1) = (aligned.position[start], aligned.position[start + window - 1]);
@@ -378,6 +451,42 @@ pub(crate) mod tests {
         assert_eq!(ds.aligned.imu[1].t_ns - ds.aligned.imu[0].t_ns, 20_000_000);
         let err = build(&imu, &gt, &DatasetOptions { rate_hz: 30, ..Default::default() }).unwrap_err();
         assert!(err.to_string().contains("30 Hz"), "{err}");
+    }
+
+    #[test]
+    fn attitude_and_gravity_aligned_features_use_the_ground_truth_orientation() {
+        let (imu, mut gt) = synthetic(200, 200, 0);
+        // Rolled 90 degrees about x: IMU y is world z.
+        let half = std::f64::consts::FRAC_PI_4;
+        for g in &mut gt {
+            g.orientation_wxyz = [half.cos(), half.sin(), 0.0, 0.0];
+        }
+        let base = DatasetOptions { window: 4, ..DatasetOptions::default() };
+        let raw = build(&imu, &gt, &base).unwrap();
+        let attitude = build(&imu, &gt, &DatasetOptions { features: FeatureSet::Attitude, ..base.clone() }).unwrap();
+        assert_eq!(attitude.train.features.ncols(), 4 * CHANNELS + 3);
+        assert_eq!(attitude.feature_scaler.mean.len(), 4 * CHANNELS + 3);
+        let row = attitude.val.features.row(1);
+        assert_eq!(row.slice(ndarray::s![..4 * CHANNELS]), raw.val.features.row(1));
+        // World up seen from the rolled IMU is its y axis.
+        for (got, want) in row.slice(ndarray::s![4 * CHANNELS..]).iter().zip([0.0, 1.0, 0.0]) {
+            assert!((got - want).abs() < 1e-12, "{got} vs {want}");
+        }
+        let aligned = build(&imu, &gt, &DatasetOptions { features: FeatureSet::GravityAligned, ..base }).unwrap();
+        let (r, a) = (raw.val.features.row(1), aligned.val.features.row(1));
+        // IMU accel (0, 2i, 9.8) becomes world (0, -9.8, 2i); gyro (i, 0, 1) becomes (i, -1, 0).
+        for (got, want) in [(a[3], r[3]), (a[4], -r[5]), (a[5], r[4]), (a[0], r[0]), (a[1], -r[2]), (a[2], r[1])] {
+            assert!((got - want).abs() < 1e-9, "{got} vs {want}");
+        }
+        assert_eq!(aligned.val.dp, raw.val.dp, "targets stay world-frame dp");
+    }
+
+    #[test]
+    fn model_files_without_features_read_as_raw() {
+        let json = r#"{"alignment":"sound","window":10,"stride":1,"rate_hz":200}"#;
+        let opts: DatasetOptions = serde_json::from_str(json).unwrap();
+        assert_eq!(opts.features, FeatureSet::Raw);
+        assert_eq!(serde_json::to_string(&opts).unwrap(), json, "raw stays out of the file");
     }
 
     #[test]

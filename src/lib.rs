@@ -17,6 +17,7 @@ pub mod models;
 pub mod train;
 pub mod eval;
 pub mod report;
+pub mod plots;
 
 // Orchestration and the small shared services it uses.
 pub mod pipeline;

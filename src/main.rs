@@ -147,6 +147,7 @@ impl EvaluateArgs {
                 window: self.window,
                 stride: 1,
                 rate_hz: self.rate,
+                features: kanodo::dataset::FeatureSet::Raw,
             },
             batch_size: self.batch_size,
             max_epochs: self.max_epochs,

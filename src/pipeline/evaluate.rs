@@ -41,10 +41,10 @@ pub struct EvaluateOptions {
 }
 
 /// The windows of one recording with everything the metrics need, built once
-/// and shared by every model and baseline.
-struct Prepared {
+/// and shared by every model and baseline (and by every cell of `ablate`).
+pub(crate) struct Prepared {
     sequence: String,
-    data: Dataset,
+    pub(crate) data: Dataset,
     dp_test: Vec<[f64; 3]>,
     aligned_gt: Vec<GroundTruthSample>,
     /// Timestamp of each aligned sample.
@@ -52,7 +52,7 @@ struct Prepared {
 }
 
 impl Prepared {
-    fn test_windows(&self) -> Result<TestWindows<'_>> {
+    pub(crate) fn test_windows(&self) -> Result<TestWindows<'_>> {
         TestWindows::new(&self.data.test.start, &self.data.aligned.position, &self.dp_test, self.data.options.window)
     }
 
@@ -64,7 +64,11 @@ impl Prepared {
 }
 
 fn prepare(path: &Path, options: &DatasetOptions) -> Result<Prepared> {
-    let logged = log::read_recording(path)?;
+    prepare_recording(&log::read_recording(path)?, path, options)
+}
+
+/// [`prepare`] on a recording already read from `path`.
+pub(crate) fn prepare_recording(logged: &log::LoggedRecording, path: &Path, options: &DatasetOptions) -> Result<Prepared> {
     if logged.imu.is_empty() {
         bail!("{} has no IMU messages on {} (convert a recording first)", path.display(), log::topics::IMU);
     }
@@ -82,7 +86,7 @@ fn prepare(path: &Path, options: &DatasetOptions) -> Result<Prepared> {
     // and de-duplicated before it was written.
     let aligned_gt = data.aligned.gt_index.iter().map(|&i| logged.ground_truth[i]).collect();
     let t_ns = data.aligned.imu.iter().map(|s| s.t_ns).collect();
-    let sequence = logged.sequence.unwrap_or_else(|| {
+    let sequence = logged.sequence.clone().unwrap_or_else(|| {
         path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
     });
     Ok(Prepared { sequence, data, dp_test, aligned_gt, t_ns })
@@ -103,17 +107,21 @@ fn architecture(name: &str, features: usize) -> Result<Architecture> {
 }
 
 /// Trains a fresh model, or loads `weights` and checks it fits these windows.
-fn obtain_model(name: &str, prepared: &Prepared, opts: &EvaluateOptions) -> Result<(TrainedModel, bool)> {
+pub(crate) fn obtain_model(name: &str, prepared: &Prepared, opts: &EvaluateOptions) -> Result<(TrainedModel, bool)> {
     if let Some(path) = &opts.weights {
         let model = TrainedModel::load_kind(path, name)?;
         ensure!(
-            model.dataset.window == prepared.data.options.window && model.dataset.rate_hz == prepared.data.options.rate_hz,
-            "{} was trained on windows of {} samples at {} Hz, but these are {} samples at {} Hz",
+            model.dataset.window == prepared.data.options.window
+                && model.dataset.rate_hz == prepared.data.options.rate_hz
+                && model.dataset.features == prepared.data.options.features,
+            "{} was trained on windows of {} samples at {} Hz with {:?} features, but these are {} samples at {} Hz with {:?}",
             path.display(),
             model.dataset.window,
             model.dataset.rate_hz,
+            model.dataset.features,
             prepared.data.options.window,
-            prepared.data.options.rate_hz
+            prepared.data.options.rate_hz,
+            prepared.data.options.features
         );
         return Ok((model, false));
     }
@@ -198,20 +206,25 @@ fn annotate_ground_truth(ann: &mut Annotations, prepared: &Prepared) -> Result<(
     Ok(())
 }
 
-/// The baselines of the protocol, on the same test windows.
-fn baselines(prepared: &Prepared, ann: &mut Annotations) -> Result<Vec<BaselineSummary>> {
+/// The baselines' dp on the test windows, by name.
+pub(crate) fn baseline_predictions(prepared: &Prepared) -> Result<[(&'static str, Vec<[f64; 3]>); 3]> {
     let windows = prepared.test_windows()?;
     let train_dp = eval::rows_from_array(prepared.data.train.dp.view())?;
-    let predictions = [
+    Ok([
         ("zero", eval::zero_motion(&windows)),
         ("mean", eval::training_mean(&windows, &train_dp)?),
         (
             "dead_reckoning",
             eval::dead_reckoning(&windows, &prepared.data.aligned.imu, &prepared.aligned_gt)?,
         ),
-    ];
+    ])
+}
+
+/// The baselines of the protocol, on the same test windows.
+fn baselines(prepared: &Prepared, ann: &mut Annotations) -> Result<Vec<BaselineSummary>> {
+    let windows = prepared.test_windows()?;
     let mut out = Vec::new();
-    for (name, dp) in predictions {
+    for (name, dp) in baseline_predictions(prepared)? {
         annotate_predictor(ann, &format!("{TOPIC_ROOT}/baseline/{name}"), prepared, &dp)?;
         out.push(BaselineSummary { name: name.to_string(), metrics: eval::evaluate(&windows, &dp)? });
     }
