@@ -5,7 +5,10 @@ use clap::{Parser, Subcommand};
 use kanodo::ingest::IngestOptions;
 use anyhow::Context as _;
 use kanodo::bench::{run_bench, BenchOptions};
-use kanodo::dataset::{Alignment, DatasetOptions};
+use kanodo::dataset::{Alignment, DatasetOptions, FeatureSet};
+use kanodo::pipeline::ablate::{ablate, AblateOptions, AblationSettings};
+use kanodo::pipeline::crosseval::{crosseval, CrossEvalOptions};
+use kanodo::pipeline::study_report::{report, ReportOptions};
 use kanodo::pipeline::convert::{convert, ConvertOptions};
 use kanodo::pipeline::demo::{run_demo, DemoOptions};
 use kanodo::pipeline::evaluate::{evaluate, stored_summary, EvaluateOptions, MODEL_NAMES};
@@ -43,6 +46,16 @@ enum Command {
     /// Train (or load) models on a converted recording, predict dp, measure drift beside the
     /// baselines, and write everything back into the MCAP.
     Evaluate(EvaluateArgs),
+    /// Train and evaluate every (sampling rate, window, model) cell, with baselines; resumable.
+    Ablate(AblateArgs),
+    /// Train on one recording and evaluate zero-shot on others with its scalers.
+    Crosseval(CrossEvalArgs),
+    /// Figures (SVG and PNG) and report.md from what an evaluated MCAP holds.
+    Report {
+        file: PathBuf,
+        #[arg(long, default_value = "report")]
+        out: PathBuf,
+    },
     /// Print the evaluation summary stored in an MCAP (the study's Table 2 layout).
     Summary {
         file: PathBuf,
@@ -96,26 +109,36 @@ impl From<ProtocolArg> for Alignment {
     }
 }
 
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum FeaturesArg {
+    /// The raw IMU window (the study).
+    Raw,
+    /// The raw window plus the up direction in the IMU frame at the window start.
+    Attitude,
+    /// Each sample rotated into the gravity-aligned world frame.
+    GravityAligned,
+}
+
+impl From<FeaturesArg> for FeatureSet {
+    fn from(f: FeaturesArg) -> Self {
+        match f {
+            FeaturesArg::Raw => FeatureSet::Raw,
+            FeaturesArg::Attitude => FeatureSet::Attitude,
+            FeaturesArg::GravityAligned => FeatureSet::GravityAligned,
+        }
+    }
+}
+
+/// Training options shared by evaluate, ablate and crosseval.
 #[derive(clap::Args)]
-struct EvaluateArgs {
-    /// A file written by `kanodo convert`; updated in place unless --out is given.
-    file: PathBuf,
+struct TrainingArgs {
     #[arg(long, value_enum, default_value_t = ModelArg::All)]
     model: ModelArg,
-    /// Apply a saved model instead of training (zero-shot).
-    #[arg(long, value_name = "FILE")]
-    weights: Option<PathBuf>,
-    /// Also save the trained model as JSON here.
-    #[arg(long, value_name = "FILE")]
-    save_model: Option<PathBuf>,
     #[arg(long, value_enum, default_value_t = ProtocolArg::Sound)]
     protocol: ProtocolArg,
-    /// Samples per window (W).
-    #[arg(long, default_value_t = 10)]
-    window: usize,
-    /// Sampling rate after decimation: 25, 50, 100 or 200 Hz.
-    #[arg(long, default_value_t = 200)]
-    rate: u32,
+    /// What a window carries (raw is the study's input).
+    #[arg(long, value_enum, default_value_t = FeaturesArg::Raw)]
+    features: FeaturesArg,
     /// Default 64 (the study does not say).
     #[arg(long)]
     batch_size: Option<usize>,
@@ -124,6 +147,75 @@ struct EvaluateArgs {
     max_epochs: Option<usize>,
     #[arg(long, default_value_t = 42)]
     seed: u64,
+}
+
+impl TrainingArgs {
+    fn dataset(&self, window: usize, rate_hz: u32) -> DatasetOptions {
+        DatasetOptions { alignment: self.protocol.into(), window, stride: 1, rate_hz, features: self.features.into() }
+    }
+
+    fn models(&self) -> Vec<String> {
+        match self.model {
+            ModelArg::Mlp => vec!["mlp".to_string()],
+            ModelArg::Kan => vec!["kan".to_string()],
+            ModelArg::All => MODEL_NAMES.iter().map(|m| m.to_string()).collect(),
+        }
+    }
+}
+
+#[derive(clap::Args)]
+struct AblateArgs {
+    file: PathBuf,
+    #[arg(long, value_delimiter = ',', default_value = "25,50,100,200")]
+    rates: Vec<u32>,
+    #[arg(long, value_delimiter = ',', default_value = "5,10,20,50")]
+    windows: Vec<usize>,
+    /// Folder for the state JSON and heat maps (default: FILE's stem + .ablation beside it).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print the JSON instead of the table.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    training: TrainingArgs,
+}
+
+#[derive(clap::Args)]
+struct CrossEvalArgs {
+    #[arg(long)]
+    train: PathBuf,
+    #[arg(long, num_args = 1.., required = true)]
+    test: Vec<PathBuf>,
+    /// Samples per window (W).
+    #[arg(long, default_value_t = 10)]
+    window: usize,
+    #[arg(long, default_value_t = 200)]
+    rate: u32,
+    /// Folder for the trained model files (default: beside --train).
+    #[arg(long)]
+    model_dir: Option<PathBuf>,
+    #[command(flatten)]
+    training: TrainingArgs,
+}
+
+#[derive(clap::Args)]
+struct EvaluateArgs {
+    /// A file written by `kanodo convert`; updated in place unless --out is given.
+    file: PathBuf,
+    /// Apply a saved model instead of training (zero-shot).
+    #[arg(long, value_name = "FILE")]
+    weights: Option<PathBuf>,
+    /// Also save the trained model as JSON here.
+    #[arg(long, value_name = "FILE")]
+    save_model: Option<PathBuf>,
+    /// Samples per window (W).
+    #[arg(long, default_value_t = 10)]
+    window: usize,
+    /// Sampling rate after decimation: 25, 50, 100 or 200 Hz.
+    #[arg(long, default_value_t = 200)]
+    rate: u32,
+    #[command(flatten)]
+    training: TrainingArgs,
     /// Write the annotated file here instead of updating FILE.
     #[arg(long, value_name = "FILE")]
     out: Option<PathBuf>,
@@ -131,27 +223,17 @@ struct EvaluateArgs {
 
 impl EvaluateArgs {
     fn options(self, quiet: bool) -> EvaluateOptions {
-        let models = match self.model {
-            ModelArg::Mlp => vec!["mlp".to_string()],
-            ModelArg::Kan => vec!["kan".to_string()],
-            ModelArg::All => MODEL_NAMES.iter().map(|m| m.to_string()).collect(),
-        };
+        let t = &self.training;
         EvaluateOptions {
+            models: t.models(),
+            dataset: t.dataset(self.window, self.rate),
+            batch_size: t.batch_size,
+            max_epochs: t.max_epochs,
+            seed: t.seed,
             input: self.file,
             output: self.out,
-            models,
             weights: self.weights,
             save_model: self.save_model,
-            dataset: DatasetOptions {
-                alignment: self.protocol.into(),
-                window: self.window,
-                stride: 1,
-                rate_hz: self.rate,
-                features: kanodo::dataset::FeatureSet::Raw,
-            },
-            batch_size: self.batch_size,
-            max_epochs: self.max_epochs,
-            seed: self.seed,
             quiet,
         }
     }
@@ -171,6 +253,45 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Info { file } => emit(&kanodo::log::info(&file)?.to_string())?,
         Command::Evaluate(args) => emit(&evaluate(&args.options(cli.quiet))?.table())?,
+        Command::Ablate(args) => {
+            let t = &args.training;
+            let opts = AblateOptions {
+                input: args.file.clone(),
+                rates: args.rates.clone(),
+                windows: args.windows.clone(),
+                models: t.models(),
+                out_dir: args.out.clone(),
+                settings: AblationSettings {
+                    alignment: t.protocol.into(),
+                    features: t.features.into(),
+                    batch_size: t.batch_size,
+                    max_epochs: t.max_epochs,
+                    seed: t.seed,
+                },
+                quiet: cli.quiet,
+            };
+            let ablation = ablate(&opts)?;
+            emit(&if args.json { serde_json::to_string_pretty(&ablation)? } else { ablation.table() })?;
+        }
+        Command::Crosseval(args) => {
+            let t = &args.training;
+            let opts = CrossEvalOptions {
+                train: args.train.clone(),
+                tests: args.test.clone(),
+                models: t.models(),
+                model_dir: args.model_dir.clone(),
+                dataset: t.dataset(args.window, args.rate),
+                batch_size: t.batch_size,
+                max_epochs: t.max_epochs,
+                seed: t.seed,
+                quiet: cli.quiet,
+            };
+            emit(&crosseval(&opts)?.table())?;
+        }
+        Command::Report { file, out } => {
+            let written = report(&ReportOptions { input: file, out_dir: out })?;
+            emit(&format!("wrote {} and {} figures", written.markdown.display(), written.figures.len()))?;
+        }
         Command::Summary { file, json } => {
             let summary = stored_summary(&file)?
                 .with_context(|| format!("{} holds no summary yet: run kanodo evaluate on it", file.display()))?;

@@ -34,7 +34,9 @@ mod writer;
 
 pub use annotate::{annotate, Annotations};
 pub use info::{info, ChannelInfo, FileInfo};
-pub use reader::{read_attachment, read_images, read_metadata, read_recording, validate, LoggedFrame, LoggedRecording};
+pub use reader::{
+    read_attachment, read_images, read_metadata, read_recording, read_series, validate, LoggedFrame, LoggedRecording,
+};
 pub use writer::{LogWriter, WriteStats};
 
 /// Topic names written by [`LogWriter`] and read back by [`read_recording`].

@@ -6,7 +6,7 @@ use super::schemas::{pose_parts, xyzw_to_wxyz, RosFloat64MultiArray, RosImu};
 use super::{topics, IMAGE_TOPIC_SUFFIX, RECORDING_METADATA};
 use crate::recording::{GroundTruthSample, ImuSample};
 use anyhow::{bail, Context, Result};
-use foxglove::schemas::{CompressedImage, PoseInFrame};
+use foxglove::schemas::{CompressedImage, PoseInFrame, PosesInFrame};
 use foxglove::Decode;
 use mcap::records::MessageHeader;
 use mcap::sans_io::indexed_reader::{
@@ -360,6 +360,40 @@ pub fn read_attachment(path: &Path, name: &str) -> Result<Option<Vec<u8>>> {
         Some(index) => Ok(Some(file.attachment(&index)?.data.into_owned())),
         None => Ok(None),
     }
+}
+
+/// The messages of one annotation topic as (log time, values): a
+/// Float64MultiArray gives its data, a PoseInFrame its position, a
+/// PosesInFrame (a path) one entry per pose at the message's time.
+pub fn read_series(path: &Path, topic: &str) -> Result<Vec<(i64, Vec<f64>)>> {
+    let mut file = McapFile::open(path)?;
+    let display = path.display().to_string();
+    let mut out = Vec::new();
+    file.for_each_message(Some(&[topic]), |channel, header, data, _| {
+        let t_ns = i64::try_from(header.log_time)
+            .with_context(|| format!("{display}: log time {} beyond i64", header.log_time))?;
+        let context = || format!("{display}: decoding the message on {topic} at {t_ns} ns");
+        let schema = channel.schema.as_ref().map_or("", |s| s.name.as_str());
+        match schema {
+            "foxglove.PoseInFrame" => {
+                let message = PoseInFrame::decode(data).with_context(context)?;
+                let (position, _) = pose_parts(message.pose.as_ref()).with_context(context)?;
+                out.push((t_ns, position.to_vec()));
+            }
+            "foxglove.PosesInFrame" => {
+                let message = PosesInFrame::decode(data).with_context(context)?;
+                for pose in &message.poses {
+                    out.push((t_ns, pose_parts(Some(pose)).with_context(context)?.0.to_vec()));
+                }
+            }
+            _ => {
+                let message: RosFloat64MultiArray = cdr::deserialize(data).with_context(context)?;
+                out.push((t_ns, message.data));
+            }
+        }
+        Ok(())
+    })?;
+    Ok(out)
 }
 
 /// One camera frame read back from a file, with the PNG bytes as stored.

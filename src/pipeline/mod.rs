@@ -5,3 +5,6 @@
 pub mod convert;
 pub mod evaluate;
 pub mod demo;
+pub mod ablate;
+pub mod crosseval;
+pub mod study_report;

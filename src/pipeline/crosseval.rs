@@ -1,0 +1,118 @@
+//! `kanodo crosseval`: train on one recording, apply the trained models
+//! zero-shot to others. The models carry the training recording's scalers, so
+//! the test recordings are standardised as the training one was (evaluate
+//! with `weights` does exactly that); each test file gets evaluate's
+//! annotations.
+
+use super::evaluate::{evaluate, EvaluateOptions};
+use crate::dataset::DatasetOptions;
+use crate::report::Summary;
+use anyhow::{ensure, Result};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+pub struct CrossEvalOptions {
+    pub train: PathBuf,
+    pub tests: Vec<PathBuf>,
+    pub models: Vec<String>,
+    /// Where the trained models are saved; default beside the training file.
+    pub model_dir: Option<PathBuf>,
+    pub dataset: DatasetOptions,
+    pub batch_size: Option<usize>,
+    pub max_epochs: Option<usize>,
+    pub seed: u64,
+    pub quiet: bool,
+}
+
+/// The training recording's own test split, then each zero-shot recording.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CrossEval {
+    pub train: Summary,
+    pub tests: Vec<Summary>,
+}
+
+impl CrossEval {
+    /// Every metric of every model and baseline, per sequence.
+    pub fn table(&self) -> String {
+        let mut out = String::new();
+        // Writing into a String cannot fail.
+        let _ = writeln!(
+            out,
+            "trained on {} (protocol {}, W={} at {} Hz); the first block is its own test split, the rest zero-shot",
+            self.train.sequence, self.train.protocol, self.train.window, self.train.rate_hz
+        );
+        let _ = writeln!(
+            out,
+            "{:<16} {:<16} {:>6} {:>8} {:>8} {:>8} {:>8} {:>9} {:>8} {:>8} {:>9}",
+            "sequence", "row", "test", "dRMSE", "dMAE", "P50 ch", "P90 ch", "final ch", "P50 ov", "P90 ov", "final ov"
+        );
+        for summary in std::iter::once(&self.train).chain(&self.tests) {
+            let rows = summary
+                .models
+                .iter()
+                .map(|m| (m.name.as_str(), &m.metrics))
+                .chain(summary.baselines.iter().map(|b| (b.name.as_str(), &b.metrics)));
+            for (name, m) in rows {
+                let (c, o) = (&m.chained, &m.overlapping);
+                let _ = writeln!(
+                    out,
+                    "{:<16} {:<16} {:>6} {:>8.4} {:>8.4} {:>8.3} {:>8.3} {:>9.3} {:>8.3} {:>8.3} {:>9.3}",
+                    summary.sequence,
+                    name,
+                    summary.splits.test_windows,
+                    c.drmse_m,
+                    c.dmae_m,
+                    c.p50_m,
+                    c.p90_m,
+                    c.final_m,
+                    o.p50_m,
+                    o.p90_m,
+                    o.final_m
+                );
+            }
+        }
+        out
+    }
+}
+
+fn model_path(dir: &Path, train: &Path, model: &str) -> PathBuf {
+    let stem = train.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "train".into());
+    dir.join(format!("{stem}.{model}.model.json"))
+}
+
+pub fn crosseval(opts: &CrossEvalOptions) -> Result<CrossEval> {
+    ensure!(!opts.models.is_empty(), "no model selected");
+    ensure!(!opts.tests.is_empty(), "no test recording given (--test FILE ...)");
+    let dir = match &opts.model_dir {
+        Some(d) => d.clone(),
+        None => opts.train.parent().map(Path::to_path_buf).unwrap_or_default(),
+    };
+    let base = |input: &Path, model: &str| EvaluateOptions {
+        input: input.to_path_buf(),
+        output: None,
+        models: vec![model.to_string()],
+        weights: None,
+        save_model: None,
+        dataset: opts.dataset.clone(),
+        batch_size: opts.batch_size,
+        max_epochs: opts.max_epochs,
+        seed: opts.seed,
+        quiet: opts.quiet,
+    };
+    let mut train = None;
+    for model in &opts.models {
+        let save_model = Some(model_path(&dir, &opts.train, model));
+        train = Some(evaluate(&EvaluateOptions { save_model, ..base(&opts.train, model) })?);
+    }
+    let mut tests = Vec::new();
+    for test in &opts.tests {
+        let mut summary = None;
+        for model in &opts.models {
+            let weights = Some(model_path(&dir, &opts.train, model));
+            summary = Some(evaluate(&EvaluateOptions { weights, ..base(test, model) })?);
+        }
+        // `models` is non-empty (checked above), so each loop ran at least once.
+        tests.extend(summary);
+    }
+    Ok(CrossEval { train: train.expect("models is non-empty"), tests })
+}

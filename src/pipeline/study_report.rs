@@ -1,0 +1,213 @@
+//! `kanodo report`: the study's figures and a `report.md` drawn only from
+//! what an evaluated MCAP holds (summary, annotation topics, the KAN spline
+//! attachment and, when `ablate` ran, the ablation), so a report can always
+//! be regenerated from the file alone.
+
+use super::ablate::stored_ablation;
+use super::evaluate::{stored_summary, TOPIC_ROOT};
+use crate::eval::Metrics;
+use crate::log;
+use crate::plots::{self, Histogram, LineChart, Series};
+use crate::report::{SplinePanel, Summary, SPLINES_NAME};
+use anyhow::{Context, Result};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// Dead reckoning drifts by kilometres within a minute; drawn on the same
+/// axes it would flatten every other line, so the figures leave it out and
+/// the tables keep it.
+const LEFT_OUT_OF_FIGURES: &str = "dead_reckoning";
+const HISTOGRAM_BINS: usize = 60;
+
+pub struct ReportOptions {
+    pub input: PathBuf,
+    pub out_dir: PathBuf,
+}
+
+/// What `report` wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReportOutput {
+    pub markdown: PathBuf,
+    /// Every figure, SVG and PNG.
+    pub figures: Vec<PathBuf>,
+}
+
+/// A predictor as it appears in the file: its label and topic prefix.
+struct Predictor {
+    label: String,
+    prefix: String,
+    model: bool,
+}
+
+fn predictors(summary: &Summary) -> Vec<Predictor> {
+    let models = summary.models.iter().map(|m| Predictor {
+        label: m.name.clone(),
+        prefix: format!("{TOPIC_ROOT}/{}", m.name),
+        model: true,
+    });
+    let baselines = summary.baselines.iter().filter(|b| b.name != LEFT_OUT_OF_FIGURES).map(|b| Predictor {
+        label: format!("baseline {}", b.name),
+        prefix: format!("{TOPIC_ROOT}/baseline/{}", b.name),
+        model: false,
+    });
+    models.chain(baselines).collect()
+}
+
+fn xy(path: &Path, topic: &str) -> Result<Vec<(f64, f64)>> {
+    Ok(log::read_series(path, topic)?.into_iter().filter(|(_, v)| v.len() >= 2).map(|(_, v)| (v[0], v[1])).collect())
+}
+
+/// A scalar series against seconds since its first sample.
+fn over_time(path: &Path, topic: &str) -> Result<Vec<(f64, f64)>> {
+    let series = log::read_series(path, topic)?;
+    let t0 = series.first().map_or(0, |s| s.0);
+    Ok(series.into_iter().filter_map(|(t, v)| Some(((t - t0) as f64 * 1e-9, *v.first()?))).collect())
+}
+
+fn relative(out_dir: &Path, figure: &Path) -> String {
+    figure.strip_prefix(out_dir).unwrap_or(figure).display().to_string()
+}
+
+pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
+    let input = &opts.input;
+    let summary = stored_summary(input)?
+        .with_context(|| format!("{} holds no summary: run kanodo evaluate on it first", input.display()))?;
+    std::fs::create_dir_all(&opts.out_dir).with_context(|| format!("creating {}", opts.out_dir.display()))?;
+    let out = |name: &str| opts.out_dir.join(name);
+    let predictors = predictors(&summary);
+    let mut figures = Vec::new();
+    let mut md = String::new();
+    // Writing into a String cannot fail.
+    let _ = writeln!(md, "# kanodo report: {}\n", summary.sequence);
+    let _ = writeln!(
+        md,
+        "From `{}`: protocol {}, W = {} at {} Hz, windows train {} / val {} / test {}.\n",
+        input.display(),
+        summary.protocol,
+        summary.window,
+        summary.rate_hz,
+        summary.splits.train_windows,
+        summary.splits.val_windows,
+        summary.splits.test_windows
+    );
+    write_tables(&mut md, &summary);
+
+    let mut top = vec![Series {
+        label: "ground truth".into(),
+        points: xy(input, &format!("{TOPIC_ROOT}/groundtruth/trajectory"))?,
+        emphasis: true,
+    }];
+    for p in &predictors {
+        top.push(Series { label: p.label.clone(), points: xy(input, &format!("{}/trajectory", p.prefix))?, emphasis: p.model });
+    }
+    let chart = LineChart {
+        title: format!("{}: top view of the test split, chained integration", summary.sequence),
+        x_label: "x [m]".into(),
+        y_label: "y [m]".into(),
+        series: top,
+        equal_axes: true,
+    };
+    let figure1a = plots::line_chart(&chart, &out("figure1_top_view"))?;
+    let mut drift_figures = Vec::new();
+    for mode in ["chained", "overlapping"] {
+        let series = predictors
+            .iter()
+            .map(|p| {
+                Ok(Series { label: p.label.clone(), points: over_time(input, &format!("{}/drift/{mode}", p.prefix))?, emphasis: p.model })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let chart = LineChart {
+            title: format!("{}: cumulative drift, {mode} integration", summary.sequence),
+            x_label: "time into the test split [s]".into(),
+            y_label: "drift [m]".into(),
+            series,
+            equal_axes: false,
+        };
+        drift_figures.push((mode, plots::line_chart(&chart, &out(&format!("figure1_drift_{mode}")))?));
+    }
+    let groups = predictors
+        .iter()
+        .map(|p| Ok((p.label.clone(), over_time(input, &format!("{}/dp_error", p.prefix))?.into_iter().map(|(_, e)| e).collect())))
+        .collect::<Result<Vec<(String, Vec<f64>)>>>()?;
+    let hist = Histogram {
+        title: format!("{}: |dp error| per test window", summary.sequence),
+        x_label: "|dp_hat - dp| [m]".into(),
+        groups,
+        bins: HISTOGRAM_BINS,
+    };
+    let histogram = plots::histogram(&hist, &out("dp_error_histogram"))?;
+
+    let _ = writeln!(md, "## Figure 1\n");
+    let _ = writeln!(
+        md,
+        "Top view (X-Y) of the ground truth and each chained trajectory, then the drift over time in both integration modes. \
+         The {LEFT_OUT_OF_FIGURES} baseline is in the tables but not the figures: its drift of kilometres would flatten every other line.\n"
+    );
+    let _ = writeln!(md, "![top view]({})\n", relative(&opts.out_dir, &figure1a[0]));
+    for (mode, files) in &drift_figures {
+        let _ = writeln!(md, "![drift, {mode}]({})\n", relative(&opts.out_dir, &files[0]));
+    }
+    let _ = writeln!(md, "## dp errors\n\n![dp error histogram]({})\n", relative(&opts.out_dir, &histogram[0]));
+    figures.extend(figure1a);
+    figures.extend(drift_figures.into_iter().flat_map(|(_, f)| f));
+    figures.extend(histogram);
+
+    if let Some(ablation) = stored_ablation(input)? {
+        let _ = writeln!(md, "## Ablation (sampling rate x window)\n\n```\n{}```\n", ablation.table());
+        for (name, heatmap) in ablation.heatmaps() {
+            let files = plots::heatmap(&heatmap, &out(&name))?;
+            let _ = writeln!(md, "![{name}]({})\n", relative(&opts.out_dir, &files[0]));
+            figures.extend(files);
+        }
+    }
+    if let Some(bytes) = log::read_attachment(input, SPLINES_NAME)? {
+        let panel: SplinePanel = serde_json::from_slice(&bytes)
+            .with_context(|| format!("{}: attachment {SPLINES_NAME} is not a spline panel", input.display()))?;
+        let files = plots::spline_panel(&panel, &out("kan_splines"))?;
+        let _ = writeln!(md, "## KAN first-layer splines\n");
+        let _ = writeln!(md, "Importance = mean |phi(x)| over training windows, summed over a node's edges, averaged per channel:\n");
+        let _ = writeln!(md, "| channel | importance |\n| --- | --- |");
+        for (channel, importance) in panel.channel_importance() {
+            let _ = writeln!(md, "| {channel} | {importance:.4} |");
+        }
+        let by_sample = importance_by_sample(&panel);
+        let _ = writeln!(md, "\nPer window sample (0 = oldest): {}\n", by_sample.iter().map(|v| format!("{v:.4}")).collect::<Vec<_>>().join(", "));
+        let _ = writeln!(md, "![KAN splines]({})\n", relative(&opts.out_dir, &files[0]));
+        figures.extend(files);
+    }
+    let markdown = out("report.md");
+    std::fs::write(&markdown, md).with_context(|| format!("writing {}", markdown.display()))?;
+    Ok(ReportOutput { markdown, figures })
+}
+
+/// Mean importance per window position, over channels (locality preference).
+fn importance_by_sample(panel: &SplinePanel) -> Vec<f64> {
+    (0..panel.window)
+        .map(|s| {
+            let of: Vec<f64> = panel.inputs.iter().filter(|i| i.sample == s).map(|i| i.importance).collect();
+            of.iter().sum::<f64>() / of.len().max(1) as f64
+        })
+        .collect()
+}
+
+/// Table 2 in both modes; every number at 4 decimals, as the JSON summary holds it rounded.
+fn write_tables(md: &mut String, summary: &Summary) {
+    for mode in ["chained", "overlapping"] {
+        let _ = writeln!(md, "## Table 2, {mode} integration\n");
+        let _ = writeln!(md, "| row | params | dRMSE m | dMAE m | P50 m | P90 m | final m |\n| --- | --- | --- | --- | --- | --- | --- |");
+        let pick = |m: &crate::eval::ModeMetrics| -> Metrics { if mode == "chained" { m.chained } else { m.overlapping } };
+        let rows = summary
+            .models
+            .iter()
+            .map(|m| (m.name.clone(), m.params.trainable.to_string(), pick(&m.metrics)))
+            .chain(summary.baselines.iter().map(|b| (format!("baseline {}", b.name), "-".to_string(), pick(&b.metrics))));
+        for (name, params, m) in rows {
+            let _ = writeln!(
+                md,
+                "| {name} | {params} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} |",
+                m.drmse_m, m.dmae_m, m.p50_m, m.p90_m, m.final_m
+            );
+        }
+        let _ = writeln!(md);
+    }
+}

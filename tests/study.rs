@@ -1,0 +1,113 @@
+//! The study's commands end to end through the binary on the bundled real
+//! recordings: ablate (and its resume), crosseval zero-shot, and report
+//! (files exist, figures are real images, numbers match the summary).
+
+use serde_json::Value;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn ok(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).output().expect("the kanodo binary runs");
+    assert!(out.status.success(), "kanodo {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("temp paths are UTF-8")
+}
+
+/// A bundled sequence converted to MCAP (V1_01_easy's ground truth is TUM only).
+fn real_mcap(dir: &Path, sequence: &str) -> PathBuf {
+    let seq = kanodo::fixtures::materialize(sequence, dir).unwrap();
+    let mcap = dir.join(format!("{sequence}.mcap"));
+    let tum = seq.join("groundtruth.tum");
+    let mut args = vec!["convert", s(&seq), s(&mcap), "--quiet"];
+    if tum.exists() {
+        args.extend(["--groundtruth", s(&tum)]);
+    }
+    ok(&args);
+    mcap
+}
+
+fn assert_png(path: &Path) {
+    let decoder = png::Decoder::new(std::io::BufReader::new(fs::File::open(path).unwrap()));
+    let mut reader = decoder.read_info().unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut pixels = vec![0; reader.output_buffer_size().unwrap()];
+    let info = reader.next_frame(&mut pixels).unwrap();
+    assert!(info.width > 100 && info.height > 100, "{} is {}x{}", path.display(), info.width, info.height);
+    // Not a blank canvas: some pixels are not white.
+    assert!(pixels.iter().any(|&p| p < 200), "{} is blank", path.display());
+}
+
+fn assert_svg(path: &Path) {
+    let text = fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert!(text.contains("<svg") && (text.contains("<path") || text.contains("<polyline")), "{} has no paths", path.display());
+}
+
+fn assert_figure(dir: &Path, stem: &str) {
+    assert_svg(&dir.join(format!("{stem}.svg")));
+    assert_png(&dir.join(format!("{stem}.png")));
+}
+
+#[test]
+fn ablate_resumes_and_report_draws_what_the_file_holds() {
+    let dir = tempfile::tempdir().unwrap();
+    let mcap = real_mcap(dir.path(), "V1_01_easy");
+    ok(&["evaluate", s(&mcap), "--max-epochs", "1", "--quiet"]);
+    let grid = ["ablate", s(&mcap), "--rates", "50", "--windows", "5,10", "--max-epochs", "1", "--quiet", "--json"];
+    let first: Value = serde_json::from_str(&ok(&grid)).unwrap();
+    let cells = first["cells"].as_array().unwrap();
+    assert_eq!(cells.len(), 4, "2 windows x 2 models");
+    assert_eq!((cells[0]["window"].as_u64(), cells[0]["model"].as_str()), (Some(5), Some("mlp")));
+    assert!(cells.iter().all(|c| c["baselines"].as_array().unwrap().len() == 3), "baselines per cell");
+    let out_dir = dir.path().join("V1_01_easy.ablation");
+    assert_figure(&out_dir, "ablation_kan_drmse_vs_zero");
+    // A second run with the same options trains nothing: the cells, their
+    // measured training seconds included, come back from the state file.
+    let second: Value = serde_json::from_str(&ok(&grid)).unwrap();
+    assert_eq!(first, second);
+
+    let report_dir = dir.path().join("report");
+    ok(&["report", s(&mcap), "--out", s(&report_dir)]);
+    for stem in ["figure1_top_view", "figure1_drift_chained", "figure1_drift_overlapping", "dp_error_histogram", "kan_splines", "ablation_mlp_drmse"] {
+        assert_figure(&report_dir, stem);
+    }
+    let md = fs::read_to_string(report_dir.join("report.md")).unwrap();
+    assert!(md.contains("![top view](figure1_top_view.svg)"), "{md}");
+    let summary: Value = serde_json::from_str(&ok(&["summary", s(&mcap), "--json"])).unwrap();
+    for mode in ["chained", "overlapping"] {
+        let section = md.split(&format!("## Table 2, {mode} integration")).nth(1).unwrap();
+        let rows = summary["models"].as_array().unwrap().iter().map(|m| (m["name"].as_str().unwrap().to_string(), m));
+        let baselines = summary["baselines"].as_array().unwrap().iter().map(|b| (format!("baseline {}", b["name"].as_str().unwrap()), b));
+        for (label, entry) in rows.chain(baselines) {
+            let line = section.lines().find(|l| l.starts_with(&format!("| {label} |"))).unwrap_or_else(|| panic!("{label} row"));
+            let numbers: Vec<f64> = line.split('|').skip(3).filter_map(|c| c.trim().parse().ok()).collect();
+            let metrics = &entry["metrics"][mode];
+            let want: Vec<f64> = ["drmse_m", "dmae_m", "p50_m", "p90_m", "final_m"].iter().map(|k| metrics[k].as_f64().unwrap()).collect();
+            assert_eq!(numbers.len(), want.len(), "{line}");
+            for (got, want) in numbers.iter().zip(&want) {
+                assert!((got - want).abs() <= 5e-5, "{label} {mode}: {got} vs {want}");
+            }
+        }
+    }
+}
+
+#[test]
+fn crosseval_applies_the_training_models_zero_shot() {
+    let dir = tempfile::tempdir().unwrap();
+    let train = real_mcap(dir.path(), "V1_01_easy");
+    let test = real_mcap(dir.path(), "V1_02_medium");
+    let table = ok(&["crosseval", "--train", s(&train), "--test", s(&test), "--max-epochs", "2", "--quiet"]);
+    for row in ["mlp", "kan", "zero", "mean", "dead_reckoning"] {
+        assert!(
+            table.lines().any(|l| l.starts_with("V1_02_medium") && l.split_whitespace().nth(1) == Some(row)),
+            "{row} on V1_02_medium in\n{table}"
+        );
+    }
+    let summary: Value = serde_json::from_str(&ok(&["summary", s(&test), "--json"])).unwrap();
+    let models = summary["models"].as_array().unwrap();
+    assert_eq!(models.len(), 2);
+    assert!(models.iter().all(|m| m["training"]["trained_here"] == false), "zero-shot models are loaded, not trained");
+    assert!(dir.path().join("V1_01_easy.kan.model.json").exists());
+}
