@@ -5,6 +5,7 @@
 
 use crate::report::{SplinePanel, CHANNEL_NAMES};
 use anyhow::{anyhow, ensure, Context, Result};
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
@@ -63,6 +64,8 @@ pub struct Series {
     pub points: Vec<(f64, f64)>,
     /// Bold for models, thin for baselines and references.
     pub emphasis: bool,
+    /// Slot in the palette, so one predictor keeps its colour across figures.
+    pub color: usize,
 }
 
 /// Line chart; `equal_axes` keeps metres square for top views.
@@ -133,25 +136,41 @@ impl Figure for LineChart {
             .label_style((FONT, 14))
             .draw()
             .map_err(plot_err)?;
-        for (i, series) in self.series.iter().enumerate() {
-            let color = palette(i);
+        for series in &self.series {
             let width = if series.emphasis { 2 } else { 1 };
-            chart
-                .draw_series(LineSeries::new(series.points.iter().copied(), color.stroke_width(width)))
-                .map_err(plot_err)?
-                .label(&series.label)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+            labelled_line(&mut chart, series.points.iter().copied(), palette(series.color), width, &series.label)?;
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font((FONT, 14))
-            .position(SeriesLabelPosition::UpperLeft)
-            .draw()
-            .map_err(plot_err)?;
-        Ok(())
+        legend(&mut chart)
     }
+}
+
+type XyChart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// A line that appears in the legend under `label`.
+fn labelled_line<'a, DB: DrawingBackend + 'a>(
+    chart: &mut XyChart<'a, DB>,
+    points: impl Iterator<Item = (f64, f64)>,
+    color: RGBColor,
+    width: u32,
+    label: &str,
+) -> Result<()> {
+    chart
+        .draw_series(LineSeries::new(points, color.stroke_width(width)))
+        .map_err(plot_err)?
+        .label(label)
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+    Ok(())
+}
+
+fn legend<'a, DB: DrawingBackend + 'a>(chart: &mut XyChart<'a, DB>) -> Result<()> {
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font((FONT, 14))
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()
+        .map_err(plot_err)
 }
 
 pub fn line_chart(chart: &LineChart, stem: &Path) -> Result<[PathBuf; 2]> {
@@ -163,19 +182,20 @@ pub fn line_chart(chart: &LineChart, stem: &Path) -> Result<[PathBuf; 2]> {
 pub struct Histogram {
     pub title: String,
     pub x_label: String,
-    pub groups: Vec<(String, Vec<f64>)>,
+    /// Label, palette slot, values.
+    pub groups: Vec<(String, usize, Vec<f64>)>,
     pub bins: usize,
 }
 
 impl Histogram {
     /// Bin edges' start and width, and per group the count in each bin.
     fn counts(&self) -> (f64, f64, Vec<Vec<usize>>) {
-        let (lo, hi) = span(self.groups.iter().flat_map(|g| g.1.iter().copied()));
+        let (lo, hi) = span(self.groups.iter().flat_map(|g| g.2.iter().copied()));
         let width = (hi - lo) / self.bins as f64;
         let counts = self
             .groups
             .iter()
-            .map(|(_, values)| {
+            .map(|(_, _, values)| {
                 let mut c = vec![0; self.bins];
                 for v in values.iter().filter(|v| v.is_finite()) {
                     c[(((v - lo) / width) as usize).min(self.bins - 1)] += 1;
@@ -210,8 +230,8 @@ impl Figure for Histogram {
             .label_style((FONT, 14))
             .draw()
             .map_err(plot_err)?;
-        for (g, ((label, _), counts)) in self.groups.iter().zip(&counts).enumerate() {
-            let color = palette(g + 1);
+        for ((label, slot, _), counts) in self.groups.iter().zip(&counts) {
+            let color = palette(*slot);
             // Step outline so overlapping groups stay readable.
             let outline: Vec<(f64, f64)> = counts
                 .iter()
@@ -221,20 +241,9 @@ impl Figure for Histogram {
                     [(x, c as f64), (x + width, c as f64)]
                 })
                 .collect();
-            chart
-                .draw_series(LineSeries::new(outline, color.stroke_width(2)))
-                .map_err(plot_err)?
-                .label(label)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+            labelled_line(&mut chart, outline.into_iter(), color, 2, label)?;
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font((FONT, 14))
-            .draw()
-            .map_err(plot_err)?;
-        Ok(())
+        legend(&mut chart)
     }
 }
 
@@ -386,7 +395,7 @@ mod tests {
             title: "drift".into(),
             x_label: "s".into(),
             y_label: "m".into(),
-            series: vec![Series { label: "a".into(), points: vec![(0.0, 0.0), (1.0, 2.0)], emphasis: true }],
+            series: vec![Series { label: "a".into(), points: vec![(0.0, 0.0), (1.0, 2.0)], emphasis: true, color: 0 }],
             equal_axes: true,
         };
         let [svg, png] = line_chart(&chart, &dir.path().join("line")).unwrap();
@@ -394,7 +403,7 @@ mod tests {
         assert!(text.contains("<polyline") || text.contains("<path"), "no line in the SVG");
         assert!(svg_texts(&text).contains(&"drift"), "caption missing");
         assert_eq!(png_size(&png), (900, 900));
-        let hist = Histogram { title: "h".into(), x_label: "m".into(), groups: vec![("g".into(), vec![0.0, 1.0, 1.0])], bins: 4 };
+        let hist = Histogram { title: "h".into(), x_label: "m".into(), groups: vec![("g".into(), 1, vec![0.0, 1.0, 1.0])], bins: 4 };
         assert_eq!(hist.counts().2, vec![vec![1, 0, 0, 2]]);
         histogram(&hist, &dir.path().join("hist")).unwrap();
     }

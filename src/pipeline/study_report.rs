@@ -37,18 +37,24 @@ struct Predictor {
     label: String,
     prefix: String,
     model: bool,
+    /// Palette slot (0 is the ground truth's).
+    color: usize,
 }
 
 fn predictors(summary: &Summary) -> Vec<Predictor> {
-    let models = summary.models.iter().map(|m| Predictor {
+    let color = |i: usize| i + 1;
+    let models = summary.models.iter().enumerate().map(|(i, m)| Predictor {
         label: m.name.clone(),
         prefix: format!("{TOPIC_ROOT}/{}", m.name),
         model: true,
+        color: color(i),
     });
-    let baselines = summary.baselines.iter().filter(|b| b.name != LEFT_OUT_OF_FIGURES).map(|b| Predictor {
+    let first_baseline = summary.models.len();
+    let baselines = summary.baselines.iter().enumerate().filter(|(_, b)| b.name != LEFT_OUT_OF_FIGURES).map(|(i, b)| Predictor {
         label: format!("baseline {}", b.name),
         prefix: format!("{TOPIC_ROOT}/baseline/{}", b.name),
         model: false,
+        color: color(first_baseline + i),
     });
     models.chain(baselines).collect()
 }
@@ -96,9 +102,10 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
         label: "ground truth".into(),
         points: xy(input, &format!("{TOPIC_ROOT}/groundtruth/trajectory"))?,
         emphasis: true,
+        color: 0,
     }];
     for p in &predictors {
-        top.push(Series { label: p.label.clone(), points: xy(input, &format!("{}/trajectory", p.prefix))?, emphasis: p.model });
+        top.push(Series { label: p.label.clone(), points: xy(input, &format!("{}/trajectory", p.prefix))?, emphasis: p.model, color: p.color });
     }
     let chart = LineChart {
         title: format!("{}: top view of the test split, chained integration", summary.sequence),
@@ -113,7 +120,12 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
         let series = predictors
             .iter()
             .map(|p| {
-                Ok(Series { label: p.label.clone(), points: over_time(input, &format!("{}/drift/{mode}", p.prefix))?, emphasis: p.model })
+                Ok(Series {
+                    label: p.label.clone(),
+                    points: over_time(input, &format!("{}/drift/{mode}", p.prefix))?,
+                    emphasis: p.model,
+                    color: p.color,
+                })
             })
             .collect::<Result<Vec<_>>>()?;
         let chart = LineChart {
@@ -127,8 +139,11 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
     }
     let groups = predictors
         .iter()
-        .map(|p| Ok((p.label.clone(), over_time(input, &format!("{}/dp_error", p.prefix))?.into_iter().map(|(_, e)| e).collect())))
-        .collect::<Result<Vec<(String, Vec<f64>)>>>()?;
+        .map(|p| {
+            let errors = over_time(input, &format!("{}/dp_error", p.prefix))?.into_iter().map(|(_, e)| e).collect();
+            Ok((p.label.clone(), p.color, errors))
+        })
+        .collect::<Result<Vec<_>>>()?;
     let hist = Histogram {
         title: format!("{}: |dp error| per test window", summary.sequence),
         x_label: "|dp_hat - dp| [m]".into(),
