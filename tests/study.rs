@@ -111,3 +111,24 @@ fn crosseval_applies_the_training_models_zero_shot() {
     assert!(models.iter().all(|m| m["training"]["trained_here"] == false), "zero-shot models are loaded, not trained");
     assert!(dir.path().join("V1_01_easy.kan.model.json").exists());
 }
+
+#[test]
+fn attitude_models_load_zero_shot_and_refuse_windows_of_another_feature_set() {
+    let dir = tempfile::tempdir().unwrap();
+    let train = real_mcap(dir.path(), "V1_01_easy");
+    let test = real_mcap(dir.path(), "V1_02_medium");
+    let common = ["--features", "attitude", "--window", "5", "--rate", "50", "--max-epochs", "1", "--model", "kan", "--quiet"];
+    let mut args = vec!["crosseval", "--train", s(&train), "--test", s(&test)];
+    args.extend(common);
+    ok(&args);
+    let model: Value = serde_json::from_str(&fs::read_to_string(dir.path().join("V1_01_easy.kan.model.json")).unwrap()).unwrap();
+    assert_eq!(model["dataset"]["features"], "attitude");
+    assert_eq!(model["feature_scaler"]["mean"].as_array().unwrap().len(), 5 * 6 + 3, "one scale per input column");
+    let weights = dir.path().join("V1_01_easy.kan.model.json");
+    let out = Command::new(env!("CARGO_BIN_EXE_kanodo"))
+        .args(["evaluate", s(&test), "--weights", s(&weights), "--model", "kan", "--window", "5", "--rate", "50", "--quiet"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("Attitude"), "{}", String::from_utf8_lossy(&out.stderr));
+}

@@ -102,9 +102,13 @@ impl TrainedModel {
         model.load_tensors(&file.tensors).with_context(|| {
             format!("{origin}: tensors do not fit the {} architecture", file.architecture.name())
         })?;
+        // Raw windows share one per-channel scaler; the other feature sets
+        // (dataset::FeatureSet) scale each input column on its own.
+        let feature_columns = file.feature_scaler.mean.len();
+        let inputs = file.architecture.inputs();
         ensure!(
-            file.feature_scaler.mean.len() == CHANNELS && file.target_scaler.mean.len() == 3,
-            "{origin}: scalers must have {CHANNELS} feature and 3 target columns"
+            (feature_columns == CHANNELS || feature_columns == inputs) && file.target_scaler.mean.len() == 3,
+            "{origin}: scalers must have {CHANNELS} (or {inputs}, one per input) feature and 3 target columns"
         );
         Ok(TrainedModel {
             model,
