@@ -7,6 +7,7 @@ use crate::report::{SplinePanel, CHANNEL_NAMES};
 use anyhow::{anyhow, ensure, Context, Result};
 use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 use std::sync::Once;
@@ -281,29 +282,36 @@ impl Figure for Heatmap {
             .margin(15)
             .x_label_area_size(40)
             .y_label_area_size(90)
-            .build_cartesian_2d(0..n_cols, 0..n_rows)
+            // A segmented 0..n has a segment for n too: the last index is n - 1.
+            .build_cartesian_2d((0..n_cols.max(1) - 1).into_segmented(), (0..n_rows.max(1) - 1).into_segmented())
             .map_err(plot_err)?;
-        let columns = &self.columns;
-        let rows = &self.rows;
+        // Axis labels sit at the centre of each cell, named after its row or column.
+        let name = |names: &[String], v: &SegmentValue<usize>| match v {
+            SegmentValue::CenterOf(i) => names.get(*i).cloned().unwrap_or_default(),
+            _ => String::new(),
+        };
+        let x_name = |v: &SegmentValue<usize>| name(&self.columns, v);
+        let y_name = |v: &SegmentValue<usize>| name(&self.rows, v);
         chart
             .configure_mesh()
             .disable_mesh()
-            .x_labels(n_cols)
-            .y_labels(n_rows)
-            .x_label_formatter(&|c| columns.get(*c).cloned().unwrap_or_default())
-            .y_label_formatter(&|r| rows.get(*r).cloned().unwrap_or_default())
+            .x_labels(n_cols + 1)
+            .y_labels(n_rows + 1)
+            .x_label_formatter(&x_name)
+            .y_label_formatter(&y_name)
             .label_style((FONT, 15))
             .draw()
             .map_err(plot_err)?;
+        let centred = TextStyle::from((FONT, 16).into_font()).color(&BLACK).pos(Pos::new(HPos::Center, VPos::Center));
         for (r, row) in self.values.iter().enumerate() {
             for (c, value) in row.iter().enumerate() {
                 let Some(v) = value else { continue };
                 let fill = heat((v - lo) / (hi - lo));
-                chart.draw_series(std::iter::once(Rectangle::new([(c, r), (c + 1, r + 1)], fill.filled()))).map_err(plot_err)?;
+                let corners = [(SegmentValue::Exact(c), SegmentValue::Exact(r)), (SegmentValue::Exact(c + 1), SegmentValue::Exact(r + 1))];
+                chart.draw_series(std::iter::once(Rectangle::new(corners, fill.filled()))).map_err(plot_err)?;
                 let label = if v.abs() >= 100.0 { format!("{v:.0}") } else { format!("{v:.3}") };
-                chart
-                    .draw_series(std::iter::once(Text::new(label, (c, r), (FONT, 16).into_font().color(&BLACK))))
-                    .map_err(plot_err)?;
+                let centre = (SegmentValue::CenterOf(c), SegmentValue::CenterOf(r));
+                chart.draw_series(std::iter::once(Text::new(label, centre, centred.clone()))).map_err(plot_err)?;
             }
         }
         Ok(())
