@@ -7,8 +7,8 @@ use crate::report::{SplinePanel, CHANNEL_NAMES};
 use anyhow::{anyhow, ensure, Context, Result};
 use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
-use plotters::style::text_anchor::{HPos, Pos, VPos};
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 use std::path::{Path, PathBuf};
 use std::sync::Once;
 
@@ -139,7 +139,13 @@ impl Figure for LineChart {
             .map_err(plot_err)?;
         for series in &self.series {
             let width = if series.emphasis { 2 } else { 1 };
-            labelled_line(&mut chart, series.points.iter().copied(), palette(series.color), width, &series.label)?;
+            labelled_line(
+                &mut chart,
+                series.points.iter().copied(),
+                palette(series.color),
+                width,
+                &series.label,
+            )?;
         }
         legend(&mut chart)
     }
@@ -283,7 +289,10 @@ impl Figure for Heatmap {
             .x_label_area_size(40)
             .y_label_area_size(90)
             // A segmented 0..n has a segment for n too: the last index is n - 1.
-            .build_cartesian_2d((0..n_cols.max(1) - 1).into_segmented(), (0..n_rows.max(1) - 1).into_segmented())
+            .build_cartesian_2d(
+                (0..n_cols.max(1) - 1).into_segmented(),
+                (0..n_rows.max(1) - 1).into_segmented(),
+            )
             .map_err(plot_err)?;
         // Axis labels sit at the centre of each cell, named after its row or column.
         let name = |names: &[String], v: &SegmentValue<usize>| match v {
@@ -302,16 +311,24 @@ impl Figure for Heatmap {
             .label_style((FONT, 15))
             .draw()
             .map_err(plot_err)?;
-        let centred = TextStyle::from((FONT, 16).into_font()).color(&BLACK).pos(Pos::new(HPos::Center, VPos::Center));
+        let centred =
+            TextStyle::from((FONT, 16).into_font()).color(&BLACK).pos(Pos::new(HPos::Center, VPos::Center));
         for (r, row) in self.values.iter().enumerate() {
             for (c, value) in row.iter().enumerate() {
                 let Some(v) = value else { continue };
                 let fill = heat((v - lo) / (hi - lo));
-                let corners = [(SegmentValue::Exact(c), SegmentValue::Exact(r)), (SegmentValue::Exact(c + 1), SegmentValue::Exact(r + 1))];
-                chart.draw_series(std::iter::once(Rectangle::new(corners, fill.filled()))).map_err(plot_err)?;
+                let corners = [
+                    (SegmentValue::Exact(c), SegmentValue::Exact(r)),
+                    (SegmentValue::Exact(c + 1), SegmentValue::Exact(r + 1)),
+                ];
+                chart
+                    .draw_series(std::iter::once(Rectangle::new(corners, fill.filled())))
+                    .map_err(plot_err)?;
                 let label = if v.abs() >= 100.0 { format!("{v:.0}") } else { format!("{v:.3}") };
                 let centre = (SegmentValue::CenterOf(c), SegmentValue::CenterOf(r));
-                chart.draw_series(std::iter::once(Text::new(label, centre, centred.clone()))).map_err(plot_err)?;
+                chart
+                    .draw_series(std::iter::once(Text::new(label, centre, centred.clone())))
+                    .map_err(plot_err)?;
             }
         }
         Ok(())
@@ -320,7 +337,8 @@ impl Figure for Heatmap {
 
 pub fn heatmap(heatmap: &Heatmap, stem: &Path) -> Result<[PathBuf; 2]> {
     ensure!(
-        heatmap.values.len() == heatmap.rows.len() && heatmap.values.iter().all(|r| r.len() == heatmap.columns.len()),
+        heatmap.values.len() == heatmap.rows.len()
+            && heatmap.values.iter().all(|r| r.len() == heatmap.columns.len()),
         "heat map {:?}: values do not match its {} rows and {} columns",
         heatmap.title,
         heatmap.rows.len(),
@@ -345,7 +363,9 @@ impl Figure for SplineFigure<'_> {
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
         let panel = self.panel;
-        let root = root.titled("KAN first-layer edge functions (rows: channel, columns: window sample)", (FONT, 20)).map_err(plot_err)?;
+        let root = root
+            .titled("KAN first-layer edge functions (rows: channel, columns: window sample)", (FONT, 20))
+            .map_err(plot_err)?;
         let (labels, grid) = root.split_horizontally(110);
         let max_importance = panel.inputs.iter().map(|i| i.importance).fold(0.0, f64::max).max(1e-12);
         let channel_importance = panel.channel_importance();
@@ -387,7 +407,11 @@ mod tests {
 
     /// The text of every `<text>` element (plotters puts it on its own line).
     pub(crate) fn svg_texts(svg: &str) -> Vec<&str> {
-        svg.split("<text").skip(1).filter_map(|t| t.split_once('>')).map(|(_, rest)| rest.split("</text>").next().unwrap_or("").trim()).collect()
+        svg.split("<text")
+            .skip(1)
+            .filter_map(|t| t.split_once('>'))
+            .map(|(_, rest)| rest.split("</text>").next().unwrap_or("").trim())
+            .collect()
     }
 
     fn png_size(path: &Path) -> (u32, u32) {
@@ -403,7 +427,12 @@ mod tests {
             title: "drift".into(),
             x_label: "s".into(),
             y_label: "m".into(),
-            series: vec![Series { label: "a".into(), points: vec![(0.0, 0.0), (1.0, 2.0)], emphasis: true, color: 0 }],
+            series: vec![Series {
+                label: "a".into(),
+                points: vec![(0.0, 0.0), (1.0, 2.0)],
+                emphasis: true,
+                color: 0,
+            }],
             equal_axes: true,
         };
         let [svg, png] = line_chart(&chart, &dir.path().join("line")).unwrap();
@@ -411,7 +440,12 @@ mod tests {
         assert!(text.contains("<polyline") || text.contains("<path"), "no line in the SVG");
         assert!(svg_texts(&text).contains(&"drift"), "caption missing");
         assert_eq!(png_size(&png), (900, 900));
-        let hist = Histogram { title: "h".into(), x_label: "m".into(), groups: vec![("g".into(), 1, vec![0.0, 1.0, 1.0])], bins: 4 };
+        let hist = Histogram {
+            title: "h".into(),
+            x_label: "m".into(),
+            groups: vec![("g".into(), 1, vec![0.0, 1.0, 1.0])],
+            bins: 4,
+        };
         assert_eq!(hist.counts().2, vec![vec![1, 0, 0, 2]]);
         histogram(&hist, &dir.path().join("hist")).unwrap();
     }
@@ -419,7 +453,12 @@ mod tests {
     #[test]
     fn heatmap_checks_its_shape_and_spline_panel_draws_every_node() {
         let dir = tempfile::tempdir().unwrap();
-        let bad = Heatmap { title: "x".into(), rows: vec!["25".into()], columns: vec![], values: vec![vec![Some(1.0)]] };
+        let bad = Heatmap {
+            title: "x".into(),
+            rows: vec!["25".into()],
+            columns: vec![],
+            values: vec![vec![Some(1.0)]],
+        };
         assert!(heatmap(&bad, &dir.path().join("bad")).is_err());
         let good = Heatmap {
             title: "x".into(),
@@ -444,7 +483,11 @@ mod tests {
         };
         let [svg, png] = spline_panel(&panel, &dir.path().join("splines")).unwrap();
         let text = std::fs::read_to_string(svg).unwrap();
-        assert_eq!(svg_texts(&text).iter().filter(|t| t.starts_with("t1 ")).count(), 6, "one plot per channel at sample 1");
+        assert_eq!(
+            svg_texts(&text).iter().filter(|t| t.starts_with("t1 ")).count(),
+            6,
+            "one plot per channel at sample 1"
+        );
         assert_eq!(png_size(&png), (110 + 2 * SPLINE_CELL.0, 60 + 6 * SPLINE_CELL.1));
     }
 }

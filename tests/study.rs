@@ -42,7 +42,11 @@ fn assert_png(path: &Path) {
 
 fn assert_svg(path: &Path) {
     let text = fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    assert!(text.contains("<svg") && (text.contains("<path") || text.contains("<polyline")), "{} has no paths", path.display());
+    assert!(
+        text.contains("<svg") && (text.contains("<path") || text.contains("<polyline")),
+        "{} has no paths",
+        path.display()
+    );
 }
 
 fn assert_figure(dir: &Path, stem: &str) {
@@ -55,7 +59,8 @@ fn ablate_resumes_and_report_draws_what_the_file_holds() {
     let dir = tempfile::tempdir().unwrap();
     let mcap = real_mcap(dir.path(), "V1_01_easy");
     ok(&["evaluate", s(&mcap), "--max-epochs", "1", "--quiet"]);
-    let grid = ["ablate", s(&mcap), "--rates", "50", "--windows", "5,10", "--max-epochs", "1", "--quiet", "--json"];
+    let grid =
+        ["ablate", s(&mcap), "--rates", "50", "--windows", "5,10", "--max-epochs", "1", "--quiet", "--json"];
     let first: Value = serde_json::from_str(&ok(&grid)).unwrap();
     let cells = first["cells"].as_array().unwrap();
     assert_eq!(cells.len(), 4, "2 windows x 2 models");
@@ -70,21 +75,47 @@ fn ablate_resumes_and_report_draws_what_the_file_holds() {
 
     let report_dir = dir.path().join("report");
     ok(&["report", s(&mcap), "--out", s(&report_dir)]);
-    for stem in ["figure1_top_view", "figure1_drift_chained", "figure1_drift_overlapping", "dp_error_histogram", "kan_splines", "ablation_mlp_drmse"] {
+    for stem in [
+        "figure1_top_view",
+        "figure1_drift_chained",
+        "figure1_drift_overlapping",
+        "dp_error_histogram",
+        "kan_splines",
+        "ablation_mlp_drmse",
+    ] {
         assert_figure(&report_dir, stem);
     }
+    // The trajectories come from the file's topics: the top view holds lines
+    // of hundreds of points (one per chained window), not just axes.
+    let top = fs::read_to_string(report_dir.join("figure1_top_view.svg")).unwrap();
+    let longest = top.split("points=\"").skip(1).map(|p| p.split('"').next().unwrap_or("").split(' ').count()).max();
+    assert!(longest.unwrap_or(0) > 500, "longest line has {longest:?} points");
     let md = fs::read_to_string(report_dir.join("report.md")).unwrap();
     assert!(md.contains("![top view](figure1_top_view.svg)"), "{md}");
     let summary: Value = serde_json::from_str(&ok(&["summary", s(&mcap), "--json"])).unwrap();
     for mode in ["chained", "overlapping"] {
         let section = md.split(&format!("## Table 2, {mode} integration")).nth(1).unwrap();
-        let rows = summary["models"].as_array().unwrap().iter().map(|m| (m["name"].as_str().unwrap().to_string(), m));
-        let baselines = summary["baselines"].as_array().unwrap().iter().map(|b| (format!("baseline {}", b["name"].as_str().unwrap()), b));
+        let rows = summary["models"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|m| (m["name"].as_str().unwrap().to_string(), m));
+        let baselines = summary["baselines"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|b| (format!("baseline {}", b["name"].as_str().unwrap()), b));
         for (label, entry) in rows.chain(baselines) {
-            let line = section.lines().find(|l| l.starts_with(&format!("| {label} |"))).unwrap_or_else(|| panic!("{label} row"));
+            let line = section
+                .lines()
+                .find(|l| l.starts_with(&format!("| {label} |")))
+                .unwrap_or_else(|| panic!("{label} row"));
             let numbers: Vec<f64> = line.split('|').skip(3).filter_map(|c| c.trim().parse().ok()).collect();
             let metrics = &entry["metrics"][mode];
-            let want: Vec<f64> = ["drmse_m", "dmae_m", "p50_m", "p90_m", "final_m"].iter().map(|k| metrics[k].as_f64().unwrap()).collect();
+            let want: Vec<f64> = ["drmse_m", "dmae_m", "p50_m", "p90_m", "final_m"]
+                .iter()
+                .map(|k| metrics[k].as_f64().unwrap())
+                .collect();
             assert_eq!(numbers.len(), want.len(), "{line}");
             for (got, want) in numbers.iter().zip(&want) {
                 assert!((got - want).abs() <= 5e-5, "{label} {mode}: {got} vs {want}");
@@ -108,7 +139,10 @@ fn crosseval_applies_the_training_models_zero_shot() {
     let summary: Value = serde_json::from_str(&ok(&["summary", s(&test), "--json"])).unwrap();
     let models = summary["models"].as_array().unwrap();
     assert_eq!(models.len(), 2);
-    assert!(models.iter().all(|m| m["training"]["trained_here"] == false), "zero-shot models are loaded, not trained");
+    assert!(
+        models.iter().all(|m| m["training"]["trained_here"] == false),
+        "zero-shot models are loaded, not trained"
+    );
     assert!(dir.path().join("V1_01_easy.kan.model.json").exists());
 }
 
@@ -117,18 +151,52 @@ fn attitude_models_load_zero_shot_and_refuse_windows_of_another_feature_set() {
     let dir = tempfile::tempdir().unwrap();
     let train = real_mcap(dir.path(), "V1_01_easy");
     let test = real_mcap(dir.path(), "V1_02_medium");
-    let common = ["--features", "attitude", "--window", "5", "--rate", "50", "--max-epochs", "1", "--model", "kan", "--quiet"];
+    let common = [
+        "--features",
+        "attitude",
+        "--window",
+        "5",
+        "--rate",
+        "50",
+        "--max-epochs",
+        "1",
+        "--model",
+        "kan",
+        "--quiet",
+    ];
     let mut args = vec!["crosseval", "--train", s(&train), "--test", s(&test)];
     args.extend(common);
     ok(&args);
-    let model: Value = serde_json::from_str(&fs::read_to_string(dir.path().join("V1_01_easy.kan.model.json")).unwrap()).unwrap();
+    let model: Value =
+        serde_json::from_str(&fs::read_to_string(dir.path().join("V1_01_easy.kan.model.json")).unwrap())
+            .unwrap();
     assert_eq!(model["dataset"]["features"], "attitude");
-    assert_eq!(model["feature_scaler"]["mean"].as_array().unwrap().len(), 5 * 6 + 3, "one scale per input column");
+    assert_eq!(
+        model["feature_scaler"]["mean"].as_array().unwrap().len(),
+        5 * 6 + 3,
+        "one scale per input column"
+    );
     let weights = dir.path().join("V1_01_easy.kan.model.json");
     let out = Command::new(env!("CARGO_BIN_EXE_kanodo"))
-        .args(["evaluate", s(&test), "--weights", s(&weights), "--model", "kan", "--window", "5", "--rate", "50", "--quiet"])
+        .args([
+            "evaluate",
+            s(&test),
+            "--weights",
+            s(&weights),
+            "--model",
+            "kan",
+            "--window",
+            "5",
+            "--rate",
+            "50",
+            "--quiet",
+        ])
         .output()
         .unwrap();
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("Attitude"), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("Attitude"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

@@ -98,7 +98,11 @@ fn ratio(a: f64, b: f64) -> Option<f64> {
 /// and dRMSE relative to zero motion (below 1 beats it).
 pub const HEATMAP_METRICS: [HeatmapMetric; 3] = [
     HeatmapMetric { name: "drmse", title: "dRMSE [m]", value: |c| Some(c.metrics.chained.drmse_m) },
-    HeatmapMetric { name: "final_chained", title: "final drift, chained [m]", value: |c| Some(c.metrics.chained.final_m) },
+    HeatmapMetric {
+        name: "final_chained",
+        title: "final drift, chained [m]",
+        value: |c| Some(c.metrics.chained.final_m),
+    },
     HeatmapMetric {
         name: "drmse_vs_zero",
         title: "dRMSE / zero-motion dRMSE",
@@ -119,7 +123,9 @@ impl Ablation {
                 let values = self
                     .rates
                     .iter()
-                    .map(|&r| self.windows.iter().map(|&w| self.cell(r, w, model).and_then(metric.value)).collect())
+                    .map(|&r| {
+                        self.windows.iter().map(|&w| self.cell(r, w, model).and_then(metric.value)).collect()
+                    })
                     .collect();
                 out.push((
                     format!("ablation_{model}_{}", metric.name),
@@ -152,7 +158,18 @@ impl Ablation {
         let _ = writeln!(
             out,
             "{:>5} {:>4} {:<5} {:>6} {:>6} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
-            "Hz", "W", "model", "test", "epochs", "dRMSE m", "zero", "mean", "final ch", "zero ch", "final ov", "zero ov"
+            "Hz",
+            "W",
+            "model",
+            "test",
+            "epochs",
+            "dRMSE m",
+            "zero",
+            "mean",
+            "final ch",
+            "zero ch",
+            "final ov",
+            "zero ov"
         );
         for c in &self.cells {
             let zero = c.baseline("zero");
@@ -191,7 +208,8 @@ fn state_path(dir: &Path) -> PathBuf {
 }
 
 pub fn default_out_dir(input: &Path) -> PathBuf {
-    let stem = input.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "recording".into());
+    let stem =
+        input.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "recording".into());
     input.with_file_name(format!("{stem}.ablation"))
 }
 
@@ -201,8 +219,9 @@ fn resume(path: &Path, settings: &AblationSettings) -> Result<Vec<AblationCell>>
         return Ok(Vec::new());
     }
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let stored: Ablation = serde_json::from_str(&text)
-        .with_context(|| format!("{} is not an ablation state file (delete it to start over)", path.display()))?;
+    let stored: Ablation = serde_json::from_str(&text).with_context(|| {
+        format!("{} is not an ablation state file (delete it to start over)", path.display())
+    })?;
     if stored.format != ABLATION_FORMAT || &stored.settings != settings {
         return Ok(Vec::new());
     }
@@ -218,7 +237,7 @@ fn write_json(path: &Path, ablation: &Ablation) -> Result<()> {
 
 fn sort_cells(cells: &mut [AblationCell], models: &[String]) {
     let order = |m: &str| models.iter().position(|n| n == m).unwrap_or(usize::MAX);
-    cells.sort_by(|a, b| (a.rate_hz, a.window, order(&a.model)).cmp(&(b.rate_hz, b.window, order(&b.model))));
+    cells.sort_by_key(|c| (c.rate_hz, c.window, order(&c.model)));
 }
 
 /// Trains and evaluates one cell.
@@ -272,7 +291,10 @@ fn run_cell(
 /// Runs (or resumes) the grid, writes the state JSON and heat maps into the
 /// output folder and the result into the MCAP.
 pub fn ablate(opts: &AblateOptions) -> Result<Ablation> {
-    ensure!(!opts.rates.is_empty() && !opts.windows.is_empty(), "the grid needs at least one rate and one window");
+    ensure!(
+        !opts.rates.is_empty() && !opts.windows.is_empty(),
+        "the grid needs at least one rate and one window"
+    );
     ensure!(!opts.models.is_empty(), "no model selected");
     let out_dir = opts.out_dir.clone().unwrap_or_else(|| default_out_dir(&opts.input));
     std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
@@ -349,9 +371,11 @@ pub fn stored_ablation(path: &Path) -> Result<Option<Ablation>> {
     let Some(record) = log::read_metadata(path, ABLATION_NAME)? else {
         return Ok(None);
     };
-    let json = record.get("json").with_context(|| format!("{}: ablation record without a json field", path.display()))?;
-    let ablation: Ablation =
-        serde_json::from_str(json).with_context(|| format!("{}: the stored ablation is not readable", path.display()))?;
+    let json = record
+        .get("json")
+        .with_context(|| format!("{}: ablation record without a json field", path.display()))?;
+    let ablation: Ablation = serde_json::from_str(json)
+        .with_context(|| format!("{}: the stored ablation is not readable", path.display()))?;
     ensure!(
         ablation.format == ABLATION_FORMAT,
         "{}: ablation format {} (this kanodo reads {ABLATION_FORMAT}); run ablate again",
@@ -386,7 +410,13 @@ mod tests {
         let ablation = Ablation {
             format: ABLATION_FORMAT,
             sequence: "s".into(),
-            settings: AblationSettings { alignment: Alignment::Sound, features: FeatureSet::Raw, batch_size: None, max_epochs: None, seed: 1 },
+            settings: AblationSettings {
+                alignment: Alignment::Sound,
+                features: FeatureSet::Raw,
+                batch_size: None,
+                max_epochs: None,
+                seed: 1,
+            },
             rates: vec![25, 50],
             windows: vec![5, 10],
             models: vec!["kan".into()],

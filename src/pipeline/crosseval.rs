@@ -44,7 +44,17 @@ impl CrossEval {
         let _ = writeln!(
             out,
             "{:<16} {:<16} {:>6} {:>8} {:>8} {:>8} {:>8} {:>9} {:>8} {:>8} {:>9}",
-            "sequence", "row", "test", "dRMSE", "dMAE", "P50 ch", "P90 ch", "final ch", "P50 ov", "P90 ov", "final ov"
+            "sequence",
+            "row",
+            "test",
+            "dRMSE",
+            "dMAE",
+            "P50 ch",
+            "P90 ch",
+            "final ch",
+            "P50 ov",
+            "P90 ov",
+            "final ov"
         );
         for summary in std::iter::once(&self.train).chain(&self.tests) {
             let rows = summary

@@ -206,8 +206,11 @@ fn annotate_ground_truth(ann: &mut Annotations, prepared: &Prepared) -> Result<(
     Ok(())
 }
 
+/// A predictor's name and its dp for every test window.
+pub(crate) type NamedPrediction = (&'static str, Vec<[f64; 3]>);
+
 /// The baselines' dp on the test windows, by name.
-pub(crate) fn baseline_predictions(prepared: &Prepared) -> Result<[(&'static str, Vec<[f64; 3]>); 3]> {
+pub(crate) fn baseline_predictions(prepared: &Prepared) -> Result<[NamedPrediction; 3]> {
     let windows = prepared.test_windows()?;
     let train_dp = eval::rows_from_array(prepared.data.train.dp.view())?;
     Ok([

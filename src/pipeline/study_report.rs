@@ -50,17 +50,24 @@ fn predictors(summary: &Summary) -> Vec<Predictor> {
         color: color(i),
     });
     let first_baseline = summary.models.len();
-    let baselines = summary.baselines.iter().enumerate().filter(|(_, b)| b.name != LEFT_OUT_OF_FIGURES).map(|(i, b)| Predictor {
-        label: format!("baseline {}", b.name),
-        prefix: format!("{TOPIC_ROOT}/baseline/{}", b.name),
-        model: false,
-        color: color(first_baseline + i),
-    });
+    let baselines =
+        summary.baselines.iter().enumerate().filter(|(_, b)| b.name != LEFT_OUT_OF_FIGURES).map(|(i, b)| {
+            Predictor {
+                label: format!("baseline {}", b.name),
+                prefix: format!("{TOPIC_ROOT}/baseline/{}", b.name),
+                model: false,
+                color: color(first_baseline + i),
+            }
+        });
     models.chain(baselines).collect()
 }
 
 fn xy(path: &Path, topic: &str) -> Result<Vec<(f64, f64)>> {
-    Ok(log::read_series(path, topic)?.into_iter().filter(|(_, v)| v.len() >= 2).map(|(_, v)| (v[0], v[1])).collect())
+    Ok(log::read_series(path, topic)?
+        .into_iter()
+        .filter(|(_, v)| v.len() >= 2)
+        .map(|(_, v)| (v[0], v[1]))
+        .collect())
 }
 
 /// A scalar series against seconds since its first sample.
@@ -105,7 +112,12 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
         color: 0,
     }];
     for p in &predictors {
-        top.push(Series { label: p.label.clone(), points: xy(input, &format!("{}/trajectory", p.prefix))?, emphasis: p.model, color: p.color });
+        top.push(Series {
+            label: p.label.clone(),
+            points: xy(input, &format!("{}/trajectory", p.prefix))?,
+            emphasis: p.model,
+            color: p.color,
+        });
     }
     let chart = LineChart {
         title: format!("{}: top view of the test split, chained integration", summary.sequence),
@@ -140,7 +152,8 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
     let groups = predictors
         .iter()
         .map(|p| {
-            let errors = over_time(input, &format!("{}/dp_error", p.prefix))?.into_iter().map(|(_, e)| e).collect();
+            let errors =
+                over_time(input, &format!("{}/dp_error", p.prefix))?.into_iter().map(|(_, e)| e).collect();
             Ok((p.label.clone(), p.color, errors))
         })
         .collect::<Result<Vec<_>>>()?;
@@ -162,7 +175,8 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
     for (mode, files) in &drift_figures {
         let _ = writeln!(md, "![drift, {mode}]({})\n", relative(&opts.out_dir, &files[0]));
     }
-    let _ = writeln!(md, "## dp errors\n\n![dp error histogram]({})\n", relative(&opts.out_dir, &histogram[0]));
+    let _ =
+        writeln!(md, "## dp errors\n\n![dp error histogram]({})\n", relative(&opts.out_dir, &histogram[0]));
     figures.extend(figure1a);
     figures.extend(drift_figures.into_iter().flat_map(|(_, f)| f));
     figures.extend(histogram);
@@ -176,8 +190,9 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
         }
     }
     if let Some(bytes) = log::read_attachment(input, SPLINES_NAME)? {
-        let panel: SplinePanel = serde_json::from_slice(&bytes)
-            .with_context(|| format!("{}: attachment {SPLINES_NAME} is not a spline panel", input.display()))?;
+        let panel: SplinePanel = serde_json::from_slice(&bytes).with_context(|| {
+            format!("{}: attachment {SPLINES_NAME} is not a spline panel", input.display())
+        })?;
         let files = plots::spline_panel(&panel, &out("kan_splines"))?;
         let _ = writeln!(md, "## KAN first-layer splines\n");
         let _ = writeln!(md, "Importance = mean |phi(x)| over training windows, summed over a node's edges, averaged per channel:\n");
@@ -186,7 +201,11 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
             let _ = writeln!(md, "| {channel} | {importance:.4} |");
         }
         let by_sample = importance_by_sample(&panel);
-        let _ = writeln!(md, "\nPer window sample (0 = oldest): {}\n", by_sample.iter().map(|v| format!("{v:.4}")).collect::<Vec<_>>().join(", "));
+        let _ = writeln!(
+            md,
+            "\nPer window sample (0 = oldest): {}\n",
+            by_sample.iter().map(|v| format!("{v:.4}")).collect::<Vec<_>>().join(", ")
+        );
         let _ = writeln!(md, "![KAN splines]({})\n", relative(&opts.out_dir, &files[0]));
         figures.extend(files);
     }
@@ -210,12 +229,23 @@ fn write_tables(md: &mut String, summary: &Summary) {
     for mode in ["chained", "overlapping"] {
         let _ = writeln!(md, "## Table 2, {mode} integration\n");
         let _ = writeln!(md, "| row | params | dRMSE m | dMAE m | P50 m | P90 m | final m |\n| --- | --- | --- | --- | --- | --- | --- |");
-        let pick = |m: &crate::eval::ModeMetrics| -> Metrics { if mode == "chained" { m.chained } else { m.overlapping } };
+        let pick = |m: &crate::eval::ModeMetrics| -> Metrics {
+            if mode == "chained" {
+                m.chained
+            } else {
+                m.overlapping
+            }
+        };
         let rows = summary
             .models
             .iter()
             .map(|m| (m.name.clone(), m.params.trainable.to_string(), pick(&m.metrics)))
-            .chain(summary.baselines.iter().map(|b| (format!("baseline {}", b.name), "-".to_string(), pick(&b.metrics))));
+            .chain(
+                summary
+                    .baselines
+                    .iter()
+                    .map(|b| (format!("baseline {}", b.name), "-".to_string(), pick(&b.metrics))),
+            );
         for (name, params, m) in rows {
             let _ = writeln!(
                 md,
