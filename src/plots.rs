@@ -378,6 +378,11 @@ impl Figure for SplineFigure<'_> {
         let (x0, x1) = span(panel.x.iter().copied());
         let cells = grid.split_evenly((CHANNEL_NAMES.len(), panel.window));
         for input in &panel.inputs {
+            // Inputs past the window's samples (the attitude features' up
+            // vector) are not IMU channels and have no place in this grid.
+            if input.sample >= panel.window {
+                continue;
+            }
             let Some(channel) = CHANNEL_NAMES.iter().position(|&c| c == input.channel) else { continue };
             let Some(area) = cells.get(channel * panel.window + input.sample) else { continue };
             area.fill(&heat(0.6 * input.importance / max_importance)).map_err(plot_err)?;
@@ -471,7 +476,8 @@ mod tests {
         let panel = SplinePanel {
             window: 2,
             x: vec![-1.0, 0.0, 1.0],
-            inputs: (0..12)
+            // 12 IMU inputs of a 2-sample window, then 3 attitude inputs.
+            inputs: (0..15)
                 .map(|i| SplineInput {
                     input: i,
                     channel: CHANNEL_NAMES[i % 6].to_string(),
@@ -483,10 +489,16 @@ mod tests {
         };
         let [svg, png] = spline_panel(&panel, &dir.path().join("splines")).unwrap();
         let text = std::fs::read_to_string(svg).unwrap();
-        assert_eq!(
-            svg_texts(&text).iter().filter(|t| t.starts_with("t1 ")).count(),
-            6,
-            "one plot per channel at sample 1"
+        for sample in ["t0 ", "t1 "] {
+            assert_eq!(
+                svg_texts(&text).iter().filter(|t| t.starts_with(sample)).count(),
+                6,
+                "one plot per channel"
+            );
+        }
+        assert!(
+            !svg_texts(&text).iter().any(|t| t.starts_with("t2 ")),
+            "attitude inputs are not drawn as samples"
         );
         assert_eq!(png_size(&png), (110 + 2 * SPLINE_CELL.0, 60 + 6 * SPLINE_CELL.1));
     }
