@@ -2,6 +2,7 @@
 //! `kanodo summary --json`) and the table laid out like the study's Table 2,
 //! with the baselines beside the models.
 
+use crate::dataset::FeatureSet;
 use crate::eval::ModeMetrics;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
@@ -18,6 +19,9 @@ pub struct Summary {
     pub protocol: String,
     pub window: usize,
     pub rate_hz: u32,
+    /// The model inputs (`raw`, the study's, unless `--features` said otherwise).
+    #[serde(default)]
+    pub features: FeatureSet,
     pub splits: Splits,
     pub models: Vec<ModelSummary>,
     pub baselines: Vec<BaselineSummary>,
@@ -80,6 +84,7 @@ impl Summary {
             && self.protocol == other.protocol
             && self.window == other.window
             && self.rate_hz == other.rate_hz
+            && self.features == other.features
             && self.splits == other.splits
     }
 
@@ -90,11 +95,12 @@ impl Summary {
         // Writing into a String cannot fail.
         let _ = writeln!(
             out,
-            "{}  protocol {}  W={} at {} Hz  windows train {} / val {} / test {}",
+            "{}  protocol {}  W={} at {} Hz  features {}  windows train {} / val {} / test {}",
             self.sequence,
             self.protocol,
             self.window,
             self.rate_hz,
+            serde_json::to_value(self.features).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default(),
             self.splits.train_windows,
             self.splits.val_windows,
             self.splits.test_windows
@@ -312,6 +318,7 @@ mod tests {
             protocol: "paper".into(),
             window: 10,
             rate_hz: 200,
+            features: FeatureSet::Raw,
             splits: Splits { train_windows: 18_629, val_windows: 4_658, test_windows: 5_815 },
             models: vec![model("mlp", 0.023, 0.021, 5), model("kan", 0.020, 0.017, 7)],
             baselines: vec![BaselineSummary { name: "zero".into(), metrics: metrics(0.0215, 0.0179), note: None }],
