@@ -54,13 +54,22 @@ fn main() {
     let tum = real.join("groundtruth.tum");
     let mut best = f64::INFINITY;
     for _ in 0..5 {
-        let (s, _) = timed(Command::new(&bin).args(["convert", "--quiet"]).arg(&real).arg(&out).arg("--groundtruth").arg(&tum).stdout(std::process::Stdio::null()));
+        let (s, _) = timed(
+            Command::new(&bin)
+                .args(["convert", "--quiet"])
+                .arg(&real)
+                .arg(&out)
+                .arg("--groundtruth")
+                .arg(&tum)
+                .stdout(std::process::Stdio::null()),
+        );
         best = best.min(s);
     }
     println!("real V1_01_easy IMU+GT convert: {best:.3} s (best of 5, whole process; goal < 1 s)");
 
     // 2. Full-size synthetic recording with images.
-    let frames: usize = std::env::var("KANODO_BENCH_FRAMES").ok().and_then(|v| v.parse().ok()).unwrap_or(2912);
+    let frames: usize =
+        std::env::var("KANODO_BENCH_FRAMES").ok().and_then(|v| v.parse().ok()).unwrap_or(2912);
     let zip = work.join(format!("synthetic_{frames}.zip"));
     if !zip.is_file() {
         println!("generating {} frames per camera into {} (once)...", frames, zip.display());
@@ -77,11 +86,21 @@ fn main() {
     let (copy_s, _) = timed(Command::new("cp").arg(&zip).arg(&copy));
     std::fs::remove_file(&copy).expect("remove the copy");
     let out = work.join("synthetic.mcap");
-    let (conv_s, rss_mb) = timed(Command::new(&bin).args(["convert", "--quiet"]).arg(&zip).arg(&out).stdout(std::process::Stdio::null()));
+    let (conv_s, rss_mb) = timed(
+        Command::new(&bin)
+            .args(["convert", "--quiet"])
+            .arg(&zip)
+            .arg(&out)
+            .stdout(std::process::Stdio::null()),
+    );
     let mb = zip_bytes / 1e6;
     println!("synthetic zip: {mb:.0} MB, {frames} frames per camera");
     println!("cat zip > /dev/null: {cat_s:.2} s ({:.0} MB/s)", mb / cat_s);
-    println!("cp zip new-file:     {copy_s:.2} s ({:.0} MB/s, ratio to cat {:.2})", mb / copy_s, cat_s / copy_s);
+    println!(
+        "cp zip new-file:     {copy_s:.2} s ({:.0} MB/s, ratio to cat {:.2})",
+        mb / copy_s,
+        cat_s / copy_s
+    );
     println!("kanodo convert:      {conv_s:.2} s ({:.0} MB/s)", mb / conv_s);
     println!("speed ratio convert/cat: {:.2} (goal >= 0.5)", cat_s / conv_s);
     println!("convert / cp: {:.2} (1.0 = as fast as copying the zip)", copy_s / conv_s);

@@ -37,11 +37,7 @@ fn frame_payload(seed: u64) -> Vec<u8> {
 
 fn imu(i: i64) -> ImuSample {
     let x = i as f64 * 1e-3;
-    ImuSample {
-        t_ns: T0 + i * 5_000_000,
-        gyro: [x.sin(), x.cos(), 0.1],
-        accel: [0.2, x.sin(), 9.81],
-    }
+    ImuSample { t_ns: T0 + i * 5_000_000, gyro: [x.sin(), x.cos(), 0.1], accel: [0.2, x.sin(), 9.81] }
 }
 
 fn ground_truth(i: i64) -> GroundTruthSample {
@@ -92,11 +88,7 @@ fn bench_images(dir: &Path) -> Result<()> {
     let mut writer = LogWriter::create(&path)?;
     for camera in ["cam0", "cam1"] {
         for i in 0..FRAMES_PER_CAMERA {
-            writer.write_frame(
-                camera,
-                T0 + i * 50_000_000,
-                &payloads[i as usize % payloads.len()],
-            )?;
+            writer.write_frame(camera, T0 + i * 50_000_000, &payloads[i as usize % payloads.len()])?;
         }
         writer.end_stream()?;
     }
@@ -117,9 +109,7 @@ fn sample_file(dir: &Path) -> Result<()> {
     let path = dir.join("sample.mcap");
     let mut writer = LogWriter::create(&path)?;
     writer.write_recording_info("sample", &BTreeMap::new())?;
-    let t_bs = [
-        0.0, -1.0, 0.0, 0.1, 1.0, 0.0, 0.0, 0.2, 0.0, 0.0, 1.0, 0.3, 0.0, 0.0, 0.0, 1.0,
-    ];
+    let t_bs = [0.0, -1.0, 0.0, 0.1, 1.0, 0.0, 0.0, 0.2, 0.0, 0.0, 1.0, 0.3, 0.0, 0.0, 0.0, 1.0];
     let configs: Vec<SensorConfig> = ["imu0", "cam0", "cam1"]
         .iter()
         .map(|name| SensorConfig {
@@ -156,42 +146,23 @@ fn sample_file(dir: &Path) -> Result<()> {
     let model = "/kanodo/kan";
     ann.scalars(
         &format!("{model}/dp"),
-        (0..40)
-            .map(|i| (T0 + i * 50_000_000, vec![0.01 * i as f64, 0.0, -0.01]))
-            .collect(),
+        (0..40).map(|i| (T0 + i * 50_000_000, vec![0.01 * i as f64, 0.0, -0.01])).collect(),
     );
-    let poses: Vec<_> = (0..40)
-        .map(|i| ground_truth(i * 10))
-        .map(|g| (g.t_ns, g.position, [0.0, 0.0, 0.0, 1.0]))
-        .collect();
+    let poses: Vec<_> =
+        (0..40).map(|i| ground_truth(i * 10)).map(|g| (g.t_ns, g.position, [0.0, 0.0, 0.0, 1.0])).collect();
     ann.poses(&format!("{model}/pose"), "world", poses.clone());
     ann.transforms(&format!("{model}/tf"), "world", "kan_body", poses.clone());
-    ann.path(
-        &format!("{model}/trajectory"),
-        "world",
-        T0,
-        poses.iter().map(|(_, p, q)| (*p, *q)).collect(),
-    );
+    ann.path(&format!("{model}/trajectory"), "world", T0, poses.iter().map(|(_, p, q)| (*p, *q)).collect());
     ann.log_text("/kanodo/summary", T0, "kanodo", "kan: dRMSE 0.02 m");
-    ann.attachment(
-        "kanodo/summary.json",
-        "application/json",
-        T0,
-        b"{\"ok\": true}".to_vec(),
-    );
-    ann.metadata(
-        "kanodo/summary",
-        BTreeMap::from([("kan.drmse_m".to_string(), "0.02".to_string())]),
-    );
+    ann.attachment("kanodo/summary.json", "application/json", T0, b"{\"ok\": true}".to_vec());
+    ann.metadata("kanodo/summary", BTreeMap::from([("kan.drmse_m".to_string(), "0.02".to_string())]));
     annotate(&path, &path, &[format!("{model}/")], &ann)?;
     println!("sample file with every channel kind: {}", path.display());
     Ok(())
 }
 
 fn main() -> Result<()> {
-    let dir = std::env::args()
-        .nth(1)
-        .context("usage: log_write_bench DIR")?;
+    let dir = std::env::args().nth(1).context("usage: log_write_bench DIR")?;
     let dir = Path::new(&dir);
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     bench_imu(dir)?;

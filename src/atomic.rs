@@ -41,10 +41,7 @@ impl AtomicOutput {
     /// destination, so a crash right after never leaves an empty file there.
     pub fn commit(self) -> Result<()> {
         let destination = self.destination;
-        self.temp
-            .as_file()
-            .sync_all()
-            .with_context(|| format!("syncing {}", self.temp.path().display()))?;
+        self.temp.as_file().sync_all().with_context(|| format!("syncing {}", self.temp.path().display()))?;
         self.temp
             .persist(&destination)
             .map_err(|e| e.error)

@@ -248,8 +248,12 @@ fn align(imu: &[ImuSample], gt: &[GroundTruthSample], opts: &DatasetOptions) -> 
             gaps[gaps.len() / 2] / 2
         }
     };
-    let mut aligned =
-        AlignedSeries { imu: Vec::new(), gt_index: Vec::new(), position: Vec::new(), orientation_wxyz: Vec::new() };
+    let mut aligned = AlignedSeries {
+        imu: Vec::new(),
+        gt_index: Vec::new(),
+        position: Vec::new(),
+        orientation_wxyz: Vec::new(),
+    };
     let mut next = 0; // first ground-truth row at or after the current IMU time
     for sample in imu.iter().step_by(step) {
         while next < gt.len() && gt[next].t_ns < sample.t_ns {
@@ -352,7 +356,10 @@ pub(crate) mod tests {
     pub(crate) fn v1_01_easy() -> (Vec<ImuSample>, Vec<GroundTruthSample>) {
         let dir = tempfile::tempdir().unwrap();
         let seq = crate::fixtures::materialize("V1_01_easy", dir.path()).unwrap();
-        let opts = crate::ingest::IngestOptions { ground_truth: Some(seq.join("groundtruth.tum")), skip_bad_rows: false };
+        let opts = crate::ingest::IngestOptions {
+            ground_truth: Some(seq.join("groundtruth.tum")),
+            skip_bad_rows: false,
+        };
         let (recording, _) = crate::ingest::open(&seq, &opts).unwrap();
         (recording.imu, recording.ground_truth)
     }
@@ -463,7 +470,8 @@ pub(crate) mod tests {
         }
         let base = DatasetOptions { window: 4, ..DatasetOptions::default() };
         let raw = build(&imu, &gt, &base).unwrap();
-        let attitude = build(&imu, &gt, &DatasetOptions { features: FeatureSet::Attitude, ..base.clone() }).unwrap();
+        let attitude =
+            build(&imu, &gt, &DatasetOptions { features: FeatureSet::Attitude, ..base.clone() }).unwrap();
         assert_eq!(attitude.train.features.ncols(), 4 * CHANNELS + 3);
         assert_eq!(attitude.feature_scaler.mean.len(), 4 * CHANNELS + 3);
         let row = attitude.val.features.row(1);
@@ -472,10 +480,13 @@ pub(crate) mod tests {
         for (got, want) in row.slice(ndarray::s![4 * CHANNELS..]).iter().zip([0.0, 1.0, 0.0]) {
             assert!((got - want).abs() < 1e-12, "{got} vs {want}");
         }
-        let aligned = build(&imu, &gt, &DatasetOptions { features: FeatureSet::GravityAligned, ..base }).unwrap();
+        let aligned =
+            build(&imu, &gt, &DatasetOptions { features: FeatureSet::GravityAligned, ..base }).unwrap();
         let (r, a) = (raw.val.features.row(1), aligned.val.features.row(1));
         // IMU accel (0, 2i, 9.8) becomes world (0, -9.8, 2i); gyro (i, 0, 1) becomes (i, -1, 0).
-        for (got, want) in [(a[3], r[3]), (a[4], -r[5]), (a[5], r[4]), (a[0], r[0]), (a[1], -r[2]), (a[2], r[1])] {
+        for (got, want) in
+            [(a[3], r[3]), (a[4], -r[5]), (a[5], r[4]), (a[0], r[0]), (a[1], -r[2]), (a[2], r[1])]
+        {
             assert!((got - want).abs() < 1e-9, "{got} vs {want}");
         }
         assert_eq!(aligned.val.dp, raw.val.dp, "targets stay world-frame dp");

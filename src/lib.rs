@@ -9,22 +9,22 @@
 //! only parses flags.
 
 // The stages, in data-flow order.
-pub mod recording;
+pub mod dataset;
+pub mod eval;
 pub mod ingest;
 pub mod log;
-pub mod dataset;
 pub mod models;
-pub mod train;
-pub mod eval;
-pub mod report;
 pub mod plots;
+pub mod recording;
+pub mod report;
+pub mod train;
 
 // Orchestration and the small shared services it uses.
-pub mod pipeline;
-pub mod bench;
 pub mod atomic;
+pub mod bench;
 pub mod fixtures;
 pub mod interrupt;
+pub mod pipeline;
 pub mod progress;
 #[cfg(test)]
 mod schema_check;

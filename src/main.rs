@@ -1,23 +1,27 @@
 //! The kanodo command line: parse flags, call into `kanodo::pipeline`, print
 //! errors once with their context chain, pick the exit code.
 
-use clap::{Parser, Subcommand};
-use kanodo::ingest::IngestOptions;
 use anyhow::Context as _;
+use clap::{Parser, Subcommand};
 use kanodo::bench::{run_bench, BenchOptions};
 use kanodo::dataset::{Alignment, DatasetOptions, FeatureSet};
+use kanodo::ingest::IngestOptions;
 use kanodo::pipeline::ablate::{ablate, AblateOptions, AblationSettings};
-use kanodo::pipeline::crosseval::{crosseval, CrossEvalOptions};
-use kanodo::pipeline::study_report::{report, ReportOptions};
 use kanodo::pipeline::convert::{convert, ConvertOptions};
+use kanodo::pipeline::crosseval::{crosseval, CrossEvalOptions};
 use kanodo::pipeline::demo::{run_demo, DemoOptions};
 use kanodo::pipeline::evaluate::{evaluate, stored_summary, EvaluateOptions, MODEL_NAMES};
+use kanodo::pipeline::study_report::{report, ReportOptions};
 use std::io::Write as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "kanodo", version, about = "EuRoC to MCAP, MLP and KAN inertial odometry, results back in the MCAP")]
+#[command(
+    name = "kanodo",
+    version,
+    about = "EuRoC to MCAP, MLP and KAN inertial odometry, results back in the MCAP"
+)]
 struct Cli {
     /// No progress bars.
     #[arg(long, global = true)]
@@ -151,7 +155,13 @@ struct TrainingArgs {
 
 impl TrainingArgs {
     fn dataset(&self, window: usize, rate_hz: u32) -> DatasetOptions {
-        DatasetOptions { alignment: self.protocol.into(), window, stride: 1, rate_hz, features: self.features.into() }
+        DatasetOptions {
+            alignment: self.protocol.into(),
+            window,
+            stride: 1,
+            rate_hz,
+            features: self.features.into(),
+        }
     }
 
     fn models(&self) -> Vec<String> {
@@ -293,8 +303,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             emit(&format!("wrote {} and {} figures", written.markdown.display(), written.figures.len()))?;
         }
         Command::Summary { file, json } => {
-            let summary = stored_summary(&file)?
-                .with_context(|| format!("{} holds no summary yet: run kanodo evaluate on it", file.display()))?;
+            let summary = stored_summary(&file)?.with_context(|| {
+                format!("{} holds no summary yet: run kanodo evaluate on it", file.display())
+            })?;
             if json {
                 emit(&serde_json::to_string_pretty(&summary)?)?;
             } else {

@@ -100,7 +100,10 @@ impl Summary {
             self.protocol,
             self.window,
             self.rate_hz,
-            serde_json::to_value(self.features).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default(),
+            serde_json::to_value(self.features)
+                .ok()
+                .and_then(|v| v.as_str().map(str::to_string))
+                .unwrap_or_default(),
             self.splits.train_windows,
             self.splits.val_windows,
             self.splits.test_windows
@@ -118,7 +121,9 @@ impl Summary {
             let rows = self
                 .models
                 .iter()
-                .map(|m| (m.name.as_str(), Some(m.params.trainable), &m.metrics, Some(m.training.best_val_mse)))
+                .map(|m| {
+                    (m.name.as_str(), Some(m.params.trainable), &m.metrics, Some(m.training.best_val_mse))
+                })
                 .chain(self.baselines.iter().map(|b| (b.name.as_str(), None, &b.metrics, None)));
             for (name, params, metrics, val) in rows {
                 let m = if pick == 0 { &metrics.chained } else { &metrics.overlapping };
@@ -189,15 +194,35 @@ pub struct StudyRow {
 
 /// The study's Table 2 (PROTOCOL.md), the reference kanodo's rows stand beside.
 pub const STUDY_TABLE2: [StudyRow; 2] = [
-    StudyRow { name: "mlp", params: 57_859, drmse_m: 0.023, dmae_m: 0.021, p50_m: 5.18, p90_m: 10.06, final_m: 17.23 },
-    StudyRow { name: "kan", params: 8_444, drmse_m: 0.022, dmae_m: 0.019, p50_m: 3.22, p90_m: 6.96, final_m: 9.61 },
+    StudyRow {
+        name: "mlp",
+        params: 57_859,
+        drmse_m: 0.023,
+        dmae_m: 0.021,
+        p50_m: 5.18,
+        p90_m: 10.06,
+        final_m: 17.23,
+    },
+    StudyRow {
+        name: "kan",
+        params: 8_444,
+        drmse_m: 0.022,
+        dmae_m: 0.019,
+        p50_m: 3.22,
+        p90_m: 6.96,
+        final_m: 9.61,
+    },
 ];
 
 /// The study's rows next to kanodo's measured ones (overlapping mode, which
 /// is how the study integrates), baselines included.
 pub fn study_comparison(summary: &Summary) -> String {
     let mut out = String::new();
-    let _ = writeln!(out, "Beside the study's Table 2 (overlapping integration, as the study does it; {} protocol):", summary.protocol);
+    let _ = writeln!(
+        out,
+        "Beside the study's Table 2 (overlapping integration, as the study does it; {} protocol):",
+        summary.protocol
+    );
     let _ = writeln!(
         out,
         "{:<22} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
@@ -248,7 +273,6 @@ pub fn study_comparison(summary: &Summary) -> String {
     out
 }
 
-
 /// Name of the attachment holding the KAN's first-layer edge functions.
 pub const SPLINES_NAME: &str = "kanodo.kan.splines.json";
 /// IMU channels in feature order within each window sample.
@@ -285,7 +309,8 @@ impl SplinePanel {
         CHANNEL_NAMES
             .iter()
             .map(|&name| {
-                let of: Vec<f64> = self.inputs.iter().filter(|i| i.channel == name).map(|i| i.importance).collect();
+                let of: Vec<f64> =
+                    self.inputs.iter().filter(|i| i.channel == name).map(|i| i.importance).collect();
                 (name.to_string(), of.iter().sum::<f64>() / of.len().max(1) as f64)
             })
             .collect()
@@ -306,7 +331,13 @@ mod tests {
         ModelSummary {
             name: name.to_string(),
             params: ParamCounts { trainable: 4_700, pykan_equivalent: (name == "kan").then_some(8_444) },
-            training: TrainingSummary { epochs, best_epoch: 1, best_val_mse: 1.2, seconds: 3.0, trained_here: true },
+            training: TrainingSummary {
+                epochs,
+                best_epoch: 1,
+                best_val_mse: 1.2,
+                seconds: 3.0,
+                trained_here: true,
+            },
             metrics: metrics(drmse, dmae),
         }
     }
@@ -321,7 +352,11 @@ mod tests {
             features: FeatureSet::Raw,
             splits: Splits { train_windows: 18_629, val_windows: 4_658, test_windows: 5_815 },
             models: vec![model("mlp", 0.023, 0.021, 5), model("kan", 0.020, 0.017, 7)],
-            baselines: vec![BaselineSummary { name: "zero".into(), metrics: metrics(0.0215, 0.0179), note: None }],
+            baselines: vec![BaselineSummary {
+                name: "zero".into(),
+                metrics: metrics(0.0215, 0.0179),
+                note: None,
+            }],
         }
     }
 

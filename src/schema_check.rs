@@ -55,8 +55,7 @@ pub(crate) fn conforms(
         }
         _ => {}
     }
-    if let (Some(obj), Some(props)) =
-        (value.as_object(), schema.get("properties").and_then(Value::as_object))
+    if let (Some(obj), Some(props)) = (value.as_object(), schema.get("properties").and_then(Value::as_object))
     {
         for key in schema["required"].as_array().into_iter().flatten() {
             ensure!(obj.contains_key(key.as_str().unwrap()), "{path}: missing {key}");

@@ -5,7 +5,9 @@
 //! "What checking against the real data showed".
 
 use kanodo::dataset::{self, Alignment, DatasetOptions};
-use kanodo::eval::{dead_reckoning, evaluate, rows_from_array, trajectory, zero_motion, Integration, TestWindows};
+use kanodo::eval::{
+    dead_reckoning, evaluate, rows_from_array, trajectory, zero_motion, Integration, TestWindows,
+};
 use kanodo::ingest::{self, IngestOptions};
 use kanodo::recording::{GroundTruthSample, ImuSample};
 

@@ -61,7 +61,8 @@ fn paper_protocol_on_real_v1_01_easy_meets_the_sanity_anchors() {
     let dir = tempfile::tempdir().unwrap();
     let mcap = real_mcap(dir.path());
     let original = read_recording(&mcap).unwrap();
-    let table = ok(&["evaluate", s(&mcap), "--model", "all", "--protocol", "paper", "--max-epochs", "2", "--quiet"]);
+    let table =
+        ok(&["evaluate", s(&mcap), "--model", "all", "--protocol", "paper", "--max-epochs", "2", "--quiet"]);
     assert!(table.contains("zero") && table.contains("dead_reckoning"), "{table}");
 
     let summary = summary_json(&mcap);
@@ -110,10 +111,15 @@ fn paper_protocol_on_real_v1_01_easy_meets_the_sanity_anchors() {
     assert_eq!(named(&summary["models"], "kan")["training"]["epochs"], 1);
     assert_eq!(named(&summary["models"], "mlp")["training"]["epochs"], 2);
     // The KAN's first-layer edge functions, for users and `kanodo report`.
-    let panel = kanodo::log::read_attachment(&mcap, kanodo::report::SPLINES_NAME).unwrap().expect("spline attachment");
+    let panel = kanodo::log::read_attachment(&mcap, kanodo::report::SPLINES_NAME)
+        .unwrap()
+        .expect("spline attachment");
     let panel: kanodo::report::SplinePanel = serde_json::from_slice(&panel).unwrap();
     assert_eq!(panel.inputs.len(), 60);
-    assert!(panel.inputs.iter().all(|i| i.edges.len() == 7 && i.edges.iter().all(|e| e.len() == panel.x.len())));
+    assert!(panel
+        .inputs
+        .iter()
+        .all(|i| i.edges.len() == 7 && i.edges.iter().all(|e| e.len() == panel.x.len())));
     assert!(panel.inputs.iter().all(|i| i.importance.is_finite() && i.importance > 0.0));
     assert_eq!((panel.inputs[13].channel.as_str(), panel.inputs[13].sample), ("gyro_y", 2));
     let text = ok(&["summary", s(&mcap)]);
@@ -127,7 +133,17 @@ fn saved_weights_evaluate_zero_shot_and_wrong_architecture_is_refused() {
     let mcap = dir.path().join("train.mcap");
     ok(&["convert", s(&seq), s(&mcap), "--quiet"]);
     let weights = dir.path().join("kan.json");
-    ok(&["evaluate", s(&mcap), "--model", "kan", "--max-epochs", "2", "--save-model", s(&weights), "--quiet"]);
+    ok(&[
+        "evaluate",
+        s(&mcap),
+        "--model",
+        "kan",
+        "--max-epochs",
+        "2",
+        "--save-model",
+        s(&weights),
+        "--quiet",
+    ]);
     let trained = summary_json(&mcap);
 
     let copy = dir.path().join("zero_shot.mcap");

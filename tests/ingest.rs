@@ -23,18 +23,12 @@ fn open_err(path: &Path, opts: &IngestOptions) -> String {
         Ok(_) => panic!("{} opened although it is bad", path.display()),
         Err(e) => format!("{e:#}"),
     };
-    assert!(
-        !message.contains('\n'),
-        "error spans several lines: {message}"
-    );
+    assert!(!message.contains('\n'), "error spans several lines: {message}");
     message
 }
 
 fn tum_override(sequence_dir: &Path) -> IngestOptions {
-    IngestOptions {
-        ground_truth: Some(sequence_dir.join("groundtruth.tum")),
-        skip_bad_rows: false,
-    }
+    IngestOptions { ground_truth: Some(sequence_dir.join("groundtruth.tum")), skip_bad_rows: false }
 }
 
 /// Every IMU row read back independently (csv crate, `#` as comment) so the
@@ -51,10 +45,7 @@ fn imu_rows_from_csv_crate(path: &Path) -> Vec<(i64, Vec<f64>)> {
         .map(|record| {
             let record = record.unwrap();
             let t_ns = record[0].parse().unwrap();
-            (
-                t_ns,
-                record.iter().skip(1).map(|v| v.parse().unwrap()).collect(),
-            )
+            (t_ns, record.iter().skip(1).map(|v| v.parse().unwrap()).collect())
         })
         .collect()
 }
@@ -64,12 +55,7 @@ fn assert_imu_matches_file(recording: &Recording, sequence_dir: &Path) {
     assert_eq!(recording.imu.len(), expected.len());
     for (sample, (t_ns, values)) in recording.imu.iter().zip(&expected) {
         assert_eq!(sample.t_ns, *t_ns);
-        let got: Vec<u64> = sample
-            .gyro
-            .iter()
-            .chain(&sample.accel)
-            .map(|v| v.to_bits())
-            .collect();
+        let got: Vec<u64> = sample.gyro.iter().chain(&sample.accel).map(|v| v.to_bits()).collect();
         let want: Vec<u64> = values.iter().map(|v| v.to_bits()).collect();
         assert_eq!(got, want, "IMU row at {t_ns} differs");
     }
@@ -79,11 +65,7 @@ fn assert_imu_matches_file(recording: &Recording, sequence_dir: &Path) {
 /// and checks that all three give the same recording.
 fn open_three_ways(sequence_dir: &Path, tmp: &Path, opts: &IngestOptions) -> Recording {
     let (from_folder, _) = open_ok(sequence_dir, opts);
-    let name = sequence_dir
-        .file_name()
-        .unwrap()
-        .to_string_lossy()
-        .into_owned();
+    let name = sequence_dir.file_name().unwrap().to_string_lossy().into_owned();
     for top_folder in [false, true] {
         let zip_dir = tmp.join(format!("zip_top_{top_folder}"));
         fs::create_dir_all(&zip_dir).unwrap();
@@ -91,10 +73,7 @@ fn open_three_ways(sequence_dir: &Path, tmp: &Path, opts: &IngestOptions) -> Rec
         official_zip(sequence_dir, &zip_path, top_folder);
         let (from_zip, source) = open_ok(&zip_path, opts);
         assert_eq!(source.path(), zip_path);
-        assert!(
-            from_zip == from_folder,
-            "zip (top folder: {top_folder}) differs from the folder"
-        );
+        assert!(from_zip == from_folder, "zip (top folder: {top_folder}) differs from the folder");
     }
     from_folder
 }
@@ -113,43 +92,18 @@ fn real_v1_01_easy_with_tum_ground_truth_through_folder_and_zips() {
     let first = recording.ground_truth[0];
     assert_eq!(first.t_ns, 1_403_715_274_302_140_000);
     assert_eq!(first.position, [0.878612, 2.142470, 0.947262]);
-    assert_eq!(
-        first.orientation_wxyz,
-        [0.060514, -0.828459, -0.058956, -0.553641]
-    );
-    assert_eq!(
-        recording.ground_truth.last().unwrap().t_ns,
-        1_403_715_417_857_140_000
-    );
+    assert_eq!(first.orientation_wxyz, [0.060514, -0.828459, -0.058956, -0.553641]);
+    assert_eq!(recording.ground_truth.last().unwrap().t_ns, 1_403_715_417_857_140_000);
 
     // The camera folders hold only sensor.yaml, so they count as missing.
-    assert_eq!(
-        recording.missing_streams,
-        ["vicon0", "leica0", "cam0", "cam1"]
-    );
+    assert_eq!(recording.missing_streams, ["vicon0", "leica0", "cam0", "cam1"]);
     assert!(recording.cameras.is_empty());
     let names: Vec<&str> = recording.sensors.iter().map(|s| s.name.as_str()).collect();
-    assert_eq!(
-        names,
-        [
-            "body",
-            "cam0",
-            "cam1",
-            "imu0",
-            "state_groundtruth_estimate0"
-        ]
-    );
+    assert_eq!(names, ["body", "cam0", "cam1", "imu0", "state_groundtruth_estimate0"]);
     let cam0 = &recording.sensors[1];
     assert_eq!(cam0.t_bs.unwrap()[3], -0.0216401454975);
-    assert_eq!(
-        cam0.yaml_text,
-        fs::read_to_string(sequence_dir.join("mav0/cam0/sensor.yaml")).unwrap()
-    );
-    assert!(
-        recording.cleanup.iter().all(|c| c.is_clean()),
-        "{:?}",
-        recording.cleanup
-    );
+    assert_eq!(cam0.yaml_text, fs::read_to_string(sequence_dir.join("mav0/cam0/sensor.yaml")).unwrap());
+    assert!(recording.cleanup.iter().all(|c| c.is_clean()), "{:?}", recording.cleanup);
 }
 
 #[test]
@@ -173,10 +127,7 @@ fn real_v1_02_medium_through_folder_and_zips() {
     // `1403715524907143168,0.515356,1.996773,0.971104,0.161996,0.789985,-0.205376,0.554528,-0.002276,...`
     let first = recording.ground_truth[0];
     assert_eq!(first.t_ns, 1_403_715_524_907_143_168);
-    assert_eq!(
-        first.orientation_wxyz,
-        [0.161996, 0.789985, -0.205376, 0.554528]
-    );
+    assert_eq!(first.orientation_wxyz, [0.161996, 0.789985, -0.205376, 0.554528]);
     assert_eq!(first.velocity, Some([-0.002276, -0.009616, -0.005214]));
     assert_eq!(first.accel_bias, Some([-0.013337, 0.103464, 0.093086]));
 }
@@ -186,23 +137,14 @@ fn euroc_csv_given_as_ground_truth_override_is_detected() {
     let tmp = TempDir::new().unwrap();
     let sequence_dir = kanodo::fixtures::materialize("V1_02_medium", tmp.path()).unwrap();
     let csv = tmp.path().join("gt.csv");
-    fs::rename(
-        sequence_dir.join("mav0/state_groundtruth_estimate0/data.csv"),
-        &csv,
-    )
-    .unwrap();
+    fs::rename(sequence_dir.join("mav0/state_groundtruth_estimate0/data.csv"), &csv).unwrap();
     let (without, _) = open_ok(&sequence_dir, &IngestOptions::default());
     assert!(without.ground_truth.is_empty());
-    let opts = IngestOptions {
-        ground_truth: Some(csv),
-        skip_bad_rows: false,
-    };
+    let opts = IngestOptions { ground_truth: Some(csv), skip_bad_rows: false };
     let (with, _) = open_ok(&sequence_dir, &opts);
     assert_eq!(with.ground_truth.len(), 16_702);
     assert!(with.ground_truth[0].gyro_bias.is_some());
-    assert!(!with
-        .missing_streams
-        .contains(&"state_groundtruth_estimate0".to_string()));
+    assert!(!with.missing_streams.contains(&"state_groundtruth_estimate0".to_string()));
 }
 
 fn small_synthetic(tmp: &Path, frames: usize) -> PathBuf {
@@ -220,35 +162,21 @@ fn synthetic_without_frames() -> (TempDir, PathBuf) {
 fn assert_synthetic_streams(recording: &Recording, frames: usize) {
     let counts = synthetic_counts(frames);
     assert_eq!(recording.sequence, SYNTHETIC_SEQUENCE);
-    assert_eq!(
-        recording.imu,
-        (0..counts.imu).map(synthetic_imu).collect::<Vec<_>>()
-    );
+    assert_eq!(recording.imu, (0..counts.imu).map(synthetic_imu).collect::<Vec<_>>());
     assert_eq!(
         recording.ground_truth,
-        (0..counts.ground_truth)
-            .map(synthetic_ground_truth)
-            .collect::<Vec<_>>()
+        (0..counts.ground_truth).map(synthetic_ground_truth).collect::<Vec<_>>()
     );
-    assert_eq!(
-        recording.vicon,
-        (0..counts.vicon).map(synthetic_vicon).collect::<Vec<_>>()
-    );
+    assert_eq!(recording.vicon, (0..counts.vicon).map(synthetic_vicon).collect::<Vec<_>>());
     assert_eq!(recording.missing_streams, ["leica0"]);
     let names: Vec<&str> = recording.cameras.iter().map(|c| c.name.as_str()).collect();
     assert_eq!(names, ["cam0", "cam1"]);
     for camera in &recording.cameras {
         let stamps: Vec<i64> = camera.frames.iter().map(|f| f.t_ns).collect();
-        assert_eq!(
-            stamps,
-            (0..frames).map(synthetic_frame_t_ns).collect::<Vec<_>>()
-        );
+        assert_eq!(stamps, (0..frames).map(synthetic_frame_t_ns).collect::<Vec<_>>());
     }
-    let sensors: Vec<(&str, bool)> = recording
-        .sensors
-        .iter()
-        .map(|s| (s.name.as_str(), s.t_bs.is_some()))
-        .collect();
+    let sensors: Vec<(&str, bool)> =
+        recording.sensors.iter().map(|s| (s.name.as_str(), s.t_bs.is_some())).collect();
     assert_eq!(
         sensors,
         [
@@ -293,10 +221,7 @@ fn synthetic_frames_are_deterministic_and_full_size_ones_are_about_200_kb() {
     assert_ne!(synthetic_png(0, 7, 32, 16), synthetic_png(1, 7, 32, 16));
     for frame_index in [0, 1500, 2911] {
         let size = synthetic_png(0, frame_index, 752, 480).len();
-        assert!(
-            (180_000..=230_000).contains(&size),
-            "frame {frame_index} is {size} bytes"
-        );
+        assert!((180_000..=230_000).contains(&size), "frame {frame_index} is {size} bytes");
     }
 }
 
@@ -324,10 +249,7 @@ fn malformed_csv_row_names_file_line_and_field() {
     let message = open_err(&sequence_dir, &IngestOptions::default());
     assert_eq!(
         message,
-        format!(
-            "{} line 5, field `w_RS_S_z [rad s^-1]`: `0.07x` is not a number",
-            imu_csv.display()
-        )
+        format!("{} line 5, field `w_RS_S_z [rad s^-1]`: `0.07x` is not a number", imu_csv.display())
     );
 
     fs::write(&imu_csv, &original).unwrap();
@@ -375,28 +297,15 @@ fn nan_or_inf_is_an_error_unless_skip_bad_rows() {
         )
     );
 
-    let skip = IngestOptions {
-        ground_truth: None,
-        skip_bad_rows: true,
-    };
+    let skip = IngestOptions { ground_truth: None, skip_bad_rows: true };
     let (recording, _) = open_ok(&sequence_dir, &skip);
     // Lines 4 and 9 are samples 2 and 7 (line 1 is the header).
-    let expected: Vec<_> = (0..synthetic_counts(0).imu)
-        .filter(|i| *i != 2 && *i != 7)
-        .map(synthetic_imu)
-        .collect();
+    let expected: Vec<_> =
+        (0..synthetic_counts(0).imu).filter(|i| *i != 2 && *i != 7).map(synthetic_imu).collect();
     assert_eq!(recording.imu, expected);
-    let imu_cleanup = recording
-        .cleanup
-        .iter()
-        .find(|c| c.stream == "imu0")
-        .unwrap();
+    let imu_cleanup = recording.cleanup.iter().find(|c| c.stream == "imu0").unwrap();
     assert_eq!(
-        (
-            imu_cleanup.bad_rows_skipped,
-            imu_cleanup.reordered,
-            imu_cleanup.duplicates_dropped
-        ),
+        (imu_cleanup.bad_rows_skipped, imu_cleanup.reordered, imu_cleanup.duplicates_dropped),
         (2, 0, 0)
     );
 }
@@ -413,30 +322,13 @@ fn out_of_order_and_duplicate_stamps_are_sorted_keeping_the_first() {
     fs::write(&imu_csv, lines.join("\n")).unwrap();
 
     let (recording, _) = open_ok(&sequence_dir, &IngestOptions::default());
+    assert_eq!(recording.imu, (0..synthetic_counts(0).imu).map(synthetic_imu).collect::<Vec<_>>());
+    let imu_cleanup = recording.cleanup.iter().find(|c| c.stream == "imu0").unwrap();
     assert_eq!(
-        recording.imu,
-        (0..synthetic_counts(0).imu)
-            .map(synthetic_imu)
-            .collect::<Vec<_>>()
-    );
-    let imu_cleanup = recording
-        .cleanup
-        .iter()
-        .find(|c| c.stream == "imu0")
-        .unwrap();
-    assert_eq!(
-        (
-            imu_cleanup.reordered,
-            imu_cleanup.duplicates_dropped,
-            imu_cleanup.bad_rows_skipped
-        ),
+        (imu_cleanup.reordered, imu_cleanup.duplicates_dropped, imu_cleanup.bad_rows_skipped),
         (1, 1, 0)
     );
-    assert!(recording
-        .cleanup
-        .iter()
-        .filter(|c| c.stream != "imu0")
-        .all(|c| c.is_clean()));
+    assert!(recording.cleanup.iter().filter(|c| c.stream != "imu0").all(|c| c.is_clean()));
 }
 
 #[test]
@@ -465,13 +357,8 @@ fn corrupt_zip_entry_is_an_error_naming_the_entry() {
     official_zip(&sequence_dir, &zip_path, true);
     let (start, length) = {
         let mut archive = zip::ZipArchive::new(fs::File::open(&zip_path).unwrap()).unwrap();
-        let entry = archive
-            .by_name(&format!("{SYNTHETIC_SEQUENCE}/mav0/imu0/data.csv"))
-            .unwrap();
-        (
-            entry.data_start() as usize,
-            entry.compressed_size() as usize,
-        )
+        let entry = archive.by_name(&format!("{SYNTHETIC_SEQUENCE}/mav0/imu0/data.csv")).unwrap();
+        (entry.data_start() as usize, entry.compressed_size() as usize)
     };
     let mut bytes = fs::read(&zip_path).unwrap();
     for byte in &mut bytes[start + length / 3..start + length / 3 + 64] {
@@ -479,10 +366,7 @@ fn corrupt_zip_entry_is_an_error_naming_the_entry() {
     }
     fs::write(&zip_path, &bytes).unwrap();
     let message = open_err(&zip_path, &IngestOptions::default());
-    let entry = format!(
-        "{}:{SYNTHETIC_SEQUENCE}/mav0/imu0/data.csv",
-        zip_path.display()
-    );
+    let entry = format!("{}:{SYNTHETIC_SEQUENCE}/mav0/imu0/data.csv", zip_path.display());
     assert!(message.contains(&entry), "{message}");
 }
 
@@ -493,10 +377,7 @@ fn missing_imu_is_an_error() {
     let message = open_err(&sequence_dir, &IngestOptions::default());
     assert_eq!(
         message,
-        format!(
-            "{}: missing mav0/imu0/data.csv (the IMU stream is required)",
-            sequence_dir.display()
-        )
+        format!("{}: missing mav0/imu0/data.csv (the IMU stream is required)", sequence_dir.display())
     );
 }
 
@@ -505,16 +386,12 @@ fn not_a_recording_is_an_error() {
     let tmp = TempDir::new().unwrap();
     let message = open_err(tmp.path(), &IngestOptions::default());
     assert!(
-        message
-            .ends_with("no mav0/ folder (expected the EuRoC ASL layout, mav0/imu0/data.csv ...)"),
+        message.ends_with("no mav0/ folder (expected the EuRoC ASL layout, mav0/imu0/data.csv ...)"),
         "{message}"
     );
     let absent = tmp.path().join("absent.zip");
     let message = open_err(&absent, &IngestOptions::default());
-    assert!(
-        message.starts_with(&format!("opening {}", absent.display())),
-        "{message}"
-    );
+    assert!(message.starts_with(&format!("opening {}", absent.display())), "{message}");
 }
 
 #[test]
@@ -528,18 +405,14 @@ fn missing_png_listed_in_data_csv_is_an_error() {
     fs::remove_file(sequence_dir.join("mav0/cam1/data").join(&gone)).unwrap();
     let message = format!("{:#}", source.read_frame("cam1", &gone).unwrap_err());
     assert!(
-        message.starts_with(&format!(
-            "cam1: frame {gone} listed in cam1/data.csv is missing"
-        )),
+        message.starts_with(&format!("cam1: frame {gone} listed in cam1/data.csv is missing")),
         "{message}"
     );
 
     // Absent at open, in a folder and in a zip: caught before any frame is read.
     let message = open_err(&sequence_dir, &IngestOptions::default());
     assert!(
-        message.starts_with(&format!(
-            "cam1: frame {gone} listed in cam1/data.csv is missing"
-        )),
+        message.starts_with(&format!("cam1: frame {gone} listed in cam1/data.csv is missing")),
         "{message}"
     );
     let zip_path = tmp.path().join("holey.zip");
@@ -555,9 +428,6 @@ fn unreadable_yaml_is_an_error() {
     let yaml = sequence_dir.join("mav0/cam0/sensor.yaml");
     fs::write(&yaml, "sensor_type: camera\nT_BS: [1.0, 2.0\nrate_hz: 20\n").unwrap();
     let message = open_err(&sequence_dir, &IngestOptions::default());
-    assert!(
-        message.starts_with(&format!("{}: unreadable YAML: ", yaml.display())),
-        "{message}"
-    );
+    assert!(message.starts_with(&format!("{}: unreadable YAML: ", yaml.display())), "{message}");
     assert!(message.contains("line 3"), "{message}");
 }

@@ -54,12 +54,7 @@ fn streams() -> Streams {
         .map(|i| GroundTruthSample {
             t_ns: T0 + i as i64 * 5_000_000 + 1,
             position: [pose_value(i, 0), pose_value(i, 2), pose_value(i, 4)],
-            orientation_wxyz: [
-                pose_value(i, 1),
-                pose_value(i, 3),
-                pose_value(i, 5),
-                pose_value(i, 6),
-            ],
+            orientation_wxyz: [pose_value(i, 1), pose_value(i, 3), pose_value(i, 5), pose_value(i, 6)],
             // The first samples lack the estimator's extras, as a TUM source would.
             velocity: (i >= 10).then(|| [awkward(i, 6), awkward(i, 5), awkward(i, 4)]),
             gyro_bias: (i >= 10).then(|| [awkward(i, 3), awkward(i, 2), awkward(i, 1)]),
@@ -73,12 +68,8 @@ fn streams() -> Streams {
             orientation_wxyz: [1.0, 0.0, 0.0, 0.0],
         })
         .collect();
-    let leica = (0..50)
-        .map(|i| PositionSample {
-            t_ns: T0 + i * 50_000_000,
-            position: [4.0, 5.0, 6.0],
-        })
-        .collect();
+    let leica =
+        (0..50).map(|i| PositionSample { t_ns: T0 + i * 50_000_000, position: [4.0, 5.0, 6.0] }).collect();
     let frames = ["cam0", "cam1"]
         .iter()
         .flat_map(|camera| {
@@ -86,16 +77,12 @@ fn streams() -> Streams {
                 (
                     camera.to_string(),
                     T0 + i * 50_000_000,
-                    (0..(3000 + i as usize * 17))
-                        .map(|b| (b * 31 + i as usize) as u8)
-                        .collect(),
+                    (0..(3000 + i as usize * 17)).map(|b| (b * 31 + i as usize) as u8).collect(),
                 )
             })
         })
         .collect();
-    let t_bs = [
-        0.0, -1.0, 0.0, 0.1, 1.0, 0.0, 0.0, 0.2, 0.0, 0.0, 1.0, 0.3, 0.0, 0.0, 0.0, 1.0,
-    ];
+    let t_bs = [0.0, -1.0, 0.0, 0.1, 1.0, 0.0, 0.0, 0.2, 0.0, 0.0, 1.0, 0.3, 0.0, 0.0, 0.0, 1.0];
     let config = |name: &str, t_bs: Option<[f64; 16]>| SensorConfig {
         name: name.to_string(),
         yaml_text: format!("sensor_type: {name}\nrate_hz: 20\n"),
@@ -111,23 +98,13 @@ fn streams() -> Streams {
         config("cam0", Some(t_bs)),
         config("cam1", Some(t_bs)),
     ];
-    Streams {
-        imu,
-        ground_truth,
-        vicon,
-        leica,
-        frames,
-        configs,
-    }
+    Streams { imu, ground_truth, vicon, leica, frames, configs }
 }
 
 fn write_recording(path: &Path, s: &Streams) -> kanodo::log::WriteStats {
     let mut w = LogWriter::create(path).unwrap();
-    w.write_recording_info(
-        "V9_99_synthetic",
-        &BTreeMap::from([("source".to_string(), "test".to_string())]),
-    )
-    .unwrap();
+    w.write_recording_info("V9_99_synthetic", &BTreeMap::from([("source".to_string(), "test".to_string())]))
+        .unwrap();
     w.write_sensor_configs(&s.configs, T0).unwrap();
     for sample in &s.imu {
         w.write_imu(sample).unwrap();
@@ -165,10 +142,7 @@ fn round_trip_is_bit_identical_counted_and_validates() {
     assert_eq!(stats.messages_per_topic[topics::GROUND_TRUTH_POSE], 1000);
     assert_eq!(stats.messages_per_topic[topics::TF], 1000);
     assert_eq!(stats.messages_per_topic[topics::GROUND_TRUTH_VELOCITY], 990);
-    assert_eq!(
-        stats.messages_per_topic[topics::GROUND_TRUTH_ACCEL_BIAS],
-        980
-    );
+    assert_eq!(stats.messages_per_topic[topics::GROUND_TRUTH_ACCEL_BIAS], 980);
     assert_eq!(stats.messages_per_topic[topics::TF_STATIC], 1);
     assert_eq!(stats.messages_per_topic[topics::VICON_POSE], 100);
     assert_eq!(stats.messages_per_topic[topics::LEICA_POSITION], 50);
@@ -196,13 +170,7 @@ fn round_trip_is_bit_identical_counted_and_validates() {
     assert_eq!(back.sequence.as_deref(), Some("V9_99_synthetic"));
     assert_eq!(
         back.metadata_names,
-        [
-            "recording",
-            "sensor/body",
-            "sensor/imu0",
-            "sensor/cam0",
-            "sensor/cam1"
-        ]
+        ["recording", "sensor/body", "sensor/imu0", "sensor/cam0", "sensor/cam1"]
     );
 }
 
@@ -229,13 +197,7 @@ fn all_messages(path: &Path) -> Vec<(String, u64, u64, u32, Vec<u8>)> {
         .unwrap()
         .map(|m| {
             let m = m.unwrap();
-            (
-                m.channel.topic.clone(),
-                m.log_time,
-                m.publish_time,
-                m.sequence,
-                m.data.into_owned(),
-            )
+            (m.channel.topic.clone(), m.log_time, m.publish_time, m.sequence, m.data.into_owned())
         })
         .collect()
 }
@@ -246,22 +208,14 @@ fn images_come_back_byte_identical_with_header_fields() {
     let path = dir.path().join("run.mcap");
     let s = streams();
     write_recording(&path, &s);
-    let images: Vec<_> = all_messages(&path)
-        .into_iter()
-        .filter(|m| m.0.ends_with("/image_raw"))
-        .collect();
+    let images: Vec<_> = all_messages(&path).into_iter().filter(|m| m.0.ends_with("/image_raw")).collect();
     assert_eq!(images.len(), s.frames.len());
-    for ((topic, log_time, publish_time, _, data), (camera, t_ns, png)) in
-        images.iter().zip(&s.frames)
-    {
+    for ((topic, log_time, publish_time, _, data), (camera, t_ns, png)) in images.iter().zip(&s.frames) {
         assert_eq!(topic, &format!("/{camera}/image_raw"));
         assert_eq!((*log_time, *publish_time), (*t_ns as u64, *t_ns as u64));
         let image = CompressedImage::decode(&data[..]).unwrap();
         assert_eq!(&image.data[..], &png[..]);
-        assert_eq!(
-            (image.format.as_str(), image.frame_id.as_str()),
-            ("png", camera.as_str())
-        );
+        assert_eq!((image.format.as_str(), image.frame_id.as_str()), ("png", camera.as_str()));
         assert_eq!(image.timestamp.unwrap().total_nanos(), *t_ns as u64);
     }
 }
@@ -272,11 +226,7 @@ fn header_and_summary_follow_the_viewer_conventions() {
     let path = dir.path().join("run.mcap");
     write_recording(&path, &streams());
     let bytes = std::fs::read(&path).unwrap();
-    let header = mcap::read::LinearReader::new(&bytes)
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap();
+    let header = mcap::read::LinearReader::new(&bytes).unwrap().next().unwrap().unwrap();
     match header {
         mcap::records::Record::Header(h) => {
             assert_eq!(h.profile, "");
@@ -285,56 +235,28 @@ fn header_and_summary_follow_the_viewer_conventions() {
         other => panic!("first record is {other:?}"),
     }
     let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
-    assert!(summary
-        .chunk_indexes
-        .iter()
-        .all(|c| !c.message_index_offsets.is_empty()));
+    assert!(summary.chunk_indexes.iter().all(|c| !c.message_index_offsets.is_empty()));
     // end_stream keeps IMU and image messages in different chunks.
-    let imu = summary
-        .channels
-        .values()
-        .find(|c| c.topic == topics::IMU)
-        .unwrap()
-        .id;
-    let cam = summary
-        .channels
-        .values()
-        .find(|c| c.topic == "/cam0/image_raw")
-        .unwrap()
-        .id;
-    assert!(summary
-        .chunk_indexes
-        .iter()
-        .all(|c| !(c.message_index_offsets.contains_key(&imu)
-            && c.message_index_offsets.contains_key(&cam))));
+    let imu = summary.channels.values().find(|c| c.topic == topics::IMU).unwrap().id;
+    let cam = summary.channels.values().find(|c| c.topic == "/cam0/image_raw").unwrap().id;
+    assert!(
+        summary
+            .chunk_indexes
+            .iter()
+            .all(|c| !(c.message_index_offsets.contains_key(&imu)
+                && c.message_index_offsets.contains_key(&cam)))
+    );
     assert_chunk_compression(&summary, imu, "zstd");
     assert_chunk_compression(&summary, cam, "");
-    let schema = |topic: &str| {
-        summary
-            .channels
-            .values()
-            .find(|c| c.topic == topic)
-            .unwrap()
-            .schema
-            .clone()
-            .unwrap()
-    };
+    let schema =
+        |topic: &str| summary.channels.values().find(|c| c.topic == topic).unwrap().schema.clone().unwrap();
     assert_eq!(
-        (
-            schema(topics::IMU).name.as_str(),
-            schema(topics::IMU).encoding.as_str()
-        ),
+        (schema(topics::IMU).name.as_str(), schema(topics::IMU).encoding.as_str()),
         ("sensor_msgs/msg/Imu", "ros2msg")
     );
-    assert_eq!(
-        schema(topics::GROUND_TRUTH_POSE).name,
-        "foxglove.PoseInFrame"
-    );
+    assert_eq!(schema(topics::GROUND_TRUTH_POSE).name, "foxglove.PoseInFrame");
     assert_eq!(schema(topics::TF).name, "foxglove.FrameTransforms");
-    assert_eq!(
-        schema(topics::GROUND_TRUTH_VELOCITY).name,
-        "std_msgs/msg/Float64MultiArray"
-    );
+    assert_eq!(schema(topics::GROUND_TRUTH_VELOCITY).name, "std_msgs/msg/Float64MultiArray");
     assert_eq!(schema("/cam1/image_raw").name, "foxglove.CompressedImage");
 }
 
@@ -348,47 +270,25 @@ fn info_lists_channels_time_range_and_metadata() {
     ann.attachment("summary.json", "application/json", T0, b"{}".to_vec());
     annotate(&path, &path, &[], &ann).unwrap();
     let file_info = info(&path).unwrap();
-    let imu = file_info
-        .channels
-        .iter()
-        .find(|c| c.topic == topics::IMU)
-        .unwrap();
+    let imu = file_info.channels.iter().find(|c| c.topic == topics::IMU).unwrap();
     assert_eq!(
-        (
-            imu.schema_name.as_str(),
-            imu.message_encoding.as_str(),
-            imu.message_count
-        ),
+        (imu.schema_name.as_str(), imu.message_encoding.as_str(), imu.message_count),
         ("sensor_msgs/msg/Imu", "cdr", 2000)
     );
     let last = s.imu.last().unwrap().t_ns;
     assert_eq!(file_info.time_range_ns, Some((T0 as u64, last as u64)));
     assert_eq!(file_info.attachment_names, ["summary.json"]);
     let text = file_info.to_string();
-    let pose_line = text
-        .lines()
-        .find(|l| l.trim_start().starts_with("/groundtruth/pose "))
-        .unwrap();
+    let pose_line = text.lines().find(|l| l.trim_start().starts_with("/groundtruth/pose ")).unwrap();
     let columns: Vec<&str> = pose_line.split_whitespace().collect();
-    assert_eq!(
-        columns,
-        [
-            "/groundtruth/pose",
-            "foxglove.PoseInFrame",
-            "protobuf",
-            "1000"
-        ]
-    );
+    assert_eq!(columns, ["/groundtruth/pose", "foxglove.PoseInFrame", "protobuf", "1000"]);
     assert!(text.contains("1403715273.262142976 .. "), "{text}");
     assert!(
         text.contains("metadata:    recording, sensor/body, sensor/imu0, sensor/cam0, sensor/cam1"),
         "{text}"
     );
     assert!(text.contains("attachments: summary.json"), "{text}");
-    let imu_line = text
-        .lines()
-        .find(|l| l.trim_start().starts_with("/imu0 "))
-        .unwrap();
+    let imu_line = text.lines().find(|l| l.trim_start().starts_with("/imu0 ")).unwrap();
     assert!(imu_line.trim_end().ends_with(" 2000"), "{imu_line}");
 }
 
@@ -402,10 +302,7 @@ fn truncated_or_corrupt_files_are_clear_errors() {
     let truncated = dir.path().join("truncated.mcap");
     std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
     let error = format!("{:#}", read_recording(&truncated).unwrap_err());
-    assert!(
-        error.contains("truncated.mcap") && error.contains("truncated"),
-        "{error}"
-    );
+    assert!(error.contains("truncated.mcap") && error.contains("truncated"), "{error}");
     assert!(validate(&truncated).is_err());
     assert!(info(&truncated).is_err());
 
@@ -425,37 +322,21 @@ fn truncated_or_corrupt_files_are_clear_errors() {
 
 fn annotations(tag: f64) -> Annotations {
     let mut ann = Annotations::new();
-    let prefix = if tag < 10.0 {
-        "/kanodo/mlp"
-    } else {
-        "/kanodo/kan"
-    };
+    let prefix = if tag < 10.0 { "/kanodo/mlp" } else { "/kanodo/kan" };
     ann.scalars(
         &format!("{prefix}/dp"),
-        (0..30)
-            .map(|i| (T0 + i * 1_000_000, vec![tag, i as f64, -tag]))
-            .collect(),
+        (0..30).map(|i| (T0 + i * 1_000_000, vec![tag, i as f64, -tag])).collect(),
     );
     ann.poses(
         &format!("{prefix}/pose"),
         "world",
-        (0..30)
-            .map(|i| {
-                (
-                    T0 + i * 1_000_000,
-                    [tag, 0.0, i as f64],
-                    [0.0, 0.0, 0.0, 1.0],
-                )
-            })
-            .collect(),
+        (0..30).map(|i| (T0 + i * 1_000_000, [tag, 0.0, i as f64], [0.0, 0.0, 0.0, 1.0])).collect(),
     );
     ann.path(
         &format!("{prefix}/path"),
         "world",
         T0,
-        (0..30)
-            .map(|i| ([tag, i as f64, 0.0], [0.0, 0.0, 0.0, 1.0]))
-            .collect(),
+        (0..30).map(|i| ([tag, i as f64, 0.0], [0.0, 0.0, 0.0, 1.0])).collect(),
     );
     ann.transforms(
         &format!("{prefix}/tf"),
@@ -463,22 +344,14 @@ fn annotations(tag: f64) -> Annotations {
         &format!("{prefix}/body"),
         vec![(T0, [tag, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])],
     );
-    ann.log_text(
-        &format!("{prefix}/log"),
-        T0,
-        "kanodo",
-        &format!("tag {tag}"),
-    );
+    ann.log_text(&format!("{prefix}/log"), T0, "kanodo", &format!("tag {tag}"));
     ann.attachment(
         &format!("{prefix}/summary.json"),
         "application/json",
         T0,
         format!("{{\"tag\": {tag}}}").into_bytes(),
     );
-    ann.metadata(
-        &format!("{prefix}/summary"),
-        BTreeMap::from([("tag".to_string(), tag.to_string())]),
-    );
+    ann.metadata(&format!("{prefix}/summary"), BTreeMap::from([("tag".to_string(), tag.to_string())]));
     ann
 }
 
@@ -497,21 +370,12 @@ fn annotate_replaces_by_prefix_and_keeps_originals_byte_identical() {
     validate(&path).unwrap();
 
     let after = all_messages(&path);
-    let originals: Vec<_> = after
-        .iter()
-        .filter(|m| !m.0.starts_with("/kanodo/"))
-        .cloned()
-        .collect();
+    let originals: Vec<_> = after.iter().filter(|m| !m.0.starts_with("/kanodo/")).cloned().collect();
     assert_eq!(originals, original);
     let on = |topic: &str| after.iter().filter(|m| m.0 == topic).count();
     assert_eq!((on("/kanodo/mlp/dp"), on("/kanodo/kan/dp")), (30, 30));
     assert_eq!(
-        (
-            on("/kanodo/mlp/path"),
-            on("/kanodo/mlp/path_points"),
-            on("/kanodo/mlp/tf"),
-            on("/kanodo/mlp/log")
-        ),
+        (on("/kanodo/mlp/path"), on("/kanodo/mlp/path_points"), on("/kanodo/mlp/tf"), on("/kanodo/mlp/log")),
         (1, 1, 1, 1)
     );
     let dp: kanodo_cdr_check::Array =
@@ -521,30 +385,11 @@ fn annotate_replaces_by_prefix_and_keeps_originals_byte_identical() {
     let file_info = info(&path).unwrap();
     let mut attachments = file_info.attachment_names.clone();
     attachments.sort();
-    assert_eq!(
-        attachments,
-        ["/kanodo/kan/summary.json", "/kanodo/mlp/summary.json"]
-    );
-    assert_eq!(
-        file_info
-            .metadata_names
-            .iter()
-            .filter(|n| n.starts_with("/kanodo/"))
-            .count(),
-        2
-    );
+    assert_eq!(attachments, ["/kanodo/kan/summary.json", "/kanodo/mlp/summary.json"]);
+    assert_eq!(file_info.metadata_names.iter().filter(|n| n.starts_with("/kanodo/")).count(), 2);
     // Copied chunks keep their compression: images stored, IMU zstd.
-    let summary = mcap::Summary::read(&std::fs::read(&path).unwrap())
-        .unwrap()
-        .unwrap();
-    let channel_id = |topic: &str| {
-        summary
-            .channels
-            .values()
-            .find(|c| c.topic == topic)
-            .unwrap()
-            .id
-    };
+    let summary = mcap::Summary::read(&std::fs::read(&path).unwrap()).unwrap().unwrap();
+    let channel_id = |topic: &str| summary.channels.values().find(|c| c.topic == topic).unwrap().id;
     assert_chunk_compression(&summary, channel_id(topics::IMU), "zstd");
     assert_chunk_compression(&summary, channel_id("/cam0/image_raw"), "");
     assert_chunk_compression(&summary, channel_id("/kanodo/mlp/dp"), "zstd");
@@ -580,13 +425,7 @@ fn annotate_on_a_truncated_file_errors_and_changes_nothing() {
     std::fs::write(&path, &bytes).unwrap();
     let error = format!(
         "{:#}",
-        annotate(
-            &path,
-            &path,
-            &["/kanodo/mlp/".to_string()],
-            &annotations(1.0)
-        )
-        .unwrap_err()
+        annotate(&path, &path, &["/kanodo/mlp/".to_string()], &annotations(1.0)).unwrap_err()
     );
     assert!(error.contains("run.mcap"), "{error}");
     assert_eq!(std::fs::read(&path).unwrap(), bytes);
@@ -640,8 +479,5 @@ fn schemas_folder_equals_what_is_written() {
         }
     }
     on_disk.sort();
-    assert_eq!(
-        on_disk, expected_files,
-        "schemas/ has files no written schema uses, or misses some"
-    );
+    assert_eq!(on_disk, expected_files, "schemas/ has files no written schema uses, or misses some");
 }

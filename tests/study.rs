@@ -88,7 +88,8 @@ fn ablate_resumes_and_report_draws_what_the_file_holds() {
     // The trajectories come from the file's topics: the top view holds lines
     // of hundreds of points (one per chained window), not just axes.
     let top = fs::read_to_string(report_dir.join("figure1_top_view.svg")).unwrap();
-    let longest = top.split("points=\"").skip(1).map(|p| p.split('"').next().unwrap_or("").split(' ').count()).max();
+    let longest =
+        top.split("points=\"").skip(1).map(|p| p.split('"').next().unwrap_or("").split(' ').count()).max();
     assert!(longest.unwrap_or(0) > 500, "longest line has {longest:?} points");
     let md = fs::read_to_string(report_dir.join("report.md")).unwrap();
     assert!(md.contains("![top view](figure1_top_view.svg)"), "{md}");

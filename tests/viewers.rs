@@ -48,7 +48,11 @@ fn converted_recording_reads_in_rerun_as_the_expected_archetypes() {
     // The channels evaluate adds: dp and drift series, poses, transforms,
     // paths, point clouds and the summary log.
     kanodo(&["evaluate", mcap.to_str().unwrap(), "--model", "all", "--max-epochs", "1", "--quiet"]);
-    viewer_check(&venv, &mcap, &["Scalars", "InstancePoses3D", "Transform3D", "EncodedImage", "Points3D", "TextLog"]);
+    viewer_check(
+        &venv,
+        &mcap,
+        &["Scalars", "InstancePoses3D", "Transform3D", "EncodedImage", "Points3D", "TextLog"],
+    );
 
     // The shipped blueprint builds with this Rerun.
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("viewers").join("rerun_view.py");
@@ -78,7 +82,8 @@ fn foxglove_layout_names_only_topics_the_files_have() {
     let topics: Vec<&str> = info.channels.iter().map(|c| c.topic.as_str()).collect();
 
     let layout_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("viewers").join("foxglove-layout.json");
-    let layout: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(layout_path).unwrap()).unwrap();
+    let layout: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(layout_path).unwrap()).unwrap();
     let mut referenced = Vec::new();
     for panel in layout["configById"].as_object().unwrap().values() {
         if let Some(shown) = panel["topics"].as_object() {
@@ -96,6 +101,9 @@ fn foxglove_layout_names_only_topics_the_files_have() {
     }
     assert!(referenced.len() > 10, "{referenced:?}");
     for topic in &referenced {
-        assert!(topics.contains(&topic.as_str()), "layout refers to {topic}, which the file lacks: {topics:?}");
+        assert!(
+            topics.contains(&topic.as_str()),
+            "layout refers to {topic}, which the file lacks: {topics:?}"
+        );
     }
 }

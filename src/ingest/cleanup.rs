@@ -55,12 +55,6 @@ mod tests {
         let mut v = vec![(3, 'a'), (1, 'b'), (3, 'c'), (2, 'd'), (1, 'e')];
         let repair = sort_and_dedupe(&mut v, |s| s.0);
         assert_eq!(v, vec![(1, 'b'), (2, 'd'), (3, 'a')]);
-        assert_eq!(
-            repair,
-            OrderRepair {
-                reordered: 3,
-                duplicates_dropped: 2
-            }
-        );
+        assert_eq!(repair, OrderRepair { reordered: 3, duplicates_dropped: 2 });
     }
 }

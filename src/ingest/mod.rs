@@ -86,13 +86,7 @@ pub struct Recording {
 }
 
 /// The streams a EuRoC recording may have besides the required `imu0`.
-pub const OPTIONAL_STREAMS: [&str; 5] = [
-    "state_groundtruth_estimate0",
-    "vicon0",
-    "leica0",
-    "cam0",
-    "cam1",
-];
+pub const OPTIONAL_STREAMS: [&str; 5] = ["state_groundtruth_estimate0", "vicon0", "leica0", "cam0", "cam1"];
 
 const CAMERAS: [&str; 2] = ["cam0", "cam1"];
 
@@ -114,28 +108,18 @@ fn read_recording(source: &mut Source, opts: &IngestOptions) -> Result<Recording
 
     let imu_path = "mav0/imu0/data.csv";
     let Some(imu_text) = load(source, imu_path)? else {
-        bail!(
-            "{}: missing {imu_path} (the IMU stream is required)",
-            source.path().display()
-        );
+        bail!("{}: missing {imu_path} (the IMU stream is required)", source.path().display());
     };
     type Parser<T> = fn(&TextFile, bool) -> Result<Parsed<T>>;
-    let (ground_truth_text, ground_truth_parser): (_, Parser<GroundTruthSample>) =
-        match &opts.ground_truth {
-            Some(path) => {
-                let text = std::fs::read_to_string(path)
-                    .with_context(|| format!("reading ground truth {}", path.display()))?;
-                let label = path.display().to_string();
-                (
-                    Some(Loaded { label, text }),
-                    streams::parse_ground_truth_file,
-                )
-            }
-            None => (
-                load(source, &stream_csv(GROUND_TRUTH_STREAM))?,
-                streams::parse_euroc_ground_truth,
-            ),
-        };
+    let (ground_truth_text, ground_truth_parser): (_, Parser<GroundTruthSample>) = match &opts.ground_truth {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading ground truth {}", path.display()))?;
+            let label = path.display().to_string();
+            (Some(Loaded { label, text }), streams::parse_ground_truth_file)
+        }
+        None => (load(source, &stream_csv(GROUND_TRUTH_STREAM))?, streams::parse_euroc_ground_truth),
+    };
     let vicon_text = load(source, &stream_csv("vicon0"))?;
     let leica_text = load(source, &stream_csv("leica0"))?;
 
@@ -160,8 +144,7 @@ fn read_recording(source: &mut Source, opts: &IngestOptions) -> Result<Recording
         bail!("{}: no IMU samples", imu_text.label);
     }
     let imu = sorted("imu0", imu, |s| s.t_ns, &mut cleanup);
-    let ground_truth =
-        ground_truth?.map(|p| sorted(GROUND_TRUTH_STREAM, p, |s| s.t_ns, &mut cleanup));
+    let ground_truth = ground_truth?.map(|p| sorted(GROUND_TRUTH_STREAM, p, |s| s.t_ns, &mut cleanup));
     let vicon = vicon?.map(|p| sorted("vicon0", p, |s| s.t_ns, &mut cleanup));
     let leica = leica?.map(|p| sorted("leica0", p, |s| s.t_ns, &mut cleanup));
 
@@ -223,19 +206,13 @@ struct Loaded {
 
 impl Loaded {
     fn file(&self) -> TextFile<'_> {
-        TextFile {
-            label: &self.label,
-            text: &self.text,
-        }
+        TextFile { label: &self.label, text: &self.text }
     }
 }
 
 /// Reads `inner` from the recording, `None` when it lacks the file.
 fn load(source: &mut Source, inner: &str) -> Result<Option<Loaded>> {
-    Ok(source.read_text(inner)?.map(|text| Loaded {
-        label: source.describe(inner),
-        text,
-    }))
+    Ok(source.read_text(inner)?.map(|text| Loaded { label: source.describe(inner), text }))
 }
 
 fn stream_csv(stream: &str) -> String {
@@ -247,10 +224,7 @@ fn parse_loaded<T>(
     parse: fn(&TextFile, bool) -> Result<Parsed<T>>,
     skip_bad_rows: bool,
 ) -> Result<Option<Parsed<T>>> {
-    loaded
-        .as_ref()
-        .map(|loaded| parse(&loaded.file(), skip_bad_rows))
-        .transpose()
+    loaded.as_ref().map(|loaded| parse(&loaded.file(), skip_bad_rows)).transpose()
 }
 
 /// A camera's frame index from `camN/data.csv`; a camera folder without one
@@ -266,20 +240,9 @@ fn read_camera(
         return Ok(None);
     };
     let frames = streams::parse_camera_index(&listing.file())?;
-    let frames = sorted(
-        camera,
-        Parsed {
-            samples: frames,
-            bad_rows_skipped: 0,
-        },
-        |f| f.t_ns,
-        cleanup,
-    );
+    let frames = sorted(camera, Parsed { samples: frames, bad_rows_skipped: 0 }, |f| f.t_ns, cleanup);
     source.check_frames_exist(camera, &frames)?;
-    Ok(Some(CameraStream {
-        name: camera.to_string(),
-        frames,
-    }))
+    Ok(Some(CameraStream { name: camera.to_string(), frames }))
 }
 
 /// `mav0/body.yaml` as `body`, then every `mav0/<folder>/sensor.yaml`.
@@ -292,11 +255,7 @@ fn read_sensors(source: &mut Source) -> Result<Vec<SensorConfig>> {
     let mut sensors = Vec::new();
     for (name, path) in files {
         if let Some(text) = source.read_text(&path)? {
-            sensors.push(sensor_yaml::parse_sensor_config(
-                &name,
-                &source.describe(&path),
-                text,
-            )?);
+            sensors.push(sensor_yaml::parse_sensor_config(&name, &source.describe(&path), text)?);
         }
     }
     Ok(sensors)

@@ -18,22 +18,16 @@ pub(crate) fn parse_sensor_config(name: &str, label: &str, text: String) -> Resu
             let mut fields = Vec::new();
             flatten("", mapping, &mut fields);
             let t_bs = match mapping.get("T_BS") {
-                Some(value) => Some(
-                    parse_t_bs(value)
-                        .map_err(|why| anyhow::anyhow!("{label}: field `T_BS`: {why}"))?,
-                ),
+                Some(value) => {
+                    Some(parse_t_bs(value).map_err(|why| anyhow::anyhow!("{label}: field `T_BS`: {why}"))?)
+                }
                 None => None,
             };
             (fields, t_bs)
         }
         _ => bail!("{label}: unreadable YAML: expected a mapping of keys at the top level"),
     };
-    Ok(SensorConfig {
-        name: name.to_string(),
-        yaml_text: text,
-        fields,
-        t_bs,
-    })
+    Ok(SensorConfig { name: name.to_string(), yaml_text: text, fields, t_bs })
 }
 
 /// OpenCV writes a `%YAML:1.0` first line that YAML parsers reject; some
@@ -67,17 +61,11 @@ fn render(value: &Value) -> String {
         Value::Bool(b) => b.to_string(),
         Value::Number(n) => n.to_string(),
         Value::String(s) => s.clone(),
-        Value::Sequence(items) => format!(
-            "[{}]",
-            items.iter().map(render).collect::<Vec<_>>().join(", ")
-        ),
+        Value::Sequence(items) => format!("[{}]", items.iter().map(render).collect::<Vec<_>>().join(", ")),
         Value::Mapping(mapping) => {
             let mut pairs = Vec::new();
             flatten("", mapping, &mut pairs);
-            let rendered: Vec<String> = pairs
-                .into_iter()
-                .map(|(k, v)| format!("{k}: {v}"))
-                .collect();
+            let rendered: Vec<String> = pairs.into_iter().map(|(k, v)| format!("{k}: {v}")).collect();
             format!("{{{}}}", rendered.join(", "))
         }
         Value::Tagged(tagged) => render(&tagged.value),
@@ -103,12 +91,7 @@ fn parse_t_bs(value: &Value) -> std::result::Result<[f64; 16], String> {
     for (index, (slot, item)) in matrix.iter_mut().zip(data).enumerate() {
         match item.as_f64() {
             Some(number) if number.is_finite() => *slot = number,
-            _ => {
-                return Err(format!(
-                    "`data[{index}]` is `{}`, not a finite number",
-                    render(item)
-                ))
-            }
+            _ => return Err(format!("`data[{index}]` is `{}`, not a finite number", render(item))),
         }
     }
     Ok(matrix)
@@ -127,16 +110,9 @@ mod tests {
         assert_eq!(t_bs[3], 0.5);
         assert_eq!(t_bs[15], 1.0);
         assert_eq!(config.yaml_text, CAMERA);
-        assert!(config
-            .fields
-            .contains(&("resolution".to_string(), "[752, 480]".to_string())));
-        assert!(config
-            .fields
-            .contains(&("T_BS.rows".to_string(), "4".to_string())));
-        assert_eq!(
-            config.fields[0],
-            ("sensor_type".to_string(), "camera".to_string())
-        );
+        assert!(config.fields.contains(&("resolution".to_string(), "[752, 480]".to_string())));
+        assert!(config.fields.contains(&("T_BS.rows".to_string(), "4".to_string())));
+        assert_eq!(config.fields[0], ("sensor_type".to_string(), "camera".to_string()));
     }
 
     #[test]
@@ -150,27 +126,15 @@ mod tests {
     #[test]
     fn short_extrinsics_are_an_error_naming_the_field() {
         let text = "T_BS:\n  data: [1.0, 2.0]\n".to_string();
-        let err = parse_sensor_config("imu0", "imu0/sensor.yaml", text)
-            .unwrap_err()
-            .to_string();
-        assert_eq!(
-            err,
-            "imu0/sensor.yaml: field `T_BS`: `data` has 2 numbers, expected 16"
-        );
+        let err = parse_sensor_config("imu0", "imu0/sensor.yaml", text).unwrap_err().to_string();
+        assert_eq!(err, "imu0/sensor.yaml: field `T_BS`: `data` has 2 numbers, expected 16");
     }
 
     #[test]
     fn body_without_extrinsics_has_none() {
-        let config = parse_sensor_config(
-            "body",
-            "body.yaml",
-            "comment: Asctec Firefly MAV\n".to_string(),
-        )
-        .unwrap();
+        let config =
+            parse_sensor_config("body", "body.yaml", "comment: Asctec Firefly MAV\n".to_string()).unwrap();
         assert_eq!(config.t_bs, None);
-        assert_eq!(
-            config.fields,
-            vec![("comment".to_string(), "Asctec Firefly MAV".to_string())]
-        );
+        assert_eq!(config.fields, vec![("comment".to_string(), "Asctec Firefly MAV".to_string())]);
     }
 }

@@ -26,10 +26,7 @@ enum Backing {
     /// `root` is the folder that holds `mav0/`.
     Folder { root: PathBuf },
     /// `prefix` is `""` (mav0/ at the archive root) or `"<top>/"`.
-    Zip {
-        archive: ZipArchive<BufReader<File>>,
-        prefix: String,
-    },
+    Zip { archive: ZipArchive<BufReader<File>>, prefix: String },
 }
 
 impl Source {
@@ -37,17 +34,9 @@ impl Source {
     /// subfolder) or, when it is a file, as a zip.
     pub(crate) fn open(path: &Path) -> Result<Source> {
         let metadata = fs::metadata(path).with_context(|| format!("opening {}", path.display()))?;
-        let backing = if metadata.is_dir() {
-            Backing::Folder {
-                root: folder_root(path)?,
-            }
-        } else {
-            open_zip(path)?
-        };
-        Ok(Source {
-            path: path.to_path_buf(),
-            backing,
-        })
+        let backing =
+            if metadata.is_dir() { Backing::Folder { root: folder_root(path)? } } else { open_zip(path)? };
+        Ok(Source { path: path.to_path_buf(), backing })
     }
 
     /// The path the recording was opened from.
@@ -83,9 +72,7 @@ impl Source {
     pub(crate) fn has_file(&self, inner: &str) -> bool {
         match &self.backing {
             Backing::Folder { root } => root.join(inner).is_file(),
-            Backing::Zip { archive, prefix } => archive
-                .index_for_name(&format!("{prefix}{inner}"))
-                .is_some(),
+            Backing::Zip { archive, prefix } => archive.index_for_name(&format!("{prefix}{inner}")).is_some(),
         }
     }
 
@@ -121,11 +108,9 @@ impl Source {
         };
         match String::from_utf8(bytes) {
             Ok(text) => Ok(Some(text)),
-            Err(e) => bail!(
-                "{}: not UTF-8 text (byte {})",
-                self.describe(inner),
-                e.utf8_error().valid_up_to()
-            ),
+            Err(e) => {
+                bail!("{}: not UTF-8 text (byte {})", self.describe(inner), e.utf8_error().valid_up_to())
+            }
         }
     }
 
@@ -135,9 +120,7 @@ impl Source {
             Backing::Folder { root } => {
                 let mav0 = root.join("mav0");
                 let mut names = BTreeSet::new();
-                for entry in
-                    fs::read_dir(&mav0).with_context(|| format!("listing {}", mav0.display()))?
-                {
+                for entry in fs::read_dir(&mav0).with_context(|| format!("listing {}", mav0.display()))? {
                     let entry = entry.with_context(|| format!("listing {}", mav0.display()))?;
                     if entry.path().is_dir() {
                         names.insert(entry.file_name().to_string_lossy().into_owned());
@@ -168,10 +151,7 @@ impl Source {
     /// Fails on the first listed frame the recording does not hold; a cheap
     /// index or stat lookup per frame, no frame data is read.
     pub(crate) fn check_frames_exist(&self, camera: &str, frames: &[FrameRef]) -> Result<()> {
-        match frames
-            .iter()
-            .find(|f| !self.has_file(&frame_path(camera, &f.file_name)))
-        {
+        match frames.iter().find(|f| !self.has_file(&frame_path(camera, &f.file_name))) {
             Some(absent) => Err(self.missing_frame(camera, &absent.file_name)),
             None => Ok(()),
         }
@@ -209,21 +189,14 @@ fn folder_root(path: &Path) -> Result<PathBuf> {
             "{}: no mav0/ folder (expected the EuRoC ASL layout, mav0/imu0/data.csv ...)",
             path.display()
         ),
-        _ => bail!(
-            "{}: several subfolders hold a mav0/ folder; point at one of them",
-            path.display()
-        ),
+        _ => bail!("{}: several subfolders hold a mav0/ folder; point at one of them", path.display()),
     }
 }
 
 fn open_zip(path: &Path) -> Result<Backing> {
     let file = File::open(path).with_context(|| format!("opening {}", path.display()))?;
-    let archive = ZipArchive::new(BufReader::new(file)).with_context(|| {
-        format!(
-            "{}: not a readable zip archive (truncated or corrupt)",
-            path.display()
-        )
-    })?;
+    let archive = ZipArchive::new(BufReader::new(file))
+        .with_context(|| format!("{}: not a readable zip archive (truncated or corrupt)", path.display()))?;
     let prefix = zip_prefix(&archive, path)?;
     Ok(Backing::Zip { archive, prefix })
 }
@@ -245,14 +218,7 @@ fn zip_prefix(archive: &ZipArchive<BufReader<File>>, path: &Path) -> Result<Stri
     let tops: Vec<&str> = tops.into_iter().collect();
     match tops.as_slice() {
         [top] => Ok(format!("{top}/")),
-        [] => bail!(
-            "{}: no mav0/ folder in the zip (expected the EuRoC ASL layout)",
-            path.display()
-        ),
-        _ => bail!(
-            "{}: several top folders hold mav0/ ({})",
-            path.display(),
-            tops.join(", ")
-        ),
+        [] => bail!("{}: no mav0/ folder in the zip (expected the EuRoC ASL layout)", path.display()),
+        _ => bail!("{}: several top folders hold mav0/ ({})", path.display(), tops.join(", ")),
     }
 }

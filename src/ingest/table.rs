@@ -65,10 +65,7 @@ struct Fields<'a> {
 
 impl<'a> Fields<'a> {
     fn new(line: &'a str, separator: Separator) -> Self {
-        Fields {
-            rest: Some(line),
-            separator,
-        }
+        Fields { rest: Some(line), separator }
     }
 }
 
@@ -115,18 +112,12 @@ fn column_names(file: &TextFile, layout: &TableLayout) -> Vec<String> {
         .find(|line| !line.is_empty())
         .and_then(|line| line.strip_prefix('#'));
     if let Some(header) = header {
-        let names: Vec<String> = Fields::new(header.trim(), layout.separator)
-            .map(str::to_string)
-            .collect();
+        let names: Vec<String> = Fields::new(header.trim(), layout.separator).map(str::to_string).collect();
         if names.len() == layout.default_columns.len() {
             return names;
         }
     }
-    layout
-        .default_columns
-        .iter()
-        .map(|name| name.to_string())
-        .collect()
+    layout.default_columns.iter().map(|name| name.to_string()).collect()
 }
 
 /// One data line being parsed, so every error names file, line and column.
@@ -166,13 +157,7 @@ impl<'a> Row<'a> {
     }
 
     fn field_error<T>(&self, column: usize, message: std::fmt::Arguments) -> Result<T> {
-        bail!(
-            "{} line {}, field `{}`: {}",
-            self.file.label,
-            self.line_number,
-            self.columns[column],
-            message
-        )
+        bail!("{} line {}, field `{}`: {}", self.file.label, self.line_number, self.columns[column], message)
     }
 
     /// The timestamp in the first column, as integer nanoseconds.
@@ -184,10 +169,9 @@ impl<'a> Row<'a> {
         };
         match (parsed, unit) {
             (Some(t_ns), _) => Ok(t_ns),
-            (None, TimeUnit::Nanoseconds) => self.field_error(
-                column,
-                format_args!("`{text}` is not an integer timestamp in nanoseconds"),
-            ),
+            (None, TimeUnit::Nanoseconds) => {
+                self.field_error(column, format_args!("`{text}` is not an integer timestamp in nanoseconds"))
+            }
             (None, TimeUnit::Seconds) => self.field_error(
                 column,
                 format_args!("`{text}` is not a timestamp in seconds (at most 9 decimals)"),
@@ -267,10 +251,8 @@ pub(crate) fn parse_numeric<const N: usize>(
     skip_non_finite: bool,
 ) -> Result<NumericRows<N>> {
     debug_assert_eq!(layout.default_columns.len(), N + 1);
-    let mut parsed = NumericRows {
-        rows: Vec::with_capacity(file.text.len() / (12 * (N + 1))),
-        non_finite_skipped: 0,
-    };
+    let mut parsed =
+        NumericRows { rows: Vec::with_capacity(file.text.len() / (12 * (N + 1))), non_finite_skipped: 0 };
     for_each_row(file, layout, |mut row| {
         let t_ns = row.timestamp(layout.time_unit)?;
         let mut values = [0.0; N];
@@ -309,12 +291,8 @@ pub(crate) fn seconds_to_ns(text: &str) -> Option<i64> {
     {
         return None;
     }
-    let whole_ns = if whole.is_empty() {
-        0
-    } else {
-        whole.parse::<i64>().ok()?
-    }
-    .checked_mul(1_000_000_000)?;
+    let whole_ns =
+        if whole.is_empty() { 0 } else { whole.parse::<i64>().ok()? }.checked_mul(1_000_000_000)?;
     let fraction_ns = if fraction.is_empty() {
         0
     } else {
@@ -335,26 +313,13 @@ mod tests {
     };
 
     fn parse(text: &str, skip: bool) -> Result<NumericRows<2>> {
-        parse_numeric::<2>(
-            &TextFile {
-                label: "f.csv",
-                text,
-            },
-            &IMU_LAYOUT,
-            skip,
-        )
+        parse_numeric::<2>(&TextFile { label: "f.csv", text }, &IMU_LAYOUT, skip)
     }
 
     #[test]
     fn seconds_convert_digit_exact() {
-        assert_eq!(
-            seconds_to_ns("1403715274.30214"),
-            Some(1_403_715_274_302_140_000)
-        );
-        assert_eq!(
-            seconds_to_ns("1403715274.302142976"),
-            Some(1_403_715_274_302_142_976)
-        );
+        assert_eq!(seconds_to_ns("1403715274.30214"), Some(1_403_715_274_302_140_000));
+        assert_eq!(seconds_to_ns("1403715274.302142976"), Some(1_403_715_274_302_142_976));
         assert_eq!(seconds_to_ns("12"), Some(12_000_000_000));
         assert_eq!(seconds_to_ns(".5"), Some(500_000_000));
         assert_eq!(seconds_to_ns("-1.25"), Some(-1_250_000_000));
@@ -377,40 +342,25 @@ mod tests {
     fn floats_round_trip_bit_identical() {
         let text = "1,-0.0020943951023931952,9.0874956666666655\n";
         let rows = parse(text, false).unwrap().rows;
-        assert_eq!(
-            rows,
-            vec![(1, [-0.0020943951023931952, 9.0874956666666655])]
-        );
+        assert_eq!(rows, vec![(1, [-0.0020943951023931952, 9.0874956666666655])]);
     }
 
     #[test]
     fn wrong_field_counts_are_errors() {
         let err = parse("1,2\n", false).err().unwrap().to_string();
-        assert_eq!(
-            err,
-            "f.csv line 1: expected 3 fields (timestamp, x, y), found 2"
-        );
+        assert_eq!(err, "f.csv line 1: expected 3 fields (timestamp, x, y), found 2");
         let err = parse("1,2,3,4\n", false).err().unwrap().to_string();
-        assert_eq!(
-            err,
-            "f.csv line 1: expected 3 fields (timestamp, x, y), found 4"
-        );
+        assert_eq!(err, "f.csv line 1: expected 3 fields (timestamp, x, y), found 4");
     }
 
     #[test]
     fn non_finite_values_are_errors_or_skipped() {
         let text = "1,1,2\n2,NaN,2\n3,1,inf\n4,1,2\n";
         let err = parse(text, false).err().unwrap().to_string();
-        assert!(
-            err.starts_with("f.csv line 2, field `x`: `NaN` is not finite"),
-            "{err}"
-        );
+        assert!(err.starts_with("f.csv line 2, field `x`: `NaN` is not finite"), "{err}");
         let parsed = parse(text, true).unwrap();
         assert_eq!(parsed.non_finite_skipped, 2);
-        assert_eq!(
-            parsed.rows.iter().map(|r| r.0).collect::<Vec<_>>(),
-            vec![1, 4]
-        );
+        assert_eq!(parsed.rows.iter().map(|r| r.0).collect::<Vec<_>>(), vec![1, 4]);
     }
 
     #[test]

@@ -2,17 +2,15 @@
 //! topics replaced, renamed over the destination only once complete.
 
 use super::reader::McapFile;
-use super::schemas::{
-    float64_array, foxglove_pose, foxglove_time, log_time, FLOAT64_MULTI_ARRAY_SCHEMA,
-};
+use super::schemas::{float64_array, foxglove_pose, foxglove_time, log_time, FLOAT64_MULTI_ARRAY_SCHEMA};
 use super::sink::{ChunkCompression, McapSink};
 use super::writer::frame_transform;
 use crate::atomic::AtomicOutput;
 use crate::interrupt;
 use anyhow::{bail, Context, Result};
 use foxglove::schemas::{
-    log::Level, packed_element_field::NumericType, FrameTransforms, Log, PackedElementField,
-    PointCloud, PoseInFrame, PosesInFrame,
+    log::Level, packed_element_field::NumericType, FrameTransforms, Log, PackedElementField, PointCloud,
+    PoseInFrame, PosesInFrame,
 };
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -75,19 +73,11 @@ impl Annotations {
 
     /// One `std_msgs/msg/Float64MultiArray` per sample (plottable series).
     pub fn scalars(&mut self, topic: &str, samples: Vec<(i64, Vec<f64>)>) {
-        self.messages.push(Annotation::Scalars {
-            topic: topic.to_string(),
-            samples,
-        });
+        self.messages.push(Annotation::Scalars { topic: topic.to_string(), samples });
     }
 
     /// One `foxglove.PoseInFrame` per sample.
-    pub fn poses(
-        &mut self,
-        topic: &str,
-        frame_id: &str,
-        poses: Vec<(i64, Position, OrientationXyzw)>,
-    ) {
+    pub fn poses(&mut self, topic: &str, frame_id: &str, poses: Vec<(i64, Position, OrientationXyzw)>) {
         self.messages.push(Annotation::Poses {
             topic: topic.to_string(),
             frame_id: frame_id.to_string(),
@@ -98,13 +88,7 @@ impl Annotations {
     /// A whole trajectory at `t_ns`: one `foxglove.PosesInFrame` on `topic`,
     /// and the positions as a `foxglove.PointCloud` (x, y, z float32) on
     /// `<topic>_points`, which Rerun draws as points without any setup.
-    pub fn path(
-        &mut self,
-        topic: &str,
-        frame_id: &str,
-        t_ns: i64,
-        poses: Vec<(Position, OrientationXyzw)>,
-    ) {
+    pub fn path(&mut self, topic: &str, frame_id: &str, t_ns: i64, poses: Vec<(Position, OrientationXyzw)>) {
         self.messages.push(Annotation::Path {
             topic: topic.to_string(),
             frame_id: frame_id.to_string(),
@@ -151,10 +135,7 @@ impl Annotations {
 
     /// A metadata record; one of the same name already in the file is replaced.
     pub fn metadata(&mut self, name: &str, map: BTreeMap<String, String>) {
-        self.metadata.push(mcap::records::Metadata {
-            name: name.to_string(),
-            metadata: map,
-        });
+        self.metadata.push(mcap::records::Metadata { name: name.to_string(), metadata: map });
     }
 
     /// Writes every message annotation through `sink`, each on its own chunks.
@@ -172,11 +153,7 @@ impl Annotations {
                         )?;
                     }
                 }
-                Annotation::Poses {
-                    topic,
-                    frame_id,
-                    poses,
-                } => {
+                Annotation::Poses { topic, frame_id, poses } => {
                     for (t_ns, position, orientation) in poses {
                         interrupt::check()?;
                         let message = PoseInFrame {
@@ -187,12 +164,7 @@ impl Annotations {
                         sink.write_protobuf(topic, *t_ns, &message)?;
                     }
                 }
-                Annotation::Path {
-                    topic,
-                    frame_id,
-                    t_ns,
-                    poses,
-                } => {
+                Annotation::Path { topic, frame_id, t_ns, poses } => {
                     interrupt::check()?;
                     let timestamp = Some(foxglove_time(*t_ns)?);
                     let path = PosesInFrame {
@@ -207,32 +179,16 @@ impl Annotations {
                         &point_cloud(timestamp, frame_id, poses),
                     )?;
                 }
-                Annotation::Transforms {
-                    topic,
-                    parent,
-                    child,
-                    transforms,
-                } => {
+                Annotation::Transforms { topic, parent, child, transforms } => {
                     for (t_ns, translation, rotation) in transforms {
                         interrupt::check()?;
                         let message = FrameTransforms {
-                            transforms: vec![frame_transform(
-                                *t_ns,
-                                parent,
-                                child,
-                                *translation,
-                                *rotation,
-                            )?],
+                            transforms: vec![frame_transform(*t_ns, parent, child, *translation, *rotation)?],
                         };
                         sink.write_protobuf(topic, *t_ns, &message)?;
                     }
                 }
-                Annotation::LogText {
-                    topic,
-                    t_ns,
-                    name,
-                    text,
-                } => {
+                Annotation::LogText { topic, t_ns, name, text } => {
                     interrupt::check()?;
                     let message = Log {
                         timestamp: Some(foxglove_time(*t_ns)?),
@@ -297,29 +253,18 @@ pub fn annotate(
     let mut source = McapFile::open(input)?;
     let destination = AtomicOutput::new(output)?;
     let mut sink = McapSink::create(destination.temp_path())?;
-    let replaced = |topic: &str| {
-        replace_prefixes
-            .iter()
-            .any(|prefix| topic.starts_with(prefix.as_str()))
-    };
+    let replaced = |topic: &str| replace_prefixes.iter().any(|prefix| topic.starts_with(prefix.as_str()));
 
     // Original schemas and channels under their original ids.
-    let mut kept_channels: Vec<_> = source
-        .summary
-        .channels
-        .values()
-        .filter(|c| !replaced(&c.topic))
-        .cloned()
-        .collect();
+    let mut kept_channels: Vec<_> =
+        source.summary.channels.values().filter(|c| !replaced(&c.topic)).cloned().collect();
     kept_channels.sort_by_key(|c| c.id);
     for channel in &kept_channels {
         // Copied image channels stay stored, everything else zstd.
         let (schema_id, compression) = match &channel.schema {
             Some(schema) => (
                 sink.add_schema_with_id(schema.id, &schema.name, &schema.encoding, &schema.data)
-                    .with_context(|| {
-                        format!("copying schema {} of {}", schema.name, input.display())
-                    })?,
+                    .with_context(|| format!("copying schema {} of {}", schema.name, input.display()))?,
                 ChunkCompression::for_schema(&schema.name),
             ),
             None => (0, ChunkCompression::Zstd),
@@ -332,14 +277,10 @@ pub fn annotate(
             &channel.metadata,
             compression,
         )
-            .with_context(|| format!("copying channel {} of {}", channel.topic, input.display()))?;
+        .with_context(|| format!("copying channel {} of {}", channel.topic, input.display()))?;
     }
 
-    let new_metadata: BTreeSet<&str> = annotations
-        .metadata
-        .iter()
-        .map(|m| m.name.as_str())
-        .collect();
+    let new_metadata: BTreeSet<&str> = annotations.metadata.iter().map(|m| m.name.as_str()).collect();
     let mut metadata_indexes: Vec<_> = source
         .summary
         .metadata_indexes
@@ -351,14 +292,9 @@ pub fn annotate(
     for index in &metadata_indexes {
         interrupt::check()?;
         let metadata = source.metadata(index)?;
-        sink.write_metadata(&metadata)
-            .with_context(|| format!("copying metadata {}", index.name))?;
+        sink.write_metadata(&metadata).with_context(|| format!("copying metadata {}", index.name))?;
     }
-    let new_attachments: BTreeSet<&str> = annotations
-        .attachments
-        .iter()
-        .map(|a| a.name.as_str())
-        .collect();
+    let new_attachments: BTreeSet<&str> = annotations.attachments.iter().map(|a| a.name.as_str()).collect();
     let mut attachment_indexes: Vec<_> = source
         .summary
         .attachment_indexes
@@ -370,8 +306,7 @@ pub fn annotate(
     for index in &attachment_indexes {
         interrupt::check()?;
         let attachment = source.attachment(index)?;
-        sink.attach(&attachment)
-            .with_context(|| format!("copying attachment {}", index.name))?;
+        sink.attach(&attachment).with_context(|| format!("copying attachment {}", index.name))?;
     }
 
     let mut seen_messages = 0u64;
@@ -390,11 +325,7 @@ pub fn annotate(
         sink.write_copied_message(header, data)
             .with_context(|| format!("copying a message on {}", channel.topic))
     })?;
-    let indexed_messages = source
-        .summary
-        .stats
-        .as_ref()
-        .map_or(0, |stats| stats.message_count);
+    let indexed_messages = source.summary.stats.as_ref().map_or(0, |stats| stats.message_count);
     if seen_messages != indexed_messages {
         bail!("{}: its statistics count {indexed_messages} messages but its chunk indexes reach {seen_messages}; annotate needs a fully indexed file", input.display());
     }
@@ -402,12 +333,10 @@ pub fn annotate(
 
     annotations.write_messages(&mut sink)?;
     for metadata in &annotations.metadata {
-        sink.write_metadata(metadata)
-            .with_context(|| format!("writing metadata {}", metadata.name))?;
+        sink.write_metadata(metadata).with_context(|| format!("writing metadata {}", metadata.name))?;
     }
     for attachment in &annotations.attachments {
-        let time =
-            log_time(attachment.t_ns).with_context(|| format!("attachment {}", attachment.name))?;
+        let time = log_time(attachment.t_ns).with_context(|| format!("attachment {}", attachment.name))?;
         let record = mcap::Attachment {
             log_time: time,
             create_time: time,
@@ -415,8 +344,7 @@ pub fn annotate(
             media_type: attachment.media_type.clone(),
             data: std::borrow::Cow::Borrowed(&attachment.data),
         };
-        sink.attach(&record)
-            .with_context(|| format!("writing attachment {}", attachment.name))?;
+        sink.attach(&record).with_context(|| format!("writing attachment {}", attachment.name))?;
     }
     interrupt::check()?;
     drop(sink.finish()?);

@@ -36,28 +36,17 @@ pub struct FileInfo {
 /// Describes the MCAP file at `path` (summary only; no chunk is read).
 pub fn info(path: &Path) -> Result<FileInfo> {
     let mut file = McapFile::open(path)?;
-    let stats = file
-        .summary
-        .stats
-        .clone()
-        .with_context(|| format!("{} has no statistics record", path.display()))?;
+    let stats =
+        file.summary.stats.clone().with_context(|| format!("{} has no statistics record", path.display()))?;
     let mut channels: Vec<ChannelInfo> = file
         .summary
         .channels
         .values()
         .map(|channel| ChannelInfo {
             topic: channel.topic.clone(),
-            schema_name: channel
-                .schema
-                .as_ref()
-                .map(|s| s.name.clone())
-                .unwrap_or_default(),
+            schema_name: channel.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
             message_encoding: channel.message_encoding.clone(),
-            message_count: stats
-                .channel_message_counts
-                .get(&channel.id)
-                .copied()
-                .unwrap_or(0),
+            message_count: stats.channel_message_counts.get(&channel.id).copied().unwrap_or(0),
         })
         .collect();
     channels.sort_by(|a, b| (&a.topic, &a.schema_name).cmp(&(&b.topic, &b.schema_name)));
@@ -90,11 +79,7 @@ impl fmt::Display for FileInfo {
         writeln!(f, "{:<12} {}", "file:", self.path.display())?;
         writeln!(f, "{:<12} {} bytes", "size:", self.bytes)?;
         writeln!(f, "{:<12} {}", "library:", self.library)?;
-        writeln!(
-            f,
-            "{:<12} {} in {} chunks",
-            "messages:", self.message_count, self.chunk_count
-        )?;
+        writeln!(f, "{:<12} {} in {} chunks", "messages:", self.message_count, self.chunk_count)?;
         match self.time_range_ns {
             Some((start, end)) => writeln!(
                 f,
@@ -106,20 +91,10 @@ impl fmt::Display for FileInfo {
             )?,
             None => writeln!(f, "{:<12} none", "time range:")?,
         }
-        let topic_width = self
-            .channels
-            .iter()
-            .map(|c| c.topic.len())
-            .chain(["topic".len()])
-            .max()
-            .unwrap_or(0);
-        let schema_width = self
-            .channels
-            .iter()
-            .map(|c| c.schema_name.len())
-            .chain(["schema".len()])
-            .max()
-            .unwrap_or(0);
+        let topic_width =
+            self.channels.iter().map(|c| c.topic.len()).chain(["topic".len()]).max().unwrap_or(0);
+        let schema_width =
+            self.channels.iter().map(|c| c.schema_name.len()).chain(["schema".len()]).max().unwrap_or(0);
         let encoding_width = self
             .channels
             .iter()
@@ -140,18 +115,8 @@ impl fmt::Display for FileInfo {
                 c.topic, c.schema_name, c.message_encoding, c.message_count
             )?;
         }
-        writeln!(
-            f,
-            "{:<12} {}",
-            "metadata:",
-            list_or_none(&self.metadata_names)
-        )?;
-        write!(
-            f,
-            "{:<12} {}",
-            "attachments:",
-            list_or_none(&self.attachment_names)
-        )
+        writeln!(f, "{:<12} {}", "metadata:", list_or_none(&self.metadata_names))?;
+        write!(f, "{:<12} {}", "attachments:", list_or_none(&self.attachment_names))
     }
 }
 

@@ -9,9 +9,7 @@ use anyhow::{bail, Context, Result};
 use foxglove::schemas::{CompressedImage, PoseInFrame, PosesInFrame};
 use foxglove::Decode;
 use mcap::records::MessageHeader;
-use mcap::sans_io::indexed_reader::{
-    IndexedReadEvent, IndexedReader, IndexedReaderOptions, ReadOrder,
-};
+use mcap::sans_io::indexed_reader::{IndexedReadEvent, IndexedReader, IndexedReaderOptions, ReadOrder};
 use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
 use mcap::Channel;
@@ -37,9 +35,7 @@ pub struct LoggedRecording {
 /// than the file, except one inside a chunk that compresses extremely well,
 /// which the 1 GiB floor covers (our chunks hold a few MB).
 fn record_length_limit(file_size: u64) -> usize {
-    usize::try_from(file_size)
-        .unwrap_or(usize::MAX)
-        .max(1 << 30)
+    usize::try_from(file_size).unwrap_or(usize::MAX).max(1 << 30)
 }
 
 /// An open MCAP file with its summary parsed.
@@ -53,10 +49,7 @@ pub(super) struct McapFile {
 impl McapFile {
     pub fn open(path: &Path) -> Result<Self> {
         let mut file = File::open(path).with_context(|| format!("opening {}", path.display()))?;
-        let size = file
-            .metadata()
-            .with_context(|| format!("reading the size of {}", path.display()))?
-            .len();
+        let size = file.metadata().with_context(|| format!("reading the size of {}", path.display()))?.len();
         let mut reader = SummaryReader::new_with_options(
             SummaryReaderOptions::default()
                 .with_file_size(size)
@@ -64,10 +57,7 @@ impl McapFile {
         );
         while let Some(event) = reader.next_event() {
             match event.with_context(|| {
-                format!(
-                    "{} is not a complete MCAP file (truncated or corrupt)",
-                    path.display()
-                )
+                format!("{} is not a complete MCAP file (truncated or corrupt)", path.display())
             })? {
                 SummaryReadEvent::ReadRequest(need) => {
                     let read = file
@@ -76,25 +66,15 @@ impl McapFile {
                     reader.notify_read(read);
                 }
                 SummaryReadEvent::SeekRequest(to) => {
-                    let position = file
-                        .seek(to)
-                        .with_context(|| format!("seeking in {}", path.display()))?;
+                    let position = file.seek(to).with_context(|| format!("seeking in {}", path.display()))?;
                     reader.notify_seeked(position);
                 }
             }
         }
         let Some(summary) = reader.finish() else {
-            bail!(
-                "{} has no MCAP summary section (was it written to the end?)",
-                path.display()
-            );
+            bail!("{} has no MCAP summary section (was it written to the end?)", path.display());
         };
-        Ok(Self {
-            file,
-            size,
-            path: path.to_path_buf(),
-            summary,
-        })
+        Ok(Self { file, size, path: path.to_path_buf(), summary })
     }
 
     /// Reads `length` bytes at `offset`.
@@ -104,10 +84,7 @@ impl McapFile {
             .seek(SeekFrom::Start(offset))
             .with_context(|| format!("seeking in {}", self.path.display()))?;
         self.file.read_exact(buffer).with_context(|| {
-            format!(
-                "{} ends inside a record at offset {offset} (truncated)",
-                self.path.display()
-            )
+            format!("{} ends inside a record at offset {offset} (truncated)", self.path.display())
         })
     }
 
@@ -136,28 +113,19 @@ impl McapFile {
             match event.with_context(|| format!("reading messages of {}", self.path.display()))? {
                 IndexedReadEvent::ReadChunkRequest { offset, length } => {
                     self.read_at(offset, length, &mut buffer)?;
-                    reader
-                        .insert_chunk_record_data(offset, &buffer)
-                        .with_context(|| {
-                            format!(
-                                "decompressing the chunk at offset {offset} of {}",
-                                self.path.display()
-                            )
-                        })?;
+                    reader.insert_chunk_record_data(offset, &buffer).with_context(|| {
+                        format!("decompressing the chunk at offset {offset} of {}", self.path.display())
+                    })?;
                     chunks_read += 1;
                 }
                 IndexedReadEvent::Message { header, data } => {
-                    let channel =
-                        self.summary
-                            .channels
-                            .get(&header.channel_id)
-                            .with_context(|| {
-                                format!(
-                                    "{}: message on channel {} that the summary does not list",
-                                    self.path.display(),
-                                    header.channel_id
-                                )
-                            })?;
+                    let channel = self.summary.channels.get(&header.channel_id).with_context(|| {
+                        format!(
+                            "{}: message on channel {} that the summary does not list",
+                            self.path.display(),
+                            header.channel_id
+                        )
+                    })?;
                     visit(channel, &header, data, chunks_read)?;
                 }
             }
@@ -173,10 +141,7 @@ impl McapFile {
     }
 
     /// Reads one metadata record through its index.
-    pub fn metadata(
-        &mut self,
-        index: &mcap::records::MetadataIndex,
-    ) -> Result<mcap::records::Metadata> {
+    pub fn metadata(&mut self, index: &mcap::records::MetadataIndex) -> Result<mcap::records::Metadata> {
         match self.indexed_record(index.offset, index.length, "metadata")? {
             mcap::records::Record::Metadata(metadata) => Ok(metadata),
             _ => bail!(
@@ -215,17 +180,11 @@ impl McapFile {
         // read_at filled exactly 9 bytes: the opcode, then the u64 body length.
         let body_length = u64::from_le_bytes(prefix[1..9].try_into().expect("8 bytes"));
         if prefix[0] != mcap::records::op::HEADER || body_length > 1 << 20 {
-            bail!(
-                "{} does not start with an MCAP header record",
-                self.path.display()
-            );
+            bail!("{} does not start with an MCAP header record", self.path.display());
         }
         match self.indexed_record(mcap::MAGIC.len() as u64, 9 + body_length, "header")? {
             mcap::records::Record::Header(header) => Ok(header.library),
-            _ => bail!(
-                "{} does not start with an MCAP header record",
-                self.path.display()
-            ),
+            _ => bail!("{} does not start with an MCAP header record", self.path.display()),
         }
     }
 
@@ -238,18 +197,12 @@ impl McapFile {
         // Opcode (1 byte) and record length (8 bytes) precede the body.
         let length = usize::try_from(length).context("record longer than memory")?;
         if length < 9 {
-            bail!(
-                "{}: {what} index at offset {offset} has length {length}",
-                self.path.display()
-            );
+            bail!("{}: {what} index at offset {offset} has length {length}", self.path.display());
         }
         let mut buffer = Vec::new();
         self.read_at(offset, length, &mut buffer)?;
         let record = mcap::parse_record(buffer[0], &buffer[9..]).with_context(|| {
-            format!(
-                "parsing the {what} record at offset {offset} of {}",
-                self.path.display()
-            )
+            format!("parsing the {what} record at offset {offset} of {}", self.path.display())
         })?;
         Ok(record.into_owned())
     }
@@ -272,12 +225,7 @@ pub fn read_recording(path: &Path) -> Result<LoggedRecording> {
     file.for_each_message(Some(&wanted), |channel, header, data, _| {
         let t_ns = i64::try_from(header.log_time)
             .with_context(|| format!("{display}: log time {} beyond i64", header.log_time))?;
-        let context = || {
-            format!(
-                "{display}: decoding the message on {} at {t_ns} ns",
-                channel.topic
-            )
-        };
+        let context = || format!("{display}: decoding the message on {} at {t_ns} ns", channel.topic);
         match channel.topic.as_str() {
             topics::IMU => {
                 let message: RosImu = cdr::deserialize(data).with_context(context)?;
@@ -289,24 +237,16 @@ pub fn read_recording(path: &Path) -> Result<LoggedRecording> {
             }
             topics::GROUND_TRUTH_POSE => {
                 let message = PoseInFrame::decode(data).with_context(context)?;
-                let (position, orientation) =
-                    pose_parts(message.pose.as_ref()).with_context(context)?;
+                let (position, orientation) = pose_parts(message.pose.as_ref()).with_context(context)?;
                 poses.push((t_ns, position, orientation));
             }
             topic => {
                 let message: RosFloat64MultiArray = cdr::deserialize(data).with_context(context)?;
                 let vector: [f64; 3] = message.data.as_slice().try_into().with_context(|| {
-                    format!(
-                        "{}: expected 3 values, found {}",
-                        context(),
-                        message.data.len()
-                    )
+                    format!("{}: expected 3 values, found {}", context(), message.data.len())
                 })?;
                 // `wanted` lists every topic that reaches this arm.
-                let key = wanted
-                    .iter()
-                    .find(|w| **w == topic)
-                    .expect("topic is one of the wanted ones");
+                let key = wanted.iter().find(|w| **w == topic).expect("topic is one of the wanted ones");
                 vectors.entry(key).or_default().insert(t_ns, vector);
             }
         }
@@ -324,28 +264,24 @@ pub fn read_recording(path: &Path) -> Result<LoggedRecording> {
             accel_bias: lookup(topics::GROUND_TRUTH_ACCEL_BIAS, t_ns),
         })
         .collect();
-    let sequence = match file
-        .summary
-        .metadata_indexes
-        .iter()
-        .find(|index| index.name == RECORDING_METADATA)
-        .cloned()
-    {
-        Some(index) => file.metadata(&index)?.metadata.get("sequence").cloned(),
-        None => None,
-    };
-    Ok(LoggedRecording {
-        imu,
-        ground_truth,
-        sequence,
-        metadata_names: file.metadata_names(),
-    })
+    let sequence =
+        match file.summary.metadata_indexes.iter().find(|index| index.name == RECORDING_METADATA).cloned() {
+            Some(index) => file.metadata(&index)?.metadata.get("sequence").cloned(),
+            None => None,
+        };
+    Ok(LoggedRecording { imu, ground_truth, sequence, metadata_names: file.metadata_names() })
 }
 
 /// The key/value pairs of the last metadata record called `name`, if any.
 pub fn read_metadata(path: &Path, name: &str) -> Result<Option<BTreeMap<String, String>>> {
     let mut file = McapFile::open(path)?;
-    let last = file.summary.metadata_indexes.iter().filter(|index| index.name == name).max_by_key(|index| index.offset).cloned();
+    let last = file
+        .summary
+        .metadata_indexes
+        .iter()
+        .filter(|index| index.name == name)
+        .max_by_key(|index| index.offset)
+        .cloned();
     match last {
         Some(index) => Ok(Some(file.metadata(&index)?.metadata)),
         None => Ok(None),
@@ -355,7 +291,13 @@ pub fn read_metadata(path: &Path, name: &str) -> Result<Option<BTreeMap<String, 
 /// The bytes of the last attachment called `name`, if any.
 pub fn read_attachment(path: &Path, name: &str) -> Result<Option<Vec<u8>>> {
     let mut file = McapFile::open(path)?;
-    let last = file.summary.attachment_indexes.iter().filter(|index| index.name == name).max_by_key(|index| index.offset).cloned();
+    let last = file
+        .summary
+        .attachment_indexes
+        .iter()
+        .filter(|index| index.name == name)
+        .max_by_key(|index| index.offset)
+        .cloned();
     match last {
         Some(index) => Ok(Some(file.attachment(&index)?.data.into_owned())),
         None => Ok(None),
@@ -419,8 +361,9 @@ pub fn read_images(path: &Path) -> Result<Vec<LoggedFrame>> {
     let mut frames = Vec::new();
     let display = path.display().to_string();
     file.for_each_message(Some(&wanted), |channel, header, data, _| {
-        let image = CompressedImage::decode(data)
-            .with_context(|| format!("{display}: decoding the image on {} at {} ns", channel.topic, header.log_time))?;
+        let image = CompressedImage::decode(data).with_context(|| {
+            format!("{display}: decoding the image on {} at {} ns", channel.topic, header.log_time)
+        })?;
         let camera = channel.topic.trim_start_matches('/').trim_end_matches(IMAGE_TOPIC_SUFFIX).to_string();
         let t_ns = i64::try_from(header.log_time)
             .with_context(|| format!("{display}: log time {} beyond i64", header.log_time))?;
@@ -434,10 +377,7 @@ pub fn read_images(path: &Path) -> Result<Vec<LoggedFrame>> {
 /// the summary CRC.
 pub fn validate(path: &Path) -> Result<()> {
     let mut file = File::open(path).with_context(|| format!("opening {}", path.display()))?;
-    let size = file
-        .metadata()
-        .with_context(|| format!("reading the size of {}", path.display()))?
-        .len();
+    let size = file.metadata().with_context(|| format!("reading the size of {}", path.display()))?.len();
     let options = LinearReaderOptions::default()
         .with_record_length_limit(record_length_limit(size))
         .with_validate_chunk_crcs(true)
@@ -449,14 +389,11 @@ pub fn validate(path: &Path) -> Result<()> {
     while let Some(event) = reader.next_event() {
         match event.with_context(|| format!("{} fails validation", path.display()))? {
             LinearReadEvent::ReadRequest(need) => {
-                let read = file
-                    .read(reader.insert(need))
-                    .with_context(|| format!("reading {}", path.display()))?;
+                let read =
+                    file.read(reader.insert(need)).with_context(|| format!("reading {}", path.display()))?;
                 reader.notify_read(read);
             }
-            LinearReadEvent::Record { opcode, .. } => {
-                footer_seen |= opcode == mcap::records::op::FOOTER
-            }
+            LinearReadEvent::Record { opcode, .. } => footer_seen |= opcode == mcap::records::op::FOOTER,
         }
     }
     if !footer_seen {
@@ -475,11 +412,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("run.mcap");
         let mut writer = LogWriter::create(&path).unwrap();
-        let imu = |i: i64| ImuSample {
-            t_ns: 1_000_000_000 + i,
-            gyro: [0.0; 3],
-            accel: [0.0; 3],
-        };
+        let imu = |i: i64| ImuSample { t_ns: 1_000_000_000 + i, gyro: [0.0; 3], accel: [0.0; 3] };
         for i in 0..100 {
             writer.write_imu(&imu(i)).unwrap();
         }
@@ -487,9 +420,7 @@ mod tests {
         // Several image chunks (4 MB each) interleaved in time with the IMU.
         let frame = vec![7u8; 1 << 20];
         for i in 0..12 {
-            writer
-                .write_frame("cam0", 1_000_000_000 + i * 10, &frame)
-                .unwrap();
+            writer.write_frame("cam0", 1_000_000_000 + i * 10, &frame).unwrap();
         }
         writer.end_stream().unwrap();
         for i in 100..200 {

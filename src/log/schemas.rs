@@ -64,12 +64,7 @@ pub struct RosQuaternion {
 }
 
 impl RosQuaternion {
-    pub const IDENTITY: Self = Self {
-        x: 0.0,
-        y: 0.0,
-        z: 0.0,
-        w: 1.0,
-    };
+    pub const IDENTITY: Self = Self { x: 0.0, y: 0.0, z: 0.0, w: 1.0 };
 }
 
 /// `geometry_msgs/msg/Vector3`.
@@ -82,11 +77,7 @@ pub struct RosVector3 {
 
 impl RosVector3 {
     pub fn from_array(v: [f64; 3]) -> Self {
-        Self {
-            x: v[0],
-            y: v[1],
-            z: v[2],
-        }
+        Self { x: v[0], y: v[1], z: v[2] }
     }
     pub fn to_array(self) -> [f64; 3] {
         [self.x, self.y, self.z]
@@ -133,33 +124,27 @@ pub struct RosFloat64MultiArray {
 
 /// MCAP log time for a sample stamp; MCAP times are unsigned.
 pub fn log_time(t_ns: i64) -> Result<u64> {
-    u64::try_from(t_ns).with_context(|| {
-        format!("timestamp {t_ns} ns is before 1970 and cannot be an MCAP log time")
-    })
+    u64::try_from(t_ns)
+        .with_context(|| format!("timestamp {t_ns} ns is before 1970 and cannot be an MCAP log time"))
 }
 
 /// Splits a stamp into whole seconds and nanoseconds, exactly (no float).
 fn split_ns(t_ns: i64) -> (i64, u32) {
     // rem_euclid of 1e9 is in 0..1e9, so it fits u32.
-    (
-        t_ns.div_euclid(1_000_000_000),
-        t_ns.rem_euclid(1_000_000_000) as u32,
-    )
+    (t_ns.div_euclid(1_000_000_000), t_ns.rem_euclid(1_000_000_000) as u32)
 }
 
 pub fn ros_time(t_ns: i64) -> Result<RosTime> {
     let (sec, nanosec) = split_ns(t_ns);
-    let sec = i32::try_from(sec).with_context(|| {
-        format!("timestamp {t_ns} ns does not fit a ROS 2 Time (int32 seconds)")
-    })?;
+    let sec = i32::try_from(sec)
+        .with_context(|| format!("timestamp {t_ns} ns does not fit a ROS 2 Time (int32 seconds)"))?;
     Ok(RosTime { sec, nanosec })
 }
 
 pub fn foxglove_time(t_ns: i64) -> Result<Timestamp> {
     let (sec, nsec) = split_ns(t_ns);
-    let sec = u32::try_from(sec).with_context(|| {
-        format!("timestamp {t_ns} ns does not fit a Foxglove Timestamp (uint32 seconds)")
-    })?;
+    let sec = u32::try_from(sec)
+        .with_context(|| format!("timestamp {t_ns} ns does not fit a Foxglove Timestamp (uint32 seconds)"))?;
     // nsec < 1e9, so normalising cannot carry into sec.
     Ok(Timestamp::new(sec, nsec))
 }
@@ -167,11 +152,7 @@ pub fn foxglove_time(t_ns: i64) -> Result<Timestamp> {
 /// Builds a Foxglove pose from a position and an x-first quaternion.
 pub fn foxglove_pose(position: [f64; 3], orientation_xyzw: [f64; 4]) -> Pose {
     Pose {
-        position: Some(Vector3 {
-            x: position[0],
-            y: position[1],
-            z: position[2],
-        }),
+        position: Some(Vector3 { x: position[0], y: position[1], z: position[2] }),
         orientation: Some(Quaternion {
             x: orientation_xyzw[0],
             y: orientation_xyzw[1],
@@ -183,14 +164,9 @@ pub fn foxglove_pose(position: [f64; 3], orientation_xyzw: [f64; 4]) -> Pose {
 
 /// Position and x-first quaternion of a decoded Foxglove pose.
 pub fn pose_parts(pose: Option<&Pose>) -> Result<([f64; 3], [f64; 4])> {
-    let Some(pose) = pose else {
-        bail!("pose missing")
-    };
+    let Some(pose) = pose else { bail!("pose missing") };
     let p = pose.position.as_ref().context("pose without a position")?;
-    let q = pose
-        .orientation
-        .as_ref()
-        .context("pose without an orientation")?;
+    let q = pose.orientation.as_ref().context("pose without an orientation")?;
     Ok(([p.x, p.y, p.z], [q.x, q.y, q.z, q.w]))
 }
 
@@ -208,11 +184,7 @@ pub fn float64_array(data: Vec<f64>) -> Result<RosFloat64MultiArray> {
     let size = u32::try_from(data.len()).context("Float64MultiArray longer than 2^32 elements")?;
     Ok(RosFloat64MultiArray {
         layout: RosMultiArrayLayout {
-            dim: vec![RosMultiArrayDimension {
-                label: String::new(),
-                size,
-                stride: size,
-            }],
+            dim: vec![RosMultiArrayDimension { label: String::new(), size, stride: size }],
             data_offset: 0,
         },
         data,
@@ -245,33 +217,19 @@ mod tests {
             "geometry_msgs/Quaternion",
             "geometry_msgs/Vector3",
         ] {
-            assert!(
-                text.contains(&format!("{separator}{dep}\n")),
-                "missing {dep}"
-            );
+            assert!(text.contains(&format!("{separator}{dep}\n")), "missing {dep}");
         }
     }
 
     #[test]
     fn cdr_imu_layout_matches_ros2() {
         let msg = RosImu {
-            header: RosHeader {
-                stamp: RosTime { sec: 1, nanosec: 2 },
-                frame_id: "imu0".into(),
-            },
+            header: RosHeader { stamp: RosTime { sec: 1, nanosec: 2 }, frame_id: "imu0".into() },
             orientation: RosQuaternion::IDENTITY,
             orientation_covariance: NO_ORIENTATION_COVARIANCE,
-            angular_velocity: RosVector3 {
-                x: 1.0,
-                y: 2.0,
-                z: 3.0,
-            },
+            angular_velocity: RosVector3 { x: 1.0, y: 2.0, z: 3.0 },
             angular_velocity_covariance: [0.0; 9],
-            linear_acceleration: RosVector3 {
-                x: 4.0,
-                y: 5.0,
-                z: 6.0,
-            },
+            linear_acceleration: RosVector3 { x: 4.0, y: 5.0, z: 6.0 },
             linear_acceleration_covariance: [0.0; 9],
         };
         let bytes = cdr::serialize::<_, _, cdr::CdrLe>(&msg, cdr::Infinite).unwrap();

@@ -1,16 +1,14 @@
 //! `LogWriter`: a recording's typed streams into an indexed MCAP file.
 
 use super::schemas::{
-    float64_array, foxglove_pose, foxglove_time, ros_time, wxyz_to_xyzw, RosHeader, RosImu,
-    RosQuaternion, RosVector3, FLOAT64_MULTI_ARRAY_SCHEMA, IMU_SCHEMA, NO_ORIENTATION_COVARIANCE,
+    float64_array, foxglove_pose, foxglove_time, ros_time, wxyz_to_xyzw, RosHeader, RosImu, RosQuaternion,
+    RosVector3, FLOAT64_MULTI_ARRAY_SCHEMA, IMU_SCHEMA, NO_ORIENTATION_COVARIANCE,
 };
 use super::sink::{ChunkCompression, McapSink};
 use super::{frames, topics, IMAGE_TOPIC_SUFFIX, RECORDING_METADATA, SENSOR_METADATA_PREFIX};
 use crate::recording::{GroundTruthSample, ImuSample, PoseSample, PositionSample, SensorConfig};
 use anyhow::{bail, Context, Result};
-use foxglove::schemas::{
-    CompressedImage, FrameTransform, FrameTransforms, PoseInFrame, Quaternion, Vector3,
-};
+use foxglove::schemas::{CompressedImage, FrameTransform, FrameTransforms, PoseInFrame, Quaternion, Vector3};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -48,10 +46,7 @@ impl LogWriter {
         Ok(Self {
             sink: McapSink::create(path)?,
             imu_message: RosImu {
-                header: RosHeader {
-                    stamp: ros_time(0)?,
-                    frame_id: frames::IMU.to_string(),
-                },
+                header: RosHeader { stamp: ros_time(0)?, frame_id: frames::IMU.to_string() },
                 // EuRoC's IMU has no orientation estimate.
                 orientation: RosQuaternion::IDENTITY,
                 orientation_covariance: NO_ORIENTATION_COVARIANCE,
@@ -69,8 +64,7 @@ impl LogWriter {
         self.imu_message.header.stamp = ros_time(sample.t_ns)?;
         self.imu_message.angular_velocity = RosVector3::from_array(sample.gyro);
         self.imu_message.linear_acceleration = RosVector3::from_array(sample.accel);
-        self.sink
-            .write_cdr(topics::IMU, sample.t_ns, &IMU_SCHEMA, &self.imu_message)
+        self.sink.write_cdr(topics::IMU, sample.t_ns, &IMU_SCHEMA, &self.imu_message)
     }
 
     /// The body pose in the world frame as `/groundtruth/pose` and as the
@@ -78,25 +72,13 @@ impl LogWriter {
     /// Float64MultiArray [x, y, z] when the sample has them.
     pub fn write_ground_truth(&mut self, sample: &GroundTruthSample) -> Result<()> {
         let orientation = wxyz_to_xyzw(sample.orientation_wxyz);
-        self.write_pose(
-            topics::GROUND_TRUTH_POSE,
-            sample.t_ns,
-            sample.position,
-            orientation,
-        )?;
-        let transform = frame_transform(
-            sample.t_ns,
-            frames::WORLD,
-            frames::BODY,
-            sample.position,
-            orientation,
-        )?;
+        self.write_pose(topics::GROUND_TRUTH_POSE, sample.t_ns, sample.position, orientation)?;
+        let transform =
+            frame_transform(sample.t_ns, frames::WORLD, frames::BODY, sample.position, orientation)?;
         self.sink.write_protobuf(
             topics::TF,
             sample.t_ns,
-            &FrameTransforms {
-                transforms: vec![transform],
-            },
+            &FrameTransforms { transforms: vec![transform] },
         )?;
         let vectors = [
             (topics::GROUND_TRUTH_VELOCITY, sample.velocity),
@@ -130,12 +112,7 @@ impl LogWriter {
     /// measures no orientation; the pose carries the identity so both viewers
     /// can place it, and readers must ignore it.
     pub fn write_leica(&mut self, sample: &PositionSample) -> Result<()> {
-        self.write_pose(
-            topics::LEICA_POSITION,
-            sample.t_ns,
-            sample.position,
-            [0.0, 0.0, 0.0, 1.0],
-        )
+        self.write_pose(topics::LEICA_POSITION, sample.t_ns, sample.position, [0.0, 0.0, 0.0, 1.0])
     }
 
     fn write_pose(
@@ -159,8 +136,7 @@ impl LogWriter {
         if !self.image_topics.contains_key(camera) {
             let topic = format!("/{camera}{IMAGE_TOPIC_SUFFIX}");
             // PNG is compressed already: zstd would cost 2-3x the time to save ~5%.
-            self.sink
-                .set_topic_compression(&topic, ChunkCompression::Stored);
+            self.sink.set_topic_compression(&topic, ChunkCompression::Stored);
             self.image_topics.insert(camera.to_string(), topic);
         }
         // Inserted just above when it was missing.
@@ -172,8 +148,7 @@ impl LogWriter {
             format: "png".to_string(),
         };
         // Field 2 of foxglove.CompressedImage is `data`.
-        self.sink
-            .write_protobuf_with_bytes(topic, t_ns, &header, 2, png)
+        self.sink.write_protobuf_with_bytes(topic, t_ns, &header, 2, png)
     }
 
     /// One metadata record per config (`sensor/<name>`: the yaml text under
@@ -185,49 +160,31 @@ impl LogWriter {
             let mut metadata = BTreeMap::new();
             for (key, value) in &config.fields {
                 if key == "yaml" {
-                    bail!(
-                        "sensor config {}: a field named `yaml` would hide the verbatim text",
-                        config.name
-                    );
+                    bail!("sensor config {}: a field named `yaml` would hide the verbatim text", config.name);
                 }
                 metadata.insert(key.clone(), value.clone());
             }
             metadata.insert("yaml".to_string(), config.yaml_text.clone());
             let name = format!("{SENSOR_METADATA_PREFIX}{}", config.name);
-            self.sink
-                .write_metadata(&mcap::records::Metadata { name, metadata })?;
+            self.sink.write_metadata(&mcap::records::Metadata { name, metadata })?;
             if let (Some(t_bs), true) = (config.t_bs, config.name != frames::BODY) {
                 let (translation, rotation) =
                     split_transform(&t_bs).with_context(|| format!("T_BS of {}", config.name))?;
-                transforms.push(frame_transform(
-                    t_ns,
-                    frames::BODY,
-                    &config.name,
-                    translation,
-                    rotation,
-                )?);
+                transforms.push(frame_transform(t_ns, frames::BODY, &config.name, translation, rotation)?);
             }
         }
         if !transforms.is_empty() {
-            self.sink
-                .write_protobuf(topics::TF_STATIC, t_ns, &FrameTransforms { transforms })?;
+            self.sink.write_protobuf(topics::TF_STATIC, t_ns, &FrameTransforms { transforms })?;
         }
         Ok(())
     }
 
     /// The `recording` metadata record: the sequence name plus any other
     /// facts the caller wants kept (source, tool version).
-    pub fn write_recording_info(
-        &mut self,
-        sequence: &str,
-        extra: &BTreeMap<String, String>,
-    ) -> Result<()> {
+    pub fn write_recording_info(&mut self, sequence: &str, extra: &BTreeMap<String, String>) -> Result<()> {
         let mut metadata = extra.clone();
         metadata.insert("sequence".to_string(), sequence.to_string());
-        self.sink.write_metadata(&mcap::records::Metadata {
-            name: RECORDING_METADATA.to_string(),
-            metadata,
-        })
+        self.sink.write_metadata(&mcap::records::Metadata { name: RECORDING_METADATA.to_string(), metadata })
     }
 
     /// Closes the current chunk, so the next stream starts its own chunks
@@ -245,10 +202,7 @@ impl LogWriter {
             .metadata()
             .with_context(|| format!("reading the size of {}", path.display()))?
             .len();
-        Ok(WriteStats {
-            messages_per_topic: finished.messages_per_topic,
-            bytes,
-        })
+        Ok(WriteStats { messages_per_topic: finished.messages_per_topic, bytes })
     }
 }
 
@@ -263,11 +217,7 @@ pub(super) fn frame_transform(
         timestamp: Some(foxglove_time(t_ns)?),
         parent_frame_id: parent.to_string(),
         child_frame_id: child.to_string(),
-        translation: Some(Vector3 {
-            x: translation[0],
-            y: translation[1],
-            z: translation[2],
-        }),
+        translation: Some(Vector3 { x: translation[0], y: translation[1], z: translation[2] }),
         rotation: Some(Quaternion {
             x: rotation_xyzw[0],
             y: rotation_xyzw[1],
@@ -286,10 +236,7 @@ fn split_transform(t: &[f64; 16]) -> Result<([f64; 3], [f64; 4])> {
     }
     let m = Matrix3::new(t[0], t[1], t[2], t[4], t[5], t[6], t[8], t[9], t[10]);
     if m.determinant() <= 0.0 {
-        bail!(
-            "transform's rotation part has determinant {} (not a rotation)",
-            m.determinant()
-        );
+        bail!("transform's rotation part has determinant {} (not a rotation)", m.determinant());
     }
     let rotation = Rotation3::from_matrix_eps(&m, 1e-12, 100, Rotation3::identity());
     let q = UnitQuaternion::from_rotation_matrix(&rotation);
@@ -303,9 +250,7 @@ mod tests {
     #[test]
     fn split_transform_recovers_a_rotation_about_z() {
         let (c, s) = (0.0_f64, 1.0_f64); // 90 degrees
-        let t = [
-            c, -s, 0.0, 1.0, s, c, 0.0, 2.0, 0.0, 0.0, 1.0, 3.0, 0.0, 0.0, 0.0, 1.0,
-        ];
+        let t = [c, -s, 0.0, 1.0, s, c, 0.0, 2.0, 0.0, 0.0, 1.0, 3.0, 0.0, 0.0, 0.0, 1.0];
         let (translation, q) = split_transform(&t).unwrap();
         assert_eq!(translation, [1.0, 2.0, 3.0]);
         let half = std::f64::consts::FRAC_1_SQRT_2;

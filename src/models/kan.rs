@@ -602,12 +602,18 @@ impl<F: Real> Kan<F> {
     /// (inputs, outputs, xs): what `kanodo evaluate` writes for users to see.
     pub fn sample_edges(&self, layer: usize, xs: &[f64]) -> Option<ndarray::Array3<f64>> {
         let l = self.layers.get(layer)?;
-        Some(ndarray::Array3::from_shape_fn((l.inputs, l.outputs, xs.len()), |(i, o, n)| l.edge_value(i, o, xs[n])))
+        Some(ndarray::Array3::from_shape_fn((l.inputs, l.outputs, xs.len()), |(i, o, n)| {
+            l.edge_value(i, o, xs[n])
+        }))
     }
 
     /// phi of every edge of `layer` at each row of `x` (samples, inputs):
     /// (samples, inputs, outputs), what each edge passes on for those inputs.
-    pub fn edge_activations(&self, layer: usize, x: ndarray::ArrayView2<f64>) -> Option<ndarray::Array3<f64>> {
+    pub fn edge_activations(
+        &self,
+        layer: usize,
+        x: ndarray::ArrayView2<f64>,
+    ) -> Option<ndarray::Array3<f64>> {
         let l = self.layers.get(layer)?;
         if x.ncols() != l.inputs {
             return None;

@@ -219,7 +219,10 @@ mod tests {
             crate::schema_check::conforms(&value, &schema, &schema, "$").unwrap();
             let mut broken = value.clone();
             broken["dataset"]["alignment"] = serde_json::json!("nearest");
-            assert!(crate::schema_check::conforms(&broken, &schema, &schema, "$").is_err(), "the checker must reject a bad enum");
+            assert!(
+                crate::schema_check::conforms(&broken, &schema, &schema, "$").is_err(),
+                "the checker must reject a bad enum"
+            );
         }
     }
 }

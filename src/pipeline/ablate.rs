@@ -4,7 +4,9 @@
 //! state file beside the MCAP as they complete, so an interrupted run resumes;
 //! the finished grid also goes into the MCAP for `kanodo report`.
 
-use super::evaluate::{baseline_predictions, baseline_summary, obtain_model, prepare_recording, EvaluateOptions};
+use super::evaluate::{
+    baseline_predictions, baseline_summary, obtain_model, prepare_recording, EvaluateOptions,
+};
 use crate::atomic::AtomicOutput;
 use crate::dataset::{Alignment, DatasetOptions, FeatureSet};
 use crate::eval::{self, ModeMetrics};

@@ -53,7 +53,12 @@ pub(crate) struct Prepared {
 
 impl Prepared {
     pub(crate) fn test_windows(&self) -> Result<TestWindows<'_>> {
-        TestWindows::new(&self.data.test.start, &self.data.aligned.position, &self.dp_test, self.data.options.window)
+        TestWindows::new(
+            &self.data.test.start,
+            &self.data.aligned.position,
+            &self.dp_test,
+            self.data.options.window,
+        )
     }
 
     /// Timestamp of the last sample of each window (when its dp is known).
@@ -68,7 +73,11 @@ fn prepare(path: &Path, options: &DatasetOptions) -> Result<Prepared> {
 }
 
 /// [`prepare`] on a recording already read from `path`.
-pub(crate) fn prepare_recording(logged: &log::LoggedRecording, path: &Path, options: &DatasetOptions) -> Result<Prepared> {
+pub(crate) fn prepare_recording(
+    logged: &log::LoggedRecording,
+    path: &Path,
+    options: &DatasetOptions,
+) -> Result<Prepared> {
     if logged.imu.is_empty() {
         bail!("{} has no IMU messages on {} (convert a recording first)", path.display(), log::topics::IMU);
     }
@@ -86,9 +95,10 @@ pub(crate) fn prepare_recording(logged: &log::LoggedRecording, path: &Path, opti
     // and de-duplicated before it was written.
     let aligned_gt = data.aligned.gt_index.iter().map(|&i| logged.ground_truth[i]).collect();
     let t_ns = data.aligned.imu.iter().map(|s| s.t_ns).collect();
-    let sequence = logged.sequence.clone().unwrap_or_else(|| {
-        path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
-    });
+    let sequence = logged
+        .sequence
+        .clone()
+        .unwrap_or_else(|| path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default());
     Ok(Prepared { sequence, data, dp_test, aligned_gt, t_ns })
 }
 
@@ -107,7 +117,11 @@ fn architecture(name: &str, features: usize) -> Result<Architecture> {
 }
 
 /// Trains a fresh model, or loads `weights` and checks it fits these windows.
-pub(crate) fn obtain_model(name: &str, prepared: &Prepared, opts: &EvaluateOptions) -> Result<(TrainedModel, bool)> {
+pub(crate) fn obtain_model(
+    name: &str,
+    prepared: &Prepared,
+    opts: &EvaluateOptions,
+) -> Result<(TrainedModel, bool)> {
     if let Some(path) = &opts.weights {
         let model = TrainedModel::load_kind(path, name)?;
         ensure!(
@@ -150,17 +164,28 @@ pub(crate) fn obtain_model(name: &str, prepared: &Prepared, opts: &EvaluateOptio
 }
 
 /// Writes the dp series, trajectories and drift of one predictor under `prefix`.
-fn annotate_predictor(ann: &mut Annotations, prefix: &str, prepared: &Prepared, dp_pred_test: &[[f64; 3]]) -> Result<()> {
+fn annotate_predictor(
+    ann: &mut Annotations,
+    prefix: &str,
+    prepared: &Prepared,
+    dp_pred_test: &[[f64; 3]],
+) -> Result<()> {
     let windows = prepared.test_windows()?;
     let ends = prepared.window_end_times(windows.starts());
     ann.scalars(&format!("{prefix}/dp_pred"), series(&ends, dp_pred_test));
     let errors = eval::step_errors(&windows, dp_pred_test)?;
-    ann.scalars(&format!("{prefix}/dp_error"), ends.iter().zip(&errors).map(|(&t, &e)| (t, vec![e])).collect());
+    ann.scalars(
+        &format!("{prefix}/dp_error"),
+        ends.iter().zip(&errors).map(|(&t, &e)| (t, vec![e])).collect(),
+    );
     for integration in Integration::ALL {
         let traj = eval::trajectory(&windows, dp_pred_test, integration)?;
         let mode = integration_name(integration);
         let times: Vec<i64> = traj.sample_indices.iter().map(|&i| prepared.t_ns[i]).collect();
-        ann.scalars(&format!("{prefix}/drift/{mode}"), times.iter().zip(&traj.drift_m).map(|(&t, &d)| (t, vec![d])).collect());
+        ann.scalars(
+            &format!("{prefix}/drift/{mode}"),
+            times.iter().zip(&traj.drift_m).map(|(&t, &d)| (t, vec![d])).collect(),
+        );
         if integration == Integration::Chained {
             annotate_trajectory(ann, prefix, &times, &traj);
         }
@@ -201,7 +226,10 @@ fn annotate_ground_truth(ann: &mut Annotations, prepared: &Prepared) -> Result<(
     // True dp of the training and validation windows, beside `dp_pred_train`/`_val`.
     for (split, split_windows) in [("train", &prepared.data.train), ("val", &prepared.data.val)] {
         let dp = eval::rows_from_array(split_windows.dp.view())?;
-        ann.scalars(&format!("{prefix}/dp_{split}"), series(&prepared.window_end_times(&split_windows.start), &dp));
+        ann.scalars(
+            &format!("{prefix}/dp_{split}"),
+            series(&prepared.window_end_times(&split_windows.start), &dp),
+        );
     }
     // The perfect-prediction trajectory is the true chain: the reference line in 3D.
     let truth = eval::trajectory(&windows, &prepared.dp_test, Integration::Chained)?;
@@ -221,10 +249,7 @@ pub(crate) fn baseline_predictions(prepared: &Prepared) -> Result<[NamedPredicti
     Ok([
         ("zero", eval::zero_motion(&windows)),
         ("mean", eval::training_mean(&windows, &train_dp)?),
-        (
-            "dead_reckoning",
-            eval::dead_reckoning(&windows, &prepared.data.aligned.imu, &prepared.aligned_gt)?,
-        ),
+        ("dead_reckoning", eval::dead_reckoning(&windows, &prepared.data.aligned.imu, &prepared.aligned_gt)?),
     ])
 }
 
@@ -234,7 +259,11 @@ pub(crate) fn baseline_summary(prepared: &Prepared, name: &str, dp: &[[f64; 3]])
     let note = (name == "dead_reckoning" && without_biases).then(|| {
         "the ground truth carries no IMU bias estimates (e.g. a TUM file), so the raw IMU is integrated and drifts within seconds".to_string()
     });
-    Ok(BaselineSummary { name: name.to_string(), metrics: eval::evaluate(&prepared.test_windows()?, dp)?, note })
+    Ok(BaselineSummary {
+        name: name.to_string(),
+        metrics: eval::evaluate(&prepared.test_windows()?, dp)?,
+        note,
+    })
 }
 
 /// The baselines of the protocol, on the same test windows.
@@ -259,7 +288,9 @@ pub fn stored_summary(path: &Path) -> Result<Option<Summary>> {
     let Some(record) = log::read_metadata(path, SUMMARY_NAME)? else {
         return Ok(None);
     };
-    let json = record.get("json").with_context(|| format!("{}: summary record without a json field", path.display()))?;
+    let json = record
+        .get("json")
+        .with_context(|| format!("{}: summary record without a json field", path.display()))?;
     let summary: Summary = serde_json::from_str(json)
         .with_context(|| format!("{}: the stored summary is not readable", path.display()))?;
     ensure!(
@@ -324,7 +355,12 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
         if let Some(path) = &opts.save_model {
             model.save(path)?;
         }
-        ann.attachment(&format!("kanodo.{name}.model.json"), "application/json", prepared.t_ns[0], json.into_bytes());
+        ann.attachment(
+            &format!("kanodo.{name}.model.json"),
+            "application/json",
+            prepared.t_ns[0],
+            json.into_bytes(),
+        );
         let counts = model.parameter_counts();
         summary.upsert_model(ModelSummary {
             name: name.clone(),
@@ -353,7 +389,12 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
 
 /// Predicted dp for the training and validation windows too, so a plot shows
 /// how the model fits the data it learned from next to the test part.
-fn annotate_all_splits(ann: &mut Annotations, prefix: &str, prepared: &Prepared, model: &mut TrainedModel) -> Result<()> {
+fn annotate_all_splits(
+    ann: &mut Annotations,
+    prefix: &str,
+    prepared: &Prepared,
+    model: &mut TrainedModel,
+) -> Result<()> {
     for (split, windows) in [("train", &prepared.data.train), ("val", &prepared.data.val)] {
         let dp = eval::rows_from_array(model.predict_dp(windows)?.view())?;
         let ends = prepared.window_end_times(&windows.start);
@@ -382,8 +423,8 @@ fn spline_panel(model: &TrainedModel, prepared: &Prepared) -> Option<SplinePanel
     let inputs = (0..inputs)
         .map(|i| {
             // Mean |phi| over the sampled windows, summed over the node's edges.
-            let importance =
-                activations.slice(ndarray::s![.., i, ..]).iter().map(|v| v.abs()).sum::<f64>() / sampled.nrows() as f64;
+            let importance = activations.slice(ndarray::s![.., i, ..]).iter().map(|v| v.abs()).sum::<f64>()
+                / sampled.nrows() as f64;
             SplineInput {
                 input: i,
                 channel: CHANNEL_NAMES[i % CHANNEL_NAMES.len()].to_string(),

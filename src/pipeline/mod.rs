@@ -2,9 +2,9 @@
 //! data flows (ingest -> log -> dataset -> models/train -> eval -> log/report).
 //! The CLI in main.rs only parses flags and calls these.
 
-pub mod convert;
-pub mod evaluate;
-pub mod demo;
 pub mod ablate;
+pub mod convert;
 pub mod crosseval;
+pub mod demo;
+pub mod evaluate;
 pub mod study_report;

@@ -25,57 +25,38 @@ pub fn official_zip(sequence_dir: &Path, zip_path: &Path, top_folder: bool) {
     let mav0 = sequence_dir.join("mav0");
     assert!(mav0.is_dir(), "{} has no mav0/", mav0.display());
     let prefix = if top_folder {
-        let name = sequence_dir
-            .file_name()
-            .expect("sequence folder has a name");
+        let name = sequence_dir.file_name().expect("sequence folder has a name");
         format!("{}/", name.to_string_lossy())
     } else {
         String::new()
     };
-    let file =
-        File::create(zip_path).unwrap_or_else(|e| panic!("creating {}: {e}", zip_path.display()));
+    let file = File::create(zip_path).unwrap_or_else(|e| panic!("creating {}: {e}", zip_path.display()));
     let mut zip = ZipWriter::new(BufWriter::new(file));
     if top_folder {
-        zip.add_directory(prefix.as_str(), SimpleFileOptions::default())
-            .expect("zip directory entry");
+        zip.add_directory(prefix.as_str(), SimpleFileOptions::default()).expect("zip directory entry");
     }
     add_tree(&mut zip, &mav0, &format!("{prefix}mav0/"));
-    zip.finish()
-        .expect("finishing zip")
-        .flush()
-        .expect("flushing zip");
+    zip.finish().expect("finishing zip").flush().expect("flushing zip");
 }
 
 fn add_tree<W: Write + std::io::Seek>(zip: &mut ZipWriter<W>, dir: &Path, inner: &str) {
-    zip.add_directory(inner, SimpleFileOptions::default())
-        .expect("zip directory entry");
+    zip.add_directory(inner, SimpleFileOptions::default()).expect("zip directory entry");
     let mut entries: Vec<_> = fs::read_dir(dir)
         .unwrap_or_else(|e| panic!("listing {}: {e}", dir.display()))
         .map(|entry| entry.expect("directory entry").path())
         .collect();
     entries.sort();
     for path in entries {
-        let name = path
-            .file_name()
-            .expect("listed entry has a name")
-            .to_string_lossy()
-            .into_owned();
+        let name = path.file_name().expect("listed entry has a name").to_string_lossy().into_owned();
         if path.is_dir() {
             add_tree(zip, &path, &format!("{inner}{name}/"));
             continue;
         }
-        let method = if name.ends_with(".png") {
-            CompressionMethod::Stored
-        } else {
-            CompressionMethod::Deflated
-        };
-        let options = SimpleFileOptions::default()
-            .compression_method(method)
-            .large_file(true);
-        zip.start_file(format!("{inner}{name}"), options)
-            .expect("zip file entry");
-        let mut file =
-            File::open(&path).unwrap_or_else(|e| panic!("opening {}: {e}", path.display()));
+        let method =
+            if name.ends_with(".png") { CompressionMethod::Stored } else { CompressionMethod::Deflated };
+        let options = SimpleFileOptions::default().compression_method(method).large_file(true);
+        zip.start_file(format!("{inner}{name}"), options).expect("zip file entry");
+        let mut file = File::open(&path).unwrap_or_else(|e| panic!("opening {}: {e}", path.display()));
         std::io::copy(&mut file, zip).unwrap_or_else(|e| panic!("zipping {}: {e}", path.display()));
     }
 }
@@ -103,11 +84,7 @@ pub struct SyntheticCounts {
 
 pub fn synthetic_counts(frames_per_camera: usize) -> SyntheticCounts {
     let imu = frames_per_camera * 10 + 400;
-    SyntheticCounts {
-        imu,
-        ground_truth: imu - 200,
-        vicon: imu / 2 - 100,
-    }
+    SyntheticCounts { imu, ground_truth: imu - 200, vicon: imu / 2 - 100 }
 }
 
 fn seconds(t_ns: i64) -> f64 {
@@ -118,11 +95,7 @@ fn seconds(t_ns: i64) -> f64 {
 fn pose_at(t_ns: i64) -> ([f64; 3], [f64; 4]) {
     let t = seconds(t_ns);
     let yaw = YAW_RATE * t;
-    let position = [
-        RADIUS * yaw.cos(),
-        RADIUS * yaw.sin(),
-        1.0 + 0.1 * (2.0 * yaw).sin(),
-    ];
+    let position = [RADIUS * yaw.cos(), RADIUS * yaw.sin(), 1.0 + 0.1 * (2.0 * yaw).sin()];
     (position, [(yaw / 2.0).cos(), 0.0, 0.0, (yaw / 2.0).sin()])
 }
 
@@ -132,31 +105,16 @@ pub fn synthetic_imu(index: usize) -> ImuSample {
     let t_ns = SYNTHETIC_T0_NS + index as i64 * IMU_PERIOD_NS;
     let yaw = YAW_RATE * seconds(t_ns);
     let w2 = YAW_RATE * YAW_RATE;
-    let world = [
-        -RADIUS * w2 * yaw.cos(),
-        -RADIUS * w2 * yaw.sin(),
-        -0.4 * w2 * (2.0 * yaw).sin() + GRAVITY,
-    ];
-    let accel = [
-        yaw.cos() * world[0] + yaw.sin() * world[1],
-        -yaw.sin() * world[0] + yaw.cos() * world[1],
-        world[2],
-    ];
-    ImuSample {
-        t_ns,
-        gyro: [0.0, 0.0, YAW_RATE],
-        accel,
-    }
+    let world = [-RADIUS * w2 * yaw.cos(), -RADIUS * w2 * yaw.sin(), -0.4 * w2 * (2.0 * yaw).sin() + GRAVITY];
+    let accel =
+        [yaw.cos() * world[0] + yaw.sin() * world[1], -yaw.sin() * world[0] + yaw.cos() * world[1], world[2]];
+    ImuSample { t_ns, gyro: [0.0, 0.0, YAW_RATE], accel }
 }
 
 /// Rounds to the 6 decimals of the real ground-truth and vicon files, so the
 /// synthetic CSVs are as long as real ones (parse time scales with digits).
 fn six_decimals<const N: usize>(values: [f64; N]) -> [f64; N] {
-    values.map(|v| {
-        format!("{v:.6}")
-            .parse()
-            .expect("formatted f64 parses back")
-    })
+    values.map(|v| format!("{v:.6}").parse().expect("formatted f64 parses back"))
 }
 
 /// Ground-truth state `index` (200 Hz, from 1 s after `SYNTHETIC_T0_NS`).
@@ -164,11 +122,8 @@ pub fn synthetic_ground_truth(index: usize) -> GroundTruthSample {
     let t_ns = SYNTHETIC_T0_NS + (index as i64 + 200) * IMU_PERIOD_NS;
     let (position, orientation_wxyz) = pose_at(t_ns);
     let yaw = YAW_RATE * seconds(t_ns);
-    let velocity = [
-        -RADIUS * YAW_RATE * yaw.sin(),
-        RADIUS * YAW_RATE * yaw.cos(),
-        0.2 * YAW_RATE * (2.0 * yaw).cos(),
-    ];
+    let velocity =
+        [-RADIUS * YAW_RATE * yaw.sin(), RADIUS * YAW_RATE * yaw.cos(), 0.2 * YAW_RATE * (2.0 * yaw).cos()];
     GroundTruthSample {
         t_ns,
         position: six_decimals(position),
@@ -183,11 +138,7 @@ pub fn synthetic_ground_truth(index: usize) -> GroundTruthSample {
 pub fn synthetic_vicon(index: usize) -> PoseSample {
     let t_ns = SYNTHETIC_T0_NS + 1_000_000_000 + index as i64 * VICON_PERIOD_NS;
     let (position, orientation_wxyz) = pose_at(t_ns);
-    PoseSample {
-        t_ns,
-        position: six_decimals(position),
-        orientation_wxyz: six_decimals(orientation_wxyz),
-    }
+    PoseSample { t_ns, position: six_decimals(position), orientation_wxyz: six_decimals(orientation_wxyz) }
 }
 
 /// Timestamp of frame `index` (20 Hz, from 1 s after `SYNTHETIC_T0_NS`);
@@ -203,12 +154,7 @@ pub fn synthetic_frame_t_ns(index: usize) -> i64 {
 /// folder, and body.yaml. Frames are generated in parallel and written as
 /// they are made, so a full-size benchmark recording (2 x 2,912 frames of
 /// 752x480, about 200 KB each) never sits in memory.
-pub fn synthetic_recording(
-    dir: &Path,
-    frames_per_camera: usize,
-    width: u32,
-    height: u32,
-) -> PathBuf {
+pub fn synthetic_recording(dir: &Path, frames_per_camera: usize, width: u32, height: u32) -> PathBuf {
     let root = dir.join(SYNTHETIC_SEQUENCE);
     let mav0 = root.join("mav0");
     let counts = synthetic_counts(frames_per_camera);
@@ -266,9 +212,8 @@ fn join<'a>(values: impl Iterator<Item = &'a f64>) -> String {
 fn write_csv(folder: &Path, header: &str, rows: impl Iterator<Item = String>) {
     fs::create_dir_all(folder).unwrap_or_else(|e| panic!("creating {}: {e}", folder.display()));
     let path = folder.join("data.csv");
-    let mut out = BufWriter::new(
-        File::create(&path).unwrap_or_else(|e| panic!("creating {}: {e}", path.display())),
-    );
+    let mut out =
+        BufWriter::new(File::create(&path).unwrap_or_else(|e| panic!("creating {}: {e}", path.display())));
     writeln!(out, "{header}").expect("writing csv header");
     for row in rows {
         writeln!(out, "{row}").expect("writing csv row");
@@ -297,9 +242,7 @@ pub fn synthetic_png(camera_index: usize, frame_index: usize, width: u32, height
     encoder.set_depth(png::BitDepth::Eight);
     encoder.set_compression(png::Compression::Fast);
     let mut writer = encoder.write_header().expect("png header into a Vec");
-    writer
-        .write_image_data(&pixels)
-        .expect("png data into a Vec");
+    writer.write_image_data(&pixels).expect("png data into a Vec");
     writer.finish().expect("png end into a Vec");
     png
 }
