@@ -15,6 +15,9 @@ use foxglove::schemas::{
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
+/// The metadata key under which [`Annotations::json_document`] stores its JSON.
+pub(super) const JSON_KEY: &str = "json";
+
 type Position = [f64; 3];
 /// x-first quaternion, as Foxglove stores it.
 type OrientationXyzw = [f64; 4];
@@ -134,6 +137,17 @@ impl Annotations {
     }
 
     /// A metadata record; one of the same name already in the file is replaced.
+    /// A JSON document stored twice: as the metadata record `name` (key
+    /// `json`), which readers list without reading attachments, and as the
+    /// attachment `<name>.json` for tools that extract files. Read it back
+    /// with [`super::read_json_document`].
+    pub fn json_document<T: serde::Serialize>(&mut self, name: &str, t_ns: i64, document: &T) -> Result<()> {
+        let json = serde_json::to_string_pretty(document).with_context(|| format!("encoding {name}"))?;
+        self.metadata(name, BTreeMap::from([(JSON_KEY.to_string(), json.clone())]));
+        self.attachment(&format!("{name}.json"), "application/json", t_ns, json.into_bytes());
+        Ok(())
+    }
+
     pub fn metadata(&mut self, name: &str, map: BTreeMap<String, String>) {
         self.metadata.push(mcap::records::Metadata { name: name.to_string(), metadata: map });
     }

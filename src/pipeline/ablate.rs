@@ -16,7 +16,6 @@ use crate::report::BaselineSummary;
 use anyhow::{ensure, Context, Result};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -359,24 +358,17 @@ pub fn ablate(opts: &AblateOptions) -> Result<Ablation> {
 }
 
 fn store_in_recording(path: &Path, ablation: &Ablation, t0: i64) -> Result<()> {
-    let json = serde_json::to_string_pretty(ablation)?;
     let mut ann = Annotations::new();
-    ann.metadata(ABLATION_NAME, BTreeMap::from([("json".to_string(), json.clone())]));
-    ann.attachment(&format!("{ABLATION_NAME}.json"), "application/json", t0, json.into_bytes());
+    ann.json_document(ABLATION_NAME, t0, ablation)?;
     // No topics are replaced: the ablation lives in metadata and an attachment.
     log::annotate(path, path, &[], &ann)
 }
 
 /// The ablation stored in a file by an earlier `kanodo ablate`, if any.
 pub fn stored_ablation(path: &Path) -> Result<Option<Ablation>> {
-    let Some(record) = log::read_metadata(path, ABLATION_NAME)? else {
+    let Some(ablation) = log::read_json_document::<Ablation>(path, ABLATION_NAME)? else {
         return Ok(None);
     };
-    let json = record
-        .get("json")
-        .with_context(|| format!("{}: ablation record without a json field", path.display()))?;
-    let ablation: Ablation = serde_json::from_str(json)
-        .with_context(|| format!("{}: the stored ablation is not readable", path.display()))?;
     ensure!(
         ablation.format == ABLATION_FORMAT,
         "{}: ablation format {} (this kanodo reads {ABLATION_FORMAT}); run ablate again",

@@ -285,14 +285,9 @@ fn protocol_name(prepared: &Prepared) -> String {
 
 /// Reads the summary evaluate stored in a file earlier, if any.
 pub fn stored_summary(path: &Path) -> Result<Option<Summary>> {
-    let Some(record) = log::read_metadata(path, SUMMARY_NAME)? else {
+    let Some(summary) = log::read_json_document::<Summary>(path, SUMMARY_NAME)? else {
         return Ok(None);
     };
-    let json = record
-        .get("json")
-        .with_context(|| format!("{}: summary record without a json field", path.display()))?;
-    let summary: Summary = serde_json::from_str(json)
-        .with_context(|| format!("{}: the stored summary is not readable", path.display()))?;
     ensure!(
         summary.format == SUMMARY_FORMAT,
         "{}: summary format {} (this kanodo reads {SUMMARY_FORMAT}); run evaluate again",
@@ -377,10 +372,8 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
         replace.push(format!("{prefix}/"));
     }
 
-    let json = serde_json::to_string_pretty(&summary)?;
     let t0 = prepared.t_ns[0];
-    ann.metadata(SUMMARY_NAME, BTreeMap::from([("json".to_string(), json.clone())]));
-    ann.attachment(&format!("{SUMMARY_NAME}.json"), "application/json", t0, json.into_bytes());
+    ann.json_document(SUMMARY_NAME, t0, &summary)?;
     ann.log_text(&format!("{TOPIC_ROOT}/summary"), t0, "kanodo", &summary.table());
     let output = opts.output.as_deref().unwrap_or(&opts.input);
     log::annotate(&opts.input, output, &replace, &ann)?;
