@@ -429,8 +429,8 @@ pub(crate) mod tests {
 
     #[test]
     fn training_is_bit_identical_across_runs_and_thread_counts() {
-        // 60 features and batch 64: large enough that the KAN's first layer
-        // runs its rayon path (see `kan::tests::study_sized_layers_run_in_parallel`).
+        // Study-sized layers; the KAN's parallel passes themselves are pinned by
+        // `kan::tests::parallel_passes_give_the_same_bits_on_one_and_two_threads`.
         let data = learnable_dataset(1200, 10);
         let run = |threads: usize, kan: bool| {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();

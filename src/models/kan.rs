@@ -35,7 +35,12 @@ const CHUNK: usize = 32;
 /// Inputs per backward work unit.
 const INPUT_BLOCK: usize = 8;
 /// Multiply-adds per layer pass below which it runs on the calling thread.
-const PARALLEL_MIN_WORK: usize = 16_384;
+/// Measured on the 2-core VM: a training batch (64 x 60 inputs, ~31 k lane
+/// multiply-adds) ran an epoch in 0.12-0.19 s when split across rayon's two
+/// threads and in 0.056 s on the calling thread, because waking the other
+/// thread for every pass costs more than the pass; evaluation batches (4,096
+/// rows, ~2 M) are large enough to pay for it.
+const PARALLEL_MIN_WORK: usize = 1_048_576;
 /// Rows per span in the folded table: u^0, u^1, u^2, u^3.
 const POWERS: usize = 4;
 
@@ -824,11 +829,27 @@ mod tests {
     }
 
     #[test]
-    fn study_sized_layers_run_in_parallel() {
-        // The determinism test in `train` relies on this: batch 64 over 60
-        // inputs takes the rayon path, the small inner layers do not.
-        assert!(worth_parallel(64, 60, 1));
-        assert!(!worth_parallel(64, 7, 1));
+    fn evaluation_batches_run_in_parallel_and_training_batches_do_not() {
+        assert!(worth_parallel(4096, 60, 1));
+        assert!(!worth_parallel(64, 60, 1));
+        assert!(!worth_parallel(4096, 7, 1));
+    }
+
+    #[test]
+    fn parallel_passes_give_the_same_bits_on_one_and_two_threads() {
+        // 4,096 x 60 takes the rayon path (see the test above) in forward and backward.
+        let x = inputs(4096, 60, 1.5).mapv(|v| v as f32);
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let mut kan = Kan::<f32>::new(KanConfig { width: vec![60, 7, 3], ..KanConfig::default() }, 3).unwrap();
+                let y = kan.forward(x.view(), Mode::Train);
+                let dx = kan.backward(y.view(), true).unwrap();
+                let grads: Vec<Vec<f32>> = kan.parameters().iter().map(|p| p.grad.to_vec()).collect();
+                (y, dx, grads)
+            })
+        };
+        assert!(run(1) == run(2), "results depend on the thread count");
     }
 
     #[test]
