@@ -1,7 +1,7 @@
 //! Writing results back into a recording: a copy of the file with one set of
 //! topics replaced, renamed over the destination only once complete.
 
-use super::reader::McapFile;
+use super::reader::{kept_in_file_order, McapFile};
 use super::schemas::{float64_array, foxglove_pose, foxglove_time, log_time, FLOAT64_MULTI_ARRAY_SCHEMA};
 use super::sink::{ChunkCompression, McapSink};
 use super::writer::frame_transform;
@@ -295,29 +295,13 @@ pub fn annotate(
     }
 
     let new_metadata: BTreeSet<&str> = annotations.metadata.iter().map(|m| m.name.as_str()).collect();
-    let mut metadata_indexes: Vec<_> = source
-        .summary
-        .metadata_indexes
-        .iter()
-        .filter(|i| !new_metadata.contains(i.name.as_str()))
-        .cloned()
-        .collect();
-    metadata_indexes.sort_by_key(|index| index.offset);
-    for index in &metadata_indexes {
+    for index in &kept_in_file_order(&source.summary.metadata_indexes, &new_metadata) {
         interrupt::check()?;
         let metadata = source.metadata(index)?;
         sink.write_metadata(&metadata).with_context(|| format!("copying metadata {}", index.name))?;
     }
     let new_attachments: BTreeSet<&str> = annotations.attachments.iter().map(|a| a.name.as_str()).collect();
-    let mut attachment_indexes: Vec<_> = source
-        .summary
-        .attachment_indexes
-        .iter()
-        .filter(|i| !new_attachments.contains(i.name.as_str()))
-        .cloned()
-        .collect();
-    attachment_indexes.sort_by_key(|index| index.offset);
-    for index in &attachment_indexes {
+    for index in &kept_in_file_order(&source.summary.attachment_indexes, &new_attachments) {
         interrupt::check()?;
         let attachment = source.attachment(index)?;
         sink.attach(&attachment).with_context(|| format!("copying attachment {}", index.name))?;

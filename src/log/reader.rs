@@ -13,7 +13,7 @@ use mcap::sans_io::indexed_reader::{IndexedReadEvent, IndexedReader, IndexedRead
 use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
 use mcap::Channel;
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::fs::File;
 use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
@@ -272,17 +272,46 @@ pub fn read_recording(path: &Path) -> Result<LoggedRecording> {
     Ok(LoggedRecording { imu, ground_truth, sequence, metadata_names: file.metadata_names() })
 }
 
+/// What metadata and attachment indexes share: a name and where the record is.
+pub(super) trait NamedRecordIndex: Clone {
+    fn name(&self) -> &str;
+    fn offset(&self) -> u64;
+}
+
+impl NamedRecordIndex for mcap::records::MetadataIndex {
+    fn name(&self) -> &str {
+        &self.name
+    }
+    fn offset(&self) -> u64 {
+        self.offset
+    }
+}
+
+impl NamedRecordIndex for mcap::records::AttachmentIndex {
+    fn name(&self) -> &str {
+        &self.name
+    }
+    fn offset(&self) -> u64 {
+        self.offset
+    }
+}
+
+/// The index of the last record called `name` in the file, if any.
+fn last_named<T: NamedRecordIndex>(indexes: &[T], name: &str) -> Option<T> {
+    indexes.iter().filter(|index| index.name() == name).max_by_key(|index| index.offset()).cloned()
+}
+
+/// The indexes whose names are not in `replaced`, in file order.
+pub(super) fn kept_in_file_order<T: NamedRecordIndex>(indexes: &[T], replaced: &BTreeSet<&str>) -> Vec<T> {
+    let mut kept: Vec<T> = indexes.iter().filter(|index| !replaced.contains(index.name())).cloned().collect();
+    kept.sort_by_key(|index| index.offset());
+    kept
+}
+
 /// The key/value pairs of the last metadata record called `name`, if any.
 pub fn read_metadata(path: &Path, name: &str) -> Result<Option<BTreeMap<String, String>>> {
     let mut file = McapFile::open(path)?;
-    let last = file
-        .summary
-        .metadata_indexes
-        .iter()
-        .filter(|index| index.name == name)
-        .max_by_key(|index| index.offset)
-        .cloned();
-    match last {
+    match last_named(&file.summary.metadata_indexes, name) {
         Some(index) => Ok(Some(file.metadata(&index)?.metadata)),
         None => Ok(None),
     }
@@ -304,14 +333,7 @@ pub fn read_json_document<T: serde::de::DeserializeOwned>(path: &Path, name: &st
 /// The bytes of the last attachment called `name`, if any.
 pub fn read_attachment(path: &Path, name: &str) -> Result<Option<Vec<u8>>> {
     let mut file = McapFile::open(path)?;
-    let last = file
-        .summary
-        .attachment_indexes
-        .iter()
-        .filter(|index| index.name == name)
-        .max_by_key(|index| index.offset)
-        .cloned();
-    match last {
+    match last_named(&file.summary.attachment_indexes, name) {
         Some(index) => Ok(Some(file.attachment(&index)?.data.into_owned())),
         None => Ok(None),
     }

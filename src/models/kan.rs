@@ -842,7 +842,8 @@ mod tests {
         let run = |threads: usize| {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             pool.install(|| {
-                let mut kan = Kan::<f32>::new(KanConfig { width: vec![60, 7, 3], ..KanConfig::default() }, 3).unwrap();
+                let mut kan =
+                    Kan::<f32>::new(KanConfig { width: vec![60, 7, 3], ..KanConfig::default() }, 3).unwrap();
                 let y = kan.forward(x.view(), Mode::Train);
                 let dx = kan.backward(y.view(), true).unwrap();
                 let grads: Vec<Vec<f32>> = kan.parameters().iter().map(|p| p.grad.to_vec()).collect();
