@@ -113,9 +113,15 @@ impl Summary {
             ("overlapping (the study's sum of every window)", 1),
         ] {
             let _ = writeln!(out, "\n{mode}");
+            // AirIO's trajectory metrics exist for the chained trajectory only.
+            let odometry_header = if pick == 0 {
+                format!(" {:>9} {:>9} {:>9}", "ATE m", "RTE1s m", "RTE5s m")
+            } else {
+                String::new()
+            };
             let _ = writeln!(
                 out,
-                "{:<16} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
+                "{:<16} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}{odometry_header}",
                 "model", "params", "dRMSE m", "dMAE m", "P50 m", "P90 m", "final m", "val MSE"
             );
             let rows = self
@@ -129,9 +135,15 @@ impl Summary {
                 let m = if pick == 0 { &metrics.chained } else { &metrics.overlapping };
                 let params = params.map_or("-".to_string(), |p| p.to_string());
                 let val = val.map_or("-".to_string(), |v| format!("{v:.3}"));
+                let odometry = if pick == 0 {
+                    let cell = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.3}"));
+                    format!(" {:>9} {:>9} {:>9}", cell(m.ate_m), cell(m.rte_1s_m), cell(m.rte_5s_m))
+                } else {
+                    String::new()
+                };
                 let _ = writeln!(
                     out,
-                    "{:<16} {:>9} {:>9.4} {:>9.4} {:>9.3} {:>9.3} {:>9.3} {:>9}",
+                    "{:<16} {:>9} {:>9.4} {:>9.4} {:>9.3} {:>9.3} {:>9.3} {:>9}{odometry}",
                     name, params, m.drmse_m, m.dmae_m, m.p50_m, m.p90_m, m.final_m, val
                 );
             }
@@ -323,7 +335,16 @@ mod tests {
     use crate::eval::Metrics;
 
     fn metrics(drmse_m: f64, dmae_m: f64) -> ModeMetrics {
-        let m = Metrics { drmse_m, dmae_m, p50_m: 1.0, p90_m: 2.0, final_m: 3.0 };
+        let m = Metrics {
+            drmse_m,
+            dmae_m,
+            p50_m: 1.0,
+            p90_m: 2.0,
+            final_m: 3.0,
+            ate_m: None,
+            rte_1s_m: None,
+            rte_5s_m: None,
+        };
         ModeMetrics { chained: m, overlapping: m }
     }
 

@@ -48,7 +48,7 @@ fn v1_01_easy_reproduces_the_protocol_anchors() {
     let split = test_split("V1_01_easy");
     assert_eq!(split.imu.len(), 29_120);
     assert_eq!(split.starts.len(), 5_815);
-    let windows = TestWindows::new(&split.starts, &split.positions, &split.dp_true, WINDOW).unwrap();
+    let windows = TestWindows::new(&split.starts, &split.positions, &split.dp_true, WINDOW, 200).unwrap();
 
     let zero = evaluate(&windows, &zero_motion(&windows)).unwrap();
     assert_near(zero.chained.drmse_m, 0.0215, 5e-5, "zero dRMSE");
@@ -63,12 +63,28 @@ fn v1_01_easy_reproduces_the_protocol_anchors() {
     let chained = trajectory(&windows, &split.dp_true, Integration::Chained).unwrap();
     // 5,815 windows at stride 9: windows 0, 9, ..., 5814, plus the anchor.
     assert_eq!(chained.sample_indices.len(), 1 + 647);
+
+    // AirIO's metrics: perfect predictions score zero; predicting no motion
+    // scores the RMS of the true position offsets from the start (ATE) and of
+    // the true displacements over 111 chained steps of 45 ms (RTE 5 s),
+    // computed here straight from the positions at the chained samples.
+    assert!(perfect.chained.ate_m.unwrap() < 1e-12 && perfect.chained.rte_5s_m.unwrap() < 1e-12);
+    let at = |k: usize| split.positions[chained.sample_indices[k]];
+    let norm2 = |a: [f64; 3], b: [f64; 3]| (0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f64>();
+    let points = chained.sample_indices.len();
+    let ate = ((0..points).map(|k| norm2(at(k), at(0))).sum::<f64>() / points as f64).sqrt();
+    let rte5 =
+        ((0..points - 111).map(|k| norm2(at(k + 111), at(k))).sum::<f64>() / (points - 111) as f64).sqrt();
+    assert_near(zero.chained.ate_m.unwrap(), ate, 1e-12, "zero ATE");
+    assert_near(zero.chained.rte_5s_m.unwrap(), rte5, 1e-12, "zero RTE(5 s)");
+    assert!(zero.overlapping.ate_m.is_none() && zero.overlapping.rte_5s_m.is_none());
+    eprintln!("V1_01_easy test split, zero motion: ATE {ate:.3} m, RTE(5 s) {rte5:.3} m");
 }
 
 #[test]
 fn v1_02_medium_dead_reckoning_with_true_biases_beats_zero_motion_per_window() {
     let split = test_split("V1_02_medium");
-    let windows = TestWindows::new(&split.starts, &split.positions, &split.dp_true, WINDOW).unwrap();
+    let windows = TestWindows::new(&split.starts, &split.positions, &split.dp_true, WINDOW, 200).unwrap();
     let zero = evaluate(&windows, &zero_motion(&windows)).unwrap();
     let dp = dead_reckoning(&windows, &split.imu, &split.aligned).unwrap();
     let reckoned = evaluate(&windows, &dp).unwrap();

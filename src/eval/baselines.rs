@@ -193,7 +193,7 @@ mod tests {
                 [b[0] - a[0], b[1] - a[1], b[2] - a[2]]
             })
             .collect();
-        let windows = TestWindows::new(&starts, &synthetic.positions, &dp_true, window).unwrap();
+        let windows = TestWindows::new(&starts, &synthetic.positions, &dp_true, window, 200).unwrap();
         let dp = dead_reckoning(&windows, &synthetic.imu, &synthetic.ground_truth).unwrap();
         let errors = crate::eval::step_errors(&windows, &dp).unwrap();
         errors.into_iter().fold(0.0, f64::max)
@@ -279,7 +279,7 @@ mod tests {
             synthesize(&uniform_times(30), &constant_acceleration, Vector3::zeros(), [0.0; 3], [0.0; 3]);
         let starts: Vec<usize> = (0..21).collect();
         let dp = vec![[0.0; 3]; 21];
-        let windows = TestWindows::new(&starts, &synthetic.positions, &dp, 10).unwrap();
+        let windows = TestWindows::new(&starts, &synthetic.positions, &dp, 10, 200).unwrap();
         let short_imu = &synthetic.imu[..29];
         assert!(dead_reckoning(&windows, short_imu, &synthetic.ground_truth).is_err());
         synthetic.imu[12].t_ns = synthetic.imu[11].t_ns;
@@ -292,7 +292,7 @@ mod tests {
         let positions = vec![[0.0; 3]; 6];
         let starts = [0, 1, 2];
         let dp = vec![[0.0; 3]; 3];
-        let windows = TestWindows::new(&starts, &positions, &dp, 4).unwrap();
+        let windows = TestWindows::new(&starts, &positions, &dp, 4, 200).unwrap();
         assert_eq!(zero_motion(&windows), vec![[0.0; 3]; 3]);
         let train = [[1.0, 2.0, 3.0], [3.0, 4.0, 7.0]];
         assert_eq!(training_mean(&windows, &train).unwrap(), vec![[2.0, 3.0, 5.0]; 3]);

@@ -16,9 +16,11 @@
 //! therefore drifts even for perfect predictions.
 
 mod baselines;
+mod odometry;
 mod tum;
 
 pub use baselines::{dead_reckoning, training_mean, zero_motion, GRAVITY_M_S2};
+pub use odometry::{absolute_trajectory_error, relative_trajectory_error, steps_spanning};
 pub use tum::write_tum;
 
 use anyhow::{bail, ensure, Result};
@@ -59,6 +61,19 @@ pub struct Metrics {
     pub p90_m: f64,
     /// Drift at the last trajectory point.
     pub final_m: f64,
+    /// AirIO's ATE: RMSE of the drift over every trajectory point, no
+    /// alignment, from the true start. Chained mode only (the overlapping
+    /// sum is not an odometry trajectory).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ate_m: Option<f64>,
+    /// AirIO's RTE over 1 s (see [`relative_trajectory_error`]); chained
+    /// mode only, absent when the test split is shorter than 1 s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rte_1s_m: Option<f64>,
+    /// AirIO's RTE over 5 s; chained mode only, absent when the test split
+    /// is shorter than 5 s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rte_5s_m: Option<f64>,
 }
 
 /// Metrics under both integration modes, shaped as the summary JSON's
@@ -93,19 +108,24 @@ pub struct TestWindows<'a> {
     positions: &'a [[f64; 3]],
     dp_true: &'a [[f64; 3]],
     window: usize,
+    sample_rate_hz: u32,
 }
 
 impl<'a> TestWindows<'a> {
     /// `starts`: first sample of each window, consecutive (stride 1);
     /// `positions`: true world position of every aligned sample; `dp_true`:
-    /// one row per window; `window`: W, samples per window (at least 2).
+    /// one row per window; `window`: W, samples per window (at least 2);
+    /// `sample_rate_hz`: the rate of the series, which turns the RTE
+    /// horizons into trajectory steps.
     pub fn new(
         starts: &'a [usize],
         positions: &'a [[f64; 3]],
         dp_true: &'a [[f64; 3]],
         window: usize,
+        sample_rate_hz: u32,
     ) -> Result<Self> {
         ensure!(window >= 2, "window must span at least 2 samples, got {window}");
+        ensure!(sample_rate_hz > 0, "the sample rate must be positive");
         let Some(&last_start) = starts.last() else {
             bail!("no test windows to evaluate");
         };
@@ -130,7 +150,7 @@ impl<'a> TestWindows<'a> {
             dp_true.len(),
             starts.len()
         );
-        Ok(Self { starts, positions, dp_true, window })
+        Ok(Self { starts, positions, dp_true, window, sample_rate_hz })
     }
 
     /// Number of windows.
@@ -146,6 +166,11 @@ impl<'a> TestWindows<'a> {
     /// Samples per window (W).
     pub fn window(&self) -> usize {
         self.window
+    }
+
+    /// Seconds between two chained trajectory points (W - 1 samples).
+    pub fn chained_step_s(&self) -> f64 {
+        (self.window - 1) as f64 / f64::from(self.sample_rate_hz)
     }
 
     /// First sample of each window.
@@ -219,7 +244,15 @@ pub fn trajectory(
 pub fn metrics(windows: &TestWindows, dp_pred: &[[f64; 3]], integration: Integration) -> Result<Metrics> {
     let errors = step_errors(windows, dp_pred)?;
     let n = errors.len() as f64;
-    let drift = trajectory(windows, dp_pred, integration)?.drift_m;
+    let path = trajectory(windows, dp_pred, integration)?;
+    let rte = |horizon_s: f64| {
+        relative_trajectory_error(&path, steps_spanning(horizon_s, windows.chained_step_s()))
+    };
+    let (ate_m, rte_1s_m, rte_5s_m) = match integration {
+        Integration::Chained => (Some(absolute_trajectory_error(&path)), rte(1.0), rte(5.0)),
+        Integration::Overlapping => (None, None, None),
+    };
+    let drift = path.drift_m;
     // The anchor point guarantees a non-empty trajectory.
     let final_m = *drift.last().expect("trajectory holds at least its anchor point");
     let mut sorted = drift;
@@ -230,6 +263,9 @@ pub fn metrics(windows: &TestWindows, dp_pred: &[[f64; 3]], integration: Integra
         p50_m: percentile_of_sorted(&sorted, 0.5),
         p90_m: percentile_of_sorted(&sorted, 0.9),
         final_m,
+        ate_m,
+        rte_1s_m,
+        rte_5s_m,
     })
 }
 
@@ -280,7 +316,7 @@ mod tests {
         }
 
         fn windows(&self) -> TestWindows<'_> {
-            TestWindows::new(&self.starts, &self.positions, &self.dp_true, 3).unwrap()
+            TestWindows::new(&self.starts, &self.positions, &self.dp_true, 3, 200).unwrap()
         }
     }
 
@@ -295,6 +331,17 @@ mod tests {
         for (a, e) in pairs {
             assert!((a - e).abs() < 1e-12, "{actual:?} != {expected:?}");
         }
+        let optional = [
+            (actual.ate_m, expected.ate_m),
+            (actual.rte_1s_m, expected.rte_1s_m),
+            (actual.rte_5s_m, expected.rte_5s_m),
+        ];
+        for (a, e) in optional {
+            match (a, e) {
+                (Some(a), Some(e)) => assert!((a - e).abs() < 1e-12, "{actual:?} != {expected:?}"),
+                (a, e) => assert_eq!(a, e, "{actual:?} != {expected:?}"),
+            }
+        }
     }
 
     #[test]
@@ -308,13 +355,32 @@ mod tests {
         // (each window's first sample): drift 0, 1, 3, 4.
         assert_metrics(
             both.overlapping,
-            Metrics { drmse_m: 0.5f64.sqrt(), dmae_m: 0.5, p50_m: 2.0, p90_m: 3.7, final_m: 4.0 },
+            Metrics {
+                drmse_m: 0.5f64.sqrt(),
+                dmae_m: 0.5,
+                p50_m: 2.0,
+                p90_m: 3.7,
+                final_m: 4.0,
+                ate_m: None,
+                rte_1s_m: None,
+                rte_5s_m: None,
+            },
         );
         // Chained: windows 0 and 2; estimates 0, 1, 4 against x = 0, 2, 4:
-        // drift 0, 1, 0 -> sorted 0, 0, 1.
+        // drift 0, 1, 0 -> sorted 0, 0, 1; ATE sqrt(1 / 3). At 200 Hz a
+        // chained step is 10 ms, so 1 s needs 100 steps: no RTE.
         assert_metrics(
             both.chained,
-            Metrics { drmse_m: 0.5f64.sqrt(), dmae_m: 0.5, p50_m: 0.0, p90_m: 0.8, final_m: 0.0 },
+            Metrics {
+                drmse_m: 0.5f64.sqrt(),
+                dmae_m: 0.5,
+                p50_m: 0.0,
+                p90_m: 0.8,
+                final_m: 0.0,
+                ate_m: Some((1.0f64 / 3.0).sqrt()),
+                rte_1s_m: None,
+                rte_5s_m: None,
+            },
         );
         let chained = trajectory(&windows, &pred, Integration::Chained).unwrap();
         assert_eq!(chained.sample_indices, vec![0, 2, 4]);
@@ -351,7 +417,7 @@ mod tests {
         let positions = helix(700);
         let starts: Vec<usize> = (37..600).collect();
         let dp = true_dp(&starts, &positions, 10);
-        let windows = TestWindows::new(&starts, &positions, &dp, 10).unwrap();
+        let windows = TestWindows::new(&starts, &positions, &dp, 10, 200).unwrap();
         let both = evaluate(&windows, &dp).unwrap();
         assert_eq!(both.chained.drmse_m, 0.0);
         assert!(both.chained.final_m < 1e-12 && both.chained.p90_m < 1e-12, "{both:?}");
@@ -372,7 +438,7 @@ mod tests {
         let positions: Vec<[f64; 3]> = (0..300).map(|i| v.map(|component| component * i as f64)).collect();
         let starts: Vec<usize> = (0..200).collect();
         let dp = true_dp(&starts, &positions, window);
-        let windows = TestWindows::new(&starts, &positions, &dp, window).unwrap();
+        let windows = TestWindows::new(&starts, &positions, &dp, window, 200).unwrap();
         let speed = distance(&v, &[0.0; 3]);
         let traj = trajectory(&windows, &dp, Integration::Overlapping).unwrap();
         assert_eq!(traj.drift_m.len(), 200);
@@ -396,11 +462,11 @@ mod tests {
         let example = HandExample::new();
         let (s, p, d) = (&example.starts[..], &example.positions[..], &example.dp_true[..]);
         let message = |r: Result<TestWindows>| r.err().map(|e| e.to_string()).unwrap_or_default();
-        assert!(message(TestWindows::new(&[], p, &[], 3)).contains("no test windows"));
-        assert!(message(TestWindows::new(s, p, d, 1)).contains("at least 2"));
-        assert!(message(TestWindows::new(&[0, 2, 3, 4], p, d, 2)).contains("consecutive"));
-        assert!(message(TestWindows::new(s, p, d, 4)).contains("ends at sample 6"));
-        assert!(message(TestWindows::new(s, p, &d[..3], 3)).contains("3 true displacements"));
+        assert!(message(TestWindows::new(&[], p, &[], 3, 200)).contains("no test windows"));
+        assert!(message(TestWindows::new(s, p, d, 1, 200)).contains("at least 2"));
+        assert!(message(TestWindows::new(&[0, 2, 3, 4], p, d, 2, 200)).contains("consecutive"));
+        assert!(message(TestWindows::new(s, p, d, 4, 200)).contains("ends at sample 6"));
+        assert!(message(TestWindows::new(s, p, &d[..3], 3, 200)).contains("3 true displacements"));
         let windows = example.windows();
         let short = along_x(&[0.0; 3]);
         assert!(metrics(&windows, &short, Integration::Chained).is_err());
@@ -412,11 +478,23 @@ mod tests {
 
     #[test]
     fn mode_metrics_serialize_as_the_summary_shape() {
-        let m = Metrics { drmse_m: 0.1, dmae_m: 0.2, p50_m: 0.3, p90_m: 0.4, final_m: 0.5 };
-        let both = ModeMetrics { chained: m, overlapping: m };
+        let overlapping = Metrics {
+            drmse_m: 0.1,
+            dmae_m: 0.2,
+            p50_m: 0.3,
+            p90_m: 0.4,
+            final_m: 0.5,
+            ate_m: None,
+            rte_1s_m: None,
+            rte_5s_m: None,
+        };
+        let chained = Metrics { ate_m: Some(0.6), rte_1s_m: Some(0.7), rte_5s_m: Some(0.8), ..overlapping };
+        let both = ModeMetrics { chained, overlapping };
         let json = serde_json::to_value(both).unwrap();
         assert_eq!(json["chained"]["drmse_m"], 0.1);
+        assert_eq!(json["chained"]["rte_5s_m"], 0.8);
         assert_eq!(json["overlapping"]["final_m"], 0.5);
+        assert!(json["overlapping"].get("ate_m").is_none(), "{json}");
         let back: ModeMetrics = serde_json::from_value(json).unwrap();
         assert_eq!(back, both);
         assert_eq!(serde_json::to_string(&Integration::Overlapping).unwrap(), "\"overlapping\"");

@@ -58,6 +58,7 @@ impl Prepared {
             &self.data.aligned.position,
             &self.dp_test,
             self.data.options.window,
+            self.data.options.rate_hz,
         )
     }
 
