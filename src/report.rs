@@ -407,14 +407,13 @@ mod tests {
 
     #[test]
     fn json_follows_the_published_schema() {
-        let schema = crate::schema_check::load("summary.schema.json");
         let mut s = summary();
         s.baselines[0].note = Some("why".into());
         let value = serde_json::to_value(&s).unwrap();
-        crate::schema_check::conforms(&value, &schema, &schema, "$").unwrap();
+        crate::schema_check::validate(&value, "summary.schema.json").unwrap();
         let mut broken = value.clone();
         broken["models"][0]["metrics"]["chained"].as_object_mut().unwrap().remove("p90_m");
-        assert!(crate::schema_check::conforms(&broken, &schema, &schema, "$").is_err());
+        assert!(crate::schema_check::validate(&broken, "summary.schema.json").is_err());
     }
 
     #[test]

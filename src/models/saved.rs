@@ -209,19 +209,29 @@ mod tests {
 
     #[test]
     fn saved_files_conform_to_the_published_schema() {
-        let schema = crate::schema_check::load("model.schema.json");
         let mlp =
             Mlp::<f32>::new(MlpConfig { inputs: 24, hidden: vec![8], ..MlpConfig::default() }, 1).unwrap();
         let kan = Kan::<f32>::new(KanConfig { width: vec![24, 3, 3], ..KanConfig::default() }, 1).unwrap();
         for model in [Box::new(mlp) as Box<dyn Model<f32>>, Box::new(kan)] {
             let (t, _) = trained(model);
             let value: serde_json::Value = serde_json::from_str(&t.to_json().unwrap()).unwrap();
-            crate::schema_check::conforms(&value, &schema, &schema, "$").unwrap();
+            crate::schema_check::validate(&value, "model.schema.json").unwrap();
             let mut broken = value.clone();
             broken["dataset"]["alignment"] = serde_json::json!("nearest");
             assert!(
-                crate::schema_check::conforms(&broken, &schema, &schema, "$").is_err(),
-                "the checker must reject a bad enum"
+                crate::schema_check::validate(&broken, "model.schema.json").is_err(),
+                "the validator must reject a bad enum"
+            );
+            // Keywords the old hand-written checker ignored are enforced now.
+            let mut wide = value.clone();
+            match wide["architecture"]["kind"].as_str() {
+                Some("mlp") => wide["architecture"]["dropout"] = serde_json::json!(1.0),
+                _ => wide["architecture"]["width"] = serde_json::json!([24]),
+            }
+            assert!(
+                crate::schema_check::validate(&wide, "model.schema.json").is_err(),
+                "{}",
+                wide["architecture"]
             );
         }
     }

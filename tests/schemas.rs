@@ -1,0 +1,64 @@
+//! The published JSON Schemas hold for the files kanodo really writes: a
+//! model saved by `evaluate --save-model` and the `summary --json` of the
+//! same run, checked with a maintained JSON Schema (2020-12) validator.
+
+mod common;
+
+use serde_json::Value;
+use std::path::Path;
+use std::process::Command;
+
+fn kanodo(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).output().expect("the kanodo binary runs");
+    assert!(out.status.success(), "kanodo {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("temp paths are UTF-8")
+}
+
+fn validator(name: &str) -> jsonschema::Validator {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas").join(name);
+    let schema: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    jsonschema::meta::validate(&schema).unwrap_or_else(|e| panic!("{name} is not a valid JSON Schema: {e}"));
+    jsonschema::draft202012::new(&schema).unwrap()
+}
+
+fn violations(validator: &jsonschema::Validator, value: &Value) -> Vec<String> {
+    validator.iter_errors(value).map(|e| format!("{}: {e}", e.instance_path())).collect()
+}
+
+#[test]
+fn saved_models_and_summaries_of_a_real_run_conform() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = common::synthetic_recording(dir.path(), 2, 16, 8);
+    let mcap = dir.path().join("run.mcap");
+    kanodo(&["convert", s(&seq), s(&mcap), "--quiet"]);
+    let (model_schema, summary_schema) = (validator("model.schema.json"), validator("summary.schema.json"));
+    for model in ["mlp", "kan"] {
+        let weights = dir.path().join(format!("{model}.json"));
+        kanodo(&[
+            "evaluate",
+            s(&mcap),
+            "--model",
+            model,
+            "--max-epochs",
+            "2",
+            "--save-model",
+            s(&weights),
+            "--quiet",
+        ]);
+        let saved: Value = serde_json::from_str(&std::fs::read_to_string(&weights).unwrap()).unwrap();
+        assert_eq!(violations(&model_schema, &saved), Vec::<String>::new(), "{model}.json");
+    }
+    let summary: Value = serde_json::from_str(&kanodo(&["summary", s(&mcap), "--json"])).unwrap();
+    assert_eq!(violations(&summary_schema, &summary), Vec::<String>::new(), "summary --json");
+    // The summary carries both models and AirIO's metrics on the chained trajectory.
+    assert_eq!(summary["models"].as_array().map(Vec::len), Some(2), "{summary}");
+    assert!(summary["models"][0]["metrics"]["chained"]["ate_m"].is_number(), "{summary}");
+
+    let mut broken = summary.clone();
+    broken["models"][0]["metrics"]["chained"]["ate_m"] = serde_json::json!(-1.0);
+    assert!(!violations(&summary_schema, &broken).is_empty(), "a negative ATE must be rejected");
+}
