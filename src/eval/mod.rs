@@ -96,7 +96,7 @@ pub struct Trajectory {
     pub sample_indices: Vec<usize>,
     pub estimated: Vec<[f64; 3]>,
     pub truth: Vec<[f64; 3]>,
-    /// |estimated - truth| per point [m].
+    /// |estimated - truth| per point in metres.
     pub drift_m: Vec<f64>,
 }
 
@@ -203,7 +203,7 @@ pub fn rows_from_array(array: ArrayView2<f64>) -> Result<Vec<[f64; 3]>> {
     Ok(array.rows().into_iter().map(|row| [row[0], row[1], row[2]]).collect())
 }
 
-/// |dp_hat - dp| per window [m].
+/// |dp_hat - dp| per window in metres.
 pub fn step_errors(windows: &TestWindows, dp_pred: &[[f64; 3]]) -> Result<Vec<f64>> {
     windows.check_predictions(dp_pred)?;
     Ok(windows.dp_true.iter().zip(dp_pred).map(|(truth, pred)| distance(truth, pred)).collect())

@@ -22,7 +22,7 @@ pub fn absolute_trajectory_error(trajectory: &Trajectory) -> f64 {
 }
 
 /// Root mean square, over every start point i with i + `steps` inside the
-/// trajectory, of |(p_hat[i+steps] - p_hat[i]) - (p[i+steps] - p[i])|;
+/// trajectory, of `|(p_hat[i+steps] - p_hat[i]) - (p[i+steps] - p[i])|`;
 /// `None` when the trajectory is too short to hold one such pair.
 pub fn relative_trajectory_error(trajectory: &Trajectory, steps: usize) -> Option<f64> {
     let points = trajectory.estimated.len();
