@@ -26,6 +26,9 @@ struct Cli {
     /// No progress bars.
     #[arg(long, global = true)]
     quiet: bool,
+    /// Fail at once, instead of waiting, when another kanodo is writing the same file.
+    #[arg(long, global = true)]
+    no_wait: bool,
     #[command(subcommand)]
     command: Command,
 }
@@ -251,6 +254,8 @@ impl EvaluateArgs {
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     kanodo::interrupt::install_handler();
+    kanodo::atomic::fail_writes_past_size_limit();
+    kanodo::atomic::set_wait_for_other_writers(!cli.no_wait);
     match cli.command {
         Command::Convert { input, output, groundtruth, skip_bad_rows } => {
             let opts = ConvertOptions {

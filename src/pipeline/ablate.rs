@@ -299,6 +299,8 @@ pub fn ablate(opts: &AblateOptions) -> Result<Ablation> {
     let out_dir = opts.out_dir.clone().unwrap_or_else(|| default_out_dir(&opts.input));
     std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
     let state = state_path(&out_dir);
+    // Held from reading the recording until the result is renamed into it.
+    let _writing = crate::atomic::lock_destination(&opts.input)?;
     let logged = log::read_recording(&opts.input)?;
     let sequence = logged.sequence.clone().unwrap_or_else(|| {
         opts.input.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()

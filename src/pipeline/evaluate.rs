@@ -307,6 +307,10 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
         opts.save_model.is_none() || opts.models.len() == 1,
         "--save-model writes one model: pick it with --model mlp or --model kan"
     );
+    let output = opts.output.as_deref().unwrap_or(&opts.input);
+    // Held from the first read to the rename, so a concurrent evaluate waits
+    // and then merges with this one's results instead of dropping them.
+    let _writing = crate::atomic::lock_destination(output)?;
     let prepared = prepare(&opts.input, &opts.dataset)?;
     let mut ann = Annotations::new();
     annotate_ground_truth(&mut ann, &prepared)?;
@@ -375,7 +379,6 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
     let t0 = prepared.t_ns[0];
     ann.json_document(SUMMARY_NAME, t0, &summary)?;
     ann.log_text(&format!("{TOPIC_ROOT}/summary"), t0, "kanodo", &summary.table());
-    let output = opts.output.as_deref().unwrap_or(&opts.input);
     log::annotate(&opts.input, output, &replace, &ann)?;
     Ok(summary)
 }
