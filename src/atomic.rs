@@ -287,8 +287,10 @@ impl AtomicOutput {
     pub fn new(destination: &Path) -> Result<Self> {
         let dir = folder_of(destination)?;
         let lock = lock_destination(destination)?;
+        // Named after the destination, so an error about it names both.
+        let name = destination.file_name().map(|n| n.to_string_lossy()).unwrap_or_default();
         let temp = tempfile::Builder::new()
-            .prefix(".kanodo-")
+            .prefix(&format!(".{name}.kanodo-"))
             .suffix(".partial")
             .tempfile_in(dir)
             .with_context(|| format!("creating a temporary file in {}", dir.display()))?;

@@ -38,6 +38,29 @@ fn record_length_limit(file_size: u64) -> usize {
     usize::try_from(file_size).unwrap_or(usize::MAX).max(1 << 30)
 }
 
+/// The mcap crate's error as one line: its parse errors carry a multi-line,
+/// coloured trace of the fields being read, which would break the one-line
+/// error the command prints.
+fn one_line(error: mcap::McapError) -> anyhow::Error {
+    let text = error.to_string();
+    let mut plain = String::with_capacity(text.len());
+    let mut chars = text.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            // An ANSI colour sequence ends with its first letter.
+            chars.by_ref().find(char::is_ascii_alphabetic);
+        } else {
+            plain.push(c);
+        }
+    }
+    let parts: Vec<&str> = plain
+        .lines()
+        .map(|line| line.trim().trim_start_matches(|c: char| c.is_ascii_digit() || c == ':').trim())
+        .filter(|line| !line.is_empty() && !line.starts_with("at ") && !line.contains('━'))
+        .collect();
+    anyhow::anyhow!("{}", parts.join(" ").replace(": Error:", ":"))
+}
+
 /// An open MCAP file with its summary parsed.
 pub(super) struct McapFile {
     file: File,
@@ -56,7 +79,7 @@ impl McapFile {
                 .with_record_length_limit(record_length_limit(size)),
         );
         while let Some(event) = reader.next_event() {
-            match event.with_context(|| {
+            match event.map_err(one_line).with_context(|| {
                 format!("{} is not a complete MCAP file (truncated or corrupt)", path.display())
             })? {
                 SummaryReadEvent::ReadRequest(need) => {
@@ -77,8 +100,16 @@ impl McapFile {
         Ok(Self { file, size, path: path.to_path_buf(), summary })
     }
 
-    /// Reads `length` bytes at `offset`.
+    /// Reads `length` bytes at `offset`, which must lie inside the file (a
+    /// corrupt index must not make us allocate what the file cannot hold).
     pub fn read_at(&mut self, offset: u64, length: usize, buffer: &mut Vec<u8>) -> Result<()> {
+        if offset.checked_add(length as u64).is_none_or(|end| end > self.size) {
+            bail!(
+                "{}: a record of {length} bytes at offset {offset} would end past the end of the file ({} bytes; truncated or corrupt)",
+                self.path.display(),
+                self.size
+            );
+        }
         buffer.resize(length, 0);
         self.file
             .seek(SeekFrom::Start(offset))
@@ -106,16 +137,20 @@ impl McapFile {
             options = options.include_topics(topics.iter().copied());
         }
         let mut reader = IndexedReader::new_with_options(&self.summary, options)
+            .map_err(one_line)
             .with_context(|| format!("indexing the chunks of {}", self.path.display()))?;
         let mut buffer = Vec::new();
         let mut chunks_read = 0;
         while let Some(event) = reader.next_event() {
-            match event.with_context(|| format!("reading messages of {}", self.path.display()))? {
+            match event
+                .map_err(one_line)
+                .with_context(|| format!("reading messages of {}", self.path.display()))?
+            {
                 IndexedReadEvent::ReadChunkRequest { offset, length } => {
                     self.read_at(offset, length, &mut buffer)?;
-                    reader.insert_chunk_record_data(offset, &buffer).with_context(|| {
-                        format!("decompressing the chunk at offset {offset} of {}", self.path.display())
-                    })?;
+                    reader.insert_chunk_record_data(offset, &buffer).map_err(one_line).with_context(
+                        || format!("decompressing the chunk at offset {offset} of {}", self.path.display()),
+                    )?;
                     chunks_read += 1;
                 }
                 IndexedReadEvent::Message { header, data } => {
@@ -201,7 +236,7 @@ impl McapFile {
         }
         let mut buffer = Vec::new();
         self.read_at(offset, length, &mut buffer)?;
-        let record = mcap::parse_record(buffer[0], &buffer[9..]).with_context(|| {
+        let record = mcap::parse_record(buffer[0], &buffer[9..]).map_err(one_line).with_context(|| {
             format!("parsing the {what} record at offset {offset} of {}", self.path.display())
         })?;
         Ok(record.into_owned())
@@ -422,7 +457,7 @@ pub fn validate(path: &Path) -> Result<()> {
     let mut reader = LinearReader::new_with_options(options);
     let mut footer_seen = false;
     while let Some(event) = reader.next_event() {
-        match event.with_context(|| format!("{} fails validation", path.display()))? {
+        match event.map_err(one_line).with_context(|| format!("{} fails validation", path.display()))? {
             LinearReadEvent::ReadRequest(need) => {
                 let read =
                     file.read(reader.insert(need)).with_context(|| format!("reading {}", path.display()))?;
@@ -473,5 +508,46 @@ mod tests {
         });
         assert_eq!((chunks_read.unwrap(), imu_messages), (2, 200));
         assert_eq!(read_recording(&path).unwrap().imu.len(), 200);
+    }
+
+    #[test]
+    fn a_record_said_to_end_past_the_file_is_refused_before_allocating() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("small.mcap");
+        let mut writer = LogWriter::create(&path).unwrap();
+        writer.write_imu(&ImuSample { t_ns: 1, gyro: [0.0; 3], accel: [0.0; 3] }).unwrap();
+        writer.finish().unwrap();
+        let mut file = McapFile::open(&path).unwrap();
+        let mut buffer = Vec::new();
+        let err = format!("{:#}", file.read_at(16, 512 << 20, &mut buffer).unwrap_err());
+        assert!(err.contains("small.mcap") && err.contains("past the end of the file"), "{err}");
+        assert_eq!(buffer.capacity(), 0, "nothing allocated");
+        assert!(file.read_at(u64::MAX - 4, 8, &mut buffer).is_err(), "an offset near 2^64 does not wrap");
+    }
+
+    #[test]
+    fn parse_errors_of_the_mcap_crate_become_one_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("bad.mcap");
+        let mut writer = LogWriter::create(&path).unwrap();
+        writer.write_imu(&ImuSample { t_ns: 1, gyro: [0.0; 3], accel: [0.0; 3] }).unwrap();
+        writer.finish().unwrap();
+        // A byte near the end (inside a summary record) set to 1, found by
+        // the property tests: the crate's error was a multi-line coloured trace.
+        let mut bytes = std::fs::read(&path).unwrap();
+        let at = (bytes.len() as f64 * 0.9946) as usize;
+        let mut one_line_errors = 0;
+        for offset in at.saturating_sub(64)..bytes.len() {
+            let old = bytes[offset];
+            bytes[offset] = 1;
+            std::fs::write(&path, &bytes).unwrap();
+            bytes[offset] = old;
+            if let Err(e) = McapFile::open(&path) {
+                let message = format!("{e:#}");
+                assert!(!message.contains('\n') && !message.contains('\u{1b}'), "{message}");
+                one_line_errors += 1;
+            }
+        }
+        assert!(one_line_errors > 0, "some of those bytes must break the file");
     }
 }

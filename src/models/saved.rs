@@ -97,6 +97,7 @@ impl TrainedModel {
         }
         let file: ModelFile =
             serde_json::from_value(value).with_context(|| format!("{origin}: malformed model file"))?;
+        fits_stored_parameters(&file.architecture, &file.tensors, origin)?;
         let mut model =
             file.architecture.build::<f32>(0).with_context(|| format!("{origin}: bad architecture"))?;
         model.load_tensors(&file.tensors).with_context(|| {
@@ -138,6 +139,33 @@ impl TrainedModel {
         ensure!(found == kind, "{}: holds a {found} model, expected {kind}", path.display());
         Ok(loaded)
     }
+}
+
+/// Checks, before the model is built, that each layer of `architecture` needs
+/// no more parameters than the file stores in all: building allocates every
+/// weight, so a corrupt width (2^64) must be an error, not an allocation.
+fn fits_stored_parameters(architecture: &Architecture, tensors: &[NamedTensor], origin: &str) -> Result<()> {
+    let stored: usize = tensors.iter().map(|t| t.data.len()).sum();
+    let (widths, per_edge) = match architecture {
+        Architecture::Mlp(c) => {
+            let widths =
+                std::iter::once(c.inputs).chain(c.hidden.iter().copied()).chain([c.outputs]).collect();
+            (widths, Some(1))
+        }
+        // Every KAN edge holds grid + order spline coefficients.
+        Architecture::Kan(c) => (c.width.clone(), c.grid.checked_add(c.spline_order)),
+    };
+    for layer in widths.windows(2) {
+        let needed = per_edge.and_then(|k| layer[0].checked_mul(layer[1])?.checked_mul(k));
+        ensure!(
+            needed.is_some_and(|n| n <= stored),
+            "{origin}: a {} x {} layer of the {} architecture needs more parameters than the {stored} the file holds",
+            layer[0],
+            layer[1],
+            architecture.name()
+        );
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -203,6 +231,11 @@ mod tests {
         value["architecture"]["width"] = serde_json::json!([24, 4]);
         let err = format!("{:#}", TrainedModel::from_json(&value.to_string(), "m.json").err().unwrap());
         assert!(err.contains("do not fit") && err.contains("shape"), "{err}");
+        // Found by the property tests: building this allocated before anything was checked.
+        let mut value: serde_json::Value = serde_json::from_str(&json).unwrap();
+        value["architecture"]["width"] = serde_json::json!([24, u64::MAX]);
+        let err = format!("{:#}", TrainedModel::from_json(&value.to_string(), "m.json").err().unwrap());
+        assert!(err.contains("m.json") && err.contains("needs more parameters"), "{err}");
         let err = TrainedModel::from_json("{\"format\":\"other\"}", "m.json").err().unwrap().to_string();
         assert!(err.contains("not a kanodo model"), "{err}");
     }
