@@ -276,3 +276,18 @@ fn write_sensor_yamls(mav0: &Path, width: u32, height: u32) {
     }
     fs::write(mav0.join("body.yaml"), "comment: synthetic MAV body\n").expect("writing body.yaml");
 }
+
+/// The full-size benchmark recording as an official zip in `work`
+/// (`synthetic_<frames>.zip`, 2 x 2,912 frames is about 1.2 GB), generated
+/// on first use and kept for later runs.
+pub fn synthetic_zip(work: &Path, frames_per_camera: usize) -> PathBuf {
+    let zip = work.join(format!("synthetic_{frames_per_camera}.zip"));
+    if !zip.is_file() {
+        println!("generating {frames_per_camera} frames per camera into {} (once)...", zip.display());
+        let seq_dir = work.join(format!("synthetic_{frames_per_camera}"));
+        let seq = synthetic_recording(&seq_dir, frames_per_camera, 752, 480);
+        official_zip(&seq, &zip, false);
+        fs::remove_dir_all(&seq_dir).expect("remove generated folder");
+    }
+    zip
+}
