@@ -289,7 +289,12 @@ impl AtomicOutput {
         let lock = lock_destination(destination)?;
         // Named after the destination, so an error about it names both.
         let name = destination.file_name().map(|n| n.to_string_lossy()).unwrap_or_default();
-        let temp = tempfile::Builder::new()
+        let mut builder = tempfile::Builder::new();
+        // The mode of a plain new file (0666 less the umask), not tempfile's
+        // private 0600, since the temporary file becomes the output.
+        #[cfg(unix)]
+        builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o666));
+        let temp = builder
             .prefix(&format!(".{name}.kanodo-"))
             .suffix(".partial")
             .tempfile_in(dir)
@@ -356,6 +361,15 @@ mod tests {
         fs::write(out.temp_path(), b"new").unwrap();
         out.commit().unwrap();
         assert_eq!(fs::read(&dest).unwrap(), b"new");
+        #[cfg(target_os = "linux")]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let status = fs::read_to_string("/proc/self/status").unwrap();
+            let umask = status.lines().find_map(|l| l.strip_prefix("Umask:")).unwrap().trim();
+            let umask = u32::from_str_radix(umask, 8).unwrap();
+            let mode = fs::metadata(&dest).unwrap().permissions().mode() & 0o777;
+            assert_eq!(mode, 0o666 & !umask, "the mode of a plain new file");
+        }
     }
 
     /// Holds `destination`'s lock the way another process would: its own

@@ -3,6 +3,7 @@
 //! and the training report. Schema: `schemas/model.schema.json`.
 
 use super::{Architecture, Model, NamedTensor};
+use crate::atomic::AtomicOutput;
 use crate::dataset::{DatasetOptions, Scaler, SplitWindows, CHANNELS};
 use crate::train::{predict_dp, TrainOptions, TrainReport};
 use anyhow::{bail, ensure, Context, Result};
@@ -121,9 +122,12 @@ impl TrainedModel {
         })
     }
 
+    /// Writes the file whole or not at all (see [`crate::atomic`]).
     pub fn save(&self, path: &Path) -> Result<()> {
-        std::fs::write(path, self.to_json()?)
-            .with_context(|| format!("writing model file {}", path.display()))
+        let output = AtomicOutput::new(path)?;
+        std::fs::write(output.temp_path(), self.to_json()?)
+            .with_context(|| format!("writing model file {}", output.temp_path().display()))?;
+        output.commit()
     }
 
     pub fn load(path: &Path) -> Result<TrainedModel> {
