@@ -38,11 +38,22 @@ fn record_length_limit(file_size: u64) -> usize {
     usize::try_from(file_size).unwrap_or(usize::MAX).max(1 << 30)
 }
 
-/// The mcap crate's error as one line: its parse errors carry a multi-line,
-/// coloured trace of the fields being read, which would break the one-line
-/// error the command prints.
+/// The mcap crate's error, with its sources, as one line: a parse error's
+/// source is a multi-line, coloured trace of the fields being read, which
+/// would break the one-line error the command prints.
 fn one_line(error: mcap::McapError) -> anyhow::Error {
-    let text = error.to_string();
+    let mut parts = vec![error.to_string()];
+    let mut source = std::error::Error::source(&error);
+    while let Some(inner) = source {
+        parts.push(flatten(&inner.to_string()));
+        source = inner.source();
+    }
+    anyhow::anyhow!("{}", parts.join(": "))
+}
+
+/// `text` without ANSI colour sequences, blank or decorative lines and
+/// source locations (`at file:line`), its lines joined by spaces.
+fn flatten(text: &str) -> String {
     let mut plain = String::with_capacity(text.len());
     let mut chars = text.chars();
     while let Some(c) = chars.next() {
@@ -53,12 +64,12 @@ fn one_line(error: mcap::McapError) -> anyhow::Error {
             plain.push(c);
         }
     }
-    let parts: Vec<&str> = plain
+    let lines: Vec<&str> = plain
         .lines()
         .map(|line| line.trim().trim_start_matches(|c: char| c.is_ascii_digit() || c == ':').trim())
         .filter(|line| !line.is_empty() && !line.starts_with("at ") && !line.contains('━'))
         .collect();
-    anyhow::anyhow!("{}", parts.join(" ").replace(": Error:", ":"))
+    lines.join(" ")
 }
 
 /// An open MCAP file with its summary parsed.
@@ -527,27 +538,15 @@ mod tests {
 
     #[test]
     fn parse_errors_of_the_mcap_crate_become_one_line() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("bad.mcap");
-        let mut writer = LogWriter::create(&path).unwrap();
-        writer.write_imu(&ImuSample { t_ns: 1, gyro: [0.0; 3], accel: [0.0; 3] }).unwrap();
-        writer.finish().unwrap();
-        // A byte near the end (inside a summary record) set to 1, found by
-        // the property tests: the crate's error was a multi-line coloured trace.
-        let mut bytes = std::fs::read(&path).unwrap();
-        let at = (bytes.len() as f64 * 0.9946) as usize;
-        let mut one_line_errors = 0;
-        for offset in at.saturating_sub(64)..bytes.len() {
-            let old = bytes[offset];
-            bytes[offset] = 1;
-            std::fs::write(&path, &bytes).unwrap();
-            bytes[offset] = old;
-            if let Err(e) = McapFile::open(&path) {
-                let message = format!("{e:#}");
-                assert!(!message.contains('\n') && !message.contains('\u{1b}'), "{message}");
-                one_line_errors += 1;
-            }
-        }
-        assert!(one_line_errors > 0, "some of those bytes must break the file");
+        // A channel record cut inside its topic string, as the property
+        // tests found in a mutated summary: the crate's text is a
+        // multi-line, coloured trace of the fields being parsed.
+        let garbage = [1, 0, 2, 0, 0xff, 0xff, 0, 0];
+        let error = || mcap::parse_record(mcap::records::op::CHANNEL, &garbage).unwrap_err();
+        let message = format!("{:#}", anyhow::Error::from(error()));
+        assert!(message.contains('\n'), "the crate's own message: {message}");
+        let flat = one_line(error()).to_string();
+        assert!(!flat.contains('\n') && !flat.contains('\u{1b}') && !flat.contains('━'), "{flat}");
+        assert!(flat.contains("Channel"), "what was being parsed stays: {flat}");
     }
 }

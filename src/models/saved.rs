@@ -98,7 +98,7 @@ impl TrainedModel {
         }
         let file: ModelFile =
             serde_json::from_value(value).with_context(|| format!("{origin}: malformed model file"))?;
-        fits_stored_parameters(&file.architecture, &file.tensors, origin)?;
+        check_before_building(&file.architecture, &file.tensors, origin)?;
         let mut model =
             file.architecture.build::<f32>(0).with_context(|| format!("{origin}: bad architecture"))?;
         model.load_tensors(&file.tensors).with_context(|| {
@@ -145,10 +145,20 @@ impl TrainedModel {
     }
 }
 
-/// Checks, before the model is built, that each layer of `architecture` needs
-/// no more parameters than the file stores in all: building allocates every
-/// weight, so a corrupt width (2^64) must be an error, not an allocation.
-fn fits_stored_parameters(architecture: &Architecture, tensors: &[NamedTensor], origin: &str) -> Result<()> {
+/// What building the model would panic or run out of memory on, checked
+/// first: each layer of `architecture` may need no more parameters than the
+/// file stores in all (building allocates every weight, so a corrupt width of
+/// 2^64 must be an error, not an allocation), and a KAN's noise scale must be
+/// a number >= 0 (its initial coefficients are drawn from +-noise_scale / 2G;
+/// `Kan::new` does not check it, and the loader overwrites them anyway).
+fn check_before_building(architecture: &Architecture, tensors: &[NamedTensor], origin: &str) -> Result<()> {
+    if let Architecture::Kan(c) = architecture {
+        ensure!(
+            c.noise_scale.is_finite() && c.noise_scale >= 0.0,
+            "{origin}: the KAN's noise_scale must be a finite number >= 0, found {}",
+            c.noise_scale
+        );
+    }
     let stored: usize = tensors.iter().map(|t| t.data.len()).sum();
     let (widths, per_edge) = match architecture {
         Architecture::Mlp(c) => {
@@ -240,6 +250,10 @@ mod tests {
         value["architecture"]["width"] = serde_json::json!([24, u64::MAX]);
         let err = format!("{:#}", TrainedModel::from_json(&value.to_string(), "m.json").err().unwrap());
         assert!(err.contains("m.json") && err.contains("needs more parameters"), "{err}");
+        let mut value: serde_json::Value = serde_json::from_str(&json).unwrap();
+        value["architecture"]["noise_scale"] = serde_json::json!(-1);
+        let err = format!("{:#}", TrainedModel::from_json(&value.to_string(), "m.json").err().unwrap());
+        assert!(err.contains("m.json") && err.contains("noise_scale"), "{err}");
         let err = TrainedModel::from_json("{\"format\":\"other\"}", "m.json").err().unwrap().to_string();
         assert!(err.contains("not a kanodo model"), "{err}");
     }
