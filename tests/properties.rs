@@ -6,7 +6,7 @@
 //! panic, no hang (each call has a deadline), no huge allocation (a length of
 //! 2^60 would abort the process), and an error that names the file.
 //!
-//! `KANODO_PROPTEST_CASES` sets the cases per test (default 64, which keeps
+//! `KANODO_PROPTEST_CASES` sets the cases per test (default 256, which keeps
 //! the whole file well under a minute in CI); a failing case is shrunk and
 //! printed by proptest.
 
@@ -26,7 +26,7 @@ use std::time::Duration;
 const DEADLINE: Duration = Duration::from_secs(20);
 
 fn cases() -> u32 {
-    std::env::var("KANODO_PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(64)
+    std::env::var("KANODO_PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(256)
 }
 
 fn runner() -> TestRunner {
