@@ -38,6 +38,40 @@ fn record_length_limit(file_size: u64) -> usize {
     usize::try_from(file_size).unwrap_or(usize::MAX).max(1 << 30)
 }
 
+/// The mcap crate's error, with its sources, as one line: a parse error's
+/// source is a multi-line, coloured trace of the fields being read, which
+/// would break the one-line error the command prints.
+fn one_line(error: mcap::McapError) -> anyhow::Error {
+    let mut parts = vec![error.to_string()];
+    let mut source = std::error::Error::source(&error);
+    while let Some(inner) = source {
+        parts.push(flatten(&inner.to_string()));
+        source = inner.source();
+    }
+    anyhow::anyhow!("{}", parts.join(": "))
+}
+
+/// `text` without ANSI colour sequences, blank or decorative lines and
+/// source locations (`at file:line`), its lines joined by spaces.
+fn flatten(text: &str) -> String {
+    let mut plain = String::with_capacity(text.len());
+    let mut chars = text.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            // An ANSI colour sequence ends with its first letter.
+            chars.by_ref().find(char::is_ascii_alphabetic);
+        } else {
+            plain.push(c);
+        }
+    }
+    let lines: Vec<&str> = plain
+        .lines()
+        .map(|line| line.trim().trim_start_matches(|c: char| c.is_ascii_digit() || c == ':').trim())
+        .filter(|line| !line.is_empty() && !line.starts_with("at ") && !line.contains('━'))
+        .collect();
+    lines.join(" ")
+}
+
 /// An open MCAP file with its summary parsed.
 pub(super) struct McapFile {
     file: File,
@@ -56,7 +90,7 @@ impl McapFile {
                 .with_record_length_limit(record_length_limit(size)),
         );
         while let Some(event) = reader.next_event() {
-            match event.with_context(|| {
+            match event.map_err(one_line).with_context(|| {
                 format!("{} is not a complete MCAP file (truncated or corrupt)", path.display())
             })? {
                 SummaryReadEvent::ReadRequest(need) => {
@@ -77,8 +111,16 @@ impl McapFile {
         Ok(Self { file, size, path: path.to_path_buf(), summary })
     }
 
-    /// Reads `length` bytes at `offset`.
+    /// Reads `length` bytes at `offset`, which must lie inside the file (a
+    /// corrupt index must not make us allocate what the file cannot hold).
     pub fn read_at(&mut self, offset: u64, length: usize, buffer: &mut Vec<u8>) -> Result<()> {
+        if offset.checked_add(length as u64).is_none_or(|end| end > self.size) {
+            bail!(
+                "{}: a record of {length} bytes at offset {offset} would end past the end of the file ({} bytes; truncated or corrupt)",
+                self.path.display(),
+                self.size
+            );
+        }
         buffer.resize(length, 0);
         self.file
             .seek(SeekFrom::Start(offset))
@@ -106,16 +148,20 @@ impl McapFile {
             options = options.include_topics(topics.iter().copied());
         }
         let mut reader = IndexedReader::new_with_options(&self.summary, options)
+            .map_err(one_line)
             .with_context(|| format!("indexing the chunks of {}", self.path.display()))?;
         let mut buffer = Vec::new();
         let mut chunks_read = 0;
         while let Some(event) = reader.next_event() {
-            match event.with_context(|| format!("reading messages of {}", self.path.display()))? {
+            match event
+                .map_err(one_line)
+                .with_context(|| format!("reading messages of {}", self.path.display()))?
+            {
                 IndexedReadEvent::ReadChunkRequest { offset, length } => {
                     self.read_at(offset, length, &mut buffer)?;
-                    reader.insert_chunk_record_data(offset, &buffer).with_context(|| {
-                        format!("decompressing the chunk at offset {offset} of {}", self.path.display())
-                    })?;
+                    reader.insert_chunk_record_data(offset, &buffer).map_err(one_line).with_context(
+                        || format!("decompressing the chunk at offset {offset} of {}", self.path.display()),
+                    )?;
                     chunks_read += 1;
                 }
                 IndexedReadEvent::Message { header, data } => {
@@ -201,7 +247,7 @@ impl McapFile {
         }
         let mut buffer = Vec::new();
         self.read_at(offset, length, &mut buffer)?;
-        let record = mcap::parse_record(buffer[0], &buffer[9..]).with_context(|| {
+        let record = mcap::parse_record(buffer[0], &buffer[9..]).map_err(one_line).with_context(|| {
             format!("parsing the {what} record at offset {offset} of {}", self.path.display())
         })?;
         Ok(record.into_owned())
@@ -422,7 +468,7 @@ pub fn validate(path: &Path) -> Result<()> {
     let mut reader = LinearReader::new_with_options(options);
     let mut footer_seen = false;
     while let Some(event) = reader.next_event() {
-        match event.with_context(|| format!("{} fails validation", path.display()))? {
+        match event.map_err(one_line).with_context(|| format!("{} fails validation", path.display()))? {
             LinearReadEvent::ReadRequest(need) => {
                 let read =
                     file.read(reader.insert(need)).with_context(|| format!("reading {}", path.display()))?;
@@ -473,5 +519,34 @@ mod tests {
         });
         assert_eq!((chunks_read.unwrap(), imu_messages), (2, 200));
         assert_eq!(read_recording(&path).unwrap().imu.len(), 200);
+    }
+
+    #[test]
+    fn a_record_said_to_end_past_the_file_is_refused_before_allocating() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("small.mcap");
+        let mut writer = LogWriter::create(&path).unwrap();
+        writer.write_imu(&ImuSample { t_ns: 1, gyro: [0.0; 3], accel: [0.0; 3] }).unwrap();
+        writer.finish().unwrap();
+        let mut file = McapFile::open(&path).unwrap();
+        let mut buffer = Vec::new();
+        let err = format!("{:#}", file.read_at(16, 512 << 20, &mut buffer).unwrap_err());
+        assert!(err.contains("small.mcap") && err.contains("past the end of the file"), "{err}");
+        assert_eq!(buffer.capacity(), 0, "nothing allocated");
+        assert!(file.read_at(u64::MAX - 4, 8, &mut buffer).is_err(), "an offset near 2^64 does not wrap");
+    }
+
+    #[test]
+    fn parse_errors_of_the_mcap_crate_become_one_line() {
+        // A channel record cut inside its topic string, as the property
+        // tests found in a mutated summary: the crate's text is a
+        // multi-line, coloured trace of the fields being parsed.
+        let garbage = [1, 0, 2, 0, 0xff, 0xff, 0, 0];
+        let error = || mcap::parse_record(mcap::records::op::CHANNEL, &garbage).unwrap_err();
+        let message = format!("{:#}", anyhow::Error::from(error()));
+        assert!(message.contains('\n'), "the crate's own message: {message}");
+        let flat = one_line(error()).to_string();
+        assert!(!flat.contains('\n') && !flat.contains('\u{1b}') && !flat.contains('━'), "{flat}");
+        assert!(flat.contains("Channel"), "what was being parsed stays: {flat}");
     }
 }

@@ -3,6 +3,7 @@
 //! and the training report. Schema: `schemas/model.schema.json`.
 
 use super::{Architecture, Model, NamedTensor};
+use crate::atomic::AtomicOutput;
 use crate::dataset::{DatasetOptions, Scaler, SplitWindows, CHANNELS};
 use crate::train::{predict_dp, TrainOptions, TrainReport};
 use anyhow::{bail, ensure, Context, Result};
@@ -97,6 +98,7 @@ impl TrainedModel {
         }
         let file: ModelFile =
             serde_json::from_value(value).with_context(|| format!("{origin}: malformed model file"))?;
+        check_before_building(&file.architecture, &file.tensors, origin)?;
         let mut model =
             file.architecture.build::<f32>(0).with_context(|| format!("{origin}: bad architecture"))?;
         model.load_tensors(&file.tensors).with_context(|| {
@@ -120,9 +122,12 @@ impl TrainedModel {
         })
     }
 
+    /// Writes the file whole or not at all (see [`crate::atomic`]).
     pub fn save(&self, path: &Path) -> Result<()> {
-        std::fs::write(path, self.to_json()?)
-            .with_context(|| format!("writing model file {}", path.display()))
+        let output = AtomicOutput::new(path)?;
+        std::fs::write(output.temp_path(), self.to_json()?)
+            .with_context(|| format!("writing model file {}", output.temp_path().display()))?;
+        output.commit()
     }
 
     pub fn load(path: &Path) -> Result<TrainedModel> {
@@ -138,6 +143,43 @@ impl TrainedModel {
         ensure!(found == kind, "{}: holds a {found} model, expected {kind}", path.display());
         Ok(loaded)
     }
+}
+
+/// What building the model would panic or run out of memory on, checked
+/// first: each layer of `architecture` may need no more parameters than the
+/// file stores in all (building allocates every weight, so a corrupt width of
+/// 2^64 must be an error, not an allocation), and a KAN's noise scale must be
+/// a number >= 0 (its initial coefficients are drawn from +-noise_scale / 2G;
+/// `Kan::new` does not check it, and the loader overwrites them anyway).
+fn check_before_building(architecture: &Architecture, tensors: &[NamedTensor], origin: &str) -> Result<()> {
+    if let Architecture::Kan(c) = architecture {
+        ensure!(
+            c.noise_scale.is_finite() && c.noise_scale >= 0.0,
+            "{origin}: the KAN's noise_scale must be a finite number >= 0, found {}",
+            c.noise_scale
+        );
+    }
+    let stored: usize = tensors.iter().map(|t| t.data.len()).sum();
+    let (widths, per_edge) = match architecture {
+        Architecture::Mlp(c) => {
+            let widths =
+                std::iter::once(c.inputs).chain(c.hidden.iter().copied()).chain([c.outputs]).collect();
+            (widths, Some(1))
+        }
+        // Every KAN edge holds grid + order spline coefficients.
+        Architecture::Kan(c) => (c.width.clone(), c.grid.checked_add(c.spline_order)),
+    };
+    for layer in widths.windows(2) {
+        let needed = per_edge.and_then(|k| layer[0].checked_mul(layer[1])?.checked_mul(k));
+        ensure!(
+            needed.is_some_and(|n| n <= stored),
+            "{origin}: a {} x {} layer of the {} architecture needs more parameters than the {stored} the file holds",
+            layer[0],
+            layer[1],
+            architecture.name()
+        );
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -203,6 +245,15 @@ mod tests {
         value["architecture"]["width"] = serde_json::json!([24, 4]);
         let err = format!("{:#}", TrainedModel::from_json(&value.to_string(), "m.json").err().unwrap());
         assert!(err.contains("do not fit") && err.contains("shape"), "{err}");
+        // Found by the property tests: building this allocated before anything was checked.
+        let mut value: serde_json::Value = serde_json::from_str(&json).unwrap();
+        value["architecture"]["width"] = serde_json::json!([24, u64::MAX]);
+        let err = format!("{:#}", TrainedModel::from_json(&value.to_string(), "m.json").err().unwrap());
+        assert!(err.contains("m.json") && err.contains("needs more parameters"), "{err}");
+        let mut value: serde_json::Value = serde_json::from_str(&json).unwrap();
+        value["architecture"]["noise_scale"] = serde_json::json!(-1);
+        let err = format!("{:#}", TrainedModel::from_json(&value.to_string(), "m.json").err().unwrap());
+        assert!(err.contains("m.json") && err.contains("noise_scale"), "{err}");
         let err = TrainedModel::from_json("{\"format\":\"other\"}", "m.json").err().unwrap().to_string();
         assert!(err.contains("not a kanodo model"), "{err}");
     }
