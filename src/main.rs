@@ -11,6 +11,7 @@ use kanodo::pipeline::convert::{convert, ConvertOptions};
 use kanodo::pipeline::crosseval::{crosseval, CrossEvalOptions};
 use kanodo::pipeline::demo::{run_demo, DemoOptions};
 use kanodo::pipeline::evaluate::{evaluate, stored_summary, EvaluateOptions, MODEL_NAMES};
+use kanodo::pipeline::export::{export, ExportOptions};
 use kanodo::pipeline::study_report::{report, ReportOptions};
 use std::io::Write as _;
 use std::path::PathBuf;
@@ -59,6 +60,16 @@ enum Command {
         file: PathBuf,
         #[arg(long, default_value = "report")]
         out: PathBuf,
+    },
+    /// Write an evaluated file's chained trajectories as TUM files (for evo) and its dp per window as CSV.
+    Export {
+        file: PathBuf,
+        /// Folder for groundtruth.tum and one <predictor>.tum per model and baseline.
+        #[arg(long, value_name = "DIR", required_unless_present = "csv")]
+        tum: Option<PathBuf>,
+        /// Folder for train.csv, val.csv and test.csv: window end time, true dp, each predictor's dp.
+        #[arg(long, value_name = "DIR")]
+        csv: Option<PathBuf>,
     },
     /// Print the evaluation summary stored in an MCAP (the study's Table 2 layout).
     Summary {
@@ -301,6 +312,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Report { file, out } => {
             let written = report(&ReportOptions { input: file, out_dir: out })?;
             emit(&format!("wrote {} and {} figures", written.markdown.display(), written.figures.len()))?;
+        }
+        Command::Export { file, tum, csv } => {
+            let written = export(&ExportOptions { input: file, tum_dir: tum, csv_dir: csv })?;
+            let names: Vec<String> = written.files.iter().map(|f| f.display().to_string()).collect();
+            emit(&format!("wrote {}", names.join(", ")))?;
         }
         Command::Summary { file, json } => {
             let summary = stored_summary(&file)?.with_context(|| {

@@ -7,4 +7,5 @@ pub mod convert;
 pub mod crosseval;
 pub mod demo;
 pub mod evaluate;
+pub mod export;
 pub mod study_report;

@@ -32,7 +32,36 @@ pub struct ReportOutput {
     pub figures: Vec<PathBuf>,
 }
 
-/// A predictor as it appears in the file: its label and topic prefix.
+/// A predictor as evaluate writes it into a file: its name in the summary,
+/// the prefix of its annotation topics, and whether it is a model (else a
+/// baseline). `report` and `export` both find the topics through this.
+pub(crate) struct PredictorTopics {
+    pub(crate) name: String,
+    pub(crate) prefix: String,
+    pub(crate) model: bool,
+}
+
+/// Every model, then every baseline, of `summary`.
+pub(crate) fn predictor_topics(summary: &Summary) -> Vec<PredictorTopics> {
+    let models = summary.models.iter().map(|m| PredictorTopics {
+        name: m.name.clone(),
+        prefix: format!("{TOPIC_ROOT}/{}", m.name),
+        model: true,
+    });
+    let baselines = summary.baselines.iter().map(|b| PredictorTopics {
+        name: b.name.clone(),
+        prefix: format!("{TOPIC_ROOT}/baseline/{}", b.name),
+        model: false,
+    });
+    models.chain(baselines).collect()
+}
+
+/// Prefix of the ground-truth side of the annotations (true dp, true chain).
+pub(crate) fn groundtruth_prefix() -> String {
+    format!("{TOPIC_ROOT}/groundtruth")
+}
+
+/// A predictor as a figure draws it: its label, topic prefix and colour.
 struct Predictor {
     label: String,
     prefix: String,
@@ -42,24 +71,17 @@ struct Predictor {
 }
 
 fn predictors(summary: &Summary) -> Vec<Predictor> {
-    let color = |i: usize| i + 1;
-    let models = summary.models.iter().enumerate().map(|(i, m)| Predictor {
-        label: m.name.clone(),
-        prefix: format!("{TOPIC_ROOT}/{}", m.name),
-        model: true,
-        color: color(i),
-    });
-    let first_baseline = summary.models.len();
-    let baselines =
-        summary.baselines.iter().enumerate().filter(|(_, b)| b.name != LEFT_OUT_OF_FIGURES).map(|(i, b)| {
-            Predictor {
-                label: format!("baseline {}", b.name),
-                prefix: format!("{TOPIC_ROOT}/baseline/{}", b.name),
-                model: false,
-                color: color(first_baseline + i),
-            }
-        });
-    models.chain(baselines).collect()
+    predictor_topics(summary)
+        .into_iter()
+        .enumerate()
+        .filter(|(_, p)| p.model || p.name != LEFT_OUT_OF_FIGURES)
+        .map(|(i, p)| Predictor {
+            label: if p.model { p.name } else { format!("baseline {}", p.name) },
+            prefix: p.prefix,
+            model: p.model,
+            color: i + 1,
+        })
+        .collect()
 }
 
 fn xy(path: &Path, topic: &str) -> Result<Vec<(f64, f64)>> {
@@ -107,7 +129,7 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
 
     let mut top = vec![Series {
         label: "ground truth".into(),
-        points: xy(input, &format!("{TOPIC_ROOT}/groundtruth/trajectory"))?,
+        points: xy(input, &format!("{}/trajectory", groundtruth_prefix()))?,
         emphasis: true,
         color: 0,
     }];

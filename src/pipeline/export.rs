@@ -1,0 +1,381 @@
+//! `kanodo export`: an evaluated MCAP's results as the files odometry tools
+//! read, drawn only from what the file holds (the summary and the
+//! annotation topics evaluate wrote):
+//!
+//! - `--tum DIR`: `groundtruth.tum` and one `<predictor>.tum` per model and
+//!   baseline, the chained trajectory over the test split in evo's TUM
+//!   format, so `evo_ape tum groundtruth.tum kan.tum` reproduces
+//!   `metrics.chained.ate_m` (see `eval::odometry`).
+//! - `--csv DIR`: `train.csv`, `val.csv`, `test.csv`, one row per window:
+//!   its end time, the true dp and every predictor's dp (see [`Split`] and
+//!   the README for the columns).
+//!
+//! Every file is written to a temporary file and renamed into place.
+
+use super::evaluate::stored_summary;
+use super::study_report::{groundtruth_prefix, predictor_topics, PredictorTopics};
+use crate::atomic::AtomicOutput;
+use crate::eval::write_tum;
+use crate::log;
+use crate::recording::GroundTruthSample;
+use crate::report::Summary;
+use anyhow::{bail, ensure, Context, Result};
+use nalgebra::{Quaternion, UnitQuaternion};
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+pub struct ExportOptions {
+    /// An MCAP file `kanodo evaluate` has annotated.
+    pub input: PathBuf,
+    /// Folder for the TUM trajectories (created if missing).
+    pub tum_dir: Option<PathBuf>,
+    /// Folder for the per-split dp tables (created if missing).
+    pub csv_dir: Option<PathBuf>,
+}
+
+/// The files one export wrote, in the order written.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ExportOutput {
+    pub files: Vec<PathBuf>,
+}
+
+/// File stem of the ground-truth trajectory and column prefix of the true dp.
+pub const GROUND_TRUTH_NAME: &str = "groundtruth";
+
+/// The window splits evaluate annotates, each exported as `<name>.csv`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Split {
+    Train,
+    Val,
+    Test,
+}
+
+impl Split {
+    pub const ALL: [Split; 3] = [Split::Train, Split::Val, Split::Test];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Split::Train => "train",
+            Split::Val => "val",
+            Split::Test => "test",
+        }
+    }
+
+    /// The topic suffix evaluate gives this split's dp series: none for the
+    /// test split, `_train` / `_val` for the others.
+    fn topic_suffix(self) -> String {
+        match self {
+            Split::Test => String::new(),
+            other => format!("_{}", other.name()),
+        }
+    }
+
+    /// Baselines are evaluated on the test split only; models on all three.
+    fn has(self, predictor: &PredictorTopics) -> bool {
+        predictor.model || self == Split::Test
+    }
+}
+
+pub fn export(opts: &ExportOptions) -> Result<ExportOutput> {
+    ensure!(
+        opts.tum_dir.is_some() || opts.csv_dir.is_some(),
+        "nothing to export: give --tum DIR or --csv DIR"
+    );
+    let input = &opts.input;
+    let summary = stored_summary(input)?
+        .with_context(|| format!("{} holds no summary: run kanodo evaluate on it first", input.display()))?;
+    let predictors = predictor_topics(&summary);
+    for (i, p) in predictors.iter().enumerate() {
+        ensure!(
+            p.name != GROUND_TRUTH_NAME && !predictors[..i].iter().any(|q| q.name == p.name),
+            "{}: predictor name {:?} is used twice, so its exported files would collide",
+            input.display(),
+            p.name
+        );
+    }
+    let mut files = Vec::new();
+    if let Some(dir) = &opts.tum_dir {
+        files.extend(export_tum(input, &summary, &predictors, dir)?);
+    }
+    if let Some(dir) = &opts.csv_dir {
+        files.extend(export_csv(input, &predictors, dir)?);
+    }
+    Ok(ExportOutput { files })
+}
+
+fn create_dir(dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))
+}
+
+/// Writes `path` through a temporary file, renamed into place once `write` succeeds.
+fn write_atomically(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> Result<()>) -> Result<()> {
+    let output = AtomicOutput::new(path)?;
+    let file = File::create(output.temp_path())
+        .with_context(|| format!("creating {}", output.temp_path().display()))?;
+    let mut writer = BufWriter::new(file);
+    write(&mut writer).with_context(|| format!("writing {}", path.display()))?;
+    writer.flush().with_context(|| format!("writing {}", path.display()))?;
+    output.commit()
+}
+
+/// A position series read back from one annotation topic.
+struct Positions {
+    topic: String,
+    points: Vec<(i64, [f64; 3])>,
+}
+
+fn read_positions(input: &Path, topic: String) -> Result<Positions> {
+    let points = log::read_series(input, &topic)?
+        .into_iter()
+        .map(|(t, v)| {
+            let xyz: [f64; 3] = v.as_slice().try_into().with_context(|| {
+                format!(
+                    "{}: {topic} at {t} ns holds {} values, expected a position",
+                    input.display(),
+                    v.len()
+                )
+            })?;
+            Ok((t, xyz))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    ensure!(!points.is_empty(), "{}: no messages on {topic} (evaluate it again)", input.display());
+    Ok(Positions { topic, points })
+}
+
+fn export_tum(
+    input: &Path,
+    summary: &Summary,
+    predictors: &[PredictorTopics],
+    dir: &Path,
+) -> Result<Vec<PathBuf>> {
+    create_dir(dir)?;
+    let estimates = predictors
+        .iter()
+        .map(|p| read_positions(input, format!("{}/pose", p.prefix)))
+        .collect::<Result<Vec<_>>>()?;
+    // Every predictor's chain has the same points; the first gives the times.
+    let Some(first) = estimates.first() else {
+        bail!("{}: the summary lists no model or baseline", input.display());
+    };
+    let times: Vec<i64> = first.points.iter().map(|(t, _)| *t).collect();
+    for estimate in &estimates {
+        same_times(input, first, estimate)?;
+    }
+    // The true chain is one path message at the first point's time.
+    let truth = read_positions(input, format!("{}/trajectory", groundtruth_prefix()))?;
+    ensure!(
+        truth.points.len() == times.len(),
+        "{}: {} holds {} points but {} holds {}",
+        input.display(),
+        truth.topic,
+        truth.points.len(),
+        first.topic,
+        times.len()
+    );
+    let attitudes = attitudes_at(&log::read_recording(input)?.ground_truth, &times)
+        .with_context(|| format!("{}: the ground-truth attitude", input.display()))?;
+    let about = format!(
+        "# kanodo export of {} ({}): chained trajectory over the test split, W = {} at {} Hz",
+        input.display(),
+        summary.sequence,
+        summary.window,
+        summary.rate_hz
+    );
+    let columns = "# timestamp tx ty tz qx qy qz qw";
+
+    let mut files = Vec::new();
+    let truth_positions: Vec<[f64; 3]> = truth.points.iter().map(|(_, p)| *p).collect();
+    let mut write_trajectory = |name: &str, note: &str, positions: &[[f64; 3]]| -> Result<()> {
+        let poses: Vec<(i64, [f64; 3], [f64; 4])> =
+            times.iter().zip(positions).zip(&attitudes).map(|((&t, &p), &q)| (t, p, q)).collect();
+        let path = dir.join(format!("{name}.tum"));
+        write_atomically(&path, |w| {
+            writeln!(w, "{about}\n# {name}: {note}\n{columns}")?;
+            write_tum(w, &poses)
+        })?;
+        files.push(path);
+        Ok(())
+    };
+    write_trajectory(
+        GROUND_TRUTH_NAME,
+        "the true position at each chained point, attitude from /groundtruth/pose (slerp at that time)",
+        &truth_positions,
+    )?;
+    for (predictor, estimate) in predictors.iter().zip(&estimates) {
+        let positions: Vec<[f64; 3]> = estimate.points.iter().map(|(_, p)| *p).collect();
+        write_trajectory(
+            &predictor.name,
+            "positions from the chained dp; it predicts no attitude, so the attitude is the ground truth's at that time",
+            &positions,
+        )?;
+    }
+    Ok(files)
+}
+
+fn same_times(input: &Path, reference: &Positions, other: &Positions) -> Result<()> {
+    let mismatch = reference.points.len() != other.points.len()
+        || reference.points.iter().zip(&other.points).any(|(a, b)| a.0 != b.0);
+    ensure!(
+        !mismatch,
+        "{}: {} and {} do not hold the same timestamps (an evaluation from another run?); evaluate the file again",
+        input.display(),
+        reference.topic,
+        other.topic
+    );
+    Ok(())
+}
+
+/// The ground truth's attitude (x, y, z, w) at each time: slerp between the
+/// two samples around it, the nearest end sample outside their span.
+fn attitudes_at(ground_truth: &[GroundTruthSample], times: &[i64]) -> Result<Vec<[f64; 4]>> {
+    ensure!(!ground_truth.is_empty(), "no ground-truth poses on {}", log::topics::GROUND_TRUTH_POSE);
+    let unit = |g: &GroundTruthSample| {
+        let [w, x, y, z] = g.orientation_wxyz;
+        UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z))
+    };
+    let xyzw = |q: UnitQuaternion<f64>| [q.i, q.j, q.k, q.w];
+    Ok(times
+        .iter()
+        .map(|&t| {
+            let after = ground_truth.partition_point(|g| g.t_ns < t);
+            if after == 0 {
+                return xyzw(unit(&ground_truth[0]));
+            }
+            if after == ground_truth.len() {
+                return xyzw(unit(&ground_truth[after - 1]));
+            }
+            let (a, b) = (&ground_truth[after - 1], &ground_truth[after]);
+            if b.t_ns == t {
+                return xyzw(unit(b));
+            }
+            let fraction = (t - a.t_ns) as f64 / (b.t_ns - a.t_ns) as f64;
+            // Opposite quaternions (no unique path) fall back to the earlier sample.
+            xyzw(unit(a).try_slerp(&unit(b), fraction, 1e-9).unwrap_or_else(|| unit(a)))
+        })
+        .collect())
+}
+
+/// One dp column group of a split's table: its name and series.
+struct DpColumns {
+    name: String,
+    topic: String,
+    rows: Vec<(i64, Vec<f64>)>,
+}
+
+fn export_csv(input: &Path, predictors: &[PredictorTopics], dir: &Path) -> Result<Vec<PathBuf>> {
+    create_dir(dir)?;
+    let mut files = Vec::new();
+    for split in Split::ALL {
+        let suffix = split.topic_suffix();
+        let mut groups =
+            vec![(GROUND_TRUTH_NAME.to_string(), format!("{}/dp{suffix}", groundtruth_prefix()))];
+        groups.extend(
+            predictors
+                .iter()
+                .filter(|p| split.has(p))
+                .map(|p| (p.name.clone(), format!("{}/dp_pred{suffix}", p.prefix))),
+        );
+        let columns = groups
+            .into_iter()
+            .map(|(name, topic)| {
+                let rows = log::read_series(input, &topic)?;
+                ensure!(!rows.is_empty(), "{}: no messages on {topic} (evaluate it again)", input.display());
+                if let Some((t, bad)) = rows.iter().find(|(_, v)| v.len() != 3) {
+                    bail!(
+                        "{}: {topic} at {t} ns holds {} values, expected dp x, y, z",
+                        input.display(),
+                        bad.len()
+                    );
+                }
+                Ok(DpColumns { name, topic, rows })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let truth = &columns[0];
+        for other in &columns[1..] {
+            let aligned = other.rows.len() == truth.rows.len()
+                && other.rows.iter().zip(&truth.rows).all(|(a, b)| a.0 == b.0);
+            ensure!(
+                aligned,
+                "{}: {} and {} do not hold the same window end times; evaluate the file again",
+                input.display(),
+                truth.topic,
+                other.topic
+            );
+        }
+        let path = dir.join(format!("{}.csv", split.name()));
+        write_atomically(&path, |w| write_dp_table(w, &columns))?;
+        files.push(path);
+    }
+    Ok(files)
+}
+
+/// `window_end_ns,groundtruth_dp_x,groundtruth_dp_y,groundtruth_dp_z,<name>_dp_x,...`:
+/// the time of each window's last sample (integer ns), then x, y, z of each
+/// group, values printed so they read back as the same f64.
+fn write_dp_table(w: &mut impl Write, columns: &[DpColumns]) -> Result<()> {
+    let mut table = csv::Writer::from_writer(w);
+    let mut header = vec!["window_end_ns".to_string()];
+    for group in columns {
+        header.extend(["x", "y", "z"].iter().map(|axis| format!("{}_dp_{axis}", group.name)));
+    }
+    table.write_record(&header)?;
+    for (row, (t_ns, _)) in columns[0].rows.iter().enumerate() {
+        let mut record = vec![t_ns.to_string()];
+        for group in columns {
+            record.extend(group.rows[row].1.iter().map(f64::to_string));
+        }
+        table.write_record(&record)?;
+    }
+    table.flush()?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gt(t_ns: i64, wxyz: [f64; 4]) -> GroundTruthSample {
+        GroundTruthSample {
+            t_ns,
+            position: [0.0; 3],
+            orientation_wxyz: wxyz,
+            velocity: None,
+            gyro_bias: None,
+            accel_bias: None,
+        }
+    }
+
+    #[test]
+    fn attitude_is_interpolated_between_the_samples_around_each_time() {
+        let half = std::f64::consts::FRAC_1_SQRT_2;
+        // Identity at 0 ns, 90 degrees about z at 100 ns.
+        let samples = [gt(0, [1.0, 0.0, 0.0, 0.0]), gt(100, [half, 0.0, 0.0, half])];
+        let q = attitudes_at(&samples, &[-5, 0, 50, 100, 200]).unwrap();
+        assert_eq!(q[0], [0.0, 0.0, 0.0, 1.0]);
+        assert_eq!(q[1], [0.0, 0.0, 0.0, 1.0]);
+        // Halfway: 45 degrees about z.
+        let angle = std::f64::consts::FRAC_PI_8;
+        assert!((q[2][2] - angle.sin()).abs() < 1e-12 && (q[2][3] - angle.cos()).abs() < 1e-12, "{:?}", q[2]);
+        assert!((q[3][2] - half).abs() < 1e-12 && (q[4][3] - half).abs() < 1e-12);
+    }
+
+    #[test]
+    fn dp_table_has_the_documented_columns_and_round_trips_values() {
+        let columns = [
+            DpColumns {
+                name: "groundtruth".into(),
+                topic: "t".into(),
+                rows: vec![(5, vec![0.1, -2.0, 1e-17])],
+            },
+            DpColumns { name: "kan".into(), topic: "k".into(), rows: vec![(5, vec![0.3, 0.0, 7.0])] },
+        ];
+        let mut out = Vec::new();
+        write_dp_table(&mut out, &columns).unwrap();
+        assert_eq!(
+            String::from_utf8(out).unwrap(),
+            "window_end_ns,groundtruth_dp_x,groundtruth_dp_y,groundtruth_dp_z,kan_dp_x,kan_dp_y,kan_dp_z\n\
+             5,0.1,-2,0.00000000000000001,0.3,0,7\n"
+        );
+    }
+}
