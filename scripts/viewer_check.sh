@@ -58,6 +58,7 @@ while IFS=$'\t' read -r topic schema; do
         foxglove.PoseInFrame | foxglove.PosesInFrame) archetype=InstancePoses3D ;;
         foxglove.FrameTransforms) archetype=Transform3D ;;
         foxglove.CompressedImage) archetype=EncodedImage ;;
+        foxglove.CameraCalibration) archetype=Pinhole ;;
         foxglove.PointCloud) archetype=Points3D ;;
         foxglove.Log) archetype=TextLog ;;
         *)

@@ -5,7 +5,7 @@ use anyhow::Context as _;
 use clap::{Parser, Subcommand};
 use kanodo::bench::{run_bench, BenchOptions};
 use kanodo::dataset::{Alignment, DatasetOptions, FeatureSet};
-use kanodo::ingest::IngestOptions;
+use kanodo::ingest::{IngestOptions, Selection, Stream, StreamChoice, TimeBound};
 use kanodo::pipeline::ablate::{ablate, AblateOptions, AblationSettings};
 use kanodo::pipeline::convert::{convert, ConvertOptions};
 use kanodo::pipeline::crosseval::{crosseval, CrossEvalOptions};
@@ -45,6 +45,18 @@ enum Command {
         /// Skip rows holding NaN or infinite values (counted in the final line) instead of failing.
         #[arg(long)]
         skip_bad_rows: bool,
+        /// Only these streams (comma-separated): imu, groundtruth, vicon, leica, cam0, cam1.
+        #[arg(long, value_delimiter = ',', value_name = "STREAMS", conflicts_with = "no_images")]
+        streams: Option<Vec<Stream>>,
+        /// Every stream but the cameras.
+        #[arg(long)]
+        no_images: bool,
+        /// Keep samples at or after this time: `12.5s` from the first sample, or absolute nanoseconds.
+        #[arg(long, value_name = "TIME", allow_hyphen_values = true)]
+        start: Option<TimeBound>,
+        /// Keep samples before this time: `12.5s` from the first sample, or absolute nanoseconds.
+        #[arg(long, value_name = "TIME", allow_hyphen_values = true)]
+        end: Option<TimeBound>,
     },
     /// Print what an MCAP file holds: channels, schemas, counts, time range, metadata, attachments.
     Info { file: PathBuf },
@@ -263,11 +275,17 @@ impl EvaluateArgs {
 fn run(cli: Cli) -> anyhow::Result<()> {
     kanodo::interrupt::install_handler();
     match cli.command {
-        Command::Convert { input, output, groundtruth, skip_bad_rows } => {
+        Command::Convert { input, output, groundtruth, skip_bad_rows, streams, no_images, start, end } => {
+            let streams = match (no_images, streams) {
+                (true, _) => StreamChoice::WithoutImages,
+                (false, Some(streams)) => StreamChoice::Only(streams),
+                (false, None) => StreamChoice::Every,
+            };
             let opts = ConvertOptions {
                 input,
                 output,
                 ingest: IngestOptions { ground_truth: groundtruth, skip_bad_rows },
+                selection: Selection { streams, start, end },
                 quiet: cli.quiet,
             };
             emit(&convert(&opts)?.line)?;

@@ -76,3 +76,58 @@ pub struct SensorConfig {
     /// T_BS, sensor to body, row-major 4x4, when the file has one.
     pub t_bs: Option<[f64; 16]>,
 }
+
+/// A camera's pinhole model from its `sensor.yaml` (`camera_model: pinhole`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PinholeCamera {
+    /// `cam0` or `cam1`, also the camera's frame in the frame tree.
+    pub camera: String,
+    /// Image size in pixels (`resolution: [width, height]`).
+    pub width: u32,
+    pub height: u32,
+    /// fu, fv [px] (`intrinsics[0..2]`).
+    pub focal_px: [f64; 2],
+    /// cu, cv [px] (`intrinsics[2..4]`).
+    pub principal_point_px: [f64; 2],
+    pub distortion: LensDistortion,
+}
+
+/// The lens models EuRoC's (Kalibr's) `distortion_model` names.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LensDistortion {
+    /// `radial-tangential`: k1, k2, p1, p2 (OpenCV's plumb bob with k3 = 0).
+    RadialTangential([f64; 4]),
+    /// `equidistant`: k1..k4 (OpenCV's fisheye model).
+    Equidistant([f64; 4]),
+}
+
+/// The IMU's white-noise densities from `imu0/sensor.yaml`, continuous
+/// time, with the rate that turns them into per-sample noise.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImuNoise {
+    /// sigma_c of the gyroscope [rad/s/sqrt(Hz)].
+    pub gyroscope_noise_density: f64,
+    /// sigma_c of the accelerometer [m/s^2/sqrt(Hz)].
+    pub accelerometer_noise_density: f64,
+    /// Sample rate [Hz]; dt = 1 / rate.
+    pub rate_hz: f64,
+}
+
+impl ImuNoise {
+    /// Variance of one gyroscope sample [(rad/s)^2]: sigma_d^2 with the
+    /// discrete-time sigma_d = sigma_c / sqrt(dt) of Kalibr's noise model.
+    pub fn gyroscope_variance(&self) -> f64 {
+        self.discrete_variance(self.gyroscope_noise_density)
+    }
+
+    /// Variance of one accelerometer sample [(m/s^2)^2], as above.
+    pub fn accelerometer_variance(&self) -> f64 {
+        self.discrete_variance(self.accelerometer_noise_density)
+    }
+
+    fn discrete_variance(&self, density: f64) -> f64 {
+        let dt = 1.0 / self.rate_hz;
+        let sigma_d = density / dt.sqrt();
+        sigma_d * sigma_d
+    }
+}

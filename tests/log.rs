@@ -4,7 +4,9 @@
 use foxglove::schemas::CompressedImage;
 use foxglove::Decode;
 use kanodo::log::{annotate, info, read_recording, topics, validate, Annotations, LogWriter};
-use kanodo::recording::{GroundTruthSample, ImuSample, PoseSample, PositionSample, SensorConfig};
+use kanodo::recording::{
+    GroundTruthSample, ImuSample, LensDistortion, PinholeCamera, PoseSample, PositionSample, SensorConfig,
+};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -106,6 +108,15 @@ fn write_recording(path: &Path, s: &Streams) -> kanodo::log::WriteStats {
     w.write_recording_info("V9_99_synthetic", &BTreeMap::from([("source".to_string(), "test".to_string())]))
         .unwrap();
     w.write_sensor_configs(&s.configs, T0).unwrap();
+    let camera = PinholeCamera {
+        camera: "cam0".to_string(),
+        width: 752,
+        height: 480,
+        focal_px: [458.654, 457.296],
+        principal_point_px: [367.215, 248.375],
+        distortion: LensDistortion::RadialTangential([-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]),
+    };
+    w.write_camera_calibration(&camera, T0).unwrap();
     for sample in &s.imu {
         w.write_imu(sample).unwrap();
     }

@@ -1,5 +1,5 @@
 //! The viewer-compatibility check: a converted recording (IMU, ground truth,
-//! Vicon, both cameras, frame tree), then the same file with evaluate's
+//! Vicon, both cameras and their calibrations, frame tree), then the same file with evaluate's
 //! annotations, goes through the real Rerun CLI, whose log
 //! must hold no error and whose chunks must carry the archetype each channel
 //! should become (scripts/viewer_check.sh holds the expectations).
@@ -44,14 +44,14 @@ fn converted_recording_reads_in_rerun_as_the_expected_archetypes() {
     let seq = common::synthetic_recording(dir.path(), 4, 32, 24);
     let mcap = dir.path().join("viewer.mcap");
     kanodo(&["convert", seq.to_str().unwrap(), mcap.to_str().unwrap(), "--quiet"]);
-    viewer_check(&venv, &mcap, &["Scalars", "InstancePoses3D", "Transform3D", "EncodedImage"]);
+    viewer_check(&venv, &mcap, &["Scalars", "InstancePoses3D", "Transform3D", "EncodedImage", "Pinhole"]);
     // The channels evaluate adds: dp and drift series, poses, transforms,
     // paths, point clouds and the summary log.
     kanodo(&["evaluate", mcap.to_str().unwrap(), "--model", "all", "--max-epochs", "1", "--quiet"]);
     viewer_check(
         &venv,
         &mcap,
-        &["Scalars", "InstancePoses3D", "Transform3D", "EncodedImage", "Points3D", "TextLog"],
+        &["Scalars", "InstancePoses3D", "Transform3D", "EncodedImage", "Pinhole", "Points3D", "TextLog"],
     );
 
     // The shipped blueprint builds with this Rerun.
@@ -94,7 +94,7 @@ fn foxglove_layout_names_only_topics_the_files_have() {
             let value = path["value"].as_str().unwrap();
             referenced.push(value.split('.').next().unwrap().to_string());
         }
-        for key in ["imageTopic", "topicToRender"] {
+        for key in ["imageTopic", "calibrationTopic", "topicToRender"] {
             let topic = panel["imageMode"][key].as_str().or(panel[key].as_str());
             referenced.extend(topic.map(str::to_string));
         }

@@ -5,8 +5,8 @@
     venv-viewer/bin/python viewers/rerun_view.py FILE.mcap --save FILE.rbl
 
 The layout: a 3D view with the ground-truth path, each model's and baseline's
-chained trajectory (point clouds, which Rerun draws without setup) and the
-moving frames; time series of dp (true and predicted), chained and overlapping
+chained trajectory (point clouds, which Rerun draws without setup), the
+moving frames and both cameras' frusta with their images; time series of dp (true and predicted), chained and overlapping
 drift, and the IMU; both camera images. Rerun names the recording after the
 file stem, so the blueprint is sent under that application id. With --save the
 blueprint is written to an .rbl file instead of spawning a viewer (a blueprint
@@ -29,6 +29,11 @@ def blueprint() -> rrb.Blueprint:
             "+ /groundtruth/pose",
             "+ /tf/**",
             "+ /tf_static/**",
+            # Each camera's Pinhole (from /camN/camera_info) and its images,
+            # which Rerun places on that pinhole's image plane: the frames
+            # appear inside their frusta, where the frame tree puts them.
+            "+ /cam0/**",
+            "+ /cam1/**",
         ],
     )
     plots = rrb.Vertical(

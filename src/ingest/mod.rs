@@ -18,15 +18,18 @@
 //! ```
 
 mod cleanup;
+mod selection;
 mod sensor_yaml;
 mod source;
 mod streams;
 mod table;
 
+pub use selection::{Selection, Stream, StreamChoice, TimeBound};
 pub use source::Source;
 
 use crate::recording::{
-    CameraStream, GroundTruthSample, ImuSample, PoseSample, PositionSample, SensorConfig,
+    CameraStream, GroundTruthSample, ImuNoise, ImuSample, PinholeCamera, PoseSample, PositionSample,
+    SensorConfig,
 };
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
@@ -79,6 +82,10 @@ pub struct Recording {
     pub cameras: Vec<CameraStream>,
     /// `body` (from `mav0/body.yaml`) first, then every `mav0/*/sensor.yaml` by folder name.
     pub sensors: Vec<SensorConfig>,
+    /// The pinhole model of each camera whose sensor.yaml has intrinsics.
+    pub camera_models: Vec<PinholeCamera>,
+    /// The noise densities from `imu0/sensor.yaml`, when it has them.
+    pub imu_noise: Option<ImuNoise>,
     /// Optional streams this recording lacks, in [`OPTIONAL_STREAMS`] order.
     pub missing_streams: Vec<String>,
     /// One entry per stream read, in the order they were read.
@@ -86,27 +93,59 @@ pub struct Recording {
 }
 
 /// The streams a EuRoC recording may have besides the required `imu0`.
-pub const OPTIONAL_STREAMS: [&str; 5] = ["state_groundtruth_estimate0", "vicon0", "leica0", "cam0", "cam1"];
+pub const OPTIONAL_STREAMS: [&str; 5] = [
+    Stream::GroundTruth.folder(),
+    Stream::Vicon.folder(),
+    Stream::Leica.folder(),
+    Stream::Cam0.folder(),
+    Stream::Cam1.folder(),
+];
 
-const CAMERAS: [&str; 2] = ["cam0", "cam1"];
+const CAMERAS: [&str; 2] = [Stream::Cam0.folder(), Stream::Cam1.folder()];
+
+impl Recording {
+    /// The first and last timestamp over every stream, `None` when all are empty.
+    pub fn time_span(&self) -> Option<(i64, i64)> {
+        let ends = [
+            self.imu.first().zip(self.imu.last()).map(|(a, b)| (a.t_ns, b.t_ns)),
+            self.ground_truth.first().zip(self.ground_truth.last()).map(|(a, b)| (a.t_ns, b.t_ns)),
+            self.vicon.first().zip(self.vicon.last()).map(|(a, b)| (a.t_ns, b.t_ns)),
+            self.leica.first().zip(self.leica.last()).map(|(a, b)| (a.t_ns, b.t_ns)),
+        ];
+        let frames =
+            self.cameras.iter().map(|c| c.frames.first().zip(c.frames.last()).map(|(a, b)| (a.t_ns, b.t_ns)));
+        ends.into_iter().chain(frames).flatten().reduce(|(a0, a1), (b0, b1)| (a0.min(b0), a1.max(b1)))
+    }
+}
 
 /// Opens a EuRoC recording: a zip (with `mav0/` at its root or inside one top
 /// folder) or a folder. Returns the parsed streams and the source that serves
 /// the camera frames.
 pub fn open(path: &Path, opts: &IngestOptions) -> Result<(Recording, Source)> {
+    open_selected(path, opts, &Selection::default())
+}
+
+/// [`open`], keeping only the streams and time range of `selection`.
+pub fn open_selected(
+    path: &Path,
+    opts: &IngestOptions,
+    selection: &Selection,
+) -> Result<(Recording, Source)> {
     let mut source = Source::open(path)?;
-    let recording = read_recording(&mut source, opts)?;
+    let mut recording = read_recording(&mut source, opts)?;
+    selection.apply(&mut recording)?;
     Ok((recording, source))
 }
 
-const GROUND_TRUTH_STREAM: &str = "state_groundtruth_estimate0";
+const GROUND_TRUTH_STREAM: &str = Stream::GroundTruth.folder();
 
 fn read_recording(source: &mut Source, opts: &IngestOptions) -> Result<Recording> {
     let mut cleanup = Vec::new();
     let mut missing_streams = Vec::new();
     let skip = opts.skip_bad_rows;
 
-    let imu_path = "mav0/imu0/data.csv";
+    let imu_path = stream_csv(IMU_FOLDER);
+    let imu_path = imu_path.as_str();
     let Some(imu_text) = load(source, imu_path)? else {
         bail!("{}: missing {imu_path} (the IMU stream is required)", source.path().display());
     };
@@ -120,8 +159,8 @@ fn read_recording(source: &mut Source, opts: &IngestOptions) -> Result<Recording
         }
         None => (load(source, &stream_csv(GROUND_TRUTH_STREAM))?, streams::parse_euroc_ground_truth),
     };
-    let vicon_text = load(source, &stream_csv("vicon0"))?;
-    let leica_text = load(source, &stream_csv("leica0"))?;
+    let vicon_text = load(source, &stream_csv(Stream::Vicon.folder()))?;
+    let leica_text = load(source, &stream_csv(Stream::Leica.folder()))?;
 
     // The files are independent and reading them from a zip is sequential,
     // but parsing them concurrently shortens open() on a multi-core machine.
@@ -143,10 +182,10 @@ fn read_recording(source: &mut Source, opts: &IngestOptions) -> Result<Recording
     if imu.samples.is_empty() {
         bail!("{}: no IMU samples", imu_text.label);
     }
-    let imu = sorted("imu0", imu, |s| s.t_ns, &mut cleanup);
+    let imu = sorted(IMU_FOLDER, imu, |s| s.t_ns, &mut cleanup);
     let ground_truth = ground_truth?.map(|p| sorted(GROUND_TRUTH_STREAM, p, |s| s.t_ns, &mut cleanup));
-    let vicon = vicon?.map(|p| sorted("vicon0", p, |s| s.t_ns, &mut cleanup));
-    let leica = leica?.map(|p| sorted("leica0", p, |s| s.t_ns, &mut cleanup));
+    let vicon = vicon?.map(|p| sorted(Stream::Vicon.folder(), p, |s| s.t_ns, &mut cleanup));
+    let leica = leica?.map(|p| sorted(Stream::Leica.folder(), p, |s| s.t_ns, &mut cleanup));
 
     let mut cameras = Vec::new();
     for camera in CAMERAS {
@@ -155,15 +194,28 @@ fn read_recording(source: &mut Source, opts: &IngestOptions) -> Result<Recording
         }
     }
 
-    for stream in OPTIONAL_STREAMS {
+    for stream in Stream::ALL {
         let present = match stream {
-            GROUND_TRUTH_STREAM => ground_truth.is_some(),
-            "vicon0" => vicon.is_some(),
-            "leica0" => leica.is_some(),
-            camera => cameras.iter().any(|c| c.name == camera),
+            Stream::Imu => true,
+            Stream::GroundTruth => ground_truth.is_some(),
+            Stream::Vicon => vicon.is_some(),
+            Stream::Leica => leica.is_some(),
+            Stream::Cam0 | Stream::Cam1 => cameras.iter().any(|c| c.name == stream.folder()),
         };
         if !present {
-            missing_streams.push(stream.to_string());
+            missing_streams.push(stream.folder().to_string());
+        }
+    }
+
+    let sensors = read_sensors(source)?;
+    let mut camera_models = Vec::new();
+    let mut imu_noise = None;
+    for config in &sensors {
+        let label = source.describe(&sensor_yaml_path(&config.name));
+        if CAMERAS.contains(&config.name.as_str()) {
+            camera_models.extend(sensor_yaml::pinhole_camera(config, &label)?);
+        } else if config.name == IMU_FOLDER {
+            imu_noise = sensor_yaml::imu_noise(config, &label)?;
         }
     }
 
@@ -174,7 +226,9 @@ fn read_recording(source: &mut Source, opts: &IngestOptions) -> Result<Recording
         vicon: vicon.unwrap_or_default(),
         leica: leica.unwrap_or_default(),
         cameras,
-        sensors: read_sensors(source)?,
+        sensors,
+        camera_models,
+        imu_noise,
         missing_streams,
         cleanup,
     })
@@ -245,11 +299,23 @@ fn read_camera(
     Ok(Some(CameraStream { name: camera.to_string(), frames }))
 }
 
+/// The IMU's folder, whose sensor.yaml holds the noise densities.
+const IMU_FOLDER: &str = Stream::Imu.folder();
+
+/// Where the config called `name` lives: `mav0/body.yaml` for `body`,
+/// `mav0/<name>/sensor.yaml` otherwise.
+fn sensor_yaml_path(name: &str) -> String {
+    match name {
+        "body" => "mav0/body.yaml".to_string(),
+        folder => format!("mav0/{folder}/sensor.yaml"),
+    }
+}
+
 /// `mav0/body.yaml` as `body`, then every `mav0/<folder>/sensor.yaml`.
 fn read_sensors(source: &mut Source) -> Result<Vec<SensorConfig>> {
-    let mut files = vec![("body".to_string(), "mav0/body.yaml".to_string())];
+    let mut files = vec![("body".to_string(), sensor_yaml_path("body"))];
     for folder in source.mav0_folders()? {
-        let path = format!("mav0/{folder}/sensor.yaml");
+        let path = sensor_yaml_path(&folder);
         files.push((folder, path));
     }
     let mut sensors = Vec::new();

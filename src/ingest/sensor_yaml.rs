@@ -1,7 +1,8 @@
 //! `sensor.yaml` / `body.yaml`: kept verbatim, flattened for MCAP metadata,
-//! and the extrinsics `T_BS` pulled out for the frame tree.
+//! the extrinsics `T_BS` pulled out for the frame tree, and a camera's
+//! pinhole model and the IMU's noise densities for the calibration messages.
 
-use crate::recording::SensorConfig;
+use crate::recording::{ImuNoise, LensDistortion, PinholeCamera, SensorConfig};
 use anyhow::{bail, Result};
 use serde_yaml::Value;
 
@@ -28,6 +29,103 @@ pub(crate) fn parse_sensor_config(name: &str, label: &str, text: String) -> Resu
         _ => bail!("{label}: unreadable YAML: expected a mapping of keys at the top level"),
     };
     Ok(SensorConfig { name: name.to_string(), yaml_text: text, fields, t_bs })
+}
+
+/// The top-level mapping of a config's YAML (already parsed once by
+/// [`parse_sensor_config`], so it reads).
+fn mapping_of(config: &SensorConfig, label: &str) -> Result<serde_yaml::Mapping> {
+    match serde_yaml::from_str::<Value>(without_opencv_directive(&config.yaml_text)) {
+        Ok(Value::Mapping(mapping)) => Ok(mapping),
+        Ok(_) => Ok(serde_yaml::Mapping::new()),
+        Err(e) => bail!("{label}: unreadable YAML: {}", one_line(&e.to_string())),
+    }
+}
+
+/// `N` finite numbers from the list `key`; `label` names the file in errors.
+fn numbers<const N: usize>(mapping: &serde_yaml::Mapping, key: &str, label: &str) -> Result<[f64; N]> {
+    let Some(value) = mapping.get(key) else {
+        bail!("{label}: field `{key}` is missing (expected a list of {N} numbers)");
+    };
+    let Value::Sequence(items) = value else {
+        bail!("{label}: field `{key}` is `{}`, expected a list of {N} numbers", render(value));
+    };
+    if items.len() != N {
+        bail!("{label}: field `{key}` has {} numbers, expected {N}", items.len());
+    }
+    let mut out = [0.0; N];
+    for (index, (slot, item)) in out.iter_mut().zip(items).enumerate() {
+        match item.as_f64() {
+            Some(number) if number.is_finite() => *slot = number,
+            _ => bail!("{label}: field `{key}[{index}]` is `{}`, not a finite number", render(item)),
+        }
+    }
+    Ok(out)
+}
+
+fn positive_number(mapping: &serde_yaml::Mapping, key: &str, label: &str) -> Result<f64> {
+    match mapping.get(key) {
+        Some(value) => match value.as_f64() {
+            Some(number) if number.is_finite() && number > 0.0 => Ok(number),
+            _ => bail!("{label}: field `{key}` is `{}`, not a positive number", render(value)),
+        },
+        None => bail!("{label}: field `{key}` is missing"),
+    }
+}
+
+/// A camera's pinhole model, when its file has `intrinsics`: `resolution`,
+/// `intrinsics` (fu, fv, cu, cv), `distortion_model` and
+/// `distortion_coefficients`, each checked with an error naming the field.
+pub(crate) fn pinhole_camera(config: &SensorConfig, label: &str) -> Result<Option<PinholeCamera>> {
+    let mapping = mapping_of(config, label)?;
+    if !mapping.contains_key("intrinsics") {
+        return Ok(None);
+    }
+    if let Some(model) = mapping.get("camera_model") {
+        if model.as_str() != Some("pinhole") {
+            bail!("{label}: field `camera_model` is `{}`; only `pinhole` is supported", render(model));
+        }
+    }
+    let [width, height] = numbers::<2>(&mapping, "resolution", label)?;
+    let size = |v: f64, what: &str| -> Result<u32> {
+        if v >= 1.0 && v.fract() == 0.0 && v <= f64::from(u32::MAX) {
+            Ok(v as u32)
+        } else {
+            bail!("{label}: field `resolution` has {what} {v}, not a whole number of pixels")
+        }
+    };
+    let [fu, fv, cu, cv] = numbers::<4>(&mapping, "intrinsics", label)?;
+    let coefficients = numbers::<4>(&mapping, "distortion_coefficients", label)?;
+    let distortion = match mapping.get("distortion_model").and_then(Value::as_str) {
+        Some("radial-tangential" | "radtan") => LensDistortion::RadialTangential(coefficients),
+        Some("equidistant") => LensDistortion::Equidistant(coefficients),
+        other => bail!(
+            "{label}: field `distortion_model` is `{}`; expected radial-tangential or equidistant",
+            other.unwrap_or("")
+        ),
+    };
+    Ok(Some(PinholeCamera {
+        camera: config.name.clone(),
+        width: size(width, "width")?,
+        height: size(height, "height")?,
+        focal_px: [fu, fv],
+        principal_point_px: [cu, cv],
+        distortion,
+    }))
+}
+
+/// The IMU's noise densities, when its file has `gyroscope_noise_density`
+/// or `accelerometer_noise_density` (then both and `rate_hz` are required).
+pub(crate) fn imu_noise(config: &SensorConfig, label: &str) -> Result<Option<ImuNoise>> {
+    let mapping = mapping_of(config, label)?;
+    let (gyro, accel) = ("gyroscope_noise_density", "accelerometer_noise_density");
+    if !mapping.contains_key(gyro) && !mapping.contains_key(accel) {
+        return Ok(None);
+    }
+    Ok(Some(ImuNoise {
+        gyroscope_noise_density: positive_number(&mapping, gyro, label)?,
+        accelerometer_noise_density: positive_number(&mapping, accel, label)?,
+        rate_hz: positive_number(&mapping, "rate_hz", label)?,
+    }))
 }
 
 /// OpenCV writes a `%YAML:1.0` first line that YAML parsers reject; some
@@ -113,6 +211,66 @@ mod tests {
         assert!(config.fields.contains(&("resolution".to_string(), "[752, 480]".to_string())));
         assert!(config.fields.contains(&("T_BS.rows".to_string(), "4".to_string())));
         assert_eq!(config.fields[0], ("sensor_type".to_string(), "camera".to_string()));
+    }
+
+    const EUROC_CAM0: &str = "sensor_type: camera\nrate_hz: 20\nresolution: [752, 480]\ncamera_model: pinhole\nintrinsics: [458.654, 457.296, 367.215, 248.375] #fu, fv, cu, cv\ndistortion_model: radial-tangential\ndistortion_coefficients: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]\n";
+
+    #[test]
+    fn camera_intrinsics_and_distortion_are_read_with_their_fields() {
+        let config = parse_sensor_config("cam0", "x", EUROC_CAM0.to_string()).unwrap();
+        let camera = pinhole_camera(&config, "cam0/sensor.yaml").unwrap().unwrap();
+        assert_eq!((camera.camera.as_str(), camera.width, camera.height), ("cam0", 752, 480));
+        assert_eq!(camera.focal_px, [458.654, 457.296]);
+        assert_eq!(camera.principal_point_px, [367.215, 248.375]);
+        assert_eq!(
+            camera.distortion,
+            LensDistortion::RadialTangential([-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05])
+        );
+        // A file without intrinsics (the IMU's) has no camera model.
+        assert_eq!(
+            pinhole_camera(&parse_sensor_config("imu0", "x", CAMERA.into()).unwrap(), "x").unwrap(),
+            None
+        );
+    }
+
+    #[test]
+    fn bad_camera_fields_are_errors_naming_file_and_field() {
+        for (from, to, message) in [
+            (
+                "[458.654, 457.296, 367.215, 248.375]",
+                "[458.654, 457.296]",
+                "field `intrinsics` has 2 numbers, expected 4",
+            ),
+            (
+                "radial-tangential",
+                "fov",
+                "field `distortion_model` is `fov`; expected radial-tangential or equidistant",
+            ),
+            (
+                "[752, 480]",
+                "[752.5, 480]",
+                "field `resolution` has width 752.5, not a whole number of pixels",
+            ),
+            ("1.76187114e-05]", "abc]", "field `distortion_coefficients[3]` is `abc`, not a finite number"),
+        ] {
+            let text = EUROC_CAM0.replace(from, to);
+            let config = parse_sensor_config("cam0", "x", text).unwrap();
+            let err = pinhole_camera(&config, "cam0/sensor.yaml").unwrap_err().to_string();
+            assert_eq!(err, format!("cam0/sensor.yaml: {message}"));
+        }
+    }
+
+    #[test]
+    fn imu_noise_densities_need_the_rate() {
+        let text = "sensor_type: imu\nrate_hz: 200\ngyroscope_noise_density: 1.6968e-04\naccelerometer_noise_density: 2.0000e-3\n";
+        let config = parse_sensor_config("imu0", "x", text.to_string()).unwrap();
+        let noise = imu_noise(&config, "imu0/sensor.yaml").unwrap().unwrap();
+        assert_eq!(noise.gyroscope_noise_density, 1.6968e-4);
+        assert_eq!(noise.rate_hz, 200.0);
+        let config = parse_sensor_config("imu0", "x", text.replace("rate_hz: 200\n", "")).unwrap();
+        let err = imu_noise(&config, "imu0/sensor.yaml").unwrap_err().to_string();
+        assert_eq!(err, "imu0/sensor.yaml: field `rate_hz` is missing");
+        assert_eq!(imu_noise(&parse_sensor_config("cam0", "x", CAMERA.into()).unwrap(), "x").unwrap(), None);
     }
 
     #[test]

@@ -65,6 +65,8 @@ pub mod frames {
 
 /// Camera topics are `/<camera>` followed by this suffix.
 pub const IMAGE_TOPIC_SUFFIX: &str = "/image_raw";
+/// A camera's calibration topic is `/<camera>` followed by this suffix.
+pub const CAMERA_CALIBRATION_TOPIC_SUFFIX: &str = "/camera_info";
 
 /// Name of the metadata record that [`LogWriter::write_recording_info`] writes.
 pub const RECORDING_METADATA: &str = "recording";

@@ -5,10 +5,18 @@ use super::schemas::{
     RosVector3, FLOAT64_MULTI_ARRAY_SCHEMA, IMU_SCHEMA, NO_ORIENTATION_COVARIANCE,
 };
 use super::sink::{ChunkCompression, McapSink};
-use super::{frames, topics, IMAGE_TOPIC_SUFFIX, RECORDING_METADATA, SENSOR_METADATA_PREFIX};
-use crate::recording::{GroundTruthSample, ImuSample, PoseSample, PositionSample, SensorConfig};
+use super::{
+    frames, topics, CAMERA_CALIBRATION_TOPIC_SUFFIX, IMAGE_TOPIC_SUFFIX, RECORDING_METADATA,
+    SENSOR_METADATA_PREFIX,
+};
+use crate::recording::{
+    GroundTruthSample, ImuNoise, ImuSample, LensDistortion, PinholeCamera, PoseSample, PositionSample,
+    SensorConfig,
+};
 use anyhow::{bail, Context, Result};
-use foxglove::schemas::{CompressedImage, FrameTransform, FrameTransforms, PoseInFrame, Quaternion, Vector3};
+use foxglove::schemas::{
+    CameraCalibration, CompressedImage, FrameTransform, FrameTransforms, PoseInFrame, Quaternion, Vector3,
+};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -57,6 +65,14 @@ impl LogWriter {
             },
             image_topics: BTreeMap::new(),
         })
+    }
+
+    /// Gives every later `/imu0` message the per-sample noise of `noise` as
+    /// diagonal angular-velocity and linear-acceleration covariances (zero,
+    /// ROS's "unknown", until then).
+    pub fn set_imu_noise(&mut self, noise: &ImuNoise) {
+        self.imu_message.angular_velocity_covariance = diagonal(noise.gyroscope_variance());
+        self.imu_message.linear_acceleration_covariance = diagonal(noise.accelerometer_variance());
     }
 
     /// `/imu0` as `sensor_msgs/msg/Imu`, frame `imu0`, stamp = log time.
@@ -151,6 +167,32 @@ impl LogWriter {
         self.sink.write_protobuf_with_bytes(topic, t_ns, &header, 2, png)
     }
 
+    /// `/<camera>/camera_info` as CameraCalibration at `t_ns`, in the
+    /// camera's frame of `/tf_static`: K from the intrinsics, radial-tangential
+    /// distortion as `plumb_bob` (k1, k2, p1, p2, k3 = 0), equidistant as
+    /// `kannala_brandt`, R the identity and P = [K | 0] (a monocular camera).
+    pub fn write_camera_calibration(&mut self, camera: &PinholeCamera, t_ns: i64) -> Result<()> {
+        let [fx, fy] = camera.focal_px;
+        let [cx, cy] = camera.principal_point_px;
+        let (distortion_model, d) = match camera.distortion {
+            LensDistortion::RadialTangential([k1, k2, p1, p2]) => ("plumb_bob", vec![k1, k2, p1, p2, 0.0]),
+            LensDistortion::Equidistant(k) => ("kannala_brandt", k.to_vec()),
+        };
+        let message = CameraCalibration {
+            timestamp: Some(foxglove_time(t_ns)?),
+            frame_id: camera.camera.clone(),
+            width: camera.width,
+            height: camera.height,
+            distortion_model: distortion_model.to_string(),
+            d,
+            k: vec![fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
+            r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            p: vec![fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+        };
+        let topic = format!("/{}{CAMERA_CALIBRATION_TOPIC_SUFFIX}", camera.camera);
+        self.sink.write_protobuf(&topic, t_ns, &message)
+    }
+
     /// One metadata record per config (`sensor/<name>`: the yaml text under
     /// `yaml` plus the parsed fields), and the static frame tree on
     /// `/tf_static` at `t_ns`: body -> each sensor with a T_BS.
@@ -204,6 +246,11 @@ impl LogWriter {
             .len();
         Ok(WriteStats { messages_per_topic: finished.messages_per_topic, bytes })
     }
+}
+
+/// A 3x3 row-major matrix with `value` on the diagonal.
+fn diagonal(value: f64) -> [f64; 9] {
+    [value, 0.0, 0.0, 0.0, value, 0.0, 0.0, 0.0, value]
 }
 
 pub(super) fn frame_transform(

@@ -1,7 +1,7 @@
 //! `kanodo convert`: a EuRoC recording (zip or folder) into an indexed MCAP.
 
 use crate::atomic::{refuse_overwrite_of_input, AtomicOutput};
-use crate::ingest::{self, IngestOptions};
+use crate::ingest::{self, IngestOptions, Selection, StreamChoice};
 use crate::interrupt;
 use crate::log::LogWriter;
 use crate::progress;
@@ -13,6 +13,8 @@ pub struct ConvertOptions {
     pub input: PathBuf,
     pub output: PathBuf,
     pub ingest: IngestOptions,
+    /// The streams and time range to write (everything by default).
+    pub selection: Selection,
     pub quiet: bool,
 }
 
@@ -24,20 +26,41 @@ pub struct ConvertSummary {
 pub fn convert(opts: &ConvertOptions) -> Result<ConvertSummary> {
     let started = Instant::now();
     refuse_overwrite_of_input(&opts.input, &opts.output)?;
-    let (recording, mut source) = ingest::open(&opts.input, &opts.ingest)?;
+    let (recording, mut source) = ingest::open_selected(&opts.input, &opts.ingest, &opts.selection)?;
     let output = AtomicOutput::new(&opts.output)?;
     let mut writer = LogWriter::create(output.temp_path())?;
 
     // Streams are written one after another, each closing its chunk, so
     // evaluate can later read IMU and ground truth without touching image chunks.
-    let t0 = recording.imu.first().map(|s| s.t_ns).unwrap_or_default();
+    // The static frame tree and the camera calibrations hold for the whole
+    // recording: both viewers keep the latest message of a topic (Rerun's
+    // latest-at, Foxglove's seek backfill), so one at the first sample serves
+    // every frame.
+    // The selection leaves at least one sample (ingest checks).
+    let (t0, _) = recording.time_span().context("the recording holds no samples")?;
     let mut info = std::collections::BTreeMap::new();
     info.insert("source".to_string(), opts.input.display().to_string());
     if let Some(gt) = &opts.ingest.ground_truth {
         info.insert("ground_truth".to_string(), gt.display().to_string());
     }
+    let selection = &opts.selection;
+    if selection.streams != StreamChoice::Every {
+        info.insert("streams".to_string(), selection.streams.to_string());
+    }
+    for (key, bound) in [("start", &selection.start), ("end", &selection.end)] {
+        if let Some(bound) = bound {
+            info.insert(key.to_string(), bound.to_string());
+        }
+    }
     writer.write_recording_info(&recording.sequence, &info)?;
     writer.write_sensor_configs(&recording.sensors, t0)?;
+    for camera in &recording.camera_models {
+        writer.write_camera_calibration(camera, t0)?;
+    }
+    writer.end_stream()?;
+    if let Some(noise) = &recording.imu_noise {
+        writer.set_imu_noise(noise);
+    }
     for s in &recording.imu {
         writer.write_imu(s)?;
     }
@@ -86,6 +109,9 @@ pub fn convert(opts: &ConvertOptions) -> Result<ConvertSummary> {
         image_bytes,
         started.elapsed().as_secs_f64()
     ));
+    if opts.selection.streams != StreamChoice::Every {
+        line.push_str(&format!("; streams: {}", opts.selection.streams));
+    }
     if !recording.missing_streams.is_empty() {
         line.push_str(&format!("; missing: {}", recording.missing_streams.join(", ")));
     }

@@ -33,6 +33,7 @@ pub fn run_demo(opts: &DemoOptions) -> Result<String> {
         output: mcap.clone(),
         // The bundled recording's ground truth exists only as TUM (fixtures/euroc/PROVENANCE.md).
         ingest: IngestOptions { ground_truth: Some(sequence.join("groundtruth.tum")), skip_bad_rows: false },
+        selection: crate::ingest::Selection::default(),
         quiet: opts.quiet,
     })?;
     let summary = evaluate(&EvaluateOptions {

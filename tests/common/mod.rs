@@ -247,6 +247,15 @@ pub fn synthetic_png(camera_index: usize, frame_index: usize, width: u32, height
     png
 }
 
+/// EuRoC's camera-model lines, the principal point at the image centre.
+fn pinhole(width: u32, height: u32) -> String {
+    format!(
+        "camera_model: pinhole\nintrinsics: [458.654, 457.296, {}, {}] #fu, fv, cu, cv\ndistortion_model: radial-tangential\ndistortion_coefficients: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]\n",
+        f64::from(width) / 2.0,
+        f64::from(height) / 2.0
+    )
+}
+
 fn write_sensor_yamls(mav0: &Path, width: u32, height: u32) {
     let t_bs = |translation: [f64; 3]| {
         format!(
@@ -255,7 +264,13 @@ fn write_sensor_yamls(mav0: &Path, width: u32, height: u32) {
         )
     };
     let files = [
-        ("imu0", format!("sensor_type: imu\ncomment: synthetic IMU\n{}rate_hz: 200\n", t_bs([0.0; 3]))),
+        (
+            "imu0",
+            format!(
+                "sensor_type: imu\ncomment: synthetic IMU\n{}rate_hz: 200\ngyroscope_noise_density: 1.6968e-04\naccelerometer_noise_density: 2.0000e-3\n",
+                t_bs([0.0; 3])
+            ),
+        ),
         (
             "state_groundtruth_estimate0",
             format!("sensor_type: visual-inertial\ncomment: synthetic ground truth\n{}", t_bs([0.0; 3])),
@@ -263,11 +278,11 @@ fn write_sensor_yamls(mav0: &Path, width: u32, height: u32) {
         ("vicon0", format!("sensor_type: visual-inertial\ncomment: synthetic vicon\n{}", t_bs([0.07, 0.0, -0.02]))),
         (
             "cam0",
-            format!("sensor_type: camera\ncomment: synthetic cam0\n{}rate_hz: 20\nresolution: [{width}, {height}]\n", t_bs([-0.02, -0.06, 0.01])),
+            format!("sensor_type: camera\ncomment: synthetic cam0\n{}rate_hz: 20\nresolution: [{width}, {height}]\n{}", t_bs([-0.02, -0.06, 0.01]), pinhole(width, height)),
         ),
         (
             "cam1",
-            format!("sensor_type: camera\ncomment: synthetic cam1\n{}rate_hz: 20\nresolution: [{width}, {height}]\n", t_bs([-0.02, 0.05, 0.01])),
+            format!("sensor_type: camera\ncomment: synthetic cam1\n{}rate_hz: 20\nresolution: [{width}, {height}]\n{}", t_bs([-0.02, 0.05, 0.01]), pinhole(width, height)),
         ),
     ];
     for (folder, text) in files {
