@@ -4,26 +4,13 @@
 
 mod common;
 
+use common::{arg as s, kanodo, kanodo_ok as ok};
+
 use foxglove::schemas::{CameraCalibration, FrameTransforms};
 use foxglove::Decode;
 use kanodo::log::info;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn kanodo(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).output().expect("the kanodo binary runs")
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = kanodo(args);
-    assert!(out.status.success(), "kanodo {args:?}: {}", String::from_utf8_lossy(&out.stderr));
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("temp paths are UTF-8")
-}
 
 /// Every message of `topic` as (log time, data).
 fn messages(mcap: &Path, topic: &str) -> Vec<(u64, Vec<u8>)> {

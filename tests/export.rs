@@ -8,24 +8,12 @@
 
 mod common;
 
+use common::{arg as s, kanodo, kanodo_ok as ok};
+
 use serde_json::Value;
 use std::io::Read as _;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn kanodo(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).output().expect("the kanodo binary runs")
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = kanodo(args);
-    assert!(out.status.success(), "kanodo {args:?}: {}", String::from_utf8_lossy(&out.stderr));
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("temp paths are UTF-8")
-}
+use std::process::Command;
 
 /// A synthetic recording converted and evaluated with every model (1 epoch).
 fn evaluated_synthetic(dir: &Path) -> PathBuf {

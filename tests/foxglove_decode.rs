@@ -10,6 +10,8 @@
 
 mod common;
 
+use common::{arg, kanodo_ok};
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -23,11 +25,6 @@ fn decode_check_script() -> Option<PathBuf> {
     let node_runs = Command::new("node").arg("--version").output().is_ok_and(|o| o.status.success());
     let installed = folder.join("node_modules").join("@mcap").join("core").is_dir();
     (node_runs && installed).then(|| folder.join("decode_check.mjs"))
-}
-
-fn kanodo(args: &[&str]) {
-    let out = Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).output().expect("kanodo runs");
-    assert!(out.status.success(), "kanodo {args:?}: {}", String::from_utf8_lossy(&out.stderr));
 }
 
 fn decode_check(script: &Path, mcap: &Path, layout: &Path) -> (Output, String) {
@@ -49,9 +46,8 @@ fn foxglove_decoders_read_every_message_and_every_layout_path() {
     let dir = tempfile::tempdir().unwrap();
     let seq = common::synthetic_recording(dir.path(), 4, 32, 24);
     let mcap = dir.path().join("foxglove.mcap");
-    let s = |p: &Path| p.to_str().unwrap().to_string();
-    kanodo(&["convert", &s(&seq), &s(&mcap), "--quiet"]);
-    kanodo(&["evaluate", &s(&mcap), "--model", "all", "--max-epochs", "1", "--quiet"]);
+    kanodo_ok(&["convert", arg(&seq), arg(&mcap), "--quiet"]);
+    kanodo_ok(&["evaluate", arg(&mcap), "--model", "all", "--max-epochs", "1", "--quiet"]);
     let layout = manifest_dir().join("viewers").join("foxglove-layout.json");
 
     let (out, report) = decode_check(&script, &mcap, &layout);

@@ -1,5 +1,6 @@
 //! Shared test harness: official-layout zips built from extracted sequences,
-//! and deterministic synthetic EuRoC recordings with real PNG frames.
+//! deterministic synthetic EuRoC recordings with real PNG frames, and
+//! running the kanodo binary.
 //!
 //! Each integration test and bench includes this with `mod common;` and uses
 //! only part of it; the rest would warn as unused in that crate.
@@ -12,8 +13,26 @@ use rayon::prelude::*;
 use std::fs::{self, File};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
 use zip::write::SimpleFileOptions;
 use zip::{CompressionMethod, ZipWriter};
+
+/// Runs the kanodo binary of this build with `args`.
+pub fn kanodo(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).output().expect("the kanodo binary runs")
+}
+
+/// Runs kanodo, asserts it succeeded, and returns its stdout.
+pub fn kanodo_ok(args: &[&str]) -> String {
+    let out = kanodo(args);
+    assert!(out.status.success(), "kanodo {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// A temporary path as a command-line argument.
+pub fn arg(path: &Path) -> &str {
+    path.to_str().expect("temp paths are UTF-8")
+}
 
 /// Builds a zip in the official ASL layout from an extracted sequence folder:
 /// its `mav0/` tree at the archive root, or inside a top folder named after
