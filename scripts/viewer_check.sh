@@ -68,11 +68,36 @@ while IFS=$'\t' read -r topic schema; do
             ;;
     esac
     # One line per Rerun chunk: "... - <entity path> - data columns: [A:x B:y]".
-    if grep -F -- " - $topic - data columns: [" "$work/print.txt" | grep -q "[[ ]$archetype:"; then
+    if grep -F -- " - $topic - data columns: [" "$work/print.txt" | grep "[[ ]$archetype:" >/dev/null; then
         echo "ok   $topic ($schema) -> $archetype"
     else
         echo "FAIL $topic ($schema): no $archetype in rerun's output" >&2
         status=1
     fi
 done <"$work/channels.tsv"
+
+# Each camera's images must sit on the image plane of its Pinhole (the frame
+# Rerun names after the calibration's frame_id), which is what puts them
+# inside the camera's frustum in a 3D view.
+calibrated=$(awk -F'\t' '$2 == "foxglove.CameraCalibration" { sub("/camera_info$", "", $1); print $1 }' "$work/channels.tsv")
+if [[ -n $calibrated ]]; then
+    "$rerun" rrd print -vvv "$work/out.rrd" >"$work/verbose.txt" 2>&1
+    # The printed chunks of one entity, from its metadata line to the next chunk.
+    entity_chunks() { awk -v path="* entity_path: $1" 'index($0, path) { on = 1; next } /^Chunk\(/ { on = 0 } on' "$work/verbose.txt"; }
+    for camera in $calibrated; do
+        plane=$(entity_chunks "$camera/camera_info" | grep -o '\[[A-Za-z0-9_]*_image_plane\]' | awk 'NR == 1')
+        if [[ -z $plane ]]; then
+            echo "FAIL $camera/camera_info: no Pinhole image plane in rerun's output" >&2
+            status=1
+        elif ! grep -q "^$camera/image_raw"$'\t' "$work/channels.tsv"; then
+            echo "ok   $camera/camera_info -> Pinhole onto $plane (no images to place)"
+        # grep reads to the end (no -q): under pipefail an early exit fails the pipe.
+        elif entity_chunks "$camera/image_raw" | grep -F "$plane" >/dev/null; then
+            echo "ok   $camera/image_raw on the image plane $plane of its Pinhole"
+        else
+            echo "FAIL $camera/image_raw: not on its Pinhole's image plane $plane" >&2
+            status=1
+        fi
+    done
+fi
 exit $status

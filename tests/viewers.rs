@@ -23,8 +23,9 @@ fn kanodo(args: &[&str]) {
     assert!(out.status.success(), "kanodo {args:?}: {}", String::from_utf8_lossy(&out.stderr));
 }
 
-/// Runs the check script on `mcap` and asserts the archetypes it reported.
-fn viewer_check(venv: &Path, mcap: &Path, archetypes: &[&str]) {
+/// Runs the check script on `mcap`, asserts the archetypes it reported, and
+/// returns its report.
+fn viewer_check(venv: &Path, mcap: &Path, archetypes: &[&str]) -> String {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts").join("viewer_check.sh");
     let out = Command::new("bash").arg(script).arg(mcap).env("RERUN_VENV", venv).output().expect("bash runs");
     let report = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
@@ -32,6 +33,7 @@ fn viewer_check(venv: &Path, mcap: &Path, archetypes: &[&str]) {
     for archetype in archetypes {
         assert!(report.contains(&format!("-> {archetype}")), "{archetype} not reported:\n{report}");
     }
+    report
 }
 
 #[test]
@@ -44,7 +46,13 @@ fn converted_recording_reads_in_rerun_as_the_expected_archetypes() {
     let seq = common::synthetic_recording(dir.path(), 4, 32, 24);
     let mcap = dir.path().join("viewer.mcap");
     kanodo(&["convert", seq.to_str().unwrap(), mcap.to_str().unwrap(), "--quiet"]);
-    viewer_check(&venv, &mcap, &["Scalars", "InstancePoses3D", "Transform3D", "EncodedImage", "Pinhole"]);
+    let report =
+        viewer_check(&venv, &mcap, &["Scalars", "InstancePoses3D", "Transform3D", "EncodedImage", "Pinhole"]);
+    for camera in ["cam0", "cam1"] {
+        let placed =
+            format!("ok   /{camera}/image_raw on the image plane [{camera}_image_plane] of its Pinhole");
+        assert!(report.contains(&placed), "{placed} not reported:\n{report}");
+    }
     // The channels evaluate adds: dp and drift series, poses, transforms,
     // paths, point clouds and the summary log.
     kanodo(&["evaluate", mcap.to_str().unwrap(), "--model", "all", "--max-epochs", "1", "--quiet"]);
