@@ -159,6 +159,17 @@ fn export_tum(
         bail!("{}: the summary lists no model or baseline", input.display());
     };
     let times: Vec<i64> = first.points.iter().map(|(t, _)| *t).collect();
+    // TUM readers (evo) expect increasing stamps; evaluate writes them so.
+    if let Some(i) = times.windows(2).position(|pair| pair[1] <= pair[0]) {
+        bail!(
+            "{}: {} is not in increasing time order ({} ns after {} ns at point {}); evaluate the file again",
+            input.display(),
+            first.topic,
+            times[i + 1],
+            times[i],
+            i + 1
+        );
+    }
     for estimate in &estimates {
         same_times(input, first, estimate)?;
     }
