@@ -75,6 +75,7 @@ enum Command {
     },
     /// Write an evaluated file's chained trajectories as TUM files (for evo) and its dp per window as CSV.
     Export {
+        /// A file `kanodo evaluate` has annotated (read only).
         file: PathBuf,
         /// Folder for groundtruth.tum and one <predictor>.tum per model and baseline.
         #[arg(long, value_name = "DIR", required_unless_present = "csv")]
