@@ -5,12 +5,13 @@ use anyhow::Context as _;
 use clap::{Parser, Subcommand};
 use kanodo::bench::{run_bench, BenchOptions};
 use kanodo::dataset::{Alignment, DatasetOptions, FeatureSet};
-use kanodo::ingest::IngestOptions;
+use kanodo::ingest::{IngestOptions, Selection, Stream, StreamChoice, TimeBound};
 use kanodo::pipeline::ablate::{ablate, AblateOptions, AblationSettings};
 use kanodo::pipeline::convert::{convert, ConvertOptions};
 use kanodo::pipeline::crosseval::{crosseval, CrossEvalOptions};
 use kanodo::pipeline::demo::{run_demo, DemoOptions};
 use kanodo::pipeline::evaluate::{evaluate, stored_summary, EvaluateOptions, MODEL_NAMES};
+use kanodo::pipeline::export::{export, ExportOptions};
 use kanodo::pipeline::study_report::{report, ReportOptions};
 use std::io::Write as _;
 use std::path::PathBuf;
@@ -47,6 +48,18 @@ enum Command {
         /// Skip rows holding NaN or infinite values (counted in the final line) instead of failing.
         #[arg(long)]
         skip_bad_rows: bool,
+        /// Only these streams (comma-separated): imu, groundtruth, vicon, leica, cam0, cam1.
+        #[arg(long, value_delimiter = ',', value_name = "STREAMS", conflicts_with = "no_images")]
+        streams: Option<Vec<Stream>>,
+        /// Every stream but the cameras.
+        #[arg(long)]
+        no_images: bool,
+        /// Keep samples at or after this time: `12.5s` from the first sample, or absolute nanoseconds.
+        #[arg(long, value_name = "TIME", allow_hyphen_values = true)]
+        start: Option<TimeBound>,
+        /// Keep samples before this time: `12.5s` from the first sample, or absolute nanoseconds.
+        #[arg(long, value_name = "TIME", allow_hyphen_values = true)]
+        end: Option<TimeBound>,
     },
     /// Print what an MCAP file holds: channels, schemas, counts, time range, metadata, attachments.
     Info { file: PathBuf },
@@ -62,6 +75,17 @@ enum Command {
         file: PathBuf,
         #[arg(long, default_value = "report")]
         out: PathBuf,
+    },
+    /// Write an evaluated file's chained trajectories as TUM files (for evo) and its dp per window as CSV.
+    Export {
+        /// A file `kanodo evaluate` has annotated (read only).
+        file: PathBuf,
+        /// Folder for groundtruth.tum and one <predictor>.tum per model and baseline.
+        #[arg(long, value_name = "DIR", required_unless_present = "csv")]
+        tum: Option<PathBuf>,
+        /// Folder for train.csv, val.csv and test.csv: window end time, true dp, each predictor's dp.
+        #[arg(long, value_name = "DIR")]
+        csv: Option<PathBuf>,
     },
     /// Print the evaluation summary stored in an MCAP (the study's Table 2 layout).
     Summary {
@@ -257,11 +281,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     kanodo::atomic::fail_writes_past_size_limit();
     kanodo::atomic::set_wait_for_other_writers(!cli.no_wait);
     match cli.command {
-        Command::Convert { input, output, groundtruth, skip_bad_rows } => {
+        Command::Convert { input, output, groundtruth, skip_bad_rows, streams, no_images, start, end } => {
+            let streams = match (no_images, streams) {
+                (true, _) => StreamChoice::WithoutImages,
+                (false, Some(streams)) => StreamChoice::Only(streams),
+                (false, None) => StreamChoice::Every,
+            };
             let opts = ConvertOptions {
                 input,
                 output,
                 ingest: IngestOptions { ground_truth: groundtruth, skip_bad_rows },
+                selection: Selection { streams, start, end },
                 quiet: cli.quiet,
             };
             emit(&convert(&opts)?.line)?;
@@ -306,6 +336,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Report { file, out } => {
             let written = report(&ReportOptions { input: file, out_dir: out })?;
             emit(&format!("wrote {} and {} figures", written.markdown.display(), written.figures.len()))?;
+        }
+        Command::Export { file, tum, csv } => {
+            let written = export(&ExportOptions { input: file, tum_dir: tum, csv_dir: csv })?;
+            let names: Vec<String> = written.files.iter().map(|f| f.display().to_string()).collect();
+            emit(&format!("wrote {}", names.join(", ")))?;
         }
         Command::Summary { file, json } => {
             let summary = stored_summary(&file)?.with_context(|| {

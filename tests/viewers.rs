@@ -1,5 +1,5 @@
 //! The viewer-compatibility check: a converted recording (IMU, ground truth,
-//! Vicon, both cameras, frame tree), then the same file with evaluate's
+//! Vicon, both cameras and their calibrations, frame tree), then the same file with evaluate's
 //! annotations, goes through the real Rerun CLI, whose log
 //! must hold no error and whose chunks must carry the archetype each channel
 //! should become (scripts/viewer_check.sh holds the expectations).
@@ -23,8 +23,9 @@ fn kanodo(args: &[&str]) {
     assert!(out.status.success(), "kanodo {args:?}: {}", String::from_utf8_lossy(&out.stderr));
 }
 
-/// Runs the check script on `mcap` and asserts the archetypes it reported.
-fn viewer_check(venv: &Path, mcap: &Path, archetypes: &[&str]) {
+/// Runs the check script on `mcap`, asserts the archetypes it reported, and
+/// returns its report.
+fn viewer_check(venv: &Path, mcap: &Path, archetypes: &[&str]) -> String {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts").join("viewer_check.sh");
     let out = Command::new("bash").arg(script).arg(mcap).env("RERUN_VENV", venv).output().expect("bash runs");
     let report = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
@@ -32,6 +33,7 @@ fn viewer_check(venv: &Path, mcap: &Path, archetypes: &[&str]) {
     for archetype in archetypes {
         assert!(report.contains(&format!("-> {archetype}")), "{archetype} not reported:\n{report}");
     }
+    report
 }
 
 #[test]
@@ -44,14 +46,20 @@ fn converted_recording_reads_in_rerun_as_the_expected_archetypes() {
     let seq = common::synthetic_recording(dir.path(), 4, 32, 24);
     let mcap = dir.path().join("viewer.mcap");
     kanodo(&["convert", seq.to_str().unwrap(), mcap.to_str().unwrap(), "--quiet"]);
-    viewer_check(&venv, &mcap, &["Scalars", "InstancePoses3D", "Transform3D", "EncodedImage"]);
+    let report =
+        viewer_check(&venv, &mcap, &["Scalars", "InstancePoses3D", "Transform3D", "EncodedImage", "Pinhole"]);
+    for camera in ["cam0", "cam1"] {
+        let placed =
+            format!("ok   /{camera}/image_raw on the image plane [{camera}_image_plane] of its Pinhole");
+        assert!(report.contains(&placed), "{placed} not reported:\n{report}");
+    }
     // The channels evaluate adds: dp and drift series, poses, transforms,
     // paths, point clouds and the summary log.
     kanodo(&["evaluate", mcap.to_str().unwrap(), "--model", "all", "--max-epochs", "1", "--quiet"]);
     viewer_check(
         &venv,
         &mcap,
-        &["Scalars", "InstancePoses3D", "Transform3D", "EncodedImage", "Points3D", "TextLog"],
+        &["Scalars", "InstancePoses3D", "Transform3D", "EncodedImage", "Pinhole", "Points3D", "TextLog"],
     );
 
     // The shipped blueprint builds with this Rerun.
@@ -94,7 +102,7 @@ fn foxglove_layout_names_only_topics_the_files_have() {
             let value = path["value"].as_str().unwrap();
             referenced.push(value.split('.').next().unwrap().to_string());
         }
-        for key in ["imageTopic", "topicToRender"] {
+        for key in ["imageTopic", "calibrationTopic", "topicToRender"] {
             let topic = panel["imageMode"][key].as_str().or(panel[key].as_str());
             referenced.extend(topic.map(str::to_string));
         }
