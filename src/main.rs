@@ -6,7 +6,7 @@ use clap::{Parser, Subcommand};
 use kanodo::bench::{run_bench, BenchOptions};
 use kanodo::dataset::{Alignment, DatasetOptions, FeatureSet};
 use kanodo::ingest::IngestOptions;
-use kanodo::pipeline::ablate::{ablate, AblateOptions, AblationSettings};
+use kanodo::pipeline::ablate::{ablate, ablate_shard, merge, AblateOptions, AblationSettings, Shard};
 use kanodo::pipeline::convert::{convert, ConvertOptions};
 use kanodo::pipeline::crosseval::{crosseval, CrossEvalOptions};
 use kanodo::pipeline::demo::{run_demo, DemoOptions};
@@ -50,7 +50,8 @@ enum Command {
     /// Train (or load) models on a converted recording, predict dp, measure drift beside the
     /// baselines, and write everything back into the MCAP.
     Evaluate(EvaluateArgs),
-    /// Train and evaluate every (sampling rate, window, model) cell, with baselines; resumable.
+    /// Train and evaluate every (sampling rate, window, model) cell, with baselines; resumable per
+    /// cell, and shardable across machines (`--shard K/N`, then `--merge`).
     Ablate(AblateArgs),
     /// Train on one recording and evaluate zero-shot on others with its scalers.
     Crosseval(CrossEvalArgs),
@@ -180,9 +181,18 @@ struct AblateArgs {
     rates: Vec<u32>,
     #[arg(long, value_delimiter = ',', default_value = "5,10,20,50")]
     windows: Vec<usize>,
-    /// Folder for the state JSON and heat maps (default: FILE's stem + .ablation beside it).
+    /// Results folder: one file per finished cell, the result JSON and heat maps (default: FILE's
+    /// stem + .ablation beside it).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Run only the K-th of N shares of the cells into the results folder (1 <= K <= N), leaving
+    /// FILE alone; `--merge` writes the results once every shard is done.
+    #[arg(long, value_name = "K/N", conflicts_with = "merge")]
+    shard: Option<Shard>,
+    /// Write the table, heat maps and FILE's copy of the ablation from the cells the shards stored
+    /// in DIR (grid and settings come from DIR/grid.json).
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["rates", "windows", "out"])]
+    merge: Option<PathBuf>,
     /// Print the JSON instead of the table.
     #[arg(long)]
     json: bool,
@@ -280,7 +290,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 },
                 quiet: cli.quiet,
             };
-            let ablation = ablate(&opts)?;
+            let ablation = match (&args.merge, args.shard) {
+                (Some(dir), _) => merge(dir, &args.file)?,
+                (None, Some(shard)) => ablate_shard(&opts, shard)?,
+                (None, None) => ablate(&opts)?,
+            };
             emit(&if args.json { serde_json::to_string_pretty(&ablation)? } else { ablation.table() })?;
         }
         Command::Crosseval(args) => {

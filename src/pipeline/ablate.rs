@@ -1,8 +1,15 @@
 //! `kanodo ablate`: the study's sampling-rate x window-size ablation. Every
 //! (rate, W, model) cell is trained and evaluated on the same protocol with
-//! the baselines of its own windows. Finished cells are stored in a JSON
-//! state file beside the MCAP as they complete, so an interrupted run resumes;
-//! the finished grid also goes into the MCAP for `kanodo report`.
+//! the baselines of its own windows.
+//!
+//! A cell is the unit of work and of resumption: each finished cell is
+//! stored as its own file in `<results>/cells/`, and a cell whose file holds
+//! a result for the same settings is not trained again. That makes a grid
+//! shardable: `--shard K/N` runs only the K-th of N shares of the cells into
+//! the results folder (on as many machines as there are shards, e.g. a Slurm
+//! job array), and `--merge DIR FILE` then writes the table, the heat maps and
+//! the MCAP copy from the stored cells exactly as a single run would, through
+//! the same code.
 
 use super::evaluate::{
     baseline_predictions, baseline_summary, obtain_model, prepare_recording, EvaluateOptions,
@@ -13,12 +20,14 @@ use crate::eval::{self, ModeMetrics};
 use crate::log::{self, Annotations};
 use crate::plots::{self, Heatmap};
 use crate::report::BaselineSummary;
-use anyhow::{ensure, Context, Result};
+use anyhow::{bail, ensure, Context, Result};
 use rayon::prelude::*;
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
+use std::ops::Range;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::str::FromStr;
 
 /// Name of the metadata record and attachment holding the ablation.
 pub const ABLATION_NAME: &str = "kanodo.ablation";
@@ -30,7 +39,7 @@ pub struct AblateOptions {
     pub rates: Vec<u32>,
     pub windows: Vec<usize>,
     pub models: Vec<String>,
-    /// Where the state JSON and heat maps go; default `<input stem>.ablation/` beside the MCAP.
+    /// Where the cells, result JSON and heat maps go; default `<input stem>.ablation/` beside the MCAP.
     pub out_dir: Option<PathBuf>,
     pub settings: AblationSettings,
     pub quiet: bool,
@@ -48,11 +57,33 @@ pub struct AblationSettings {
     pub seed: u64,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct AblationCell {
+/// What names one cell of the grid. Every grid dimension is a field here
+/// (and in the cell's file name), so a new dimension such as a seed sweep is
+/// one more field.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CellKey {
     pub rate_hz: u32,
     pub window: usize,
     pub model: String,
+}
+
+impl CellKey {
+    /// The cell's file in `<results>/cells/`.
+    fn file_name(&self) -> String {
+        format!("{}hz_w{}_{}.json", self.rate_hz, self.window, self.model)
+    }
+}
+
+impl std::fmt::Display for CellKey {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} Hz, W={}, {}", self.rate_hz, self.window, self.model)
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AblationCell {
+    #[serde(flatten)]
+    pub key: CellKey,
     pub test_windows: usize,
     pub epochs: usize,
     pub seconds: f64,
@@ -62,26 +93,83 @@ pub struct AblationCell {
 }
 
 impl AblationCell {
-    fn key(&self) -> (u32, usize, &str) {
-        (self.rate_hz, self.window, &self.model)
-    }
-
     fn baseline(&self, name: &str) -> Option<&ModeMetrics> {
         self.baselines.iter().find(|b| b.name == name).map(|b| &b.metrics)
     }
 }
 
-/// The ablation as stored (state file, MCAP attachment, `--json`).
+/// The grid and what it was run with: everything of an ablation but its
+/// cells. Stored as `<results>/grid.json`, from which `--merge` knows what
+/// the shards were asked to run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Ablation {
+pub struct Grid {
     pub format: u32,
     pub sequence: String,
     pub settings: AblationSettings,
     pub rates: Vec<u32>,
     pub windows: Vec<usize>,
     pub models: Vec<String>,
-    /// Sorted by rate, window, then model order.
+}
+
+impl Grid {
+    /// Every cell, sorted by rate, window, then model order: the order of
+    /// the table and of the shards' shares.
+    pub fn keys(&self) -> Vec<CellKey> {
+        let mut keys = Vec::new();
+        for &rate_hz in &self.rates {
+            for &window in &self.windows {
+                for model in &self.models {
+                    keys.push(CellKey { rate_hz, window, model: model.clone() });
+                }
+            }
+        }
+        keys
+    }
+}
+
+/// The ablation as stored (result file, MCAP attachment, `--json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Ablation {
+    #[serde(flatten)]
+    pub grid: Grid,
+    /// Sorted as [`Grid::keys`].
     pub cells: Vec<AblationCell>,
+}
+
+/// One share of a grid's cells: shard `index` of `count`, 1-based as
+/// `--shard 2/4` and Slurm's `--array=1-4` task ids say it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    pub index: usize,
+    pub count: usize,
+}
+
+impl Shard {
+    /// A contiguous block of the grid-ordered cells, sizes differing by at
+    /// most one. Neighbouring cells differ in model first, so every shard of
+    /// a large grid gets a mix of the (differently costly) models.
+    pub fn share(self, cells: usize) -> Range<usize> {
+        (self.index - 1) * cells / self.count..self.index * cells / self.count
+    }
+}
+
+impl FromStr for Shard {
+    type Err = String;
+
+    fn from_str(text: &str) -> std::result::Result<Self, String> {
+        let parsed =
+            text.split_once('/').and_then(|(k, n)| Some((k.trim().parse().ok()?, n.trim().parse().ok()?)));
+        match parsed {
+            Some((index, count)) if index >= 1 && index <= count => Ok(Shard { index, count }),
+            _ => Err(format!("shard must be K/N with 1 <= K <= N, got {text:?}")),
+        }
+    }
+}
+
+impl std::fmt::Display for Shard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.index, self.count)
+    }
 }
 
 /// What one heat map shows, read off a cell.
@@ -113,27 +201,35 @@ pub const HEATMAP_METRICS: [HeatmapMetric; 3] = [
 
 impl Ablation {
     fn cell(&self, rate: u32, window: usize, model: &str) -> Option<&AblationCell> {
-        self.cells.iter().find(|c| c.key() == (rate, window, model))
+        self.cells.iter().find(|c| c.key.rate_hz == rate && c.key.window == window && c.key.model == model)
     }
 
     /// One heat map per model and metric: rows are rates, columns windows.
     pub fn heatmaps(&self) -> Vec<(String, Heatmap)> {
         let mut out = Vec::new();
-        for model in &self.models {
+        for model in &self.grid.models {
             for metric in &HEATMAP_METRICS {
                 let values = self
+                    .grid
                     .rates
                     .iter()
                     .map(|&r| {
-                        self.windows.iter().map(|&w| self.cell(r, w, model).and_then(metric.value)).collect()
+                        self.grid
+                            .windows
+                            .iter()
+                            .map(|&w| self.cell(r, w, model).and_then(metric.value))
+                            .collect()
                     })
                     .collect();
                 out.push((
                     format!("ablation_{model}_{}", metric.name),
                     Heatmap {
-                        title: format!("{} {model}: {} (rows Hz, columns W)", self.sequence, metric.title),
-                        rows: self.rates.iter().map(|r| format!("{r} Hz")).collect(),
-                        columns: self.windows.iter().map(|w| format!("W={w}")).collect(),
+                        title: format!(
+                            "{} {model}: {} (rows Hz, columns W)",
+                            self.grid.sequence, metric.title
+                        ),
+                        rows: self.grid.rates.iter().map(|r| format!("{r} Hz")).collect(),
+                        columns: self.grid.windows.iter().map(|w| format!("W={w}")).collect(),
                         values,
                     },
                 ));
@@ -145,12 +241,12 @@ impl Ablation {
     /// One line per cell with the baselines of its windows.
     pub fn table(&self) -> String {
         let mut out = String::new();
-        let s = &self.settings;
+        let s = &self.grid.settings;
         // Writing into a String cannot fail.
         let _ = writeln!(
             out,
             "{} ablation  protocol {:?}  features {:?}  seed {}  max epochs {}",
-            self.sequence,
+            self.grid.sequence,
             s.alignment,
             s.features,
             s.seed,
@@ -179,9 +275,9 @@ impl Ablation {
             let _ = writeln!(
                 out,
                 "{:>5} {:>4} {:<5} {:>6} {:>6} {:>9.4} {:>9.4} {:>9.4} {:>9.3} {:>9.3} {:>9.3} {:>9.3}",
-                c.rate_hz,
-                c.window,
-                c.model,
+                c.key.rate_hz,
+                c.key.window,
+                c.key.model,
                 c.test_windows,
                 c.epochs,
                 c.metrics.chained.drmse_m,
@@ -203,9 +299,17 @@ impl Ablation {
     }
 }
 
-/// The state file of an ablation of `input` in `dir`.
-fn state_path(dir: &Path) -> PathBuf {
+/// The result file of a finished ablation in its results folder.
+fn result_path(dir: &Path) -> PathBuf {
     dir.join("ablation.json")
+}
+
+fn grid_path(dir: &Path) -> PathBuf {
+    dir.join("grid.json")
+}
+
+fn cell_path(dir: &Path, key: &CellKey) -> PathBuf {
+    dir.join("cells").join(key.file_name())
 }
 
 pub fn default_out_dir(input: &Path) -> PathBuf {
@@ -214,48 +318,68 @@ pub fn default_out_dir(input: &Path) -> PathBuf {
     input.with_file_name(format!("{stem}.ablation"))
 }
 
-/// Cells finished by an earlier run with the same settings, if any.
-fn resume(path: &Path, settings: &AblationSettings) -> Result<Vec<AblationCell>> {
-    if !path.exists() {
-        return Ok(Vec::new());
-    }
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let stored: Ablation = serde_json::from_str(&text).with_context(|| {
-        format!("{} is not an ablation state file (delete it to start over)", path.display())
-    })?;
-    if stored.format != ABLATION_FORMAT || &stored.settings != settings {
-        return Ok(Vec::new());
-    }
-    Ok(stored.cells)
+/// One finished cell as stored in `<results>/cells/`, with the settings it
+/// was run with, so a cell is only reused for the same settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct StoredCell {
+    format: u32,
+    settings: AblationSettings,
+    cell: AblationCell,
 }
 
-fn write_json(path: &Path, ablation: &Ablation) -> Result<()> {
+fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
     let out = AtomicOutput::new(path)?;
-    std::fs::write(out.temp_path(), serde_json::to_vec_pretty(ablation)?)
+    std::fs::write(out.temp_path(), serde_json::to_vec_pretty(value)?)
         .with_context(|| format!("writing {}", out.temp_path().display()))?;
     out.commit()
 }
 
-fn sort_cells(cells: &mut [AblationCell], models: &[String]) {
-    let order = |m: &str| models.iter().position(|n| n == m).unwrap_or(usize::MAX);
-    cells.sort_by_key(|c| (c.rate_hz, c.window, order(&c.model)));
+fn read_json<T: DeserializeOwned>(path: &Path, what: &str) -> Result<T> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{} is not {what}", path.display()))
+}
+
+/// The stored result of `key` in `dir`, if there is one for `settings`.
+fn stored_cell(dir: &Path, key: &CellKey, settings: &AblationSettings) -> Result<Option<AblationCell>> {
+    let path = cell_path(dir, key);
+    if !path.exists() {
+        return Ok(None);
+    }
+    let stored: StoredCell = read_json(&path, "an ablation cell (delete it to run the cell again)")?;
+    ensure!(stored.cell.key == *key, "{} holds cell {} instead of {key}", path.display(), stored.cell.key);
+    Ok((stored.format == ABLATION_FORMAT && stored.settings == *settings).then_some(stored.cell))
+}
+
+/// The grid of `opts` on the recording `logged`.
+fn grid_of(opts: &AblateOptions, logged: &log::LoggedRecording) -> Result<Grid> {
+    ensure!(
+        !opts.rates.is_empty() && !opts.windows.is_empty(),
+        "the grid needs at least one rate and one window"
+    );
+    ensure!(!opts.models.is_empty(), "no model selected");
+    let sequence = logged.sequence.clone().unwrap_or_else(|| {
+        opts.input.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
+    });
+    Ok(Grid {
+        format: ABLATION_FORMAT,
+        sequence,
+        settings: opts.settings.clone(),
+        rates: opts.rates.clone(),
+        windows: opts.windows.clone(),
+        models: opts.models.clone(),
+    })
 }
 
 /// Trains and evaluates one cell.
-fn run_cell(
-    logged: &log::LoggedRecording,
-    opts: &AblateOptions,
-    (rate_hz, window, model_name): (u32, usize, &str),
-) -> Result<AblationCell> {
+fn run_cell(logged: &log::LoggedRecording, opts: &AblateOptions, key: &CellKey) -> Result<AblationCell> {
     let dataset = DatasetOptions {
         alignment: opts.settings.alignment,
-        window,
+        window: key.window,
         stride: 1,
-        rate_hz,
+        rate_hz: key.rate_hz,
         features: opts.settings.features,
     };
-    let prepared = prepare_recording(logged, &opts.input, &dataset)
-        .with_context(|| format!("cell {rate_hz} Hz, W={window}"))?;
+    let prepared = prepare_recording(logged, &opts.input, &dataset).with_context(|| format!("cell {key}"))?;
     let mut baselines = Vec::new();
     for (name, dp) in baseline_predictions(&prepared)? {
         baselines.push(baseline_summary(&prepared, name, &dp)?);
@@ -263,7 +387,7 @@ fn run_cell(
     let train_opts = EvaluateOptions {
         input: opts.input.clone(),
         output: None,
-        models: vec![model_name.to_string()],
+        models: vec![key.model.clone()],
         weights: None,
         save_model: None,
         dataset,
@@ -273,13 +397,11 @@ fn run_cell(
         // The bar over cells is the only one drawn.
         quiet: true,
     };
-    let (mut model, _) = obtain_model(model_name, &prepared, &train_opts)
-        .with_context(|| format!("training {model_name} for {rate_hz} Hz, W={window}"))?;
+    let (mut model, _) =
+        obtain_model(&key.model, &prepared, &train_opts).with_context(|| format!("training cell {key}"))?;
     let dp = eval::rows_from_array(model.predict_dp(&prepared.data.test)?.view())?;
     Ok(AblationCell {
-        rate_hz,
-        window,
-        model: model_name.to_string(),
+        key: key.clone(),
         test_windows: prepared.data.test.len(),
         epochs: model.report.epochs_run,
         seconds: model.report.seconds,
@@ -288,73 +410,122 @@ fn run_cell(
     })
 }
 
-/// Runs (or resumes) the grid, writes the state JSON and heat maps into the
-/// output folder and the result into the MCAP.
-pub fn ablate(opts: &AblateOptions) -> Result<Ablation> {
-    ensure!(
-        !opts.rates.is_empty() && !opts.windows.is_empty(),
-        "the grid needs at least one rate and one window"
-    );
-    ensure!(!opts.models.is_empty(), "no model selected");
-    let out_dir = opts.out_dir.clone().unwrap_or_else(|| default_out_dir(&opts.input));
-    std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
-    let state = state_path(&out_dir);
-    let logged = log::read_recording(&opts.input)?;
-    let sequence = logged.sequence.clone().unwrap_or_else(|| {
-        opts.input.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
-    });
-    let mut ablation = Ablation {
-        format: ABLATION_FORMAT,
-        sequence,
-        settings: opts.settings.clone(),
-        rates: opts.rates.clone(),
-        windows: opts.windows.clone(),
-        models: opts.models.clone(),
-        cells: Vec::new(),
-    };
-    let done = resume(&state, &opts.settings)?;
-    let mut pending = Vec::new();
-    for &rate in &opts.rates {
-        for &window in &opts.windows {
-            for model in &opts.models {
-                match done.iter().find(|c| c.key() == (rate, window, model.as_str())) {
-                    Some(cell) => ablation.cells.push(cell.clone()),
-                    None => pending.push((rate, window, model.as_str())),
-                }
+/// Runs the cells of `keys` that `dir` holds no result of yet, each stored
+/// in `dir/cells/` as soon as it finishes; returns all of them in `keys` order.
+fn run_cells(
+    logged: &log::LoggedRecording,
+    opts: &AblateOptions,
+    dir: &Path,
+    keys: &[CellKey],
+) -> Result<Vec<AblationCell>> {
+    let cells_dir = dir.join("cells");
+    std::fs::create_dir_all(&cells_dir).with_context(|| format!("creating {}", cells_dir.display()))?;
+    let stored: Vec<Option<AblationCell>> =
+        keys.iter().map(|k| stored_cell(dir, k, &opts.settings)).collect::<Result<_>>()?;
+    let bar = crate::progress::bar(keys.len() as u64, "cells", opts.quiet);
+    bar.set_position(stored.iter().flatten().count() as u64);
+    let cells = keys
+        .par_iter()
+        .zip(stored)
+        .map(|(key, stored)| -> Result<AblationCell> {
+            if let Some(cell) = stored {
+                return Ok(cell);
             }
+            crate::interrupt::check()?;
+            let cell = run_cell(logged, opts, key)?;
+            let record = StoredCell { format: ABLATION_FORMAT, settings: opts.settings.clone(), cell };
+            write_json(&cell_path(dir, key), &record)?;
+            bar.inc(1);
+            Ok(record.cell)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    bar.finish_and_clear();
+    Ok(cells)
+}
+
+/// Runs (or resumes) the whole grid, then writes the result JSON and heat
+/// maps into the results folder and the ablation into the MCAP.
+pub fn ablate(opts: &AblateOptions) -> Result<Ablation> {
+    let dir = opts.out_dir.clone().unwrap_or_else(|| default_out_dir(&opts.input));
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let logged = log::read_recording(&opts.input)?;
+    let grid = grid_of(opts, &logged)?;
+    // This run's grid replaces an earlier one; cells of other grids stay in
+    // cells/ for a later run that includes them.
+    write_json(&grid_path(&dir), &grid)?;
+    let cells = run_cells(&logged, opts, &dir, &grid.keys())?;
+    let ablation = Ablation { grid, cells };
+    publish(&ablation, &dir, &opts.input, &logged)?;
+    Ok(ablation)
+}
+
+/// Runs (or resumes) shard `shard` of the grid into the results folder and
+/// returns the shard's cells; the MCAP is left alone (shards may run at the
+/// same time), `merge` writes it once all shards are done.
+pub fn ablate_shard(opts: &AblateOptions, shard: Shard) -> Result<Ablation> {
+    let dir = opts.out_dir.clone().unwrap_or_else(|| default_out_dir(&opts.input));
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let logged = log::read_recording(&opts.input)?;
+    let grid = grid_of(opts, &logged)?;
+    let grid_file = grid_path(&dir);
+    if grid_file.exists() {
+        let existing: Grid = read_json(&grid_file, "an ablation grid")?;
+        ensure!(
+            existing == grid,
+            "{} holds another grid or settings than this shard's: give the shards of one grid a results folder of their own",
+            grid_file.display()
+        );
+    } else {
+        // Every shard of a grid writes the same content, so a race is harmless.
+        write_json(&grid_file, &grid)?;
+    }
+    let keys = grid.keys();
+    let cells = run_cells(&logged, opts, &dir, &keys[shard.share(keys.len())])?;
+    Ok(Ablation { grid, cells })
+}
+
+/// Assembles the ablation in `dir` from its grid and stored cells and writes
+/// what a single `ablate` run writes: the result JSON and heat maps in `dir`
+/// and the ablation in the MCAP `recording`.
+pub fn merge(dir: &Path, recording: &Path) -> Result<Ablation> {
+    let grid: Grid = read_json(&grid_path(dir), "an ablation grid (run the shards into this folder first)")?;
+    ensure!(
+        grid.format == ABLATION_FORMAT,
+        "{}: ablation format {} (this kanodo reads {ABLATION_FORMAT})",
+        grid_path(dir).display(),
+        grid.format
+    );
+    let keys = grid.keys();
+    let mut cells = Vec::with_capacity(keys.len());
+    let mut missing = Vec::new();
+    for key in &keys {
+        match stored_cell(dir, key, &grid.settings)? {
+            Some(cell) => cells.push(cell),
+            None => missing.push(key.to_string()),
         }
     }
-    // Cells outside this grid stay in the state file for a later, larger run.
-    let kept: Vec<AblationCell> =
-        done.into_iter().filter(|c| !ablation.cells.iter().any(|k| k.key() == c.key())).collect();
-    let bar = crate::progress::bar((ablation.cells.len() + pending.len()) as u64, "cells", opts.quiet);
-    bar.set_position(ablation.cells.len() as u64);
-    let shared = Mutex::new(ablation);
-    let save = |cell: AblationCell| -> Result<()> {
-        // A poisoned lock means another cell panicked; its error ends the run anyway.
-        let mut guard = shared.lock().map_err(|_| anyhow::anyhow!("a cell panicked"))?;
-        let ablation = &mut *guard;
-        ablation.cells.push(cell);
-        let mut stored = ablation.clone();
-        stored.cells.extend(kept.iter().cloned());
-        sort_cells(&mut stored.cells, &ablation.models);
-        write_json(&state, &stored)
-    };
-    pending.par_iter().try_for_each(|&cell| -> Result<()> {
-        crate::interrupt::check()?;
-        let result = run_cell(&logged, opts, cell)?;
-        save(result)?;
-        bar.inc(1);
-        Ok(())
-    })?;
-    bar.finish_and_clear();
-    let mut ablation = shared.into_inner().map_err(|_| anyhow::anyhow!("a cell panicked"))?;
-    sort_cells(&mut ablation.cells, &opts.models);
-    for (name, heatmap) in ablation.heatmaps() {
-        plots::heatmap(&heatmap, &out_dir.join(name))?;
+    if !missing.is_empty() {
+        bail!(
+            "{} lacks {} of {} cells ({}): run the remaining shards first",
+            dir.display(),
+            missing.len(),
+            keys.len(),
+            missing.join("; ")
+        );
     }
-    store_in_recording(&opts.input, &ablation, logged.imu.first().map_or(0, |s| s.t_ns))?;
+    let logged = log::read_recording(recording)?;
+    let ablation = Ablation { grid, cells };
+    publish(&ablation, dir, recording, &logged)?;
     Ok(ablation)
+}
+
+/// The outputs of a complete ablation, the same for a single run and a merge.
+fn publish(ablation: &Ablation, dir: &Path, recording: &Path, logged: &log::LoggedRecording) -> Result<()> {
+    write_json(&result_path(dir), ablation)?;
+    for (name, heatmap) in ablation.heatmaps() {
+        plots::heatmap(&heatmap, &dir.join(name))?;
+    }
+    store_in_recording(recording, ablation, logged.imu.first().map_or(0, |s| s.t_ns))
 }
 
 fn store_in_recording(path: &Path, ablation: &Ablation, t0: i64) -> Result<()> {
@@ -370,10 +541,10 @@ pub fn stored_ablation(path: &Path) -> Result<Option<Ablation>> {
         return Ok(None);
     };
     ensure!(
-        ablation.format == ABLATION_FORMAT,
+        ablation.grid.format == ABLATION_FORMAT,
         "{}: ablation format {} (this kanodo reads {ABLATION_FORMAT}); run ablate again",
         path.display(),
-        ablation.format
+        ablation.grid.format
     );
     Ok(Some(ablation))
 }
@@ -387,9 +558,7 @@ mod tests {
         let m = |d| Metrics { drmse_m: d, dmae_m: d, p50_m: d, p90_m: d, final_m: d };
         let mode = |d| ModeMetrics { chained: m(d), overlapping: m(d) };
         AblationCell {
-            rate_hz: rate,
-            window,
-            model: model.into(),
+            key: CellKey { rate_hz: rate, window, model: model.into() },
             test_windows: 10,
             epochs: 1,
             seconds: 0.0,
@@ -398,9 +567,8 @@ mod tests {
         }
     }
 
-    #[test]
-    fn heatmaps_put_rates_in_rows_windows_in_columns_and_leave_missing_cells_empty() {
-        let ablation = Ablation {
+    fn grid(rates: Vec<u32>, windows: Vec<usize>, models: Vec<String>) -> Grid {
+        Grid {
             format: ABLATION_FORMAT,
             sequence: "s".into(),
             settings: AblationSettings {
@@ -410,9 +578,16 @@ mod tests {
                 max_epochs: None,
                 seed: 1,
             },
-            rates: vec![25, 50],
-            windows: vec![5, 10],
-            models: vec!["kan".into()],
+            rates,
+            windows,
+            models,
+        }
+    }
+
+    #[test]
+    fn heatmaps_put_rates_in_rows_windows_in_columns_and_leave_missing_cells_empty() {
+        let ablation = Ablation {
+            grid: grid(vec![25, 50], vec![5, 10], vec!["kan".into()]),
             cells: vec![cell(25, 10, "kan", 0.5, 1.0), cell(50, 5, "kan", 3.0, 2.0)],
         };
         let maps = ablation.heatmaps();
@@ -421,5 +596,42 @@ mod tests {
         assert_eq!(name, "ablation_kan_drmse_vs_zero");
         assert_eq!(vs_zero.values, vec![vec![None, Some(0.5)], vec![Some(1.5), None]]);
         assert!(ablation.table().contains("1 of 2 cells beat zero motion"));
+    }
+
+    #[test]
+    fn shards_cover_every_cell_once_in_near_equal_blocks() {
+        for cells in [0, 1, 4, 7, 32] {
+            for count in 1..=9 {
+                let shares: Vec<Range<usize>> =
+                    (1..=count).map(|index| Shard { index, count }.share(cells)).collect();
+                assert_eq!(shares[0].start, 0);
+                assert_eq!(shares[count - 1].end, cells);
+                assert!(shares.windows(2).all(|w| w[0].end == w[1].start), "{cells} cells, {count} shards");
+                let (min, max) = (cells / count, cells.div_ceil(count));
+                assert!(shares.iter().all(|s| (min..=max).contains(&s.len())), "{cells}/{count}: {shares:?}");
+            }
+        }
+        let keys = grid(vec![50], vec![5, 10], vec!["mlp".into(), "kan".into()]).keys();
+        let first = &keys[Shard { index: 1, count: 2 }.share(keys.len())];
+        assert_eq!(first.iter().map(|k| k.model.as_str()).collect::<Vec<_>>(), ["mlp", "kan"]);
+    }
+
+    #[test]
+    fn shard_arguments_are_one_based_k_of_n() {
+        assert_eq!("2/4".parse::<Shard>(), Ok(Shard { index: 2, count: 4 }));
+        for bad in ["0/4", "5/4", "1", "a/2", "1/0", ""] {
+            assert!(bad.parse::<Shard>().is_err(), "{bad:?} accepted");
+        }
+    }
+
+    #[test]
+    fn cells_keep_the_flat_json_layout_of_format_1() {
+        let json = serde_json::to_value(cell(25, 10, "kan", 0.5, 1.0)).unwrap();
+        assert_eq!((json["rate_hz"].as_u64(), json["window"].as_u64()), (Some(25), Some(10)));
+        assert_eq!(json["model"], "kan");
+        let ablation = Ablation { grid: grid(vec![25], vec![10], vec!["kan".into()]), cells: vec![] };
+        let json = serde_json::to_value(&ablation).unwrap();
+        assert_eq!(json["format"], ABLATION_FORMAT);
+        assert_eq!(json["rates"][0], 25);
     }
 }
