@@ -15,7 +15,9 @@
 //! w_s and c once per batch. When a pass is big enough it runs on rayon: the
 //! forward over chunks of samples, the backward over blocks of inputs (each
 //! owns its gradient rows), so no floating-point sum depends on the number
-//! of threads.
+//! of threads. Training-sized passes run on the calling thread, compiled for
+//! AVX2 where the CPU has it (same operations in the same order, so the same
+//! bits as the portable build; Rust never fuses a multiply and an add).
 
 use super::{load_tensor, Architecture, Mode, Model, NamedTensor, Parameter, Real};
 use anyhow::{ensure, Result};
@@ -176,6 +178,7 @@ impl<F: Real> KanLayer<F> {
     }
 
     /// Index of the lane array holding row `r` of input `i`, group `g`.
+    #[inline(always)]
     fn lane_index(&self, i: usize, r: usize, g: usize) -> usize {
         (i * self.rows() + r) * self.groups() + g
     }
@@ -215,6 +218,7 @@ impl<F: Real> KanLayer<F> {
     }
 
     /// Folds w_b and w_s * c with the basis polynomials into `folded`.
+    #[inline(always)]
     fn fold_weights(&mut self) {
         let (rows, groups, nb, spans) = (self.rows(), self.groups(), self.n_basis(), self.spans());
         let mut folded = std::mem::take(&mut self.folded);
@@ -252,6 +256,7 @@ impl<F: Real> KanLayer<F> {
         self.folded = folded;
     }
 
+    #[inline(always)]
     fn evaluate(&self, i: usize, x: F) -> InputCache<F> {
         let sig = F::one() / (F::one() + (-x).exp());
         let nk = self.n_knots();
@@ -277,7 +282,27 @@ impl<F: Real> KanLayer<F> {
         InputCache { span, u, silu: x * sig, dsilu: sig * (F::one() + x * (F::one() - sig)) }
     }
 
+    /// The forward pass, compiled for AVX2 where the CPU has it: the lane
+    /// loops then run 8 floats an instruction instead of 4. The operations
+    /// and their order are the same (Rust never fuses a multiply and an add),
+    /// so the results are bit for bit those of the portable build.
     fn forward(&mut self, x: ArrayView2<F>) -> Array2<F> {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, checked just above.
+            return unsafe { self.forward_avx2(x) };
+        }
+        self.forward_portable(x)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn forward_avx2(&mut self, x: ArrayView2<F>) -> Array2<F> {
+        self.forward_portable(x)
+    }
+
+    #[inline(always)]
+    fn forward_portable(&mut self, x: ArrayView2<F>) -> Array2<F> {
         assert_eq!(x.ncols(), self.inputs, "KAN layer input width");
         self.fold_weights();
         let (batch, inputs, groups) = (x.nrows(), self.inputs, self.groups());
@@ -286,42 +311,47 @@ impl<F: Real> KanLayer<F> {
         cache.resize(batch * inputs, InputCache::default());
         let mut out = vec![[F::zero(); LANES]; batch * groups];
         let this = &*self;
-        let run_chunk = |(chunk, (cache, out)): ChunkOf<'_, F>| {
-            for (s, (cache, out)) in cache.chunks_mut(inputs).zip(out.chunks_mut(groups)).enumerate() {
-                for (i, (slot, &xi)) in cache.iter_mut().zip(x.row(chunk * CHUNK + s).iter()).enumerate() {
-                    *slot = this.evaluate(i, xi);
-                }
-                for (g, out) in out.iter_mut().enumerate() {
-                    // A local accumulator stays in registers; one in `out`
-                    // would be stored back before every bounds check.
-                    let mut acc = [F::zero(); LANES];
-                    for (i, c) in cache.iter().enumerate() {
-                        let [w_base, w0, w1, w2, w3] = this.touched_rows(i, c.span, g);
-                        lane_axpy(&mut acc, c.silu, &this.folded[w_base]);
-                        lane_axpy(&mut acc, F::one(), &this.folded[w0]);
-                        lane_axpy(&mut acc, c.u, &this.folded[w1]);
-                        lane_axpy(&mut acc, c.u * c.u, &this.folded[w2]);
-                        lane_axpy(&mut acc, c.u * c.u * c.u, &this.folded[w3]);
-                    }
-                    *out = acc;
-                }
-            }
-        };
         if worth_parallel(batch, inputs, groups) {
             cache
                 .par_chunks_mut(CHUNK * inputs)
                 .zip(out.par_chunks_mut(CHUNK * groups))
                 .enumerate()
-                .for_each(run_chunk);
+                .for_each(|work| this.forward_chunk(x, work));
         } else {
-            cache
-                .chunks_mut(CHUNK * inputs)
-                .zip(out.chunks_mut(CHUNK * groups))
-                .enumerate()
-                .for_each(run_chunk);
+            // A plain loop, so the chunk kernel is inlined into (and compiled
+            // with the target features of) the caller.
+            for work in cache.chunks_mut(CHUNK * inputs).zip(out.chunks_mut(CHUNK * groups)).enumerate() {
+                this.forward_chunk(x, work);
+            }
         }
         self.cache = cache;
         Array2::from_shape_fn((batch, self.outputs), |(s, o)| out[s * groups + o / LANES][o % LANES])
+    }
+
+    /// One forward work unit: evaluates the inputs of its samples into their
+    /// caches and sums the touched folded rows into their output lanes.
+    #[inline(always)]
+    fn forward_chunk(&self, x: ArrayView2<F>, (chunk, (cache, out)): ChunkOf<'_, F>) {
+        let (inputs, groups) = (self.inputs, self.groups());
+        for (s, (cache, out)) in cache.chunks_mut(inputs).zip(out.chunks_mut(groups)).enumerate() {
+            for (i, (slot, &xi)) in cache.iter_mut().zip(x.row(chunk * CHUNK + s).iter()).enumerate() {
+                *slot = self.evaluate(i, xi);
+            }
+            for (g, out) in out.iter_mut().enumerate() {
+                // A local accumulator stays in registers; one in `out`
+                // would be stored back before every bounds check.
+                let mut acc = [F::zero(); LANES];
+                for (i, c) in cache.iter().enumerate() {
+                    let [w_base, w0, w1, w2, w3] = self.touched_rows(i, c.span, g);
+                    lane_axpy(&mut acc, c.silu, &self.folded[w_base]);
+                    lane_axpy(&mut acc, F::one(), &self.folded[w0]);
+                    lane_axpy(&mut acc, c.u, &self.folded[w1]);
+                    lane_axpy(&mut acc, c.u * c.u, &self.folded[w2]);
+                    lane_axpy(&mut acc, c.u * c.u * c.u, &self.folded[w3]);
+                }
+                *out = acc;
+            }
+        }
     }
 
     /// Lane arrays a sample touches for input i on `span`: silu, u^0..u^3.
@@ -341,6 +371,24 @@ impl<F: Real> KanLayer<F> {
     /// gradient table, so blocks write disjoint memory, need no reduction,
     /// and every row sums its samples in batch order whatever the threads.
     fn backward(&mut self, dy: ArrayView2<F>, want_input_grad: bool) -> Option<Array2<F>> {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, checked just above.
+            return unsafe { self.backward_avx2(dy, want_input_grad) };
+        }
+        self.backward_portable(dy, want_input_grad)
+    }
+
+    /// [`Self::backward`] compiled for AVX2 (same operations, same order,
+    /// see [`Self::forward`]).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn backward_avx2(&mut self, dy: ArrayView2<F>, want_input_grad: bool) -> Option<Array2<F>> {
+        self.backward_portable(dy, want_input_grad)
+    }
+
+    #[inline(always)]
+    fn backward_portable(&mut self, dy: ArrayView2<F>, want_input_grad: bool) -> Option<Array2<F>> {
         let (batch, groups, inputs, rows) = (dy.nrows(), self.groups(), self.inputs, self.rows());
         assert_eq!(self.cache.len(), batch * inputs, "backward without a matching forward");
         let grad_lanes: Vec<[F; LANES]> = (0..batch * groups)
@@ -359,46 +407,21 @@ impl<F: Real> KanLayer<F> {
         let mut dfolded = vec![[F::zero(); LANES]; self.folded.len()];
         let mut grad_in = vec![F::zero(); if want_input_grad { batch * inputs } else { 0 }];
         let this = &*self;
-        let (two, three) = (F::from_f64(2.0), F::from_f64(3.0));
         let per_block = rows * groups * INPUT_BLOCK;
-        let run_block = |(block, table): (usize, &mut [[F; LANES]])| -> Vec<F> {
-            let first = block * INPUT_BLOCK;
-            let block_inputs = table.len() / (rows * groups);
-            let mut dx = vec![F::zero(); if want_input_grad { batch * block_inputs } else { 0 }];
-            for s in 0..batch {
-                for b in 0..block_inputs {
-                    let i = first + b;
-                    let c = &this.cache[s * inputs + i];
-                    let local = |r: usize, g: usize| (b * rows + r) * groups + g;
-                    let mut d_input = F::zero();
-                    for g in 0..groups {
-                        let grad = &grad_lanes[s * groups + g];
-                        let r = 1 + c.span * POWERS;
-                        lane_axpy(&mut table[local(0, g)], c.silu, grad);
-                        lane_axpy(&mut table[local(r, g)], F::one(), grad);
-                        lane_axpy(&mut table[local(r + 1, g)], c.u, grad);
-                        lane_axpy(&mut table[local(r + 2, g)], c.u * c.u, grad);
-                        lane_axpy(&mut table[local(r + 3, g)], c.u * c.u * c.u, grad);
-                        if want_input_grad {
-                            let [w_base, _, w1, w2, w3] = this.touched_rows(i, c.span, g);
-                            let w = &this.folded;
-                            d_input += c.dsilu * lane_dot(&w[w_base], grad)
-                                + lane_dot(&w[w1], grad)
-                                + two * c.u * lane_dot(&w[w2], grad)
-                                + three * c.u * c.u * lane_dot(&w[w3], grad);
-                        }
-                    }
-                    if want_input_grad {
-                        dx[s * block_inputs + b] = d_input;
-                    }
-                }
-            }
-            dx
-        };
         let blocks: Vec<Vec<F>> = if worth_parallel(batch, inputs, groups) {
-            dfolded.par_chunks_mut(per_block).enumerate().map(run_block).collect()
+            dfolded
+                .par_chunks_mut(per_block)
+                .enumerate()
+                .map(|work| this.backward_block(&grad_lanes, want_input_grad, work))
+                .collect()
         } else {
-            dfolded.chunks_mut(per_block).enumerate().map(run_block).collect()
+            // A plain loop, so the block kernel is inlined into (and compiled
+            // with the target features of) the caller.
+            let mut blocks = Vec::with_capacity(inputs.div_ceil(INPUT_BLOCK));
+            for work in dfolded.chunks_mut(per_block).enumerate() {
+                blocks.push(this.backward_block(&grad_lanes, want_input_grad, work));
+            }
+            blocks
         };
         if want_input_grad {
             for (block, dx) in blocks.iter().enumerate() {
@@ -415,7 +438,58 @@ impl<F: Real> KanLayer<F> {
             .then(|| Array2::from_shape_vec((batch, inputs), grad_in).expect("batch x inputs values"))
     }
 
+    /// One backward work unit: the gradient rows of a block of inputs,
+    /// summed over the batch in sample order, and (if wanted) the input
+    /// gradients of those inputs, (batch, block inputs).
+    #[inline(always)]
+    fn backward_block(
+        &self,
+        grad_lanes: &[[F; LANES]],
+        want_input_grad: bool,
+        (block, table): (usize, &mut [[F; LANES]]),
+    ) -> Vec<F> {
+        let (groups, inputs, rows) = (self.groups(), self.inputs, self.rows());
+        let batch = grad_lanes.len() / groups;
+        let (two, three) = (F::from_f64(2.0), F::from_f64(3.0));
+        let first = block * INPUT_BLOCK;
+        let block_inputs = table.len() / (rows * groups);
+        let mut dx = vec![F::zero(); if want_input_grad { batch * block_inputs } else { 0 }];
+        for s in 0..batch {
+            for b in 0..block_inputs {
+                let i = first + b;
+                // Copies, not references: the compiler then knows that the
+                // stores into `table` cannot change them and keeps the lane
+                // loops vectorized (through references it goes scalar).
+                let c = self.cache[s * inputs + i];
+                let local = |r: usize, g: usize| (b * rows + r) * groups + g;
+                let mut d_input = F::zero();
+                for g in 0..groups {
+                    let grad = &{ grad_lanes[s * groups + g] };
+                    let r = 1 + c.span * POWERS;
+                    lane_axpy(&mut table[local(0, g)], c.silu, grad);
+                    lane_axpy(&mut table[local(r, g)], F::one(), grad);
+                    lane_axpy(&mut table[local(r + 1, g)], c.u, grad);
+                    lane_axpy(&mut table[local(r + 2, g)], c.u * c.u, grad);
+                    lane_axpy(&mut table[local(r + 3, g)], c.u * c.u * c.u, grad);
+                    if want_input_grad {
+                        let [w_base, _, w1, w2, w3] = self.touched_rows(i, c.span, g);
+                        let w = &self.folded;
+                        d_input += c.dsilu * lane_dot(&w[w_base], grad)
+                            + lane_dot(&w[w1], grad)
+                            + two * c.u * lane_dot(&w[w2], grad)
+                            + three * c.u * c.u * lane_dot(&w[w3], grad);
+                    }
+                }
+                if want_input_grad {
+                    dx[s * block_inputs + b] = d_input;
+                }
+            }
+        }
+        dx
+    }
+
     /// Chain rule from the folded rows back to w_b, w_s and c.
+    #[inline(always)]
     fn unfold_gradients(&mut self, dfolded: &[[F; LANES]]) {
         let (groups, nb, spans) = (self.groups(), self.n_basis(), self.spans());
         // d loss / d (w_s c_m) of one input and lane group, per basis m.
@@ -851,6 +925,34 @@ mod tests {
             })
         };
         assert!(run(1) == run(2), "results depend on the thread count");
+    }
+
+    #[test]
+    fn the_avx2_build_of_the_passes_gives_the_portable_bits() {
+        // A training-sized batch: the serial path, which runs the AVX2 build
+        // where the CPU has it.
+        let x = inputs(64, 60, 1.5).mapv(|v| v as f32);
+        let mut fast = Kan::<f32>::new(KanConfig::default(), 3).unwrap();
+        let mut portable = fast.clone();
+        let through = |kan: &mut Kan<f32>, dispatch: bool| {
+            let mut y = x.clone();
+            for layer in &mut kan.layers {
+                y = if dispatch { layer.forward(y.view()) } else { layer.forward_portable(y.view()) };
+            }
+            let mut grad = y.clone();
+            for layer in kan.layers.iter_mut().rev() {
+                grad = if dispatch {
+                    layer.backward(grad.view(), true)
+                } else {
+                    layer.backward_portable(grad.view(), true)
+                }
+                .unwrap();
+            }
+            let grads: Vec<Vec<u32>> =
+                kan.parameters().iter().map(|p| p.grad.iter().map(|g| g.to_bits()).collect()).collect();
+            (y.mapv(f32::to_bits), grad.mapv(f32::to_bits), grads)
+        };
+        assert!(through(&mut fast, true) == through(&mut portable, false), "the builds differ");
     }
 
     #[test]
