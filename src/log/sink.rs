@@ -85,15 +85,62 @@ struct SchemaContent {
     data: Vec<u8>,
 }
 
+/// Bytes written between two requests to the kernel to start writing them
+/// to disk (see [`Output::start_writeback`]).
+const WRITEBACK_STEP: u64 = 16 << 20;
+
 /// The file, its write position, and the CRC of everything written since
 /// the last [`Output::take_crc`].
 struct Output {
     file: BufWriter<File>,
     position: u64,
     crc: crc32fast::Hasher,
+    /// Offset up to which writeback has been started.
+    writeback_from: u64,
 }
 
 impl Output {
+    fn new(file: File) -> Self {
+        Output {
+            file: BufWriter::with_capacity(1 << 20, file),
+            position: 0,
+            crc: crc32fast::Hasher::new(),
+            writeback_from: 0,
+        }
+    }
+
+    /// Asks the kernel to start writing what it holds of the file to disk,
+    /// every [`WRITEBACK_STEP`] bytes, without waiting for it. Otherwise
+    /// the whole output (a GB with images) sits dirty in the page cache until
+    /// the fsync before the rename, which then writes all of it while
+    /// nothing else runs; started early, the disk works while we convert.
+    /// Durability is unchanged: the output is still synced before the rename.
+    fn start_writeback(&mut self) {
+        // Only what left the BufWriter has reached the kernel.
+        let in_kernel = self.position - self.file.buffer().len() as u64;
+        if in_kernel - self.writeback_from < WRITEBACK_STEP {
+            return;
+        }
+        #[cfg(target_os = "linux")]
+        {
+            use std::os::fd::AsRawFd;
+            let (start, length) =
+                (self.writeback_from as libc::off64_t, (in_kernel - self.writeback_from) as libc::off64_t);
+            // SAFETY: a plain system call on a file descriptor we own; it
+            // reads no memory of ours. A failure only means the data is
+            // written later, at the fsync, so its result is not needed.
+            unsafe {
+                libc::sync_file_range(
+                    self.file.get_ref().as_raw_fd(),
+                    start,
+                    length,
+                    libc::SYNC_FILE_RANGE_WRITE,
+                )
+            };
+        }
+        self.writeback_from = in_kernel;
+    }
+
     fn write(&mut self, bytes: &[u8]) -> std::io::Result<()> {
         self.file.write_all(bytes)?;
         self.crc.update(bytes);
@@ -209,11 +256,7 @@ impl McapSink {
     /// Starts an MCAP file on `file`; `path` is only used in error messages.
     pub fn new(file: File, path: &Path) -> Result<Self> {
         let mut sink = Self {
-            out: Output {
-                file: BufWriter::with_capacity(1 << 20, file),
-                position: 0,
-                crc: crc32fast::Hasher::new(),
-            },
+            out: Output::new(file),
             path: path.to_path_buf(),
             chunk: OpenChunk {
                 records: Vec::with_capacity(CHUNK_SIZE + CHUNK_SLACK),
@@ -619,6 +662,7 @@ impl McapSink {
         });
         self.chunk.records.clear();
         self.chunk.bounds = None;
+        self.out.start_writeback();
         Ok(())
     }
 
@@ -753,6 +797,31 @@ mod tests {
     use super::*;
     use foxglove::schemas::CompressedImage;
     use foxglove::Decode;
+
+    #[test]
+    fn writeback_is_requested_as_the_file_grows_and_the_file_stays_valid() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("big.mcap");
+        let mut sink = McapSink::create(&path).unwrap();
+        sink.set_topic_compression("/cam0/image_raw", ChunkCompression::Stored);
+        let frame = vec![7u8; 1 << 20];
+        let header = CompressedImage {
+            timestamp: None,
+            frame_id: "cam0".into(),
+            data: Default::default(),
+            format: "png".into(),
+        };
+        for k in 0..40 {
+            sink.write_protobuf_with_bytes("/cam0/image_raw", k, &header, 2, &frame).unwrap();
+        }
+        // 40 MB in 4 MiB chunks: writeback started at least twice (every 16 MiB).
+        assert!(sink.out.writeback_from >= 2 * WRITEBACK_STEP, "{}", sink.out.writeback_from);
+        assert!(sink.out.writeback_from <= sink.out.position);
+        sink.finish().unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let count = mcap::MessageStream::new(&bytes).unwrap().map(|m| m.unwrap()).count();
+        assert_eq!(count, 40);
+    }
 
     #[test]
     fn appended_bytes_field_decodes_as_the_message_field() {
