@@ -5,6 +5,11 @@
 //!
 //! The Python is `$KANODO_REFERENCE_PYTHON` if set, else `venv/bin/python`
 //! in the crate folder (what `scripts/reference/setup.sh` creates).
+//!
+//! Beside the epochs, whole commands on the bundled V1_01_easy, each run as
+//! a child process of the kanodo binary and timed with its peak resident
+//! memory: `convert` (with its throughput) and `evaluate` end to end. A
+//! command added to the pipeline gets a [`TimedCommand`] variant.
 
 use crate::models::{Architecture, KanConfig, MlpConfig};
 use crate::train::{time_epochs, TrainOptions};
@@ -16,6 +21,7 @@ use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::time::Instant;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct BenchOptions {
@@ -28,6 +34,10 @@ pub struct BenchOptions {
     pub epochs: usize,
     /// Python with torch and pykan; `None` skips the reference.
     pub reference_python: Option<PathBuf>,
+    /// The kanodo binary whose commands are timed end to end; `None` skips them.
+    pub kanodo_binary: Option<PathBuf>,
+    /// Cap on the training epochs of the timed `evaluate` (`None`: full training).
+    pub evaluate_max_epochs: Option<usize>,
 }
 
 impl Default for BenchOptions {
@@ -38,8 +48,37 @@ impl Default for BenchOptions {
             batch_sizes: vec![64, 256],
             epochs: 5,
             reference_python: reference_python(),
+            kanodo_binary: None,
+            evaluate_max_epochs: None,
         }
     }
+}
+
+/// The commands timed end to end, in the order they run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TimedCommand {
+    /// `kanodo convert` of the bundled recording (IMU and ground truth).
+    Convert,
+    /// `kanodo evaluate --model all` on the converted file: train both
+    /// models, predict, baselines, annotate the file.
+    Evaluate,
+}
+
+/// One command run as a child process.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CommandRow {
+    pub command: TimedCommand,
+    pub recording: String,
+    /// Wall-clock seconds of the whole process.
+    pub seconds: f64,
+    /// Peak resident memory of the process.
+    pub peak_rss_mb: f64,
+    /// Bytes read, for commands whose speed is a throughput (convert).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub input_mb: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub throughput_mb_s: Option<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -55,6 +94,9 @@ pub struct BenchReport {
     pub models: Vec<BenchRow>,
     /// Empty when no reference Python was found.
     pub reference: Vec<BenchRow>,
+    /// Whole commands on the bundled recording; empty when not run.
+    #[serde(default)]
+    pub commands: Vec<CommandRow>,
 }
 
 impl BenchReport {
@@ -89,6 +131,26 @@ impl fmt::Display for BenchReport {
         }
         if self.reference.is_empty() {
             writeln!(f, "(no reference: set KANODO_REFERENCE_PYTHON or run scripts/reference/setup.sh)")?;
+        }
+        if !self.commands.is_empty() {
+            writeln!(
+                f,
+                "\n{:<9} {:<11} {:>9} {:>9} {:>10}",
+                "command", "recording", "seconds", "peak MB", "MB/s"
+            )?;
+        }
+        for c in &self.commands {
+            let throughput = c.throughput_mb_s.map_or("-".to_string(), |t| format!("{t:.0}"));
+            let name = serde_json::to_value(c.command).ok().and_then(|v| v.as_str().map(str::to_string));
+            writeln!(
+                f,
+                "{:<9} {:<11} {:>9.3} {:>9.1} {:>10}",
+                name.unwrap_or_default(),
+                c.recording,
+                c.seconds,
+                c.peak_rss_mb,
+                throughput
+            )?;
         }
         Ok(())
     }
@@ -130,7 +192,86 @@ pub fn run_bench(options: &BenchOptions) -> Result<BenchReport> {
         Some(python) => run_reference(python, options)?,
         None => Vec::new(),
     };
-    Ok(BenchReport { models, reference })
+    let commands = match &options.kanodo_binary {
+        Some(binary) => time_commands(binary, options.evaluate_max_epochs)?,
+        None => Vec::new(),
+    };
+    Ok(BenchReport { models, reference, commands })
+}
+
+/// The bundled recording the commands run on.
+const COMMAND_RECORDING: &str = "V1_01_easy";
+
+/// Runs `convert`, then `evaluate`, of the bundled recording in a temporary folder.
+fn time_commands(binary: &Path, evaluate_max_epochs: Option<usize>) -> Result<Vec<CommandRow>> {
+    let dir = tempfile::tempdir().context("creating a folder for the timed commands")?;
+    let sequence = crate::fixtures::materialize(COMMAND_RECORDING, dir.path())?;
+    let input_bytes = folder_bytes(&sequence)?;
+    let mcap = dir.path().join(format!("{COMMAND_RECORDING}.mcap"));
+    let mut convert = Command::new(binary);
+    convert.args(["--quiet", "convert"]).arg(&sequence).arg(&mcap);
+    convert.arg("--groundtruth").arg(sequence.join("groundtruth.tum"));
+    let (seconds, peak_rss_mb) = run_measured(&mut convert)?;
+    let input_mb = input_bytes as f64 / 1e6;
+    let mut rows = vec![CommandRow {
+        command: TimedCommand::Convert,
+        recording: COMMAND_RECORDING.into(),
+        seconds,
+        peak_rss_mb,
+        input_mb: Some(input_mb),
+        throughput_mb_s: Some(input_mb / seconds),
+    }];
+    let mut evaluate = Command::new(binary);
+    evaluate.args(["--quiet", "evaluate", "--model", "all"]).arg(&mcap);
+    if let Some(epochs) = evaluate_max_epochs {
+        evaluate.args(["--max-epochs", &epochs.to_string()]);
+    }
+    let (seconds, peak_rss_mb) = run_measured(&mut evaluate)?;
+    rows.push(CommandRow {
+        command: TimedCommand::Evaluate,
+        recording: COMMAND_RECORDING.into(),
+        seconds,
+        peak_rss_mb,
+        input_mb: None,
+        throughput_mb_s: None,
+    });
+    Ok(rows)
+}
+
+fn folder_bytes(dir: &Path) -> Result<u64> {
+    let mut total = 0;
+    for entry in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
+        let entry = entry?;
+        let meta = entry.metadata()?;
+        total += if meta.is_dir() { folder_bytes(&entry.path())? } else { meta.len() };
+    }
+    Ok(total)
+}
+
+/// Runs a command to its end: (wall seconds, its own peak RSS in MB, from
+/// `wait4`, which reports the resources of exactly that child).
+fn run_measured(command: &mut Command) -> Result<(f64, f64)> {
+    let started = Instant::now();
+    // stderr is the user's: a failing command says why there.
+    let child = command
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .with_context(|| format!("starting {command:?}"))?;
+    let pid = child.id() as libc::pid_t;
+    let mut status = 0;
+    // SAFETY: wait4 writes only into the two out-parameters we own; `pid` is
+    // our unreaped child (the Child handle is never waited on).
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    let waited = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
+    let seconds = started.elapsed().as_secs_f64();
+    if waited != pid {
+        bail!("waiting for {command:?}: {}", std::io::Error::last_os_error());
+    }
+    if !(libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0) {
+        bail!("{command:?} failed (its message is above)");
+    }
+    // Linux reports ru_maxrss in KiB.
+    Ok((seconds, usage.ru_maxrss as f64 / 1024.0))
 }
 
 fn median(values: &mut [f64]) -> f64 {
@@ -175,6 +316,8 @@ mod tests {
             batch_sizes: vec![64],
             epochs: 1,
             reference_python: None,
+            kanodo_binary: None,
+            evaluate_max_epochs: None,
         };
         let report = run_bench(&options).unwrap();
         let names: Vec<_> = report.models.iter().map(|m| (m.name.as_str(), m.batch_size)).collect();
@@ -183,6 +326,7 @@ mod tests {
         let json = serde_json::to_value(&report).unwrap();
         assert_eq!(json["models"][1]["name"], "kan");
         assert!(json["models"][0]["epoch_seconds"].is_f64() && json["reference"].is_array());
+        assert_eq!(json["commands"], serde_json::json!([]), "no binary given, no commands timed");
         let with_ref = BenchReport {
             reference: vec![BenchRow {
                 name: "kan".into(),

@@ -79,14 +79,18 @@ enum Command {
         #[arg(long)]
         max_epochs: Option<usize>,
     },
-    /// Seconds per training epoch of each model at the study's size, beside PyTorch/pykan when available.
+    /// Seconds per training epoch of each model at the study's size, beside PyTorch/pykan when
+    /// available, and convert and evaluate end to end on the bundled V1_01_easy.
     Bench {
-        /// Print JSON: {"models": [...], "reference": [...]}.
+        /// Print JSON: {"models": [...], "reference": [...], "commands": [...]}.
         #[arg(long)]
         json: bool,
         /// Timed epochs per configuration (median reported).
         #[arg(long, default_value_t = 5)]
         epochs: usize,
+        /// Cap on the training epochs of the timed end-to-end evaluate (default: full training).
+        #[arg(long)]
+        max_epochs: Option<usize>,
     },
 }
 
@@ -330,8 +334,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let opts = DemoOptions { out, alignment: protocol.into(), max_epochs, quiet: cli.quiet };
             emit(&run_demo(&opts)?)?;
         }
-        Command::Bench { json, epochs } => {
-            let report = run_bench(&BenchOptions { epochs, ..BenchOptions::default() })?;
+        Command::Bench { json, epochs, max_epochs } => {
+            let report = run_bench(&BenchOptions {
+                epochs,
+                kanodo_binary: Some(std::env::current_exe().context("locating the kanodo binary")?),
+                evaluate_max_epochs: max_epochs,
+                ..BenchOptions::default()
+            })?;
             if json {
                 emit(&serde_json::to_string_pretty(&report)?)?;
             } else {
