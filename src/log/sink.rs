@@ -819,7 +819,7 @@ mod tests {
         assert!(sink.out.writeback_from <= sink.out.position);
         sink.finish().unwrap();
         let bytes = std::fs::read(&path).unwrap();
-        let count = mcap::MessageStream::new(&bytes).unwrap().map(|m| m.unwrap()).count();
+        let count = mcap::MessageStream::new(&bytes).unwrap().collect::<Result<Vec<_>, _>>().unwrap().len();
         assert_eq!(count, 40);
     }
 
