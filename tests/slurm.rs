@@ -116,11 +116,21 @@ fn three_shards_and_a_merge_equal_one_local_run_number_for_number() {
     assert!(!other.status.success() && message.contains("another grid"), "{message}");
 }
 
-/// Daemons started by this test; dropping it kills them, also on failure.
-struct Daemons(Vec<(&'static str, Child)>);
+/// Daemons started by this test, and the configuration they run under;
+/// dropping it cancels any job still running and kills them, also on failure.
+struct Daemons(Vec<(&'static str, Child)>, PathBuf);
 
 impl Drop for Daemons {
     fn drop(&mut self) {
+        // Jobs first, so no slurmstepd or kanodo outlives its slurmd.
+        for state in ["--state=PENDING", "--state=RUNNING"] {
+            let _ = Command::new("scancel")
+                .env("SLURM_CONF", &self.1)
+                .args(["--full", state])
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .status();
+        }
         for (_, child) in self.0.iter_mut().rev() {
             let _ = child.kill();
             let _ = child.wait();
@@ -220,7 +230,7 @@ fn start_slurm(root: &Path) -> (Daemons, PathBuf) {
         ),
     )
     .unwrap();
-    let mut daemons = Daemons(Vec::new());
+    let mut daemons = Daemons(Vec::new(), conf.clone());
     let munged_args: Vec<String> = vec![
         "--foreground".into(),
         format!("--socket={}", socket.display()),
