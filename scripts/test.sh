@@ -9,6 +9,7 @@
 # `npm ci` from the committed lock file, the Node packages of Foxglove's own
 # decoders into tests/foxglove/node_modules (once per lock file), for
 # tests/foxglove_decode.rs; without node that test fails under CI=true.
+# And a real single-node Slurm (slurm-wlm, munge) for tests/slurm.rs, below.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if [[ "${KANODO_SKIP_RERUN:-0}" != 1 ]]; then
@@ -23,6 +24,17 @@ if command -v npm >/dev/null; then
   installed=tests/foxglove/node_modules/.package-lock.json
   if [[ ! -f $installed || $lock -nt $installed ]]; then
     npm ci --prefix tests/foxglove --no-audit --no-fund --loglevel=error
+  fi
+fi
+# A real single-node Slurm for tests/slurm.rs: Debian's slurm-wlm and munge.
+# The test writes its own configuration into a temporary folder and starts
+# and stops the daemons itself. Set KANODO_SKIP_SLURM=1 to run without it
+# (outside CI only: with CI=true the test runs and fails if Slurm is missing).
+if [[ "${KANODO_SKIP_SLURM:-0}" != 1 || "${CI:-}" == true ]]; then
+  if ! command -v slurmctld >/dev/null || ! command -v slurmd >/dev/null || ! command -v munged >/dev/null \
+    || ! command -v sbatch >/dev/null; then
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends slurm-wlm munge >/dev/null
   fi
 fi
 cargo test --release --locked

@@ -6,7 +6,7 @@ use clap::{Parser, Subcommand};
 use kanodo::bench::{run_bench, BenchOptions};
 use kanodo::dataset::{Alignment, DatasetOptions, FeatureSet};
 use kanodo::ingest::{IngestOptions, Selection, Stream, StreamChoice, TimeBound};
-use kanodo::pipeline::ablate::{ablate, AblateOptions, AblationSettings};
+use kanodo::pipeline::ablate::{ablate, ablate_shard, merge, AblateOptions, AblationSettings, Shard};
 use kanodo::pipeline::convert::{convert, ConvertOptions};
 use kanodo::pipeline::crosseval::{crosseval, CrossEvalOptions};
 use kanodo::pipeline::demo::{run_demo, DemoOptions};
@@ -66,7 +66,8 @@ enum Command {
     /// Train (or load) models on a converted recording, predict dp, measure drift beside the
     /// baselines, and write everything back into the MCAP.
     Evaluate(EvaluateArgs),
-    /// Train and evaluate every (sampling rate, window, model) cell, with baselines; resumable.
+    /// Train and evaluate every (sampling rate, window, model) cell, with baselines; resumable per
+    /// cell, and shardable across machines (`--shard K/N`, then `--merge`).
     Ablate(AblateArgs),
     /// Train on one recording and evaluate zero-shot on others with its scalers.
     Crosseval(CrossEvalArgs),
@@ -105,14 +106,18 @@ enum Command {
         #[arg(long)]
         max_epochs: Option<usize>,
     },
-    /// Seconds per training epoch of each model at the study's size, beside PyTorch/pykan when available.
+    /// Seconds per training epoch of each model at the study's size, beside PyTorch/pykan when
+    /// available, and convert and evaluate end to end on the bundled V1_01_easy.
     Bench {
-        /// Print JSON: {"models": [...], "reference": [...]}.
+        /// Print JSON: {"models": [...], "reference": [...], "commands": [...]}.
         #[arg(long)]
         json: bool,
         /// Timed epochs per configuration (median reported).
         #[arg(long, default_value_t = 5)]
         epochs: usize,
+        /// Cap on the training epochs of the timed end-to-end evaluate (default: full training).
+        #[arg(long)]
+        max_epochs: Option<usize>,
     },
 }
 
@@ -207,9 +212,18 @@ struct AblateArgs {
     rates: Vec<u32>,
     #[arg(long, value_delimiter = ',', default_value = "5,10,20,50")]
     windows: Vec<usize>,
-    /// Folder for the state JSON and heat maps (default: FILE's stem + .ablation beside it).
+    /// Results folder: one file per finished cell, the result JSON and heat maps (default: FILE's
+    /// stem + .ablation beside it).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Run only the K-th of N shares of the cells into the results folder (1 <= K <= N), leaving
+    /// FILE alone; `--merge` writes the results once every shard is done.
+    #[arg(long, value_name = "K/N", conflicts_with = "merge")]
+    shard: Option<Shard>,
+    /// Write the table, heat maps and FILE's copy of the ablation from the cells the shards stored
+    /// in DIR (grid and settings come from DIR/grid.json).
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["rates", "windows", "out"])]
+    merge: Option<PathBuf>,
     /// Print the JSON instead of the table.
     #[arg(long)]
     json: bool,
@@ -315,7 +329,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 },
                 quiet: cli.quiet,
             };
-            let ablation = ablate(&opts)?;
+            let ablation = match (&args.merge, args.shard) {
+                (Some(dir), _) => merge(dir, &args.file)?,
+                (None, Some(shard)) => ablate_shard(&opts, shard)?,
+                (None, None) => ablate(&opts)?,
+            };
             emit(&if args.json { serde_json::to_string_pretty(&ablation)? } else { ablation.table() })?;
         }
         Command::Crosseval(args) => {
@@ -356,8 +374,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let opts = DemoOptions { out, alignment: protocol.into(), max_epochs, quiet: cli.quiet };
             emit(&run_demo(&opts)?)?;
         }
-        Command::Bench { json, epochs } => {
-            let report = run_bench(&BenchOptions { epochs, ..BenchOptions::default() })?;
+        Command::Bench { json, epochs, max_epochs } => {
+            let report = run_bench(&BenchOptions {
+                epochs,
+                kanodo_binary: Some(std::env::current_exe().context("locating the kanodo binary")?),
+                evaluate_max_epochs: max_epochs,
+                ..BenchOptions::default()
+            })?;
             if json {
                 emit(&serde_json::to_string_pretty(&report)?)?;
             } else {
