@@ -559,7 +559,16 @@ mod tests {
     use crate::eval::Metrics;
 
     fn cell(rate: u32, window: usize, model: &str, drmse: f64, zero: f64) -> AblationCell {
-        let m = |d| Metrics { drmse_m: d, dmae_m: d, p50_m: d, p90_m: d, final_m: d };
+        let m = |d| Metrics {
+            drmse_m: d,
+            dmae_m: d,
+            p50_m: d,
+            p90_m: d,
+            final_m: d,
+            ate_m: None,
+            rte_1s_m: None,
+            rte_5s_m: None,
+        };
         let mode = |d| ModeMetrics { chained: m(d), overlapping: m(d) };
         AblationCell {
             key: CellKey { rate_hz: rate, window, model: model.into() },
