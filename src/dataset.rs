@@ -45,11 +45,33 @@ pub struct DatasetOptions {
     /// (and left out when raw, so the study's model files keep their shape).
     #[serde(default, skip_serializing_if = "FeatureSet::is_raw")]
     pub features: FeatureSet,
+    /// What the models predict; left out when it is the study's world dp.
+    #[serde(default, skip_serializing_if = "Target::is_world_dp")]
+    pub target: Target,
+    /// Past horizon of `body-history` features [ms]; left out at its default.
+    #[serde(default = "default_history_ms", skip_serializing_if = "is_default_history_ms")]
+    pub history_ms: u32,
+}
+
+/// AirIO's lesson: about a second of body-frame IMU is what makes velocity
+/// observable (rotor drag); 50 ms is not.
+pub const DEFAULT_HISTORY_MS: u32 = 1000;
+/// Block means the `body-history` horizon is compressed into. Ten blocks
+/// (100 ms each at 1 s) were chosen by measurement: see docs/RESULTS.md,
+/// "Compressing the history".
+pub const HISTORY_BLOCKS: usize = 10;
+
+fn default_history_ms() -> u32 {
+    DEFAULT_HISTORY_MS
+}
+
+fn is_default_history_ms(ms: &u32) -> bool {
+    *ms == DEFAULT_HISTORY_MS
 }
 
 /// The input of the models. The study gives them the raw IMU window only,
 /// which tells them nothing about attitude, so they cannot know which way
-/// gravity or the world's axes point; the other two sets add what the
+/// gravity or the world's axes point; the other sets add what the
 /// ground-truth orientation knows, as learned inertial odometry usually does.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -64,12 +86,82 @@ pub enum FeatureSet {
     /// frame by its ground-truth orientation (RoNIN's heading-agnostic frame,
     /// with the world's yaw kept because the targets are world-frame dp).
     GravityAligned,
+    /// The raw window, then `HISTORY_BLOCKS` block means of the body-frame
+    /// IMU over the `history_ms` ending at the window's last sample (oldest
+    /// first), then "up" in the IMU frame at the last sample from the
+    /// ground-truth attitude: 6W + 6 * HISTORY_BLOCKS + 3 features.
+    BodyHistory,
 }
 
 impl FeatureSet {
     pub fn is_raw(&self) -> bool {
         *self == FeatureSet::Raw
     }
+
+    /// Whether these features read the ground-truth attitude.
+    pub fn needs_attitude(&self) -> bool {
+        match self {
+            FeatureSet::Raw => false,
+            FeatureSet::Attitude | FeatureSet::GravityAligned | FeatureSet::BodyHistory => true,
+        }
+    }
+
+    /// The name used on the command line and in summaries.
+    pub fn name(&self) -> &'static str {
+        match self {
+            FeatureSet::Raw => "raw",
+            FeatureSet::Attitude => "attitude",
+            FeatureSet::GravityAligned => "gravity-aligned",
+            FeatureSet::BodyHistory => "body-history",
+        }
+    }
+}
+
+/// What a model predicts for a window.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Target {
+    /// dp = p(s+W-1) - p(s) in the world frame (the study).
+    #[default]
+    WorldDp,
+    /// Velocity in the IMU frame at the window's last sample e (AirIO's
+    /// target): R(e)^T (p(e) - p(e-1)) / (t(e) - t(e-1)), R the ground-truth
+    /// attitude (IMU to world; EuRoC's body frame is the IMU frame, T_BS =
+    /// identity in imu0/sensor.yaml). A window's dp is then the sum of the
+    /// rotated velocities predicted at its samples s+1..s+W-1 times their
+    /// sample spacing; with the true velocities that sum telescopes to the
+    /// true dp exactly, so integration adds no error of its own.
+    BodyVelocity,
+}
+
+impl Target {
+    pub fn is_world_dp(&self) -> bool {
+        *self == Target::WorldDp
+    }
+
+    pub fn name(&self) -> &'static str {
+        match self {
+            Target::WorldDp => "world-dp",
+            Target::BodyVelocity => "body-velocity",
+        }
+    }
+}
+
+/// Which windows of a recording go where.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SplitPlan {
+    /// The study's: 80/20 by time into train+validation and test, then
+    /// train+validation 80/20 by window.
+    Study,
+    /// Training windows with the chronological last 20% as validation, no
+    /// test (a training file of `kanodo train`).
+    TrainWithTail,
+    /// Every window for training (validation comes from other files).
+    TrainOnly,
+    /// Every window for validation (a `--val` file of `kanodo train`).
+    ValOnly,
+    /// Every window is a test window (`evaluate --split all`).
+    TestOnly,
 }
 
 impl Default for DatasetOptions {
@@ -80,7 +172,68 @@ impl Default for DatasetOptions {
             stride: 1,
             rate_hz: NATIVE_IMU_RATE_HZ,
             features: FeatureSet::Raw,
+            target: Target::WorldDp,
+            history_ms: DEFAULT_HISTORY_MS,
         }
+    }
+}
+
+impl DatasetOptions {
+    /// Samples in one history block of `body-history` features (at least 1).
+    fn history_block(&self) -> usize {
+        let samples = self.history_ms as usize * self.rate_hz as usize / 1000;
+        (samples / HISTORY_BLOCKS).max(1)
+    }
+
+    /// Feature columns per window.
+    pub fn feature_count(&self) -> usize {
+        let window = CHANNELS * self.window;
+        match self.features {
+            FeatureSet::Raw | FeatureSet::GravityAligned => window,
+            FeatureSet::Attitude => window + UP_FEATURES,
+            FeatureSet::BodyHistory => window + CHANNELS * HISTORY_BLOCKS + UP_FEATURES,
+        }
+    }
+
+    /// Samples before a window's first one that its features read.
+    fn lookback(&self) -> usize {
+        match self.features {
+            FeatureSet::BodyHistory => (HISTORY_BLOCKS * self.history_block()).saturating_sub(self.window),
+            FeatureSet::Raw | FeatureSet::Attitude | FeatureSet::GravityAligned => 0,
+        }
+    }
+
+    /// First aligned sample a window may start at: its features' lookback,
+    /// plus, for velocity targets, the W-2 earlier windows whose velocities
+    /// its dp integrates.
+    fn first_start(&self) -> usize {
+        let integration = match self.target {
+            Target::WorldDp => 0,
+            Target::BodyVelocity => self.window - 2,
+        };
+        self.lookback() + integration
+    }
+
+    /// Why a model file's settings cannot be applied to windows built with
+    /// `self`, if they cannot.
+    pub fn mismatch(&self, model: &DatasetOptions) -> Option<String> {
+        let mut differences = Vec::new();
+        if model.window != self.window {
+            differences.push(format!("window {} vs {}", model.window, self.window));
+        }
+        if model.rate_hz != self.rate_hz {
+            differences.push(format!("rate {} Hz vs {} Hz", model.rate_hz, self.rate_hz));
+        }
+        if model.features != self.features {
+            differences.push(format!("features {} vs {}", model.features.name(), self.features.name()));
+        }
+        if model.target != self.target {
+            differences.push(format!("target {} vs {}", model.target.name(), self.target.name()));
+        }
+        if model.features == FeatureSet::BodyHistory && model.history_ms != self.history_ms {
+            differences.push(format!("history {} ms vs {} ms", model.history_ms, self.history_ms));
+        }
+        (!differences.is_empty()).then(|| differences.join(", "))
     }
 }
 
@@ -96,15 +249,47 @@ pub struct AlignedSeries {
     pub orientation_wxyz: Vec<[f64; 4]>,
 }
 
+/// What a velocity-target split needs to turn per-sample velocity
+/// predictions into window displacements: the feature rows of the windows
+/// ending at every sample from `first_end` on, with that sample's attitude
+/// and spacing to the previous sample.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VelocityRows {
+    /// Aligned index of the last sample of the first row.
+    pub first_end: usize,
+    /// Raw, unscaled features, one row per end sample.
+    pub features: Array2<f64>,
+    /// IMU to world at each end sample.
+    pub rotation: Vec<UnitQuaternion<f64>>,
+    /// t(e) - t(e-1) [s] at each end sample e.
+    pub dt_s: Vec<f64>,
+    /// Samples per window (W).
+    pub window: usize,
+}
+
 /// The windows of one split.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SplitWindows {
     /// Aligned index of each window's first sample.
     pub start: Vec<usize>,
-    /// Raw, unscaled features, (n, 6W), sample-major.
+    /// Raw, unscaled features, (n, feature_count), sample-major.
     pub features: Array2<f64>,
+    /// What the model learns, (n, 3): `dp` for world-dp, the body velocity
+    /// at the last sample [m/s] for body-velocity.
+    pub target: Array2<f64>,
     /// Displacement p(start+W-1) - p(start) [m], (n, 3).
     pub dp: Array2<f64>,
+    /// Present for velocity targets.
+    pub velocity_rows: Option<VelocityRows>,
+}
+
+/// A predictor's output for a split, in physical units.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SplitPrediction {
+    /// Displacement of each window [m], (n, 3).
+    pub dp: Array2<f64>,
+    /// Body velocity at each window's last sample [m/s] (velocity targets).
+    pub velocity: Option<Array2<f64>>,
 }
 
 impl SplitWindows {
@@ -114,6 +299,57 @@ impl SplitWindows {
 
     pub fn is_empty(&self) -> bool {
         self.start.is_empty()
+    }
+
+    /// Turns a predictor of physical targets from raw feature rows into each
+    /// window's dp (and, for velocity targets, its last sample's velocity).
+    pub fn predict(
+        &self,
+        mut predict_targets: impl FnMut(ArrayView2<f64>) -> Result<Array2<f64>>,
+    ) -> Result<SplitPrediction> {
+        let Some(rows) = &self.velocity_rows else {
+            return Ok(SplitPrediction { dp: predict_targets(self.features.view())?, velocity: None });
+        };
+        let velocity = predict_targets(rows.features.view())?;
+        ensure!(velocity.dim() == (rows.rotation.len(), 3), "velocity predictions of shape {:?}", velocity.dim());
+        // prefix[k] = sum of the rotated velocity steps of rows 0..k.
+        let mut prefix = vec![[0.0; 3]; rows.rotation.len() + 1];
+        for (k, (v, (r, dt))) in velocity.rows().into_iter().zip(rows.rotation.iter().zip(&rows.dt_s)).enumerate()
+        {
+            let step = r * Vector3::new(v[0], v[1], v[2]) * *dt;
+            for axis in 0..3 {
+                prefix[k + 1][axis] = prefix[k][axis] + step[axis];
+            }
+        }
+        let window = rows.window;
+        let mut dp = Array2::<f64>::zeros((self.len(), 3));
+        let mut last = Array2::<f64>::zeros((self.len(), 3));
+        for (w, &start) in self.start.iter().enumerate() {
+            // Rows of the end samples start+1 ..= start+W-1.
+            let (from, to) = (start + 1 - rows.first_end, start + window - rows.first_end);
+            for axis in 0..3 {
+                dp[[w, axis]] = prefix[to][axis] - prefix[from][axis];
+                last[[w, axis]] = velocity[[to - 1, axis]];
+            }
+        }
+        Ok(SplitPrediction { dp, velocity: Some(last) })
+    }
+
+    /// The windows of both splits, one after the other (for training on many files).
+    pub fn concatenate(parts: &[&SplitWindows]) -> Result<SplitWindows> {
+        let stack = |pick: fn(&SplitWindows) -> ArrayView2<f64>| -> Result<Array2<f64>> {
+            let views: Vec<ArrayView2<f64>> = parts.iter().map(|p| pick(p)).collect();
+            Ok(ndarray::concatenate(ndarray::Axis(0), &views)?)
+        };
+        Ok(SplitWindows {
+            start: parts.iter().flat_map(|p| p.start.iter().copied()).collect(),
+            features: stack(|p| p.features.view())?,
+            target: stack(|p| p.target.view())?,
+            dp: stack(|p| p.dp.view())?,
+            // Integration rows index one file's samples; a concatenation is
+            // for training, which uses the windows' own targets only.
+            velocity_rows: None,
+        })
     }
 }
 
@@ -143,11 +379,16 @@ impl Scaler {
     /// Standardises `rows` whose columns cycle through this scaler's columns
     /// (a window of W samples uses the 6-channel IMU scaler W times).
     pub fn transform_f32(&self, rows: ArrayView2<f64>) -> Array2<f32> {
+        self.transform(rows).mapv(|v| v as f32)
+    }
+
+    /// [`Scaler::transform_f32`] in f64 (for the closed-form linear baseline).
+    pub fn transform(&self, rows: ArrayView2<f64>) -> Array2<f64> {
         let k = self.mean.len();
-        let mut out = Array2::<f32>::zeros(rows.raw_dim());
+        let mut out = Array2::<f64>::zeros(rows.raw_dim());
         for (src, mut dst) in rows.rows().into_iter().zip(out.rows_mut()) {
             for (c, (v, d)) in src.iter().zip(dst.iter_mut()).enumerate() {
-                *d = ((v - self.mean[c % k]) / self.std[c % k]) as f32;
+                *d = (v - self.mean[c % k]) / self.std[c % k];
             }
         }
         out
@@ -155,14 +396,55 @@ impl Scaler {
 
     /// Maps standardised columns back to physical units.
     pub fn inverse(&self, rows: ArrayView2<f32>) -> Array2<f64> {
+        self.inverse_f64(rows.mapv(f64::from).view())
+    }
+
+    /// [`Scaler::inverse`] in f64.
+    pub fn inverse_f64(&self, rows: ArrayView2<f64>) -> Array2<f64> {
         let k = self.mean.len();
         let mut out = Array2::<f64>::zeros(rows.raw_dim());
         for (src, mut dst) in rows.rows().into_iter().zip(out.rows_mut()) {
             for (c, (v, d)) in src.iter().zip(dst.iter_mut()).enumerate() {
-                *d = f64::from(*v) * self.std[c % k] + self.mean[c % k];
+                *d = *v * self.std[c % k] + self.mean[c % k];
             }
         }
         out
+    }
+}
+
+/// The feature and target scalers, fitted on training windows only.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scalers {
+    pub feature: Scaler,
+    pub target: Scaler,
+}
+
+impl Scalers {
+    /// Fits both scalers on the training windows of one or more recordings.
+    /// Raw windows share one 6-column scaler fitted on every IMU sample the
+    /// training windows cover (the study's per-channel standardisation); the
+    /// other sets mix frames, so each column gets its own.
+    pub fn fit(parts: &[(&AlignedSeries, &SplitWindows)], options: &DatasetOptions) -> Result<Scalers> {
+        ensure!(parts.iter().any(|(_, w)| !w.is_empty()), "no training windows to fit the scalers on");
+        let train: Vec<&SplitWindows> = parts.iter().map(|(_, w)| *w).collect();
+        let train = SplitWindows::concatenate(&train)?;
+        let feature = match options.features {
+            FeatureSet::Raw => {
+                let samples: Vec<ImuSample> = parts
+                    .iter()
+                    .filter(|(_, w)| !w.is_empty())
+                    .flat_map(|(aligned, w)| {
+                        let (first, last) = (w.start[0], w.start[w.len() - 1] + options.window);
+                        aligned.imu[first..last].iter().copied()
+                    })
+                    .collect();
+                fit_imu_scaler(&samples)
+            }
+            FeatureSet::Attitude | FeatureSet::GravityAligned | FeatureSet::BodyHistory => {
+                Scaler::fit(train.features.view())
+            }
+        };
+        Ok(Scalers { feature, target: Scaler::fit(train.target.view()) })
     }
 }
 
@@ -173,15 +455,25 @@ pub struct Dataset {
     pub train: SplitWindows,
     pub val: SplitWindows,
     pub test: SplitWindows,
-    /// Fitted on the training IMU samples, per channel (6 columns).
-    pub feature_scaler: Scaler,
-    /// Fitted on the training displacements (3 columns).
-    pub target_scaler: Scaler,
+    /// Fitted on this recording's training windows; absent when it has none
+    /// (a test-only or validation-only file takes a model's scalers).
+    pub scalers: Option<Scalers>,
     pub options: DatasetOptions,
 }
 
-/// Aligns, windows, splits and fits the scalers.
+/// Aligns, windows, splits and fits the scalers, as the study does.
 pub fn build(imu: &[ImuSample], gt: &[GroundTruthSample], opts: &DatasetOptions) -> Result<Dataset> {
+    build_split(imu, gt, opts, SplitPlan::Study)
+}
+
+/// Aligns and windows a recording, splits it by `plan` and fits the scalers
+/// on its training windows (if it has any).
+pub fn build_split(
+    imu: &[ImuSample],
+    gt: &[GroundTruthSample],
+    opts: &DatasetOptions,
+    plan: SplitPlan,
+) -> Result<Dataset> {
     ensure!(opts.window >= 2, "window must be at least 2 samples (got {})", opts.window);
     ensure!(opts.stride >= 1, "stride must be at least 1 (got {})", opts.stride);
     ensure!(
@@ -191,38 +483,78 @@ pub fn build(imu: &[ImuSample], gt: &[GroundTruthSample], opts: &DatasetOptions)
         SUPPORTED_RATES_HZ
     );
     let aligned = align(imu, gt, opts)?;
-    let n = aligned.imu.len();
-    // 80% of the samples for train+validation, integer arithmetic so that
-    // 29,120 gives exactly 23,296.
-    let n_trainval = n * 4 / 5;
-    let trainval_starts = window_starts(0, n_trainval, opts);
-    let test = window_starts(n_trainval, n, opts);
-    let n_train = trainval_starts.len() * 4 / 5;
-    let (train, val) = trainval_starts.split_at(n_train);
-    for (name, starts) in [("training", train), ("validation", val), ("test", &test[..])] {
-        if starts.is_empty() {
+    if opts.features.needs_attitude() || opts.target == Target::BodyVelocity {
+        check_attitude(&aligned, opts)?;
+    }
+    if opts.target == Target::BodyVelocity {
+        if let Some(i) = aligned.imu.windows(2).position(|pair| pair[1].t_ns <= pair[0].t_ns) {
             bail!(
-                "too few samples for one {name} window: {n} aligned samples \
-                 ({n_trainval} train+validation, {} test) with window {} and stride {}",
-                n - n_trainval,
+                "IMU timestamps must increase for velocity targets: aligned samples {i} and {} are both at {} ns",
+                i + 1,
+                aligned.imu[i + 1].t_ns
+            );
+        }
+    }
+    let n = aligned.imu.len();
+    let first = opts.first_start().min(n);
+    let (train, val, test) = match plan {
+        SplitPlan::Study => {
+            // 80% of the samples for train+validation, integer arithmetic so
+            // that 29,120 gives exactly 23,296.
+            let n_trainval = n * 4 / 5;
+            let trainval = window_starts(first, n_trainval, opts);
+            let test = window_starts(n_trainval.max(first), n, opts);
+            let n_train = trainval.len() * 4 / 5;
+            (trainval[..n_train].to_vec(), trainval[n_train..].to_vec(), test)
+        }
+        SplitPlan::TrainWithTail => {
+            let all = window_starts(first, n, opts);
+            let n_train = all.len() * 4 / 5;
+            (all[..n_train].to_vec(), all[n_train..].to_vec(), Vec::new())
+        }
+        SplitPlan::TrainOnly => (window_starts(first, n, opts), Vec::new(), Vec::new()),
+        SplitPlan::ValOnly => (Vec::new(), window_starts(first, n, opts), Vec::new()),
+        SplitPlan::TestOnly => (Vec::new(), Vec::new(), window_starts(first, n, opts)),
+    };
+    let wanted: [(&str, &[usize], bool); 3] = [
+        ("training", &train, matches!(plan, SplitPlan::Study | SplitPlan::TrainWithTail | SplitPlan::TrainOnly)),
+        ("validation", &val, matches!(plan, SplitPlan::Study | SplitPlan::TrainWithTail | SplitPlan::ValOnly)),
+        ("test", &test, matches!(plan, SplitPlan::Study | SplitPlan::TestOnly)),
+    ];
+    for (name, starts, needed) in wanted {
+        if needed && starts.is_empty() {
+            bail!(
+                "too few samples for one {name} window: {n} aligned samples with window {}, stride {} \
+                 and {first} samples of history before the first window",
                 opts.window,
                 opts.stride
             );
         }
     }
-    // Training IMU samples: every sample covered by a training window.
-    let last_train_sample = train[train.len() - 1] + opts.window;
-    let train = windows(&aligned, train, opts);
-    // Raw windows share one 6-column scaler (the study's per-channel
-    // standardisation); the other sets mix frames, so each column gets its own.
-    let feature_scaler = match opts.features {
-        FeatureSet::Raw => fit_imu_scaler(&aligned.imu[..last_train_sample]),
-        FeatureSet::Attitude | FeatureSet::GravityAligned => Scaler::fit(train.features.view()),
-    };
-    let target_scaler = Scaler::fit(train.dp.view());
-    let val = windows(&aligned, val, opts);
+    let train = windows(&aligned, &train, opts);
+    let scalers = if train.is_empty() { None } else { Some(Scalers::fit(&[(&aligned, &train)], opts)?) };
+    let val = windows(&aligned, &val, opts);
     let test = windows(&aligned, &test, opts);
-    Ok(Dataset { aligned, train, val, test, feature_scaler, target_scaler, options: opts.clone() })
+    Ok(Dataset { aligned, train, val, test, scalers, options: opts.clone() })
+}
+
+/// Body-frame features and velocity targets rotate by the ground-truth
+/// attitude; a ground truth without one (zero or non-finite quaternions, as a
+/// position-only source gives) cannot feed them.
+fn check_attitude(aligned: &AlignedSeries, opts: &DatasetOptions) -> Result<()> {
+    if let Some(bad) = aligned.orientation_wxyz.iter().position(|q| {
+        let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+        !norm.is_finite() || (norm - 1.0).abs() > 1e-3
+    }) {
+        bail!(
+            "ground truth has no attitude at aligned sample {bad} (orientation {:?} is not a unit quaternion), \
+             which features {} with target {} need",
+            aligned.orientation_wxyz[bad],
+            opts.features.name(),
+            opts.target.name()
+        );
+    }
+    Ok(())
 }
 
 /// Decimates the IMU stream, then gives each remaining sample its nearest
@@ -316,36 +648,99 @@ fn world_channels(sample: &ImuSample, wxyz: [f64; 4]) -> [f64; CHANNELS] {
     [gyro.x, gyro.y, gyro.z, accel.x, accel.y, accel.z]
 }
 
-/// Extra features after the window's samples.
-const ATTITUDE_FEATURES: usize = 3;
+/// Extra features giving the direction of "up" in the IMU frame.
+const UP_FEATURES: usize = 3;
+
+/// World up (+z, against gravity) seen from the IMU at aligned sample `i`.
+fn up_in_imu(aligned: &AlignedSeries, i: usize) -> Vector3<f64> {
+    imu_to_world(aligned.orientation_wxyz[i]).inverse() * Vector3::z()
+}
+
+/// Fills `row` with the features of the window starting at `start`.
+fn fill_features(aligned: &AlignedSeries, start: usize, opts: &DatasetOptions, row: &mut [f64]) {
+    let window = opts.window;
+    for (j, sample) in aligned.imu[start..start + window].iter().enumerate() {
+        let channels = match opts.features {
+            FeatureSet::Raw | FeatureSet::Attitude | FeatureSet::BodyHistory => imu_channels(sample),
+            FeatureSet::GravityAligned => world_channels(sample, aligned.orientation_wxyz[start + j]),
+        };
+        row[j * CHANNELS..(j + 1) * CHANNELS].copy_from_slice(&channels);
+    }
+    let tail = &mut row[CHANNELS * window..];
+    match opts.features {
+        FeatureSet::Raw | FeatureSet::GravityAligned => {}
+        FeatureSet::Attitude => tail.copy_from_slice(up_in_imu(aligned, start).as_slice()),
+        FeatureSet::BodyHistory => {
+            let block = opts.history_block();
+            let end = start + window;
+            let from = end - HISTORY_BLOCKS * block;
+            for b in 0..HISTORY_BLOCKS {
+                let mut sum = [0.0; CHANNELS];
+                for sample in &aligned.imu[from + b * block..from + (b + 1) * block] {
+                    for (s, v) in sum.iter_mut().zip(imu_channels(sample)) {
+                        *s += v;
+                    }
+                }
+                for (c, s) in sum.iter().enumerate() {
+                    tail[b * CHANNELS + c] = s / block as f64;
+                }
+            }
+            tail[CHANNELS * HISTORY_BLOCKS..].copy_from_slice(up_in_imu(aligned, end - 1).as_slice());
+        }
+    }
+}
+
+/// Seconds between aligned samples e-1 and e.
+fn spacing_s(aligned: &AlignedSeries, e: usize) -> f64 {
+    (aligned.imu[e].t_ns - aligned.imu[e - 1].t_ns) as f64 * 1e-9
+}
+
+/// The body-frame velocity target at aligned sample `e` (see `Target::BodyVelocity`).
+fn body_velocity(aligned: &AlignedSeries, e: usize) -> Vector3<f64> {
+    let (p1, p0) = (Vector3::from(aligned.position[e]), Vector3::from(aligned.position[e - 1]));
+    let world = (p1 - p0) / spacing_s(aligned, e);
+    imu_to_world(aligned.orientation_wxyz[e]).inverse() * world
+}
+
+fn feature_rows(aligned: &AlignedSeries, starts: impl ExactSizeIterator<Item = usize>, opts: &DatasetOptions) -> Array2<f64> {
+    let mut features = Array2::<f64>::zeros((starts.len(), opts.feature_count()));
+    for (mut row, start) in features.rows_mut().into_iter().zip(starts) {
+        // A freshly allocated row is contiguous.
+        fill_features(aligned, start, opts, row.as_slice_mut().expect("rows of a standard-layout array"));
+    }
+    features
+}
 
 fn windows(aligned: &AlignedSeries, starts: &[usize], opts: &DatasetOptions) -> SplitWindows {
     let window = opts.window;
-    let extra = if opts.features == FeatureSet::Attitude { ATTITUDE_FEATURES } else { 0 };
-    let mut features = Array2::<f64>::zeros((starts.len(), CHANNELS * window + extra));
+    let features = feature_rows(aligned, starts.iter().copied(), opts);
     let mut dp = Array2::<f64>::zeros((starts.len(), 3));
+    let mut target = Array2::<f64>::zeros((starts.len(), 3));
     for (w, &start) in starts.iter().enumerate() {
-        for (j, sample) in aligned.imu[start..start + window].iter().enumerate() {
-            let channels = match opts.features {
-                FeatureSet::Raw | FeatureSet::Attitude => imu_channels(sample),
-                FeatureSet::GravityAligned => world_channels(sample, aligned.orientation_wxyz[start + j]),
-            };
-            for (c, v) in channels.into_iter().enumerate() {
-                features[[w, j * CHANNELS + c]] = v;
-            }
-        }
-        if extra > 0 {
-            let up_in_imu = imu_to_world(aligned.orientation_wxyz[start]).inverse() * Vector3::z();
-            for axis in 0..ATTITUDE_FEATURES {
-                features[[w, CHANNELS * window + axis]] = up_in_imu[axis];
-            }
-        }
         let (p0, p1) = (aligned.position[start], aligned.position[start + window - 1]);
+        let goal = match opts.target {
+            Target::WorldDp => Vector3::from(p1) - Vector3::from(p0),
+            Target::BodyVelocity => body_velocity(aligned, start + window - 1),
+        };
         for axis in 0..3 {
             dp[[w, axis]] = p1[axis] - p0[axis];
+            target[[w, axis]] = goal[axis];
         }
     }
-    SplitWindows { start: starts.to_vec(), features, dp }
+    let velocity_rows = match (opts.target, starts.first(), starts.last()) {
+        (Target::BodyVelocity, Some(&first), Some(&last)) => {
+            let ends = first + 1..last + window;
+            Some(VelocityRows {
+                first_end: first + 1,
+                features: feature_rows(aligned, ends.clone().map(|e| e + 1 - window), opts),
+                rotation: ends.clone().map(|e| imu_to_world(aligned.orientation_wxyz[e])).collect(),
+                dt_s: ends.map(|e| spacing_s(aligned, e)).collect(),
+                window,
+            })
+        }
+        _ => None,
+    };
+    SplitWindows { start: starts.to_vec(), features, target, dp, velocity_rows }
 }
 
 #[cfg(test)]
@@ -399,7 +794,7 @@ pub(crate) mod tests {
         assert_eq!((ds.train.len(), ds.val.len(), ds.test.len()), (18_629, 4_658, 5_815));
         assert_eq!(ds.train.features.dim(), (18_629, 60));
         // PROTOCOL.md: training-split target std 0.0106, 0.0130, 0.0061 m.
-        for (got, want) in ds.target_scaler.std.iter().zip([0.0106, 0.0130, 0.0061]) {
+        for (got, want) in ds.scalers.as_ref().unwrap().target.std.iter().zip([0.0106, 0.0130, 0.0061]) {
             assert!((got - want).abs() < 5e-4, "target std {got} vs {want}");
         }
         // Sound alignment drops the ~400 samples outside the ground truth.
@@ -429,11 +824,12 @@ pub(crate) mod tests {
     fn scalers_are_fitted_on_training_samples_only() {
         let (imu, gt) = synthetic(200, 200, 0);
         let ds = build(&imu, &gt, &DatasetOptions { window: 4, ..DatasetOptions::default() }).unwrap();
+        let scalers = ds.scalers.as_ref().unwrap();
         // Training windows cover samples 0..128: gyro x is 0..127, mean 63.5.
-        assert!((ds.feature_scaler.mean[0] - 63.5).abs() < 1e-12);
-        assert_eq!(ds.feature_scaler.std[2], 1.0, "a constant channel keeps scale 1");
-        let scaled = ds.target_scaler.transform_f32(ds.train.dp.view());
-        let back = ds.target_scaler.inverse(scaled.view());
+        assert!((scalers.feature.mean[0] - 63.5).abs() < 1e-12);
+        assert_eq!(scalers.feature.std[2], 1.0, "a constant channel keeps scale 1");
+        let scaled = scalers.target.transform_f32(ds.train.dp.view());
+        let back = scalers.target.inverse(scaled.view());
         assert!((back[[5, 0]] - ds.train.dp[[5, 0]]).abs() < 1e-6);
     }
 
@@ -473,7 +869,7 @@ pub(crate) mod tests {
         let attitude =
             build(&imu, &gt, &DatasetOptions { features: FeatureSet::Attitude, ..base.clone() }).unwrap();
         assert_eq!(attitude.train.features.ncols(), 4 * CHANNELS + 3);
-        assert_eq!(attitude.feature_scaler.mean.len(), 4 * CHANNELS + 3);
+        assert_eq!(attitude.scalers.as_ref().unwrap().feature.mean.len(), 4 * CHANNELS + 3);
         let row = attitude.val.features.row(1);
         assert_eq!(row.slice(ndarray::s![..4 * CHANNELS]), raw.val.features.row(1));
         // World up seen from the rolled IMU is its y axis.
@@ -498,6 +894,166 @@ pub(crate) mod tests {
         let opts: DatasetOptions = serde_json::from_str(json).unwrap();
         assert_eq!(opts.features, FeatureSet::Raw);
         assert_eq!(serde_json::to_string(&opts).unwrap(), json, "raw stays out of the file");
+    }
+
+    /// `synthetic`, yawed 90 degrees: the IMU's x axis points along world y.
+    fn yawed(n: usize) -> (Vec<ImuSample>, Vec<GroundTruthSample>) {
+        let (imu, mut gt) = synthetic(n, n, 0);
+        let half = std::f64::consts::FRAC_PI_4;
+        for g in &mut gt {
+            g.orientation_wxyz = [half.cos(), 0.0, 0.0, half.sin()];
+            // Moving along world y at 2 m/s, and up at 0.5 m/s.
+            let t = g.t_ns as f64 * 1e-9;
+            g.position = [0.0, 2.0 * t, 0.5 * t];
+        }
+        (imu, gt)
+    }
+
+    #[test]
+    fn body_velocity_targets_rotate_world_velocity_into_the_imu_frame() {
+        let (imu, gt) = yawed(300);
+        let opts = DatasetOptions { window: 4, target: Target::BodyVelocity, ..DatasetOptions::default() };
+        let ds = build(&imu, &gt, &opts).unwrap();
+        // World (0, 2, 0.5) seen from an IMU yawed +90 degrees is (2, 0, 0.5).
+        for row in ds.train.target.rows() {
+            for (got, want) in row.iter().zip([2.0, 0.0, 0.5]) {
+                assert!((got - want).abs() < 1e-9, "{got} vs {want}");
+            }
+        }
+        // dp stays world-frame: 3 samples of 5 ms at (0, 2, 0.5) m/s.
+        assert!((ds.test.dp[[0, 1]] - 0.03).abs() < 1e-12 && ds.test.dp[[0, 0]].abs() < 1e-12);
+        // The first window leaves room for the W-2 earlier windows its dp integrates.
+        assert_eq!(ds.train.start[0], 2);
+    }
+
+    #[test]
+    fn integrating_the_true_body_velocities_gives_the_true_dp_exactly() {
+        // Irregular spacing and a turning attitude: the sum must telescope anyway.
+        let (mut imu, mut gt) = synthetic(400, 400, 0);
+        for (i, (s, g)) in imu.iter_mut().zip(gt.iter_mut()).enumerate() {
+            let t_ns = i as i64 * 5_000_000 + (i as i64 * 7919 % 13) * 97_000;
+            let t = t_ns as f64 * 1e-9;
+            s.t_ns = t_ns;
+            g.t_ns = t_ns;
+            g.position = [t.sin(), t * t, 0.3 * t];
+            let (half_yaw, half_roll) = (0.4 * t, 0.1 * t);
+            let q = UnitQuaternion::from_euler_angles(2.0 * half_roll, 0.0, 2.0 * half_yaw);
+            g.orientation_wxyz = [q.w, q.i, q.j, q.k];
+        }
+        let opts = DatasetOptions { window: 6, target: Target::BodyVelocity, ..DatasetOptions::default() };
+        let ds = build(&imu, &gt, &opts).unwrap();
+        let rows = ds.test.velocity_rows.as_ref().unwrap();
+        let truth: Vec<Vector3<f64>> =
+            (0..rows.rotation.len()).map(|k| body_velocity(&ds.aligned, rows.first_end + k)).collect();
+        let prediction = ds
+            .test
+            .predict(|features| {
+                assert_eq!(features.nrows(), truth.len());
+                Ok(Array2::from_shape_fn((truth.len(), 3), |(r, c)| truth[r][c]))
+            })
+            .unwrap();
+        for (got, want) in prediction.dp.iter().zip(ds.test.dp.iter()) {
+            assert!((got - want).abs() < 1e-12, "{got} vs {want}");
+        }
+        // The velocity reported per window is the one at its last sample: the target.
+        let velocity = prediction.velocity.unwrap();
+        for (got, want) in velocity.iter().zip(ds.test.target.iter()) {
+            assert!((got - want).abs() < 1e-12, "{got} vs {want}");
+        }
+    }
+
+    #[test]
+    fn a_constant_body_velocity_is_rotated_by_each_samples_attitude() {
+        let (imu, gt) = yawed(300);
+        let opts = DatasetOptions { window: 4, target: Target::BodyVelocity, ..DatasetOptions::default() };
+        let ds = build(&imu, &gt, &opts).unwrap();
+        // 1 m/s along the IMU's x, which is world y: 3 steps of 5 ms each.
+        let prediction = ds.test.predict(|f| Ok(Array2::from_shape_fn((f.nrows(), 3), |(_, c)| f64::from(c == 0)))).unwrap();
+        for row in prediction.dp.rows() {
+            for (got, want) in row.iter().zip([0.0, 0.015, 0.0]) {
+                assert!((got - want).abs() < 1e-12, "{got} vs {want}");
+            }
+        }
+    }
+
+    #[test]
+    fn body_history_holds_block_means_then_up_at_the_last_sample() {
+        let (imu, mut gt) = synthetic(600, 600, 0);
+        // Rolled 90 degrees about x: world up is the IMU's y axis.
+        let half = std::f64::consts::FRAC_PI_4;
+        for g in &mut gt {
+            g.orientation_wxyz = [half.cos(), half.sin(), 0.0, 0.0];
+        }
+        // 100 ms of history at 200 Hz: 20 samples, 10 blocks of 2.
+        let opts = DatasetOptions {
+            window: 4,
+            features: FeatureSet::BodyHistory,
+            history_ms: 100,
+            ..DatasetOptions::default()
+        };
+        let ds = build(&imu, &gt, &opts).unwrap();
+        assert_eq!(ds.train.features.ncols(), 4 * CHANNELS + CHANNELS * HISTORY_BLOCKS + 3);
+        // The history reaches 16 samples before the window's first.
+        assert_eq!(ds.train.start[0], 16);
+        let (w, start) = (7, ds.train.start[7]);
+        let row = ds.train.features.row(w);
+        for j in 0..4 {
+            assert_eq!(row[j * CHANNELS], (start + j) as f64, "the raw window comes first");
+        }
+        let history = 4 * CHANNELS;
+        for b in 0..HISTORY_BLOCKS {
+            // Block b covers samples start+4-20+2b and the next: gyro x is the index.
+            let first = (start + 4 - 20 + 2 * b) as f64;
+            assert_eq!(row[history + b * CHANNELS], first + 0.5, "gyro x mean of block {b}");
+            assert_eq!(row[history + b * CHANNELS + 4], 2.0 * (first + 0.5), "accel y mean of block {b}");
+        }
+        let up = &row.as_slice().unwrap()[history + CHANNELS * HISTORY_BLOCKS..];
+        for (got, want) in up.iter().zip([0.0, 1.0, 0.0]) {
+            assert!((got - want).abs() < 1e-12, "{got} vs {want}");
+        }
+        assert_eq!(ds.scalers.as_ref().unwrap().feature.mean.len(), ds.train.features.ncols());
+    }
+
+    #[test]
+    fn body_features_without_attitude_are_a_clear_error() {
+        let (imu, mut gt) = synthetic(300, 300, 0);
+        for g in &mut gt[100..] {
+            g.orientation_wxyz = [0.0; 4];
+        }
+        for opts in [
+            DatasetOptions { features: FeatureSet::BodyHistory, history_ms: 100, ..DatasetOptions::default() },
+            DatasetOptions { target: Target::BodyVelocity, ..DatasetOptions::default() },
+        ] {
+            let err = build(&imu, &gt, &opts).unwrap_err().to_string();
+            assert!(err.contains("no attitude at aligned sample 100"), "{err}");
+        }
+        // The study's raw windows do not read the attitude.
+        assert!(build(&imu, &gt, &DatasetOptions::default()).is_ok());
+    }
+
+    #[test]
+    fn split_plans_put_every_window_where_they_say() {
+        let (imu, gt) = synthetic(200, 200, 0);
+        let opts = DatasetOptions { window: 4, ..DatasetOptions::default() };
+        let all = build_split(&imu, &gt, &opts, SplitPlan::TestOnly).unwrap();
+        assert_eq!((all.train.len(), all.val.len(), all.test.len()), (0, 0, 197));
+        assert!(all.scalers.is_none(), "a test-only file fits no scaler");
+        let tail = build_split(&imu, &gt, &opts, SplitPlan::TrainWithTail).unwrap();
+        assert_eq!((tail.train.len(), tail.val.len(), tail.test.len()), (157, 40, 0));
+        assert_eq!(tail.val.start[0], 157, "validation is the chronological tail");
+        let only = build_split(&imu, &gt, &opts, SplitPlan::TrainOnly).unwrap();
+        assert_eq!(only.train.len(), 197);
+    }
+
+    #[test]
+    fn model_settings_that_differ_are_named() {
+        let base = DatasetOptions { features: FeatureSet::BodyHistory, ..DatasetOptions::default() };
+        assert_eq!(base.mismatch(&base), None);
+        let other = DatasetOptions { target: Target::BodyVelocity, history_ms: 2000, ..base.clone() };
+        let text = base.mismatch(&other).unwrap();
+        assert!(text.contains("target body-velocity vs world-dp") && text.contains("history 2000 ms vs 1000 ms"), "{text}");
+        let json = serde_json::to_string(&other).unwrap();
+        assert!(json.contains(r#""target":"body-velocity""#) && json.contains(r#""history_ms":2000"#), "{json}");
     }
 
     #[test]

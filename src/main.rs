@@ -4,13 +4,14 @@
 use anyhow::Context as _;
 use clap::{Parser, Subcommand};
 use kanodo::bench::{run_bench, BenchOptions};
-use kanodo::dataset::{Alignment, DatasetOptions, FeatureSet};
+use kanodo::dataset::{Alignment, DatasetOptions, FeatureSet, Target};
 use kanodo::ingest::IngestOptions;
 use kanodo::pipeline::ablate::{ablate, AblateOptions, AblationSettings};
 use kanodo::pipeline::convert::{convert, ConvertOptions};
 use kanodo::pipeline::crosseval::{crosseval, CrossEvalOptions};
 use kanodo::pipeline::demo::{run_demo, DemoOptions};
-use kanodo::pipeline::evaluate::{evaluate, stored_summary, EvaluateOptions, MODEL_NAMES};
+use kanodo::pipeline::evaluate::{evaluate, stored_summary, EvalSplit, EvaluateOptions, MODEL_NAMES};
+use kanodo::pipeline::train::{train_command, TrainCommandOptions};
 use kanodo::pipeline::study_report::{report, ReportOptions};
 use std::io::Write as _;
 use std::path::PathBuf;
@@ -50,6 +51,8 @@ enum Command {
     /// Train (or load) models on a converted recording, predict dp, measure drift beside the
     /// baselines, and write everything back into the MCAP.
     Evaluate(EvaluateArgs),
+    /// Train one model on the windows of several recordings (one scaler, fitted on them) and save it.
+    Train(TrainArgs),
     /// Train and evaluate every (sampling rate, window, model) cell, with baselines; resumable.
     Ablate(AblateArgs),
     /// Train on one recording and evaluate zero-shot on others with its scalers.
@@ -121,6 +124,50 @@ enum FeaturesArg {
     Attitude,
     /// Each sample rotated into the gravity-aligned world frame.
     GravityAligned,
+    /// The raw window, block means of the body-frame IMU over --history, and up in the body frame.
+    BodyHistory,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum TargetArg {
+    /// World-frame displacement over the window (the study).
+    WorldDp,
+    /// Body-frame velocity at the window's last sample, rotated and integrated into dp.
+    BodyVelocity,
+}
+
+impl From<TargetArg> for Target {
+    fn from(t: TargetArg) -> Self {
+        match t {
+            TargetArg::WorldDp => Target::WorldDp,
+            TargetArg::BodyVelocity => Target::BodyVelocity,
+        }
+    }
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum SplitArg {
+    /// The study's chronological split; models train on the rest of the file.
+    Test,
+    /// The whole file is the test sequence (needs --weights).
+    All,
+}
+
+/// Parses a duration such as `1s`, `1.5s` or `500ms` into milliseconds.
+fn parse_history(text: &str) -> Result<u32, String> {
+    let (number, scale) = if let Some(ms) = text.strip_suffix("ms") {
+        (ms, 1.0)
+    } else if let Some(s) = text.strip_suffix('s') {
+        (s, 1000.0)
+    } else {
+        return Err(format!("{text:?}: give a unit, e.g. 1s or 500ms"));
+    };
+    let value: f64 = number.trim().parse().map_err(|_| format!("{text:?} is not a duration"))?;
+    let ms = value * scale;
+    if !(1.0..=60_000.0).contains(&ms) {
+        return Err(format!("{text:?}: the history must be between 1 ms and 60 s"));
+    }
+    Ok(ms.round() as u32)
 }
 
 impl From<FeaturesArg> for FeatureSet {
@@ -129,6 +176,7 @@ impl From<FeaturesArg> for FeatureSet {
             FeaturesArg::Raw => FeatureSet::Raw,
             FeaturesArg::Attitude => FeatureSet::Attitude,
             FeaturesArg::GravityAligned => FeatureSet::GravityAligned,
+            FeaturesArg::BodyHistory => FeatureSet::BodyHistory,
         }
     }
 }
@@ -143,6 +191,12 @@ struct TrainingArgs {
     /// What a window carries (raw is the study's input).
     #[arg(long, value_enum, default_value_t = FeaturesArg::Raw)]
     features: FeaturesArg,
+    /// What the models predict (world-dp is the study's target).
+    #[arg(long, value_enum, default_value_t = TargetArg::WorldDp)]
+    target: TargetArg,
+    /// Past horizon of body-history features, e.g. 1s or 500ms.
+    #[arg(long, value_parser = parse_history, default_value = "1s")]
+    history: u32,
     /// Default 64 (the study does not say).
     #[arg(long)]
     batch_size: Option<usize>,
@@ -151,6 +205,9 @@ struct TrainingArgs {
     max_epochs: Option<usize>,
     #[arg(long, default_value_t = 42)]
     seed: u64,
+    /// Train once per seed (e.g. 42,43,44,45,46): tables show mean ± std.
+    #[arg(long, value_delimiter = ',', conflicts_with = "seed")]
+    seeds: Option<Vec<u64>>,
 }
 
 impl TrainingArgs {
@@ -161,7 +218,13 @@ impl TrainingArgs {
             stride: 1,
             rate_hz,
             features: self.features.into(),
+            target: self.target.into(),
+            history_ms: self.history,
         }
+    }
+
+    fn seeds(&self) -> Vec<u64> {
+        self.seeds.clone().unwrap_or_else(|| vec![self.seed])
     }
 
     fn models(&self) -> Vec<String> {
@@ -209,6 +272,26 @@ struct CrossEvalArgs {
 }
 
 #[derive(clap::Args)]
+struct TrainArgs {
+    /// The training recordings (files written by `kanodo convert`).
+    #[arg(required = true)]
+    files: Vec<PathBuf>,
+    /// The model file to write (with several --seeds: STEM.seedN.json beside it).
+    #[arg(long, value_name = "MODEL.json")]
+    out: PathBuf,
+    /// Validation recordings (default: the last 20% of each training file's windows).
+    #[arg(long, num_args = 1.., value_name = "FILE")]
+    val: Vec<PathBuf>,
+    /// Samples per window (W).
+    #[arg(long, default_value_t = 10)]
+    window: usize,
+    #[arg(long, default_value_t = 200)]
+    rate: u32,
+    #[command(flatten)]
+    training: TrainingArgs,
+}
+
+#[derive(clap::Args)]
 struct EvaluateArgs {
     /// A file written by `kanodo convert`; updated in place unless --out is given.
     file: PathBuf,
@@ -224,6 +307,9 @@ struct EvaluateArgs {
     /// Sampling rate after decimation: 25, 50, 100 or 200 Hz.
     #[arg(long, default_value_t = 200)]
     rate: u32,
+    /// Which windows are tested: the study's test split, or the whole file (with --weights).
+    #[arg(long, value_enum, default_value_t = SplitArg::Test)]
+    split: SplitArg,
     #[command(flatten)]
     training: TrainingArgs,
     /// Write the annotated file here instead of updating FILE.
@@ -237,9 +323,13 @@ impl EvaluateArgs {
         EvaluateOptions {
             models: t.models(),
             dataset: t.dataset(self.window, self.rate),
+            split: match self.split {
+                SplitArg::Test => EvalSplit::Test,
+                SplitArg::All => EvalSplit::All,
+            },
             batch_size: t.batch_size,
             max_epochs: t.max_epochs,
-            seed: t.seed,
+            seeds: t.seeds(),
             input: self.file,
             output: self.out,
             weights: self.weights,
@@ -263,6 +353,26 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Info { file } => emit(&kanodo::log::info(&file)?.to_string())?,
         Command::Evaluate(args) => emit(&evaluate(&args.options(cli.quiet))?.table())?,
+        Command::Train(args) => {
+            let t = &args.training;
+            let model = match t.model {
+                ModelArg::Mlp => "mlp",
+                ModelArg::Kan => "kan",
+                ModelArg::All => anyhow::bail!("train writes one model: pick it with --model mlp or --model kan"),
+            };
+            let opts = TrainCommandOptions {
+                inputs: args.files.clone(),
+                val: args.val.clone(),
+                model: model.to_string(),
+                dataset: t.dataset(args.window, args.rate),
+                batch_size: t.batch_size,
+                max_epochs: t.max_epochs,
+                seeds: t.seeds(),
+                out: args.out.clone(),
+                quiet: cli.quiet,
+            };
+            emit(&train_command(&opts)?.table())?;
+        }
         Command::Ablate(args) => {
             let t = &args.training;
             let opts = AblateOptions {
@@ -293,7 +403,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 dataset: t.dataset(args.window, args.rate),
                 batch_size: t.batch_size,
                 max_epochs: t.max_epochs,
-                seed: t.seed,
+                seeds: t.seeds(),
                 quiet: cli.quiet,
             };
             emit(&crosseval(&opts)?.table())?;

@@ -2,8 +2,8 @@
 //! `kanodo summary --json`) and the table laid out like the study's Table 2,
 //! with the baselines beside the models.
 
-use crate::dataset::FeatureSet;
-use crate::eval::ModeMetrics;
+use crate::dataset::{FeatureSet, Target};
+use crate::eval::{Baseline, ModeMetrics};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 
@@ -22,6 +22,16 @@ pub struct Summary {
     /// The model inputs (`raw`, the study's, unless `--features` said otherwise).
     #[serde(default)]
     pub features: FeatureSet,
+    /// What the models predict (absent: world dp, the study's).
+    #[serde(default, skip_serializing_if = "Target::is_world_dp")]
+    pub target: Target,
+    /// The `body-history` horizon [ms], for that feature set only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub history_ms: Option<u32>,
+    /// True when features or targets read the ground-truth attitude (as
+    /// AirIO's network-only figures do): these are not full odometry.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub ground_truth_attitude: bool,
     pub splits: Splits,
     pub models: Vec<ModelSummary>,
     pub baselines: Vec<BaselineSummary>,
@@ -54,9 +64,80 @@ pub struct TrainingSummary {
 pub struct ModelSummary {
     pub name: String,
     pub params: ParamCounts,
+    /// The first seed's training.
     pub training: TrainingSummary,
+    /// The mean over `seeds` when there are several.
     pub metrics: ModeMetrics,
+    /// Every seed's own result, when more than one seed ran.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub seeds: Vec<SeedRun>,
 }
+
+/// One seed's training and test metrics.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct SeedRun {
+    pub seed: u64,
+    pub metrics: ModeMetrics,
+    pub training: TrainingSummary,
+}
+
+/// A metric over seeds: the mean and the population standard deviation
+/// (0 for a single run or a deterministic baseline).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Spread {
+    pub mean: f64,
+    pub std: f64,
+}
+
+impl Spread {
+    fn of(values: &[f64]) -> Option<Spread> {
+        if values.is_empty() {
+            return None;
+        }
+        let n = values.len() as f64;
+        let mean = values.iter().sum::<f64>() / n;
+        let std = (values.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n).sqrt();
+        Some(Spread { mean, std })
+    }
+
+    /// Lower is better: `Some(true)` when this interval lies wholly below
+    /// `other`'s, `Some(false)` wholly above, `None` when they overlap.
+    pub fn below(&self, other: &Spread) -> Option<bool> {
+        if self.mean + self.std < other.mean - other.std {
+            Some(true)
+        } else if self.mean - self.std > other.mean + other.std {
+            Some(false)
+        } else {
+            None
+        }
+    }
+
+    fn cell(&self, decimals: usize) -> String {
+        if self.std > 0.0 {
+            format!("{:.*}±{:.*}", decimals, self.mean, decimals, self.std)
+        } else {
+            format!("{:.*}", decimals, self.mean)
+        }
+    }
+}
+
+impl ModelSummary {
+    /// A metric over this model's seeds (its single run when only one seed ran).
+    pub fn spread(&self, pick: fn(&ModeMetrics) -> Option<f64>) -> Option<Spread> {
+        if self.seeds.is_empty() {
+            return pick(&self.metrics).map(|v| Spread { mean: v, std: 0.0 });
+        }
+        let values: Option<Vec<f64>> = self.seeds.iter().map(|s| pick(&s.metrics)).collect();
+        Spread::of(&values?)
+    }
+}
+
+/// The headline metrics the verdicts compare, with their names.
+const VERDICT_METRICS: [(&str, fn(&ModeMetrics) -> Option<f64>); 3] = [
+    ("dRMSE", |m| Some(m.chained.drmse_m)),
+    ("RTE(1 s)", |m| m.chained.rte_1s_m),
+    ("RTE(5 s)", |m| m.chained.rte_5s_m),
+];
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct BaselineSummary {
@@ -85,6 +166,8 @@ impl Summary {
             && self.window == other.window
             && self.rate_hz == other.rate_hz
             && self.features == other.features
+            && self.target == other.target
+            && self.history_ms == other.history_ms
             && self.splits == other.splits
     }
 
@@ -108,44 +191,74 @@ impl Summary {
             self.splits.val_windows,
             self.splits.test_windows
         );
+        if self.target != Target::WorldDp || self.history_ms.is_some() {
+            let history = self.history_ms.map(|h| format!(", history {h} ms")).unwrap_or_default();
+            let _ = writeln!(out, "target {}{history}", self.target.name());
+        }
+        if self.ground_truth_attitude {
+            let _ = writeln!(
+                out,
+                "The inputs or targets use the ground-truth attitude (gravity direction in the body frame, body-to-world rotation), as AirIO's network-only figures do: this is not full odometry."
+            );
+        }
+        let seeded = self.models.iter().map(|m| m.seeds.len()).max().unwrap_or(0);
+        if seeded > 1 {
+            let _ = writeln!(out, "Model rows: mean ± standard deviation over {seeded} seeds.");
+        }
+        let velocity = self
+            .models
+            .iter()
+            .map(|m| &m.metrics)
+            .chain(self.baselines.iter().map(|b| &b.metrics))
+            .any(|m| m.velocity_rmse_mps.is_some());
         for (mode, pick) in [
             ("chained (kanodo default: windows end to start)", 0usize),
             ("overlapping (the study's sum of every window)", 1),
         ] {
             let _ = writeln!(out, "\n{mode}");
+            let metric = |m: &ModeMetrics| if pick == 0 { m.chained } else { m.overlapping };
             // AirIO's trajectory metrics exist for the chained trajectory only.
-            let odometry_header = if pick == 0 {
-                format!(" {:>9} {:>9} {:>9}", "ATE m", "RTE1s m", "RTE5s m")
-            } else {
-                String::new()
-            };
-            let _ = writeln!(
-                out,
-                "{:<16} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}{odometry_header}",
+            let mut header = format!(
+                "{:<16} {:>9} {:>15} {:>9} {:>9} {:>9} {:>9} {:>9}",
                 "model", "params", "dRMSE m", "dMAE m", "P50 m", "P90 m", "final m", "val MSE"
             );
+            if pick == 0 {
+                let _ = write!(header, " {:>13} {:>13} {:>13}", "ATE m", "RTE1s m", "RTE5s m");
+                if velocity {
+                    let _ = write!(header, " {:>13}", "vel m/s");
+                }
+            }
+            let _ = writeln!(out, "{header}");
             let rows = self
                 .models
                 .iter()
-                .map(|m| {
-                    (m.name.as_str(), Some(m.params.trainable), &m.metrics, Some(m.training.best_val_mse))
-                })
-                .chain(self.baselines.iter().map(|b| (b.name.as_str(), None, &b.metrics, None)));
-            for (name, params, metrics, val) in rows {
-                let m = if pick == 0 { &metrics.chained } else { &metrics.overlapping };
+                .map(|m| (m.name.as_str(), Some(m), &m.metrics))
+                .chain(self.baselines.iter().map(|b| (b.name.as_str(), None, &b.metrics)));
+            for (name, model, metrics) in rows {
+                let m = metric(metrics);
+                // A model's cells spread over its seeds; a baseline's are points.
+                let spread = |pick: fn(&ModeMetrics) -> Option<f64>| match model {
+                    Some(model) => model.spread(pick),
+                    None => pick(metrics).map(|v| Spread { mean: v, std: 0.0 }),
+                };
+                let step = if pick == 0 { spread(|m| Some(m.chained.drmse_m)) } else { spread(|m| Some(m.overlapping.drmse_m)) };
+                let spreads = [step, spread(|m| m.chained.ate_m), spread(|m| m.chained.rte_1s_m), spread(|m| m.chained.rte_5s_m), spread(|m| m.velocity_rmse_mps)];
+                let params = model.map(|m| m.params.trainable);
+                let val = model.map(|m| m.training.best_val_mse);
+                let cell = |s: Option<Spread>, decimals| s.map_or("-".to_string(), |s| s.cell(decimals));
                 let params = params.map_or("-".to_string(), |p| p.to_string());
                 let val = val.map_or("-".to_string(), |v| format!("{v:.3}"));
-                let odometry = if pick == 0 {
-                    let cell = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.3}"));
-                    format!(" {:>9} {:>9} {:>9}", cell(m.ate_m), cell(m.rte_1s_m), cell(m.rte_5s_m))
-                } else {
-                    String::new()
-                };
-                let _ = writeln!(
-                    out,
-                    "{:<16} {:>9} {:>9.4} {:>9.4} {:>9.3} {:>9.3} {:>9.3} {:>9}{odometry}",
-                    name, params, m.drmse_m, m.dmae_m, m.p50_m, m.p90_m, m.final_m, val
+                let mut row = format!(
+                    "{:<16} {:>9} {:>15} {:>9.4} {:>9.3} {:>9.3} {:>9.3} {:>9}",
+                    name, params, cell(spreads[0], 4), m.dmae_m, m.p50_m, m.p90_m, m.final_m, val
                 );
+                if pick == 0 {
+                    let _ = write!(row, " {:>13} {:>13} {:>13}", cell(spreads[1], 3), cell(spreads[2], 3), cell(spreads[3], 3));
+                    if velocity {
+                        let _ = write!(row, " {:>13}", cell(spreads[4], 3));
+                    }
+                }
+                let _ = writeln!(out, "{row}");
             }
         }
         let _ = writeln!(out);
@@ -172,7 +285,7 @@ impl Summary {
                 );
             }
         }
-        if let Some(zero) = self.baselines.iter().find(|b| b.name == "zero") {
+        if let Some(zero) = self.baselines.iter().find(|b| b.name == Baseline::Zero.name()) {
             let z = &zero.metrics.chained;
             for model in &self.models {
                 let m = &model.metrics.chained;
@@ -181,11 +294,54 @@ impl Summary {
                     (false, false) => "does not beat zero motion",
                     _ => "beats zero motion on only one of the two step metrics",
                 };
+                let over = if model.seeds.len() > 1 { " (means over seeds)" } else { "" };
                 let _ = writeln!(
                     out,
-                    "\n{} {verdict}: dRMSE {:.4} m and dMAE {:.4} m against {:.4} m and {:.4} m for predicting no movement, on the same test windows.",
+                    "\n{} {verdict}: dRMSE {:.4} m and dMAE {:.4} m against {:.4} m and {:.4} m for predicting no movement, on the same test windows{over}.",
                     model.name, m.drmse_m, m.dmae_m, z.drmse_m, z.dmae_m
                 );
+            }
+        }
+        let _ = write!(out, "{}", self.comparisons());
+        out
+    }
+
+    /// One sentence per (model, rival) pair and headline metric: "beats"
+    /// or "does not beat" only when the intervals (mean ± std over seeds;
+    /// a point for a baseline or a single run) do not overlap.
+    fn comparisons(&self) -> String {
+        let mut out = String::new();
+        let rivals: Vec<(&str, &ModeMetrics)> = self
+            .baselines
+            .iter()
+            .filter(|b| b.name == Baseline::Zero.name() || b.name == Baseline::Linear.name())
+            .map(|b| (b.name.as_str(), &b.metrics))
+            .collect();
+        for model in &self.models {
+            let mut lines = Vec::new();
+            for (metric, pick) in VERDICT_METRICS {
+                let Some(ours) = model.spread(pick) else { continue };
+                let mut against: Vec<(String, Spread)> = rivals
+                    .iter()
+                    .filter_map(|(name, m)| pick(m).map(|v| (name.to_string(), Spread { mean: v, std: 0.0 })))
+                    .collect();
+                against.extend(
+                    self.models
+                        .iter()
+                        .filter(|other| other.name != model.name)
+                        .filter_map(|other| other.spread(pick).map(|s| (other.name.clone(), s))),
+                );
+                for (rival, theirs) in against {
+                    let word = match ours.below(&theirs) {
+                        Some(true) => "beats",
+                        Some(false) => "does not beat",
+                        None => "is not distinguishable from (intervals overlap)",
+                    };
+                    lines.push(format!("{word} {rival} on {metric} ({} vs {})", ours.cell(4), theirs.cell(4)));
+                }
+            }
+            if !lines.is_empty() {
+                let _ = writeln!(out, "{}: {}.", model.name, lines.join("; "));
             }
         }
         out
@@ -345,7 +501,7 @@ mod tests {
             rte_1s_m: None,
             rte_5s_m: None,
         };
-        ModeMetrics { chained: m, overlapping: m }
+        ModeMetrics { chained: m, overlapping: m, velocity_rmse_mps: None }
     }
 
     fn model(name: &str, drmse: f64, dmae: f64, epochs: usize) -> ModelSummary {
@@ -360,6 +516,7 @@ mod tests {
                 trained_here: true,
             },
             metrics: metrics(drmse, dmae),
+            seeds: Vec::new(),
         }
     }
 
@@ -371,6 +528,9 @@ mod tests {
             window: 10,
             rate_hz: 200,
             features: FeatureSet::Raw,
+            target: Target::WorldDp,
+            history_ms: None,
+            ground_truth_attitude: false,
             splits: Splits { train_windows: 18_629, val_windows: 4_658, test_windows: 5_815 },
             models: vec![model("mlp", 0.023, 0.021, 5), model("kan", 0.020, 0.017, 7)],
             baselines: vec![BaselineSummary {

@@ -7,9 +7,9 @@
 //! the models has a fixed order, so the same inputs give bit-identical
 //! weights whatever the thread count.
 
-use crate::dataset::{Dataset, Scaler, SplitWindows};
+use crate::dataset::{Dataset, Scalers, SplitWindows};
 use crate::models::{mse_loss, Architecture, Mode, Model, NamedTensor};
-use anyhow::{ensure, Result};
+use anyhow::{ensure, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use ndarray::{s, Array2, ArrayView2, Axis};
 use rand::seq::SliceRandom;
@@ -173,11 +173,30 @@ impl Plateau {
     }
 }
 
+/// What one training run reads: the windows to learn from and to select
+/// on, with the scalers fitted on the training windows.
+#[derive(Clone, Copy)]
+pub struct TrainingSet<'a> {
+    pub train: &'a SplitWindows,
+    pub val: &'a SplitWindows,
+    pub scalers: &'a Scalers,
+    /// Samples per window, for error messages.
+    pub window: usize,
+}
+
+impl<'a> TrainingSet<'a> {
+    /// One recording's training and validation windows.
+    pub fn of(data: &'a Dataset) -> Result<TrainingSet<'a>> {
+        let scalers = data.scalers.as_ref().context("this recording has no training windows")?;
+        Ok(TrainingSet { train: &data.train, val: &data.val, scalers, window: data.options.window })
+    }
+}
+
 /// Trains `model` on `data.train`, selects on `data.val`, and leaves the
 /// best weights in the model.
 pub fn train(
     model: &mut dyn Model<f32>,
-    data: &Dataset,
+    data: TrainingSet<'_>,
     options: &TrainOptions,
     progress: Progress,
 ) -> Result<TrainReport> {
@@ -193,12 +212,12 @@ pub fn train(
         "the {} model takes {inputs} features per window but the windows have {} (window of {} samples)",
         model.architecture().name(),
         data.train.features.ncols(),
-        data.options.window
+        data.window
     );
-    let x_train = data.feature_scaler.transform_f32(data.train.features.view());
-    let y_train = data.target_scaler.transform_f32(data.train.dp.view());
-    let x_val = data.feature_scaler.transform_f32(data.val.features.view());
-    let y_val = data.target_scaler.transform_f32(data.val.dp.view());
+    let x_train = data.scalers.feature.transform_f32(data.train.features.view());
+    let y_train = data.scalers.target.transform_f32(data.train.target.view());
+    let x_val = data.scalers.feature.transform_f32(data.val.features.view());
+    let y_val = data.scalers.target.transform_f32(data.val.target.view());
     ensure!(x_train.nrows() >= 2 && x_val.nrows() >= 1, "need at least 2 training and 1 validation windows");
 
     let started = Instant::now();
@@ -337,16 +356,11 @@ pub fn evaluate_mse(model: &mut dyn Model<f32>, x: ArrayView2<f32>, y: ArrayView
     sum / y.len().max(1) as f64
 }
 
-/// Predicted displacement in metres for every window of a split: features
+/// Predicted targets in physical units for raw feature rows: features
 /// scaled in, targets unscaled out.
-pub fn predict_dp(
-    model: &mut dyn Model<f32>,
-    windows: &SplitWindows,
-    feature_scaler: &Scaler,
-    target_scaler: &Scaler,
-) -> Array2<f64> {
-    let x = feature_scaler.transform_f32(windows.features.view());
-    target_scaler.inverse(predict_standardized(model, x.view()).view())
+pub fn predict_targets(model: &mut dyn Model<f32>, features: ArrayView2<f64>, scalers: &Scalers) -> Array2<f64> {
+    let x = scalers.feature.transform_f32(features);
+    scalers.target.inverse(predict_standardized(model, x.view()).view())
 }
 
 #[cfg(test)]
@@ -405,7 +419,7 @@ pub(crate) mod tests {
         let data = learnable_dataset(1500, 4);
         for mut model in [Box::new(small_mlp()) as Box<dyn Model<f32>>, Box::new(small_kan())] {
             let opts = TrainOptions { learning_rate: 1e-2, ..quick_options(model.as_ref(), 30) };
-            let report = train(model.as_mut(), &data, &opts, Progress::Hidden).unwrap();
+            let report = train(model.as_mut(), TrainingSet::of(&data).unwrap(), &opts, Progress::Hidden).unwrap();
             assert_eq!(report.epochs_run, 30);
             assert_eq!(report.history.len(), 30);
             // Predicting the training mean scores ~1.0 in standardized units.
@@ -416,11 +430,12 @@ pub(crate) mod tests {
                 report.best_val_mse
             );
             // The kept weights are the best epoch's.
-            let x = data.feature_scaler.transform_f32(data.val.features.view());
-            let y = data.target_scaler.transform_f32(data.val.dp.view());
+            let scalers = data.scalers.as_ref().unwrap();
+            let x = scalers.feature.transform_f32(data.val.features.view());
+            let y = scalers.target.transform_f32(data.val.dp.view());
             let again = evaluate_mse(model.as_mut(), x.view(), y.view());
             assert!((again - report.best_val_mse).abs() < 1e-9, "{again} vs {}", report.best_val_mse);
-            let dp = predict_dp(model.as_mut(), &data.val, &data.feature_scaler, &data.target_scaler);
+            let dp = predict_targets(model.as_mut(), data.val.features.view(), scalers);
             let rmse = ((&dp - &data.val.dp).mapv(|v| v * v).mean().unwrap()).sqrt();
             let spread = data.val.dp.std(0.0);
             assert!(rmse < spread, "metre predictions {rmse} vs spread {spread}");
@@ -446,7 +461,7 @@ pub(crate) mod tests {
                     )
                 };
                 let opts = TrainOptions { batch_size: 64, ..quick_options(model.as_ref(), 3) };
-                train(model.as_mut(), &data, &opts, Progress::Hidden).unwrap();
+                train(model.as_mut(), TrainingSet::of(&data).unwrap(), &opts, Progress::Hidden).unwrap();
                 model.tensors()
             })
         };
@@ -479,7 +494,7 @@ pub(crate) mod tests {
         let data = learnable_dataset(600, 4);
         let mut model = small_kan();
         let opts = TrainOptions { learning_rate: 0.0, early_stop_patience: 3, ..quick_options(&model, 50) };
-        let report = train(&mut model, &data, &opts, Progress::Hidden).unwrap();
+        let report = train(&mut model, TrainingSet::of(&data).unwrap(), &opts, Progress::Hidden).unwrap();
         assert_eq!((report.best_epoch, report.epochs_run, report.stop_reason), (1, 4, StopReason::EarlyStop));
     }
 
@@ -488,7 +503,7 @@ pub(crate) mod tests {
         let data = learnable_dataset(600, 4);
         let mut model = Kan::<f32>::new(KanConfig::default(), 1).unwrap();
         let opts = quick_options(&model, 1);
-        let err = train(&mut model, &data, &opts, Progress::Hidden).unwrap_err().to_string();
+        let err = train(&mut model, TrainingSet::of(&data).unwrap(), &opts, Progress::Hidden).unwrap_err().to_string();
         assert!(err.contains("takes 60 features") && err.contains("have 24"), "{err}");
     }
 

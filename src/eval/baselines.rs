@@ -5,6 +5,36 @@ use super::TestWindows;
 use crate::recording::{GroundTruthSample, ImuSample};
 use anyhow::{bail, ensure, Context, Result};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// The baselines every summary shows beside the models, in table order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Baseline {
+    /// No movement: dp = 0.
+    Zero,
+    /// The training windows' mean dp.
+    Mean,
+    /// Strapdown integration of the raw IMU from the true initial state.
+    DeadReckoning,
+    /// Ridge regression on the models' own features and targets
+    /// (`models::linear`).
+    Linear,
+}
+
+impl Baseline {
+    pub const ALL: [Baseline; 4] = [Baseline::Zero, Baseline::Mean, Baseline::DeadReckoning, Baseline::Linear];
+
+    /// The name in summaries, tables and topics.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Baseline::Zero => "zero",
+            Baseline::Mean => "mean",
+            Baseline::DeadReckoning => "dead_reckoning",
+            Baseline::Linear => "linear",
+        }
+    }
+}
 
 /// Gravity magnitude removed in the world frame (EuRoC world z points up).
 pub const GRAVITY_M_S2: f64 = 9.81;
@@ -17,6 +47,11 @@ pub fn zero_motion(windows: &TestWindows) -> Vec<[f64; 3]> {
 /// Predicts, for every test window, the mean displacement of the training
 /// split's windows (`train_dp`).
 pub fn training_mean(windows: &TestWindows, train_dp: &[[f64; 3]]) -> Result<Vec<[f64; 3]>> {
+    Ok(vec![mean_displacement(train_dp)?; windows.len()])
+}
+
+/// The mean of the training windows' displacements.
+pub fn mean_displacement(train_dp: &[[f64; 3]]) -> Result<[f64; 3]> {
     ensure!(!train_dp.is_empty(), "the training split has no windows to average");
     let mut mean = [0.0; 3];
     for dp in train_dp {
@@ -25,7 +60,7 @@ pub fn training_mean(windows: &TestWindows, train_dp: &[[f64; 3]]) -> Result<Vec
         }
     }
     let n = train_dp.len() as f64;
-    Ok(vec![mean.map(|sum| sum / n); windows.len()])
+    Ok(mean.map(|sum| sum / n))
 }
 
 /// Strapdown IMU dead reckoning over the test split, started from the true

@@ -19,7 +19,7 @@ mod baselines;
 mod odometry;
 mod tum;
 
-pub use baselines::{dead_reckoning, training_mean, zero_motion, GRAVITY_M_S2};
+pub use baselines::{dead_reckoning, mean_displacement, training_mean, zero_motion, Baseline, GRAVITY_M_S2};
 pub use odometry::{absolute_trajectory_error, relative_trajectory_error, steps_spanning};
 pub use tum::write_tum;
 
@@ -82,6 +82,47 @@ pub struct Metrics {
 pub struct ModeMetrics {
     pub chained: Metrics,
     pub overlapping: Metrics,
+    /// For velocity targets: sqrt(mean |v_hat - v|^2) over the test windows
+    /// of the body velocity at each window's last sample [m/s]
+    /// (see [`velocity_rmse`]); absent for dp targets.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocity_rmse_mps: Option<f64>,
+}
+
+impl Metrics {
+    /// The field-wise mean of several runs' metrics (an optional metric is
+    /// kept only when every run has it).
+    pub fn mean(runs: &[Metrics]) -> Metrics {
+        let n = runs.len().max(1) as f64;
+        let avg = |pick: fn(&Metrics) -> f64| runs.iter().map(pick).sum::<f64>() / n;
+        let avg_opt = |pick: fn(&Metrics) -> Option<f64>| {
+            runs.iter().map(pick).collect::<Option<Vec<f64>>>().map(|v| v.iter().sum::<f64>() / n)
+        };
+        Metrics {
+            drmse_m: avg(|m| m.drmse_m),
+            dmae_m: avg(|m| m.dmae_m),
+            p50_m: avg(|m| m.p50_m),
+            p90_m: avg(|m| m.p90_m),
+            final_m: avg(|m| m.final_m),
+            ate_m: avg_opt(|m| m.ate_m),
+            rte_1s_m: avg_opt(|m| m.rte_1s_m),
+            rte_5s_m: avg_opt(|m| m.rte_5s_m),
+        }
+    }
+}
+
+impl ModeMetrics {
+    /// The field-wise mean of several runs' metrics (one seed each).
+    pub fn mean(runs: &[ModeMetrics]) -> ModeMetrics {
+        let chained: Vec<Metrics> = runs.iter().map(|r| r.chained).collect();
+        let overlapping: Vec<Metrics> = runs.iter().map(|r| r.overlapping).collect();
+        let velocity = runs.iter().map(|r| r.velocity_rmse_mps).collect::<Option<Vec<f64>>>();
+        ModeMetrics {
+            chained: Metrics::mean(&chained),
+            overlapping: Metrics::mean(&overlapping),
+            velocity_rmse_mps: velocity.map(|v| v.iter().sum::<f64>() / v.len().max(1) as f64),
+        }
+    }
 }
 
 /// An integrated trajectory, one entry per point, ready to be logged.
@@ -274,7 +315,21 @@ pub fn evaluate(windows: &TestWindows, dp_pred: &[[f64; 3]]) -> Result<ModeMetri
     Ok(ModeMetrics {
         chained: metrics(windows, dp_pred, Integration::Chained)?,
         overlapping: metrics(windows, dp_pred, Integration::Overlapping)?,
+        velocity_rmse_mps: None,
     })
+}
+
+/// Root mean squared norm of the velocity error, sqrt(mean_i |v_hat_i - v_i|^2),
+/// over rows of (n, 3) velocities [m/s] (AirIO's velocity error).
+pub fn velocity_rmse(predicted: ArrayView2<f64>, truth: ArrayView2<f64>) -> Result<f64> {
+    ensure!(
+        predicted.dim() == truth.dim() && predicted.ncols() == 3 && predicted.nrows() > 0,
+        "velocity predictions of shape {:?} for truths of shape {:?}",
+        predicted.dim(),
+        truth.dim()
+    );
+    let sum: f64 = (&predicted - &truth).mapv(|v| v * v).sum();
+    Ok((sum / predicted.nrows() as f64).sqrt())
 }
 
 /// Percentile with linear interpolation between closest ranks (numpy's
@@ -489,7 +544,7 @@ mod tests {
             rte_5s_m: None,
         };
         let chained = Metrics { ate_m: Some(0.6), rte_1s_m: Some(0.7), rte_5s_m: Some(0.8), ..overlapping };
-        let both = ModeMetrics { chained, overlapping };
+        let both = ModeMetrics { chained, overlapping, velocity_rmse_mps: None };
         let json = serde_json::to_value(both).unwrap();
         assert_eq!(json["chained"]["drmse_m"], 0.1);
         assert_eq!(json["chained"]["rte_5s_m"], 0.8);

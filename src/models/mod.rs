@@ -8,6 +8,7 @@
 
 pub mod kan;
 pub mod layers;
+pub mod linear;
 pub mod mlp;
 pub mod saved;
 
@@ -17,7 +18,8 @@ use serde::{Deserialize, Serialize};
 
 pub use kan::{Kan, KanConfig};
 pub use mlp::{Mlp, MlpConfig};
-pub use saved::{TrainedModel, MODEL_FORMAT_VERSION};
+pub use linear::Ridge;
+pub use saved::{StoredBaselines, TrainedModel, MODEL_FORMAT_VERSION};
 
 /// The float types the models run in.
 pub trait Real: ndarray::NdFloat + num_traits::Float + Default + Send + Sync {

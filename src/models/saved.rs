@@ -2,9 +2,10 @@
 //! knots, running statistics), scalers, window settings, training options
 //! and the training report. Schema: `schemas/model.schema.json`.
 
+use super::linear::Ridge;
 use super::{Architecture, Model, NamedTensor};
-use crate::dataset::{DatasetOptions, Scaler, SplitWindows, CHANNELS};
-use crate::train::{predict_dp, TrainOptions, TrainReport};
+use crate::dataset::{DatasetOptions, Scaler, Scalers, SplitPrediction, SplitWindows, CHANNELS};
+use crate::train::{predict_targets, TrainOptions, TrainReport};
 use anyhow::{bail, ensure, Context, Result};
 use ndarray::Array2;
 use serde::{Deserialize, Serialize};
@@ -34,16 +35,28 @@ struct ModelFile {
     dataset: DatasetOptions,
     training: TrainOptions,
     report: TrainReport,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    baselines: Option<StoredBaselines>,
+}
+
+/// The baselines fitted on the model's own training windows, so a zero-shot
+/// evaluation judges the model against the same training data.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StoredBaselines {
+    /// Ridge on the model's standardized features and targets.
+    pub linear: Ridge,
+    /// Mean dp of the training windows [m] (the `mean` baseline).
+    pub training_mean_dp: [f64; 3],
 }
 
 /// A model with everything needed to apply it to new windows.
 pub struct TrainedModel {
     pub model: Box<dyn Model<f32>>,
-    pub feature_scaler: Scaler,
-    pub target_scaler: Scaler,
+    pub scalers: Scalers,
     pub dataset: DatasetOptions,
     pub training: TrainOptions,
     pub report: TrainReport,
+    pub baselines: Option<StoredBaselines>,
 }
 
 impl TrainedModel {
@@ -56,6 +69,12 @@ impl TrainedModel {
 
     /// Predicted displacement [m] for each window.
     pub fn predict_dp(&mut self, windows: &SplitWindows) -> Result<Array2<f64>> {
+        Ok(self.predict(windows)?.dp)
+    }
+
+    /// Predicted displacement [m] for each window, and for velocity targets
+    /// the velocity at each window's last sample.
+    pub fn predict(&mut self, windows: &SplitWindows) -> Result<SplitPrediction> {
         let expected = self.model.architecture().inputs();
         ensure!(
             windows.features.ncols() == expected,
@@ -63,7 +82,8 @@ impl TrainedModel {
             windows.features.ncols(),
             self.dataset.window
         );
-        Ok(predict_dp(self.model.as_mut(), windows, &self.feature_scaler, &self.target_scaler))
+        let (model, scalers) = (self.model.as_mut(), &self.scalers);
+        windows.predict(|rows| Ok(predict_targets(model, rows, scalers)))
     }
 
     pub fn to_json(&self) -> Result<String> {
@@ -73,11 +93,12 @@ impl TrainedModel {
             architecture: self.model.architecture(),
             parameter_counts: self.parameter_counts(),
             tensors: self.model.tensors(),
-            feature_scaler: self.feature_scaler.clone(),
-            target_scaler: self.target_scaler.clone(),
+            feature_scaler: self.scalers.feature.clone(),
+            target_scaler: self.scalers.target.clone(),
             dataset: self.dataset.clone(),
             training: self.training.clone(),
             report: self.report.clone(),
+            baselines: self.baselines.clone(),
         };
         Ok(serde_json::to_string(&file)?)
     }
@@ -110,19 +131,29 @@ impl TrainedModel {
             (feature_columns == CHANNELS || feature_columns == inputs) && file.target_scaler.mean.len() == 3,
             "{origin}: scalers must have {CHANNELS} (or {inputs}, one per input) feature and 3 target columns"
         );
+        if let Some(b) = &file.baselines {
+            ensure!(
+                b.linear.inputs == inputs && b.linear.outputs == 3,
+                "{origin}: the stored linear baseline takes {} features, the model {inputs}",
+                b.linear.inputs
+            );
+        }
         Ok(TrainedModel {
             model,
-            feature_scaler: file.feature_scaler,
-            target_scaler: file.target_scaler,
+            scalers: Scalers { feature: file.feature_scaler, target: file.target_scaler },
             dataset: file.dataset,
             training: file.training,
             report: file.report,
+            baselines: file.baselines,
         })
     }
 
+    /// Writes the file through a temporary beside it, renamed into place.
     pub fn save(&self, path: &Path) -> Result<()> {
-        std::fs::write(path, self.to_json()?)
-            .with_context(|| format!("writing model file {}", path.display()))
+        let out = crate::atomic::AtomicOutput::new(path)?;
+        std::fs::write(out.temp_path(), self.to_json()?)
+            .with_context(|| format!("writing model file {}", path.display()))?;
+        out.commit()
     }
 
     pub fn load(path: &Path) -> Result<TrainedModel> {
@@ -144,7 +175,7 @@ impl TrainedModel {
 mod tests {
     use super::*;
     use crate::models::{Kan, KanConfig, Mlp, MlpConfig};
-    use crate::train::{tests::learnable_dataset, train, Progress};
+    use crate::train::{tests::learnable_dataset, train, Progress, TrainingSet};
 
     fn trained(model: Box<dyn Model<f32>>) -> (TrainedModel, crate::dataset::Dataset) {
         let data = learnable_dataset(600, 4);
@@ -154,14 +185,14 @@ mod tests {
             batch_size: 32,
             ..TrainOptions::for_architecture(&model.architecture())
         };
-        let report = train(model.as_mut(), &data, &training, Progress::Hidden).unwrap();
+        let report = train(model.as_mut(), TrainingSet::of(&data).unwrap(), &training, Progress::Hidden).unwrap();
         let t = TrainedModel {
             model,
-            feature_scaler: data.feature_scaler.clone(),
-            target_scaler: data.target_scaler.clone(),
+            scalers: data.scalers.clone().unwrap(),
             dataset: data.options.clone(),
             training,
             report,
+            baselines: None,
         };
         (t, data)
     }

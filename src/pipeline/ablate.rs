@@ -5,7 +5,7 @@
 //! the finished grid also goes into the MCAP for `kanodo report`.
 
 use super::evaluate::{
-    baseline_predictions, baseline_summary, obtain_model, prepare_recording, EvaluateOptions,
+    baseline_predictions, baseline_summary, obtain_model, prepare_recording, EvalSplit, EvaluateOptions,
 };
 use crate::atomic::AtomicOutput;
 use crate::dataset::{Alignment, DatasetOptions, FeatureSet};
@@ -253,6 +253,7 @@ fn run_cell(
         stride: 1,
         rate_hz,
         features: opts.settings.features,
+        ..DatasetOptions::default()
     };
     let prepared = prepare_recording(logged, &opts.input, &dataset)
         .with_context(|| format!("cell {rate_hz} Hz, W={window}"))?;
@@ -267,9 +268,10 @@ fn run_cell(
         weights: None,
         save_model: None,
         dataset,
+        split: EvalSplit::Test,
         batch_size: opts.settings.batch_size,
         max_epochs: opts.settings.max_epochs,
-        seed: opts.settings.seed,
+        seeds: vec![opts.settings.seed],
         // The bar over cells is the only one drawn.
         quiet: true,
     };
@@ -394,7 +396,7 @@ mod tests {
             rte_1s_m: None,
             rte_5s_m: None,
         };
-        let mode = |d| ModeMetrics { chained: m(d), overlapping: m(d) };
+        let mode = |d| ModeMetrics { chained: m(d), overlapping: m(d), velocity_rmse_mps: None };
         AblationCell {
             rate_hz: rate,
             window,

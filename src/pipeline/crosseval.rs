@@ -4,7 +4,7 @@
 //! with `weights` does exactly that); each test file gets evaluate's
 //! annotations.
 
-use super::evaluate::{evaluate, EvaluateOptions};
+use super::evaluate::{evaluate, EvalSplit, EvaluateOptions};
 use crate::dataset::DatasetOptions;
 use crate::report::Summary;
 use anyhow::{ensure, Result};
@@ -20,7 +20,8 @@ pub struct CrossEvalOptions {
     pub dataset: DatasetOptions,
     pub batch_size: Option<usize>,
     pub max_epochs: Option<usize>,
-    pub seed: u64,
+    /// One training per seed; the tables show the mean ± std.
+    pub seeds: Vec<u64>,
     pub quiet: bool,
 }
 
@@ -43,7 +44,7 @@ impl CrossEval {
         );
         let _ = writeln!(
             out,
-            "{:<16} {:<16} {:>6} {:>8} {:>8} {:>8} {:>8} {:>9} {:>8} {:>8} {:>9}",
+            "{:<16} {:<16} {:>6} {:>15} {:>8} {:>8} {:>8} {:>9} {:>8} {:>8} {:>9}",
             "sequence",
             "row",
             "test",
@@ -57,20 +58,29 @@ impl CrossEval {
             "final ov"
         );
         for summary in std::iter::once(&self.train).chain(&self.tests) {
+            // A model's dRMSE is mean ± std over its seeds when several ran.
             let rows = summary
                 .models
                 .iter()
-                .map(|m| (m.name.as_str(), &m.metrics))
-                .chain(summary.baselines.iter().map(|b| (b.name.as_str(), &b.metrics)));
-            for (name, m) in rows {
+                .map(|m| {
+                    let spread = m.spread(|m| Some(m.chained.drmse_m));
+                    let drmse = spread.map_or(String::new(), |s| {
+                        if m.seeds.is_empty() { format!("{:.4}", s.mean) } else { format!("{:.4}±{:.4}", s.mean, s.std) }
+                    });
+                    (m.name.as_str(), &m.metrics, drmse)
+                })
+                .chain(
+                    summary.baselines.iter().map(|b| (b.name.as_str(), &b.metrics, format!("{:.4}", b.metrics.chained.drmse_m))),
+                );
+            for (name, m, drmse) in rows {
                 let (c, o) = (&m.chained, &m.overlapping);
                 let _ = writeln!(
                     out,
-                    "{:<16} {:<16} {:>6} {:>8.4} {:>8.4} {:>8.3} {:>8.3} {:>9.3} {:>8.3} {:>8.3} {:>9.3}",
+                    "{:<16} {:<16} {:>6} {:>15} {:>8.4} {:>8.3} {:>8.3} {:>9.3} {:>8.3} {:>8.3} {:>9.3}",
                     summary.sequence,
                     name,
                     summary.splits.test_windows,
-                    c.drmse_m,
+                    drmse,
                     c.dmae_m,
                     c.p50_m,
                     c.p90_m,
@@ -104,9 +114,10 @@ pub fn crosseval(opts: &CrossEvalOptions) -> Result<CrossEval> {
         weights: None,
         save_model: None,
         dataset: opts.dataset.clone(),
+        split: EvalSplit::Test,
         batch_size: opts.batch_size,
         max_epochs: opts.max_epochs,
-        seed: opts.seed,
+        seeds: opts.seeds.clone(),
         quiet: opts.quiet,
     };
     let mut train = None;

@@ -2,7 +2,7 @@
 //! `fixtures/`, so a fresh clone shows what kanodo does with no download.
 
 use super::convert::{convert, ConvertOptions};
-use super::evaluate::{evaluate, EvaluateOptions, MODEL_NAMES};
+use super::evaluate::{evaluate, EvalSplit, EvaluateOptions, MODEL_NAMES};
 use crate::dataset::{Alignment, DatasetOptions};
 use crate::fixtures;
 use crate::ingest::IngestOptions;
@@ -42,9 +42,10 @@ pub fn run_demo(opts: &DemoOptions) -> Result<String> {
         weights: None,
         save_model: None,
         dataset: DatasetOptions { alignment: opts.alignment, ..DatasetOptions::default() },
+        split: EvalSplit::Test,
         batch_size: None,
         max_epochs: opts.max_epochs,
-        seed: 42,
+        seeds: vec![42],
         quiet: opts.quiet,
     })?;
     let mut text = String::new();

@@ -3,16 +3,17 @@
 //! trajectories, drift and baselines on the test split, and write all of it
 //! back into the file with a summary.
 
-use crate::dataset::{self, Dataset, DatasetOptions};
-use crate::eval::{self, Integration, TestWindows, Trajectory};
+use crate::dataset::{self, Dataset, DatasetOptions, FeatureSet, Scalers, SplitPlan, SplitPrediction, SplitWindows};
+use crate::eval::{self, Baseline, Integration, ModeMetrics, TestWindows, Trajectory};
 use crate::log::{self, Annotations};
-use crate::models::{Architecture, KanConfig, MlpConfig, TrainedModel};
+use crate::models::{Architecture, KanConfig, MlpConfig, Ridge, StoredBaselines, TrainedModel};
 use crate::recording::GroundTruthSample;
 use crate::report::{
-    BaselineSummary, ModelSummary, ParamCounts, SplineInput, SplinePanel, Splits, Summary, TrainingSummary,
-    CHANNEL_NAMES, SPLINES_NAME, SUMMARY_FORMAT, SUMMARY_NAME,
+    BaselineSummary, ModelSummary, ParamCounts, SeedRun, SplineInput, SplinePanel, Splits, Summary,
+    TrainingSummary, CHANNEL_NAMES, SPLINES_NAME, SUMMARY_FORMAT, SUMMARY_NAME,
 };
-use crate::train::{self, Progress, TrainOptions};
+use crate::train::{self, Progress, TrainOptions, TrainingSet};
+use ndarray::Array2;
 use anyhow::{bail, ensure, Context, Result};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -34,10 +35,32 @@ pub struct EvaluateOptions {
     pub weights: Option<PathBuf>,
     pub save_model: Option<PathBuf>,
     pub dataset: DatasetOptions,
+    /// Which windows are the test: the study's tail, or the whole file.
+    pub split: EvalSplit,
     pub batch_size: Option<usize>,
     pub max_epochs: Option<usize>,
-    pub seed: u64,
+    /// One training (or one saved model, see [`seeded_path`]) per seed.
+    pub seeds: Vec<u64>,
     pub quiet: bool,
+}
+
+/// What `evaluate` tests on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EvalSplit {
+    /// The study's chronological split; models are trained on the rest.
+    Test,
+    /// The whole file is one test sequence; models come from `--weights`.
+    All,
+}
+
+/// The model file of one seed: `path` itself for a single seed, else
+/// `<stem>.seed<N>.json` beside it (what `train --seeds` writes).
+pub fn seeded_path(path: &Path, seed: u64, seeds: usize) -> PathBuf {
+    if seeds <= 1 {
+        return path.to_path_buf();
+    }
+    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    path.with_file_name(format!("{stem}.seed{seed}.json"))
 }
 
 /// The windows of one recording with everything the metrics need, built once
@@ -49,6 +72,9 @@ pub(crate) struct Prepared {
     aligned_gt: Vec<GroundTruthSample>,
     /// Timestamp of each aligned sample.
     t_ns: Vec<i64>,
+    /// The linear and mean baselines with the scalers they were fitted
+    /// with: this recording's training windows, or a loaded model's.
+    fitted: Option<(StoredBaselines, Scalers)>,
 }
 
 impl Prepared {
@@ -69,15 +95,22 @@ impl Prepared {
     }
 }
 
-fn prepare(path: &Path, options: &DatasetOptions) -> Result<Prepared> {
-    prepare_recording(&log::read_recording(path)?, path, options)
-}
-
-/// [`prepare`] on a recording already read from `path`.
+/// [`prepare_split`] with the study's split, on a recording already read from `path`.
 pub(crate) fn prepare_recording(
     logged: &log::LoggedRecording,
     path: &Path,
     options: &DatasetOptions,
+) -> Result<Prepared> {
+    prepare_split(logged, path, options, SplitPlan::Study)
+}
+
+/// Builds the windows of a recording read from `path`, split by `plan`, and
+/// fits the linear baseline on its training windows if it has any.
+pub(crate) fn prepare_split(
+    logged: &log::LoggedRecording,
+    path: &Path,
+    options: &DatasetOptions,
+    plan: SplitPlan,
 ) -> Result<Prepared> {
     if logged.imu.is_empty() {
         bail!("{} has no IMU messages on {} (convert a recording first)", path.display(), log::topics::IMU);
@@ -89,7 +122,7 @@ pub(crate) fn prepare_recording(
             log::topics::GROUND_TRUTH_POSE
         );
     }
-    let data = dataset::build(&logged.imu, &logged.ground_truth, options)
+    let data = dataset::build_split(&logged.imu, &logged.ground_truth, options, plan)
         .with_context(|| format!("building windows from {}", path.display()))?;
     let dp_test = eval::rows_from_array(data.test.dp.view())?;
     // gt_index points into the ground truth as read back, which ingest sorted
@@ -100,7 +133,30 @@ pub(crate) fn prepare_recording(
         .sequence
         .clone()
         .unwrap_or_else(|| path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default());
-    Ok(Prepared { sequence, data, dp_test, aligned_gt, t_ns })
+    let fitted = match &data.scalers {
+        Some(scalers) => Some((fit_baselines(TrainingSet::of(&data)?)?, scalers.clone())),
+        None => None,
+    };
+    Ok(Prepared { sequence, data, dp_test, aligned_gt, t_ns, fitted })
+}
+
+/// The linear and mean baselines on a training set's windows.
+pub fn fit_baselines(data: TrainingSet<'_>) -> Result<StoredBaselines> {
+    let scale = |w: &SplitWindows| (data.scalers.feature.transform(w.features.view()), data.scalers.target.transform(w.target.view()));
+    let (x_train, y_train) = scale(data.train);
+    let (x_val, y_val) = scale(data.val);
+    let linear = Ridge::fit(x_train.view(), y_train.view(), x_val.view(), y_val.view())
+        .context("fitting the linear baseline")?;
+    let training_mean_dp = eval::mean_displacement(&eval::rows_from_array(data.train.dp.view())?)?;
+    Ok(StoredBaselines { linear, training_mean_dp })
+}
+
+/// The linear baseline's predictions for a split.
+fn predict_linear(ridge: &Ridge, scalers: &Scalers, windows: &SplitWindows) -> Result<SplitPrediction> {
+    windows.predict(|rows| {
+        let y = ridge.predict(scalers.feature.transform(rows).view())?;
+        Ok(scalers.target.inverse_f64(y.view()))
+    })
 }
 
 /// The study's architectures, with the input layer sized for `features`
@@ -117,51 +173,68 @@ fn architecture(name: &str, features: usize) -> Result<Architecture> {
     }
 }
 
-/// Trains a fresh model, or loads `weights` and checks it fits these windows.
+/// Loads a model file and checks it was trained on windows built like `options`.
+pub fn load_matching(path: &Path, name: &str, options: &DatasetOptions) -> Result<TrainedModel> {
+    let model = TrainedModel::load_kind(path, name)?;
+    if let Some(mismatch) = options.mismatch(&model.dataset) {
+        bail!("{}: the model was trained with other settings than given ({mismatch}; model vs options)", path.display());
+    }
+    Ok(model)
+}
+
+/// Trains a fresh model of `name` with `seed` on a training set.
+pub fn train_model(
+    name: &str,
+    data: TrainingSet<'_>,
+    dataset: &DatasetOptions,
+    batch_size: Option<usize>,
+    max_epochs: Option<usize>,
+    seed: u64,
+    quiet: bool,
+) -> Result<TrainedModel> {
+    let arch = architecture(name, data.train.features.ncols())?;
+    let mut options = TrainOptions::for_architecture(&arch);
+    options.seed = seed;
+    if let Some(b) = batch_size {
+        options.batch_size = b;
+    }
+    if let Some(e) = max_epochs {
+        options.max_epochs = e;
+    }
+    let mut model = arch.build::<f32>(seed)?;
+    let progress = if crate::progress::visible(quiet) { Progress::Bar } else { Progress::Hidden };
+    let report = train::train(model.as_mut(), data, &options, progress)?;
+    crate::interrupt::check()?;
+    Ok(TrainedModel {
+        model,
+        scalers: data.scalers.clone(),
+        dataset: dataset.clone(),
+        training: options,
+        report,
+        baselines: Some(fit_baselines(data)?),
+    })
+}
+
+/// Trains a fresh model with the first seed, or loads `weights` and checks
+/// it fits these windows.
 pub(crate) fn obtain_model(
     name: &str,
     prepared: &Prepared,
     opts: &EvaluateOptions,
 ) -> Result<(TrainedModel, bool)> {
+    let seed = opts.seeds.first().copied().context("no seed given")?;
+    obtain_seeded(name, prepared, opts, seed)
+}
+
+fn obtain_seeded(name: &str, prepared: &Prepared, opts: &EvaluateOptions, seed: u64) -> Result<(TrainedModel, bool)> {
     if let Some(path) = &opts.weights {
-        let model = TrainedModel::load_kind(path, name)?;
-        ensure!(
-            model.dataset.window == prepared.data.options.window
-                && model.dataset.rate_hz == prepared.data.options.rate_hz
-                && model.dataset.features == prepared.data.options.features,
-            "{} was trained on windows of {} samples at {} Hz with {:?} features, but these are {} samples at {} Hz with {:?}",
-            path.display(),
-            model.dataset.window,
-            model.dataset.rate_hz,
-            model.dataset.features,
-            prepared.data.options.window,
-            prepared.data.options.rate_hz,
-            prepared.data.options.features
-        );
-        return Ok((model, false));
+        let path = seeded_path(path, seed, opts.seeds.len());
+        return Ok((load_matching(&path, name, &prepared.data.options)?, false));
     }
-    let arch = architecture(name, prepared.data.train.features.ncols())?;
-    let mut options = TrainOptions::for_architecture(&arch);
-    options.seed = opts.seed;
-    if let Some(b) = opts.batch_size {
-        options.batch_size = b;
-    }
-    if let Some(e) = opts.max_epochs {
-        options.max_epochs = e;
-    }
-    let mut model = arch.build::<f32>(opts.seed)?;
-    let progress = if crate::progress::visible(opts.quiet) { Progress::Bar } else { Progress::Hidden };
-    let report = train::train(model.as_mut(), &prepared.data, &options, progress)?;
-    crate::interrupt::check()?;
-    let trained = TrainedModel {
-        model,
-        feature_scaler: prepared.data.feature_scaler.clone(),
-        target_scaler: prepared.data.target_scaler.clone(),
-        dataset: prepared.data.options.clone(),
-        training: options,
-        report,
-    };
-    Ok((trained, true))
+    let data = TrainingSet::of(&prepared.data)?;
+    let model =
+        train_model(name, data, &prepared.data.options, opts.batch_size, opts.max_epochs, seed, opts.quiet)?;
+    Ok((model, true))
 }
 
 /// Writes the dp series, trajectories and drift of one predictor under `prefix`.
@@ -226,6 +299,9 @@ fn annotate_ground_truth(ann: &mut Annotations, prepared: &Prepared) -> Result<(
     ann.scalars(&format!("{prefix}/dp"), series(&ends, &prepared.dp_test));
     // True dp of the training and validation windows, beside `dp_pred_train`/`_val`.
     for (split, split_windows) in [("train", &prepared.data.train), ("val", &prepared.data.val)] {
+        if split_windows.is_empty() {
+            continue;
+        }
         let dp = eval::rows_from_array(split_windows.dp.view())?;
         ann.scalars(
             &format!("{prefix}/dp_{split}"),
@@ -240,39 +316,88 @@ fn annotate_ground_truth(ann: &mut Annotations, prepared: &Prepared) -> Result<(
     Ok(())
 }
 
-/// A predictor's name and its dp for every test window.
-pub(crate) type NamedPrediction = (&'static str, Vec<[f64; 3]>);
+/// A baseline and its predictions for the test windows.
+pub(crate) type NamedPrediction = (Baseline, Prediction);
 
-/// The baselines' dp on the test windows, by name.
-pub(crate) fn baseline_predictions(prepared: &Prepared) -> Result<[NamedPrediction; 3]> {
+/// A predictor's test-window output as the metrics take it.
+pub(crate) struct Prediction {
+    pub(crate) dp: Vec<[f64; 3]>,
+    /// Body velocity at each window's last sample (velocity targets).
+    pub(crate) velocity: Option<Array2<f64>>,
+}
+
+impl Prediction {
+    fn of(split: SplitPrediction) -> Result<Prediction> {
+        Ok(Prediction { dp: eval::rows_from_array(split.dp.view())?, velocity: split.velocity })
+    }
+}
+
+/// The baselines' predictions on the test windows, in `Baseline::ALL` order
+/// (mean and linear only when they were fitted: on this recording's training
+/// windows, or stored in a loaded model).
+pub(crate) fn baseline_predictions(prepared: &Prepared) -> Result<Vec<NamedPrediction>> {
     let windows = prepared.test_windows()?;
-    let train_dp = eval::rows_from_array(prepared.data.train.dp.view())?;
-    Ok([
-        ("zero", eval::zero_motion(&windows)),
-        ("mean", eval::training_mean(&windows, &train_dp)?),
-        ("dead_reckoning", eval::dead_reckoning(&windows, &prepared.data.aligned.imu, &prepared.aligned_gt)?),
-    ])
+    let test = &prepared.data.test;
+    let velocity_zero = test.velocity_rows.as_ref().map(|_| Array2::zeros((test.len(), 3)));
+    let mut out = Vec::new();
+    for baseline in Baseline::ALL {
+        let prediction = match (baseline, &prepared.fitted) {
+            (Baseline::Zero, _) => Prediction { dp: eval::zero_motion(&windows), velocity: velocity_zero.clone() },
+            (Baseline::Mean, Some((stored, _))) => {
+                Prediction { dp: vec![stored.training_mean_dp; windows.len()], velocity: None }
+            }
+            (Baseline::DeadReckoning, _) => Prediction {
+                dp: eval::dead_reckoning(&windows, &prepared.data.aligned.imu, &prepared.aligned_gt)?,
+                velocity: None,
+            },
+            (Baseline::Linear, Some((stored, scalers))) => {
+                Prediction::of(predict_linear(&stored.linear, scalers, test)?)?
+            }
+            (Baseline::Mean | Baseline::Linear, None) => continue,
+        };
+        out.push((baseline, prediction));
+    }
+    Ok(out)
+}
+
+/// Metrics of one predictor on the test windows, with the velocity error
+/// for velocity targets.
+fn metrics_of(prepared: &Prepared, prediction: &Prediction) -> Result<ModeMetrics> {
+    let mut metrics = eval::evaluate(&prepared.test_windows()?, &prediction.dp)?;
+    if let Some(velocity) = &prediction.velocity {
+        metrics.velocity_rmse_mps = Some(eval::velocity_rmse(velocity.view(), prepared.data.test.target.view())?);
+    }
+    Ok(metrics)
 }
 
 /// A baseline's summary row, with the note a reader needs to judge it.
-pub(crate) fn baseline_summary(prepared: &Prepared, name: &str, dp: &[[f64; 3]]) -> Result<BaselineSummary> {
+pub(crate) fn baseline_summary(
+    prepared: &Prepared,
+    baseline: Baseline,
+    prediction: &Prediction,
+) -> Result<BaselineSummary> {
     let without_biases = prepared.aligned_gt.iter().all(|g| g.gyro_bias.is_none() || g.accel_bias.is_none());
-    let note = (name == "dead_reckoning" && without_biases).then(|| {
-        "the ground truth carries no IMU bias estimates (e.g. a TUM file), so the raw IMU is integrated and drifts within seconds".to_string()
-    });
-    Ok(BaselineSummary {
-        name: name.to_string(),
-        metrics: eval::evaluate(&prepared.test_windows()?, dp)?,
-        note,
-    })
+    let note = match baseline {
+        Baseline::DeadReckoning if without_biases => Some(
+            "the ground truth carries no IMU bias estimates (e.g. a TUM file), so the raw IMU is integrated and drifts within seconds".to_string(),
+        ),
+        Baseline::Linear => prepared.fitted.as_ref().map(|(stored, _)| {
+            format!(
+                "ridge regression on the models' features and targets, penalty {:.3e} chosen on validation",
+                stored.linear.lambda
+            )
+        }),
+        Baseline::Zero | Baseline::Mean | Baseline::DeadReckoning => None,
+    };
+    Ok(BaselineSummary { name: baseline.name().to_string(), metrics: metrics_of(prepared, prediction)?, note })
 }
 
 /// The baselines of the protocol, on the same test windows.
 fn baselines(prepared: &Prepared, ann: &mut Annotations) -> Result<Vec<BaselineSummary>> {
     let mut out = Vec::new();
-    for (name, dp) in baseline_predictions(prepared)? {
-        annotate_predictor(ann, &format!("{TOPIC_ROOT}/baseline/{name}"), prepared, &dp)?;
-        out.push(baseline_summary(prepared, name, &dp)?);
+    for (baseline, prediction) in baseline_predictions(prepared)? {
+        annotate_predictor(ann, &format!("{TOPIC_ROOT}/baseline/{}", baseline.name()), prepared, &prediction.dp)?;
+        out.push(baseline_summary(prepared, baseline, &prediction)?);
     }
     Ok(out)
 }
@@ -300,6 +425,7 @@ pub fn stored_summary(path: &Path) -> Result<Option<Summary>> {
 
 pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
     ensure!(!opts.models.is_empty(), "no model selected");
+    ensure!(!opts.seeds.is_empty(), "no seed given");
     ensure!(
         opts.weights.is_none() || opts.models.len() == 1,
         "--weights holds one model: pick it with --model mlp or --model kan"
@@ -308,17 +434,48 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
         opts.save_model.is_none() || opts.models.len() == 1,
         "--save-model writes one model: pick it with --model mlp or --model kan"
     );
-    let prepared = prepare(&opts.input, &opts.dataset)?;
+    let plan = match opts.split {
+        EvalSplit::Test => SplitPlan::Study,
+        EvalSplit::All => {
+            ensure!(opts.weights.is_some(), "--split all tests on the whole file: give the model with --weights");
+            SplitPlan::TestOnly
+        }
+    };
+    let mut prepared = prepare_split(&log::read_recording(&opts.input)?, &opts.input, &opts.dataset, plan)?;
+    // Every seed's model, loaded or trained, before any baseline: a loaded
+    // model brings the baselines fitted on its own training windows.
+    let mut runs = Vec::new();
+    for name in &opts.models {
+        for &seed in &opts.seeds {
+            runs.push((name, seed, obtain_seeded(name, &prepared, opts, seed)?));
+        }
+    }
+    if opts.weights.is_some() {
+        // One --weights model (checked above); its first seed's baselines stand for all.
+        let (_, _, (model, _)) = &runs[0];
+        let stored = model.baselines.clone().with_context(|| {
+            format!("{}: the model file holds no fitted baselines (saved by an older kanodo); train it again", opts.weights.as_ref().map(|p| p.display().to_string()).unwrap_or_default())
+        });
+        match (stored, plan) {
+            (Ok(stored), _) => prepared.fitted = Some((stored, model.scalers.clone())),
+            (Err(err), SplitPlan::TestOnly) => return Err(err),
+            (Err(_), _) => {}
+        }
+    }
     let mut ann = Annotations::new();
     annotate_ground_truth(&mut ann, &prepared)?;
     let baselines = baselines(&prepared, &mut ann)?;
+    let options = &prepared.data.options;
     let mut summary = Summary {
         format: SUMMARY_FORMAT,
         sequence: prepared.sequence.clone(),
         protocol: protocol_name(&prepared),
-        window: prepared.data.options.window,
-        rate_hz: prepared.data.options.rate_hz,
-        features: prepared.data.options.features,
+        window: options.window,
+        rate_hz: options.rate_hz,
+        features: options.features,
+        target: options.target,
+        history_ms: (options.features == FeatureSet::BodyHistory).then_some(options.history_ms),
+        ground_truth_attitude: options.features.needs_attitude() || !options.target.is_world_dp(),
         splits: Splits {
             train_windows: prepared.data.train.len(),
             val_windows: prepared.data.val.len(),
@@ -337,40 +494,46 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
         None => {}
     }
 
-    let windows = prepared.test_windows()?;
     for name in &opts.models {
-        let (mut model, trained_here) = obtain_model(name, &prepared, opts)?;
-        let dp_test = eval::rows_from_array(model.predict_dp(&prepared.data.test)?.view())?;
-        let prefix = format!("{TOPIC_ROOT}/{name}");
-        annotate_predictor(&mut ann, &prefix, &prepared, &dp_test)?;
-        annotate_all_splits(&mut ann, &prefix, &prepared, &mut model)?;
-        if let Some(panel) = spline_panel(&model, &prepared) {
-            annotate_splines(&mut ann, &prefix, prepared.t_ns[0], &panel)?;
+        let mut seed_runs = Vec::new();
+        for (run_name, seed, (model, trained_here)) in runs.iter_mut() {
+            if *run_name != name {
+                continue;
+            }
+            let prediction = Prediction::of(model.predict(&prepared.data.test)?)?;
+            let metrics = metrics_of(&prepared, &prediction)?;
+            if seed_runs.is_empty() {
+                // The first seed's model is the one annotated and attached.
+                annotate_model(&mut ann, name, &prepared, model, &prediction)?;
+                if let Some(path) = &opts.save_model {
+                    model.save(&seeded_path(path, *seed, opts.seeds.len()))?;
+                }
+            } else if let Some(path) = &opts.save_model {
+                model.save(&seeded_path(path, *seed, opts.seeds.len()))?;
+            }
+            let r = &model.report;
+            let training = TrainingSummary {
+                epochs: r.epochs_run,
+                best_epoch: r.best_epoch,
+                best_val_mse: r.best_val_mse,
+                seconds: r.seconds,
+                trained_here: *trained_here,
+            };
+            let counts = model.parameter_counts();
+            let params = ParamCounts { trainable: counts.trainable, pykan_equivalent: counts.pykan_equivalent };
+            seed_runs.push((params, SeedRun { seed: *seed, metrics, training }));
         }
-        let json = model.to_json()?;
-        if let Some(path) = &opts.save_model {
-            model.save(path)?;
-        }
-        ann.attachment(
-            &format!("kanodo.{name}.model.json"),
-            "application/json",
-            prepared.t_ns[0],
-            json.into_bytes(),
-        );
-        let counts = model.parameter_counts();
+        let (params, first) = seed_runs[0].clone();
+        let seeds: Vec<SeedRun> = seed_runs.into_iter().map(|(_, run)| run).collect();
+        let all: Vec<ModeMetrics> = seeds.iter().map(|r| r.metrics).collect();
         summary.upsert_model(ModelSummary {
             name: name.clone(),
-            params: ParamCounts { trainable: counts.trainable, pykan_equivalent: counts.pykan_equivalent },
-            training: TrainingSummary {
-                epochs: model.report.epochs_run,
-                best_epoch: model.report.best_epoch,
-                best_val_mse: model.report.best_val_mse,
-                seconds: model.report.seconds,
-                trained_here,
-            },
-            metrics: eval::evaluate(&windows, &dp_test)?,
+            params,
+            training: first.training,
+            metrics: ModeMetrics::mean(&all),
+            seeds: if seeds.len() > 1 { seeds } else { Vec::new() },
         });
-        replace.push(format!("{prefix}/"));
+        replace.push(format!("{TOPIC_ROOT}/{name}/"));
     }
 
     let t0 = prepared.t_ns[0];
@@ -379,6 +542,30 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
     let output = opts.output.as_deref().unwrap_or(&opts.input);
     log::annotate(&opts.input, output, &replace, &ann)?;
     Ok(summary)
+}
+
+/// Everything one model writes into the file: its dp series, trajectories,
+/// drift, the other splits' dp, its splines and the model file itself.
+fn annotate_model(
+    ann: &mut Annotations,
+    name: &str,
+    prepared: &Prepared,
+    model: &mut TrainedModel,
+    prediction: &Prediction,
+) -> Result<()> {
+    let prefix = format!("{TOPIC_ROOT}/{name}");
+    annotate_predictor(ann, &prefix, prepared, &prediction.dp)?;
+    annotate_all_splits(ann, &prefix, prepared, model)?;
+    if let Some(panel) = spline_panel(model, prepared) {
+        annotate_splines(ann, &prefix, prepared.t_ns[0], &panel)?;
+    }
+    ann.attachment(
+        &format!("kanodo.{name}.model.json"),
+        "application/json",
+        prepared.t_ns[0],
+        model.to_json()?.into_bytes(),
+    );
+    Ok(())
 }
 
 /// Predicted dp for the training and validation windows too, so a plot shows
@@ -390,6 +577,9 @@ fn annotate_all_splits(
     model: &mut TrainedModel,
 ) -> Result<()> {
     for (split, windows) in [("train", &prepared.data.train), ("val", &prepared.data.val)] {
+        if windows.is_empty() {
+            continue;
+        }
         let dp = eval::rows_from_array(model.predict_dp(windows)?.view())?;
         let ends = prepared.window_end_times(&windows.start);
         ann.scalars(&format!("{prefix}/dp_pred_{split}"), series(&ends, &dp));
@@ -409,12 +599,17 @@ fn spline_panel(model: &TrainedModel, prepared: &Prepared) -> Option<SplinePanel
         .map(|n| -SPLINE_GRID_RANGE + 2.0 * SPLINE_GRID_RANGE * n as f64 / (SPLINE_GRID_POINTS - 1) as f64)
         .collect();
     let curves = model.model.edge_functions(0, &x)?;
-    let train = model.feature_scaler.transform_f32(prepared.data.train.features.view());
+    // Importance over the windows the model learned from, or, for a file it
+    // only tests on, over those.
+    let data = &prepared.data;
+    let seen = if data.train.is_empty() { &data.test } else { &data.train };
+    let train = model.scalers.feature.transform_f32(seen.features.view());
     let step = (train.nrows() / IMPORTANCE_WINDOWS).max(1);
     let sampled = train.slice(ndarray::s![..;step, ..]).mapv(f64::from);
     let activations = model.model.edge_activations(0, sampled.view())?;
-    let (inputs, outputs, _) = curves.dim();
-    let inputs = (0..inputs)
+    let (_, outputs, _) = curves.dim();
+    // The window's samples; attitude and history inputs are not samples.
+    let inputs = (0..CHANNEL_NAMES.len() * prepared.data.options.window)
         .map(|i| {
             // Mean |phi| over the sampled windows, summed over the node's edges.
             let importance = activations.slice(ndarray::s![.., i, ..]).iter().map(|v| v.abs()).sum::<f64>()

@@ -8,3 +8,4 @@ pub mod crosseval;
 pub mod demo;
 pub mod evaluate;
 pub mod study_report;
+pub mod train;

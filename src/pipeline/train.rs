@@ -1,0 +1,171 @@
+//! `kanodo train`: one model trained on the windows of many recordings, with
+//! one scaler fitted on the training files' training windows only. The
+//! validation windows are the chronological tail (last 20% of windows) of
+//! each training file, or every window of the `--val` files. The model file
+//! also stores the linear and mean baselines fitted on the same windows, so
+//! `evaluate --weights MODEL.json --split all FILE` judges it zero-shot.
+
+use super::evaluate::{seeded_path, train_model};
+use crate::dataset::{self, AlignedSeries, DatasetOptions, Scalers, SplitPlan, SplitWindows};
+use crate::log;
+use crate::train::TrainingSet;
+use anyhow::{bail, ensure, Context, Result};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+pub struct TrainCommandOptions {
+    /// The training recordings (converted MCAPs).
+    pub inputs: Vec<PathBuf>,
+    /// Validation recordings; empty means each training file's tail.
+    pub val: Vec<PathBuf>,
+    /// `mlp` or `kan`.
+    pub model: String,
+    pub dataset: DatasetOptions,
+    pub batch_size: Option<usize>,
+    pub max_epochs: Option<usize>,
+    /// One model file per seed (see `evaluate::seeded_path`).
+    pub seeds: Vec<u64>,
+    pub out: PathBuf,
+    pub quiet: bool,
+}
+
+/// What each file contributed and what each seed's training gave.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct TrainOutcome {
+    pub model: String,
+    pub files: Vec<FileWindows>,
+    pub runs: Vec<SeedOutcome>,
+    /// Validation MSE (standardized) of the linear baseline fitted on the same windows.
+    pub linear_val_mse: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct FileWindows {
+    pub path: PathBuf,
+    pub train_windows: usize,
+    pub val_windows: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct SeedOutcome {
+    pub seed: u64,
+    pub path: PathBuf,
+    pub epochs: usize,
+    pub best_val_mse: f64,
+    pub seconds: f64,
+}
+
+impl TrainOutcome {
+    pub fn table(&self) -> String {
+        let mut out = String::new();
+        // Writing into a String cannot fail.
+        for f in &self.files {
+            let _ = writeln!(
+                out,
+                "{:<40} train {:>7}  val {:>6}",
+                f.path.display(),
+                f.train_windows,
+                f.val_windows
+            );
+        }
+        for r in &self.runs {
+            let _ = writeln!(
+                out,
+                "{} seed {}: {} epochs, best validation MSE {:.4} (linear baseline {:.4}), {:.1} s -> {}",
+                self.model,
+                r.seed,
+                r.epochs,
+                r.best_val_mse,
+                self.linear_val_mse,
+                r.seconds,
+                r.path.display()
+            );
+        }
+        out
+    }
+}
+
+/// The IMU rate of a recording as recorded [Hz]: the median sample spacing,
+/// rounded to a whole Hz.
+fn recorded_rate_hz(imu: &[crate::recording::ImuSample]) -> Option<u32> {
+    let mut gaps: Vec<i64> = imu.windows(2).map(|w| w[1].t_ns - w[0].t_ns).filter(|g| *g > 0).collect();
+    if gaps.is_empty() {
+        return None;
+    }
+    gaps.sort_unstable();
+    Some((1e9 / gaps[gaps.len() / 2] as f64).round() as u32)
+}
+
+/// One file's windows under `plan`, with its recorded rate checked against the first file's.
+fn windows_of(
+    path: &Path,
+    options: &DatasetOptions,
+    plan: SplitPlan,
+    rate: &mut Option<(PathBuf, u32)>,
+) -> Result<(AlignedSeries, SplitWindows, SplitWindows)> {
+    let logged = log::read_recording(path)?;
+    let recorded = recorded_rate_hz(&logged.imu)
+        .with_context(|| format!("{}: fewer than two IMU samples", path.display()))?;
+    match rate {
+        Some((first, r)) if *r != recorded => bail!(
+            "{}: IMU recorded at {recorded} Hz but {} at {r} Hz; training files must share one rate",
+            path.display(),
+            first.display()
+        ),
+        Some(_) => {}
+        None => *rate = Some((path.to_path_buf(), recorded)),
+    }
+    ensure!(
+        !logged.ground_truth.is_empty(),
+        "{} has no ground truth on {} (convert with --groundtruth FILE)",
+        path.display(),
+        log::topics::GROUND_TRUTH_POSE
+    );
+    let data = dataset::build_split(&logged.imu, &logged.ground_truth, options, plan)
+        .with_context(|| format!("building windows from {}", path.display()))?;
+    Ok((data.aligned, data.train, data.val))
+}
+
+pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
+    ensure!(!opts.inputs.is_empty(), "no training recording given");
+    ensure!(!opts.seeds.is_empty(), "no seed given");
+    let train_plan = if opts.val.is_empty() { SplitPlan::TrainWithTail } else { SplitPlan::TrainOnly };
+    let mut rate = None;
+    let mut files = Vec::new();
+    let mut parts = Vec::new();
+    for path in &opts.inputs {
+        let part = windows_of(path, &opts.dataset, train_plan, &mut rate)?;
+        files.push(FileWindows { path: path.clone(), train_windows: part.1.len(), val_windows: part.2.len() });
+        parts.push(part);
+    }
+    for path in &opts.val {
+        let (aligned, _, val) = windows_of(path, &opts.dataset, SplitPlan::ValOnly, &mut rate)?;
+        files.push(FileWindows { path: path.clone(), train_windows: 0, val_windows: val.len() });
+        parts.push((aligned, SplitWindows::concatenate(&[])?, val));
+    }
+    // Only the training windows of the training files shape the scalers.
+    let train_parts: Vec<(&AlignedSeries, &SplitWindows)> =
+        parts.iter().filter(|p| !p.1.is_empty()).map(|(a, t, _)| (a, t)).collect();
+    let scalers = Scalers::fit(&train_parts, &opts.dataset)?;
+    let train = SplitWindows::concatenate(&parts.iter().map(|p| &p.1).collect::<Vec<_>>())?;
+    let val = SplitWindows::concatenate(&parts.iter().map(|p| &p.2).collect::<Vec<_>>())?;
+    let data = TrainingSet { train: &train, val: &val, scalers: &scalers, window: opts.dataset.window };
+    let mut models = Vec::new();
+    for &seed in &opts.seeds {
+        let model = train_model(&opts.model, data, &opts.dataset, opts.batch_size, opts.max_epochs, seed, opts.quiet)?;
+        models.push((seed, model));
+    }
+    // Written only once every seed has trained, so a failure leaves nothing behind.
+    let mut runs = Vec::new();
+    let mut linear_val_mse = f64::NAN;
+    for (seed, model) in &models {
+        let path = seeded_path(&opts.out, *seed, opts.seeds.len());
+        model.save(&path)?;
+        if let Some(b) = &model.baselines {
+            linear_val_mse = b.linear.val_mse;
+        }
+        let r = &model.report;
+        runs.push(SeedOutcome { seed: *seed, path, epochs: r.epochs_run, best_val_mse: r.best_val_mse, seconds: r.seconds });
+    }
+    Ok(TrainOutcome { model: opts.model.clone(), files, runs, linear_val_mse })
+}
