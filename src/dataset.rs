@@ -531,7 +531,8 @@ pub fn build_split(
             );
         }
     }
-    let train = windows(&aligned, &train, opts);
+    let mut train = windows(&aligned, &train, opts);
+    tilt_training_up(&mut train, opts);
     let scalers = if train.is_empty() { None } else { Some(Scalers::fit(&[(&aligned, &train)], opts)?) };
     let val = windows(&aligned, &val, opts);
     let test = windows(&aligned, &test, opts);
@@ -686,6 +687,36 @@ fn fill_features(aligned: &AlignedSeries, start: usize, opts: &DatasetOptions, r
                 }
             }
             tail[CHANNELS * HISTORY_BLOCKS..].copy_from_slice(up_in_imu(aligned, end - 1).as_slice());
+        }
+    }
+}
+
+/// Largest tilt [deg] applied to the "up" features of training windows.
+pub const UP_TILT_DEG: f64 = 5.0;
+
+/// Tilts each training window's "up" by a random rotation of at most
+/// `UP_TILT_DEG` about a random horizontal axis (TLIO's gravity
+/// augmentation), with a fixed seed. Ground-truth attitudes differ between
+/// recordings by a few degrees (V1_01_easy's recalibrated one sits ~3 deg
+/// off the accelerometer's gravity), and a model that reads the exact
+/// difference between accel and up as drag does not transfer.
+fn tilt_training_up(train: &mut SplitWindows, opts: &DatasetOptions) {
+    use rand::{Rng, SeedableRng};
+    let offset = match opts.features {
+        FeatureSet::BodyHistory => CHANNELS * opts.window + CHANNELS * HISTORY_BLOCKS,
+        FeatureSet::Raw | FeatureSet::Attitude | FeatureSet::GravityAligned => return,
+    };
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x75b);
+    for mut row in train.features.rows_mut() {
+        let up = Vector3::new(row[offset], row[offset + 1], row[offset + 2]);
+        let heading: f64 = rng.gen_range(0.0..std::f64::consts::TAU);
+        let angle = rng.gen_range(0.0..UP_TILT_DEG).to_radians();
+        // An axis perpendicular to up, at a random heading around it.
+        let base = up.cross(&Vector3::x()).try_normalize(1e-9).unwrap_or_else(Vector3::y);
+        let axis = UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(up), heading) * base;
+        let tilted = UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(axis), angle) * up;
+        for axis in 0..UP_FEATURES {
+            row[offset + axis] = tilted[axis];
         }
     }
 }
@@ -1007,10 +1038,25 @@ pub(crate) mod tests {
             assert_eq!(row[history + b * CHANNELS], first + 0.5, "gyro x mean of block {b}");
             assert_eq!(row[history + b * CHANNELS + 4], 2.0 * (first + 0.5), "accel y mean of block {b}");
         }
-        let up = &row.as_slice().unwrap()[history + CHANNELS * HISTORY_BLOCKS..];
-        for (got, want) in up.iter().zip([0.0, 1.0, 0.0]) {
+        let up_at = history + CHANNELS * HISTORY_BLOCKS;
+        let val = ds.val.features.row(3);
+        for (got, want) in val.slice(ndarray::s![up_at..]).iter().zip([0.0, 1.0, 0.0]) {
             assert!((got - want).abs() < 1e-12, "{got} vs {want}");
         }
+        // Training windows see up tilted by at most UP_TILT_DEG, never the same way twice.
+        let tilts: Vec<f64> = ds
+            .train
+            .features
+            .rows()
+            .into_iter()
+            .map(|r| {
+                let up = Vector3::new(r[up_at], r[up_at + 1], r[up_at + 2]);
+                assert!((up.norm() - 1.0).abs() < 1e-12);
+                up.angle(&Vector3::y()).to_degrees()
+            })
+            .collect();
+        assert!(tilts.iter().all(|t| *t <= UP_TILT_DEG + 1e-9), "{tilts:?}");
+        assert!(tilts.iter().any(|t| *t > 1.0) && tilts[0] != tilts[1], "{tilts:?}");
         assert_eq!(ds.scalers.as_ref().unwrap().feature.mean.len(), ds.train.features.ncols());
     }
 

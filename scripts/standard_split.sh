@@ -1,0 +1,98 @@
+#!/usr/bin/env bash
+# The standard EuRoC split (Brossard et al. 2020, used by AirIMU and AirIO) on
+# whichever of its sequences are present: train the MLP and the KAN on the
+# training sequences (body-history features, body-velocity target, one
+# training per seed), test each zero-shot on every test sequence as a whole
+# (`evaluate --split all`), and print one table with the baselines.
+#
+# usage: scripts/standard_split.sh [DATA_DIR]
+#   DATA_DIR  EuRoC sequences as folders (default $EUROC_DIR, else ../shared/data/euroc);
+#             sequences missing there are taken from fixtures/euroc/ when bundled.
+# env: SEEDS (default 42,43,44,45,46), MAX_EPOCHS (default 30), MODELS (default "mlp kan"),
+#      OUT (work folder, default standard-split), KANODO (the binary).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+DATA=${1:-${EUROC_DIR:-../shared/data/euroc}}
+OUT=${OUT:-standard-split}
+SEEDS=${SEEDS:-42,43,44,45,46}
+MAX_EPOCHS=${MAX_EPOCHS:-30}
+MODELS=${MODELS:-mlp kan}
+KANODO=${KANODO:-target/release/kanodo}
+TRAIN=(MH_01_easy MH_03_medium MH_05_difficult V1_02_medium V2_01_easy V2_03_difficult)
+TEST=(MH_02_easy MH_04_difficult V1_01_easy V1_03_difficult V2_02_medium)
+BODY=(--features body-history --target body-velocity --history 1s)
+
+[[ -x "$KANODO" ]] || cargo build --release --locked --quiet
+mkdir -p "$OUT"
+
+# Prints the folder holding sequence $1, unpacking a bundled fixture if needed; nothing if absent.
+sequence_dir() {
+  if [[ -d "$DATA/$1/mav0" ]]; then
+    echo "$DATA/$1"
+  elif [[ -d "fixtures/euroc/$1" ]] && command -v zstd >/dev/null; then
+    local dest="$OUT/fixtures/$1"
+    if [[ ! -d "$dest/mav0" ]]; then
+      (cd "fixtures/euroc/$1" && find . -name '*.zst' -print0) | while IFS= read -r -d '' f; do
+        mkdir -p "$dest/$(dirname "$f")"
+        zstd -q -d -f "fixtures/euroc/$1/$f" -o "$dest/${f%.zst}"
+      done
+    fi
+    echo "$dest"
+  fi
+}
+
+# Converts sequence $1 into $OUT/$1.mcap (kept between runs); prints the path, nothing if absent.
+converted() {
+  local dir mcap="$OUT/$1.mcap"
+  dir=$(sequence_dir "$1")
+  [[ -n "$dir" ]] || return 0
+  if [[ ! -f "$mcap" ]]; then
+    local gt=()
+    [[ -f "$dir/groundtruth.tum" ]] && gt=(--groundtruth "$dir/groundtruth.tum")
+    "$KANODO" --quiet convert "$dir" "$mcap" "${gt[@]}" >&2
+  fi
+  echo "$mcap"
+}
+
+train_files=()
+for s in "${TRAIN[@]}"; do f=$(converted "$s"); [[ -n "$f" ]] && train_files+=("$f"); done
+test_names=()
+for s in "${TEST[@]}"; do f=$(converted "$s"); [[ -n "$f" ]] && test_names+=("$s"); done
+(( ${#train_files[@]} > 0 )) || { echo "no training sequence of the standard split in $DATA" >&2; exit 1; }
+(( ${#test_names[@]} > 0 )) || { echo "no test sequence of the standard split in $DATA" >&2; exit 1; }
+echo "training on: ${train_files[*]}" >&2
+
+for m in $MODELS; do
+  "$KANODO" --quiet train --model "$m" "${BODY[@]}" --seeds "$SEEDS" --max-epochs "$MAX_EPOCHS" \
+    --out "$OUT/$m.json" "${train_files[@]}" >&2
+done
+for s in "${test_names[@]}"; do
+  cp "$OUT/$s.mcap" "$OUT/$s.tested.mcap"
+  for m in $MODELS; do
+    "$KANODO" --quiet evaluate "$OUT/$s.tested.mcap" --weights "$OUT/$m.json" --split all --model "$m" \
+      "${BODY[@]}" --seeds "$SEEDS" >/dev/null
+  done
+  "$KANODO" summary --json "$OUT/$s.tested.mcap" > "$OUT/$s.summary.json"
+done
+
+python3 - "$OUT" "${test_names[@]}" <<'PY'
+import json, statistics, sys
+out, names = sys.argv[1], sys.argv[2:]
+def cell(entry, pick):
+    runs = entry.get("seeds") or [entry]
+    values = [pick(r["metrics"]) for r in runs]
+    if any(v is None for v in values):
+        return "-"
+    if len(values) == 1:
+        return f"{values[0]:.4f}"
+    return f"{statistics.mean(values):.4f}±{statistics.pstdev(values):.4f}"
+cols = [("dRMSE m", lambda m: m["chained"]["drmse_m"]), ("RTE1s m", lambda m: m["chained"].get("rte_1s_m")),
+        ("RTE5s m", lambda m: m["chained"].get("rte_5s_m")), ("ATE m", lambda m: m["chained"].get("ate_m")),
+        ("vel m/s", lambda m: m.get("velocity_rmse_mps"))]
+print(f"{'sequence':<16} {'predictor':<15}" + "".join(f" {c:>16}" for c, _ in cols))
+for name in names:
+    summary = json.load(open(f"{out}/{name}.summary.json"))
+    for entry in summary["models"] + [b for b in summary["baselines"] if b["name"] != "dead_reckoning"]:
+        print(f"{name:<16} {entry['name']:<15}" + "".join(f" {cell(entry, p):>16}" for _, p in cols))
+print("model rows: mean±std over seeds; zero-shot on each whole test sequence; ground-truth attitude used (network-only, as AirIO's figures).")
+PY

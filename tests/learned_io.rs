@@ -1,0 +1,243 @@
+//! Learned inertial odometry end to end through the binary: `kanodo train` on
+//! several recordings with one scaler fitted on the training files only,
+//! zero-shot `evaluate --split all` with the stored linear baseline, seeds,
+//! and the bad inputs that must fail with one line and leave nothing written.
+
+use kanodo::dataset::{build_split, DatasetOptions, FeatureSet, Scalers, SplitPlan, Target};
+use kanodo::log::read_recording;
+use serde_json::Value;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn kanodo(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).output().expect("the kanodo binary runs")
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = kanodo(args);
+    assert!(out.status.success(), "kanodo {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// The error line of a run that must fail.
+fn fails(args: &[&str]) -> String {
+    let out = kanodo(args);
+    assert!(!out.status.success(), "kanodo {args:?} should fail");
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(stderr.trim_end().lines().count(), 1, "one line: {stderr}");
+    stderr
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("temp paths are UTF-8")
+}
+
+/// A bundled real sequence converted to MCAP (V1_01_easy with its TUM ground truth).
+fn converted(dir: &Path, sequence: &str) -> PathBuf {
+    let seq = kanodo::fixtures::materialize(sequence, dir).unwrap();
+    let mcap = dir.join(format!("{sequence}.mcap"));
+    let tum = seq.join("groundtruth.tum");
+    let mut args = vec!["convert", s(&seq), s(&mcap), "--quiet"];
+    if tum.exists() {
+        args.extend(["--groundtruth", s(&tum)]);
+    }
+    ok(&args);
+    mcap
+}
+
+const BODY: [&str; 4] = ["--features", "body-history", "--target", "body-velocity"];
+
+fn body_options() -> DatasetOptions {
+    DatasetOptions { features: FeatureSet::BodyHistory, target: Target::BodyVelocity, ..DatasetOptions::default() }
+}
+
+fn json(path: &Path) -> Value {
+    serde_json::from_str(&fs::read_to_string(path).unwrap()).unwrap()
+}
+
+fn numbers(v: &Value) -> Vec<f64> {
+    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
+}
+
+/// The scaler `train` must fit: the training windows of exactly these files.
+fn expected_scalers(files: &[&Path], plan: SplitPlan) -> Scalers {
+    let data: Vec<_> = files
+        .iter()
+        .map(|f| {
+            let r = read_recording(f).unwrap();
+            build_split(&r.imu, &r.ground_truth, &body_options(), plan).unwrap()
+        })
+        .collect();
+    let parts: Vec<_> = data.iter().map(|d| (&d.aligned, &d.train)).collect();
+    Scalers::fit(&parts, &body_options()).unwrap()
+}
+
+fn assert_close(got: &[f64], want: &[f64], what: &str) {
+    assert_eq!(got.len(), want.len(), "{what}");
+    for (g, w) in got.iter().zip(want) {
+        assert!((g - w).abs() <= 1e-9 * w.abs().max(1.0), "{what}: {g} vs {w}");
+    }
+}
+
+#[test]
+fn train_on_many_files_fits_one_scaler_on_the_training_files_only_then_tests_zero_shot() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (converted(dir.path(), "V1_02_medium"), converted(dir.path(), "V1_01_easy"));
+    let model = dir.path().join("kan.json");
+    let quick = ["--max-epochs", "1", "--batch-size", "256", "--quiet"];
+
+    // Both files train, each validating on its chronological tail.
+    let mut args = vec!["train", "--model", "kan", "--out", s(&model), s(&a), s(&b)];
+    args.extend(BODY);
+    args.extend(quick);
+    let table = ok(&args);
+    assert!(table.contains("V1_02_medium.mcap") && table.contains("linear baseline"), "{table}");
+    let file = json(&model);
+    let both = expected_scalers(&[&a, &b], SplitPlan::TrainWithTail);
+    assert_close(&numbers(&file["feature_scaler"]["mean"]), &both.feature.mean, "two-file feature mean");
+    assert_close(&numbers(&file["target_scaler"]["std"]), &both.target.std, "two-file target std");
+    assert!(file["baselines"]["linear"]["weights"].as_array().unwrap().len() == 124 * 3, "stored ridge");
+
+    // --val B: B's windows only select, they never reach the scaler.
+    let mut args = vec!["train", "--model", "kan", "--out", s(&model), s(&a), "--val", s(&b)];
+    args.extend(BODY);
+    args.extend(quick);
+    ok(&args);
+    let file = json(&model);
+    let only_a = expected_scalers(&[&a], SplitPlan::TrainOnly);
+    assert_close(&numbers(&file["feature_scaler"]["mean"]), &only_a.feature.mean, "scaler of A alone");
+    assert_ne!(only_a.feature.mean, both.feature.mean);
+
+    // Zero-shot on the whole of B, with the baselines stored in the model.
+    let mut args = vec!["evaluate", s(&b), "--weights", s(&model), "--split", "all", "--model", "kan"];
+    args.extend(BODY);
+    args.push("--quiet");
+    let table = ok(&args);
+    assert!(table.contains("ground-truth attitude") && table.contains("vel m/s"), "{table}");
+    let summary: Value = serde_json::from_str(&ok(&["summary", s(&b), "--json"])).unwrap();
+    assert_eq!(summary["splits"]["train_windows"], 0);
+    assert_eq!(summary["target"], "body-velocity");
+    assert_eq!(summary["history_ms"], 1000);
+    assert_eq!(summary["ground_truth_attitude"], true);
+    let names: Vec<&str> = summary["baselines"].as_array().unwrap().iter().map(|b| b["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["zero", "mean", "dead_reckoning", "linear"]);
+    let windows = summary["splits"]["test_windows"].as_u64().unwrap();
+    let all = build_split(&read_recording(&b).unwrap().imu, &read_recording(&b).unwrap().ground_truth, &body_options(), SplitPlan::TestOnly).unwrap();
+    assert_eq!(windows as usize, all.test.len(), "every window of the file is tested");
+    for entry in summary["models"].as_array().unwrap().iter().chain(summary["baselines"].as_array().unwrap()) {
+        if entry["name"] == "kan" || entry["name"] == "linear" || entry["name"] == "zero" {
+            let v = entry["metrics"]["velocity_rmse_mps"].as_f64().unwrap();
+            assert!(v.is_finite() && v > 0.0, "{entry}");
+            assert!(entry["metrics"]["chained"]["rte_5s_m"].as_f64().unwrap() > 0.0);
+        }
+    }
+}
+
+#[test]
+fn seeds_train_one_model_each_and_the_summary_keeps_every_seed() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (converted(dir.path(), "V1_02_medium"), converted(dir.path(), "V1_01_easy"));
+    let model = dir.path().join("mlp.json");
+    let mut args = vec!["train", "--model", "mlp", "--out", s(&model), s(&a), "--seeds", "1,2"];
+    args.extend(BODY);
+    args.extend(["--max-epochs", "1", "--batch-size", "256", "--quiet"]);
+    ok(&args);
+    assert!(!model.exists(), "several seeds write one file each");
+    let (one, two) = (dir.path().join("mlp.seed1.json"), dir.path().join("mlp.seed2.json"));
+    assert_ne!(json(&one)["tensors"], json(&two)["tensors"], "each seed trains its own weights");
+
+    let mut args = vec!["evaluate", s(&b), "--weights", s(&model), "--split", "all", "--model", "mlp", "--seeds", "1,2"];
+    args.extend(BODY);
+    args.push("--quiet");
+    let table = ok(&args);
+    assert!(table.contains("over 2 seeds") && table.contains('±'), "{table}");
+    let summary: Value = serde_json::from_str(&ok(&["summary", s(&b), "--json"])).unwrap();
+    let mlp = &summary["models"][0];
+    let seeds = mlp["seeds"].as_array().unwrap();
+    assert_eq!(seeds.iter().map(|r| r["seed"].as_u64().unwrap()).collect::<Vec<_>>(), [1, 2]);
+    let per_seed: Vec<f64> = seeds.iter().map(|r| r["metrics"]["chained"]["drmse_m"].as_f64().unwrap()).collect();
+    let mean = mlp["metrics"]["chained"]["drmse_m"].as_f64().unwrap();
+    assert!((mean - (per_seed[0] + per_seed[1]) / 2.0).abs() < 1e-12, "the row is the mean of the seeds");
+    assert_ne!(per_seed[0], per_seed[1]);
+}
+
+#[test]
+fn crosseval_trains_once_per_seed() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (converted(dir.path(), "V1_02_medium"), converted(dir.path(), "V1_01_easy"));
+    let mut args = vec!["crosseval", "--train", s(&a), "--test", s(&b), "--model", "kan", "--seeds", "3,4"];
+    args.extend(BODY);
+    args.extend(["--max-epochs", "1", "--batch-size", "256", "--quiet"]);
+    let table = ok(&args);
+    assert!(table.contains('±'), "{table}");
+    for seed in [3, 4] {
+        assert!(dir.path().join(format!("V1_02_medium.kan.model.seed{seed}.json")).exists());
+    }
+    let summary: Value = serde_json::from_str(&ok(&["summary", s(&b), "--json"])).unwrap();
+    assert_eq!(summary["models"][0]["seeds"].as_array().unwrap().len(), 2);
+}
+
+#[test]
+fn bad_inputs_fail_with_one_line_naming_the_file_and_write_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (converted(dir.path(), "V1_02_medium"), converted(dir.path(), "V1_01_easy"));
+    let model = dir.path().join("kan.json");
+    let mut args = vec!["train", "--model", "kan", "--out", s(&model), s(&a)];
+    args.extend(BODY);
+    args.extend(["--max-epochs", "1", "--batch-size", "256", "--quiet"]);
+    ok(&args);
+
+    // A model whose features, target or history differ from the options.
+    let before = fs::read(&b).unwrap();
+    for (options, mismatch) in [
+        (vec!["--target", "body-velocity"], "features body-history vs raw"),
+        (vec!["--features", "body-history"], "target body-velocity vs world-dp"),
+        (vec!["--features", "body-history", "--target", "body-velocity", "--history", "2s"], "history 1000 ms vs 2000 ms"),
+    ] {
+        let mut args = vec!["evaluate", s(&b), "--weights", s(&model), "--split", "all", "--model", "kan", "--quiet"];
+        args.extend(options);
+        let err = fails(&args);
+        assert!(err.contains("kan.json") && err.contains(mismatch), "{err}");
+    }
+    assert_eq!(fs::read(&b).unwrap(), before, "the file is untouched");
+
+    // Mixing rates across training files: V1_02 with every other IMU row is a 100 Hz recording.
+    let seq = kanodo::fixtures::materialize("V1_02_medium", &dir.path().join("half")).unwrap();
+    let csv = seq.join("mav0/imu0/data.csv");
+    let text = fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap().to_string();
+    let kept: Vec<&str> = lines.step_by(2).collect();
+    fs::write(&csv, format!("{header}\n{}\n", kept.join("\n"))).unwrap();
+    let half = dir.path().join("half.mcap");
+    ok(&["convert", s(&seq), s(&half), "--quiet"]);
+    let out = dir.path().join("mixed.json");
+    let mut args = vec!["train", "--model", "kan", "--out", s(&out), s(&a), s(&half)];
+    args.extend(BODY);
+    args.extend(["--max-epochs", "1", "--quiet"]);
+    let err = fails(&args);
+    assert!(err.contains("half.mcap") && err.contains("100 Hz") && err.contains("200 Hz"), "{err}");
+    assert!(!out.exists(), "nothing written");
+
+    // A ground truth without attitude cannot feed body-frame features.
+    let seq = kanodo::fixtures::materialize("V1_01_easy", &dir.path().join("flat")).unwrap();
+    let tum = fs::read_to_string(seq.join("groundtruth.tum")).unwrap();
+    let flat: Vec<String> = tum
+        .lines()
+        .map(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            if f.len() == 8 { format!("{} {} {} {} 0 0 0 0", f[0], f[1], f[2], f[3]) } else { l.to_string() }
+        })
+        .collect();
+    let flat_tum = dir.path().join("flat.tum");
+    fs::write(&flat_tum, flat.join("\n") + "\n").unwrap();
+    let flat_mcap = dir.path().join("flat.mcap");
+    ok(&["convert", s(&seq), s(&flat_mcap), "--groundtruth", s(&flat_tum), "--quiet"]);
+    let out = dir.path().join("flat.json");
+    let mut args = vec!["train", "--model", "kan", "--out", s(&out), s(&flat_mcap)];
+    args.extend(BODY);
+    let err = fails(&args);
+    assert!(err.contains("flat.mcap") && err.contains("no attitude"), "{err}");
+    assert!(!out.exists(), "nothing written");
+}
