@@ -311,10 +311,15 @@ impl SplitWindows {
             return Ok(SplitPrediction { dp: predict_targets(self.features.view())?, velocity: None });
         };
         let velocity = predict_targets(rows.features.view())?;
-        ensure!(velocity.dim() == (rows.rotation.len(), 3), "velocity predictions of shape {:?}", velocity.dim());
+        ensure!(
+            velocity.dim() == (rows.rotation.len(), 3),
+            "velocity predictions of shape {:?}",
+            velocity.dim()
+        );
         // prefix[k] = sum of the rotated velocity steps of rows 0..k.
         let mut prefix = vec![[0.0; 3]; rows.rotation.len() + 1];
-        for (k, (v, (r, dt))) in velocity.rows().into_iter().zip(rows.rotation.iter().zip(&rows.dt_s)).enumerate()
+        for (k, (v, (r, dt))) in
+            velocity.rows().into_iter().zip(rows.rotation.iter().zip(&rows.dt_s)).enumerate()
         {
             let step = r * Vector3::new(v[0], v[1], v[2]) * *dt;
             for axis in 0..3 {
@@ -517,8 +522,16 @@ pub fn build_split(
         SplitPlan::TestOnly => (Vec::new(), Vec::new(), window_starts(first, n, opts)),
     };
     let wanted: [(&str, &[usize], bool); 3] = [
-        ("training", &train, matches!(plan, SplitPlan::Study | SplitPlan::TrainWithTail | SplitPlan::TrainOnly)),
-        ("validation", &val, matches!(plan, SplitPlan::Study | SplitPlan::TrainWithTail | SplitPlan::ValOnly)),
+        (
+            "training",
+            &train,
+            matches!(plan, SplitPlan::Study | SplitPlan::TrainWithTail | SplitPlan::TrainOnly),
+        ),
+        (
+            "validation",
+            &val,
+            matches!(plan, SplitPlan::Study | SplitPlan::TrainWithTail | SplitPlan::ValOnly),
+        ),
         ("test", &test, matches!(plan, SplitPlan::Study | SplitPlan::TestOnly)),
     ];
     for (name, starts, needed) in wanted {
@@ -733,7 +746,11 @@ fn body_velocity(aligned: &AlignedSeries, e: usize) -> Vector3<f64> {
     imu_to_world(aligned.orientation_wxyz[e]).inverse() * world
 }
 
-fn feature_rows(aligned: &AlignedSeries, starts: impl ExactSizeIterator<Item = usize>, opts: &DatasetOptions) -> Array2<f64> {
+fn feature_rows(
+    aligned: &AlignedSeries,
+    starts: impl ExactSizeIterator<Item = usize>,
+    opts: &DatasetOptions,
+) -> Array2<f64> {
     let mut features = Array2::<f64>::zeros((starts.len(), opts.feature_count()));
     for (mut row, start) in features.rows_mut().into_iter().zip(starts) {
         // A freshly allocated row is contiguous.
@@ -999,7 +1016,10 @@ pub(crate) mod tests {
         let opts = DatasetOptions { window: 4, target: Target::BodyVelocity, ..DatasetOptions::default() };
         let ds = build(&imu, &gt, &opts).unwrap();
         // 1 m/s along the IMU's x, which is world y: 3 steps of 5 ms each.
-        let prediction = ds.test.predict(|f| Ok(Array2::from_shape_fn((f.nrows(), 3), |(_, c)| f64::from(c == 0)))).unwrap();
+        let prediction = ds
+            .test
+            .predict(|f| Ok(Array2::from_shape_fn((f.nrows(), 3), |(_, c)| f64::from(c == 0))))
+            .unwrap();
         for row in prediction.dp.rows() {
             for (got, want) in row.iter().zip([0.0, 0.015, 0.0]) {
                 assert!((got - want).abs() < 1e-12, "{got} vs {want}");
@@ -1067,7 +1087,11 @@ pub(crate) mod tests {
             g.orientation_wxyz = [0.0; 4];
         }
         for opts in [
-            DatasetOptions { features: FeatureSet::BodyHistory, history_ms: 100, ..DatasetOptions::default() },
+            DatasetOptions {
+                features: FeatureSet::BodyHistory,
+                history_ms: 100,
+                ..DatasetOptions::default()
+            },
             DatasetOptions { target: Target::BodyVelocity, ..DatasetOptions::default() },
         ] {
             let err = build(&imu, &gt, &opts).unwrap_err().to_string();
@@ -1097,9 +1121,15 @@ pub(crate) mod tests {
         assert_eq!(base.mismatch(&base), None);
         let other = DatasetOptions { target: Target::BodyVelocity, history_ms: 2000, ..base.clone() };
         let text = base.mismatch(&other).unwrap();
-        assert!(text.contains("target body-velocity vs world-dp") && text.contains("history 2000 ms vs 1000 ms"), "{text}");
+        assert!(
+            text.contains("target body-velocity vs world-dp") && text.contains("history 2000 ms vs 1000 ms"),
+            "{text}"
+        );
         let json = serde_json::to_string(&other).unwrap();
-        assert!(json.contains(r#""target":"body-velocity""#) && json.contains(r#""history_ms":2000"#), "{json}");
+        assert!(
+            json.contains(r#""target":"body-velocity""#) && json.contains(r#""history_ms":2000"#),
+            "{json}"
+        );
     }
 
     #[test]

@@ -11,8 +11,8 @@ use kanodo::pipeline::convert::{convert, ConvertOptions};
 use kanodo::pipeline::crosseval::{crosseval, CrossEvalOptions};
 use kanodo::pipeline::demo::{run_demo, DemoOptions};
 use kanodo::pipeline::evaluate::{evaluate, stored_summary, EvalSplit, EvaluateOptions, MODEL_NAMES};
-use kanodo::pipeline::train::{train_command, TrainCommandOptions};
 use kanodo::pipeline::study_report::{report, ReportOptions};
+use kanodo::pipeline::train::{train_command, TrainCommandOptions};
 use std::io::Write as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -358,7 +358,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let model = match t.model {
                 ModelArg::Mlp => "mlp",
                 ModelArg::Kan => "kan",
-                ModelArg::All => anyhow::bail!("train writes one model: pick it with --model mlp or --model kan"),
+                ModelArg::All => {
+                    anyhow::bail!("train writes one model: pick it with --model mlp or --model kan")
+                }
             };
             let opts = TrainCommandOptions {
                 inputs: args.files.clone(),

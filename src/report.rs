@@ -241,8 +241,18 @@ impl Summary {
                     Some(model) => model.spread(pick),
                     None => pick(metrics).map(|v| Spread { mean: v, std: 0.0 }),
                 };
-                let step = if pick == 0 { spread(|m| Some(m.chained.drmse_m)) } else { spread(|m| Some(m.overlapping.drmse_m)) };
-                let spreads = [step, spread(|m| m.chained.ate_m), spread(|m| m.chained.rte_1s_m), spread(|m| m.chained.rte_5s_m), spread(|m| m.velocity_rmse_mps)];
+                let step = if pick == 0 {
+                    spread(|m| Some(m.chained.drmse_m))
+                } else {
+                    spread(|m| Some(m.overlapping.drmse_m))
+                };
+                let spreads = [
+                    step,
+                    spread(|m| m.chained.ate_m),
+                    spread(|m| m.chained.rte_1s_m),
+                    spread(|m| m.chained.rte_5s_m),
+                    spread(|m| m.velocity_rmse_mps),
+                ];
                 let params = model.map(|m| m.params.trainable);
                 let val = model.map(|m| m.training.best_val_mse);
                 let cell = |s: Option<Spread>, decimals| s.map_or("-".to_string(), |s| s.cell(decimals));
@@ -250,10 +260,23 @@ impl Summary {
                 let val = val.map_or("-".to_string(), |v| format!("{v:.3}"));
                 let mut row = format!(
                     "{:<16} {:>9} {:>15} {:>9.4} {:>9.3} {:>9.3} {:>9.3} {:>9}",
-                    name, params, cell(spreads[0], 4), m.dmae_m, m.p50_m, m.p90_m, m.final_m, val
+                    name,
+                    params,
+                    cell(spreads[0], 4),
+                    m.dmae_m,
+                    m.p50_m,
+                    m.p90_m,
+                    m.final_m,
+                    val
                 );
                 if pick == 0 {
-                    let _ = write!(row, " {:>13} {:>13} {:>13}", cell(spreads[1], 3), cell(spreads[2], 3), cell(spreads[3], 3));
+                    let _ = write!(
+                        row,
+                        " {:>13} {:>13} {:>13}",
+                        cell(spreads[1], 3),
+                        cell(spreads[2], 3),
+                        cell(spreads[3], 3)
+                    );
                     if velocity {
                         let _ = write!(row, " {:>13}", cell(spreads[4], 3));
                     }
@@ -337,7 +360,11 @@ impl Summary {
                         Some(false) => "does not beat",
                         None => "is not distinguishable from (intervals overlap)",
                     };
-                    lines.push(format!("{word} {rival} on {metric} ({} vs {})", ours.cell(4), theirs.cell(4)));
+                    lines.push(format!(
+                        "{word} {rival} on {metric} ({} vs {})",
+                        ours.cell(4),
+                        theirs.cell(4)
+                    ));
                 }
             }
             if !lines.is_empty() {
@@ -584,5 +611,60 @@ mod tests {
         let study = lines.iter().position(|l| l.starts_with("study kan")).unwrap();
         assert!(lines[study + 1].starts_with("kanodo kan") && lines[study + 1].contains("8444"), "{text}");
         assert!(text.contains("baseline zero"), "{text}");
+    }
+
+    fn seeded(name: &str, drmse: &[f64]) -> ModelSummary {
+        let mut m = model(name, 0.0, 0.0, 1);
+        m.seeds = drmse
+            .iter()
+            .enumerate()
+            .map(|(i, &d)| SeedRun {
+                seed: 42 + i as u64,
+                metrics: metrics(d, d),
+                training: m.training.clone(),
+            })
+            .collect();
+        let all: Vec<ModeMetrics> = m.seeds.iter().map(|s| s.metrics).collect();
+        m.metrics = ModeMetrics::mean(&all);
+        m
+    }
+
+    #[test]
+    fn a_claim_is_printed_only_when_the_seed_intervals_do_not_overlap() {
+        let mut s = summary();
+        // kan 0.010 ± 0.001, mlp 0.0205 ± 0.0015 (overlaps zero's 0.0215), linear 0.019.
+        s.models = vec![seeded("kan", &[0.009, 0.011]), seeded("mlp", &[0.019, 0.022])];
+        s.baselines.push(BaselineSummary {
+            name: "linear".into(),
+            metrics: metrics(0.019, 0.019),
+            note: None,
+        });
+        let kan = s.models[0].spread(|m| Some(m.chained.drmse_m)).unwrap();
+        assert!((kan.mean - 0.010).abs() < 1e-12 && (kan.std - 0.001).abs() < 1e-12);
+        let table = s.table();
+        assert!(table.contains("mean ± standard deviation over 2 seeds"), "{table}");
+        assert!(table.contains("0.0100±0.0010"), "{table}");
+        assert!(table.contains("kan: beats zero on dRMSE"), "{table}");
+        assert!(table.contains("beats linear on dRMSE (0.0100±0.0010 vs 0.0190)"), "{table}");
+        assert!(table.contains("beats mlp on dRMSE"), "{table}");
+        assert!(
+            table.contains("mlp: is not distinguishable from (intervals overlap) zero on dRMSE"),
+            "{table}"
+        );
+        assert!(table.contains("is not distinguishable from (intervals overlap) linear on dRMSE"), "{table}");
+        assert!(table.contains("does not beat kan on dRMSE"), "{table}");
+        // The JSON keeps every seed.
+        let json = serde_json::to_value(&s).unwrap();
+        assert_eq!(json["models"][0]["seeds"].as_array().unwrap().len(), 2);
+        let schema = crate::schema_check::load("summary.schema.json");
+        crate::schema_check::conforms(&json, &schema, &schema, "$").unwrap();
+    }
+
+    #[test]
+    fn intervals_compare_only_when_apart() {
+        let a = Spread { mean: 1.0, std: 0.1 };
+        assert_eq!(a.below(&Spread { mean: 1.3, std: 0.1 }), Some(true));
+        assert_eq!(a.below(&Spread { mean: 0.7, std: 0.1 }), Some(false));
+        assert_eq!(a.below(&Spread { mean: 1.15, std: 0.1 }), None);
     }
 }

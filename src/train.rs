@@ -358,7 +358,11 @@ pub fn evaluate_mse(model: &mut dyn Model<f32>, x: ArrayView2<f32>, y: ArrayView
 
 /// Predicted targets in physical units for raw feature rows: features
 /// scaled in, targets unscaled out.
-pub fn predict_targets(model: &mut dyn Model<f32>, features: ArrayView2<f64>, scalers: &Scalers) -> Array2<f64> {
+pub fn predict_targets(
+    model: &mut dyn Model<f32>,
+    features: ArrayView2<f64>,
+    scalers: &Scalers,
+) -> Array2<f64> {
     let x = scalers.feature.transform_f32(features);
     scalers.target.inverse(predict_standardized(model, x.view()).view())
 }
@@ -419,7 +423,8 @@ pub(crate) mod tests {
         let data = learnable_dataset(1500, 4);
         for mut model in [Box::new(small_mlp()) as Box<dyn Model<f32>>, Box::new(small_kan())] {
             let opts = TrainOptions { learning_rate: 1e-2, ..quick_options(model.as_ref(), 30) };
-            let report = train(model.as_mut(), TrainingSet::of(&data).unwrap(), &opts, Progress::Hidden).unwrap();
+            let report =
+                train(model.as_mut(), TrainingSet::of(&data).unwrap(), &opts, Progress::Hidden).unwrap();
             assert_eq!(report.epochs_run, 30);
             assert_eq!(report.history.len(), 30);
             // Predicting the training mean scores ~1.0 in standardized units.
@@ -503,7 +508,9 @@ pub(crate) mod tests {
         let data = learnable_dataset(600, 4);
         let mut model = Kan::<f32>::new(KanConfig::default(), 1).unwrap();
         let opts = quick_options(&model, 1);
-        let err = train(&mut model, TrainingSet::of(&data).unwrap(), &opts, Progress::Hidden).unwrap_err().to_string();
+        let err = train(&mut model, TrainingSet::of(&data).unwrap(), &opts, Progress::Hidden)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("takes 60 features") && err.contains("have 24"), "{err}");
     }
 

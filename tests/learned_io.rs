@@ -49,7 +49,11 @@ fn converted(dir: &Path, sequence: &str) -> PathBuf {
 const BODY: [&str; 4] = ["--features", "body-history", "--target", "body-velocity"];
 
 fn body_options() -> DatasetOptions {
-    DatasetOptions { features: FeatureSet::BodyHistory, target: Target::BodyVelocity, ..DatasetOptions::default() }
+    DatasetOptions {
+        features: FeatureSet::BodyHistory,
+        target: Target::BodyVelocity,
+        ..DatasetOptions::default()
+    }
 }
 
 fn json(path: &Path) -> Value {
@@ -120,12 +124,20 @@ fn train_on_many_files_fits_one_scaler_on_the_training_files_only_then_tests_zer
     assert_eq!(summary["target"], "body-velocity");
     assert_eq!(summary["history_ms"], 1000);
     assert_eq!(summary["ground_truth_attitude"], true);
-    let names: Vec<&str> = summary["baselines"].as_array().unwrap().iter().map(|b| b["name"].as_str().unwrap()).collect();
+    let names: Vec<&str> =
+        summary["baselines"].as_array().unwrap().iter().map(|b| b["name"].as_str().unwrap()).collect();
     assert_eq!(names, ["zero", "mean", "dead_reckoning", "linear"]);
     let windows = summary["splits"]["test_windows"].as_u64().unwrap();
-    let all = build_split(&read_recording(&b).unwrap().imu, &read_recording(&b).unwrap().ground_truth, &body_options(), SplitPlan::TestOnly).unwrap();
+    let all = build_split(
+        &read_recording(&b).unwrap().imu,
+        &read_recording(&b).unwrap().ground_truth,
+        &body_options(),
+        SplitPlan::TestOnly,
+    )
+    .unwrap();
     assert_eq!(windows as usize, all.test.len(), "every window of the file is tested");
-    for entry in summary["models"].as_array().unwrap().iter().chain(summary["baselines"].as_array().unwrap()) {
+    for entry in summary["models"].as_array().unwrap().iter().chain(summary["baselines"].as_array().unwrap())
+    {
         if entry["name"] == "kan" || entry["name"] == "linear" || entry["name"] == "zero" {
             let v = entry["metrics"]["velocity_rmse_mps"].as_f64().unwrap();
             assert!(v.is_finite() && v > 0.0, "{entry}");
@@ -147,7 +159,8 @@ fn seeds_train_one_model_each_and_the_summary_keeps_every_seed() {
     let (one, two) = (dir.path().join("mlp.seed1.json"), dir.path().join("mlp.seed2.json"));
     assert_ne!(json(&one)["tensors"], json(&two)["tensors"], "each seed trains its own weights");
 
-    let mut args = vec!["evaluate", s(&b), "--weights", s(&model), "--split", "all", "--model", "mlp", "--seeds", "1,2"];
+    let mut args =
+        vec!["evaluate", s(&b), "--weights", s(&model), "--split", "all", "--model", "mlp", "--seeds", "1,2"];
     args.extend(BODY);
     args.push("--quiet");
     let table = ok(&args);
@@ -156,7 +169,8 @@ fn seeds_train_one_model_each_and_the_summary_keeps_every_seed() {
     let mlp = &summary["models"][0];
     let seeds = mlp["seeds"].as_array().unwrap();
     assert_eq!(seeds.iter().map(|r| r["seed"].as_u64().unwrap()).collect::<Vec<_>>(), [1, 2]);
-    let per_seed: Vec<f64> = seeds.iter().map(|r| r["metrics"]["chained"]["drmse_m"].as_f64().unwrap()).collect();
+    let per_seed: Vec<f64> =
+        seeds.iter().map(|r| r["metrics"]["chained"]["drmse_m"].as_f64().unwrap()).collect();
     let mean = mlp["metrics"]["chained"]["drmse_m"].as_f64().unwrap();
     assert!((mean - (per_seed[0] + per_seed[1]) / 2.0).abs() < 1e-12, "the row is the mean of the seeds");
     assert_ne!(per_seed[0], per_seed[1]);
@@ -193,9 +207,13 @@ fn bad_inputs_fail_with_one_line_naming_the_file_and_write_nothing() {
     for (options, mismatch) in [
         (vec!["--target", "body-velocity"], "features body-history vs raw"),
         (vec!["--features", "body-history"], "target body-velocity vs world-dp"),
-        (vec!["--features", "body-history", "--target", "body-velocity", "--history", "2s"], "history 1000 ms vs 2000 ms"),
+        (
+            vec!["--features", "body-history", "--target", "body-velocity", "--history", "2s"],
+            "history 1000 ms vs 2000 ms",
+        ),
     ] {
-        let mut args = vec!["evaluate", s(&b), "--weights", s(&model), "--split", "all", "--model", "kan", "--quiet"];
+        let mut args =
+            vec!["evaluate", s(&b), "--weights", s(&model), "--split", "all", "--model", "kan", "--quiet"];
         args.extend(options);
         let err = fails(&args);
         assert!(err.contains("kan.json") && err.contains(mismatch), "{err}");
@@ -227,7 +245,11 @@ fn bad_inputs_fail_with_one_line_naming_the_file_and_write_nothing() {
         .lines()
         .map(|l| {
             let f: Vec<&str> = l.split_whitespace().collect();
-            if f.len() == 8 { format!("{} {} {} {} 0 0 0 0", f[0], f[1], f[2], f[3]) } else { l.to_string() }
+            if f.len() == 8 {
+                format!("{} {} {} {} 0 0 0 0", f[0], f[1], f[2], f[3])
+            } else {
+                l.to_string()
+            }
         })
         .collect();
     let flat_tum = dir.path().join("flat.tum");

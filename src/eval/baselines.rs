@@ -23,7 +23,8 @@ pub enum Baseline {
 }
 
 impl Baseline {
-    pub const ALL: [Baseline; 4] = [Baseline::Zero, Baseline::Mean, Baseline::DeadReckoning, Baseline::Linear];
+    pub const ALL: [Baseline; 4] =
+        [Baseline::Zero, Baseline::Mean, Baseline::DeadReckoning, Baseline::Linear];
 
     /// The name in summaries, tables and topics.
     pub fn name(&self) -> &'static str {

@@ -562,4 +562,41 @@ mod tests {
         let wrong = ndarray::Array2::<f64>::zeros((2, 2));
         assert!(rows_from_array(wrong.view()).unwrap_err().to_string().contains("3 columns"));
     }
+
+    #[test]
+    fn velocity_rmse_is_the_root_mean_squared_error_norm() {
+        // Errors of norm 1 and 5 (a 3-4-5 triangle): sqrt((1 + 25) / 2).
+        let predicted = ndarray::array![[1.0, 0.0, 0.0], [0.0, 0.0, 0.0]];
+        let truth = ndarray::array![[0.0, 0.0, 0.0], [0.0, 3.0, 4.0]];
+        let rmse = velocity_rmse(predicted.view(), truth.view()).unwrap();
+        assert!((rmse - 13f64.sqrt()).abs() < 1e-12, "{rmse}");
+        assert_eq!(velocity_rmse(truth.view(), truth.view()).unwrap(), 0.0);
+        assert!(velocity_rmse(predicted.view(), truth.slice(ndarray::s![..1, ..])).is_err());
+    }
+
+    #[test]
+    fn the_mean_over_seeds_is_field_wise_and_keeps_only_shared_optionals() {
+        let one = Metrics {
+            drmse_m: 1.0,
+            dmae_m: 2.0,
+            p50_m: 3.0,
+            p90_m: 4.0,
+            final_m: 5.0,
+            ate_m: Some(1.0),
+            rte_1s_m: Some(2.0),
+            rte_5s_m: None,
+        };
+        let two = Metrics { drmse_m: 3.0, ate_m: Some(2.0), rte_1s_m: Some(4.0), rte_5s_m: Some(1.0), ..one };
+        let runs = [
+            ModeMetrics { chained: one, overlapping: one, velocity_rmse_mps: Some(0.2) },
+            ModeMetrics { chained: two, overlapping: two, velocity_rmse_mps: Some(0.4) },
+        ];
+        let mean = ModeMetrics::mean(&runs);
+        assert_eq!(mean.chained.drmse_m, 2.0);
+        assert_eq!(mean.chained.dmae_m, 2.0);
+        assert_eq!(mean.chained.ate_m, Some(1.5));
+        assert_eq!(mean.chained.rte_1s_m, Some(3.0));
+        assert_eq!(mean.chained.rte_5s_m, None, "one run has no RTE(5 s)");
+        assert!((mean.velocity_rmse_mps.unwrap() - 0.3).abs() < 1e-12);
+    }
 }

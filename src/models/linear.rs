@@ -40,7 +40,10 @@ impl Ridge {
         let (n, inputs) = x_train.dim();
         let outputs = y_train.ncols();
         ensure!(n >= 2 && y_train.nrows() == n, "ridge needs at least 2 training rows with targets");
-        ensure!(x_val.nrows() >= 1 && x_val.ncols() == inputs, "ridge needs validation rows of {inputs} features");
+        ensure!(
+            x_val.nrows() >= 1 && x_val.ncols() == inputs,
+            "ridge needs validation rows of {inputs} features"
+        );
         let augmented = with_intercept(x_train);
         let gram = augmented.t().dot(&augmented);
         let cross = augmented.t().dot(&y_train);
@@ -53,11 +56,10 @@ impl Ridge {
             for i in 0..inputs {
                 a[(i, i)] += lambda;
             }
-            let solution = a
-                .cholesky()
-                .context("ridge normal equations are not positive definite")?
-                .solve(&rhs);
-            let weights = (0..d).flat_map(|r| (0..outputs).map(move |c| (r, c))).map(|(r, c)| solution[(r, c)]);
+            let solution =
+                a.cholesky().context("ridge normal equations are not positive definite")?.solve(&rhs);
+            let weights =
+                (0..d).flat_map(|r| (0..outputs).map(move |c| (r, c))).map(|(r, c)| solution[(r, c)]);
             let mut candidate =
                 Ridge { lambda, inputs, outputs, weights: weights.collect(), val_mse: f64::INFINITY };
             let pred = candidate.predict(x_val)?;

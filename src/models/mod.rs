@@ -17,8 +17,8 @@ use ndarray::{Array2, ArrayView2};
 use serde::{Deserialize, Serialize};
 
 pub use kan::{Kan, KanConfig};
-pub use mlp::{Mlp, MlpConfig};
 pub use linear::Ridge;
+pub use mlp::{Mlp, MlpConfig};
 pub use saved::{StoredBaselines, TrainedModel, MODEL_FORMAT_VERSION};
 
 /// The float types the models run in.

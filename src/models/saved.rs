@@ -185,7 +185,8 @@ mod tests {
             batch_size: 32,
             ..TrainOptions::for_architecture(&model.architecture())
         };
-        let report = train(model.as_mut(), TrainingSet::of(&data).unwrap(), &training, Progress::Hidden).unwrap();
+        let report =
+            train(model.as_mut(), TrainingSet::of(&data).unwrap(), &training, Progress::Hidden).unwrap();
         let t = TrainedModel {
             model,
             scalers: data.scalers.clone().unwrap(),
@@ -255,5 +256,24 @@ mod tests {
                 "the checker must reject a bad enum"
             );
         }
+    }
+
+    #[test]
+    fn stored_baselines_round_trip_conform_and_must_fit_the_model() {
+        let (mut t, _) = trained(Box::new(
+            Kan::<f32>::new(KanConfig { width: vec![24, 3, 3], ..KanConfig::default() }, 1).unwrap(),
+        ));
+        let linear = Ridge { lambda: 2.0, inputs: 24, outputs: 3, weights: vec![0.5; 25 * 3], val_mse: 0.4 };
+        t.baselines = Some(StoredBaselines { linear, training_mean_dp: [0.1, 0.2, 0.3] });
+        let json = t.to_json().unwrap();
+        let back = TrainedModel::from_json(&json, "m.json").unwrap();
+        assert_eq!(back.baselines, t.baselines);
+        let schema = crate::schema_check::load("model.schema.json");
+        let value: serde_json::Value = serde_json::from_str(&json).unwrap();
+        crate::schema_check::conforms(&value, &schema, &schema, "$").unwrap();
+        let mut wrong = value.clone();
+        wrong["baselines"]["linear"]["inputs"] = serde_json::json!(60);
+        let err = TrainedModel::from_json(&wrong.to_string(), "m.json").err().unwrap().to_string();
+        assert!(err.contains("m.json") && err.contains("takes 60 features"), "{err}");
     }
 }

@@ -65,12 +65,19 @@ impl CrossEval {
                 .map(|m| {
                     let spread = m.spread(|m| Some(m.chained.drmse_m));
                     let drmse = spread.map_or(String::new(), |s| {
-                        if m.seeds.is_empty() { format!("{:.4}", s.mean) } else { format!("{:.4}±{:.4}", s.mean, s.std) }
+                        if m.seeds.is_empty() {
+                            format!("{:.4}", s.mean)
+                        } else {
+                            format!("{:.4}±{:.4}", s.mean, s.std)
+                        }
                     });
                     (m.name.as_str(), &m.metrics, drmse)
                 })
                 .chain(
-                    summary.baselines.iter().map(|b| (b.name.as_str(), &b.metrics, format!("{:.4}", b.metrics.chained.drmse_m))),
+                    summary
+                        .baselines
+                        .iter()
+                        .map(|b| (b.name.as_str(), &b.metrics, format!("{:.4}", b.metrics.chained.drmse_m))),
                 );
             for (name, m, drmse) in rows {
                 let (c, o) = (&m.chained, &m.overlapping);

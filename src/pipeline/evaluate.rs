@@ -3,7 +3,9 @@
 //! trajectories, drift and baselines on the test split, and write all of it
 //! back into the file with a summary.
 
-use crate::dataset::{self, Dataset, DatasetOptions, FeatureSet, Scalers, SplitPlan, SplitPrediction, SplitWindows};
+use crate::dataset::{
+    self, Dataset, DatasetOptions, FeatureSet, Scalers, SplitPlan, SplitPrediction, SplitWindows,
+};
 use crate::eval::{self, Baseline, Integration, ModeMetrics, TestWindows, Trajectory};
 use crate::log::{self, Annotations};
 use crate::models::{Architecture, KanConfig, MlpConfig, Ridge, StoredBaselines, TrainedModel};
@@ -13,8 +15,8 @@ use crate::report::{
     TrainingSummary, CHANNEL_NAMES, SPLINES_NAME, SUMMARY_FORMAT, SUMMARY_NAME,
 };
 use crate::train::{self, Progress, TrainOptions, TrainingSet};
-use ndarray::Array2;
 use anyhow::{bail, ensure, Context, Result};
+use ndarray::Array2;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -142,7 +144,9 @@ pub(crate) fn prepare_split(
 
 /// The linear and mean baselines on a training set's windows.
 pub fn fit_baselines(data: TrainingSet<'_>) -> Result<StoredBaselines> {
-    let scale = |w: &SplitWindows| (data.scalers.feature.transform(w.features.view()), data.scalers.target.transform(w.target.view()));
+    let scale = |w: &SplitWindows| {
+        (data.scalers.feature.transform(w.features.view()), data.scalers.target.transform(w.target.view()))
+    };
     let (x_train, y_train) = scale(data.train);
     let (x_val, y_val) = scale(data.val);
     let linear = Ridge::fit(x_train.view(), y_train.view(), x_val.view(), y_val.view())
@@ -177,7 +181,10 @@ fn architecture(name: &str, features: usize) -> Result<Architecture> {
 pub fn load_matching(path: &Path, name: &str, options: &DatasetOptions) -> Result<TrainedModel> {
     let model = TrainedModel::load_kind(path, name)?;
     if let Some(mismatch) = options.mismatch(&model.dataset) {
-        bail!("{}: the model was trained with other settings than given ({mismatch}; model vs options)", path.display());
+        bail!(
+            "{}: the model was trained with other settings than given ({mismatch}; model vs options)",
+            path.display()
+        );
     }
     Ok(model)
 }
@@ -226,7 +233,12 @@ pub(crate) fn obtain_model(
     obtain_seeded(name, prepared, opts, seed)
 }
 
-fn obtain_seeded(name: &str, prepared: &Prepared, opts: &EvaluateOptions, seed: u64) -> Result<(TrainedModel, bool)> {
+fn obtain_seeded(
+    name: &str,
+    prepared: &Prepared,
+    opts: &EvaluateOptions,
+    seed: u64,
+) -> Result<(TrainedModel, bool)> {
     if let Some(path) = &opts.weights {
         let path = seeded_path(path, seed, opts.seeds.len());
         return Ok((load_matching(&path, name, &prepared.data.options)?, false));
@@ -342,7 +354,9 @@ pub(crate) fn baseline_predictions(prepared: &Prepared) -> Result<Vec<NamedPredi
     let mut out = Vec::new();
     for baseline in Baseline::ALL {
         let prediction = match (baseline, &prepared.fitted) {
-            (Baseline::Zero, _) => Prediction { dp: eval::zero_motion(&windows), velocity: velocity_zero.clone() },
+            (Baseline::Zero, _) => {
+                Prediction { dp: eval::zero_motion(&windows), velocity: velocity_zero.clone() }
+            }
             (Baseline::Mean, Some((stored, _))) => {
                 Prediction { dp: vec![stored.training_mean_dp; windows.len()], velocity: None }
             }
@@ -365,7 +379,8 @@ pub(crate) fn baseline_predictions(prepared: &Prepared) -> Result<Vec<NamedPredi
 fn metrics_of(prepared: &Prepared, prediction: &Prediction) -> Result<ModeMetrics> {
     let mut metrics = eval::evaluate(&prepared.test_windows()?, &prediction.dp)?;
     if let Some(velocity) = &prediction.velocity {
-        metrics.velocity_rmse_mps = Some(eval::velocity_rmse(velocity.view(), prepared.data.test.target.view())?);
+        metrics.velocity_rmse_mps =
+            Some(eval::velocity_rmse(velocity.view(), prepared.data.test.target.view())?);
     }
     Ok(metrics)
 }
@@ -389,14 +404,23 @@ pub(crate) fn baseline_summary(
         }),
         Baseline::Zero | Baseline::Mean | Baseline::DeadReckoning => None,
     };
-    Ok(BaselineSummary { name: baseline.name().to_string(), metrics: metrics_of(prepared, prediction)?, note })
+    Ok(BaselineSummary {
+        name: baseline.name().to_string(),
+        metrics: metrics_of(prepared, prediction)?,
+        note,
+    })
 }
 
 /// The baselines of the protocol, on the same test windows.
 fn baselines(prepared: &Prepared, ann: &mut Annotations) -> Result<Vec<BaselineSummary>> {
     let mut out = Vec::new();
     for (baseline, prediction) in baseline_predictions(prepared)? {
-        annotate_predictor(ann, &format!("{TOPIC_ROOT}/baseline/{}", baseline.name()), prepared, &prediction.dp)?;
+        annotate_predictor(
+            ann,
+            &format!("{TOPIC_ROOT}/baseline/{}", baseline.name()),
+            prepared,
+            &prediction.dp,
+        )?;
         out.push(baseline_summary(prepared, baseline, &prediction)?);
     }
     Ok(out)
@@ -437,7 +461,10 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
     let plan = match opts.split {
         EvalSplit::Test => SplitPlan::Study,
         EvalSplit::All => {
-            ensure!(opts.weights.is_some(), "--split all tests on the whole file: give the model with --weights");
+            ensure!(
+                opts.weights.is_some(),
+                "--split all tests on the whole file: give the model with --weights"
+            );
             SplitPlan::TestOnly
         }
     };
@@ -454,7 +481,10 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
         // One --weights model (checked above); its first seed's baselines stand for all.
         let (_, _, (model, _)) = &runs[0];
         let stored = model.baselines.clone().with_context(|| {
-            format!("{}: the model file holds no fitted baselines (saved by an older kanodo); train it again", opts.weights.as_ref().map(|p| p.display().to_string()).unwrap_or_default())
+            format!(
+                "{}: the model file holds no fitted baselines (saved by an older kanodo); train it again",
+                opts.weights.as_ref().map(|p| p.display().to_string()).unwrap_or_default()
+            )
         });
         match (stored, plan) {
             (Ok(stored), _) => prepared.fitted = Some((stored, model.scalers.clone())),
@@ -520,7 +550,8 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
                 trained_here: *trained_here,
             };
             let counts = model.parameter_counts();
-            let params = ParamCounts { trainable: counts.trainable, pykan_equivalent: counts.pykan_equivalent };
+            let params =
+                ParamCounts { trainable: counts.trainable, pykan_equivalent: counts.pykan_equivalent };
             seed_runs.push((params, SeedRun { seed: *seed, metrics, training }));
         }
         let (params, first) = seed_runs[0].clone();

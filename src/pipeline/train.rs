@@ -135,13 +135,18 @@ pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
     let mut parts = Vec::new();
     for path in &opts.inputs {
         let part = windows_of(path, &opts.dataset, train_plan, &mut rate)?;
-        files.push(FileWindows { path: path.clone(), train_windows: part.1.len(), val_windows: part.2.len() });
+        files.push(FileWindows {
+            path: path.clone(),
+            train_windows: part.1.len(),
+            val_windows: part.2.len(),
+        });
         parts.push(part);
     }
     for path in &opts.val {
-        let (aligned, _, val) = windows_of(path, &opts.dataset, SplitPlan::ValOnly, &mut rate)?;
-        files.push(FileWindows { path: path.clone(), train_windows: 0, val_windows: val.len() });
-        parts.push((aligned, SplitWindows::concatenate(&[])?, val));
+        // A validation-only file has no training windows (an empty split).
+        let part = windows_of(path, &opts.dataset, SplitPlan::ValOnly, &mut rate)?;
+        files.push(FileWindows { path: path.clone(), train_windows: 0, val_windows: part.2.len() });
+        parts.push(part);
     }
     // Only the training windows of the training files shape the scalers.
     let train_parts: Vec<(&AlignedSeries, &SplitWindows)> =
@@ -152,7 +157,15 @@ pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
     let data = TrainingSet { train: &train, val: &val, scalers: &scalers, window: opts.dataset.window };
     let mut models = Vec::new();
     for &seed in &opts.seeds {
-        let model = train_model(&opts.model, data, &opts.dataset, opts.batch_size, opts.max_epochs, seed, opts.quiet)?;
+        let model = train_model(
+            &opts.model,
+            data,
+            &opts.dataset,
+            opts.batch_size,
+            opts.max_epochs,
+            seed,
+            opts.quiet,
+        )?;
         models.push((seed, model));
     }
     // Written only once every seed has trained, so a failure leaves nothing behind.
@@ -165,7 +178,13 @@ pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
             linear_val_mse = b.linear.val_mse;
         }
         let r = &model.report;
-        runs.push(SeedOutcome { seed: *seed, path, epochs: r.epochs_run, best_val_mse: r.best_val_mse, seconds: r.seconds });
+        runs.push(SeedOutcome {
+            seed: *seed,
+            path,
+            epochs: r.epochs_run,
+            best_val_mse: r.best_val_mse,
+            seconds: r.seconds,
+        });
     }
     Ok(TrainOutcome { model: opts.model.clone(), files, runs, linear_val_mse })
 }
