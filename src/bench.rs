@@ -28,6 +28,8 @@ pub struct BenchOptions {
     pub epochs: usize,
     /// Python with torch and pykan; `None` skips the reference.
     pub reference_python: Option<PathBuf>,
+    /// EuRoC folders for the learned-odometry training figure; `None` skips it.
+    pub euroc_dir: Option<PathBuf>,
 }
 
 impl Default for BenchOptions {
@@ -38,6 +40,7 @@ impl Default for BenchOptions {
             batch_sizes: vec![64, 256],
             epochs: 5,
             reference_python: reference_python(),
+            euroc_dir: crate::fixtures::euroc_dir(),
         }
     }
 }
@@ -55,6 +58,10 @@ pub struct BenchReport {
     pub models: Vec<BenchRow>,
     /// Empty when no reference Python was found.
     pub reference: Vec<BenchRow>,
+    /// Training the KAN on the standard split's training sequences, against
+    /// the 60 s goal; absent without EuRoC data.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub standard_split_training: Option<crate::pipeline::train::TrainingBench>,
 }
 
 impl BenchReport {
@@ -89,6 +96,17 @@ impl fmt::Display for BenchReport {
         }
         if self.reference.is_empty() {
             writeln!(f, "(no reference: set KANODO_REFERENCE_PYTHON or run scripts/reference/setup.sh)")?;
+        }
+        if let Some(t) = &self.standard_split_training {
+            writeln!(
+                f,
+                "KAN on {} ({} windows, {} epochs): {:.1} s, {:.2}x the 60 s goal",
+                t.sequences.join(", "),
+                t.train_windows,
+                t.epochs,
+                t.seconds,
+                t.budget_ratio
+            )?;
         }
         Ok(())
     }
@@ -130,7 +148,11 @@ pub fn run_bench(options: &BenchOptions) -> Result<BenchReport> {
         Some(python) => run_reference(python, options)?,
         None => Vec::new(),
     };
-    Ok(BenchReport { models, reference })
+    let standard_split_training = match &options.euroc_dir {
+        Some(dir) => crate::pipeline::train::bench_standard_training(dir)?,
+        None => None,
+    };
+    Ok(BenchReport { models, reference, standard_split_training })
 }
 
 fn median(values: &mut [f64]) -> f64 {
@@ -175,6 +197,7 @@ mod tests {
             batch_sizes: vec![64],
             epochs: 1,
             reference_python: None,
+            euroc_dir: None,
         };
         let report = run_bench(&options).unwrap();
         let names: Vec<_> = report.models.iter().map(|m| (m.name.as_str(), m.batch_size)).collect();

@@ -17,6 +17,17 @@ pub fn fixtures_root() -> PathBuf {
         .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures").join("euroc"))
 }
 
+/// Folder of unpacked EuRoC sequences for measurements beyond the bundled
+/// ones: `EUROC_DIR` if set, else `../shared/data/euroc` beside the crate
+/// when present (a fresh clone has none).
+pub fn euroc_dir() -> Option<PathBuf> {
+    if let Some(dir) = std::env::var_os("EUROC_DIR") {
+        return Some(PathBuf::from(dir));
+    }
+    let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/euroc");
+    shared.is_dir().then_some(shared)
+}
+
 /// Unpacks a bundled sequence into `dest/<sequence>/` (the EuRoC folder
 /// layout, `mav0/...`), returning that folder. Existing files are replaced.
 pub fn materialize(sequence: &str, dest: &Path) -> Result<PathBuf> {

@@ -188,3 +188,98 @@ pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
     }
     Ok(TrainOutcome { model: opts.model.clone(), files, runs, linear_val_mse })
 }
+
+/// The standard EuRoC split's training sequences (Brossard et al. 2020).
+pub const STANDARD_TRAIN_SEQUENCES: [&str; 6] =
+    ["MH_01_easy", "MH_03_medium", "MH_05_difficult", "V1_02_medium", "V2_01_easy", "V2_03_difficult"];
+/// Epochs `scripts/standard_split.sh` trains for by default.
+pub const STANDARD_MAX_EPOCHS: usize = 30;
+/// The goal for training the KAN on every training sequence [s].
+pub const TRAINING_BUDGET_S: f64 = 60.0;
+
+/// What `kanodo bench` reports for training the KAN on the standard split.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrainingBench {
+    pub sequences: Vec<String>,
+    pub train_windows: usize,
+    pub epochs: usize,
+    /// Wall time of the training (scalers, linear baseline, epochs) [s].
+    pub seconds: f64,
+    /// `seconds / TRAINING_BUDGET_S`: below 1 meets the goal.
+    pub budget_ratio: f64,
+}
+
+/// Trains the KAN (body-history, body-velocity, `STANDARD_MAX_EPOCHS`) on the
+/// standard split's training sequences found as EuRoC folders in
+/// `data_dir`; `None` when none is there.
+pub fn bench_standard_training(data_dir: &Path) -> Result<Option<TrainingBench>> {
+    let options = DatasetOptions {
+        features: crate::dataset::FeatureSet::BodyHistory,
+        target: crate::dataset::Target::BodyVelocity,
+        ..DatasetOptions::default()
+    };
+    let mut sequences = Vec::new();
+    let mut parts = Vec::new();
+    for name in STANDARD_TRAIN_SEQUENCES {
+        let folder = data_dir.join(name);
+        if !folder.join("mav0").is_dir() {
+            continue;
+        }
+        let tum = folder.join("groundtruth.tum");
+        let ingest =
+            crate::ingest::IngestOptions { ground_truth: tum.is_file().then_some(tum), skip_bad_rows: false };
+        let (recording, _) = crate::ingest::open(&folder, &ingest)?;
+        let data =
+            dataset::build_split(&recording.imu, &recording.ground_truth, &options, SplitPlan::TrainWithTail)
+                .with_context(|| format!("building windows from {}", folder.display()))?;
+        sequences.push(name.to_string());
+        parts.push(data);
+    }
+    if parts.is_empty() {
+        return Ok(None);
+    }
+    let started = std::time::Instant::now();
+    let train_parts: Vec<_> = parts.iter().map(|d| (&d.aligned, &d.train)).collect();
+    let scalers = Scalers::fit(&train_parts, &options)?;
+    let train = SplitWindows::concatenate(&parts.iter().map(|d| &d.train).collect::<Vec<_>>())?;
+    let val = SplitWindows::concatenate(&parts.iter().map(|d| &d.val).collect::<Vec<_>>())?;
+    let data = TrainingSet { train: &train, val: &val, scalers: &scalers, window: options.window };
+    let model = train_model("kan", data, &options, None, Some(STANDARD_MAX_EPOCHS), 42, true)?;
+    let seconds = started.elapsed().as_secs_f64();
+    Ok(Some(TrainingBench {
+        sequences,
+        train_windows: train.len(),
+        epochs: model.report.epochs_run,
+        seconds,
+        budget_ratio: seconds / TRAINING_BUDGET_S,
+    }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::recording::ImuSample;
+
+    #[test]
+    fn the_recorded_rate_is_the_median_spacing() {
+        let imu = |gaps: &[i64]| -> Vec<ImuSample> {
+            let mut t = 0;
+            let mut out = vec![ImuSample { t_ns: 0, gyro: [0.0; 3], accel: [0.0; 3] }];
+            for g in gaps {
+                t += g;
+                out.push(ImuSample { t_ns: t, gyro: [0.0; 3], accel: [0.0; 3] });
+            }
+            out
+        };
+        // One dropped sample does not move the median.
+        assert_eq!(recorded_rate_hz(&imu(&[5_000_000, 5_000_000, 10_000_000, 5_000_000])), Some(200));
+        assert_eq!(recorded_rate_hz(&imu(&[10_000_000; 4])), Some(100));
+        assert_eq!(recorded_rate_hz(&imu(&[])), None);
+    }
+
+    #[test]
+    fn the_training_bench_needs_euroc_folders() {
+        let dir = tempfile::tempdir().unwrap();
+        assert_eq!(bench_standard_training(dir.path()).unwrap(), None);
+    }
+}
