@@ -123,7 +123,7 @@ impl Spread {
 
 impl ModelSummary {
     /// A metric over this model's seeds (its single run when only one seed ran).
-    pub fn spread(&self, pick: fn(&ModeMetrics) -> Option<f64>) -> Option<Spread> {
+    pub fn spread(&self, pick: MetricPick) -> Option<Spread> {
         if self.seeds.is_empty() {
             return pick(&self.metrics).map(|v| Spread { mean: v, std: 0.0 });
         }
@@ -132,8 +132,11 @@ impl ModelSummary {
     }
 }
 
+/// Picks one metric out of a predictor's metrics, if it has it.
+pub type MetricPick = fn(&ModeMetrics) -> Option<f64>;
+
 /// The headline metrics the verdicts compare, with their names.
-const VERDICT_METRICS: [(&str, fn(&ModeMetrics) -> Option<f64>); 3] = [
+const VERDICT_METRICS: [(&str, MetricPick); 3] = [
     ("dRMSE", |m| Some(m.chained.drmse_m)),
     ("RTE(1 s)", |m| m.chained.rte_1s_m),
     ("RTE(5 s)", |m| m.chained.rte_5s_m),
@@ -237,7 +240,7 @@ impl Summary {
             for (name, model, metrics) in rows {
                 let m = metric(metrics);
                 // A model's cells spread over its seeds; a baseline's are points.
-                let spread = |pick: fn(&ModeMetrics) -> Option<f64>| match model {
+                let spread = |pick: MetricPick| match model {
                     Some(model) => model.spread(pick),
                     None => pick(metrics).map(|v| Spread { mean: v, std: 0.0 }),
                 };
