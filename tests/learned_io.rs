@@ -263,3 +263,34 @@ fn bad_inputs_fail_with_one_line_naming_the_file_and_write_nothing() {
     assert!(err.contains("flat.mcap") && err.contains("no attitude"), "{err}");
     assert!(!out.exists(), "nothing written");
 }
+
+#[test]
+fn the_standard_split_script_trains_on_the_training_sequences_present_and_prints_one_table() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("euroc");
+    for sequence in ["V1_02_medium", "V1_01_easy"] {
+        kanodo::fixtures::materialize(sequence, &data).unwrap();
+    }
+    let out = Command::new("bash")
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/standard_split.sh"))
+        .arg(&data)
+        .env("OUT", dir.path().join("work"))
+        .env("KANODO", env!("CARGO_BIN_EXE_kanodo"))
+        .env("SEEDS", "1,2")
+        .env("MAX_EPOCHS", "1")
+        .output()
+        .unwrap();
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{stderr}");
+    let training = stderr.lines().find(|l| l.starts_with("training on:")).unwrap_or_default();
+    assert!(
+        training.contains("V1_02_medium.mcap") && !training.contains("V1_01_easy"),
+        "trains on V1_02 only: {stderr}"
+    );
+    let rows: Vec<&str> = stdout.lines().filter(|l| l.starts_with("V1_01_easy")).collect();
+    for predictor in ["mlp", "kan", "zero", "linear"] {
+        assert!(rows.iter().any(|r| r.split_whitespace().nth(1) == Some(predictor)), "{predictor}: {stdout}");
+    }
+    assert!(rows.iter().find(|r| r.contains(" kan ")).unwrap().contains('±'), "{stdout}");
+    assert!(!stdout.contains("MH_04_difficult"), "absent sequences are skipped: {stdout}");
+}

@@ -65,7 +65,8 @@ fn ablate_resumes_and_report_draws_what_the_file_holds() {
     let cells = first["cells"].as_array().unwrap();
     assert_eq!(cells.len(), 4, "2 windows x 2 models");
     assert_eq!((cells[0]["window"].as_u64(), cells[0]["model"].as_str()), (Some(5), Some("mlp")));
-    assert!(cells.iter().all(|c| c["baselines"].as_array().unwrap().len() == 3), "baselines per cell");
+    // zero, mean, dead_reckoning and linear.
+    assert!(cells.iter().all(|c| c["baselines"].as_array().unwrap().len() == 4), "baselines per cell");
     let out_dir = dir.path().join("V1_01_easy.ablation");
     assert_figure(&out_dir, "ablation_kan_drmse_vs_zero");
     // A second run with the same options trains nothing: the cells, their
@@ -196,7 +197,7 @@ fn attitude_models_load_zero_shot_and_refuse_windows_of_another_feature_set() {
         .unwrap();
     assert!(!out.status.success());
     assert!(
-        String::from_utf8_lossy(&out.stderr).contains("Attitude"),
+        String::from_utf8_lossy(&out.stderr).contains("features attitude vs raw"),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
