@@ -102,7 +102,7 @@ fn windows_of(
     options: &DatasetOptions,
     plan: SplitPlan,
     rate: &mut Option<(PathBuf, u32)>,
-) -> Result<(AlignedSeries, SplitWindows, SplitWindows)> {
+) -> Result<FileParts> {
     let logged = log::read_recording(path)?;
     let recorded = recorded_rate_hz(&logged.imu)
         .with_context(|| format!("{}: fewer than two IMU samples", path.display()))?;
@@ -124,6 +124,20 @@ fn windows_of(
     let data = dataset::build_split(&logged.imu, &logged.ground_truth, options, plan)
         .with_context(|| format!("building windows from {}", path.display()))?;
     Ok((data.aligned, data.train, data.val))
+}
+
+/// One file's aligned series with its training and validation windows.
+type FileParts = (AlignedSeries, SplitWindows, SplitWindows);
+
+/// All files' training and validation windows pooled, with the scalers
+/// fitted on the training windows only.
+fn pooled(parts: &[FileParts], options: &DatasetOptions) -> Result<(Scalers, SplitWindows, SplitWindows)> {
+    let train_parts: Vec<(&AlignedSeries, &SplitWindows)> =
+        parts.iter().filter(|p| !p.1.is_empty()).map(|(a, t, _)| (a, t)).collect();
+    let scalers = Scalers::fit(&train_parts, options)?;
+    let train = SplitWindows::concatenate(&parts.iter().map(|p| &p.1).collect::<Vec<_>>())?;
+    let val = SplitWindows::concatenate(&parts.iter().map(|p| &p.2).collect::<Vec<_>>())?;
+    Ok((scalers, train, val))
 }
 
 pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
@@ -148,12 +162,7 @@ pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
         files.push(FileWindows { path: path.clone(), train_windows: 0, val_windows: part.2.len() });
         parts.push(part);
     }
-    // Only the training windows of the training files shape the scalers.
-    let train_parts: Vec<(&AlignedSeries, &SplitWindows)> =
-        parts.iter().filter(|p| !p.1.is_empty()).map(|(a, t, _)| (a, t)).collect();
-    let scalers = Scalers::fit(&train_parts, &opts.dataset)?;
-    let train = SplitWindows::concatenate(&parts.iter().map(|p| &p.1).collect::<Vec<_>>())?;
-    let val = SplitWindows::concatenate(&parts.iter().map(|p| &p.2).collect::<Vec<_>>())?;
+    let (scalers, train, val) = pooled(&parts, &opts.dataset)?;
     let data = TrainingSet { train: &train, val: &val, scalers: &scalers, window: opts.dataset.window };
     let mut models = Vec::new();
     for &seed in &opts.seeds {
@@ -233,16 +242,13 @@ pub fn bench_standard_training(data_dir: &Path) -> Result<Option<TrainingBench>>
             dataset::build_split(&recording.imu, &recording.ground_truth, &options, SplitPlan::TrainWithTail)
                 .with_context(|| format!("building windows from {}", folder.display()))?;
         sequences.push(name.to_string());
-        parts.push(data);
+        parts.push((data.aligned, data.train, data.val));
     }
     if parts.is_empty() {
         return Ok(None);
     }
     let started = std::time::Instant::now();
-    let train_parts: Vec<_> = parts.iter().map(|d| (&d.aligned, &d.train)).collect();
-    let scalers = Scalers::fit(&train_parts, &options)?;
-    let train = SplitWindows::concatenate(&parts.iter().map(|d| &d.train).collect::<Vec<_>>())?;
-    let val = SplitWindows::concatenate(&parts.iter().map(|d| &d.val).collect::<Vec<_>>())?;
+    let (scalers, train, val) = pooled(&parts, &options)?;
     let data = TrainingSet { train: &train, val: &val, scalers: &scalers, window: options.window };
     let model = train_model("kan", data, &options, None, Some(STANDARD_MAX_EPOCHS), 42, true)?;
     let seconds = started.elapsed().as_secs_f64();
