@@ -38,6 +38,8 @@ pub struct BenchOptions {
     pub kanodo_binary: Option<PathBuf>,
     /// Cap on the training epochs of the timed `evaluate` (`None`: full training).
     pub evaluate_max_epochs: Option<usize>,
+    /// EuRoC folders for the learned-odometry training figure; `None` skips it.
+    pub euroc_dir: Option<PathBuf>,
 }
 
 impl Default for BenchOptions {
@@ -50,6 +52,7 @@ impl Default for BenchOptions {
             reference_python: reference_python(),
             kanodo_binary: None,
             evaluate_max_epochs: None,
+            euroc_dir: crate::fixtures::euroc_dir(),
         }
     }
 }
@@ -97,6 +100,10 @@ pub struct BenchReport {
     /// Whole commands on the bundled recording; empty when not run.
     #[serde(default)]
     pub commands: Vec<CommandRow>,
+    /// Training the KAN on the standard split's training sequences, against
+    /// the 60 s goal; absent without EuRoC data.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub standard_split_training: Option<crate::pipeline::train::TrainingBench>,
 }
 
 impl BenchReport {
@@ -152,6 +159,17 @@ impl fmt::Display for BenchReport {
                 throughput
             )?;
         }
+        if let Some(t) = &self.standard_split_training {
+            writeln!(
+                f,
+                "KAN on {} ({} windows, {} epochs): {:.1} s, {:.2}x the 60 s goal",
+                t.sequences.join(", "),
+                t.train_windows,
+                t.epochs,
+                t.seconds,
+                t.budget_ratio
+            )?;
+        }
         Ok(())
     }
 }
@@ -196,7 +214,11 @@ pub fn run_bench(options: &BenchOptions) -> Result<BenchReport> {
         Some(binary) => time_commands(binary, options.evaluate_max_epochs)?,
         None => Vec::new(),
     };
-    Ok(BenchReport { models, reference, commands })
+    let standard_split_training = match &options.euroc_dir {
+        Some(dir) => crate::pipeline::train::bench_standard_training(dir)?,
+        None => None,
+    };
+    Ok(BenchReport { models, reference, commands, standard_split_training })
 }
 
 /// The bundled recording the commands run on.
@@ -318,6 +340,7 @@ mod tests {
             reference_python: None,
             kanodo_binary: None,
             evaluate_max_epochs: None,
+            euroc_dir: None,
         };
         let report = run_bench(&options).unwrap();
         let names: Vec<_> = report.models.iter().map(|m| (m.name.as_str(), m.batch_size)).collect();

@@ -19,7 +19,7 @@ mod baselines;
 mod odometry;
 mod tum;
 
-pub use baselines::{dead_reckoning, training_mean, zero_motion, GRAVITY_M_S2};
+pub use baselines::{dead_reckoning, mean_displacement, training_mean, zero_motion, Baseline, GRAVITY_M_S2};
 pub use odometry::{absolute_trajectory_error, relative_trajectory_error, steps_spanning};
 pub use tum::write_tum;
 
@@ -82,6 +82,47 @@ pub struct Metrics {
 pub struct ModeMetrics {
     pub chained: Metrics,
     pub overlapping: Metrics,
+    /// For velocity targets: sqrt(mean |v_hat - v|^2) over the test windows
+    /// of the body velocity at each window's last sample [m/s]
+    /// (see [`velocity_rmse`]); absent for dp targets.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocity_rmse_mps: Option<f64>,
+}
+
+impl Metrics {
+    /// The field-wise mean of several runs' metrics (an optional metric is
+    /// kept only when every run has it).
+    pub fn mean(runs: &[Metrics]) -> Metrics {
+        let n = runs.len().max(1) as f64;
+        let avg = |pick: fn(&Metrics) -> f64| runs.iter().map(pick).sum::<f64>() / n;
+        let avg_opt = |pick: fn(&Metrics) -> Option<f64>| {
+            runs.iter().map(pick).collect::<Option<Vec<f64>>>().map(|v| v.iter().sum::<f64>() / n)
+        };
+        Metrics {
+            drmse_m: avg(|m| m.drmse_m),
+            dmae_m: avg(|m| m.dmae_m),
+            p50_m: avg(|m| m.p50_m),
+            p90_m: avg(|m| m.p90_m),
+            final_m: avg(|m| m.final_m),
+            ate_m: avg_opt(|m| m.ate_m),
+            rte_1s_m: avg_opt(|m| m.rte_1s_m),
+            rte_5s_m: avg_opt(|m| m.rte_5s_m),
+        }
+    }
+}
+
+impl ModeMetrics {
+    /// The field-wise mean of several runs' metrics (one seed each).
+    pub fn mean(runs: &[ModeMetrics]) -> ModeMetrics {
+        let chained: Vec<Metrics> = runs.iter().map(|r| r.chained).collect();
+        let overlapping: Vec<Metrics> = runs.iter().map(|r| r.overlapping).collect();
+        let velocity = runs.iter().map(|r| r.velocity_rmse_mps).collect::<Option<Vec<f64>>>();
+        ModeMetrics {
+            chained: Metrics::mean(&chained),
+            overlapping: Metrics::mean(&overlapping),
+            velocity_rmse_mps: velocity.map(|v| v.iter().sum::<f64>() / v.len().max(1) as f64),
+        }
+    }
 }
 
 /// An integrated trajectory, one entry per point, ready to be logged.
@@ -274,7 +315,21 @@ pub fn evaluate(windows: &TestWindows, dp_pred: &[[f64; 3]]) -> Result<ModeMetri
     Ok(ModeMetrics {
         chained: metrics(windows, dp_pred, Integration::Chained)?,
         overlapping: metrics(windows, dp_pred, Integration::Overlapping)?,
+        velocity_rmse_mps: None,
     })
+}
+
+/// Root mean squared norm of the velocity error, sqrt(mean_i |v_hat_i - v_i|^2),
+/// over rows of (n, 3) velocities [m/s] (AirIO's velocity error).
+pub fn velocity_rmse(predicted: ArrayView2<f64>, truth: ArrayView2<f64>) -> Result<f64> {
+    ensure!(
+        predicted.dim() == truth.dim() && predicted.ncols() == 3 && predicted.nrows() > 0,
+        "velocity predictions of shape {:?} for truths of shape {:?}",
+        predicted.dim(),
+        truth.dim()
+    );
+    let sum: f64 = (&predicted - &truth).mapv(|v| v * v).sum();
+    Ok((sum / predicted.nrows() as f64).sqrt())
 }
 
 /// Percentile with linear interpolation between closest ranks (numpy's
@@ -489,7 +544,7 @@ mod tests {
             rte_5s_m: None,
         };
         let chained = Metrics { ate_m: Some(0.6), rte_1s_m: Some(0.7), rte_5s_m: Some(0.8), ..overlapping };
-        let both = ModeMetrics { chained, overlapping };
+        let both = ModeMetrics { chained, overlapping, velocity_rmse_mps: None };
         let json = serde_json::to_value(both).unwrap();
         assert_eq!(json["chained"]["drmse_m"], 0.1);
         assert_eq!(json["chained"]["rte_5s_m"], 0.8);
@@ -506,5 +561,42 @@ mod tests {
         assert_eq!(rows_from_array(array.view()).unwrap(), vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]);
         let wrong = ndarray::Array2::<f64>::zeros((2, 2));
         assert!(rows_from_array(wrong.view()).unwrap_err().to_string().contains("3 columns"));
+    }
+
+    #[test]
+    fn velocity_rmse_is_the_root_mean_squared_error_norm() {
+        // Errors of norm 1 and 5 (a 3-4-5 triangle): sqrt((1 + 25) / 2).
+        let predicted = ndarray::array![[1.0, 0.0, 0.0], [0.0, 0.0, 0.0]];
+        let truth = ndarray::array![[0.0, 0.0, 0.0], [0.0, 3.0, 4.0]];
+        let rmse = velocity_rmse(predicted.view(), truth.view()).unwrap();
+        assert!((rmse - 13f64.sqrt()).abs() < 1e-12, "{rmse}");
+        assert_eq!(velocity_rmse(truth.view(), truth.view()).unwrap(), 0.0);
+        assert!(velocity_rmse(predicted.view(), truth.slice(ndarray::s![..1, ..])).is_err());
+    }
+
+    #[test]
+    fn the_mean_over_seeds_is_field_wise_and_keeps_only_shared_optionals() {
+        let one = Metrics {
+            drmse_m: 1.0,
+            dmae_m: 2.0,
+            p50_m: 3.0,
+            p90_m: 4.0,
+            final_m: 5.0,
+            ate_m: Some(1.0),
+            rte_1s_m: Some(2.0),
+            rte_5s_m: None,
+        };
+        let two = Metrics { drmse_m: 3.0, ate_m: Some(2.0), rte_1s_m: Some(4.0), rte_5s_m: Some(1.0), ..one };
+        let runs = [
+            ModeMetrics { chained: one, overlapping: one, velocity_rmse_mps: Some(0.2) },
+            ModeMetrics { chained: two, overlapping: two, velocity_rmse_mps: Some(0.4) },
+        ];
+        let mean = ModeMetrics::mean(&runs);
+        assert_eq!(mean.chained.drmse_m, 2.0);
+        assert_eq!(mean.chained.dmae_m, 2.0);
+        assert_eq!(mean.chained.ate_m, Some(1.5));
+        assert_eq!(mean.chained.rte_1s_m, Some(3.0));
+        assert_eq!(mean.chained.rte_5s_m, None, "one run has no RTE(5 s)");
+        assert!((mean.velocity_rmse_mps.unwrap() - 0.3).abs() < 1e-12);
     }
 }

@@ -12,7 +12,7 @@
 //! the same code.
 
 use super::evaluate::{
-    baseline_predictions, baseline_summary, obtain_model, prepare_recording, EvaluateOptions,
+    baseline_predictions, baseline_summary, obtain_model, prepare_recording, EvalSplit, EvaluateOptions,
 };
 use crate::atomic::AtomicOutput;
 use crate::dataset::{Alignment, DatasetOptions, FeatureSet};
@@ -378,6 +378,7 @@ fn run_cell(logged: &log::LoggedRecording, opts: &AblateOptions, key: &CellKey) 
         stride: 1,
         rate_hz: key.rate_hz,
         features: opts.settings.features,
+        ..DatasetOptions::default()
     };
     let prepared = prepare_recording(logged, &opts.input, &dataset).with_context(|| format!("cell {key}"))?;
     let mut baselines = Vec::new();
@@ -391,9 +392,10 @@ fn run_cell(logged: &log::LoggedRecording, opts: &AblateOptions, key: &CellKey) 
         weights: None,
         save_model: None,
         dataset,
+        split: EvalSplit::Test,
         batch_size: opts.settings.batch_size,
         max_epochs: opts.settings.max_epochs,
-        seed: opts.settings.seed,
+        seeds: vec![opts.settings.seed],
         // The bar over cells is the only one drawn.
         quiet: true,
     };
@@ -569,7 +571,7 @@ mod tests {
             rte_1s_m: None,
             rte_5s_m: None,
         };
-        let mode = |d| ModeMetrics { chained: m(d), overlapping: m(d) };
+        let mode = |d| ModeMetrics { chained: m(d), overlapping: m(d), velocity_rmse_mps: None };
         AblationCell {
             key: CellKey { rate_hz: rate, window, model: model.into() },
             test_windows: 10,

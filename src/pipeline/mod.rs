@@ -9,3 +9,4 @@ pub mod demo;
 pub mod evaluate;
 pub mod export;
 pub mod study_report;
+pub mod train;
