@@ -64,7 +64,7 @@ fn tum_and_csv_files_hold_every_predictor_in_the_documented_format() {
     ok(&["export", s(&mcap), "--tum", s(&tum), "--csv", s(&csv)]);
     let summary = summary(&mcap);
     let names = predictor_names(&summary);
-    assert_eq!(names, ["mlp", "kan", "zero", "mean", "dead_reckoning"]);
+    assert_eq!(names, ["mlp", "kan", "zero", "mean", "dead_reckoning", "linear"]);
 
     let truth = tum_rows(&tum.join("groundtruth.tum"));
     assert!(truth.len() > 5, "{} poses", truth.len());
