@@ -89,7 +89,7 @@ fn stream_full_size_frames(tmp: &Path) {
     let mut frame_bytes = 0usize;
     for camera in &recording.cameras {
         for frame in &camera.frames {
-            frame_bytes += source.read_frame(&camera.name, &frame.file_name).expect("frame reads").len();
+            frame_bytes += source.read_frame(&camera.name, &frame.file_name).expect("frame reads").png.len();
         }
     }
     let streamed = start.elapsed();

@@ -88,7 +88,7 @@ fn bench_images(dir: &Path) -> Result<()> {
     let mut writer = LogWriter::create(&path)?;
     for camera in ["cam0", "cam1"] {
         for i in 0..FRAMES_PER_CAMERA {
-            writer.write_frame(camera, T0 + i * 50_000_000, &payloads[i as usize % payloads.len()])?;
+            writer.write_frame(camera, T0 + i * 50_000_000, &payloads[i as usize % payloads.len()], None)?;
         }
         writer.end_stream()?;
     }
@@ -138,7 +138,7 @@ fn sample_file(dir: &Path) -> Result<()> {
     writer.end_stream()?;
     let png = frame_payload(1);
     for i in 0..4 {
-        writer.write_frame("cam0", T0 + i * 500_000_000, &png)?;
+        writer.write_frame("cam0", T0 + i * 500_000_000, &png, None)?;
     }
     writer.finish()?;
 

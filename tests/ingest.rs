@@ -203,7 +203,7 @@ fn synthetic_recording_reads_back_exactly_with_byte_identical_frames() {
         assert_synthetic_streams(&recording, frames);
         for (camera_index, camera) in recording.cameras.iter().enumerate() {
             for (frame_index, frame) in camera.frames.iter().enumerate() {
-                let bytes = source.read_frame(&camera.name, &frame.file_name).unwrap();
+                let bytes = source.read_frame(&camera.name, &frame.file_name).unwrap().png;
                 assert!(
                     bytes == synthetic_png(camera_index, frame_index, 64, 48),
                     "{} {}",

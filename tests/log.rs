@@ -133,7 +133,7 @@ fn write_recording(path: &Path, s: &Streams) -> kanodo::log::WriteStats {
     }
     w.end_stream().unwrap();
     for (camera, t_ns, png) in &s.frames {
-        w.write_frame(camera, *t_ns, png).unwrap();
+        w.write_frame(camera, *t_ns, png, None).unwrap();
     }
     w.end_stream().unwrap();
     w.finish().unwrap()

@@ -10,8 +10,8 @@
 //! let (recording, mut source) = open("V1_01_easy.zip".as_ref(), &IngestOptions::default())?;
 //! for camera in &recording.cameras {
 //!     for frame in &camera.frames {
-//!         let png = source.read_frame(&camera.name, &frame.file_name)?;
-//!         assert!(!png.is_empty());
+//!         let frame = source.read_frame(&camera.name, &frame.file_name)?;
+//!         assert!(!frame.png.is_empty());
 //!     }
 //! }
 //! # anyhow::Ok(())
@@ -25,7 +25,7 @@ mod streams;
 mod table;
 
 pub use selection::{Selection, Stream, StreamChoice, TimeBound};
-pub use source::Source;
+pub use source::{Frame, Source};
 
 use crate::recording::{
     CameraStream, GroundTruthSample, ImuNoise, ImuSample, PinholeCamera, PoseSample, PositionSample,

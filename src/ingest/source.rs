@@ -2,14 +2,16 @@
 //! the same tree extracted into a folder. Everything above this module names
 //! files by their path inside the recording (`mav0/imu0/data.csv`).
 
+use crate::log::FileSpan;
 use crate::recording::FrameRef;
 use anyhow::{bail, Context, Result};
 use std::collections::BTreeSet;
 use std::fs::{self, File};
 use std::io::{BufReader, ErrorKind, Read};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use zip::result::ZipError;
-use zip::ZipArchive;
+use zip::{CompressionMethod, ZipArchive};
 
 /// Largest buffer reserved up front from a zip entry's declared size, so a
 /// corrupt header claiming gigabytes cannot make us allocate them.
@@ -25,8 +27,19 @@ pub struct Source {
 enum Backing {
     /// `root` is the folder that holds `mav0/`.
     Folder { root: PathBuf },
-    /// `prefix` is `""` (mav0/ at the archive root) or `"<top>/"`.
-    Zip { archive: ZipArchive<BufReader<File>>, prefix: String },
+    /// `prefix` is `""` (mav0/ at the archive root) or `"<top>/"`. `file`
+    /// is the zip opened a second time, with its own file position, for
+    /// copying stored entries straight from it.
+    Zip { archive: ZipArchive<BufReader<File>>, prefix: String, file: Arc<File> },
+}
+
+/// One camera frame: its PNG bytes and, when they also sit verbatim in a file
+/// of the recording (a folder's PNG file, a zip's stored entry), where, with
+/// their checked CRC-32, so a writer can copy them from that file.
+#[derive(Debug)]
+pub struct Frame {
+    pub png: Vec<u8>,
+    pub span: Option<FileSpan>,
 }
 
 impl Source {
@@ -72,7 +85,9 @@ impl Source {
     pub(crate) fn has_file(&self, inner: &str) -> bool {
         match &self.backing {
             Backing::Folder { root } => root.join(inner).is_file(),
-            Backing::Zip { archive, prefix } => archive.index_for_name(&format!("{prefix}{inner}")).is_some(),
+            Backing::Zip { archive, prefix, .. } => {
+                archive.index_for_name(&format!("{prefix}{inner}")).is_some()
+            }
         }
     }
 
@@ -86,7 +101,7 @@ impl Source {
                 Err(e) if e.kind() == ErrorKind::NotFound => Ok(None),
                 Err(e) => Err(e).with_context(|| format!("reading {described}")),
             },
-            Backing::Zip { archive, prefix } => {
+            Backing::Zip { archive, prefix, .. } => {
                 let mut entry = match archive.by_name(&format!("{prefix}{inner}")) {
                     Ok(entry) => entry,
                     Err(ZipError::FileNotFound) => return Ok(None),
@@ -128,7 +143,7 @@ impl Source {
                 }
                 names
             }
-            Backing::Zip { archive, prefix } => archive
+            Backing::Zip { archive, prefix, .. } => archive
                 .file_names()
                 .filter_map(|name| name.strip_prefix(prefix.as_str())?.strip_prefix("mav0/"))
                 .filter_map(|rest| rest.split_once('/').map(|(folder, _)| folder.to_string()))
@@ -139,13 +154,24 @@ impl Source {
     }
 
     /// The PNG bytes of one frame exactly as stored. A frame listed in
-    /// `data.csv` but absent is an error naming the camera and the file.
-    pub fn read_frame(&mut self, camera: &str, file_name: &str) -> Result<Vec<u8>> {
+    /// `data.csv` but absent is an error naming the camera and the file, a
+    /// zip entry whose bytes fail its CRC-32 one naming the entry.
+    pub fn read_frame(&mut self, camera: &str, file_name: &str) -> Result<Frame> {
         let inner = frame_path(camera, file_name);
-        match self.read(&inner)? {
-            Some(bytes) => Ok(bytes),
-            None => Err(self.missing_frame(camera, file_name)),
-        }
+        let described = self.describe(&inner);
+        let frame = match &mut self.backing {
+            Backing::Folder { root } => {
+                read_file_frame(&root.join(&inner)).with_context(|| format!("reading {described}"))?
+            }
+            Backing::Zip { archive, prefix, file } => match archive.by_name(&format!("{prefix}{inner}")) {
+                Ok(entry) => {
+                    Some(read_zip_frame(entry, file).with_context(|| format!("reading {described}"))?)
+                }
+                Err(ZipError::FileNotFound) => None,
+                Err(e) => return Err(e).with_context(|| format!("reading {described}")),
+            },
+        };
+        frame.ok_or_else(|| self.missing_frame(camera, file_name))
     }
 
     /// Fails on the first listed frame the recording does not hold; a cheap
@@ -163,6 +189,33 @@ impl Source {
             self.describe(&frame_path(camera, file_name))
         )
     }
+}
+
+/// A zip entry's bytes, read to the end so they are checked against the
+/// entry's CRC-32, the polynomial MCAP uses too; an unencrypted stored entry
+/// also gives its span in `file`.
+fn read_zip_frame(mut entry: zip::read::ZipFile<'_, BufReader<File>>, file: &Arc<File>) -> Result<Frame> {
+    let verbatim = entry.compression() == CompressionMethod::Stored && !entry.encrypted();
+    let (offset, crc) = (entry.data_start(), entry.crc32());
+    let mut png = Vec::with_capacity(entry.size().min(MAX_PREALLOCATION) as usize);
+    entry.read_to_end(&mut png).context("corrupt zip entry")?;
+    let span = verbatim.then(|| FileSpan { file: Arc::clone(file), offset, length: png.len() as u64, crc });
+    Ok(Frame { png, span })
+}
+
+/// A frame's file, with its CRC-32 computed here (where a writer needs
+/// it anyway), or `None` when there is no such file.
+fn read_file_frame(path: &Path) -> std::io::Result<Option<Frame>> {
+    let mut file = match File::open(path) {
+        Ok(file) => file,
+        Err(e) if e.kind() == ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(e),
+    };
+    let mut png = Vec::with_capacity(file.metadata()?.len().min(MAX_PREALLOCATION) as usize);
+    file.read_to_end(&mut png)?;
+    let span =
+        FileSpan { file: Arc::new(file), offset: 0, length: png.len() as u64, crc: crc32fast::hash(&png) };
+    Ok(Some(Frame { png, span: Some(span) }))
 }
 
 /// Where a camera's frame lives inside the recording.
@@ -198,7 +251,8 @@ fn open_zip(path: &Path) -> Result<Backing> {
     let archive = ZipArchive::new(BufReader::new(file))
         .with_context(|| format!("{}: not a readable zip archive (truncated or corrupt)", path.display()))?;
     let prefix = zip_prefix(&archive, path)?;
-    Ok(Backing::Zip { archive, prefix })
+    let file = File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    Ok(Backing::Zip { archive, prefix, file: Arc::new(file) })
 }
 
 /// `""` when `mav0/` sits at the archive root, `"<top>/"` when it sits inside

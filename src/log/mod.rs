@@ -38,6 +38,7 @@ pub use reader::{
     read_attachment, read_images, read_json_document, read_metadata, read_recording, read_series, validate,
     LoggedFrame, LoggedRecording,
 };
+pub use sink::FileSpan;
 pub use writer::{LogWriter, WriteStats};
 
 /// Topic names written by [`LogWriter`] and read back by [`read_recording`].

@@ -501,7 +501,7 @@ mod tests {
         // Several image chunks (4 MB each) interleaved in time with the IMU.
         let frame = vec![7u8; 1 << 20];
         for i in 0..12 {
-            writer.write_frame("cam0", 1_000_000_000 + i * 10, &frame).unwrap();
+            writer.write_frame("cam0", 1_000_000_000 + i * 10, &frame, None).unwrap();
         }
         writer.end_stream().unwrap();
         for i in 100..200 {

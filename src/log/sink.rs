@@ -21,8 +21,9 @@ use binrw::{BinWrite, Endian};
 use mcap::records::{self, op, MessageHeader, MessageIndexEntry};
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
-use std::io::{BufWriter, Cursor, Write};
+use std::io::{BufWriter, Cursor, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 /// Uncompressed chunk size: big enough for zstd to work well, small enough to
 /// keep memory bounded and to let readers skip what they do not need.
@@ -157,6 +158,26 @@ impl Output {
         Ok(())
     }
 
+    /// Appends the bytes of `span`, copied file to file by the kernel
+    /// (`std::io::copy` uses `copy_file_range` and falls back to read and
+    /// write where the file systems cannot), so they never pass through our
+    /// memory; their CRC is the one the reader checked.
+    fn splice(&mut self, span: &FileSpan) -> std::io::Result<()> {
+        self.file.flush()?;
+        let mut source: &File = &span.file;
+        source.seek(SeekFrom::Start(span.offset))?;
+        let copied = std::io::copy(&mut source.take(span.length), self.file.get_mut())?;
+        if copied != span.length {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::UnexpectedEof,
+                format!("the source file ended {} bytes early", span.length - copied),
+            ));
+        }
+        self.crc.combine(&crc32fast::Hasher::new_with_initial_len(span.crc, span.length));
+        self.position += span.length;
+        Ok(())
+    }
+
     /// Opcode and length of a record whose body follows.
     fn record_start(&mut self, opcode: u8, body_length: u64) -> std::io::Result<()> {
         let mut start = [0u8; 9];
@@ -175,12 +196,60 @@ impl Output {
     }
 }
 
-/// The chunk being filled: its records, uncompressed.
+/// Bytes that sit verbatim in a file: `length` bytes at `offset`, whose
+/// CRC-32 the reader has checked. A stored chunk copies them from the file
+/// when it is written rather than holding them in memory.
+#[derive(Debug, Clone)]
+pub struct FileSpan {
+    pub file: Arc<File>,
+    pub offset: u64,
+    pub length: u64,
+    pub crc: u32,
+}
+
+/// A [`FileSpan`] that belongs in the open chunk's records after the first
+/// `at` bytes of the buffer.
+struct Splice {
+    at: usize,
+    span: FileSpan,
+}
+
+/// A stored chunk's records in write order: a range of the buffer with its
+/// CRC, or a splice.
+enum Piece<'a> {
+    Buffer(std::ops::Range<usize>, crc32fast::Hasher),
+    Splice(&'a FileSpan),
+}
+
+/// The chunk being filled: its records, uncompressed. In a stored chunk,
+/// large payloads are [`Splice`]s: the records are `records` with each
+/// splice's bytes inserted at its place.
 struct OpenChunk {
     records: Vec<u8>,
+    splices: Vec<Splice>,
+    /// Bytes of all splices together.
+    spliced_length: u64,
     compression: ChunkCompression,
     /// Smallest and largest log time in the chunk.
     bounds: Option<(u64, u64)>,
+}
+
+impl OpenChunk {
+    /// Size of the records, splices included.
+    fn len(&self) -> u64 {
+        self.records.len() as u64 + self.spliced_length
+    }
+
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    fn clear(&mut self) {
+        self.records.clear();
+        self.splices.clear();
+        self.spliced_length = 0;
+        self.bounds = None;
+    }
 }
 
 pub struct McapSink {
@@ -260,6 +329,8 @@ impl McapSink {
             path: path.to_path_buf(),
             chunk: OpenChunk {
                 records: Vec::with_capacity(CHUNK_SIZE + CHUNK_SLACK),
+                splices: Vec::new(),
+                spliced_length: 0,
                 compression: ChunkCompression::Zstd,
                 bounds: None,
             },
@@ -420,22 +491,25 @@ impl McapSink {
     }
 
     /// Appends one Message record to the open chunk, its data written by
-    /// `encode` straight into the chunk buffer. Starts a new chunk when the
-    /// open one is full or stores its chunks differently.
+    /// `encode` straight into the chunk buffer and ended by the bytes of
+    /// `tail`, spliced in when the chunk is written. Starts a new chunk when
+    /// the open one is full or stores its chunks differently.
     fn append_message(
         &mut self,
         slot: usize,
         header: MessageHeader,
         encode: impl FnOnce(&mut Vec<u8>) -> Result<()>,
+        tail: Option<&FileSpan>,
     ) -> Result<()> {
         let compression = self.channels[slot].compression;
         let chunk = &self.chunk;
-        if !chunk.records.is_empty() && (chunk.compression != compression || chunk.records.len() > CHUNK_SIZE)
-        {
+        if !chunk.is_empty() && (chunk.compression != compression || chunk.len() > CHUNK_SIZE as u64) {
             self.end_chunk()?;
         }
-        self.chunk.compression = compression;
-        let records = &mut self.chunk.records;
+        let chunk = &mut self.chunk;
+        chunk.compression = compression;
+        let offset = chunk.len();
+        let records = &mut chunk.records;
         let start = records.len();
         records.push(op::MESSAGE);
         records.extend_from_slice(&[0; 8]); // length, set below
@@ -447,13 +521,18 @@ impl McapSink {
             records.truncate(start);
             return Err(e);
         }
-        let length = (records.len() - start - 9) as u64;
+        let tail_length = tail.map_or(0, |span| span.length);
+        let length = (records.len() - start - 9) as u64 + tail_length;
         records[start + 1..start + 9].copy_from_slice(&length.to_le_bytes());
-        extend_bounds(&mut self.chunk.bounds, header.log_time);
+        if let Some(span) = tail {
+            chunk.splices.push(Splice { at: records.len(), span: span.clone() });
+            chunk.spliced_length += tail_length;
+        }
+        extend_bounds(&mut chunk.bounds, header.log_time);
         extend_bounds(&mut self.bounds, header.log_time);
         let channel = &mut self.channels[slot];
         channel.message_count += 1;
-        channel.index.push(MessageIndexEntry { log_time: header.log_time, offset: start as u64 });
+        channel.index.push(MessageIndexEntry { log_time: header.log_time, offset });
         Ok(())
     }
 
@@ -466,6 +545,7 @@ impl McapSink {
         schema: impl FnOnce() -> Result<(String, String, Vec<u8>)>,
         message_encoding: &str,
         encode: impl FnOnce(&mut Vec<u8>) -> Result<()>,
+        tail: Option<&FileSpan>,
     ) -> Result<()> {
         let time = log_time(t_ns).with_context(|| format!("message on {topic}"))?;
         let slot = self.channel(topic, schema, message_encoding)?;
@@ -477,7 +557,7 @@ impl McapSink {
             publish_time: time,
         };
         channel.next_sequence = channel.next_sequence.wrapping_add(1);
-        self.append_message(slot, header, encode)
+        self.append_message(slot, header, encode, tail)
             .with_context(|| format!("writing a message on {topic} at {t_ns} ns to {}", self.path.display()))
     }
 
@@ -487,23 +567,35 @@ impl McapSink {
         let Some(&slot) = self.channel_by_id.get(&header.channel_id) else {
             bail!("message {} names channel {}, which was never added", header.sequence, header.channel_id);
         };
-        self.append_message(slot, *header, |records| {
-            records.extend_from_slice(data);
-            Ok(())
-        })
+        self.append_message(
+            slot,
+            *header,
+            |records| {
+                records.extend_from_slice(data);
+                Ok(())
+            },
+            None,
+        )
     }
 
     /// Writes a Foxglove protobuf message.
     pub fn write_protobuf<T: foxglove::Encode>(&mut self, topic: &str, t_ns: i64, message: &T) -> Result<()> {
-        self.write_message(topic, t_ns, protobuf_schema::<T>, "protobuf", |records| {
-            encode_protobuf(records, topic, message)
-        })
+        self.write_message(
+            topic,
+            t_ns,
+            protobuf_schema::<T>,
+            "protobuf",
+            |records| encode_protobuf(records, topic, message),
+            None,
+        )
     }
 
     /// Writes a Foxglove protobuf message whose bytes field `field_number` is
     /// left empty in `message` and appended here from `bytes`: protobuf
     /// accepts fields in any order, and this saves copying large payloads
-    /// (images) into an owned `Bytes` first.
+    /// (images) into an owned `Bytes` first. When `bytes` are also `span` of
+    /// a file and the topic's chunks are stored, they are copied from that
+    /// file when the chunk is written and never held in the chunk buffer.
     pub fn write_protobuf_with_bytes<T: foxglove::Encode>(
         &mut self,
         topic: &str,
@@ -511,12 +603,30 @@ impl McapSink {
         message: &T,
         field_number: u32,
         bytes: &[u8],
+        span: Option<&FileSpan>,
     ) -> Result<()> {
-        self.write_message(topic, t_ns, protobuf_schema::<T>, "protobuf", |records| {
-            encode_protobuf(records, topic, message)?;
-            append_bytes_field(records, field_number, bytes);
-            Ok(())
-        })
+        if let Some(span) = span {
+            if span.length != bytes.len() as u64 {
+                bail!("a payload of {} bytes on {topic} names a file span of {}", bytes.len(), span.length);
+            }
+        }
+        let slot = self.channel(topic, protobuf_schema::<T>, "protobuf")?;
+        let tail = span.filter(|_| self.channels[slot].compression == ChunkCompression::Stored);
+        self.write_message(
+            topic,
+            t_ns,
+            protobuf_schema::<T>,
+            "protobuf",
+            |records| {
+                encode_protobuf(records, topic, message)?;
+                push_bytes_field_key(records, field_number, bytes.len());
+                if tail.is_none() {
+                    records.extend_from_slice(bytes);
+                }
+                Ok(())
+            },
+            tail,
+        )
     }
 
     /// Writes a ROS 2 message in CDR little-endian.
@@ -528,10 +638,11 @@ impl McapSink {
         message: &T,
     ) -> Result<()> {
         let schema = || Ok((spec.name.to_string(), spec.encoding.to_string(), spec.data.to_vec()));
-        self.write_message(topic, t_ns, schema, spec.message_encoding, |records| {
+        let encode = |records: &mut Vec<u8>| {
             cdr::serialize_into::<_, _, _, cdr::CdrLe>(records, message, cdr::Infinite)
                 .with_context(|| format!("encoding a message on {topic}"))
-        })
+        };
+        self.write_message(topic, t_ns, schema, spec.message_encoding, encode, None)
     }
 
     /// A Metadata record, outside any chunk.
@@ -588,7 +699,7 @@ impl McapSink {
     /// Writes the open chunk, if it holds anything, followed by its message
     /// indexes, so the next messages start a new chunk.
     pub fn end_chunk(&mut self) -> Result<()> {
-        if self.chunk.records.is_empty() {
+        if self.chunk.is_empty() {
             return Ok(());
         }
         self.write_chunk().with_context(|| format!("writing a chunk to {}", self.path.display()))
@@ -596,13 +707,35 @@ impl McapSink {
 
     fn write_chunk(&mut self) -> Result<()> {
         let chunk_start = self.out.position;
-        let records = &self.chunk.records;
+        let chunk = &self.chunk;
+        let records = &chunk.records;
+        // The records CRC, from the buffer's pieces and the splices' checked CRCs.
+        let mut pieces = Vec::with_capacity(2 * chunk.splices.len() + 1);
+        let mut piece_start = 0;
+        for splice in &chunk.splices {
+            pieces.push(Piece::Buffer(piece_start..splice.at, crc32fast::Hasher::new()));
+            pieces.push(Piece::Splice(&splice.span));
+            piece_start = splice.at;
+        }
+        pieces.push(Piece::Buffer(piece_start..records.len(), crc32fast::Hasher::new()));
         let mut records_crc = crc32fast::Hasher::new();
-        records_crc.update(records);
-        let compression = self.chunk.compression;
+        for piece in &mut pieces {
+            match piece {
+                Piece::Buffer(range, hasher) => {
+                    hasher.update(&records[range.clone()]);
+                    records_crc.combine(hasher);
+                }
+                Piece::Splice(span) => {
+                    records_crc.combine(&crc32fast::Hasher::new_with_initial_len(span.crc, span.length))
+                }
+            }
+        }
+        let compression = chunk.compression;
         let payload: &[u8] = match compression {
             ChunkCompression::Stored => records,
             ChunkCompression::Zstd => {
+                // Only stored chunks take splices.
+                debug_assert!(chunk.splices.is_empty());
                 self.compressed.clear();
                 self.compressed.reserve(zstd::zstd_safe::compress_bound(records.len()));
                 self.zstd
@@ -611,22 +744,30 @@ impl McapSink {
                 &self.compressed
             }
         };
-        let (start_time, end_time) = self.chunk.bounds.unwrap_or((0, 0));
+        let payload_length = payload.len() as u64 + chunk.spliced_length;
+        let (start_time, end_time) = chunk.bounds.unwrap_or((0, 0));
         let header = records::ChunkHeader {
             message_start_time: start_time,
             message_end_time: end_time,
-            uncompressed_size: records.len() as u64,
-            uncompressed_crc: records_crc.clone().finalize(),
+            uncompressed_size: chunk.len(),
+            uncompressed_crc: records_crc.finalize(),
             compression: compression.name().to_string(),
-            compressed_size: payload.len() as u64,
+            compressed_size: payload_length,
         };
         encode_body(&mut self.scratch, &header)?;
         let out = &mut self.out;
-        out.record_start(op::CHUNK, (self.scratch.len() + payload.len()) as u64)?;
+        out.record_start(op::CHUNK, self.scratch.len() as u64 + payload_length)?;
         out.write(&self.scratch)?;
         match compression {
-            // Stored bytes are the records, whose CRC is already known.
-            ChunkCompression::Stored => out.write_hashed(payload, &records_crc)?,
+            // Stored bytes are the records, whose pieces' CRCs are already known.
+            ChunkCompression::Stored => {
+                for piece in &pieces {
+                    match piece {
+                        Piece::Buffer(range, hasher) => out.write_hashed(&records[range.clone()], hasher)?,
+                        Piece::Splice(span) => out.splice(span)?,
+                    }
+                }
+            }
             ChunkCompression::Zstd => out.write(payload)?,
         }
         let chunk_length = out.position - chunk_start;
@@ -660,8 +801,7 @@ impl McapSink {
             compressed_size: header.compressed_size,
             uncompressed_size: header.uncompressed_size,
         });
-        self.chunk.records.clear();
-        self.chunk.bounds = None;
+        self.chunk.clear();
         self.out.start_writeback();
         Ok(())
     }
@@ -777,11 +917,11 @@ fn encode_protobuf<T: foxglove::Encode>(buffer: &mut Vec<u8>, topic: &str, messa
         .with_context(|| format!("encoding a message on {topic}"))
 }
 
-/// Appends a length-delimited protobuf field (wire type 2).
-fn append_bytes_field(buffer: &mut Vec<u8>, field_number: u32, bytes: &[u8]) {
+/// Appends the key and length of a length-delimited protobuf field (wire
+/// type 2) of `length` bytes; the bytes follow.
+fn push_bytes_field_key(buffer: &mut Vec<u8>, field_number: u32, length: usize) {
     push_varint(buffer, u64::from(field_number) << 3 | 2);
-    push_varint(buffer, bytes.len() as u64);
-    buffer.extend_from_slice(bytes);
+    push_varint(buffer, length as u64);
 }
 
 fn push_varint(buffer: &mut Vec<u8>, mut value: u64) {
@@ -812,7 +952,7 @@ mod tests {
             format: "png".into(),
         };
         for k in 0..40 {
-            sink.write_protobuf_with_bytes("/cam0/image_raw", k, &header, 2, &frame).unwrap();
+            sink.write_protobuf_with_bytes("/cam0/image_raw", k, &header, 2, &frame, None).unwrap();
         }
         // 40 MB in 4 MiB chunks: writeback started at least twice (every 16 MiB).
         assert!(sink.out.writeback_from >= 2 * WRITEBACK_STEP, "{}", sink.out.writeback_from);
@@ -834,7 +974,8 @@ mod tests {
         };
         let mut buffer = Vec::new();
         foxglove::Encode::encode(&message, &mut buffer).unwrap();
-        append_bytes_field(&mut buffer, 2, &payload);
+        push_bytes_field_key(&mut buffer, 2, payload.len());
+        buffer.extend_from_slice(&payload);
         let back = CompressedImage::decode(&buffer[..]).unwrap();
         assert_eq!(&back.data[..], &payload[..]);
         assert_eq!(back.frame_id, "cam0");

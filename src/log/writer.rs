@@ -4,7 +4,7 @@ use super::schemas::{
     float64_array, foxglove_pose, foxglove_time, ros_time, wxyz_to_xyzw, RosHeader, RosImu, RosQuaternion,
     RosVector3, FLOAT64_MULTI_ARRAY_SCHEMA, IMU_SCHEMA, NO_ORIENTATION_COVARIANCE,
 };
-use super::sink::{ChunkCompression, McapSink};
+use super::sink::{ChunkCompression, FileSpan, McapSink};
 use super::{
     frames, topics, CAMERA_CALIBRATION_TOPIC_SUFFIX, IMAGE_TOPIC_SUFFIX, RECORDING_METADATA,
     SENSOR_METADATA_PREFIX,
@@ -147,8 +147,16 @@ impl LogWriter {
     }
 
     /// `/<camera>/image_raw` as CompressedImage, format png, frame `<camera>`;
-    /// the PNG bytes go in as given, never re-encoded.
-    pub fn write_frame(&mut self, camera: &str, t_ns: i64, png: &[u8]) -> Result<()> {
+    /// the PNG bytes go in as given, never re-encoded. `span` says where they
+    /// sit verbatim in a file, so they can be copied from there file to file
+    /// (see [`McapSink::write_protobuf_with_bytes`]).
+    pub fn write_frame(
+        &mut self,
+        camera: &str,
+        t_ns: i64,
+        png: &[u8],
+        span: Option<&FileSpan>,
+    ) -> Result<()> {
         if !self.image_topics.contains_key(camera) {
             let topic = format!("/{camera}{IMAGE_TOPIC_SUFFIX}");
             // PNG is compressed already: zstd would cost 2-3x the time to save ~5%.
@@ -164,7 +172,7 @@ impl LogWriter {
             format: "png".to_string(),
         };
         // Field 2 of foxglove.CompressedImage is `data`.
-        self.sink.write_protobuf_with_bytes(topic, t_ns, &header, 2, png)
+        self.sink.write_protobuf_with_bytes(topic, t_ns, &header, 2, png, span)
     }
 
     /// `/<camera>/camera_info` as CameraCalibration at `t_ns`, in the

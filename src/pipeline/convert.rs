@@ -86,9 +86,9 @@ pub fn convert(opts: &ConvertOptions) -> Result<ConvertSummary> {
     for camera in &recording.cameras {
         for frame in &camera.frames {
             interrupt::check()?;
-            let png = source.read_frame(&camera.name, &frame.file_name)?;
-            image_bytes += png.len() as u64;
-            writer.write_frame(&camera.name, frame.t_ns, &png)?;
+            let image = source.read_frame(&camera.name, &frame.file_name)?;
+            image_bytes += image.png.len() as u64;
+            writer.write_frame(&camera.name, frame.t_ns, &image.png, image.span.as_ref())?;
             bar.inc(1);
         }
         writer.end_stream()?;
