@@ -110,6 +110,73 @@ fn generated_frames_come_back_byte_identical() {
     }
 }
 
+/// Rewrites the zip at `path` with every entry deflated, PNGs included, so
+/// its frames cannot be copied verbatim from the archive.
+fn deflate_every_entry(path: &Path) {
+    use std::io::{Read, Write};
+    let mut archive = zip::ZipArchive::new(fs::File::open(path).unwrap()).unwrap();
+    let deflated = path.with_extension("deflated");
+    let mut writer = zip::ZipWriter::new(fs::File::create(&deflated).unwrap());
+    let options =
+        zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Deflated);
+    for index in 0..archive.len() {
+        let mut entry = archive.by_index(index).unwrap();
+        let mut bytes = Vec::new();
+        entry.read_to_end(&mut bytes).unwrap();
+        writer.start_file(entry.name(), options).unwrap();
+        writer.write_all(&bytes).unwrap();
+    }
+    writer.finish().unwrap();
+    fs::rename(&deflated, path).unwrap();
+}
+
+/// Frames of a stored zip entry or of a folder's file are copied file to
+/// file; a deflated entry goes through memory. All three give the frames
+/// back byte for byte, and the two zips the very same file.
+#[test]
+fn frames_copied_from_the_input_file_give_the_same_output_as_frames_in_memory() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = common::synthetic_recording(dir.path(), 40, 96, 64);
+    let zip = dir.path().join("rec.zip");
+    common::official_zip(&seq, &zip, false);
+    let from_stored = dir.path().join("stored.mcap");
+    convert_ok(&["convert", s(&zip), s(&from_stored), "--quiet"]);
+    deflate_every_entry(&zip);
+    let from_deflated = dir.path().join("deflated.mcap");
+    convert_ok(&["convert", s(&zip), s(&from_deflated), "--quiet"]);
+    assert!(fs::read(&from_stored).unwrap() == fs::read(&from_deflated).unwrap(), "the outputs differ");
+    let from_folder = dir.path().join("folder.mcap");
+    convert_ok(&["convert", s(&seq), s(&from_folder), "--quiet"]);
+    let images = kanodo::log::read_images(&from_stored).unwrap();
+    assert_eq!(images.len(), 80);
+    assert!(images == kanodo::log::read_images(&from_folder).unwrap(), "folder frames differ");
+    for mcap in [&from_stored, &from_folder] {
+        kanodo::log::validate(mcap).unwrap();
+    }
+}
+
+#[test]
+fn corrupt_stored_png_entry_is_an_error_naming_the_entry() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = common::synthetic_recording(dir.path(), 3, 64, 40);
+    let zip = dir.path().join("rec.zip");
+    common::official_zip(&seq, &zip, false);
+    let listing = fs::read_to_string(seq.join("mav0/cam1/data.csv")).unwrap();
+    let second = listing.lines().filter(|l| !l.starts_with('#')).nth(1).unwrap();
+    let name = format!("mav0/cam1/data/{}", second.split(',').nth(1).unwrap().trim());
+    let (start, length) = {
+        let mut archive = zip::ZipArchive::new(fs::File::open(&zip).unwrap()).unwrap();
+        let entry = archive.by_name(&name).unwrap();
+        assert_eq!(entry.compression(), zip::CompressionMethod::Stored);
+        (entry.data_start() as usize, entry.size() as usize)
+    };
+    let mut bytes = fs::read(&zip).unwrap();
+    bytes[start + length / 2] ^= 0x01;
+    fs::write(&zip, &bytes).unwrap();
+    let out = tempfile::tempdir().unwrap();
+    assert_fails(&zip, out.path(), &[], &[&format!("rec.zip:{name}"), "corrupt zip entry"]);
+}
+
 /// Runs a convert that must fail, and checks the message and that nothing
 /// was left at the output path.
 fn assert_fails(input: &Path, out_dir: &Path, extra: &[&str], expected: &[&str]) {

@@ -963,6 +963,69 @@ mod tests {
         assert_eq!(count, 40);
     }
 
+    /// Writes `frames` on a camera topic of `compression`, each payload
+    /// given as bytes, or also as its span in `source` when `spliced`.
+    fn write_frames(
+        path: &Path,
+        compression: ChunkCompression,
+        frames: &[Vec<u8>],
+        source: &Arc<File>,
+        spliced: bool,
+    ) -> Result<()> {
+        let mut sink = McapSink::create(path)?;
+        sink.set_topic_compression("/cam0/image_raw", compression);
+        sink.write_protobuf("/tf_static", 0, &CompressedImage::default())?;
+        let header = CompressedImage { frame_id: "cam0".into(), format: "png".into(), ..Default::default() };
+        let mut offset = 0;
+        for (k, frame) in frames.iter().enumerate() {
+            let crc = crc32fast::hash(frame);
+            let span = FileSpan { file: Arc::clone(source), offset, length: frame.len() as u64, crc };
+            offset += frame.len() as u64;
+            let span = spliced.then_some(&span);
+            sink.write_protobuf_with_bytes("/cam0/image_raw", k as i64, &header, 2, frame, span)?;
+        }
+        sink.finish()?;
+        Ok(())
+    }
+
+    #[test]
+    fn payloads_copied_from_a_file_give_the_same_bytes_as_payloads_in_memory() {
+        let dir = tempfile::tempdir().unwrap();
+        // 30 frames of 0.3 MB: several chunks, frames of differing bytes.
+        let frames: Vec<Vec<u8>> = (0..30u32)
+            .map(|k| (0..300_000u32).map(|i| (i.wrapping_mul(k + 7) >> 3) as u8).collect())
+            .collect();
+        let source_path = dir.path().join("frames.bin");
+        std::fs::write(&source_path, frames.concat()).unwrap();
+        let source = Arc::new(File::open(&source_path).unwrap());
+        for compression in [ChunkCompression::Stored, ChunkCompression::Zstd] {
+            let in_memory = dir.path().join("in_memory.mcap");
+            let spliced = dir.path().join("spliced.mcap");
+            write_frames(&in_memory, compression, &frames, &source, false).unwrap();
+            write_frames(&spliced, compression, &frames, &source, true).unwrap();
+            let bytes = std::fs::read(&spliced).unwrap();
+            assert!(bytes == std::fs::read(&in_memory).unwrap(), "{compression:?}: the files differ");
+            crate::log::validate(&spliced).unwrap();
+        }
+    }
+
+    #[test]
+    fn a_source_file_shorter_than_its_span_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let frames = vec![vec![1u8; 1000], vec![2u8; 1000]];
+        let source_path = dir.path().join("frames.bin");
+        // One byte short of the second frame.
+        std::fs::write(&source_path, &frames.concat()[..1999]).unwrap();
+        let source = Arc::new(File::open(&source_path).unwrap());
+        let path = dir.path().join("out.mcap");
+        let error = write_frames(&path, ChunkCompression::Stored, &frames, &source, true).unwrap_err();
+        let message = format!("{error:#}");
+        assert!(
+            message.contains("writing a chunk to") && message.contains("ended 1 bytes early"),
+            "{message}"
+        );
+    }
+
     #[test]
     fn appended_bytes_field_decodes_as_the_message_field() {
         let payload: Vec<u8> = (0..1000u32).map(|i| (i * 7 % 251) as u8).collect();
