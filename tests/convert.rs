@@ -136,9 +136,14 @@ fn deflate_every_entry(path: &Path) {
 #[test]
 fn frames_copied_from_the_input_file_give_the_same_output_as_frames_in_memory() {
     let dir = tempfile::tempdir().unwrap();
-    let seq = common::synthetic_recording(dir.path(), 40, 96, 64);
+    // Frames of 480x360 are about 100 kB, large enough to be copied file to
+    // file (smaller ones go through the chunk buffer).
+    let seq = common::synthetic_recording(dir.path(), 20, 480, 360);
     let zip = dir.path().join("rec.zip");
     common::official_zip(&seq, &zip, false);
+    let sizes =
+        fs::read_dir(seq.join("mav0/cam0/data")).unwrap().map(|e| e.unwrap().metadata().unwrap().len());
+    assert!(sizes.min().unwrap() > 64 << 10, "frames too small to be copied file to file");
     let from_stored = dir.path().join("stored.mcap");
     convert_ok(&["convert", s(&zip), s(&from_stored), "--quiet"]);
     deflate_every_entry(&zip);
@@ -148,7 +153,7 @@ fn frames_copied_from_the_input_file_give_the_same_output_as_frames_in_memory() 
     let from_folder = dir.path().join("folder.mcap");
     convert_ok(&["convert", s(&seq), s(&from_folder), "--quiet"]);
     let images = kanodo::log::read_images(&from_stored).unwrap();
-    assert_eq!(images.len(), 80);
+    assert_eq!(images.len(), 40);
     assert!(images == kanodo::log::read_images(&from_folder).unwrap(), "folder frames differ");
     for mcap in [&from_stored, &from_folder] {
         kanodo::log::validate(mcap).unwrap();

@@ -207,6 +207,12 @@ pub struct FileSpan {
     pub crc: u32,
 }
 
+/// Smallest payload spliced rather than copied into the chunk buffer: a
+/// splice costs a system call, and holds its file open until the chunk is
+/// written (for a folder input, one file per frame), so a chunk holds at
+/// most (4 MiB + slack) / 64 KiB = 80 of them.
+const MIN_SPLICE: u64 = 64 << 10;
+
 /// A [`FileSpan`] that belongs in the open chunk's records after the first
 /// `at` bytes of the buffer.
 struct Splice {
@@ -611,7 +617,8 @@ impl McapSink {
             }
         }
         let slot = self.channel(topic, protobuf_schema::<T>, "protobuf")?;
-        let tail = span.filter(|_| self.channels[slot].compression == ChunkCompression::Stored);
+        let stored = self.channels[slot].compression == ChunkCompression::Stored;
+        let tail = span.filter(|span| stored && span.length >= MIN_SPLICE);
         self.write_message(
             topic,
             t_ns,
@@ -991,10 +998,11 @@ mod tests {
     #[test]
     fn payloads_copied_from_a_file_give_the_same_bytes_as_payloads_in_memory() {
         let dir = tempfile::tempdir().unwrap();
-        // 30 frames of 0.3 MB: several chunks, frames of differing bytes.
-        let frames: Vec<Vec<u8>> = (0..30u32)
-            .map(|k| (0..300_000u32).map(|i| (i.wrapping_mul(k + 7) >> 3) as u8).collect())
-            .collect();
+        // 30 frames of 0.3 MB (spliced) between small ones (copied): several
+        // chunks, frames of differing bytes.
+        let frame = |k: u32, size: u32| (0..size).map(|i| (i.wrapping_mul(k + 7) >> 3) as u8).collect();
+        let frames: Vec<Vec<u8>> =
+            (0..60u32).map(|k| frame(k, if k % 2 == 0 { 300_000 } else { 1_000 })).collect();
         let source_path = dir.path().join("frames.bin");
         std::fs::write(&source_path, frames.concat()).unwrap();
         let source = Arc::new(File::open(&source_path).unwrap());
@@ -1012,10 +1020,10 @@ mod tests {
     #[test]
     fn a_source_file_shorter_than_its_span_is_an_error() {
         let dir = tempfile::tempdir().unwrap();
-        let frames = vec![vec![1u8; 1000], vec![2u8; 1000]];
+        let frames = vec![vec![1u8; 100_000], vec![2u8; 100_000]];
         let source_path = dir.path().join("frames.bin");
         // One byte short of the second frame.
-        std::fs::write(&source_path, &frames.concat()[..1999]).unwrap();
+        std::fs::write(&source_path, &frames.concat()[..199_999]).unwrap();
         let source = Arc::new(File::open(&source_path).unwrap());
         let path = dir.path().join("out.mcap");
         let error = write_frames(&path, ChunkCompression::Stored, &frames, &source, true).unwrap_err();
