@@ -8,13 +8,15 @@
 //!
 //! `KANODO_PROPTEST_CASES` sets the cases per test (default 256, which keeps
 //! the whole file well under a minute in CI); a failing case is shrunk and
-//! printed by proptest.
+//! printed by proptest. The cases come from a fixed seed, so CI runs the same
+//! ones every time; `KANODO_PROPTEST_RANDOM=1` draws new ones (for long
+//! hunting runs).
 
 mod common;
 
 use kanodo::ingest::IngestOptions;
 use proptest::prelude::*;
-use proptest::test_runner::{Config, TestCaseError, TestRunner};
+use proptest::test_runner::{Config, RngAlgorithm, TestCaseError, TestRng, TestRunner};
 use std::fs;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
@@ -30,7 +32,12 @@ fn cases() -> u32 {
 }
 
 fn runner() -> TestRunner {
-    TestRunner::new(Config { cases: cases(), failure_persistence: None, ..Config::default() })
+    let config = Config { cases: cases(), failure_persistence: None, ..Config::default() };
+    if std::env::var_os("KANODO_PROPTEST_RANDOM").is_some_and(|v| v == "1") {
+        TestRunner::new(config)
+    } else {
+        TestRunner::new_with_rng(config, TestRng::deterministic_rng(RngAlgorithm::ChaCha))
+    }
 }
 
 /// One change to a file's bytes; positions are fractions of its length, so

@@ -47,7 +47,7 @@ fn numbers<const N: usize>(mapping: &serde_yaml::Mapping, key: &str, label: &str
         bail!("{label}: field `{key}` is missing (expected a list of {N} numbers)");
     };
     let Value::Sequence(items) = value else {
-        bail!("{label}: field `{key}` is `{}`, expected a list of {N} numbers", render(value));
+        bail!("{label}: field `{key}` is `{}`, expected a list of {N} numbers", shown(value));
     };
     if items.len() != N {
         bail!("{label}: field `{key}` has {} numbers, expected {N}", items.len());
@@ -56,7 +56,7 @@ fn numbers<const N: usize>(mapping: &serde_yaml::Mapping, key: &str, label: &str
     for (index, (slot, item)) in out.iter_mut().zip(items).enumerate() {
         match item.as_f64() {
             Some(number) if number.is_finite() => *slot = number,
-            _ => bail!("{label}: field `{key}[{index}]` is `{}`, not a finite number", render(item)),
+            _ => bail!("{label}: field `{key}[{index}]` is `{}`, not a finite number", shown(item)),
         }
     }
     Ok(out)
@@ -66,7 +66,7 @@ fn positive_number(mapping: &serde_yaml::Mapping, key: &str, label: &str) -> Res
     match mapping.get(key) {
         Some(value) => match value.as_f64() {
             Some(number) if number.is_finite() && number > 0.0 => Ok(number),
-            _ => bail!("{label}: field `{key}` is `{}`, not a positive number", render(value)),
+            _ => bail!("{label}: field `{key}` is `{}`, not a positive number", shown(value)),
         },
         None => bail!("{label}: field `{key}` is missing"),
     }
@@ -82,7 +82,7 @@ pub(crate) fn pinhole_camera(config: &SensorConfig, label: &str) -> Result<Optio
     }
     if let Some(model) = mapping.get("camera_model") {
         if model.as_str() != Some("pinhole") {
-            bail!("{label}: field `camera_model` is `{}`; only `pinhole` is supported", render(model));
+            bail!("{label}: field `camera_model` is `{}`; only `pinhole` is supported", shown(model));
         }
     }
     let [width, height] = numbers::<2>(&mapping, "resolution", label)?;
@@ -100,7 +100,7 @@ pub(crate) fn pinhole_camera(config: &SensorConfig, label: &str) -> Result<Optio
         Some("equidistant") => LensDistortion::Equidistant(coefficients),
         other => bail!(
             "{label}: field `distortion_model` is `{}`; expected radial-tangential or equidistant",
-            other.unwrap_or("")
+            other.unwrap_or("").escape_debug()
         ),
     };
     Ok(Some(PinholeCamera {
@@ -153,6 +153,12 @@ fn flatten(prefix: &str, mapping: &serde_yaml::Mapping, out: &mut Vec<(String, S
     }
 }
 
+/// A value as an error message quotes it: on one line, control characters
+/// escaped, so a broken file still gives a one-line error.
+fn shown(value: &Value) -> String {
+    render(value).escape_debug().to_string()
+}
+
 fn render(value: &Value) -> String {
     match value {
         Value::Null => String::new(),
@@ -175,7 +181,7 @@ fn parse_t_bs(value: &Value) -> std::result::Result<[f64; 16], String> {
     for dimension in ["rows", "cols"] {
         if let Some(size) = value.get(dimension) {
             if size.as_u64() != Some(4) {
-                return Err(format!("{dimension} must be 4, found {}", render(size)));
+                return Err(format!("{dimension} must be 4, found {}", shown(size)));
             }
         }
     }
@@ -189,7 +195,7 @@ fn parse_t_bs(value: &Value) -> std::result::Result<[f64; 16], String> {
     for (index, (slot, item)) in matrix.iter_mut().zip(data).enumerate() {
         match item.as_f64() {
             Some(number) if number.is_finite() => *slot = number,
-            _ => return Err(format!("`data[{index}]` is `{}`, not a finite number", render(item))),
+            _ => return Err(format!("`data[{index}]` is `{}`, not a finite number", shown(item))),
         }
     }
     Ok(matrix)
@@ -271,6 +277,17 @@ mod tests {
         let err = imu_noise(&config, "imu0/sensor.yaml").unwrap_err().to_string();
         assert_eq!(err, "imu0/sensor.yaml: field `rate_hz` is missing");
         assert_eq!(imu_noise(&parse_sensor_config("cam0", "x", CAMERA.into()).unwrap(), "x").unwrap(), None);
+    }
+
+    #[test]
+    fn a_value_spanning_lines_gives_a_one_line_error() {
+        // Found by tests/properties.rs.
+        // A double-quoted YAML scalar may hold a line break (`\n` escape).
+        let text = "rate_hz: 200\ngyroscope_noise_density: \"1.6968e-04\\n2.0e-3\"\naccelerometer_noise_density: 2.0e-3\n";
+        let config = parse_sensor_config("imu0", "x", text.to_string()).unwrap();
+        let err = imu_noise(&config, "imu0/sensor.yaml").unwrap_err().to_string();
+        assert!(!err.contains('\n'), "{err}");
+        assert!(err.contains("field `gyroscope_noise_density`"), "{err}");
     }
 
     #[test]
