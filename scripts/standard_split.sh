@@ -9,6 +9,7 @@
 #   DATA_DIR  EuRoC sequences as folders (default $EUROC_DIR, else ../shared/data/euroc);
 #             sequences missing there are taken from fixtures/euroc/ when bundled.
 # env: SEEDS (default 42,43,44,45,46), MAX_EPOCHS (default 30), MODELS (default "mlp kan"),
+#      DESIGN (direct or linear-residual, default direct; see `kanodo train --help`),
 #      OUT (work folder, default standard-split), KANODO (the binary).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -17,6 +18,7 @@ OUT=${OUT:-standard-split}
 SEEDS=${SEEDS:-42,43,44,45,46}
 MAX_EPOCHS=${MAX_EPOCHS:-30}
 MODELS=${MODELS:-mlp kan}
+DESIGN=${DESIGN:-direct}
 KANODO=${KANODO:-target/release/kanodo}
 TRAIN=(MH_01_easy MH_03_medium MH_05_difficult V1_02_medium V2_01_easy V2_03_difficult)
 TEST=(MH_02_easy MH_04_difficult V1_01_easy V1_03_difficult V2_02_medium)
@@ -63,7 +65,7 @@ for s in "${TEST[@]}"; do f=$(converted "$s"); [[ -n "$f" ]] && test_names+=("$s
 echo "training on: ${train_files[*]}" >&2
 
 for m in $MODELS; do
-  "$KANODO" --quiet train --model "$m" "${BODY[@]}" --seeds "$SEEDS" --max-epochs "$MAX_EPOCHS" \
+  "$KANODO" --quiet train --model "$m" "${BODY[@]}" --seeds "$SEEDS" --max-epochs "$MAX_EPOCHS" --design "$DESIGN" \
     --out "$OUT/$m.json" "${train_files[@]}" >&2
 done
 for s in "${test_names[@]}"; do

@@ -14,6 +14,7 @@ use kanodo::pipeline::evaluate::{evaluate, stored_summary, EvalSplit, EvaluateOp
 use kanodo::pipeline::export::{export, ExportOptions};
 use kanodo::pipeline::study_report::{report, ReportOptions};
 use kanodo::pipeline::train::{train_command, TrainCommandOptions};
+use kanodo::train::Design;
 use std::io::Write as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -330,6 +331,9 @@ struct TrainArgs {
     rate: u32,
     #[command(flatten)]
     training: TrainingArgs,
+    /// What the network outputs: the target itself (the study), or the residual of the ridge baseline.
+    #[arg(long, value_enum, default_value_t = Design::Direct)]
+    design: Design,
 }
 
 #[derive(clap::Args)]
@@ -353,6 +357,10 @@ struct EvaluateArgs {
     split: SplitArg,
     #[command(flatten)]
     training: TrainingArgs,
+    /// What a trained network outputs: the target itself (the study), or the residual of the
+    /// ridge baseline. A model loaded with --weights keeps its own.
+    #[arg(long, value_enum, default_value_t = Design::Direct)]
+    design: Design,
     /// Write the annotated file here instead of updating FILE.
     #[arg(long, value_name = "FILE")]
     out: Option<PathBuf>,
@@ -370,6 +378,7 @@ impl EvaluateArgs {
             },
             batch_size: t.batch_size,
             max_epochs: t.max_epochs,
+            design: self.design,
             seeds: t.seeds(),
             input: self.file,
             output: self.out,
@@ -418,6 +427,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 dataset: t.dataset(args.window, args.rate),
                 batch_size: t.batch_size,
                 max_epochs: t.max_epochs,
+                design: args.design,
                 seeds: t.seeds(),
                 out: args.out.clone(),
                 quiet: cli.quiet,

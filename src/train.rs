@@ -8,7 +8,7 @@
 //! weights whatever the thread count.
 
 use crate::dataset::{Dataset, Scalers, SplitWindows};
-use crate::models::{mse_loss, Architecture, Mode, Model, NamedTensor};
+use crate::models::{mse_loss, Architecture, Mode, Model, NamedTensor, Ridge};
 use anyhow::{ensure, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use ndarray::{s, Array2, ArrayView2, Axis};
@@ -42,6 +42,31 @@ pub struct TrainOptions {
     pub adam_eps: f64,
     /// Seeds the batch order (the model's initial weights have their own).
     pub seed: u64,
+    /// What the network's output is; left out of model files when direct
+    /// (the study's design), so those keep their shape.
+    #[serde(default, skip_serializing_if = "Design::is_direct")]
+    pub design: Design,
+}
+
+/// How the network's output becomes the prediction.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Design {
+    /// The network predicts the (standardized) target itself: the study.
+    #[default]
+    Direct,
+    /// The network predicts the residual of the ridge baseline stored in the
+    /// model file (target = ridge(x) + net(x), standardized): the net starts
+    /// from the linear fit and only has to learn what is nonlinear, the
+    /// usual residual-on-a-physical-or-linear-prior design (e.g. TLIO/AirIMU
+    /// correct an integrator rather than replace it).
+    LinearResidual,
+}
+
+impl Design {
+    pub fn is_direct(&self) -> bool {
+        *self == Design::Direct
+    }
 }
 
 impl TrainOptions {
@@ -66,6 +91,7 @@ impl TrainOptions {
             adam_beta2: 0.999,
             adam_eps: 1e-8,
             seed: 42,
+            design: Design::Direct,
         }
     }
 }
@@ -182,13 +208,22 @@ pub struct TrainingSet<'a> {
     pub scalers: &'a Scalers,
     /// Samples per window, for error messages.
     pub window: usize,
+    /// With [`Design::LinearResidual`], the ridge whose standardized
+    /// predictions are subtracted from the targets the network learns.
+    pub base: Option<&'a Ridge>,
 }
 
 impl<'a> TrainingSet<'a> {
     /// One recording's training and validation windows.
     pub fn of(data: &'a Dataset) -> Result<TrainingSet<'a>> {
         let scalers = data.scalers.as_ref().context("this recording has no training windows")?;
-        Ok(TrainingSet { train: &data.train, val: &data.val, scalers, window: data.options.window })
+        Ok(TrainingSet {
+            train: &data.train,
+            val: &data.val,
+            scalers,
+            window: data.options.window,
+            base: None,
+        })
     }
 }
 
@@ -215,9 +250,9 @@ pub fn train(
         data.window
     );
     let x_train = data.scalers.feature.transform_f32(data.train.features.view());
-    let y_train = data.scalers.target.transform_f32(data.train.target.view());
+    let y_train = residual_targets(data.train, data.scalers, data.base)?;
     let x_val = data.scalers.feature.transform_f32(data.val.features.view());
-    let y_val = data.scalers.target.transform_f32(data.val.target.view());
+    let y_val = residual_targets(data.val, data.scalers, data.base)?;
     ensure!(x_train.nrows() >= 2 && x_val.nrows() >= 1, "need at least 2 training and 1 validation windows");
 
     let started = Instant::now();
@@ -281,6 +316,15 @@ pub fn train(
         stop_reason,
         history,
     })
+}
+
+/// Standardized targets of `windows`, less the standardized predictions of
+/// `base` when there is one (what a residual network learns).
+fn residual_targets(windows: &SplitWindows, scalers: &Scalers, base: Option<&Ridge>) -> Result<Array2<f32>> {
+    let targets = scalers.target.transform_f32(windows.target.view());
+    let Some(ridge) = base else { return Ok(targets) };
+    let linear = ridge.predict(scalers.feature.transform(windows.features.view()).view())?;
+    Ok(targets - &linear.mapv(|v| v as f32))
 }
 
 /// One pass over the training rows in `order`; returns the sample-weighted
@@ -357,14 +401,19 @@ pub fn evaluate_mse(model: &mut dyn Model<f32>, x: ArrayView2<f32>, y: ArrayView
 }
 
 /// Predicted targets in physical units for raw feature rows: features
-/// scaled in, targets unscaled out.
+/// scaled in, plus `base`'s standardized prediction for a residual network,
+/// targets unscaled out.
 pub fn predict_targets(
     model: &mut dyn Model<f32>,
     features: ArrayView2<f64>,
     scalers: &Scalers,
-) -> Array2<f64> {
+    base: Option<&Ridge>,
+) -> Result<Array2<f64>> {
     let x = scalers.feature.transform_f32(features);
-    scalers.target.inverse(predict_standardized(model, x.view()).view())
+    let net = predict_standardized(model, x.view());
+    let Some(ridge) = base else { return Ok(scalers.target.inverse(net.view())) };
+    let standardized = ridge.predict(scalers.feature.transform(features).view())? + net.mapv(f64::from);
+    Ok(scalers.target.inverse_f64(standardized.view()))
 }
 
 #[cfg(test)]
@@ -440,11 +489,35 @@ pub(crate) mod tests {
             let y = scalers.target.transform_f32(data.val.dp.view());
             let again = evaluate_mse(model.as_mut(), x.view(), y.view());
             assert!((again - report.best_val_mse).abs() < 1e-9, "{again} vs {}", report.best_val_mse);
-            let dp = predict_targets(model.as_mut(), data.val.features.view(), scalers);
+            let dp = predict_targets(model.as_mut(), data.val.features.view(), scalers, None).unwrap();
             let rmse = ((&dp - &data.val.dp).mapv(|v| v * v).mean().unwrap()).sqrt();
             let spread = data.val.dp.std(0.0);
             assert!(rmse < spread, "metre predictions {rmse} vs spread {spread}");
         }
+    }
+
+    #[test]
+    fn a_residual_network_is_selected_on_the_ridge_plus_its_output() {
+        let data = learnable_dataset(1500, 4);
+        let scalers = data.scalers.as_ref().unwrap();
+        let standardized = |w: &SplitWindows| {
+            (scalers.feature.transform(w.features.view()), scalers.target.transform(w.target.view()))
+        };
+        let ((xt, yt), (xv, yv)) = (standardized(&data.train), standardized(&data.val));
+        let ridge = Ridge::fit(xt.view(), yt.view(), xv.view(), yv.view()).unwrap();
+        let mut model: Box<dyn Model<f32>> = Box::new(small_mlp());
+        let opts = quick_options(model.as_ref(), 5);
+        let set = TrainingSet { base: Some(&ridge), ..TrainingSet::of(&data).unwrap() };
+        let report = train(model.as_mut(), set, &opts, Progress::Hidden).unwrap();
+        // The kept validation MSE is that of ridge + network, in standardized units.
+        let pred = predict_targets(model.as_mut(), data.val.features.view(), scalers, Some(&ridge)).unwrap();
+        let pred = scalers.target.transform(pred.view());
+        let mse = (&pred - &yv).mapv(|v| v * v).mean().unwrap();
+        assert!((mse - report.best_val_mse).abs() < 1e-5, "{mse} vs {}", report.best_val_mse);
+        // Without the ridge the same network is far off: the base is really used.
+        let alone = predict_targets(model.as_mut(), data.val.features.view(), scalers, None).unwrap();
+        let alone = (&scalers.target.transform(alone.view()) - &yv).mapv(|v| v * v).mean().unwrap();
+        assert!(alone > mse + 0.1, "network alone {alone} vs with its base {mse}");
     }
 
     #[test]

@@ -6,7 +6,7 @@ use super::linear::Ridge;
 use super::{Architecture, Model, NamedTensor};
 use crate::atomic::AtomicOutput;
 use crate::dataset::{DatasetOptions, Scaler, Scalers, SplitPrediction, SplitWindows, CHANNELS};
-use crate::train::{predict_targets, TrainOptions, TrainReport};
+use crate::train::{predict_targets, Design, TrainOptions, TrainReport};
 use anyhow::{bail, ensure, Context, Result};
 use ndarray::Array2;
 use serde::{Deserialize, Serialize};
@@ -83,8 +83,15 @@ impl TrainedModel {
             windows.features.ncols(),
             self.dataset.window
         );
+        let base = match self.training.design {
+            Design::Direct => None,
+            // from_json and train_model guarantee the baselines of a residual model.
+            Design::LinearResidual => Some(
+                &self.baselines.as_ref().context("a linear-residual model needs its linear baseline")?.linear,
+            ),
+        };
         let (model, scalers) = (self.model.as_mut(), &self.scalers);
-        windows.predict(|rows| Ok(predict_targets(model, rows, scalers)))
+        windows.predict(|rows| predict_targets(model, rows, scalers, base))
     }
 
     pub fn to_json(&self) -> Result<String> {
@@ -132,6 +139,10 @@ impl TrainedModel {
         ensure!(
             (feature_columns == CHANNELS || feature_columns == inputs) && file.target_scaler.mean.len() == 3,
             "{origin}: scalers must have {CHANNELS} (or {inputs}, one per input) feature and 3 target columns"
+        );
+        ensure!(
+            file.training.design.is_direct() || file.baselines.is_some(),
+            "{origin}: a linear_residual model file must store its linear baseline (baselines.linear)"
         );
         if let Some(b) = &file.baselines {
             ensure!(
@@ -332,5 +343,42 @@ mod tests {
         wrong["baselines"]["linear"]["inputs"] = serde_json::json!(60);
         let err = TrainedModel::from_json(&wrong.to_string(), "m.json").err().unwrap().to_string();
         assert!(err.contains("m.json") && err.contains("takes 60 features"), "{err}");
+    }
+
+    #[test]
+    fn a_linear_residual_model_adds_its_stored_ridge_after_a_round_trip() {
+        let (mut t, data) = trained(Box::new(
+            Mlp::<f32>::new(MlpConfig { inputs: 24, hidden: vec![8], ..MlpConfig::default() }, 1).unwrap(),
+        ));
+        let direct = t.predict_dp(&data.test).unwrap();
+        assert!(!t.to_json().unwrap().contains("\"design\""), "direct files keep the study's shape");
+        let weights = (0..25 * 3).map(|i| f64::from(i % 7) / 20.0 - 0.15).collect();
+        let linear = Ridge { lambda: 1.0, inputs: 24, outputs: 3, weights, val_mse: 0.5 };
+        t.baselines = Some(StoredBaselines { linear: linear.clone(), training_mean_dp: [0.0; 3] });
+        t.training.design = Design::LinearResidual;
+        let residual = t.predict_dp(&data.test).unwrap();
+        // Targets are dp here, so the difference is the ridge's standardized
+        // prediction times the target scaler's std.
+        let scalers = &t.scalers;
+        let ridge = linear.predict(scalers.feature.transform(data.test.features.view()).view()).unwrap();
+        for ((r, d), (l, std)) in residual
+            .rows()
+            .into_iter()
+            .zip(direct.rows())
+            .flat_map(|(r, d)| r.to_vec().into_iter().zip(d.to_vec()))
+            .zip(ridge.iter().zip(scalers.target.std.iter().cycle()))
+        {
+            assert!((r - d - l * std).abs() < 1e-6, "{r} - {d} vs {}", l * std);
+        }
+        let json = t.to_json().unwrap();
+        let value: serde_json::Value = serde_json::from_str(&json).unwrap();
+        assert_eq!(value["training"]["design"], "linear_residual");
+        crate::schema_check::validate(&value, "model.schema.json").unwrap();
+        let mut back = TrainedModel::from_json(&json, "m.json").unwrap();
+        assert_eq!(back.predict_dp(&data.test).unwrap(), residual);
+        let mut orphan = value.clone();
+        orphan.as_object_mut().unwrap().remove("baselines");
+        let err = TrainedModel::from_json(&orphan.to_string(), "m.json").err().unwrap().to_string();
+        assert!(err.contains("m.json") && err.contains("linear baseline"), "{err}");
     }
 }

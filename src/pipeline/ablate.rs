@@ -395,6 +395,7 @@ fn run_cell(logged: &log::LoggedRecording, opts: &AblateOptions, key: &CellKey) 
         split: EvalSplit::Test,
         batch_size: opts.settings.batch_size,
         max_epochs: opts.settings.max_epochs,
+        design: crate::train::Design::Direct,
         seeds: vec![opts.settings.seed],
         // The bar over cells is the only one drawn.
         quiet: true,

@@ -124,6 +124,7 @@ pub fn crosseval(opts: &CrossEvalOptions) -> Result<CrossEval> {
         split: EvalSplit::Test,
         batch_size: opts.batch_size,
         max_epochs: opts.max_epochs,
+        design: crate::train::Design::Direct,
         seeds: opts.seeds.clone(),
         quiet: opts.quiet,
     };

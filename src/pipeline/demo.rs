@@ -46,6 +46,7 @@ pub fn run_demo(opts: &DemoOptions) -> Result<String> {
         split: EvalSplit::Test,
         batch_size: None,
         max_epochs: opts.max_epochs,
+        design: crate::train::Design::Direct,
         seeds: vec![42],
         quiet: opts.quiet,
     })?;

@@ -14,7 +14,7 @@ use crate::report::{
     BaselineSummary, ModelSummary, ParamCounts, SeedRun, SplineInput, SplinePanel, Splits, Summary,
     TrainingSummary, CHANNEL_NAMES, SPLINES_NAME, SUMMARY_FORMAT, SUMMARY_NAME,
 };
-use crate::train::{self, Progress, TrainOptions, TrainingSet};
+use crate::train::{self, Design, Progress, TrainOptions, TrainingSet};
 use anyhow::{bail, ensure, Context, Result};
 use ndarray::Array2;
 use std::collections::BTreeMap;
@@ -41,6 +41,8 @@ pub struct EvaluateOptions {
     pub split: EvalSplit,
     pub batch_size: Option<usize>,
     pub max_epochs: Option<usize>,
+    /// What the trained networks output (a loaded model keeps its own).
+    pub design: Design,
     /// One training (or one saved model, see [`seeded_path`]) per seed.
     pub seeds: Vec<u64>,
     pub quiet: bool,
@@ -196,12 +198,14 @@ pub fn train_model(
     dataset: &DatasetOptions,
     batch_size: Option<usize>,
     max_epochs: Option<usize>,
+    design: Design,
     seed: u64,
     quiet: bool,
 ) -> Result<TrainedModel> {
     let arch = architecture(name, data.train.features.ncols())?;
     let mut options = TrainOptions::for_architecture(&arch);
     options.seed = seed;
+    options.design = design;
     if let Some(b) = batch_size {
         options.batch_size = b;
     }
@@ -210,7 +214,12 @@ pub fn train_model(
     }
     let mut model = arch.build::<f32>(seed)?;
     let progress = if crate::progress::visible(quiet) { Progress::Bar } else { Progress::Hidden };
-    let report = train::train(model.as_mut(), data, &options, progress)?;
+    let baselines = fit_baselines(data)?;
+    let base = match design {
+        Design::Direct => None,
+        Design::LinearResidual => Some(&baselines.linear),
+    };
+    let report = train::train(model.as_mut(), TrainingSet { base, ..data }, &options, progress)?;
     crate::interrupt::check()?;
     Ok(TrainedModel {
         model,
@@ -218,7 +227,7 @@ pub fn train_model(
         dataset: dataset.clone(),
         training: options,
         report,
-        baselines: Some(fit_baselines(data)?),
+        baselines: Some(baselines),
     })
 }
 
@@ -244,8 +253,16 @@ fn obtain_seeded(
         return Ok((load_matching(&path, name, &prepared.data.options)?, false));
     }
     let data = TrainingSet::of(&prepared.data)?;
-    let model =
-        train_model(name, data, &prepared.data.options, opts.batch_size, opts.max_epochs, seed, opts.quiet)?;
+    let model = train_model(
+        name,
+        data,
+        &prepared.data.options,
+        opts.batch_size,
+        opts.max_epochs,
+        opts.design,
+        seed,
+        opts.quiet,
+    )?;
     Ok((model, true))
 }
 

@@ -8,7 +8,7 @@
 use super::evaluate::{seeded_path, train_model};
 use crate::dataset::{self, AlignedSeries, DatasetOptions, Scalers, SplitPlan, SplitWindows};
 use crate::log;
-use crate::train::TrainingSet;
+use crate::train::{Design, TrainingSet};
 use anyhow::{bail, ensure, Context, Result};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -23,6 +23,7 @@ pub struct TrainCommandOptions {
     pub dataset: DatasetOptions,
     pub batch_size: Option<usize>,
     pub max_epochs: Option<usize>,
+    pub design: Design,
     /// One model file per seed (see `evaluate::seeded_path`).
     pub seeds: Vec<u64>,
     pub out: PathBuf,
@@ -163,7 +164,8 @@ pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
         parts.push(part);
     }
     let (scalers, train, val) = pooled(&parts, &opts.dataset)?;
-    let data = TrainingSet { train: &train, val: &val, scalers: &scalers, window: opts.dataset.window };
+    let data =
+        TrainingSet { train: &train, val: &val, scalers: &scalers, window: opts.dataset.window, base: None };
     let mut models = Vec::new();
     for &seed in &opts.seeds {
         let model = train_model(
@@ -172,6 +174,7 @@ pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
             &opts.dataset,
             opts.batch_size,
             opts.max_epochs,
+            opts.design,
             seed,
             opts.quiet,
         )?;
@@ -249,8 +252,10 @@ pub fn bench_standard_training(data_dir: &Path) -> Result<Option<TrainingBench>>
     }
     let started = std::time::Instant::now();
     let (scalers, train, val) = pooled(&parts, &options)?;
-    let data = TrainingSet { train: &train, val: &val, scalers: &scalers, window: options.window };
-    let model = train_model("kan", data, &options, None, Some(STANDARD_MAX_EPOCHS), 42, true)?;
+    let data =
+        TrainingSet { train: &train, val: &val, scalers: &scalers, window: options.window, base: None };
+    let model =
+        train_model("kan", data, &options, None, Some(STANDARD_MAX_EPOCHS), Design::Direct, 42, true)?;
     let seconds = started.elapsed().as_secs_f64();
     Ok(Some(TrainingBench {
         sequences,
