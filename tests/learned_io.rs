@@ -177,6 +177,47 @@ fn seeds_train_one_model_each_and_the_summary_keeps_every_seed() {
 }
 
 #[test]
+fn a_linear_residual_model_file_records_its_design_and_is_applied_zero_shot() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (converted(dir.path(), "V1_02_medium"), converted(dir.path(), "V1_01_easy"));
+    let model = dir.path().join("mlp.json");
+    let mut args = vec!["train", "--model", "mlp", "--out", s(&model), s(&a), "--design", "linear-residual"];
+    args.extend(BODY);
+    args.extend(["--max-epochs", "1", "--batch-size", "256", "--quiet"]);
+    ok(&args);
+    let file = json(&model);
+    assert_eq!(file["training"]["design"], "linear_residual");
+    assert!(file["baselines"]["linear"].is_object());
+    // The same weights read as a direct network: evaluate must tell them apart.
+    let mut direct = file.clone();
+    direct["training"].as_object_mut().unwrap().remove("design");
+    let direct_model = dir.path().join("direct.json");
+    fs::write(&direct_model, direct.to_string()).unwrap();
+    let velocity_rmse = |weights: &Path, out: &Path| {
+        let mut args = vec![
+            "evaluate",
+            s(&b),
+            "--weights",
+            s(weights),
+            "--split",
+            "all",
+            "--model",
+            "mlp",
+            "--out",
+            s(out),
+        ];
+        args.extend(BODY);
+        args.push("--quiet");
+        ok(&args);
+        let summary: Value = serde_json::from_str(&ok(&["summary", s(out), "--json"])).unwrap();
+        summary["models"][0]["metrics"]["velocity_rmse_mps"].as_f64().unwrap()
+    };
+    let residual = velocity_rmse(&model, &dir.path().join("residual.mcap"));
+    let without_ridge = velocity_rmse(&direct_model, &dir.path().join("direct.mcap"));
+    assert!(residual.is_finite() && (residual - without_ridge).abs() > 1e-3, "{residual} vs {without_ridge}");
+}
+
+#[test]
 fn crosseval_trains_once_per_seed() {
     let dir = tempfile::tempdir().unwrap();
     let (a, b) = (converted(dir.path(), "V1_02_medium"), converted(dir.path(), "V1_01_easy"));
