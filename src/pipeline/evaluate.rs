@@ -191,31 +191,37 @@ pub fn load_matching(path: &Path, name: &str, options: &DatasetOptions) -> Resul
     Ok(model)
 }
 
+/// What a command line may change of the study's training options.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TrainChoices {
+    pub batch_size: Option<usize>,
+    pub max_epochs: Option<usize>,
+    pub design: Design,
+}
+
 /// Trains a fresh model of `name` with `seed` on a training set.
 pub fn train_model(
     name: &str,
     data: TrainingSet<'_>,
     dataset: &DatasetOptions,
-    batch_size: Option<usize>,
-    max_epochs: Option<usize>,
-    design: Design,
+    choices: TrainChoices,
     seed: u64,
     quiet: bool,
 ) -> Result<TrainedModel> {
     let arch = architecture(name, data.train.features.ncols())?;
     let mut options = TrainOptions::for_architecture(&arch);
     options.seed = seed;
-    options.design = design;
-    if let Some(b) = batch_size {
+    options.design = choices.design;
+    if let Some(b) = choices.batch_size {
         options.batch_size = b;
     }
-    if let Some(e) = max_epochs {
+    if let Some(e) = choices.max_epochs {
         options.max_epochs = e;
     }
     let mut model = arch.build::<f32>(seed)?;
     let progress = if crate::progress::visible(quiet) { Progress::Bar } else { Progress::Hidden };
     let baselines = fit_baselines(data)?;
-    let base = match design {
+    let base = match choices.design {
         Design::Direct => None,
         Design::LinearResidual => Some(&baselines.linear),
     };
@@ -257,9 +263,7 @@ fn obtain_seeded(
         name,
         data,
         &prepared.data.options,
-        opts.batch_size,
-        opts.max_epochs,
-        opts.design,
+        TrainChoices { batch_size: opts.batch_size, max_epochs: opts.max_epochs, design: opts.design },
         seed,
         opts.quiet,
     )?;

@@ -5,7 +5,7 @@
 //! also stores the linear and mean baselines fitted on the same windows, so
 //! `evaluate --weights MODEL.json --split all FILE` judges it zero-shot.
 
-use super::evaluate::{seeded_path, train_model};
+use super::evaluate::{seeded_path, train_model, TrainChoices};
 use crate::dataset::{self, AlignedSeries, DatasetOptions, Scalers, SplitPlan, SplitWindows};
 use crate::log;
 use crate::train::{Design, TrainingSet};
@@ -172,9 +172,7 @@ pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
             &opts.model,
             data,
             &opts.dataset,
-            opts.batch_size,
-            opts.max_epochs,
-            opts.design,
+            TrainChoices { batch_size: opts.batch_size, max_epochs: opts.max_epochs, design: opts.design },
             seed,
             opts.quiet,
         )?;
@@ -206,6 +204,9 @@ pub const STANDARD_TRAIN_SEQUENCES: [&str; 6] =
     ["MH_01_easy", "MH_03_medium", "MH_05_difficult", "V1_02_medium", "V2_01_easy", "V2_03_difficult"];
 /// Epochs `scripts/standard_split.sh` trains for by default.
 pub const STANDARD_MAX_EPOCHS: usize = 30;
+/// How `kanodo bench` trains the KAN: `scripts/standard_split.sh`'s defaults.
+const STANDARD_CHOICES: TrainChoices =
+    TrainChoices { batch_size: None, max_epochs: Some(STANDARD_MAX_EPOCHS), design: Design::Direct };
 /// The goal for training the KAN on every training sequence [s].
 pub const TRAINING_BUDGET_S: f64 = 60.0;
 
@@ -254,8 +255,7 @@ pub fn bench_standard_training(data_dir: &Path) -> Result<Option<TrainingBench>>
     let (scalers, train, val) = pooled(&parts, &options)?;
     let data =
         TrainingSet { train: &train, val: &val, scalers: &scalers, window: options.window, base: None };
-    let model =
-        train_model("kan", data, &options, None, Some(STANDARD_MAX_EPOCHS), Design::Direct, 42, true)?;
+    let model = train_model("kan", data, &options, STANDARD_CHOICES, 42, true)?;
     let seconds = started.elapsed().as_secs_f64();
     Ok(Some(TrainingBench {
         sequences,
