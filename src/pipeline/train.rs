@@ -5,10 +5,10 @@
 //! also stores the linear and mean baselines fitted on the same windows, so
 //! `evaluate --weights MODEL.json --split all FILE` judges it zero-shot.
 
-use super::evaluate::{seeded_path, train_model};
+use super::evaluate::{seeded_path, train_model, TrainChoices};
 use crate::dataset::{self, AlignedSeries, DatasetOptions, Scalers, SplitPlan, SplitWindows};
 use crate::log;
-use crate::train::TrainingSet;
+use crate::train::{Design, TrainingSet};
 use anyhow::{bail, ensure, Context, Result};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -23,6 +23,7 @@ pub struct TrainCommandOptions {
     pub dataset: DatasetOptions,
     pub batch_size: Option<usize>,
     pub max_epochs: Option<usize>,
+    pub design: Design,
     /// One model file per seed (see `evaluate::seeded_path`).
     pub seeds: Vec<u64>,
     pub out: PathBuf,
@@ -163,15 +164,15 @@ pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
         parts.push(part);
     }
     let (scalers, train, val) = pooled(&parts, &opts.dataset)?;
-    let data = TrainingSet { train: &train, val: &val, scalers: &scalers, window: opts.dataset.window };
+    let data =
+        TrainingSet { train: &train, val: &val, scalers: &scalers, window: opts.dataset.window, base: None };
     let mut models = Vec::new();
     for &seed in &opts.seeds {
         let model = train_model(
             &opts.model,
             data,
             &opts.dataset,
-            opts.batch_size,
-            opts.max_epochs,
+            TrainChoices { batch_size: opts.batch_size, max_epochs: opts.max_epochs, design: opts.design },
             seed,
             opts.quiet,
         )?;
@@ -203,6 +204,9 @@ pub const STANDARD_TRAIN_SEQUENCES: [&str; 6] =
     ["MH_01_easy", "MH_03_medium", "MH_05_difficult", "V1_02_medium", "V2_01_easy", "V2_03_difficult"];
 /// Epochs `scripts/standard_split.sh` trains for by default.
 pub const STANDARD_MAX_EPOCHS: usize = 30;
+/// How `kanodo bench` trains the KAN: `scripts/standard_split.sh`'s defaults.
+const STANDARD_CHOICES: TrainChoices =
+    TrainChoices { batch_size: None, max_epochs: Some(STANDARD_MAX_EPOCHS), design: Design::Direct };
 /// The goal for training the KAN on every training sequence [s].
 pub const TRAINING_BUDGET_S: f64 = 60.0;
 
@@ -249,8 +253,9 @@ pub fn bench_standard_training(data_dir: &Path) -> Result<Option<TrainingBench>>
     }
     let started = std::time::Instant::now();
     let (scalers, train, val) = pooled(&parts, &options)?;
-    let data = TrainingSet { train: &train, val: &val, scalers: &scalers, window: options.window };
-    let model = train_model("kan", data, &options, None, Some(STANDARD_MAX_EPOCHS), 42, true)?;
+    let data =
+        TrainingSet { train: &train, val: &val, scalers: &scalers, window: options.window, base: None };
+    let model = train_model("kan", data, &options, STANDARD_CHOICES, 42, true)?;
     let seconds = started.elapsed().as_secs_f64();
     Ok(Some(TrainingBench {
         sequences,
