@@ -48,7 +48,7 @@ pub struct DatasetOptions {
     /// What the models predict; left out when it is the study's world dp.
     #[serde(default, skip_serializing_if = "Target::is_world_dp")]
     pub target: Target,
-    /// Past horizon of `body-history` features [ms]; left out at its default.
+    /// Past horizon of `body-history` features in ms; left out at its default.
     #[serde(default = "default_history_ms", skip_serializing_if = "is_default_history_ms")]
     pub history_ms: u32,
 }
@@ -243,7 +243,7 @@ pub struct AlignedSeries {
     pub imu: Vec<ImuSample>,
     /// Row in the (sorted, finite) ground-truth slice matched to each sample.
     pub gt_index: Vec<usize>,
-    /// Ground-truth position of each aligned sample [m].
+    /// Ground-truth position of each aligned sample in m.
     pub position: Vec<[f64; 3]>,
     /// Ground-truth orientation (w, x, y, z) of each aligned sample: IMU frame to world.
     pub orientation_wxyz: Vec<[f64; 4]>,
@@ -261,7 +261,7 @@ pub struct VelocityRows {
     pub features: Array2<f64>,
     /// IMU to world at each end sample.
     pub rotation: Vec<UnitQuaternion<f64>>,
-    /// t(e) - t(e-1) [s] at each end sample e.
+    /// t(e) - t(e-1) in s at each end sample e.
     pub dt_s: Vec<f64>,
     /// Samples per window (W).
     pub window: usize,
@@ -277,7 +277,7 @@ pub struct SplitWindows {
     /// What the model learns, (n, 3): `dp` for world-dp, the body velocity
     /// at the last sample [m/s] for body-velocity.
     pub target: Array2<f64>,
-    /// Displacement p(start+W-1) - p(start) [m], (n, 3).
+    /// Displacement p(start+W-1) - p(start) in m, (n, 3).
     pub dp: Array2<f64>,
     /// Present for velocity targets.
     pub velocity_rows: Option<VelocityRows>,
@@ -286,7 +286,7 @@ pub struct SplitWindows {
 /// A predictor's output for a split, in physical units.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SplitPrediction {
-    /// Displacement of each window [m], (n, 3).
+    /// Displacement of each window in m, (n, 3).
     pub dp: Array2<f64>,
     /// Body velocity at each window's last sample [m/s] (velocity targets).
     pub velocity: Option<Array2<f64>>,
@@ -704,7 +704,7 @@ fn fill_features(aligned: &AlignedSeries, start: usize, opts: &DatasetOptions, r
     }
 }
 
-/// Largest tilt [deg] applied to the "up" features of training windows.
+/// Largest tilt in deg applied to the "up" features of training windows.
 pub const UP_TILT_DEG: f64 = 5.0;
 
 /// Tilts each training window's "up" by a random rotation of at most

@@ -20,7 +20,7 @@ pub struct ImuSample {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GroundTruthSample {
     pub t_ns: i64,
-    /// p_RS_R [m]
+    /// p_RS_R in m
     pub position: [f64; 3],
     /// q_RS, stored w-first as in EuRoC CSV.
     pub orientation_wxyz: [f64; 4],
@@ -85,9 +85,9 @@ pub struct PinholeCamera {
     /// Image size in pixels (`resolution: [width, height]`).
     pub width: u32,
     pub height: u32,
-    /// fu, fv [px] (`intrinsics[0..2]`).
+    /// fu, fv in px (`intrinsics[0..2]`).
     pub focal_px: [f64; 2],
-    /// cu, cv [px] (`intrinsics[2..4]`).
+    /// cu, cv in px (`intrinsics[2..4]`).
     pub principal_point_px: [f64; 2],
     pub distortion: LensDistortion,
 }
@@ -109,7 +109,7 @@ pub struct ImuNoise {
     pub gyroscope_noise_density: f64,
     /// sigma_c of the accelerometer [m/s^2/sqrt(Hz)].
     pub accelerometer_noise_density: f64,
-    /// Sample rate [Hz]; dt = 1 / rate.
+    /// Sample rate in Hz; dt = 1 / rate.
     pub rate_hz: f64,
 }
 

@@ -25,7 +25,7 @@ pub struct Summary {
     /// What the models predict (absent: world dp, the study's).
     #[serde(default, skip_serializing_if = "Target::is_world_dp")]
     pub target: Target,
-    /// The `body-history` horizon [ms], for that feature set only.
+    /// The `body-history` horizon in ms, for that feature set only.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub history_ms: Option<u32>,
     /// True when features or targets read the ground-truth attitude (as

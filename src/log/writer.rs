@@ -149,7 +149,7 @@ impl LogWriter {
     /// `/<camera>/image_raw` as CompressedImage, format png, frame `<camera>`;
     /// the PNG bytes go in as given, never re-encoded. `span` says where they
     /// sit verbatim in a file, so they can be copied from there file to file
-    /// (see [`McapSink::write_protobuf_with_bytes`]).
+    /// (see `McapSink::write_protobuf_with_bytes`).
     pub fn write_frame(
         &mut self,
         camera: &str,

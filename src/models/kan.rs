@@ -1,5 +1,5 @@
 //! Kolmogorov-Arnold network as pykan 0.2 defines it: every edge (i -> o)
-//! of a layer is phi(x) = w_b[i,o] * silu(x) + w_s[i,o] * sum_m c[i,o,m] B_m(x)
+//! of a layer is `phi(x) = w_b[i,o] * silu(x) + w_s[i,o] * sum_m c[i,o,m] B_m(x)`
 //! with cubic B-splines B_m on knots stored per input node; a node sums its
 //! incoming edges (pykan's node/subnode scale and bias are fixed at 1 and 0
 //! and not trainable, so they are left out; no other biases are added).

@@ -46,7 +46,7 @@ struct ModelFile {
 pub struct StoredBaselines {
     /// Ridge on the model's standardized features and targets.
     pub linear: Ridge,
-    /// Mean dp of the training windows [m] (the `mean` baseline).
+    /// Mean dp of the training windows in m (the `mean` baseline).
     pub training_mean_dp: [f64; 3],
 }
 
@@ -68,12 +68,12 @@ impl TrainedModel {
         }
     }
 
-    /// Predicted displacement [m] for each window.
+    /// Predicted displacement in m for each window.
     pub fn predict_dp(&mut self, windows: &SplitWindows) -> Result<Array2<f64>> {
         Ok(self.predict(windows)?.dp)
     }
 
-    /// Predicted displacement [m] for each window, and for velocity targets
+    /// Predicted displacement in m for each window, and for velocity targets
     /// the velocity at each window's last sample.
     pub fn predict(&mut self, windows: &SplitWindows) -> Result<SplitPrediction> {
         let expected = self.model.architecture().inputs();

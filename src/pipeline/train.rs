@@ -207,7 +207,7 @@ pub const STANDARD_MAX_EPOCHS: usize = 30;
 /// How `kanodo bench` trains the KAN: `scripts/standard_split.sh`'s defaults.
 const STANDARD_CHOICES: TrainChoices =
     TrainChoices { batch_size: None, max_epochs: Some(STANDARD_MAX_EPOCHS), design: Design::Direct };
-/// The goal for training the KAN on every training sequence [s].
+/// The goal for training the KAN on every training sequence in s.
 pub const TRAINING_BUDGET_S: f64 = 60.0;
 
 /// What `kanodo bench` reports for training the KAN on the standard split.
@@ -216,7 +216,7 @@ pub struct TrainingBench {
     pub sequences: Vec<String>,
     pub train_windows: usize,
     pub epochs: usize,
-    /// Wall time of the training (scalers, linear baseline, epochs) [s].
+    /// Wall time of the training (scalers, linear baseline, epochs) in s.
     pub seconds: f64,
     /// `seconds / TRAINING_BUDGET_S`: below 1 meets the goal.
     pub budget_ratio: f64,
