@@ -37,4 +37,8 @@ if [[ "${KANODO_SKIP_SLURM:-0}" != 1 || "${CI:-}" == true ]]; then
     DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends slurm-wlm munge >/dev/null
   fi
 fi
+# The code, not just the tests: formatting, lints and docs with warnings denied.
+cargo fmt --check
+cargo clippy --release --all-targets --locked -- -D warnings
+RUSTDOCFLAGS="-D warnings" cargo doc --release --no-deps --locked
 cargo test --release --locked
