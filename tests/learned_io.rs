@@ -3,22 +3,15 @@
 //! zero-shot `evaluate --split all` with the stored linear baseline, seeds,
 //! and the bad inputs that must fail with one line and leave nothing written.
 
+mod common;
+
+use common::{arg as s, converted_fixture as converted, kanodo, kanodo_ok as ok};
 use kanodo::dataset::{build_split, DatasetOptions, FeatureSet, Scalers, SplitPlan, Target};
 use kanodo::log::read_recording;
 use serde_json::Value;
 use std::fs;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn kanodo(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).output().expect("the kanodo binary runs")
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = kanodo(args);
-    assert!(out.status.success(), "kanodo {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
+use std::path::Path;
+use std::process::Command;
 
 /// The error line of a run that must fail.
 fn fails(args: &[&str]) -> String {
@@ -27,23 +20,6 @@ fn fails(args: &[&str]) -> String {
     let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
     assert_eq!(stderr.trim_end().lines().count(), 1, "one line: {stderr}");
     stderr
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("temp paths are UTF-8")
-}
-
-/// A bundled real sequence converted to MCAP (V1_01_easy with its TUM ground truth).
-fn converted(dir: &Path, sequence: &str) -> PathBuf {
-    let seq = kanodo::fixtures::materialize(sequence, dir).unwrap();
-    let mcap = dir.join(format!("{sequence}.mcap"));
-    let tum = seq.join("groundtruth.tum");
-    let mut args = vec!["convert", s(&seq), s(&mcap), "--quiet"];
-    if tum.exists() {
-        args.extend(["--groundtruth", s(&tum)]);
-    }
-    ok(&args);
-    mcap
 }
 
 const BODY: [&str; 4] = ["--features", "body-history", "--target", "body-velocity"];

@@ -2,33 +2,12 @@
 //! recordings: ablate (and its resume), crosseval zero-shot, and report
 //! (files exist, figures are real images, numbers match the summary).
 
+mod common;
+
+use common::{arg as s, converted_fixture as real_mcap, kanodo, kanodo_ok as ok};
 use serde_json::Value;
 use std::fs;
-use std::path::{Path, PathBuf};
-use std::process::Command;
-
-fn ok(args: &[&str]) -> String {
-    let out = Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).output().expect("the kanodo binary runs");
-    assert!(out.status.success(), "kanodo {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("temp paths are UTF-8")
-}
-
-/// A bundled sequence converted to MCAP (V1_01_easy's ground truth is TUM only).
-fn real_mcap(dir: &Path, sequence: &str) -> PathBuf {
-    let seq = kanodo::fixtures::materialize(sequence, dir).unwrap();
-    let mcap = dir.join(format!("{sequence}.mcap"));
-    let tum = seq.join("groundtruth.tum");
-    let mut args = vec!["convert", s(&seq), s(&mcap), "--quiet"];
-    if tum.exists() {
-        args.extend(["--groundtruth", s(&tum)]);
-    }
-    ok(&args);
-    mcap
-}
+use std::path::Path;
 
 fn assert_png(path: &Path) {
     let decoder = png::Decoder::new(std::io::BufReader::new(fs::File::open(path).unwrap()));
@@ -179,22 +158,19 @@ fn attitude_models_load_zero_shot_and_refuse_windows_of_another_feature_set() {
         "one scale per input column"
     );
     let weights = dir.path().join("V1_01_easy.kan.model.json");
-    let out = Command::new(env!("CARGO_BIN_EXE_kanodo"))
-        .args([
-            "evaluate",
-            s(&test),
-            "--weights",
-            s(&weights),
-            "--model",
-            "kan",
-            "--window",
-            "5",
-            "--rate",
-            "50",
-            "--quiet",
-        ])
-        .output()
-        .unwrap();
+    let out = kanodo(&[
+        "evaluate",
+        s(&test),
+        "--weights",
+        s(&weights),
+        "--model",
+        "kan",
+        "--window",
+        "5",
+        "--rate",
+        "50",
+        "--quiet",
+    ]);
     assert!(!out.status.success());
     assert!(
         String::from_utf8_lossy(&out.stderr).contains("features attitude vs raw"),

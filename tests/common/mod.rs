@@ -34,6 +34,20 @@ pub fn arg(path: &Path) -> &str {
     path.to_str().expect("temp paths are UTF-8")
 }
 
+/// A bundled real sequence converted to MCAP into `dir`, with its TUM ground
+/// truth where it has one (V1_01_easy's ground truth is TUM only).
+pub fn converted_fixture(dir: &Path, sequence: &str) -> PathBuf {
+    let seq = kanodo::fixtures::materialize(sequence, dir).unwrap();
+    let mcap = dir.join(format!("{sequence}.mcap"));
+    let tum = seq.join("groundtruth.tum");
+    let mut args = vec!["convert", arg(&seq), arg(&mcap), "--quiet"];
+    if tum.exists() {
+        args.extend(["--groundtruth", arg(&tum)]);
+    }
+    kanodo_ok(&args);
+    mcap
+}
+
 /// Builds a zip in the official ASL layout from an extracted sequence folder:
 /// its `mav0/` tree at the archive root, or inside a top folder named after
 /// the sequence when `top_folder`. Entries go in sorted order with fixed
