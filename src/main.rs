@@ -10,7 +10,9 @@ use kanodo::pipeline::ablate::{ablate, ablate_shard, merge, AblateOptions, Ablat
 use kanodo::pipeline::convert::{convert, ConvertOptions};
 use kanodo::pipeline::crosseval::{crosseval, CrossEvalOptions};
 use kanodo::pipeline::demo::{run_demo, DemoOptions};
-use kanodo::pipeline::evaluate::{evaluate, stored_summary, EvalSplit, EvaluateOptions, MODEL_NAMES};
+use kanodo::pipeline::evaluate::{
+    evaluate, stored_summary, EvalSplit, EvaluateOptions, TrainChoices, MODEL_NAMES,
+};
 use kanodo::pipeline::export::{export, ExportOptions};
 use kanodo::pipeline::study_report::{report, ReportOptions};
 use kanodo::pipeline::train::{train_command, TrainCommandOptions};
@@ -376,9 +378,11 @@ impl EvaluateArgs {
                 SplitArg::Test => EvalSplit::Test,
                 SplitArg::All => EvalSplit::All,
             },
-            batch_size: t.batch_size,
-            max_epochs: t.max_epochs,
-            design: self.design,
+            training: TrainChoices {
+                batch_size: t.batch_size,
+                max_epochs: t.max_epochs,
+                design: self.design,
+            },
             seeds: t.seeds(),
             input: self.file,
             output: self.out,
@@ -425,9 +429,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 val: args.val.clone(),
                 model: model.to_string(),
                 dataset: t.dataset(args.window, args.rate),
-                batch_size: t.batch_size,
-                max_epochs: t.max_epochs,
-                design: args.design,
+                training: TrainChoices {
+                    batch_size: t.batch_size,
+                    max_epochs: t.max_epochs,
+                    design: args.design,
+                },
                 seeds: t.seeds(),
                 out: args.out.clone(),
                 quiet: cli.quiet,

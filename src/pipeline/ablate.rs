@@ -13,6 +13,7 @@
 
 use super::evaluate::{
     baseline_predictions, baseline_summary, obtain_model, prepare_recording, EvalSplit, EvaluateOptions,
+    TrainChoices,
 };
 use crate::atomic::AtomicOutput;
 use crate::dataset::{Alignment, DatasetOptions, FeatureSet};
@@ -393,9 +394,11 @@ fn run_cell(logged: &log::LoggedRecording, opts: &AblateOptions, key: &CellKey) 
         save_model: None,
         dataset,
         split: EvalSplit::Test,
-        batch_size: opts.settings.batch_size,
-        max_epochs: opts.settings.max_epochs,
-        design: crate::train::Design::Direct,
+        training: TrainChoices {
+            batch_size: opts.settings.batch_size,
+            max_epochs: opts.settings.max_epochs,
+            design: crate::train::Design::Direct,
+        },
         seeds: vec![opts.settings.seed],
         // The bar over cells is the only one drawn.
         quiet: true,

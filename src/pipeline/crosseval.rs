@@ -4,7 +4,7 @@
 //! with `weights` does exactly that); each test file gets evaluate's
 //! annotations.
 
-use super::evaluate::{evaluate, EvalSplit, EvaluateOptions};
+use super::evaluate::{evaluate, EvalSplit, EvaluateOptions, TrainChoices};
 use crate::dataset::DatasetOptions;
 use crate::report::Summary;
 use anyhow::{ensure, Result};
@@ -122,9 +122,11 @@ pub fn crosseval(opts: &CrossEvalOptions) -> Result<CrossEval> {
         save_model: None,
         dataset: opts.dataset.clone(),
         split: EvalSplit::Test,
-        batch_size: opts.batch_size,
-        max_epochs: opts.max_epochs,
-        design: crate::train::Design::Direct,
+        training: TrainChoices {
+            batch_size: opts.batch_size,
+            max_epochs: opts.max_epochs,
+            design: crate::train::Design::Direct,
+        },
         seeds: opts.seeds.clone(),
         quiet: opts.quiet,
     };

@@ -2,7 +2,7 @@
 //! `fixtures/`, so a fresh clone shows what kanodo does with no download.
 
 use super::convert::{convert, ConvertOptions};
-use super::evaluate::{evaluate, EvalSplit, EvaluateOptions, MODEL_NAMES};
+use super::evaluate::{evaluate, EvalSplit, EvaluateOptions, TrainChoices, MODEL_NAMES};
 use crate::dataset::{Alignment, DatasetOptions};
 use crate::fixtures;
 use crate::ingest::IngestOptions;
@@ -44,9 +44,11 @@ pub fn run_demo(opts: &DemoOptions) -> Result<String> {
         save_model: None,
         dataset: DatasetOptions { alignment: opts.alignment, ..DatasetOptions::default() },
         split: EvalSplit::Test,
-        batch_size: None,
-        max_epochs: opts.max_epochs,
-        design: crate::train::Design::Direct,
+        training: TrainChoices {
+            batch_size: None,
+            max_epochs: opts.max_epochs,
+            design: crate::train::Design::Direct,
+        },
         seeds: vec![42],
         quiet: opts.quiet,
     })?;

@@ -39,10 +39,9 @@ pub struct EvaluateOptions {
     pub dataset: DatasetOptions,
     /// Which windows are the test: the study's tail, or the whole file.
     pub split: EvalSplit,
-    pub batch_size: Option<usize>,
-    pub max_epochs: Option<usize>,
-    /// What the trained networks output (a loaded model keeps its own).
-    pub design: Design,
+    /// Batch size, epoch cap and design of models trained here (a loaded
+    /// model keeps its own).
+    pub training: TrainChoices,
     /// One training (or one saved model, see [`seeded_path`]) per seed.
     pub seeds: Vec<u64>,
     pub quiet: bool,
@@ -259,14 +258,7 @@ fn obtain_seeded(
         return Ok((load_matching(&path, name, &prepared.data.options)?, false));
     }
     let data = TrainingSet::of(&prepared.data)?;
-    let model = train_model(
-        name,
-        data,
-        &prepared.data.options,
-        TrainChoices { batch_size: opts.batch_size, max_epochs: opts.max_epochs, design: opts.design },
-        seed,
-        opts.quiet,
-    )?;
+    let model = train_model(name, data, &prepared.data.options, opts.training, seed, opts.quiet)?;
     Ok((model, true))
 }
 

@@ -21,9 +21,7 @@ pub struct TrainCommandOptions {
     /// `mlp` or `kan`.
     pub model: String,
     pub dataset: DatasetOptions,
-    pub batch_size: Option<usize>,
-    pub max_epochs: Option<usize>,
-    pub design: Design,
+    pub training: TrainChoices,
     /// One model file per seed (see `evaluate::seeded_path`).
     pub seeds: Vec<u64>,
     pub out: PathBuf,
@@ -168,14 +166,7 @@ pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
         TrainingSet { train: &train, val: &val, scalers: &scalers, window: opts.dataset.window, base: None };
     let mut models = Vec::new();
     for &seed in &opts.seeds {
-        let model = train_model(
-            &opts.model,
-            data,
-            &opts.dataset,
-            TrainChoices { batch_size: opts.batch_size, max_epochs: opts.max_epochs, design: opts.design },
-            seed,
-            opts.quiet,
-        )?;
+        let model = train_model(&opts.model, data, &opts.dataset, opts.training, seed, opts.quiet)?;
         models.push((seed, model));
     }
     // Written only once every seed has trained, so a failure leaves nothing behind.
