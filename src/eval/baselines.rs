@@ -45,12 +45,6 @@ pub fn zero_motion(windows: &TestWindows) -> Vec<[f64; 3]> {
     vec![[0.0; 3]; windows.len()]
 }
 
-/// Predicts, for every test window, the mean displacement of the training
-/// split's windows (`train_dp`).
-pub fn training_mean(windows: &TestWindows, train_dp: &[[f64; 3]]) -> Result<Vec<[f64; 3]>> {
-    Ok(vec![mean_displacement(train_dp)?; windows.len()])
-}
-
 /// The mean of the training windows' displacements.
 pub fn mean_displacement(train_dp: &[[f64; 3]]) -> Result<[f64; 3]> {
     ensure!(!train_dp.is_empty(), "the training split has no windows to average");
@@ -331,7 +325,7 @@ mod tests {
         let windows = TestWindows::new(&starts, &positions, &dp, 4, 200).unwrap();
         assert_eq!(zero_motion(&windows), vec![[0.0; 3]; 3]);
         let train = [[1.0, 2.0, 3.0], [3.0, 4.0, 7.0]];
-        assert_eq!(training_mean(&windows, &train).unwrap(), vec![[2.0, 3.0, 5.0]; 3]);
-        assert!(training_mean(&windows, &[]).is_err());
+        assert_eq!(mean_displacement(&train).unwrap(), [2.0, 3.0, 5.0]);
+        assert!(mean_displacement(&[]).is_err());
     }
 }

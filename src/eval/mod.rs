@@ -19,7 +19,7 @@ mod baselines;
 mod odometry;
 mod tum;
 
-pub use baselines::{dead_reckoning, mean_displacement, training_mean, zero_motion, Baseline, GRAVITY_M_S2};
+pub use baselines::{dead_reckoning, mean_displacement, zero_motion, Baseline, GRAVITY_M_S2};
 pub use odometry::{absolute_trajectory_error, relative_trajectory_error, steps_spanning};
 pub use tum::write_tum;
 

@@ -86,20 +86,11 @@ pub struct Recording {
     pub camera_models: Vec<PinholeCamera>,
     /// The noise densities from `imu0/sensor.yaml`, when it has them.
     pub imu_noise: Option<ImuNoise>,
-    /// Optional streams this recording lacks, in [`OPTIONAL_STREAMS`] order.
+    /// Optional streams this recording lacks (folder names), in [`Stream::ALL`] order.
     pub missing_streams: Vec<String>,
     /// One entry per stream read, in the order they were read.
     pub cleanup: Vec<StreamCleanup>,
 }
-
-/// The streams a EuRoC recording may have besides the required `imu0`.
-pub const OPTIONAL_STREAMS: [&str; 5] = [
-    Stream::GroundTruth.folder(),
-    Stream::Vicon.folder(),
-    Stream::Leica.folder(),
-    Stream::Cam0.folder(),
-    Stream::Cam1.folder(),
-];
 
 const CAMERAS: [&str; 2] = [Stream::Cam0.folder(), Stream::Cam1.folder()];
 

@@ -198,12 +198,16 @@ pub struct TrainChoices {
     pub design: Design,
 }
 
-/// Trains a fresh model of `name` with `seed` on a training set.
+/// Trains a fresh model of `name` with `seed` on a training set; `baselines`
+/// are the ones fitted on the same set (once for every seed: they do not
+/// depend on it), stored in the model file and, for the residual design, the
+/// network's base.
 pub fn train_model(
     name: &str,
     data: TrainingSet<'_>,
     dataset: &DatasetOptions,
     choices: TrainChoices,
+    baselines: &StoredBaselines,
     seed: u64,
     quiet: bool,
 ) -> Result<TrainedModel> {
@@ -219,7 +223,6 @@ pub fn train_model(
     }
     let mut model = arch.build::<f32>(seed)?;
     let progress = if crate::progress::visible(quiet) { Progress::Bar } else { Progress::Hidden };
-    let baselines = fit_baselines(data)?;
     let base = match choices.design {
         Design::Direct => None,
         Design::LinearResidual => Some(&baselines.linear),
@@ -232,7 +235,7 @@ pub fn train_model(
         dataset: dataset.clone(),
         training: options,
         report,
-        baselines: Some(baselines),
+        baselines: Some(baselines.clone()),
     })
 }
 
@@ -258,7 +261,8 @@ fn obtain_seeded(
         return Ok((load_matching(&path, name, &prepared.data.options)?, false));
     }
     let data = TrainingSet::of(&prepared.data)?;
-    let model = train_model(name, data, &prepared.data.options, opts.training, seed, opts.quiet)?;
+    let (baselines, _) = prepared.fitted.as_ref().context("no training windows to fit the baselines on")?;
+    let model = train_model(name, data, &prepared.data.options, opts.training, baselines, seed, opts.quiet)?;
     Ok((model, true))
 }
 
@@ -552,10 +556,8 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
             if seed_runs.is_empty() {
                 // The first seed's model is the one annotated and attached.
                 annotate_model(&mut ann, name, &prepared, model, &prediction)?;
-                if let Some(path) = &opts.save_model {
-                    model.save(&seeded_path(path, *seed, opts.seeds.len()))?;
-                }
-            } else if let Some(path) = &opts.save_model {
+            }
+            if let Some(path) = &opts.save_model {
                 model.save(&seeded_path(path, *seed, opts.seeds.len()))?;
             }
             let r = &model.report;

@@ -5,7 +5,7 @@
 //! also stores the linear and mean baselines fitted on the same windows, so
 //! `evaluate --weights MODEL.json --split all FILE` judges it zero-shot.
 
-use super::evaluate::{seeded_path, train_model, TrainChoices};
+use super::evaluate::{fit_baselines, seeded_path, train_model, TrainChoices};
 use crate::dataset::{self, AlignedSeries, DatasetOptions, Scalers, SplitPlan, SplitWindows};
 use crate::log;
 use crate::train::{Design, TrainingSet};
@@ -164,20 +164,18 @@ pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
     let (scalers, train, val) = pooled(&parts, &opts.dataset)?;
     let data =
         TrainingSet { train: &train, val: &val, scalers: &scalers, window: opts.dataset.window, base: None };
+    let baselines = fit_baselines(data)?;
     let mut models = Vec::new();
     for &seed in &opts.seeds {
-        let model = train_model(&opts.model, data, &opts.dataset, opts.training, seed, opts.quiet)?;
+        let model =
+            train_model(&opts.model, data, &opts.dataset, opts.training, &baselines, seed, opts.quiet)?;
         models.push((seed, model));
     }
     // Written only once every seed has trained, so a failure leaves nothing behind.
     let mut runs = Vec::new();
-    let mut linear_val_mse = f64::NAN;
     for (seed, model) in &models {
         let path = seeded_path(&opts.out, *seed, opts.seeds.len());
         model.save(&path)?;
-        if let Some(b) = &model.baselines {
-            linear_val_mse = b.linear.val_mse;
-        }
         let r = &model.report;
         runs.push(SeedOutcome {
             seed: *seed,
@@ -187,7 +185,7 @@ pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
             seconds: r.seconds,
         });
     }
-    Ok(TrainOutcome { model: opts.model.clone(), files, runs, linear_val_mse })
+    Ok(TrainOutcome { model: opts.model.clone(), files, runs, linear_val_mse: baselines.linear.val_mse })
 }
 
 /// The standard EuRoC split's training sequences (Brossard et al. 2020).
@@ -246,7 +244,8 @@ pub fn bench_standard_training(data_dir: &Path) -> Result<Option<TrainingBench>>
     let (scalers, train, val) = pooled(&parts, &options)?;
     let data =
         TrainingSet { train: &train, val: &val, scalers: &scalers, window: options.window, base: None };
-    let model = train_model("kan", data, &options, STANDARD_CHOICES, 42, true)?;
+    let baselines = fit_baselines(data)?;
+    let model = train_model("kan", data, &options, STANDARD_CHOICES, &baselines, 42, true)?;
     let seconds = started.elapsed().as_secs_f64();
     Ok(Some(TrainingBench {
         sequences,
