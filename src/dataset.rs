@@ -6,7 +6,7 @@
 use crate::recording::{GroundTruthSample, ImuSample};
 use anyhow::{bail, ensure, Result};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
-use ndarray::{Array2, ArrayView2};
+use ndarray::{Array2, ArrayView2, Axis};
 use serde::{Deserialize, Serialize};
 
 /// Native rate of the EuRoC ADIS16448 IMU; lower rates are made by keeping
@@ -761,7 +761,6 @@ fn feature_rows(
 
 fn windows(aligned: &AlignedSeries, starts: &[usize], opts: &DatasetOptions) -> SplitWindows {
     let window = opts.window;
-    let features = feature_rows(aligned, starts.iter().copied(), opts);
     let mut dp = Array2::<f64>::zeros((starts.len(), 3));
     let mut target = Array2::<f64>::zeros((starts.len(), 3));
     for (w, &start) in starts.iter().enumerate() {
@@ -787,6 +786,15 @@ fn windows(aligned: &AlignedSeries, starts: &[usize], opts: &DatasetOptions) -> 
             })
         }
         _ => None,
+    };
+    let features = match &velocity_rows {
+        // A window's features are those of the velocity row ending at its
+        // last sample: take them instead of computing every row twice.
+        Some(rows) => {
+            let ends: Vec<usize> = starts.iter().map(|&s| s + window - 1 - rows.first_end).collect();
+            rows.features.select(Axis(0), &ends)
+        }
+        None => feature_rows(aligned, starts.iter().copied(), opts),
     };
     SplitWindows { start: starts.to_vec(), features, target, dp, velocity_rows }
 }
