@@ -13,9 +13,16 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if [[ "${KANODO_SKIP_RERUN:-0}" != 1 ]]; then
-  if [[ ! -x venv-viewer/bin/rerun || ! -x venv-viewer/bin/evo_ape || ! -x venv-viewer/bin/python ]]; then
+  # Pinned: the versions the viewer and evo tests were last checked against.
+  # A change here reinstalls them into the existing venv.
+  viewer_requirements="rerun-sdk==0.46.1 mcap==1.6.0 evo==1.38.1"
+  stamp=venv-viewer/.kanodo-requirements
+  if [[ ! -x venv-viewer/bin/rerun || ! -x venv-viewer/bin/evo_ape || ! -x venv-viewer/bin/python \
+    || "$(cat "$stamp" 2>/dev/null)" != "$viewer_requirements" ]]; then
     python3 -m venv venv-viewer
-    venv-viewer/bin/pip install --quiet --disable-pip-version-check rerun-sdk mcap evo
+    # shellcheck disable=SC2086 # one word per requirement
+    venv-viewer/bin/pip install --quiet --disable-pip-version-check $viewer_requirements
+    echo "$viewer_requirements" >"$stamp"
   fi
   export RERUN_VENV="$PWD/venv-viewer" EVO_VENV="$PWD/venv-viewer"
 fi
