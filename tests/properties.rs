@@ -449,7 +449,7 @@ fn model_files() {
                     None => String::from_utf8_lossy(&apply(text.as_bytes(), &mutations)).into_owned(),
                 };
                 let result = guarded("model", move || {
-                    kanodo::models::TrainedModel::from_json(&text, "m.json").map(|_| ())
+                    kanodo::train::TrainedModel::from_json(&text, "m.json").map(|_| ())
                 })?;
                 names_file(result, "m.json")
             })

@@ -1,5 +1,7 @@
 //! The study's two models behind one small trait, so that the trainer, the
-//! model file and the benchmark never name a concrete model.
+//! model file and the benchmark never name a concrete model. Models know
+//! nothing of training: `train` (the trainer and the model file) builds on
+//! this module, never the other way round.
 //!
 //! Models are generic over the float type: training runs in `f32` (twice the
 //! SIMD lanes and half the memory traffic of `f64`, and what PyTorch uses),
@@ -10,7 +12,6 @@ pub mod kan;
 pub mod layers;
 pub mod linear;
 pub mod mlp;
-pub mod saved;
 
 use anyhow::{bail, ensure, Result};
 use ndarray::{Array2, ArrayView2};
@@ -19,7 +20,6 @@ use serde::{Deserialize, Serialize};
 pub use kan::{Kan, KanConfig};
 pub use linear::Ridge;
 pub use mlp::{Mlp, MlpConfig};
-pub use saved::{StoredBaselines, TrainedModel, MODEL_FORMAT_VERSION};
 
 /// The float types the models run in.
 pub trait Real: ndarray::NdFloat + num_traits::Float + Default + Send + Sync {

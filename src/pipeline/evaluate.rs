@@ -8,13 +8,13 @@ use crate::dataset::{
 };
 use crate::eval::{self, Baseline, Integration, ModeMetrics, TestWindows, Trajectory};
 use crate::log::{self, Annotations};
-use crate::models::{Architecture, KanConfig, MlpConfig, Ridge, StoredBaselines, TrainedModel};
+use crate::models::{Architecture, KanConfig, MlpConfig, Ridge};
 use crate::recording::GroundTruthSample;
 use crate::report::{
     BaselineSummary, ModelSummary, ParamCounts, SeedRun, SplineInput, SplinePanel, Splits, Summary,
     TrainingSummary, CHANNEL_NAMES, SPLINES_NAME, SUMMARY_FORMAT, SUMMARY_NAME,
 };
-use crate::train::{self, Design, Progress, TrainOptions, TrainingSet};
+use crate::train::{self, Design, Progress, StoredBaselines, TrainOptions, TrainedModel, TrainingSet};
 use anyhow::{bail, ensure, Context, Result};
 use ndarray::Array2;
 use std::collections::BTreeMap;

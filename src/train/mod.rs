@@ -6,6 +6,13 @@
 //! batch order from `TrainOptions::seed`, and every parallel reduction inside
 //! the models has a fixed order, so the same inputs give bit-identical
 //! weights whatever the thread count.
+//!
+//! What training produces, a [`TrainedModel`], lives here too, with the one
+//! module that reads and writes its file (`model_file`).
+
+mod model_file;
+
+pub use model_file::{ParameterCounts, StoredBaselines, TrainedModel, MODEL_FORMAT_VERSION};
 
 use crate::dataset::{Dataset, Scalers, SplitWindows};
 use crate::models::{mse_loss, Architecture, Mode, Model, NamedTensor, Ridge};

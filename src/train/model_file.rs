@@ -2,11 +2,10 @@
 //! knots, running statistics), scalers, window settings, training options
 //! and the training report. Schema: `schemas/model.schema.json`.
 
-use super::linear::Ridge;
-use super::{Architecture, Model, NamedTensor};
+use super::{predict_targets, Design, TrainOptions, TrainReport};
 use crate::atomic::AtomicOutput;
 use crate::dataset::{DatasetOptions, Scaler, Scalers, SplitPrediction, SplitWindows, CHANNELS};
-use crate::train::{predict_targets, Design, TrainOptions, TrainReport};
+use crate::models::{Architecture, Model, NamedTensor, Ridge};
 use anyhow::{bail, ensure, Context, Result};
 use ndarray::Array2;
 use serde::{Deserialize, Serialize};
