@@ -1,6 +1,7 @@
 //! Progress bars that appear only for a person watching: hidden when stderr is
 //! not a terminal (CI, pipes, tests) or when the user asked for `--quiet`.
 
+use crate::train::EpochProgress;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::IsTerminal;
 
@@ -25,6 +26,41 @@ fn template(unit: &str) -> String {
     format!("{{spinner}} {{msg}} [{{bar:30}}] {{pos}}/{{len}} {unit} {{per_sec}} ETA {{eta}}")
 }
 
+const EPOCH_TEMPLATE: &str = "{prefix} epoch {pos}/{len} {msg} [{elapsed_precise}]";
+
+/// One model's training line (epoch, losses, best epoch, learning rate),
+/// fed by `train::train`'s callback and cleared when dropped.
+pub struct EpochBar {
+    bar: ProgressBar,
+}
+
+impl EpochBar {
+    pub fn new(model: &str, max_epochs: usize, quiet: bool) -> EpochBar {
+        if !visible(quiet) {
+            return EpochBar { bar: ProgressBar::hidden() };
+        }
+        // The template is a constant checked by the test below; it cannot fail at run time.
+        let style = ProgressStyle::with_template(EPOCH_TEMPLATE).expect("valid epoch template");
+        let bar = ProgressBar::new(max_epochs as u64).with_style(style).with_prefix(model.to_string());
+        EpochBar { bar }
+    }
+
+    /// Shows where training stands after `p.epoch`.
+    pub fn show(&self, p: &EpochProgress) {
+        self.bar.set_position(p.epoch as u64);
+        self.bar.set_message(format!(
+            "train {:.4} val {:.4} (best {:.4} @ {}) lr {:.1e}",
+            p.train_mse, p.val_mse, p.best_val_mse, p.best_epoch, p.learning_rate
+        ));
+    }
+}
+
+impl Drop for EpochBar {
+    fn drop(&mut self) {
+        self.bar.finish_and_clear();
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -34,5 +70,7 @@ mod tests {
         assert!(bar(10, "frames", true).is_hidden());
         // Tests never run on a terminal, so parse the template here.
         assert!(ProgressStyle::with_template(&template("frames")).is_ok());
+        assert!(EpochBar::new("kan", 10, true).bar.is_hidden());
+        assert!(ProgressStyle::with_template(EPOCH_TEMPLATE).is_ok());
     }
 }

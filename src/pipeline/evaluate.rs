@@ -14,7 +14,7 @@ use crate::report::{
     BaselineSummary, ModelSummary, ParamCounts, SeedRun, SplineInput, SplinePanel, Splits, Summary,
     TrainingSummary, CHANNEL_NAMES, SPLINES_NAME, SUMMARY_FORMAT, SUMMARY_NAME,
 };
-use crate::train::{self, Design, Progress, StoredBaselines, TrainOptions, TrainedModel, TrainingSet};
+use crate::train::{self, Design, StoredBaselines, TrainOptions, TrainedModel, TrainingSet};
 use anyhow::{bail, ensure, Context, Result};
 use ndarray::Array2;
 use std::collections::BTreeMap;
@@ -222,12 +222,12 @@ pub fn train_model(
         options.max_epochs = e;
     }
     let mut model = arch.build::<f32>(seed)?;
-    let progress = if crate::progress::visible(quiet) { Progress::Bar } else { Progress::Hidden };
+    let bar = crate::progress::EpochBar::new(arch.name(), options.max_epochs, quiet);
     let base = match choices.design {
         Design::Direct => None,
         Design::LinearResidual => Some(&baselines.linear),
     };
-    let report = train::train(model.as_mut(), TrainingSet { base, ..data }, &options, progress)?;
+    let report = train::train(model.as_mut(), TrainingSet { base, ..data }, &options, &mut |p| bar.show(p))?;
     crate::interrupt::check()?;
     Ok(TrainedModel {
         model,

@@ -17,7 +17,6 @@ pub use model_file::{ParameterCounts, StoredBaselines, TrainedModel, MODEL_FORMA
 use crate::dataset::{Dataset, Scalers, SplitWindows};
 use crate::models::{mse_loss, Architecture, Mode, Model, NamedTensor, Ridge};
 use anyhow::{ensure, Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
 use ndarray::{s, Array2, ArrayView2, Axis};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -103,12 +102,20 @@ impl TrainOptions {
     }
 }
 
-/// Whether to draw a progress bar (it is also hidden when stderr is not a
-/// terminal).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Progress {
-    Bar,
-    Hidden,
+/// Where training stands after an epoch, handed to the caller's callback
+/// (which may draw a bar: see `progress::EpochBar`); the trainer draws nothing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpochProgress {
+    /// 1-based epoch just finished.
+    pub epoch: usize,
+    pub max_epochs: usize,
+    pub train_mse: f64,
+    pub val_mse: f64,
+    /// Best validation MSE so far and the epoch that reached it.
+    pub best_val_mse: f64,
+    pub best_epoch: usize,
+    /// Learning rate for the next epoch (after the plateau step).
+    pub learning_rate: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -235,12 +242,12 @@ impl<'a> TrainingSet<'a> {
 }
 
 /// Trains `model` on `data.train`, selects on `data.val`, and leaves the
-/// best weights in the model.
+/// best weights in the model; `on_epoch` hears after every epoch.
 pub fn train(
     model: &mut dyn Model<f32>,
     data: TrainingSet<'_>,
     options: &TrainOptions,
-    progress: Progress,
+    on_epoch: &mut dyn FnMut(&EpochProgress),
 ) -> Result<TrainReport> {
     ensure!(
         options.batch_size >= 2,
@@ -263,15 +270,6 @@ pub fn train(
     ensure!(x_train.nrows() >= 2 && x_val.nrows() >= 1, "need at least 2 training and 1 validation windows");
 
     let started = Instant::now();
-    let bar = match progress {
-        Progress::Bar => ProgressBar::new(options.max_epochs as u64),
-        Progress::Hidden => ProgressBar::hidden(),
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{prefix} epoch {pos}/{len} {msg} [{elapsed_precise}]")
-            .expect("the template is a valid constant"),
-    );
-    bar.set_prefix(model.architecture().name());
 
     let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
     let mut adam = Adam::new(model, options);
@@ -306,14 +304,20 @@ pub fn train(
             best_state = model.tensors();
         }
         plateau.step(val_mse, &mut learning_rate, options);
-        bar.set_position(epoch as u64);
-        bar.set_message(format!("train {train_mse:.4} val {val_mse:.4} (best {best_val:.4} @ {best_epoch}) lr {learning_rate:.1e}"));
+        on_epoch(&EpochProgress {
+            epoch,
+            max_epochs: options.max_epochs,
+            train_mse,
+            val_mse,
+            best_val_mse: best_val,
+            best_epoch,
+            learning_rate,
+        });
         if epoch - best_epoch >= options.early_stop_patience {
             stop_reason = StopReason::EarlyStop;
             break;
         }
     }
-    bar.finish_and_clear();
     model.load_tensors(&best_state)?;
     Ok(TrainReport {
         epochs_run: history.len(),
@@ -479,8 +483,7 @@ pub(crate) mod tests {
         let data = learnable_dataset(1500, 4);
         for mut model in [Box::new(small_mlp()) as Box<dyn Model<f32>>, Box::new(small_kan())] {
             let opts = TrainOptions { learning_rate: 1e-2, ..quick_options(model.as_ref(), 30) };
-            let report =
-                train(model.as_mut(), TrainingSet::of(&data).unwrap(), &opts, Progress::Hidden).unwrap();
+            let report = train(model.as_mut(), TrainingSet::of(&data).unwrap(), &opts, &mut |_| ()).unwrap();
             assert_eq!(report.epochs_run, 30);
             assert_eq!(report.history.len(), 30);
             // Predicting the training mean scores ~1.0 in standardized units.
@@ -515,7 +518,7 @@ pub(crate) mod tests {
         let mut model: Box<dyn Model<f32>> = Box::new(small_mlp());
         let opts = quick_options(model.as_ref(), 5);
         let set = TrainingSet { base: Some(&ridge), ..TrainingSet::of(&data).unwrap() };
-        let report = train(model.as_mut(), set, &opts, Progress::Hidden).unwrap();
+        let report = train(model.as_mut(), set, &opts, &mut |_| ()).unwrap();
         // The kept validation MSE is that of ridge + network, in standardized units.
         let pred = predict_targets(model.as_mut(), data.val.features.view(), scalers, Some(&ridge)).unwrap();
         let pred = scalers.target.transform(pred.view());
@@ -546,7 +549,7 @@ pub(crate) mod tests {
                     )
                 };
                 let opts = TrainOptions { batch_size: 64, ..quick_options(model.as_ref(), 3) };
-                train(model.as_mut(), TrainingSet::of(&data).unwrap(), &opts, Progress::Hidden).unwrap();
+                train(model.as_mut(), TrainingSet::of(&data).unwrap(), &opts, &mut |_| ()).unwrap();
                 model.tensors()
             })
         };
@@ -579,8 +582,19 @@ pub(crate) mod tests {
         let data = learnable_dataset(600, 4);
         let mut model = small_kan();
         let opts = TrainOptions { learning_rate: 0.0, early_stop_patience: 3, ..quick_options(&model, 50) };
-        let report = train(&mut model, TrainingSet::of(&data).unwrap(), &opts, Progress::Hidden).unwrap();
+        let mut heard = Vec::new();
+        let report =
+            train(&mut model, TrainingSet::of(&data).unwrap(), &opts, &mut |p| heard.push(*p)).unwrap();
         assert_eq!((report.best_epoch, report.epochs_run, report.stop_reason), (1, 4, StopReason::EarlyStop));
+        // The callback hears every epoch the report records, as it records it.
+        assert_eq!(heard.len(), report.history.len());
+        for (p, record) in heard.iter().zip(&report.history) {
+            assert_eq!(
+                (p.epoch, p.max_epochs, p.train_mse, p.val_mse),
+                (record.epoch, 50, record.train_mse, record.val_mse)
+            );
+            assert_eq!((p.best_epoch, p.best_val_mse), (1, report.best_val_mse));
+        }
     }
 
     #[test]
@@ -588,9 +602,8 @@ pub(crate) mod tests {
         let data = learnable_dataset(600, 4);
         let mut model = Kan::<f32>::new(KanConfig::default(), 1).unwrap();
         let opts = quick_options(&model, 1);
-        let err = train(&mut model, TrainingSet::of(&data).unwrap(), &opts, Progress::Hidden)
-            .unwrap_err()
-            .to_string();
+        let err =
+            train(&mut model, TrainingSet::of(&data).unwrap(), &opts, &mut |_| ()).unwrap_err().to_string();
         assert!(err.contains("takes 60 features") && err.contains("have 24"), "{err}");
     }
 

@@ -224,7 +224,7 @@ fn check_before_building(architecture: &Architecture, tensors: &[NamedTensor], o
 mod tests {
     use super::*;
     use crate::models::{Kan, KanConfig, Mlp, MlpConfig};
-    use crate::train::{tests::learnable_dataset, train, Progress, TrainingSet};
+    use crate::train::{tests::learnable_dataset, train, TrainingSet};
 
     fn trained(model: Box<dyn Model<f32>>) -> (TrainedModel, crate::dataset::Dataset) {
         let data = learnable_dataset(600, 4);
@@ -234,8 +234,7 @@ mod tests {
             batch_size: 32,
             ..TrainOptions::for_architecture(&model.architecture())
         };
-        let report =
-            train(model.as_mut(), TrainingSet::of(&data).unwrap(), &training, Progress::Hidden).unwrap();
+        let report = train(model.as_mut(), TrainingSet::of(&data).unwrap(), &training, &mut |_| ()).unwrap();
         let t = TrainedModel {
             model,
             scalers: data.scalers.clone().unwrap(),
