@@ -14,6 +14,9 @@
 //! message indexes after each chunk, chunk, metadata and attachment indexes,
 //! statistics, summary offsets and every CRC (chunk, attachment, data section,
 //! summary).
+//!
+//! The sink writes into any [`SinkTarget`]: a file for the commands, a
+//! `Vec<u8>` for tests that read the bytes straight back.
 
 use super::schemas::{log_time, SchemaSpec};
 use anyhow::{bail, Context, Result};
@@ -90,20 +93,56 @@ struct SchemaContent {
 /// to disk (see [`Output::start_writeback`]).
 const WRITEBACK_STEP: u64 = 16 << 20;
 
-/// The file, its write position, and the CRC of everything written since
+/// Where a [`McapSink`] writes. Any `Write` would do but for one thing a
+/// file can do that memory cannot: start its writeback early.
+///
+/// Stored payloads ([`FileSpan`]s) are appended with `std::io::copy`, which
+/// copies file to file in the kernel (`copy_file_range`) when the target is a
+/// [`File`], and reads and writes through memory otherwise.
+pub trait SinkTarget: Write {
+    /// Asks the system to start writing `length` bytes at `offset` to
+    /// storage, without waiting for it; nothing to do for memory.
+    fn start_writeback(&self, _offset: u64, _length: u64) {}
+}
+
+impl SinkTarget for Vec<u8> {}
+
+impl SinkTarget for File {
+    fn start_writeback(&self, offset: u64, length: u64) {
+        #[cfg(target_os = "linux")]
+        {
+            use std::os::fd::AsRawFd;
+            // SAFETY: a plain system call on a file descriptor we own; it
+            // reads no memory of ours. A failure only means the data is
+            // written later, at the fsync, so its result is not needed.
+            unsafe {
+                libc::sync_file_range(
+                    self.as_raw_fd(),
+                    offset as libc::off64_t,
+                    length as libc::off64_t,
+                    libc::SYNC_FILE_RANGE_WRITE,
+                )
+            };
+        }
+        #[cfg(not(target_os = "linux"))]
+        let _ = (offset, length);
+    }
+}
+
+/// The target, its write position, and the CRC of everything written since
 /// the last [`Output::take_crc`].
-struct Output {
-    file: BufWriter<File>,
+struct Output<W: SinkTarget> {
+    file: BufWriter<W>,
     position: u64,
     crc: crc32fast::Hasher,
     /// Offset up to which writeback has been started.
     writeback_from: u64,
 }
 
-impl Output {
-    fn new(file: File) -> Self {
+impl<W: SinkTarget> Output<W> {
+    fn new(target: W) -> Self {
         Output {
-            file: BufWriter::with_capacity(1 << 20, file),
+            file: BufWriter::with_capacity(1 << 20, target),
             position: 0,
             crc: crc32fast::Hasher::new(),
             writeback_from: 0,
@@ -122,23 +161,7 @@ impl Output {
         if in_kernel - self.writeback_from < WRITEBACK_STEP {
             return;
         }
-        #[cfg(target_os = "linux")]
-        {
-            use std::os::fd::AsRawFd;
-            let (start, length) =
-                (self.writeback_from as libc::off64_t, (in_kernel - self.writeback_from) as libc::off64_t);
-            // SAFETY: a plain system call on a file descriptor we own; it
-            // reads no memory of ours. A failure only means the data is
-            // written later, at the fsync, so its result is not needed.
-            unsafe {
-                libc::sync_file_range(
-                    self.file.get_ref().as_raw_fd(),
-                    start,
-                    length,
-                    libc::SYNC_FILE_RANGE_WRITE,
-                )
-            };
-        }
+        self.file.get_ref().start_writeback(self.writeback_from, in_kernel - self.writeback_from);
         self.writeback_from = in_kernel;
     }
 
@@ -158,10 +181,10 @@ impl Output {
         Ok(())
     }
 
-    /// Appends the bytes of `span`, copied file to file by the kernel
-    /// (`std::io::copy` uses `copy_file_range` and falls back to read and
-    /// write where the file systems cannot), so they never pass through our
-    /// memory; their CRC is the one the reader checked.
+    /// Appends the bytes of `span`, copied file to file by the kernel when
+    /// the target is a file (`std::io::copy` uses `copy_file_range` there and
+    /// falls back to read and write where the file systems cannot), so they
+    /// never pass through our memory; their CRC is the one the reader checked.
     fn splice(&mut self, span: &FileSpan) -> std::io::Result<()> {
         self.file.flush()?;
         let mut source: &File = &span.file;
@@ -258,8 +281,8 @@ impl OpenChunk {
     }
 }
 
-pub struct McapSink {
-    out: Output,
+pub struct McapSink<W: SinkTarget = File> {
+    out: Output<W>,
     path: PathBuf,
     chunk: OpenChunk,
     /// Compressed chunk bytes, reused for every chunk.
@@ -282,9 +305,9 @@ pub struct McapSink {
     attachment_indexes: Vec<records::AttachmentIndex>,
 }
 
-/// The finished file and what was written to it.
-pub struct Finished {
-    pub file: File,
+/// The finished target and what was written to it.
+pub struct Finished<W> {
+    pub output: W,
     /// Messages per topic, for topics with at least one message.
     pub messages_per_topic: BTreeMap<String, u64>,
 }
@@ -309,7 +332,12 @@ fn encode_schema(buffer: &mut Vec<u8>, id: u16, schema: &SchemaContent) -> Resul
 }
 
 /// One record of `opcode` per item, each body serialised through `scratch`.
-fn write_all_records<T>(out: &mut Output, scratch: &mut Vec<u8>, opcode: u8, items: &[T]) -> Result<()>
+fn write_all_records<T, W: SinkTarget>(
+    out: &mut Output<W>,
+    scratch: &mut Vec<u8>,
+    opcode: u8,
+    items: &[T],
+) -> Result<()>
 where
     T: for<'a> BinWrite<Args<'a> = ()>,
 {
@@ -327,11 +355,18 @@ fn extend_bounds(bounds: &mut Option<(u64, u64)>, time: u64) {
     });
 }
 
-impl McapSink {
-    /// Starts an MCAP file on `file`; `path` is only used in error messages.
-    pub fn new(file: File, path: &Path) -> Result<Self> {
+impl McapSink<File> {
+    pub fn create(path: &Path) -> Result<Self> {
+        let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        Self::new(file, path)
+    }
+}
+
+impl<W: SinkTarget> McapSink<W> {
+    /// Starts an MCAP file on `target`; `path` is only used in error messages.
+    pub fn new(target: W, path: &Path) -> Result<Self> {
         let mut sink = Self {
-            out: Output::new(file),
+            out: Output::new(target),
             path: path.to_path_buf(),
             chunk: OpenChunk {
                 records: Vec::with_capacity(CHUNK_SIZE + CHUNK_SLACK),
@@ -365,11 +400,6 @@ impl McapSink {
             .and_then(|()| sink.out.record(op::HEADER, &sink.scratch))
             .with_context(|| format!("starting MCAP file {}", path.display()))?;
         Ok(sink)
-    }
-
-    pub fn create(path: &Path) -> Result<Self> {
-        let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
-        Self::new(file, path)
     }
 
     pub fn path(&self) -> &Path {
@@ -816,11 +846,11 @@ impl McapSink {
     /// Writes the last chunk, DataEnd, the summary (schemas, channels,
     /// statistics, chunk, attachment and metadata indexes, summary offsets)
     /// and the footer, and flushes everything to the file.
-    pub fn finish(mut self) -> Result<Finished> {
+    pub fn finish(mut self) -> Result<Finished<W>> {
         self.end_chunk()?;
         let path = self.path.clone();
         self.write_summary().with_context(|| format!("finishing {}", path.display()))?;
-        let file = self
+        let output = self
             .out
             .file
             .into_inner()
@@ -830,7 +860,7 @@ impl McapSink {
         for channel in self.channels.iter().filter(|c| c.message_count > 0) {
             *messages_per_topic.entry(channel.record.topic.clone()).or_insert(0) += channel.message_count;
         }
-        Ok(Finished { file, messages_per_topic })
+        Ok(Finished { output, messages_per_topic })
     }
 
     fn write_summary(&mut self) -> Result<()> {
@@ -970,16 +1000,17 @@ mod tests {
         assert_eq!(count, 40);
     }
 
-    /// Writes `frames` on a camera topic of `compression`, each payload
-    /// given as bytes, or also as its span in `source` when `spliced`.
-    fn write_frames(
-        path: &Path,
+    /// Writes `frames` on a camera topic of `compression` into `target`,
+    /// each payload given as bytes, or also as its span in `source` when
+    /// `spliced`, and returns the finished target.
+    fn write_frames<W: SinkTarget>(
+        target: W,
         compression: ChunkCompression,
         frames: &[Vec<u8>],
         source: &Arc<File>,
         spliced: bool,
-    ) -> Result<()> {
-        let mut sink = McapSink::create(path)?;
+    ) -> Result<W> {
+        let mut sink = McapSink::new(target, Path::new("frames.mcap"))?;
         sink.set_topic_compression("/cam0/image_raw", compression);
         sink.write_protobuf("/tf_static", 0, &CompressedImage::default())?;
         let header = CompressedImage { frame_id: "cam0".into(), format: "png".into(), ..Default::default() };
@@ -991,8 +1022,7 @@ mod tests {
             let span = spliced.then_some(&span);
             sink.write_protobuf_with_bytes("/cam0/image_raw", k as i64, &header, 2, frame, span)?;
         }
-        sink.finish()?;
-        Ok(())
+        Ok(sink.finish()?.output)
     }
 
     #[test]
@@ -1009,12 +1039,95 @@ mod tests {
         for compression in [ChunkCompression::Stored, ChunkCompression::Zstd] {
             let in_memory = dir.path().join("in_memory.mcap");
             let spliced = dir.path().join("spliced.mcap");
-            write_frames(&in_memory, compression, &frames, &source, false).unwrap();
-            write_frames(&spliced, compression, &frames, &source, true).unwrap();
+            let create = |path: &Path| File::create(path).unwrap();
+            write_frames(create(&in_memory), compression, &frames, &source, false).unwrap();
+            write_frames(create(&spliced), compression, &frames, &source, true).unwrap();
             let bytes = std::fs::read(&spliced).unwrap();
             assert!(bytes == std::fs::read(&in_memory).unwrap(), "{compression:?}: the files differ");
             crate::log::validate(&spliced).unwrap();
+            // Spans copied into memory (read and write, no kernel copy) give the same bytes too.
+            let copied = write_frames(Vec::new(), compression, &frames, &source, true).unwrap();
+            assert!(copied == bytes, "{compression:?}: the sink in memory wrote other bytes");
         }
+    }
+
+    #[test]
+    fn a_sink_into_memory_writes_the_records_and_indexes_the_mcap_crate_reads_back() {
+        use crate::log::schemas::{RosFloat64MultiArray, RosMultiArrayLayout, FLOAT64_MULTI_ARRAY_SCHEMA};
+        let mut sink = McapSink::new(Vec::new(), Path::new("memory.mcap")).unwrap();
+        sink.set_topic_compression("/cam0/image_raw", ChunkCompression::Stored);
+        let numbers = |k: i64| RosFloat64MultiArray {
+            layout: RosMultiArrayLayout { dim: Vec::new(), data_offset: 0 },
+            data: vec![k as f64; 3],
+        };
+        for k in 0..5 {
+            sink.write_cdr("/numbers", 10 + k, &FLOAT64_MULTI_ARRAY_SCHEMA, &numbers(k)).unwrap();
+        }
+        sink.end_chunk().unwrap();
+        let header = CompressedImage { frame_id: "cam0".into(), format: "png".into(), ..Default::default() };
+        for k in 0..3u8 {
+            sink.write_protobuf_with_bytes("/cam0/image_raw", 20 + i64::from(k), &header, 2, &[k; 100], None)
+                .unwrap();
+        }
+        let metadata = records::Metadata {
+            name: "kanodo".into(),
+            metadata: BTreeMap::from([("sequence".to_string(), "V1_01_easy".to_string())]),
+        };
+        sink.write_metadata(&metadata).unwrap();
+        let attachment = mcap::Attachment {
+            log_time: 1,
+            create_time: 2,
+            name: "report.md".into(),
+            media_type: "text/markdown".into(),
+            data: std::borrow::Cow::Borrowed(b"# report"),
+        };
+        sink.attach(&attachment).unwrap();
+        let finished = sink.finish().unwrap();
+        assert_eq!(
+            finished.messages_per_topic,
+            BTreeMap::from([("/cam0/image_raw".to_string(), 3), ("/numbers".to_string(), 5)])
+        );
+        let bytes = finished.output;
+
+        let summary = mcap::Summary::read(&bytes).unwrap().expect("a summary section");
+        let stats = summary.stats.as_ref().unwrap();
+        assert_eq!(
+            (stats.message_count, stats.schema_count, stats.channel_count, stats.chunk_count),
+            (8, 2, 2, 2)
+        );
+        assert_eq!((stats.attachment_count, stats.metadata_count), (1, 1));
+        assert_eq!((stats.message_start_time, stats.message_end_time), (10, 22));
+        let mut topics: Vec<&str> = summary.channels.values().map(|c| c.topic.as_str()).collect();
+        topics.sort_unstable();
+        assert_eq!(topics, ["/cam0/image_raw", "/numbers"]);
+        let compressions: Vec<&str> = summary.chunk_indexes.iter().map(|c| c.compression.as_str()).collect();
+        assert_eq!(compressions, ["zstd", ""]);
+        // Every message index entry leads to its message, and the chunks hold nothing else.
+        for index in &summary.chunk_indexes {
+            let entries: Vec<_> =
+                summary.read_message_indexes(&bytes, index).unwrap().into_values().flatten().collect();
+            assert_eq!(entries.len(), summary.stream_chunk(&bytes, index).unwrap().count());
+            for entry in entries {
+                let message = summary.seek_message(&bytes, index, &entry).unwrap();
+                assert_eq!(message.log_time, entry.log_time);
+                match message.channel.topic.as_str() {
+                    "/numbers" => {
+                        let back: RosFloat64MultiArray = cdr::deserialize(&message.data).unwrap();
+                        assert_eq!(back, numbers(entry.log_time as i64 - 10));
+                    }
+                    _ => {
+                        let back = CompressedImage::decode(&message.data[..]).unwrap();
+                        assert_eq!(&back.data[..], &[(entry.log_time - 20) as u8; 100]);
+                    }
+                }
+            }
+        }
+        let back = mcap::read::metadata(&bytes, &summary.metadata_indexes[0]).unwrap();
+        assert_eq!(back.metadata, metadata.metadata);
+        let back = mcap::read::attachment(&bytes, &summary.attachment_indexes[0]).unwrap();
+        assert_eq!((back.name.as_str(), &back.data[..]), ("report.md", &b"# report"[..]));
+        // The whole file, CRCs included, passes the crate's checks.
+        assert_eq!(mcap::MessageStream::new(&bytes).unwrap().filter(|m| m.is_ok()).count(), 8);
     }
 
     #[test]
@@ -1025,11 +1138,10 @@ mod tests {
         // One byte short of the second frame.
         std::fs::write(&source_path, &frames.concat()[..199_999]).unwrap();
         let source = Arc::new(File::open(&source_path).unwrap());
-        let path = dir.path().join("out.mcap");
-        let error = write_frames(&path, ChunkCompression::Stored, &frames, &source, true).unwrap_err();
+        let error = write_frames(Vec::new(), ChunkCompression::Stored, &frames, &source, true).unwrap_err();
         let message = format!("{error:#}");
         assert!(
-            message.contains("writing a chunk to") && message.contains("ended 1 bytes early"),
+            message.contains("writing a chunk to frames.mcap") && message.contains("ended 1 bytes early"),
             "{message}"
         );
     }

@@ -248,7 +248,7 @@ impl LogWriter {
         let path = self.sink.path().to_path_buf();
         let finished = self.sink.finish()?;
         let bytes = finished
-            .file
+            .output
             .metadata()
             .with_context(|| format!("reading the size of {}", path.display()))?
             .len();
