@@ -237,16 +237,46 @@ impl DatasetOptions {
     }
 }
 
-/// IMU samples that got a ground-truth match, after decimation.
+/// An IMU sample and the ground-truth row matched to it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AlignedSample {
+    pub imu: ImuSample,
+    /// The nearest ground-truth row with a finite position; its
+    /// `orientation_wxyz` turns the IMU frame into the world frame.
+    pub truth: GroundTruthSample,
+}
+
+/// IMU samples that got a ground-truth match, after decimation, in time
+/// order. Window starts and the metrics' sample indices index `rows`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AlignedSeries {
-    pub imu: Vec<ImuSample>,
-    /// Row in the (sorted, finite) ground-truth slice matched to each sample.
-    pub gt_index: Vec<usize>,
-    /// Ground-truth position of each aligned sample in m.
-    pub position: Vec<[f64; 3]>,
-    /// Ground-truth orientation (w, x, y, z) of each aligned sample: IMU frame to world.
-    pub orientation_wxyz: Vec<[f64; 4]>,
+    pub rows: Vec<AlignedSample>,
+}
+
+impl AlignedSeries {
+    pub fn len(&self) -> usize {
+        self.rows.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.rows.is_empty()
+    }
+
+    /// Each row's IMU sample, for consumers that take one slice per stream
+    /// (dead reckoning).
+    pub fn imu(&self) -> Vec<ImuSample> {
+        self.rows.iter().map(|r| r.imu).collect()
+    }
+
+    /// Each row's ground truth, for consumers that take one slice per stream.
+    pub fn ground_truth(&self) -> Vec<GroundTruthSample> {
+        self.rows.iter().map(|r| r.truth).collect()
+    }
+
+    /// Each row's true position in m (what the metrics' trajectories index).
+    pub fn positions(&self) -> Vec<[f64; 3]> {
+        self.rows.iter().map(|r| r.truth.position).collect()
+    }
 }
 
 /// What a velocity-target split needs to turn per-sample velocity
@@ -440,7 +470,7 @@ impl Scalers {
                     .filter(|(_, w)| !w.is_empty())
                     .flat_map(|(aligned, w)| {
                         let (first, last) = (w.start[0], w.start[w.len() - 1] + options.window);
-                        aligned.imu[first..last].iter().copied()
+                        aligned.rows[first..last].iter().map(|r| r.imu)
                     })
                     .collect();
                 fit_imu_scaler(&samples)
@@ -492,15 +522,15 @@ pub fn build_split(
         check_attitude(&aligned, opts)?;
     }
     if opts.target == Target::BodyVelocity {
-        if let Some(i) = aligned.imu.windows(2).position(|pair| pair[1].t_ns <= pair[0].t_ns) {
+        if let Some(i) = aligned.rows.windows(2).position(|pair| pair[1].imu.t_ns <= pair[0].imu.t_ns) {
             bail!(
                 "IMU timestamps must increase for velocity targets: aligned samples {i} and {} are both at {} ns",
                 i + 1,
-                aligned.imu[i + 1].t_ns
+                aligned.rows[i + 1].imu.t_ns
             );
         }
     }
-    let n = aligned.imu.len();
+    let n = aligned.len();
     let first = opts.first_start().min(n);
     let (train, val, test) = match plan {
         SplitPlan::Study => {
@@ -556,14 +586,14 @@ pub fn build_split(
 /// attitude; a ground truth without one (zero or non-finite quaternions, as a
 /// position-only source gives) cannot feed them.
 fn check_attitude(aligned: &AlignedSeries, opts: &DatasetOptions) -> Result<()> {
-    if let Some(bad) = aligned.orientation_wxyz.iter().position(|q| {
+    if let Some(bad) = aligned.rows.iter().map(|r| r.truth.orientation_wxyz).position(|q| {
         let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
         !norm.is_finite() || (norm - 1.0).abs() > 1e-3
     }) {
         bail!(
             "ground truth has no attitude at aligned sample {bad} (orientation {:?} is not a unit quaternion), \
              which features {} with target {} need",
-            aligned.orientation_wxyz[bad],
+            aligned.rows[bad].truth.orientation_wxyz,
             opts.features.name(),
             opts.target.name()
         );
@@ -594,12 +624,7 @@ fn align(imu: &[ImuSample], gt: &[GroundTruthSample], opts: &DatasetOptions) -> 
             gaps[gaps.len() / 2] / 2
         }
     };
-    let mut aligned = AlignedSeries {
-        imu: Vec::new(),
-        gt_index: Vec::new(),
-        position: Vec::new(),
-        orientation_wxyz: Vec::new(),
-    };
+    let mut aligned = AlignedSeries { rows: Vec::new() };
     let mut next = 0; // first ground-truth row at or after the current IMU time
     for sample in imu.iter().step_by(step) {
         while next < gt.len() && gt[next].t_ns < sample.t_ns {
@@ -620,10 +645,7 @@ fn align(imu: &[ImuSample], gt: &[GroundTruthSample], opts: &DatasetOptions) -> 
             (None, None) => unreachable!("ground truth was checked to be non-empty"),
         };
         if (gt[nearest].t_ns - sample.t_ns).abs() <= tolerance_ns {
-            aligned.imu.push(*sample);
-            aligned.gt_index.push(nearest);
-            aligned.position.push(gt[nearest].position);
-            aligned.orientation_wxyz.push(gt[nearest].orientation_wxyz);
+            aligned.rows.push(AlignedSample { imu: *sample, truth: *gt[nearest] });
         }
     }
     Ok(aligned)
@@ -667,16 +689,16 @@ const UP_FEATURES: usize = 3;
 
 /// World up (+z, against gravity) seen from the IMU at aligned sample `i`.
 fn up_in_imu(aligned: &AlignedSeries, i: usize) -> Vector3<f64> {
-    imu_to_world(aligned.orientation_wxyz[i]).inverse() * Vector3::z()
+    imu_to_world(aligned.rows[i].truth.orientation_wxyz).inverse() * Vector3::z()
 }
 
 /// Fills `row` with the features of the window starting at `start`.
 fn fill_features(aligned: &AlignedSeries, start: usize, opts: &DatasetOptions, row: &mut [f64]) {
     let window = opts.window;
-    for (j, sample) in aligned.imu[start..start + window].iter().enumerate() {
+    for (j, sample) in aligned.rows[start..start + window].iter().enumerate() {
         let channels = match opts.features {
-            FeatureSet::Raw | FeatureSet::Attitude | FeatureSet::BodyHistory => imu_channels(sample),
-            FeatureSet::GravityAligned => world_channels(sample, aligned.orientation_wxyz[start + j]),
+            FeatureSet::Raw | FeatureSet::Attitude | FeatureSet::BodyHistory => imu_channels(&sample.imu),
+            FeatureSet::GravityAligned => world_channels(&sample.imu, sample.truth.orientation_wxyz),
         };
         row[j * CHANNELS..(j + 1) * CHANNELS].copy_from_slice(&channels);
     }
@@ -690,8 +712,8 @@ fn fill_features(aligned: &AlignedSeries, start: usize, opts: &DatasetOptions, r
             let from = end - HISTORY_BLOCKS * block;
             for b in 0..HISTORY_BLOCKS {
                 let mut sum = [0.0; CHANNELS];
-                for sample in &aligned.imu[from + b * block..from + (b + 1) * block] {
-                    for (s, v) in sum.iter_mut().zip(imu_channels(sample)) {
+                for sample in &aligned.rows[from + b * block..from + (b + 1) * block] {
+                    for (s, v) in sum.iter_mut().zip(imu_channels(&sample.imu)) {
                         *s += v;
                     }
                 }
@@ -736,14 +758,15 @@ fn tilt_training_up(train: &mut SplitWindows, opts: &DatasetOptions) {
 
 /// Seconds between aligned samples e-1 and e.
 fn spacing_s(aligned: &AlignedSeries, e: usize) -> f64 {
-    (aligned.imu[e].t_ns - aligned.imu[e - 1].t_ns) as f64 * 1e-9
+    (aligned.rows[e].imu.t_ns - aligned.rows[e - 1].imu.t_ns) as f64 * 1e-9
 }
 
 /// The body-frame velocity target at aligned sample `e` (see `Target::BodyVelocity`).
 fn body_velocity(aligned: &AlignedSeries, e: usize) -> Vector3<f64> {
-    let (p1, p0) = (Vector3::from(aligned.position[e]), Vector3::from(aligned.position[e - 1]));
+    let (p1, p0) =
+        (Vector3::from(aligned.rows[e].truth.position), Vector3::from(aligned.rows[e - 1].truth.position));
     let world = (p1 - p0) / spacing_s(aligned, e);
-    imu_to_world(aligned.orientation_wxyz[e]).inverse() * world
+    imu_to_world(aligned.rows[e].truth.orientation_wxyz).inverse() * world
 }
 
 fn feature_rows(
@@ -764,7 +787,7 @@ fn windows(aligned: &AlignedSeries, starts: &[usize], opts: &DatasetOptions) -> 
     let mut dp = Array2::<f64>::zeros((starts.len(), 3));
     let mut target = Array2::<f64>::zeros((starts.len(), 3));
     for (w, &start) in starts.iter().enumerate() {
-        let (p0, p1) = (aligned.position[start], aligned.position[start + window - 1]);
+        let (p0, p1) = (aligned.rows[start].truth.position, aligned.rows[start + window - 1].truth.position);
         let goal = match opts.target {
             Target::WorldDp => Vector3::from(p1) - Vector3::from(p0),
             Target::BodyVelocity => body_velocity(aligned, start + window - 1),
@@ -780,7 +803,10 @@ fn windows(aligned: &AlignedSeries, starts: &[usize], opts: &DatasetOptions) -> 
             Some(VelocityRows {
                 first_end: first + 1,
                 features: feature_rows(aligned, ends.clone().map(|e| e + 1 - window), opts),
-                rotation: ends.clone().map(|e| imu_to_world(aligned.orientation_wxyz[e])).collect(),
+                rotation: ends
+                    .clone()
+                    .map(|e| imu_to_world(aligned.rows[e].truth.orientation_wxyz))
+                    .collect(),
                 dt_s: ends.map(|e| spacing_s(aligned, e)).collect(),
                 window,
             })
@@ -846,7 +872,7 @@ pub(crate) mod tests {
         let (imu, gt) = v1_01_easy();
         let opts = DatasetOptions { alignment: Alignment::Paper, ..DatasetOptions::default() };
         let ds = build(&imu, &gt, &opts).unwrap();
-        assert_eq!(ds.aligned.imu.len(), 29_120);
+        assert_eq!(ds.aligned.len(), 29_120);
         assert_eq!((ds.train.len(), ds.val.len(), ds.test.len()), (18_629, 4_658, 5_815));
         assert_eq!(ds.train.features.dim(), (18_629, 60));
         // PROTOCOL.md: training-split target std 0.0106, 0.0130, 0.0061 m.
@@ -855,7 +881,7 @@ pub(crate) mod tests {
         }
         // Sound alignment drops the ~400 samples outside the ground truth.
         let sound = build(&imu, &gt, &DatasetOptions::default()).unwrap();
-        let dropped = 29_120 - sound.aligned.imu.len();
+        let dropped = 29_120 - sound.aligned.len();
         assert!((300..500).contains(&dropped), "sound alignment dropped {dropped}");
     }
 
@@ -896,18 +922,22 @@ pub(crate) mod tests {
         let paper =
             build(&imu, &gt, &DatasetOptions { alignment: Alignment::Paper, ..Default::default() }).unwrap();
         let sound = build(&imu, &gt, &DatasetOptions::default()).unwrap();
-        assert_eq!(paper.aligned.imu.len(), 300);
-        assert_eq!(paper.aligned.gt_index[0], 0);
-        assert_eq!(sound.aligned.imu.len(), 250);
-        assert_eq!(sound.aligned.imu[0].t_ns, 250_000_000);
+        assert_eq!(paper.aligned.len(), 300);
+        // Samples before the ground truth take its first row; each row keeps its match.
+        assert_eq!(paper.aligned.rows[0].truth, gt[0]);
+        let matched = |i: usize, r: &AlignedSample| r.imu == imu[i] && r.truth == gt[i.saturating_sub(50)];
+        assert!(paper.aligned.rows.iter().enumerate().all(|(i, r)| matched(i, r)));
+        assert_eq!(sound.aligned.len(), 250);
+        assert_eq!(sound.aligned.rows[0].imu.t_ns, 250_000_000);
+        assert_eq!(sound.aligned.ground_truth(), gt);
     }
 
     #[test]
     fn decimation_keeps_every_nth_sample() {
         let (imu, gt) = synthetic(800, 800, 0);
         let ds = build(&imu, &gt, &DatasetOptions { rate_hz: 50, ..Default::default() }).unwrap();
-        assert_eq!(ds.aligned.imu.len(), 200);
-        assert_eq!(ds.aligned.imu[1].t_ns - ds.aligned.imu[0].t_ns, 20_000_000);
+        assert_eq!(ds.aligned.len(), 200);
+        assert_eq!(ds.aligned.rows[1].imu.t_ns - ds.aligned.rows[0].imu.t_ns, 20_000_000);
         let err = build(&imu, &gt, &DatasetOptions { rate_hz: 30, ..Default::default() }).unwrap_err();
         assert!(err.to_string().contains("30 Hz"), "{err}");
     }

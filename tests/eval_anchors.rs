@@ -29,11 +29,10 @@ fn test_split(sequence: &str) -> TestSplit {
     let (recording, _) = ingest::open(&root, &opts).unwrap();
     let options = DatasetOptions { alignment: Alignment::Paper, window: WINDOW, ..DatasetOptions::default() };
     let data = dataset::build(&recording.imu, &recording.ground_truth, &options).unwrap();
-    let aligned = data.aligned.gt_index.iter().map(|&i| recording.ground_truth[i]).collect();
     TestSplit {
-        imu: data.aligned.imu.clone(),
-        aligned,
-        positions: data.aligned.position.clone(),
+        imu: data.aligned.imu(),
+        aligned: data.aligned.ground_truth(),
+        positions: data.aligned.positions(),
         starts: data.test.start.clone(),
         dp_true: rows_from_array(data.test.dp.view()).unwrap(),
     }

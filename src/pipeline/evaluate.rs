@@ -9,7 +9,6 @@ use crate::dataset::{
 use crate::eval::{self, Baseline, Integration, ModeMetrics, TestWindows, Trajectory};
 use crate::log::{self, Annotations};
 use crate::models::{Architecture, KanConfig, MlpConfig, Ridge};
-use crate::recording::GroundTruthSample;
 use crate::report::{
     BaselineSummary, ModelSummary, ParamCounts, SeedRun, SplineInput, SplinePanel, Splits, Summary,
     TrainingSummary, CHANNEL_NAMES, SPLINES_NAME, SUMMARY_FORMAT, SUMMARY_NAME,
@@ -72,7 +71,8 @@ pub(crate) struct Prepared {
     sequence: String,
     pub(crate) data: Dataset,
     dp_test: Vec<[f64; 3]>,
-    aligned_gt: Vec<GroundTruthSample>,
+    /// True position of each aligned sample.
+    positions: Vec<[f64; 3]>,
     /// Timestamp of each aligned sample.
     t_ns: Vec<i64>,
     /// The linear and mean baselines with the scalers they were fitted
@@ -84,7 +84,7 @@ impl Prepared {
     pub(crate) fn test_windows(&self) -> Result<TestWindows<'_>> {
         TestWindows::new(
             &self.data.test.start,
-            &self.data.aligned.position,
+            &self.positions,
             &self.dp_test,
             self.data.options.window,
             self.data.options.rate_hz,
@@ -128,10 +128,8 @@ pub(crate) fn prepare_split(
     let data = dataset::build_split(&logged.imu, &logged.ground_truth, options, plan)
         .with_context(|| format!("building windows from {}", path.display()))?;
     let dp_test = eval::rows_from_array(data.test.dp.view())?;
-    // gt_index points into the ground truth as read back, which ingest sorted
-    // and de-duplicated before it was written.
-    let aligned_gt = data.aligned.gt_index.iter().map(|&i| logged.ground_truth[i]).collect();
-    let t_ns = data.aligned.imu.iter().map(|s| s.t_ns).collect();
+    let positions = data.aligned.positions();
+    let t_ns = data.aligned.rows.iter().map(|r| r.imu.t_ns).collect();
     let sequence = logged
         .sequence
         .clone()
@@ -140,7 +138,7 @@ pub(crate) fn prepare_split(
         Some(scalers) => Some((fit_baselines(TrainingSet::of(&data)?)?, scalers.clone())),
         None => None,
     };
-    Ok(Prepared { sequence, data, dp_test, aligned_gt, t_ns, fitted })
+    Ok(Prepared { sequence, data, dp_test, positions, t_ns, fitted })
 }
 
 /// The linear and mean baselines on a training set's windows.
@@ -378,7 +376,11 @@ pub(crate) fn baseline_predictions(prepared: &Prepared) -> Result<Vec<NamedPredi
                 Prediction { dp: vec![stored.training_mean_dp; windows.len()], velocity: None }
             }
             (Baseline::DeadReckoning, _) => Prediction {
-                dp: eval::dead_reckoning(&windows, &prepared.data.aligned.imu, &prepared.aligned_gt)?,
+                dp: eval::dead_reckoning(
+                    &windows,
+                    &prepared.data.aligned.imu(),
+                    &prepared.data.aligned.ground_truth(),
+                )?,
                 velocity: None,
             },
             (Baseline::Linear, Some((stored, scalers))) => {
@@ -408,7 +410,12 @@ pub(crate) fn baseline_summary(
     baseline: Baseline,
     prediction: &Prediction,
 ) -> Result<BaselineSummary> {
-    let without_biases = prepared.aligned_gt.iter().all(|g| g.gyro_bias.is_none() || g.accel_bias.is_none());
+    let without_biases = prepared
+        .data
+        .aligned
+        .rows
+        .iter()
+        .all(|r| r.truth.gyro_bias.is_none() || r.truth.accel_bias.is_none());
     let note = match baseline {
         Baseline::DeadReckoning if without_biases => Some(
             "the ground truth carries no IMU bias estimates (e.g. a TUM file), so the raw IMU is integrated and drifts within seconds".to_string(),
