@@ -647,6 +647,13 @@ impl<F: Real> Kan<F> {
             lo.is_finite() && hi.is_finite() && lo < hi,
             "KAN grid range must be increasing and finite: [{lo}, {hi}]"
         );
+        // The initial coefficients are drawn from +-noise_scale / 2G, a range
+        // that must exist.
+        ensure!(
+            config.noise_scale.is_finite() && config.noise_scale >= 0.0,
+            "the KAN's noise_scale must be a finite number >= 0, found {}",
+            config.noise_scale
+        );
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let layers = config.width.windows(2).map(|w| KanLayer::new(w[0], w[1], &config, &mut rng)).collect();
         Ok(Kan { config, layers })
@@ -999,5 +1006,10 @@ mod tests {
         assert!(kan.set_knots(0, 0, &[0.0; 12]).is_err());
         assert!(kan.set_knots(0, 9, &[0.0; 12]).is_err());
         assert!(Kan::<f32>::new(KanConfig { spline_order: 2, ..KanConfig::default() }, 1).is_err());
+        for noise_scale in [-0.1, f64::NAN, f64::INFINITY] {
+            let err = Kan::<f32>::new(KanConfig { noise_scale, ..KanConfig::default() }, 1).err();
+            assert!(err.is_some_and(|e| e.to_string().contains("noise_scale")), "{noise_scale}");
+        }
+        assert!(Kan::<f32>::new(KanConfig { noise_scale: 0.0, ..KanConfig::default() }, 1).is_ok());
     }
 }

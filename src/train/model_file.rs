@@ -183,20 +183,12 @@ impl TrainedModel {
     }
 }
 
-/// What building the model would panic or run out of memory on, checked
-/// first: each layer of `architecture` may need no more parameters than the
-/// file stores in all (building allocates every weight, so a corrupt width of
-/// 2^64 must be an error, not an allocation), and a KAN's noise scale must be
-/// a number >= 0 (its initial coefficients are drawn from +-noise_scale / 2G;
-/// `Kan::new` does not check it, and the loader overwrites them anyway).
+/// What building the model would run out of memory on, checked first: each
+/// layer of `architecture` may need no more parameters than the file stores
+/// in all (building allocates every weight, so a corrupt width of 2^64 must
+/// be an error, not an allocation). The rest of the architecture is checked
+/// by the model's own constructor.
 fn check_before_building(architecture: &Architecture, tensors: &[NamedTensor], origin: &str) -> Result<()> {
-    if let Architecture::Kan(c) = architecture {
-        ensure!(
-            c.noise_scale.is_finite() && c.noise_scale >= 0.0,
-            "{origin}: the KAN's noise_scale must be a finite number >= 0, found {}",
-            c.noise_scale
-        );
-    }
     let stored: usize = tensors.iter().map(|t| t.data.len()).sum();
     let (widths, per_edge) = match architecture {
         Architecture::Mlp(c) => {
