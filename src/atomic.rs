@@ -322,6 +322,20 @@ impl AtomicOutput {
     }
 }
 
+/// Writes `destination` whole or not at all: `write` fills the temporary
+/// file (buffered), which is committed once it returns; on its error the
+/// destination stays as it was. For outputs written in one go; a caller that
+/// hands the temporary file to another writer uses [`AtomicOutput`] itself.
+pub fn write_file(destination: &Path, write: impl FnOnce(&mut dyn Write) -> Result<()>) -> Result<()> {
+    let output = AtomicOutput::new(destination)?;
+    let mut buffered = std::io::BufWriter::new(output.temp.as_file());
+    write(&mut buffered)
+        .and_then(|()| Ok(buffered.flush()?))
+        .with_context(|| format!("writing {}", destination.display()))?;
+    drop(buffered);
+    output.commit()
+}
+
 /// Refuses to write `output` over `input` (the same file, however spelled).
 pub fn refuse_overwrite_of_input(input: &Path, output: &Path) -> Result<()> {
     let same = match (input.canonicalize(), output.canonicalize()) {
@@ -370,6 +384,30 @@ mod tests {
             let mode = fs::metadata(&dest).unwrap().permissions().mode() & 0o777;
             assert_eq!(mode, 0o666 & !umask, "the mode of a plain new file");
         }
+    }
+
+    #[test]
+    fn write_file_commits_what_the_closure_wrote_and_nothing_when_it_fails() {
+        let dir = tempfile::tempdir().unwrap();
+        let dest = dir.path().join("model.json");
+        fs::write(&dest, b"old").unwrap();
+        let err = write_file(&dest, |w| {
+            w.write_all(b"half")?;
+            bail!("the disk is full")
+        })
+        .unwrap_err();
+        let err = format!("{err:#}");
+        assert!(
+            err.contains("writing") && err.contains("model.json") && err.contains("disk is full"),
+            "{err}"
+        );
+        assert_eq!(fs::read(&dest).unwrap(), b"old");
+        assert_eq!(entries(dir.path()), ["model.json"], "no temporary file, no sidecar");
+        // More than the buffer holds, so the flush matters.
+        let content: Vec<u8> = (0..100_000u32).map(|i| (i % 251) as u8).collect();
+        write_file(&dest, |w| Ok(w.write_all(&content)?)).unwrap();
+        assert_eq!(fs::read(&dest).unwrap(), content);
+        assert_eq!(entries(dir.path()), ["model.json"]);
     }
 
     /// Holds `destination`'s lock the way another process would: its own

@@ -3,7 +3,7 @@
 //! and the training report. Schema: `schemas/model.schema.json`.
 
 use super::{predict_targets, Design, TrainOptions, TrainReport};
-use crate::atomic::AtomicOutput;
+use crate::atomic;
 use crate::dataset::{DatasetOptions, Scaler, Scalers, SplitPrediction, SplitWindows, CHANNELS};
 use crate::models::{Architecture, Model, NamedTensor, Ridge};
 use anyhow::{bail, ensure, Context, Result};
@@ -162,10 +162,8 @@ impl TrainedModel {
 
     /// Writes the file whole or not at all (see [`crate::atomic`]).
     pub fn save(&self, path: &Path) -> Result<()> {
-        let output = AtomicOutput::new(path)?;
-        std::fs::write(output.temp_path(), self.to_json()?)
-            .with_context(|| format!("writing model file {}", output.temp_path().display()))?;
-        output.commit()
+        let json = self.to_json()?;
+        atomic::write_file(path, |w| Ok(w.write_all(json.as_bytes())?))
     }
 
     pub fn load(path: &Path) -> Result<TrainedModel> {
