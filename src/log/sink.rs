@@ -585,6 +585,18 @@ impl<W: SinkTarget> McapSink<W> {
     ) -> Result<()> {
         let time = log_time(t_ns).with_context(|| format!("message on {topic}"))?;
         let slot = self.channel(topic, schema, message_encoding)?;
+        self.write_on_channel(slot, time, encode, tail)
+    }
+
+    /// [`McapSink::write_message`] on the channel in `slot`, at MCAP log
+    /// (and publish) time `time`, with the next sequence number.
+    fn write_on_channel(
+        &mut self,
+        slot: usize,
+        time: u64,
+        encode: impl FnOnce(&mut Vec<u8>) -> Result<()>,
+        tail: Option<&FileSpan>,
+    ) -> Result<()> {
         let channel = &mut self.channels[slot];
         let header = MessageHeader {
             channel_id: channel.record.id,
@@ -593,8 +605,10 @@ impl<W: SinkTarget> McapSink<W> {
             publish_time: time,
         };
         channel.next_sequence = channel.next_sequence.wrapping_add(1);
-        self.append_message(slot, header, encode, tail)
-            .with_context(|| format!("writing a message on {topic} at {t_ns} ns to {}", self.path.display()))
+        self.append_message(slot, header, encode, tail).with_context(|| {
+            let topic = &self.channels[slot].record.topic;
+            format!("writing a message on {topic} at {time} ns to {}", self.path.display())
+        })
     }
 
     /// Copies a message as it was, onto a channel added with
@@ -649,11 +663,10 @@ impl<W: SinkTarget> McapSink<W> {
         let slot = self.channel(topic, protobuf_schema::<T>, "protobuf")?;
         let stored = self.channels[slot].compression == ChunkCompression::Stored;
         let tail = span.filter(|span| stored && span.length >= MIN_SPLICE);
-        self.write_message(
-            topic,
-            t_ns,
-            protobuf_schema::<T>,
-            "protobuf",
+        let time = log_time(t_ns).with_context(|| format!("message on {topic}"))?;
+        self.write_on_channel(
+            slot,
+            time,
             |records| {
                 encode_protobuf(records, topic, message)?;
                 push_bytes_field_key(records, field_number, bytes.len());
