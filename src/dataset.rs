@@ -412,18 +412,27 @@ impl Scaler {
     }
 
     /// Standardises `rows` whose columns cycle through this scaler's columns
-    /// (a window of W samples uses the 6-channel IMU scaler W times).
+    /// (a window of W samples uses the 6-channel IMU scaler W times), in f32
+    /// for the networks: each value standardised in f64, then rounded.
     pub fn transform_f32(&self, rows: ArrayView2<f64>) -> Array2<f32> {
-        self.transform(rows).mapv(|v| v as f32)
+        self.standardize(rows, |v| v as f32)
     }
 
     /// [`Scaler::transform_f32`] in f64 (for the closed-form linear baseline).
     pub fn transform(&self, rows: ArrayView2<f64>) -> Array2<f64> {
+        self.standardize(rows, |v| v)
+    }
+
+    fn standardize<T: Clone + num_traits::Zero>(
+        &self,
+        rows: ArrayView2<f64>,
+        cast: fn(f64) -> T,
+    ) -> Array2<T> {
         let k = self.mean.len();
-        let mut out = Array2::<f64>::zeros(rows.raw_dim());
+        let mut out = Array2::<T>::zeros(rows.raw_dim());
         for (src, mut dst) in rows.rows().into_iter().zip(out.rows_mut()) {
             for (c, (v, d)) in src.iter().zip(dst.iter_mut()).enumerate() {
-                *d = (v - self.mean[c % k]) / self.std[c % k];
+                *d = cast((v - self.mean[c % k]) / self.std[c % k]);
             }
         }
         out
@@ -900,6 +909,14 @@ pub(crate) mod tests {
         // 160 train+val samples -> 157 windows -> 125 train / 32 val; 40 test -> 37.
         assert_eq!((ds.train.len(), ds.val.len(), ds.test.len()), (125, 32, 37));
         assert_eq!(ds.test.start[0], 160, "test windows start inside the test part");
+    }
+
+    #[test]
+    fn transform_f32_rounds_the_f64_standardisation() {
+        let rows = Array2::from_shape_fn((7, 12), |(r, c)| (r * 12 + c) as f64 * 0.731 - 20.0);
+        let scaler =
+            Scaler { mean: vec![0.3, -1.0, 2.5, 0.0, 1e-3, 7.0], std: vec![0.7, 3.0, 1.0, 0.01, 2.0, 9.0] };
+        assert_eq!(scaler.transform_f32(rows.view()), scaler.transform(rows.view()).mapv(|v| v as f32));
     }
 
     #[test]

@@ -263,10 +263,8 @@ pub fn train(
         data.train.features.ncols(),
         data.window
     );
-    let x_train = data.scalers.feature.transform_f32(data.train.features.view());
-    let y_train = residual_targets(data.train, data.scalers, data.base)?;
-    let x_val = data.scalers.feature.transform_f32(data.val.features.view());
-    let y_val = residual_targets(data.val, data.scalers, data.base)?;
+    let (x_train, y_train) = network_inputs_and_targets(data.train, data.scalers, data.base)?;
+    let (x_val, y_val) = network_inputs_and_targets(data.val, data.scalers, data.base)?;
     ensure!(x_train.nrows() >= 2 && x_val.nrows() >= 1, "need at least 2 training and 1 validation windows");
 
     let started = Instant::now();
@@ -329,13 +327,22 @@ pub fn train(
     })
 }
 
-/// Standardized targets of `windows`, less the standardized predictions of
-/// `base` when there is one (what a residual network learns).
-fn residual_targets(windows: &SplitWindows, scalers: &Scalers, base: Option<&Ridge>) -> Result<Array2<f32>> {
+/// The standardized features of `windows` in f32 and what the network
+/// learns from them: the standardized targets, less the standardized
+/// predictions of `base` when there is one (a residual network).
+fn network_inputs_and_targets(
+    windows: &SplitWindows,
+    scalers: &Scalers,
+    base: Option<&Ridge>,
+) -> Result<(Array2<f32>, Array2<f32>)> {
     let targets = scalers.target.transform_f32(windows.target.view());
-    let Some(ridge) = base else { return Ok(targets) };
-    let linear = ridge.predict(scalers.feature.transform(windows.features.view()).view())?;
-    Ok(targets - &linear.mapv(|v| v as f32))
+    let Some(ridge) = base else {
+        return Ok((scalers.feature.transform_f32(windows.features.view()), targets));
+    };
+    // Standardized once, in f64 for the ridge; the network's f32 copy is its rounding.
+    let x = scalers.feature.transform(windows.features.view());
+    let linear = ridge.predict(x.view())?;
+    Ok((x.mapv(|v| v as f32), targets - &linear.mapv(|v| v as f32)))
 }
 
 /// One pass over the training rows in `order`; returns the sample-weighted
@@ -420,10 +427,14 @@ pub fn predict_targets(
     scalers: &Scalers,
     base: Option<&Ridge>,
 ) -> Result<Array2<f64>> {
-    let x = scalers.feature.transform_f32(features);
-    let net = predict_standardized(model, x.view());
-    let Some(ridge) = base else { return Ok(scalers.target.inverse(net.view())) };
-    let standardized = ridge.predict(scalers.feature.transform(features).view())? + net.mapv(f64::from);
+    let Some(ridge) = base else {
+        let net = predict_standardized(model, scalers.feature.transform_f32(features).view());
+        return Ok(scalers.target.inverse(net.view()));
+    };
+    // Standardized once, as in training.
+    let x = scalers.feature.transform(features);
+    let net = predict_standardized(model, x.mapv(|v| v as f32).view());
+    let standardized = ridge.predict(x.view())? + net.mapv(f64::from);
     Ok(scalers.target.inverse_f64(standardized.view()))
 }
 
