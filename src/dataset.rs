@@ -399,12 +399,32 @@ pub struct Scaler {
 impl Scaler {
     /// Fits one mean/std per column of `rows`.
     pub fn fit(rows: ArrayView2<f64>) -> Scaler {
-        let n = rows.nrows().max(1) as f64;
-        let mut mean = vec![0.0; rows.ncols()];
-        let mut std = vec![0.0; rows.ncols()];
-        for (c, column) in rows.columns().into_iter().enumerate() {
-            let m = column.sum() / n;
-            let var = column.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / n;
+        Self::fit_parts(&[rows])
+    }
+
+    /// [`Scaler::fit`] on the rows of all `parts` stacked, without stacking
+    /// them (they must have the same columns).
+    fn fit_parts(parts: &[ArrayView2<f64>]) -> Scaler {
+        let columns = parts.first().map_or(0, |p| p.ncols());
+        let rows = parts.iter().map(|p| p.nrows()).sum();
+        Self::fit_columns(columns, rows, |c| parts.iter().flat_map(move |p| p.column(c).into_iter().copied()))
+    }
+
+    /// One mean/std per column of a table of `rows` rows whose column `c`
+    /// holds `column(c)`, in row order. Each sum runs from the first row to
+    /// the last, one value at a time, whatever the table is made of, so a
+    /// table in pieces gives the very bits the stacked table gives.
+    fn fit_columns<I: Iterator<Item = f64>>(
+        columns: usize,
+        rows: usize,
+        column: impl Fn(usize) -> I,
+    ) -> Scaler {
+        let n = rows.max(1) as f64;
+        let mut mean = vec![0.0; columns];
+        let mut std = vec![0.0; columns];
+        for c in 0..columns {
+            let m = column(c).fold(0.0, |sum, v| sum + v) / n;
+            let var = column(c).map(|v| (v - m) * (v - m)).sum::<f64>() / n;
             mean[c] = m;
             std[c] = if var > 0.0 { var.sqrt() } else { 1.0 };
         }
@@ -468,27 +488,35 @@ impl Scalers {
     /// Raw windows share one 6-column scaler fitted on every IMU sample the
     /// training windows cover (the study's per-channel standardisation); the
     /// other sets mix frames, so each column gets its own.
+    /// The windows are read where they are, never copied into one table.
     pub fn fit(parts: &[(&AlignedSeries, &SplitWindows)], options: &DatasetOptions) -> Result<Scalers> {
-        ensure!(parts.iter().any(|(_, w)| !w.is_empty()), "no training windows to fit the scalers on");
-        let train: Vec<&SplitWindows> = parts.iter().map(|(_, w)| *w).collect();
-        let train = SplitWindows::concatenate(&train)?;
+        let train: Vec<&SplitWindows> = parts.iter().map(|(_, w)| *w).filter(|w| !w.is_empty()).collect();
+        let Some(first) = train.first() else { bail!("no training windows to fit the scalers on") };
+        if let Some(other) = train.iter().find(|w| w.features.ncols() != first.features.ncols()) {
+            bail!(
+                "training windows of {} and of {} features cannot share scalers",
+                first.features.ncols(),
+                other.features.ncols()
+            );
+        }
         let feature = match options.features {
             FeatureSet::Raw => {
-                let samples: Vec<ImuSample> = parts
+                let covered: Vec<&[AlignedSample]> = parts
                     .iter()
                     .filter(|(_, w)| !w.is_empty())
-                    .flat_map(|(aligned, w)| {
-                        let (first, last) = (w.start[0], w.start[w.len() - 1] + options.window);
-                        aligned.rows[first..last].iter().map(|r| r.imu)
-                    })
+                    .map(|(aligned, w)| &aligned.rows[w.start[0]..w.start[w.len() - 1] + options.window])
                     .collect();
-                fit_imu_scaler(&samples)
+                let samples = covered.iter().map(|rows| rows.len()).sum();
+                Scaler::fit_columns(CHANNELS, samples, |c| {
+                    covered.iter().flat_map(move |rows| rows.iter().map(move |r| imu_channels(&r.imu)[c]))
+                })
             }
             FeatureSet::Attitude | FeatureSet::GravityAligned | FeatureSet::BodyHistory => {
-                Scaler::fit(train.features.view())
+                Scaler::fit_parts(&train.iter().map(|w| w.features.view()).collect::<Vec<_>>())
             }
         };
-        Ok(Scalers { feature, target: Scaler::fit(train.target.view()) })
+        let target = Scaler::fit_parts(&train.iter().map(|w| w.target.view()).collect::<Vec<_>>());
+        Ok(Scalers { feature, target })
     }
 }
 
@@ -670,14 +698,6 @@ fn window_starts(from: usize, to: usize, opts: &DatasetOptions) -> Vec<usize> {
 
 fn imu_channels(s: &ImuSample) -> [f64; CHANNELS] {
     [s.gyro[0], s.gyro[1], s.gyro[2], s.accel[0], s.accel[1], s.accel[2]]
-}
-
-fn fit_imu_scaler(samples: &[ImuSample]) -> Scaler {
-    let mut rows = Array2::<f64>::zeros((samples.len(), CHANNELS));
-    for (s, mut row) in samples.iter().zip(rows.rows_mut()) {
-        row.assign(&ndarray::aview1(&imu_channels(s)));
-    }
-    Scaler::fit(rows.view())
 }
 
 /// Rotation from the IMU frame to the world frame.
@@ -909,6 +929,67 @@ pub(crate) mod tests {
         // 160 train+val samples -> 157 windows -> 125 train / 32 val; 40 test -> 37.
         assert_eq!((ds.train.len(), ds.val.len(), ds.test.len()), (125, 32, 37));
         assert_eq!(ds.test.start[0], 160, "test windows start inside the test part");
+    }
+
+    /// What `Scaler::fit` computed on one stacked table before it learnt to
+    /// read tables in pieces: ndarray's column sums.
+    fn stacked_reference(rows: ArrayView2<f64>) -> Scaler {
+        let n = rows.nrows() as f64;
+        let (mut mean, mut std) = (Vec::new(), Vec::new());
+        for column in rows.columns() {
+            let m = column.sum() / n;
+            let var = column.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / n;
+            mean.push(m);
+            std.push(if var > 0.0 { var.sqrt() } else { 1.0 });
+        }
+        Scaler { mean, std }
+    }
+
+    #[test]
+    fn scalers_of_several_recordings_are_those_of_their_stacked_windows_to_the_bit() {
+        // Values whose sums round differently in another order.
+        let recording = |n: usize, phase: f64| {
+            let (mut imu, mut gt) = synthetic(n, n, 0);
+            for (i, (s, g)) in imu.iter_mut().zip(&mut gt).enumerate() {
+                let t = i as f64 * 0.37 + phase;
+                s.gyro = [t.sin() * 1e3, (t * 1.7).cos() / 3.0, 0.1 * t];
+                s.accel = [(t * 0.3).sin() + 9.81, t.cos() * 1e-3, -t / 7.0];
+                g.position = [t.sin() / 3.0, t * t * 1e-2, t.cos()];
+            }
+            (imu, gt)
+        };
+        let (a, b) = (recording(700, 0.0), recording(450, 2.5));
+        for features in [FeatureSet::Raw, FeatureSet::Attitude] {
+            let options = DatasetOptions { window: 10, features, ..DatasetOptions::default() };
+            let (da, db) = (build(&a.0, &a.1, &options).unwrap(), build(&b.0, &b.1, &options).unwrap());
+            let fitted =
+                Scalers::fit(&[(&da.aligned, &da.train), (&db.aligned, &db.train)], &options).unwrap();
+            let stacked = SplitWindows::concatenate(&[&da.train, &db.train]).unwrap();
+            let feature = match features {
+                FeatureSet::Raw => {
+                    let covered = |d: &Dataset| {
+                        let (first, last) = (d.train.start[0], d.train.start[d.train.len() - 1] + 10);
+                        d.aligned.rows[first..last]
+                            .iter()
+                            .flat_map(|r| imu_channels(&r.imu))
+                            .collect::<Vec<_>>()
+                    };
+                    let channels = [covered(&da), covered(&db)].concat();
+                    stacked_reference(
+                        ArrayView2::from_shape((channels.len() / CHANNELS, CHANNELS), &channels).unwrap(),
+                    )
+                }
+                _ => stacked_reference(stacked.features.view()),
+            };
+            assert_eq!(fitted.feature, feature, "{features:?}");
+            assert_eq!(fitted.target, stacked_reference(stacked.target.view()), "{features:?}");
+        }
+        // Windows of different widths cannot share scalers.
+        let narrow = build(&a.0, &a.1, &DatasetOptions { window: 4, ..DatasetOptions::default() }).unwrap();
+        let wide = build(&b.0, &b.1, &DatasetOptions::default()).unwrap();
+        let options = DatasetOptions::default();
+        let err = Scalers::fit(&[(&narrow.aligned, &narrow.train), (&wide.aligned, &wide.train)], &options);
+        assert!(err.is_err_and(|e| e.to_string().contains("cannot share scalers")));
     }
 
     #[test]
