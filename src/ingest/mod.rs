@@ -198,17 +198,18 @@ fn read_recording(source: &mut Source, opts: &IngestOptions) -> Result<Recording
         }
     }
 
-    let sensors = read_sensors(source)?;
+    let parsed = read_sensors(source)?;
     let mut camera_models = Vec::new();
     let mut imu_noise = None;
-    for config in &sensors {
-        let label = source.describe(&sensor_yaml_path(&config.name));
-        if CAMERAS.contains(&config.name.as_str()) {
-            camera_models.extend(sensor_yaml::pinhole_camera(config, &label)?);
-        } else if config.name == IMU_FOLDER {
-            imu_noise = sensor_yaml::imu_noise(config, &label)?;
+    for sensor in &parsed {
+        let name = sensor.config.name.as_str();
+        if CAMERAS.contains(&name) {
+            camera_models.extend(sensor.pinhole_camera()?);
+        } else if name == IMU_FOLDER {
+            imu_noise = sensor.imu_noise()?;
         }
     }
+    let sensors = parsed.into_iter().map(|sensor| sensor.config).collect();
 
     Ok(Recording {
         sequence: source.sequence_name(),
@@ -303,7 +304,7 @@ fn sensor_yaml_path(name: &str) -> String {
 }
 
 /// `mav0/body.yaml` as `body`, then every `mav0/<folder>/sensor.yaml`.
-fn read_sensors(source: &mut Source) -> Result<Vec<SensorConfig>> {
+fn read_sensors(source: &mut Source) -> Result<Vec<sensor_yaml::ParsedSensor>> {
     let mut files = vec![("body".to_string(), sensor_yaml_path("body"))];
     for folder in source.mav0_folders()? {
         let path = sensor_yaml_path(&folder);

@@ -6,39 +6,38 @@ use crate::recording::{ImuNoise, LensDistortion, PinholeCamera, SensorConfig};
 use anyhow::{bail, Result};
 use serde_yaml::Value;
 
+/// One sensor file, parsed once: the config the recording keeps, and the
+/// YAML's top-level mapping, which the calibration readers
+/// ([`ParsedSensor::pinhole_camera`], [`ParsedSensor::imu_noise`]) read.
+pub(crate) struct ParsedSensor {
+    pub(crate) config: SensorConfig,
+    mapping: serde_yaml::Mapping,
+    /// Names the file in errors.
+    label: String,
+}
+
 /// Parses one sensor file. `name` is the folder (`cam0`) or `body`; `label`
 /// names the file in errors.
-pub(crate) fn parse_sensor_config(name: &str, label: &str, text: String) -> Result<SensorConfig> {
+pub(crate) fn parse_sensor_config(name: &str, label: &str, text: String) -> Result<ParsedSensor> {
     let document = match serde_yaml::from_str::<Value>(without_opencv_directive(&text)) {
         Ok(document) => document,
         Err(e) => bail!("{label}: unreadable YAML: {}", one_line(&e.to_string())),
     };
-    let (fields, t_bs) = match &document {
-        Value::Null => (Vec::new(), None),
-        Value::Mapping(mapping) => {
-            let mut fields = Vec::new();
-            flatten("", mapping, &mut fields);
-            let t_bs = match mapping.get("T_BS") {
-                Some(value) => {
-                    Some(parse_t_bs(value).map_err(|why| anyhow::anyhow!("{label}: field `T_BS`: {why}"))?)
-                }
-                None => None,
-            };
-            (fields, t_bs)
-        }
+    let mapping = match document {
+        Value::Null => serde_yaml::Mapping::new(),
+        Value::Mapping(mapping) => mapping,
         _ => bail!("{label}: unreadable YAML: expected a mapping of keys at the top level"),
     };
-    Ok(SensorConfig { name: name.to_string(), yaml_text: text, fields, t_bs })
-}
-
-/// The top-level mapping of a config's YAML (already parsed once by
-/// [`parse_sensor_config`], so it reads).
-fn mapping_of(config: &SensorConfig, label: &str) -> Result<serde_yaml::Mapping> {
-    match serde_yaml::from_str::<Value>(without_opencv_directive(&config.yaml_text)) {
-        Ok(Value::Mapping(mapping)) => Ok(mapping),
-        Ok(_) => Ok(serde_yaml::Mapping::new()),
-        Err(e) => bail!("{label}: unreadable YAML: {}", one_line(&e.to_string())),
-    }
+    let mut fields = Vec::new();
+    flatten("", &mapping, &mut fields);
+    let t_bs = match mapping.get("T_BS") {
+        Some(value) => {
+            Some(parse_t_bs(value).map_err(|why| anyhow::anyhow!("{label}: field `T_BS`: {why}"))?)
+        }
+        None => None,
+    };
+    let config = SensorConfig { name: name.to_string(), yaml_text: text, fields, t_bs };
+    Ok(ParsedSensor { config, mapping, label: label.to_string() })
 }
 
 /// `N` finite numbers from the list `key`; `label` names the file in errors.
@@ -72,60 +71,62 @@ fn positive_number(mapping: &serde_yaml::Mapping, key: &str, label: &str) -> Res
     }
 }
 
-/// A camera's pinhole model, when its file has `intrinsics`: `resolution`,
-/// `intrinsics` (fu, fv, cu, cv), `distortion_model` and
-/// `distortion_coefficients`, each checked with an error naming the field.
-pub(crate) fn pinhole_camera(config: &SensorConfig, label: &str) -> Result<Option<PinholeCamera>> {
-    let mapping = mapping_of(config, label)?;
-    if !mapping.contains_key("intrinsics") {
-        return Ok(None);
-    }
-    if let Some(model) = mapping.get("camera_model") {
-        if model.as_str() != Some("pinhole") {
-            bail!("{label}: field `camera_model` is `{}`; only `pinhole` is supported", shown(model));
+impl ParsedSensor {
+    /// A camera's pinhole model, when its file has `intrinsics`: `resolution`,
+    /// `intrinsics` (fu, fv, cu, cv), `distortion_model` and
+    /// `distortion_coefficients`, each checked with an error naming the field.
+    pub(crate) fn pinhole_camera(&self) -> Result<Option<PinholeCamera>> {
+        let (mapping, label) = (&self.mapping, self.label.as_str());
+        if !mapping.contains_key("intrinsics") {
+            return Ok(None);
         }
-    }
-    let [width, height] = numbers::<2>(&mapping, "resolution", label)?;
-    let size = |v: f64, what: &str| -> Result<u32> {
-        if v >= 1.0 && v.fract() == 0.0 && v <= f64::from(u32::MAX) {
-            Ok(v as u32)
-        } else {
-            bail!("{label}: field `resolution` has {what} {v}, not a whole number of pixels")
+        if let Some(model) = mapping.get("camera_model") {
+            if model.as_str() != Some("pinhole") {
+                bail!("{label}: field `camera_model` is `{}`; only `pinhole` is supported", shown(model));
+            }
         }
-    };
-    let [fu, fv, cu, cv] = numbers::<4>(&mapping, "intrinsics", label)?;
-    let coefficients = numbers::<4>(&mapping, "distortion_coefficients", label)?;
-    let distortion = match mapping.get("distortion_model").and_then(Value::as_str) {
-        Some("radial-tangential" | "radtan") => LensDistortion::RadialTangential(coefficients),
-        Some("equidistant") => LensDistortion::Equidistant(coefficients),
-        other => bail!(
-            "{label}: field `distortion_model` is `{}`; expected radial-tangential or equidistant",
-            other.unwrap_or("").escape_debug()
-        ),
-    };
-    Ok(Some(PinholeCamera {
-        camera: config.name.clone(),
-        width: size(width, "width")?,
-        height: size(height, "height")?,
-        focal_px: [fu, fv],
-        principal_point_px: [cu, cv],
-        distortion,
-    }))
-}
+        let [width, height] = numbers::<2>(mapping, "resolution", label)?;
+        let size = |v: f64, what: &str| -> Result<u32> {
+            if v >= 1.0 && v.fract() == 0.0 && v <= f64::from(u32::MAX) {
+                Ok(v as u32)
+            } else {
+                bail!("{label}: field `resolution` has {what} {v}, not a whole number of pixels")
+            }
+        };
+        let [fu, fv, cu, cv] = numbers::<4>(mapping, "intrinsics", label)?;
+        let coefficients = numbers::<4>(mapping, "distortion_coefficients", label)?;
+        let distortion = match mapping.get("distortion_model").and_then(Value::as_str) {
+            Some("radial-tangential" | "radtan") => LensDistortion::RadialTangential(coefficients),
+            Some("equidistant") => LensDistortion::Equidistant(coefficients),
+            other => bail!(
+                "{label}: field `distortion_model` is `{}`; expected radial-tangential or equidistant",
+                other.unwrap_or("").escape_debug()
+            ),
+        };
+        Ok(Some(PinholeCamera {
+            camera: self.config.name.clone(),
+            width: size(width, "width")?,
+            height: size(height, "height")?,
+            focal_px: [fu, fv],
+            principal_point_px: [cu, cv],
+            distortion,
+        }))
+    }
 
-/// The IMU's noise densities, when its file has `gyroscope_noise_density`
-/// or `accelerometer_noise_density` (then both and `rate_hz` are required).
-pub(crate) fn imu_noise(config: &SensorConfig, label: &str) -> Result<Option<ImuNoise>> {
-    let mapping = mapping_of(config, label)?;
-    let (gyro, accel) = ("gyroscope_noise_density", "accelerometer_noise_density");
-    if !mapping.contains_key(gyro) && !mapping.contains_key(accel) {
-        return Ok(None);
+    /// The IMU's noise densities, when its file has `gyroscope_noise_density`
+    /// or `accelerometer_noise_density` (then both and `rate_hz` are required).
+    pub(crate) fn imu_noise(&self) -> Result<Option<ImuNoise>> {
+        let (mapping, label) = (&self.mapping, self.label.as_str());
+        let (gyro, accel) = ("gyroscope_noise_density", "accelerometer_noise_density");
+        if !mapping.contains_key(gyro) && !mapping.contains_key(accel) {
+            return Ok(None);
+        }
+        Ok(Some(ImuNoise {
+            gyroscope_noise_density: positive_number(mapping, gyro, label)?,
+            accelerometer_noise_density: positive_number(mapping, accel, label)?,
+            rate_hz: positive_number(mapping, "rate_hz", label)?,
+        }))
     }
-    Ok(Some(ImuNoise {
-        gyroscope_noise_density: positive_number(&mapping, gyro, label)?,
-        accelerometer_noise_density: positive_number(&mapping, accel, label)?,
-        rate_hz: positive_number(&mapping, "rate_hz", label)?,
-    }))
 }
 
 /// OpenCV writes a `%YAML:1.0` first line that YAML parsers reject; some
@@ -209,7 +210,7 @@ mod tests {
 
     #[test]
     fn extrinsics_and_flat_fields_are_extracted() {
-        let config = parse_sensor_config("cam0", "cam0/sensor.yaml", CAMERA.to_string()).unwrap();
+        let config = parse_sensor_config("cam0", "cam0/sensor.yaml", CAMERA.to_string()).unwrap().config;
         let t_bs = config.t_bs.unwrap();
         assert_eq!(t_bs[3], 0.5);
         assert_eq!(t_bs[15], 1.0);
@@ -223,8 +224,8 @@ mod tests {
 
     #[test]
     fn camera_intrinsics_and_distortion_are_read_with_their_fields() {
-        let config = parse_sensor_config("cam0", "x", EUROC_CAM0.to_string()).unwrap();
-        let camera = pinhole_camera(&config, "cam0/sensor.yaml").unwrap().unwrap();
+        let parsed = parse_sensor_config("cam0", "cam0/sensor.yaml", EUROC_CAM0.to_string()).unwrap();
+        let camera = parsed.pinhole_camera().unwrap().unwrap();
         assert_eq!((camera.camera.as_str(), camera.width, camera.height), ("cam0", 752, 480));
         assert_eq!(camera.focal_px, [458.654, 457.296]);
         assert_eq!(camera.principal_point_px, [367.215, 248.375]);
@@ -233,10 +234,7 @@ mod tests {
             LensDistortion::RadialTangential([-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05])
         );
         // A file without intrinsics (the IMU's) has no camera model.
-        assert_eq!(
-            pinhole_camera(&parse_sensor_config("imu0", "x", CAMERA.into()).unwrap(), "x").unwrap(),
-            None
-        );
+        assert_eq!(parse_sensor_config("imu0", "x", CAMERA.into()).unwrap().pinhole_camera().unwrap(), None);
     }
 
     #[test]
@@ -260,8 +258,8 @@ mod tests {
             ("1.76187114e-05]", "abc]", "field `distortion_coefficients[3]` is `abc`, not a finite number"),
         ] {
             let text = EUROC_CAM0.replace(from, to);
-            let config = parse_sensor_config("cam0", "x", text).unwrap();
-            let err = pinhole_camera(&config, "cam0/sensor.yaml").unwrap_err().to_string();
+            let parsed = parse_sensor_config("cam0", "cam0/sensor.yaml", text).unwrap();
+            let err = parsed.pinhole_camera().unwrap_err().to_string();
             assert_eq!(err, format!("cam0/sensor.yaml: {message}"));
         }
     }
@@ -269,14 +267,15 @@ mod tests {
     #[test]
     fn imu_noise_densities_need_the_rate() {
         let text = "sensor_type: imu\nrate_hz: 200\ngyroscope_noise_density: 1.6968e-04\naccelerometer_noise_density: 2.0000e-3\n";
-        let config = parse_sensor_config("imu0", "x", text.to_string()).unwrap();
-        let noise = imu_noise(&config, "imu0/sensor.yaml").unwrap().unwrap();
+        let parsed = parse_sensor_config("imu0", "imu0/sensor.yaml", text.to_string()).unwrap();
+        let noise = parsed.imu_noise().unwrap().unwrap();
         assert_eq!(noise.gyroscope_noise_density, 1.6968e-4);
         assert_eq!(noise.rate_hz, 200.0);
-        let config = parse_sensor_config("imu0", "x", text.replace("rate_hz: 200\n", "")).unwrap();
-        let err = imu_noise(&config, "imu0/sensor.yaml").unwrap_err().to_string();
+        let parsed =
+            parse_sensor_config("imu0", "imu0/sensor.yaml", text.replace("rate_hz: 200\n", "")).unwrap();
+        let err = parsed.imu_noise().unwrap_err().to_string();
         assert_eq!(err, "imu0/sensor.yaml: field `rate_hz` is missing");
-        assert_eq!(imu_noise(&parse_sensor_config("cam0", "x", CAMERA.into()).unwrap(), "x").unwrap(), None);
+        assert_eq!(parse_sensor_config("cam0", "x", CAMERA.into()).unwrap().imu_noise().unwrap(), None);
     }
 
     #[test]
@@ -284,8 +283,8 @@ mod tests {
         // Found by tests/properties.rs.
         // A double-quoted YAML scalar may hold a line break (`\n` escape).
         let text = "rate_hz: 200\ngyroscope_noise_density: \"1.6968e-04\\n2.0e-3\"\naccelerometer_noise_density: 2.0e-3\n";
-        let config = parse_sensor_config("imu0", "x", text.to_string()).unwrap();
-        let err = imu_noise(&config, "imu0/sensor.yaml").unwrap_err().to_string();
+        let parsed = parse_sensor_config("imu0", "imu0/sensor.yaml", text.to_string()).unwrap();
+        let err = parsed.imu_noise().unwrap_err().to_string();
         assert!(!err.contains('\n'), "{err}");
         assert!(err.contains("field `gyroscope_noise_density`"), "{err}");
     }
@@ -293,7 +292,7 @@ mod tests {
     #[test]
     fn opencv_directive_line_is_tolerated() {
         let text = format!("%YAML:1.0\n{CAMERA}");
-        let config = parse_sensor_config("cam0", "x", text.clone()).unwrap();
+        let config = parse_sensor_config("cam0", "x", text.clone()).unwrap().config;
         assert!(config.t_bs.is_some());
         assert_eq!(config.yaml_text, text);
     }
@@ -301,14 +300,15 @@ mod tests {
     #[test]
     fn short_extrinsics_are_an_error_naming_the_field() {
         let text = "T_BS:\n  data: [1.0, 2.0]\n".to_string();
-        let err = parse_sensor_config("imu0", "imu0/sensor.yaml", text).unwrap_err().to_string();
+        let err = parse_sensor_config("imu0", "imu0/sensor.yaml", text).err().unwrap().to_string();
         assert_eq!(err, "imu0/sensor.yaml: field `T_BS`: `data` has 2 numbers, expected 16");
     }
 
     #[test]
     fn body_without_extrinsics_has_none() {
-        let config =
-            parse_sensor_config("body", "body.yaml", "comment: Asctec Firefly MAV\n".to_string()).unwrap();
+        let config = parse_sensor_config("body", "body.yaml", "comment: Asctec Firefly MAV\n".to_string())
+            .unwrap()
+            .config;
         assert_eq!(config.t_bs, None);
         assert_eq!(config.fields, vec![("comment".to_string(), "Asctec Firefly MAV".to_string())]);
     }
