@@ -2,11 +2,10 @@
 //! knots, running statistics), scalers, window settings, training options
 //! and the training report. Schema: `schemas/model.schema.json`.
 
-use super::linear::Ridge;
-use super::{Architecture, Model, NamedTensor};
-use crate::atomic::AtomicOutput;
+use super::{predict_targets, Design, TrainOptions, TrainReport};
+use crate::atomic;
 use crate::dataset::{DatasetOptions, Scaler, Scalers, SplitPrediction, SplitWindows, CHANNELS};
-use crate::train::{predict_targets, Design, TrainOptions, TrainReport};
+use crate::models::{Architecture, Model, NamedTensor, Ridge};
 use anyhow::{bail, ensure, Context, Result};
 use ndarray::Array2;
 use serde::{Deserialize, Serialize};
@@ -163,10 +162,8 @@ impl TrainedModel {
 
     /// Writes the file whole or not at all (see [`crate::atomic`]).
     pub fn save(&self, path: &Path) -> Result<()> {
-        let output = AtomicOutput::new(path)?;
-        std::fs::write(output.temp_path(), self.to_json()?)
-            .with_context(|| format!("writing model file {}", output.temp_path().display()))?;
-        output.commit()
+        let json = self.to_json()?;
+        atomic::write_file(path, |w| Ok(w.write_all(json.as_bytes())?))
     }
 
     pub fn load(path: &Path) -> Result<TrainedModel> {
@@ -184,20 +181,12 @@ impl TrainedModel {
     }
 }
 
-/// What building the model would panic or run out of memory on, checked
-/// first: each layer of `architecture` may need no more parameters than the
-/// file stores in all (building allocates every weight, so a corrupt width of
-/// 2^64 must be an error, not an allocation), and a KAN's noise scale must be
-/// a number >= 0 (its initial coefficients are drawn from +-noise_scale / 2G;
-/// `Kan::new` does not check it, and the loader overwrites them anyway).
+/// What building the model would run out of memory on, checked first: each
+/// layer of `architecture` may need no more parameters than the file stores
+/// in all (building allocates every weight, so a corrupt width of 2^64 must
+/// be an error, not an allocation). The rest of the architecture is checked
+/// by the model's own constructor.
 fn check_before_building(architecture: &Architecture, tensors: &[NamedTensor], origin: &str) -> Result<()> {
-    if let Architecture::Kan(c) = architecture {
-        ensure!(
-            c.noise_scale.is_finite() && c.noise_scale >= 0.0,
-            "{origin}: the KAN's noise_scale must be a finite number >= 0, found {}",
-            c.noise_scale
-        );
-    }
     let stored: usize = tensors.iter().map(|t| t.data.len()).sum();
     let (widths, per_edge) = match architecture {
         Architecture::Mlp(c) => {
@@ -225,7 +214,7 @@ fn check_before_building(architecture: &Architecture, tensors: &[NamedTensor], o
 mod tests {
     use super::*;
     use crate::models::{Kan, KanConfig, Mlp, MlpConfig};
-    use crate::train::{tests::learnable_dataset, train, Progress, TrainingSet};
+    use crate::train::{tests::learnable_dataset, train, TrainingSet};
 
     fn trained(model: Box<dyn Model<f32>>) -> (TrainedModel, crate::dataset::Dataset) {
         let data = learnable_dataset(600, 4);
@@ -235,8 +224,7 @@ mod tests {
             batch_size: 32,
             ..TrainOptions::for_architecture(&model.architecture())
         };
-        let report =
-            train(model.as_mut(), TrainingSet::of(&data).unwrap(), &training, Progress::Hidden).unwrap();
+        let report = train(model.as_mut(), TrainingSet::of(&data).unwrap(), &training, &mut |_| ()).unwrap();
         let t = TrainedModel {
             model,
             scalers: data.scalers.clone().unwrap(),

@@ -6,11 +6,17 @@
 //! batch order from `TrainOptions::seed`, and every parallel reduction inside
 //! the models has a fixed order, so the same inputs give bit-identical
 //! weights whatever the thread count.
+//!
+//! What training produces, a [`TrainedModel`], lives here too, with the one
+//! module that reads and writes its file (`model_file`).
+
+mod model_file;
+
+pub use model_file::{ParameterCounts, StoredBaselines, TrainedModel, MODEL_FORMAT_VERSION};
 
 use crate::dataset::{Dataset, Scalers, SplitWindows};
 use crate::models::{mse_loss, Architecture, Mode, Model, NamedTensor, Ridge};
 use anyhow::{ensure, Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
 use ndarray::{s, Array2, ArrayView2, Axis};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -96,12 +102,20 @@ impl TrainOptions {
     }
 }
 
-/// Whether to draw a progress bar (it is also hidden when stderr is not a
-/// terminal).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Progress {
-    Bar,
-    Hidden,
+/// Where training stands after an epoch, handed to the caller's callback
+/// (which may draw a bar: see `progress::EpochBar`); the trainer draws nothing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpochProgress {
+    /// 1-based epoch just finished.
+    pub epoch: usize,
+    pub max_epochs: usize,
+    pub train_mse: f64,
+    pub val_mse: f64,
+    /// Best validation MSE so far and the epoch that reached it.
+    pub best_val_mse: f64,
+    pub best_epoch: usize,
+    /// Learning rate for the next epoch (after the plateau step).
+    pub learning_rate: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -228,12 +242,12 @@ impl<'a> TrainingSet<'a> {
 }
 
 /// Trains `model` on `data.train`, selects on `data.val`, and leaves the
-/// best weights in the model.
+/// best weights in the model; `on_epoch` hears after every epoch.
 pub fn train(
     model: &mut dyn Model<f32>,
     data: TrainingSet<'_>,
     options: &TrainOptions,
-    progress: Progress,
+    on_epoch: &mut dyn FnMut(&EpochProgress),
 ) -> Result<TrainReport> {
     ensure!(
         options.batch_size >= 2,
@@ -249,22 +263,11 @@ pub fn train(
         data.train.features.ncols(),
         data.window
     );
-    let x_train = data.scalers.feature.transform_f32(data.train.features.view());
-    let y_train = residual_targets(data.train, data.scalers, data.base)?;
-    let x_val = data.scalers.feature.transform_f32(data.val.features.view());
-    let y_val = residual_targets(data.val, data.scalers, data.base)?;
+    let (x_train, y_train) = network_inputs_and_targets(data.train, data.scalers, data.base)?;
+    let (x_val, y_val) = network_inputs_and_targets(data.val, data.scalers, data.base)?;
     ensure!(x_train.nrows() >= 2 && x_val.nrows() >= 1, "need at least 2 training and 1 validation windows");
 
     let started = Instant::now();
-    let bar = match progress {
-        Progress::Bar => ProgressBar::new(options.max_epochs as u64),
-        Progress::Hidden => ProgressBar::hidden(),
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{prefix} epoch {pos}/{len} {msg} [{elapsed_precise}]")
-            .expect("the template is a valid constant"),
-    );
-    bar.set_prefix(model.architecture().name());
 
     let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
     let mut adam = Adam::new(model, options);
@@ -299,14 +302,20 @@ pub fn train(
             best_state = model.tensors();
         }
         plateau.step(val_mse, &mut learning_rate, options);
-        bar.set_position(epoch as u64);
-        bar.set_message(format!("train {train_mse:.4} val {val_mse:.4} (best {best_val:.4} @ {best_epoch}) lr {learning_rate:.1e}"));
+        on_epoch(&EpochProgress {
+            epoch,
+            max_epochs: options.max_epochs,
+            train_mse,
+            val_mse,
+            best_val_mse: best_val,
+            best_epoch,
+            learning_rate,
+        });
         if epoch - best_epoch >= options.early_stop_patience {
             stop_reason = StopReason::EarlyStop;
             break;
         }
     }
-    bar.finish_and_clear();
     model.load_tensors(&best_state)?;
     Ok(TrainReport {
         epochs_run: history.len(),
@@ -318,13 +327,22 @@ pub fn train(
     })
 }
 
-/// Standardized targets of `windows`, less the standardized predictions of
-/// `base` when there is one (what a residual network learns).
-fn residual_targets(windows: &SplitWindows, scalers: &Scalers, base: Option<&Ridge>) -> Result<Array2<f32>> {
+/// The standardized features of `windows` in f32 and what the network
+/// learns from them: the standardized targets, less the standardized
+/// predictions of `base` when there is one (a residual network).
+fn network_inputs_and_targets(
+    windows: &SplitWindows,
+    scalers: &Scalers,
+    base: Option<&Ridge>,
+) -> Result<(Array2<f32>, Array2<f32>)> {
     let targets = scalers.target.transform_f32(windows.target.view());
-    let Some(ridge) = base else { return Ok(targets) };
-    let linear = ridge.predict(scalers.feature.transform(windows.features.view()).view())?;
-    Ok(targets - &linear.mapv(|v| v as f32))
+    let Some(ridge) = base else {
+        return Ok((scalers.feature.transform_f32(windows.features.view()), targets));
+    };
+    // Standardized once, in f64 for the ridge; the network's f32 copy is its rounding.
+    let x = scalers.feature.transform(windows.features.view());
+    let linear = ridge.predict(x.view())?;
+    Ok((x.mapv(|v| v as f32), targets - &linear.mapv(|v| v as f32)))
 }
 
 /// One pass over the training rows in `order`; returns the sample-weighted
@@ -409,10 +427,14 @@ pub fn predict_targets(
     scalers: &Scalers,
     base: Option<&Ridge>,
 ) -> Result<Array2<f64>> {
-    let x = scalers.feature.transform_f32(features);
-    let net = predict_standardized(model, x.view());
-    let Some(ridge) = base else { return Ok(scalers.target.inverse(net.view())) };
-    let standardized = ridge.predict(scalers.feature.transform(features).view())? + net.mapv(f64::from);
+    let Some(ridge) = base else {
+        let net = predict_standardized(model, scalers.feature.transform_f32(features).view());
+        return Ok(scalers.target.inverse(net.view()));
+    };
+    // Standardized once, as in training.
+    let x = scalers.feature.transform(features);
+    let net = predict_standardized(model, x.mapv(|v| v as f32).view());
+    let standardized = ridge.predict(x.view())? + net.mapv(f64::from);
     Ok(scalers.target.inverse_f64(standardized.view()))
 }
 
@@ -472,8 +494,7 @@ pub(crate) mod tests {
         let data = learnable_dataset(1500, 4);
         for mut model in [Box::new(small_mlp()) as Box<dyn Model<f32>>, Box::new(small_kan())] {
             let opts = TrainOptions { learning_rate: 1e-2, ..quick_options(model.as_ref(), 30) };
-            let report =
-                train(model.as_mut(), TrainingSet::of(&data).unwrap(), &opts, Progress::Hidden).unwrap();
+            let report = train(model.as_mut(), TrainingSet::of(&data).unwrap(), &opts, &mut |_| ()).unwrap();
             assert_eq!(report.epochs_run, 30);
             assert_eq!(report.history.len(), 30);
             // Predicting the training mean scores ~1.0 in standardized units.
@@ -508,7 +529,7 @@ pub(crate) mod tests {
         let mut model: Box<dyn Model<f32>> = Box::new(small_mlp());
         let opts = quick_options(model.as_ref(), 5);
         let set = TrainingSet { base: Some(&ridge), ..TrainingSet::of(&data).unwrap() };
-        let report = train(model.as_mut(), set, &opts, Progress::Hidden).unwrap();
+        let report = train(model.as_mut(), set, &opts, &mut |_| ()).unwrap();
         // The kept validation MSE is that of ridge + network, in standardized units.
         let pred = predict_targets(model.as_mut(), data.val.features.view(), scalers, Some(&ridge)).unwrap();
         let pred = scalers.target.transform(pred.view());
@@ -539,7 +560,7 @@ pub(crate) mod tests {
                     )
                 };
                 let opts = TrainOptions { batch_size: 64, ..quick_options(model.as_ref(), 3) };
-                train(model.as_mut(), TrainingSet::of(&data).unwrap(), &opts, Progress::Hidden).unwrap();
+                train(model.as_mut(), TrainingSet::of(&data).unwrap(), &opts, &mut |_| ()).unwrap();
                 model.tensors()
             })
         };
@@ -572,8 +593,19 @@ pub(crate) mod tests {
         let data = learnable_dataset(600, 4);
         let mut model = small_kan();
         let opts = TrainOptions { learning_rate: 0.0, early_stop_patience: 3, ..quick_options(&model, 50) };
-        let report = train(&mut model, TrainingSet::of(&data).unwrap(), &opts, Progress::Hidden).unwrap();
+        let mut heard = Vec::new();
+        let report =
+            train(&mut model, TrainingSet::of(&data).unwrap(), &opts, &mut |p| heard.push(*p)).unwrap();
         assert_eq!((report.best_epoch, report.epochs_run, report.stop_reason), (1, 4, StopReason::EarlyStop));
+        // The callback hears every epoch the report records, as it records it.
+        assert_eq!(heard.len(), report.history.len());
+        for (p, record) in heard.iter().zip(&report.history) {
+            assert_eq!(
+                (p.epoch, p.max_epochs, p.train_mse, p.val_mse),
+                (record.epoch, 50, record.train_mse, record.val_mse)
+            );
+            assert_eq!((p.best_epoch, p.best_val_mse), (1, report.best_val_mse));
+        }
     }
 
     #[test]
@@ -581,9 +613,8 @@ pub(crate) mod tests {
         let data = learnable_dataset(600, 4);
         let mut model = Kan::<f32>::new(KanConfig::default(), 1).unwrap();
         let opts = quick_options(&model, 1);
-        let err = train(&mut model, TrainingSet::of(&data).unwrap(), &opts, Progress::Hidden)
-            .unwrap_err()
-            .to_string();
+        let err =
+            train(&mut model, TrainingSet::of(&data).unwrap(), &opts, &mut |_| ()).unwrap_err().to_string();
         assert!(err.contains("takes 60 features") && err.contains("have 24"), "{err}");
     }
 
