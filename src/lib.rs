@@ -4,9 +4,10 @@
 //!
 //! Data flows one way through the stage modules:
 //! `ingest` (EuRoC zip/folder) -> `recording` (typed streams) -> `log` (MCAP)
-//! -> `dataset` (windows) -> `models` + `train` -> `eval` -> `log::annotate`
-//! and `report`. `pipeline` wires them together for each command; `main.rs`
-//! only parses flags.
+//! -> `dataset` (windows) -> `models` + `train` (predictions) -> `eval`
+//! (results as plain values) -> `results` (the typed layout: annotations
+//! through `log::annotate`, and the summary). `pipeline` wires them together
+//! for each command; `main.rs` only parses flags.
 
 // The stages, in data-flow order.
 pub mod dataset;
@@ -16,7 +17,7 @@ pub mod log;
 pub mod models;
 pub mod plots;
 pub mod recording;
-pub mod report;
+pub mod results;
 pub mod train;
 
 // Orchestration and the small shared services it uses.

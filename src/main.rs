@@ -10,12 +10,11 @@ use kanodo::pipeline::ablate::{ablate, ablate_shard, merge, AblateOptions, Ablat
 use kanodo::pipeline::convert::{convert, ConvertOptions};
 use kanodo::pipeline::crosseval::{crosseval, CrossEvalOptions};
 use kanodo::pipeline::demo::{run_demo, DemoOptions};
-use kanodo::pipeline::evaluate::{
-    evaluate, stored_summary, EvalSplit, EvaluateOptions, TrainChoices, MODEL_NAMES,
-};
+use kanodo::pipeline::evaluate::{evaluate, EvalSplit, EvaluateOptions, ModelSource, TrainOverrides};
 use kanodo::pipeline::export::{export, ExportOptions};
 use kanodo::pipeline::study_report::{report, ReportOptions};
 use kanodo::pipeline::train::{train_command, TrainCommandOptions};
+use kanodo::results::{stored_summary, ModelKind};
 use kanodo::train::Design;
 use std::io::Write as _;
 use std::path::PathBuf;
@@ -258,15 +257,20 @@ impl TrainingArgs {
         }
     }
 
-    fn seeds(&self) -> Vec<u64> {
-        self.seeds.clone().unwrap_or_else(|| vec![self.seed])
+    fn overrides(&self, design: Design) -> TrainOverrides {
+        TrainOverrides {
+            batch_size: self.batch_size,
+            max_epochs: self.max_epochs,
+            design,
+            seeds: self.seeds.clone().unwrap_or_else(|| vec![self.seed]),
+        }
     }
 
-    fn models(&self) -> Vec<String> {
+    fn models(&self) -> Vec<ModelKind> {
         match self.model {
-            ModelArg::Mlp => vec!["mlp".to_string()],
-            ModelArg::Kan => vec!["kan".to_string()],
-            ModelArg::All => MODEL_NAMES.iter().map(|m| m.to_string()).collect(),
+            ModelArg::Mlp => vec![ModelKind::Mlp],
+            ModelArg::Kan => vec![ModelKind::Kan],
+            ModelArg::All => ModelKind::ALL.to_vec(),
         }
     }
 }
@@ -371,6 +375,7 @@ struct EvaluateArgs {
 impl EvaluateArgs {
     fn options(self, quiet: bool) -> EvaluateOptions {
         let t = &self.training;
+        let overrides = t.overrides(self.design);
         EvaluateOptions {
             models: t.models(),
             dataset: t.dataset(self.window, self.rate),
@@ -378,15 +383,12 @@ impl EvaluateArgs {
                 SplitArg::Test => EvalSplit::Test,
                 SplitArg::All => EvalSplit::All,
             },
-            training: TrainChoices {
-                batch_size: t.batch_size,
-                max_epochs: t.max_epochs,
-                design: self.design,
+            source: match self.weights {
+                Some(path) => ModelSource::Load { path, seeds: overrides.seeds },
+                None => ModelSource::Train(overrides),
             },
-            seeds: t.seeds(),
             input: self.file,
             output: self.out,
-            weights: self.weights,
             save_model: self.save_model,
             quiet,
         }
@@ -418,23 +420,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Train(args) => {
             let t = &args.training;
             let model = match t.model {
-                ModelArg::Mlp => "mlp",
-                ModelArg::Kan => "kan",
-                ModelArg::All => {
-                    anyhow::bail!("train writes one model: pick it with --model mlp or --model kan")
-                }
+                ModelArg::Mlp => ModelKind::Mlp,
+                ModelArg::Kan => ModelKind::Kan,
+                ModelArg::All => anyhow::bail!("train writes one model: {}", ModelKind::pick_one()),
             };
             let opts = TrainCommandOptions {
                 inputs: args.files.clone(),
                 val: args.val.clone(),
-                model: model.to_string(),
+                model,
                 dataset: t.dataset(args.window, args.rate),
-                training: TrainChoices {
-                    batch_size: t.batch_size,
-                    max_epochs: t.max_epochs,
-                    design: args.design,
-                },
-                seeds: t.seeds(),
+                training: t.overrides(args.design),
                 out: args.out.clone(),
                 quiet: cli.quiet,
             };
@@ -472,9 +467,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 models: t.models(),
                 model_dir: args.model_dir.clone(),
                 dataset: t.dataset(args.window, args.rate),
-                batch_size: t.batch_size,
-                max_epochs: t.max_epochs,
-                seeds: t.seeds(),
+                training: t.overrides(Design::Direct),
                 quiet: cli.quiet,
             };
             emit(&crosseval(&opts)?.table())?;

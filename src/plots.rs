@@ -3,7 +3,7 @@
 //! Text in PNGs uses the DejaVu Sans bundled under `fixtures/fonts/` so the
 //! figures look the same on every machine, with or without system fonts.
 
-use crate::report::{SplinePanel, CHANNEL_NAMES};
+use crate::results::{InputGroup, SplinePanel};
 use anyhow::{anyhow, ensure, Context, Result};
 use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
@@ -348,17 +348,29 @@ pub fn heatmap(heatmap: &Heatmap, stem: &Path) -> Result<[PathBuf; 2]> {
 }
 
 /// The KAN's first-layer edge functions: one small plot per input node, rows
-/// the six IMU channels, columns the window positions (oldest left), each
-/// titled with the node's importance and tinted by it.
+/// the panel's input rows (the six IMU channels, then any history channels
+/// and up components), columns the positions within a row (window samples,
+/// oldest left; history blocks), each titled with the node's importance and
+/// tinted by it.
 struct SplineFigure<'a> {
     panel: &'a SplinePanel,
+    /// Each row's name and mean importance, in input order.
+    rows: Vec<(String, f64)>,
+    columns: usize,
+}
+
+impl<'a> SplineFigure<'a> {
+    fn new(panel: &'a SplinePanel) -> Self {
+        let columns = panel.inputs.iter().map(|i| i.label.sample + 1).fold(panel.window, usize::max);
+        Self { panel, rows: panel.channel_importance(), columns }
+    }
 }
 
 const SPLINE_CELL: (u32, u32) = (150, 120);
 
 impl Figure for SplineFigure<'_> {
     fn size(&self) -> (u32, u32) {
-        (110 + SPLINE_CELL.0 * self.panel.window as u32, 60 + SPLINE_CELL.1 * CHANNEL_NAMES.len() as u32)
+        (110 + SPLINE_CELL.0 * self.columns as u32, 60 + SPLINE_CELL.1 * self.rows.len() as u32)
     }
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
@@ -368,26 +380,26 @@ impl Figure for SplineFigure<'_> {
             .map_err(plot_err)?;
         let (labels, grid) = root.split_horizontally(110);
         let max_importance = panel.inputs.iter().map(|i| i.importance).fold(0.0, f64::max).max(1e-12);
-        let channel_importance = panel.channel_importance();
-        for (row, area) in labels.split_evenly((CHANNEL_NAMES.len(), 1)).iter().enumerate() {
-            let (name, importance) = &channel_importance[row];
+        for ((name, importance), area) in self.rows.iter().zip(labels.split_evenly((self.rows.len(), 1))) {
             area.draw(&Text::new(name.clone(), (5, 40), (FONT, 15))).map_err(plot_err)?;
             area.draw(&Text::new(format!("mean {importance:.3}"), (5, 60), (FONT, 13))).map_err(plot_err)?;
         }
         let (y0, y1) = span(panel.inputs.iter().flat_map(|i| i.edges.iter().flatten().copied()));
         let (x0, x1) = span(panel.x.iter().copied());
-        let cells = grid.split_evenly((CHANNEL_NAMES.len(), panel.window));
+        let cells = grid.split_evenly((self.rows.len(), self.columns));
         for input in &panel.inputs {
-            // Inputs past the window's samples (the attitude features' up
-            // vector) are not IMU channels and have no place in this grid.
-            if input.sample >= panel.window {
-                continue;
-            }
-            let Some(channel) = CHANNEL_NAMES.iter().position(|&c| c == input.channel) else { continue };
-            let Some(area) = cells.get(channel * panel.window + input.sample) else { continue };
+            let label = &input.label;
+            // Every input's row is in `rows` (built from the same inputs).
+            let Some(row) = self.rows.iter().position(|(name, _)| *name == label.channel) else { continue };
+            let Some(area) = cells.get(row * self.columns + label.sample) else { continue };
             area.fill(&heat(0.6 * input.importance / max_importance)).map_err(plot_err)?;
+            let position = match label.group {
+                InputGroup::Window => format!("t{} ", label.sample),
+                InputGroup::History => format!("b{} ", label.sample),
+                InputGroup::Up => String::new(),
+            };
             let mut chart = ChartBuilder::on(area)
-                .caption(format!("t{} {:.3}", input.sample, input.importance), (FONT, 12))
+                .caption(format!("{position}{:.3}", input.importance), (FONT, 12))
                 .margin(4)
                 .build_cartesian_2d(x0..x1, y0..y1)
                 .map_err(plot_err)?;
@@ -402,13 +414,14 @@ impl Figure for SplineFigure<'_> {
 
 pub fn spline_panel(panel: &SplinePanel, stem: &Path) -> Result<[PathBuf; 2]> {
     ensure!(panel.window > 0 && !panel.x.is_empty(), "the spline panel is empty");
-    save(&SplineFigure { panel }, stem)
+    save(&SplineFigure::new(panel), stem)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::report::SplineInput;
+    use crate::dataset::FeatureSet;
+    use crate::results::{input_labels, SplineInput};
 
     /// The text of every `<text>` element (plotters puts it on its own line).
     pub(crate) fn svg_texts(svg: &str) -> Vec<&str> {
@@ -477,11 +490,12 @@ mod tests {
             window: 2,
             x: vec![-1.0, 0.0, 1.0],
             // 12 IMU inputs of a 2-sample window, then 3 attitude inputs.
-            inputs: (0..15)
-                .map(|i| SplineInput {
+            inputs: input_labels(FeatureSet::Attitude, 2)
+                .into_iter()
+                .enumerate()
+                .map(|(i, label)| SplineInput {
                     input: i,
-                    channel: CHANNEL_NAMES[i % 6].to_string(),
-                    sample: i / 6,
+                    label,
                     importance: i as f64,
                     edges: vec![vec![0.0, 1.0, 0.5]],
                 })
@@ -500,6 +514,13 @@ mod tests {
             !svg_texts(&text).iter().any(|t| t.starts_with("t2 ")),
             "attitude inputs are not drawn as samples"
         );
-        assert_eq!(png_size(&png), (110 + 2 * SPLINE_CELL.0, 60 + 6 * SPLINE_CELL.1));
+        // The up components get rows of their own, one plot each.
+        for up in ["up_x", "up_y", "up_z"] {
+            assert!(svg_texts(&text).contains(&up), "no {up} row");
+        }
+        for importance in ["12.000", "13.000", "14.000"] {
+            assert!(svg_texts(&text).contains(&importance), "no plot of importance {importance}");
+        }
+        assert_eq!(png_size(&png), (110 + 2 * SPLINE_CELL.0, 60 + 9 * SPLINE_CELL.1));
     }
 }

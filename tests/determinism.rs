@@ -84,7 +84,7 @@ fn evaluating_twice_gives_identical_annotations_and_numbers() {
         "kanodo.summary.json",
         "kanodo.mlp.model.json",
         "kanodo.kan.model.json",
-        kanodo::report::SPLINES_NAME,
+        kanodo::results::layout::SPLINES_NAME,
     ] {
         assert_eq!(document(a, name), document(b, name), "{name} differs beyond timings");
     }

@@ -111,17 +111,17 @@ fn paper_protocol_on_real_v1_01_easy_meets_the_sanity_anchors() {
     assert_eq!(named(&summary["models"], "kan")["training"]["epochs"], 1);
     assert_eq!(named(&summary["models"], "mlp")["training"]["epochs"], 2);
     // The KAN's first-layer edge functions, for users and `kanodo report`.
-    let panel = kanodo::log::read_attachment(&mcap, kanodo::report::SPLINES_NAME)
+    let panel = kanodo::log::read_attachment(&mcap, kanodo::results::layout::SPLINES_NAME)
         .unwrap()
         .expect("spline attachment");
-    let panel: kanodo::report::SplinePanel = serde_json::from_slice(&panel).unwrap();
+    let panel: kanodo::results::SplinePanel = serde_json::from_slice(&panel).unwrap();
     assert_eq!(panel.inputs.len(), 60);
     assert!(panel
         .inputs
         .iter()
         .all(|i| i.edges.len() == 7 && i.edges.iter().all(|e| e.len() == panel.x.len())));
     assert!(panel.inputs.iter().all(|i| i.importance.is_finite() && i.importance > 0.0));
-    assert_eq!((panel.inputs[13].channel.as_str(), panel.inputs[13].sample), ("gyro_y", 2));
+    assert_eq!((panel.inputs[13].label.channel.as_str(), panel.inputs[13].label.sample), ("gyro_y", 2));
     let text = ok(&["summary", s(&mcap)]);
     assert!(text.contains("zero motion"), "the table says how models compare with zero motion: {text}");
 }

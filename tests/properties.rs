@@ -344,7 +344,7 @@ fn mcap_reader() {
                 [
                     kanodo::log::info(&path).map(|_| ()),
                     kanodo::log::read_recording(&path).map(|_| ()),
-                    kanodo::pipeline::evaluate::stored_summary(&path).map(|_| ()),
+                    kanodo::results::stored_summary(&path).map(|_| ()),
                     kanodo::log::read_series(&path, "/kanodo/mlp/dp_pred").map(|_| ()),
                     kanodo::log::read_attachment(&path, "kanodo.kan.model.json").map(|_| ()),
                     kanodo::log::read_images(&path).map(|_| ()),

@@ -46,6 +46,14 @@ pub enum Integration {
 impl Integration {
     /// Both modes, in the order summaries report them.
     pub const ALL: [Integration; 2] = [Integration::Chained, Integration::Overlapping];
+
+    /// The name in topics, tables and JSON (serde's, checked by a test).
+    pub fn name(self) -> &'static str {
+        match self {
+            Integration::Chained => "chained",
+            Integration::Overlapping => "overlapping",
+        }
+    }
 }
 
 /// Test-split metrics of one predictor under one integration mode.
@@ -112,6 +120,14 @@ impl Metrics {
 }
 
 impl ModeMetrics {
+    /// The metrics of one integration mode.
+    pub fn of(&self, integration: Integration) -> Metrics {
+        match integration {
+            Integration::Chained => self.chained,
+            Integration::Overlapping => self.overlapping,
+        }
+    }
+
     /// The field-wise mean of several runs' metrics (one seed each).
     pub fn mean(runs: &[ModeMetrics]) -> ModeMetrics {
         let chained: Vec<Metrics> = runs.iter().map(|r| r.chained).collect();
@@ -281,24 +297,80 @@ pub fn trajectory(
     Ok(Trajectory { integration, sample_indices, estimated, truth, drift_m })
 }
 
+/// Everything the test split says about one predictor, computed once and
+/// kept as plain values: the metrics for the summary, the series and
+/// trajectories for the annotations.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Assessment {
+    /// The predicted dp of each test window.
+    pub dp: Vec<[f64; 3]>,
+    /// |dp_hat - dp| per test window in metres.
+    pub step_errors: Vec<f64>,
+    /// One trajectory per mode, in [`Integration::ALL`] order.
+    pub trajectories: Vec<Trajectory>,
+    pub metrics: ModeMetrics,
+}
+
+impl Assessment {
+    /// The trajectory integrated by `integration`.
+    pub fn trajectory(&self, integration: Integration) -> &Trajectory {
+        // `assess` builds one trajectory per mode of Integration::ALL.
+        self.trajectories.iter().find(|t| t.integration == integration).expect("one trajectory per mode")
+    }
+}
+
+/// Velocity predictions and their truths, (n, 3) each [m/s].
+pub struct Velocities<'a> {
+    pub predicted: ArrayView2<'a, f64>,
+    pub truth: ArrayView2<'a, f64>,
+}
+
+/// Assesses one predictor's test-window predictions: step errors, both
+/// trajectories and their metrics, and the velocity error when it predicts
+/// velocities.
+pub fn assess(
+    windows: &TestWindows,
+    dp_pred: Vec<[f64; 3]>,
+    velocity: Option<Velocities>,
+) -> Result<Assessment> {
+    let step_errors = step_errors(windows, &dp_pred)?;
+    let trajectories = Integration::ALL
+        .iter()
+        .map(|&mode| trajectory(windows, &dp_pred, mode))
+        .collect::<Result<Vec<_>>>()?;
+    let mode_metrics = |mode: Integration| {
+        let path = trajectories.iter().find(|t| t.integration == mode).expect("one trajectory per mode");
+        summarize(windows, &step_errors, path)
+    };
+    let metrics = ModeMetrics {
+        chained: mode_metrics(Integration::Chained),
+        overlapping: mode_metrics(Integration::Overlapping),
+        velocity_rmse_mps: velocity.map(|v| velocity_rmse(v.predicted, v.truth)).transpose()?,
+    };
+    Ok(Assessment { dp: dp_pred, step_errors, trajectories, metrics })
+}
+
 /// Step and drift metrics of the predictions under one integration mode.
 pub fn metrics(windows: &TestWindows, dp_pred: &[[f64; 3]], integration: Integration) -> Result<Metrics> {
     let errors = step_errors(windows, dp_pred)?;
+    Ok(summarize(windows, &errors, &trajectory(windows, dp_pred, integration)?))
+}
+
+/// The metrics of a trajectory, given the step errors of its predictions.
+fn summarize(windows: &TestWindows, errors: &[f64], path: &Trajectory) -> Metrics {
     let n = errors.len() as f64;
-    let path = trajectory(windows, dp_pred, integration)?;
-    let rte = |horizon_s: f64| {
-        relative_trajectory_error(&path, steps_spanning(horizon_s, windows.chained_step_s()))
-    };
-    let (ate_m, rte_1s_m, rte_5s_m) = match integration {
-        Integration::Chained => (Some(absolute_trajectory_error(&path)), rte(1.0), rte(5.0)),
+    let rte =
+        |horizon_s: f64| relative_trajectory_error(path, steps_spanning(horizon_s, windows.chained_step_s()));
+    let (ate_m, rte_1s_m, rte_5s_m) = match path.integration {
+        Integration::Chained => (Some(absolute_trajectory_error(path)), rte(1.0), rte(5.0)),
         Integration::Overlapping => (None, None, None),
     };
-    let drift = path.drift_m;
+    let drift = &path.drift_m;
     // The anchor point guarantees a non-empty trajectory.
     let final_m = *drift.last().expect("trajectory holds at least its anchor point");
-    let mut sorted = drift;
+    let mut sorted = drift.clone();
     sorted.sort_by(f64::total_cmp);
-    Ok(Metrics {
+    Metrics {
         drmse_m: (errors.iter().map(|e| e * e).sum::<f64>() / n).sqrt(),
         dmae_m: errors.iter().sum::<f64>() / n,
         p50_m: percentile_of_sorted(&sorted, 0.5),
@@ -307,16 +379,12 @@ pub fn metrics(windows: &TestWindows, dp_pred: &[[f64; 3]], integration: Integra
         ate_m,
         rte_1s_m,
         rte_5s_m,
-    })
+    }
 }
 
 /// Metrics under both integration modes.
 pub fn evaluate(windows: &TestWindows, dp_pred: &[[f64; 3]]) -> Result<ModeMetrics> {
-    Ok(ModeMetrics {
-        chained: metrics(windows, dp_pred, Integration::Chained)?,
-        overlapping: metrics(windows, dp_pred, Integration::Overlapping)?,
-        velocity_rmse_mps: None,
-    })
+    Ok(assess(windows, dp_pred.to_vec(), None)?.metrics)
 }
 
 /// Root mean squared norm of the velocity error, sqrt(mean_i |v_hat_i - v_i|^2),
@@ -553,6 +621,37 @@ mod tests {
         let back: ModeMetrics = serde_json::from_value(json).unwrap();
         assert_eq!(back, both);
         assert_eq!(serde_json::to_string(&Integration::Overlapping).unwrap(), "\"overlapping\"");
+    }
+
+    #[test]
+    fn integration_names_are_their_json_names() {
+        for mode in Integration::ALL {
+            assert_eq!(serde_json::to_string(&mode).unwrap(), format!("\"{}\"", mode.name()));
+            let json = serde_json::to_value(
+                evaluate(&HandExample::new().windows(), &HandExample::new().dp_true).unwrap(),
+            )
+            .unwrap();
+            assert!(json.get(mode.name()).is_some(), "ModeMetrics has no {} field: {json}", mode.name());
+        }
+    }
+
+    #[test]
+    fn an_assessment_holds_what_the_separate_functions_compute() {
+        let example = HandExample::new();
+        let windows = example.windows();
+        let pred = along_x(&[1.0, 2.0, 3.0, 2.0]);
+        let truth = ndarray::array![[1.0, 0.0, 0.0], [0.0, 0.0, 0.0]];
+        let predicted = ndarray::array![[1.0, 0.0, 0.0], [0.0, 3.0, 4.0]];
+        let velocity = Velocities { predicted: predicted.view(), truth: truth.view() };
+        let assessment = assess(&windows, pred.clone(), Some(velocity)).unwrap();
+        assert_eq!(assessment.step_errors, step_errors(&windows, &pred).unwrap());
+        for mode in Integration::ALL {
+            assert_eq!(*assessment.trajectory(mode), trajectory(&windows, &pred, mode).unwrap());
+            assert_eq!(assessment.metrics.of(mode), metrics(&windows, &pred, mode).unwrap());
+        }
+        let velocity = assessment.metrics.velocity_rmse_mps.unwrap();
+        assert!((velocity - 12.5f64.sqrt()).abs() < 1e-12, "{velocity}");
+        assert!(assess(&windows, along_x(&[0.0; 3]), None).is_err());
     }
 
     #[test]

@@ -5,6 +5,7 @@ use super::reader::{kept_in_file_order, McapFile};
 use super::schemas::{float64_array, foxglove_pose, foxglove_time, log_time, FLOAT64_MULTI_ARRAY_SCHEMA};
 use super::sink::{ChunkCompression, McapSink};
 use super::writer::frame_transform;
+use super::PATH_POINTS_SUFFIX;
 use crate::atomic::AtomicOutput;
 use crate::interrupt;
 use anyhow::{bail, Context, Result};
@@ -14,9 +15,6 @@ use foxglove::schemas::{
 };
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
-
-/// The metadata key under which [`Annotations::json_document`] stores its JSON.
-pub(super) const JSON_KEY: &str = "json";
 
 type Position = [f64; 3];
 /// x-first quaternion, as Foxglove stores it.
@@ -90,7 +88,7 @@ impl Annotations {
 
     /// A whole trajectory at `t_ns`: one `foxglove.PosesInFrame` on `topic`,
     /// and the positions as a `foxglove.PointCloud` (x, y, z float32) on
-    /// `<topic>_points`, which Rerun draws as points without any setup.
+    /// `<topic>` + [`PATH_POINTS_SUFFIX`], which Rerun draws as points without any setup.
     pub fn path(&mut self, topic: &str, frame_id: &str, t_ns: i64, poses: Vec<(Position, OrientationXyzw)>) {
         self.messages.push(Annotation::Path {
             topic: topic.to_string(),
@@ -137,17 +135,6 @@ impl Annotations {
     }
 
     /// A metadata record; one of the same name already in the file is replaced.
-    /// A JSON document stored twice: as the metadata record `name` (key
-    /// `json`), which readers list without reading attachments, and as the
-    /// attachment `<name>.json` for tools that extract files. Read it back
-    /// with [`super::read_json_document`].
-    pub fn json_document<T: serde::Serialize>(&mut self, name: &str, t_ns: i64, document: &T) -> Result<()> {
-        let json = serde_json::to_string_pretty(document).with_context(|| format!("encoding {name}"))?;
-        self.metadata(name, BTreeMap::from([(JSON_KEY.to_string(), json.clone())]));
-        self.attachment(&format!("{name}.json"), "application/json", t_ns, json.into_bytes());
-        Ok(())
-    }
-
     pub fn metadata(&mut self, name: &str, map: BTreeMap<String, String>) {
         self.metadata.push(mcap::records::Metadata { name: name.to_string(), metadata: map });
     }
@@ -188,7 +175,7 @@ impl Annotations {
                     };
                     sink.write_protobuf(topic, *t_ns, &path)?;
                     sink.write_protobuf(
-                        &format!("{topic}_points"),
+                        &format!("{topic}{PATH_POINTS_SUFFIX}"),
                         *t_ns,
                         &point_cloud(timestamp, frame_id, poses),
                     )?;

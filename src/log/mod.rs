@@ -35,8 +35,8 @@ mod writer;
 pub use annotate::{annotate, Annotations};
 pub use info::{info, ChannelInfo, FileInfo};
 pub use reader::{
-    read_attachment, read_images, read_json_document, read_metadata, read_recording, read_series, validate,
-    LoggedFrame, LoggedRecording,
+    read_attachment, read_images, read_metadata, read_recording, read_series, validate, LoggedFrame,
+    LoggedRecording,
 };
 pub use sink::FileSpan;
 pub use writer::{LogWriter, WriteStats};
@@ -63,6 +63,9 @@ pub mod frames {
     /// The IMU's sensor frame S, also the `frame_id` of IMU messages.
     pub const IMU: &str = "imu0";
 }
+
+/// [`Annotations::path`] writes a path's points on its topic followed by this suffix.
+pub const PATH_POINTS_SUFFIX: &str = "_points";
 
 /// Camera topics are `/<camera>` followed by this suffix.
 pub const IMAGE_TOPIC_SUFFIX: &str = "/image_raw";

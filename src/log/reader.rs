@@ -363,19 +363,6 @@ pub fn read_metadata(path: &Path, name: &str) -> Result<Option<BTreeMap<String, 
     }
 }
 
-/// A document stored with [`super::Annotations::json_document`], if the file has one.
-pub fn read_json_document<T: serde::de::DeserializeOwned>(path: &Path, name: &str) -> Result<Option<T>> {
-    let Some(record) = read_metadata(path, name)? else {
-        return Ok(None);
-    };
-    let json = record
-        .get(super::annotate::JSON_KEY)
-        .with_context(|| format!("{}: metadata record {name} has no json field", path.display()))?;
-    let document = serde_json::from_str(json)
-        .with_context(|| format!("{}: the stored {name} is not readable", path.display()))?;
-    Ok(Some(document))
-}
-
 /// The bytes of the last attachment called `name`, if any.
 pub fn read_attachment(path: &Path, name: &str) -> Result<Option<Vec<u8>>> {
     let mut file = McapFile::open(path)?;

@@ -11,16 +11,14 @@
 //! the MCAP copy from the stored cells exactly as a single run would, through
 //! the same code.
 
-use super::evaluate::{
-    baseline_predictions, baseline_summary, obtain_model, prepare_recording, EvalSplit, EvaluateOptions,
-    TrainChoices,
-};
+use super::evaluate::{assess_baselines, baseline_summary, prepare_recording, train_on, TrainOverrides};
 use crate::atomic::AtomicOutput;
 use crate::dataset::{Alignment, DatasetOptions, FeatureSet};
-use crate::eval::{self, ModeMetrics};
-use crate::log::{self, Annotations};
+use crate::eval::{Baseline, ModeMetrics};
+use crate::log;
 use crate::plots::{self, Heatmap};
-use crate::report::BaselineSummary;
+use crate::results::layout::ABLATION_NAME;
+use crate::results::{read_document, store_document, BaselineSummary, ModelKind};
 use anyhow::{bail, ensure, Context, Result};
 use rayon::prelude::*;
 use serde::de::DeserializeOwned;
@@ -30,8 +28,6 @@ use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
-/// Name of the metadata record and attachment holding the ablation.
-pub const ABLATION_NAME: &str = "kanodo.ablation";
 /// Bumped when the ablation JSON changes incompatibly.
 pub const ABLATION_FORMAT: u32 = 1;
 
@@ -39,7 +35,7 @@ pub struct AblateOptions {
     pub input: PathBuf,
     pub rates: Vec<u32>,
     pub windows: Vec<usize>,
-    pub models: Vec<String>,
+    pub models: Vec<ModelKind>,
     /// Where the cells, result JSON and heat maps go; default `<input stem>.ablation/` beside the MCAP.
     pub out_dir: Option<PathBuf>,
     pub settings: AblationSettings,
@@ -65,7 +61,7 @@ pub struct AblationSettings {
 pub struct CellKey {
     pub rate_hz: u32,
     pub window: usize,
-    pub model: String,
+    pub model: ModelKind,
 }
 
 impl CellKey {
@@ -94,8 +90,8 @@ pub struct AblationCell {
 }
 
 impl AblationCell {
-    fn baseline(&self, name: &str) -> Option<&ModeMetrics> {
-        self.baselines.iter().find(|b| b.name == name).map(|b| &b.metrics)
+    fn baseline(&self, baseline: Baseline) -> Option<&ModeMetrics> {
+        self.baselines.iter().find(|b| b.name == baseline.name()).map(|b| &b.metrics)
     }
 }
 
@@ -109,7 +105,7 @@ pub struct Grid {
     pub settings: AblationSettings,
     pub rates: Vec<u32>,
     pub windows: Vec<usize>,
-    pub models: Vec<String>,
+    pub models: Vec<ModelKind>,
 }
 
 impl Grid {
@@ -119,8 +115,8 @@ impl Grid {
         let mut keys = Vec::new();
         for &rate_hz in &self.rates {
             for &window in &self.windows {
-                for model in &self.models {
-                    keys.push(CellKey { rate_hz, window, model: model.clone() });
+                for &model in &self.models {
+                    keys.push(CellKey { rate_hz, window, model });
                 }
             }
         }
@@ -196,19 +192,19 @@ pub const HEATMAP_METRICS: [HeatmapMetric; 3] = [
     HeatmapMetric {
         name: "drmse_vs_zero",
         title: "dRMSE / zero-motion dRMSE",
-        value: |c| ratio(c.metrics.chained.drmse_m, c.baseline("zero")?.chained.drmse_m),
+        value: |c| ratio(c.metrics.chained.drmse_m, c.baseline(Baseline::Zero)?.chained.drmse_m),
     },
 ];
 
 impl Ablation {
-    fn cell(&self, rate: u32, window: usize, model: &str) -> Option<&AblationCell> {
+    fn cell(&self, rate: u32, window: usize, model: ModelKind) -> Option<&AblationCell> {
         self.cells.iter().find(|c| c.key.rate_hz == rate && c.key.window == window && c.key.model == model)
     }
 
     /// One heat map per model and metric: rows are rates, columns windows.
     pub fn heatmaps(&self) -> Vec<(String, Heatmap)> {
         let mut out = Vec::new();
-        for model in &self.grid.models {
+        for &model in &self.grid.models {
             for metric in &HEATMAP_METRICS {
                 let values = self
                     .grid
@@ -262,16 +258,16 @@ impl Ablation {
             "test",
             "epochs",
             "dRMSE m",
-            "zero",
-            "mean",
+            Baseline::Zero.name(),
+            Baseline::Mean.name(),
             "final ch",
             "zero ch",
             "final ov",
             "zero ov"
         );
         for c in &self.cells {
-            let zero = c.baseline("zero");
-            let mean = c.baseline("mean");
+            let zero = c.baseline(Baseline::Zero);
+            let mean = c.baseline(Baseline::Mean);
             let pick = |m: Option<&ModeMetrics>, f: fn(&ModeMetrics) -> f64| m.map_or(f64::NAN, f);
             let _ = writeln!(
                 out,
@@ -293,7 +289,9 @@ impl Ablation {
         let beats = self
             .cells
             .iter()
-            .filter(|c| c.baseline("zero").is_some_and(|z| c.metrics.chained.drmse_m < z.chained.drmse_m))
+            .filter(|c| {
+                c.baseline(Baseline::Zero).is_some_and(|z| c.metrics.chained.drmse_m < z.chained.drmse_m)
+            })
             .count();
         let _ = writeln!(out, "\n{beats} of {} cells beat zero motion on dRMSE.", self.cells.len());
         out
@@ -382,36 +380,25 @@ fn run_cell(logged: &log::LoggedRecording, opts: &AblateOptions, key: &CellKey) 
         ..DatasetOptions::default()
     };
     let prepared = prepare_recording(logged, &opts.input, &dataset).with_context(|| format!("cell {key}"))?;
-    let mut baselines = Vec::new();
-    for (name, dp) in baseline_predictions(&prepared)? {
-        baselines.push(baseline_summary(&prepared, name, &dp)?);
-    }
-    let train_opts = EvaluateOptions {
-        input: opts.input.clone(),
-        output: None,
-        models: vec![key.model.clone()],
-        weights: None,
-        save_model: None,
-        dataset,
-        split: EvalSplit::Test,
-        training: TrainChoices {
-            batch_size: opts.settings.batch_size,
-            max_epochs: opts.settings.max_epochs,
-            design: crate::train::Design::Direct,
-        },
+    let baselines = assess_baselines(&prepared)?
+        .iter()
+        .map(|(baseline, assessment)| baseline_summary(&prepared, *baseline, assessment))
+        .collect();
+    let overrides = TrainOverrides {
+        batch_size: opts.settings.batch_size,
+        max_epochs: opts.settings.max_epochs,
+        design: crate::train::Design::Direct,
         seeds: vec![opts.settings.seed],
-        // The bar over cells is the only one drawn.
-        quiet: true,
     };
-    let (mut model, _) =
-        obtain_model(&key.model, &prepared, &train_opts).with_context(|| format!("training cell {key}"))?;
-    let dp = eval::rows_from_array(model.predict_dp(&prepared.data.test)?.view())?;
+    // The bar over cells is the only one drawn.
+    let mut model = train_on(key.model, &prepared, &overrides, opts.settings.seed, true)
+        .with_context(|| format!("training cell {key}"))?;
     Ok(AblationCell {
         key: key.clone(),
         test_windows: prepared.data.test.len(),
         epochs: model.report.epochs_run,
         seconds: model.report.seconds,
-        metrics: eval::evaluate(&prepared.test_windows()?, &dp)?,
+        metrics: prepared.assess_model(&mut model)?.metrics,
         baselines,
     })
 }
@@ -535,19 +522,13 @@ fn publish(ablation: &Ablation, dir: &Path, recording: &Path, logged: &log::Logg
     for (name, heatmap) in ablation.heatmaps() {
         plots::heatmap(&heatmap, &dir.join(name))?;
     }
-    store_in_recording(recording, ablation, logged.imu.first().map_or(0, |s| s.t_ns))
-}
-
-fn store_in_recording(path: &Path, ablation: &Ablation, t0: i64) -> Result<()> {
-    let mut ann = Annotations::new();
-    ann.json_document(ABLATION_NAME, t0, ablation)?;
-    // No topics are replaced: the ablation lives in metadata and an attachment.
-    log::annotate(path, path, &[], &ann)
+    // The ablation lives in metadata and an attachment; no topic changes.
+    store_document(recording, ABLATION_NAME, logged.imu.first().map_or(0, |s| s.t_ns), ablation)
 }
 
 /// The ablation stored in a file by an earlier `kanodo ablate`, if any.
 pub fn stored_ablation(path: &Path) -> Result<Option<Ablation>> {
-    let Some(ablation) = log::read_json_document::<Ablation>(path, ABLATION_NAME)? else {
+    let Some(ablation) = read_document::<Ablation>(path, ABLATION_NAME)? else {
         return Ok(None);
     };
     ensure!(
@@ -564,7 +545,7 @@ mod tests {
     use super::*;
     use crate::eval::Metrics;
 
-    fn cell(rate: u32, window: usize, model: &str, drmse: f64, zero: f64) -> AblationCell {
+    fn cell(rate: u32, window: usize, model: ModelKind, drmse: f64, zero: f64) -> AblationCell {
         let m = |d| Metrics {
             drmse_m: d,
             dmae_m: d,
@@ -577,16 +558,20 @@ mod tests {
         };
         let mode = |d| ModeMetrics { chained: m(d), overlapping: m(d), velocity_rmse_mps: None };
         AblationCell {
-            key: CellKey { rate_hz: rate, window, model: model.into() },
+            key: CellKey { rate_hz: rate, window, model },
             test_windows: 10,
             epochs: 1,
             seconds: 0.0,
             metrics: mode(drmse),
-            baselines: vec![BaselineSummary { name: "zero".into(), metrics: mode(zero), note: None }],
+            baselines: vec![BaselineSummary {
+                name: Baseline::Zero.name().into(),
+                metrics: mode(zero),
+                note: None,
+            }],
         }
     }
 
-    fn grid(rates: Vec<u32>, windows: Vec<usize>, models: Vec<String>) -> Grid {
+    fn grid(rates: Vec<u32>, windows: Vec<usize>, models: Vec<ModelKind>) -> Grid {
         Grid {
             format: ABLATION_FORMAT,
             sequence: "s".into(),
@@ -606,8 +591,8 @@ mod tests {
     #[test]
     fn heatmaps_put_rates_in_rows_windows_in_columns_and_leave_missing_cells_empty() {
         let ablation = Ablation {
-            grid: grid(vec![25, 50], vec![5, 10], vec!["kan".into()]),
-            cells: vec![cell(25, 10, "kan", 0.5, 1.0), cell(50, 5, "kan", 3.0, 2.0)],
+            grid: grid(vec![25, 50], vec![5, 10], vec![ModelKind::Kan]),
+            cells: vec![cell(25, 10, ModelKind::Kan, 0.5, 1.0), cell(50, 5, ModelKind::Kan, 3.0, 2.0)],
         };
         let maps = ablation.heatmaps();
         assert_eq!(maps.len(), HEATMAP_METRICS.len());
@@ -630,9 +615,9 @@ mod tests {
                 assert!(shares.iter().all(|s| (min..=max).contains(&s.len())), "{cells}/{count}: {shares:?}");
             }
         }
-        let keys = grid(vec![50], vec![5, 10], vec!["mlp".into(), "kan".into()]).keys();
+        let keys = grid(vec![50], vec![5, 10], vec![ModelKind::Mlp, ModelKind::Kan]).keys();
         let first = &keys[Shard { index: 1, count: 2 }.share(keys.len())];
-        assert_eq!(first.iter().map(|k| k.model.as_str()).collect::<Vec<_>>(), ["mlp", "kan"]);
+        assert_eq!(first.iter().map(|k| k.model).collect::<Vec<_>>(), [ModelKind::Mlp, ModelKind::Kan]);
     }
 
     #[test]
@@ -645,10 +630,10 @@ mod tests {
 
     #[test]
     fn cells_keep_the_flat_json_layout_of_format_1() {
-        let json = serde_json::to_value(cell(25, 10, "kan", 0.5, 1.0)).unwrap();
+        let json = serde_json::to_value(cell(25, 10, ModelKind::Kan, 0.5, 1.0)).unwrap();
         assert_eq!((json["rate_hz"].as_u64(), json["window"].as_u64()), (Some(25), Some(10)));
         assert_eq!(json["model"], "kan");
-        let ablation = Ablation { grid: grid(vec![25], vec![10], vec!["kan".into()]), cells: vec![] };
+        let ablation = Ablation { grid: grid(vec![25], vec![10], vec![ModelKind::Kan]), cells: vec![] };
         let json = serde_json::to_value(&ablation).unwrap();
         assert_eq!(json["format"], ABLATION_FORMAT);
         assert_eq!(json["rates"][0], 25);

@@ -4,9 +4,9 @@
 //! with `weights` does exactly that); each test file gets evaluate's
 //! annotations.
 
-use super::evaluate::{evaluate, EvalSplit, EvaluateOptions, TrainChoices};
+use super::evaluate::{evaluate, EvalSplit, EvaluateOptions, ModelSource, TrainOverrides};
 use crate::dataset::DatasetOptions;
-use crate::report::Summary;
+use crate::results::{ModelKind, Summary};
 use anyhow::{ensure, Result};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -14,14 +14,12 @@ use std::path::{Path, PathBuf};
 pub struct CrossEvalOptions {
     pub train: PathBuf,
     pub tests: Vec<PathBuf>,
-    pub models: Vec<String>,
+    pub models: Vec<ModelKind>,
     /// Where the trained models are saved; default beside the training file.
     pub model_dir: Option<PathBuf>,
     pub dataset: DatasetOptions,
-    pub batch_size: Option<usize>,
-    pub max_epochs: Option<usize>,
-    /// One training per seed; the tables show the mean ± std.
-    pub seeds: Vec<u64>,
+    /// How the models are trained; one training per seed, the tables show the mean ± std.
+    pub training: TrainOverrides,
     pub quiet: bool,
 }
 
@@ -102,7 +100,7 @@ impl CrossEval {
     }
 }
 
-fn model_path(dir: &Path, train: &Path, model: &str) -> PathBuf {
+fn model_path(dir: &Path, train: &Path, model: ModelKind) -> PathBuf {
     let stem = train.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "train".into());
     dir.join(format!("{stem}.{model}.model.json"))
 }
@@ -114,33 +112,30 @@ pub fn crosseval(opts: &CrossEvalOptions) -> Result<CrossEval> {
         Some(d) => d.clone(),
         None => opts.train.parent().map(Path::to_path_buf).unwrap_or_default(),
     };
-    let base = |input: &Path, model: &str| EvaluateOptions {
-        input: input.to_path_buf(),
-        output: None,
-        models: vec![model.to_string()],
-        weights: None,
-        save_model: None,
-        dataset: opts.dataset.clone(),
-        split: EvalSplit::Test,
-        training: TrainChoices {
-            batch_size: opts.batch_size,
-            max_epochs: opts.max_epochs,
-            design: crate::train::Design::Direct,
-        },
-        seeds: opts.seeds.clone(),
-        quiet: opts.quiet,
+    let run = |input: &Path, model: ModelKind, source: ModelSource, save_model: Option<PathBuf>| {
+        evaluate(&EvaluateOptions {
+            input: input.to_path_buf(),
+            output: None,
+            models: vec![model],
+            source,
+            save_model,
+            dataset: opts.dataset.clone(),
+            split: EvalSplit::Test,
+            quiet: opts.quiet,
+        })
     };
     let mut train = None;
-    for model in &opts.models {
+    for &model in &opts.models {
         let save_model = Some(model_path(&dir, &opts.train, model));
-        train = Some(evaluate(&EvaluateOptions { save_model, ..base(&opts.train, model) })?);
+        train = Some(run(&opts.train, model, ModelSource::Train(opts.training.clone()), save_model)?);
     }
     let mut tests = Vec::new();
     for test in &opts.tests {
         let mut summary = None;
-        for model in &opts.models {
-            let weights = Some(model_path(&dir, &opts.train, model));
-            summary = Some(evaluate(&EvaluateOptions { weights, ..base(test, model) })?);
+        for &model in &opts.models {
+            let path = model_path(&dir, &opts.train, model);
+            let source = ModelSource::Load { path, seeds: opts.training.seeds.clone() };
+            summary = Some(run(test, model, source, None)?);
         }
         // `models` is non-empty (checked above), so each loop ran at least once.
         tests.extend(summary);

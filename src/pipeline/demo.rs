@@ -2,11 +2,11 @@
 //! `fixtures/`, so a fresh clone shows what kanodo does with no download.
 
 use super::convert::{convert, ConvertOptions};
-use super::evaluate::{evaluate, EvalSplit, EvaluateOptions, TrainChoices, MODEL_NAMES};
+use super::evaluate::{evaluate, EvalSplit, EvaluateOptions, ModelSource, TrainOverrides};
 use crate::dataset::{Alignment, DatasetOptions};
 use crate::fixtures;
 use crate::ingest::IngestOptions;
-use crate::report::study_comparison;
+use crate::results::{study_comparison, ModelKind};
 use anyhow::{Context, Result};
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -39,17 +39,16 @@ pub fn run_demo(opts: &DemoOptions) -> Result<String> {
     let summary = evaluate(&EvaluateOptions {
         input: mcap.clone(),
         output: None,
-        models: MODEL_NAMES.iter().map(|m| m.to_string()).collect(),
-        weights: None,
-        save_model: None,
-        dataset: DatasetOptions { alignment: opts.alignment, ..DatasetOptions::default() },
-        split: EvalSplit::Test,
-        training: TrainChoices {
+        models: ModelKind::ALL.to_vec(),
+        source: ModelSource::Train(TrainOverrides {
             batch_size: None,
             max_epochs: opts.max_epochs,
             design: crate::train::Design::Direct,
-        },
-        seeds: vec![42],
+            seeds: vec![42],
+        }),
+        save_model: None,
+        dataset: DatasetOptions { alignment: opts.alignment, ..DatasetOptions::default() },
+        split: EvalSplit::Test,
         quiet: opts.quiet,
     })?;
     let mut text = String::new();

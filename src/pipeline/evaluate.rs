@@ -6,45 +6,62 @@
 use crate::dataset::{
     self, Dataset, DatasetOptions, FeatureSet, Scalers, SplitPlan, SplitPrediction, SplitWindows,
 };
-use crate::eval::{self, Baseline, Integration, ModeMetrics, TestWindows, Trajectory};
-use crate::log::{self, Annotations};
+use crate::eval::{self, Assessment, Baseline, ModeMetrics, TestWindows, Velocities};
+use crate::log;
 use crate::models::{Architecture, KanConfig, MlpConfig, Ridge, StoredBaselines, TrainedModel};
 use crate::recording::GroundTruthSample;
-use crate::report::{
-    BaselineSummary, ModelSummary, ParamCounts, SeedRun, SplineInput, SplinePanel, Splits, Summary,
-    TrainingSummary, CHANNEL_NAMES, SPLINES_NAME, SUMMARY_FORMAT, SUMMARY_NAME,
+use crate::results::layout::Replaced;
+use crate::results::{
+    input_labels, stored_summary, BaselineSummary, ModelKind, ModelSummary, ParamCounts, Predictor,
+    ResultsWriter, SeedRun, SplineInput, SplinePanel, Split, Splits, Summary, Timeline, TrainingSummary,
+    SUMMARY_FORMAT,
 };
 use crate::train::{self, Design, Progress, TrainOptions, TrainingSet};
 use anyhow::{bail, ensure, Context, Result};
 use ndarray::Array2;
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-
-/// Every topic evaluate writes starts with this.
-pub const TOPIC_ROOT: &str = "/kanodo";
-/// Identity orientation (x, y, z, w): the models estimate position only.
-const NO_ROTATION: [f64; 4] = [0.0, 0.0, 0.0, 1.0];
-
-/// The models kanodo knows, by name.
-pub const MODEL_NAMES: [&str; 2] = ["mlp", "kan"];
 
 pub struct EvaluateOptions {
     pub input: PathBuf,
     /// Write an annotated copy here instead of updating `input` in place.
     pub output: Option<PathBuf>,
-    /// `mlp`, `kan`, or both.
-    pub models: Vec<String>,
-    pub weights: Option<PathBuf>,
+    pub models: Vec<ModelKind>,
+    /// Train each model here, or load it.
+    pub source: ModelSource,
     pub save_model: Option<PathBuf>,
     pub dataset: DatasetOptions,
     /// Which windows are the test: the study's tail, or the whole file.
     pub split: EvalSplit,
-    /// Batch size, epoch cap and design of models trained here (a loaded
-    /// model keeps its own).
-    pub training: TrainChoices,
-    /// One training (or one saved model, see [`seeded_path`]) per seed.
-    pub seeds: Vec<u64>,
     pub quiet: bool,
+}
+
+/// Where the evaluated models come from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ModelSource {
+    /// Trained on the recording's training windows, once per seed.
+    Train(TrainOverrides),
+    /// Loaded from a model file, one per seed (see [`seeded_path`]).
+    Load { path: PathBuf, seeds: Vec<u64> },
+}
+
+impl ModelSource {
+    /// One model (and one result row) per seed.
+    pub fn seeds(&self) -> &[u64] {
+        match self {
+            ModelSource::Train(overrides) => &overrides.seeds,
+            ModelSource::Load { seeds, .. } => seeds,
+        }
+    }
+}
+
+/// What a command line may change of the study's training options.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TrainOverrides {
+    pub batch_size: Option<usize>,
+    pub max_epochs: Option<usize>,
+    pub design: Design,
+    /// One training per seed.
+    pub seeds: Vec<u64>,
 }
 
 /// What `evaluate` tests on.
@@ -91,10 +108,28 @@ impl Prepared {
         )
     }
 
-    /// Timestamp of the last sample of each window (when its dp is known).
-    fn window_end_times(&self, starts: &[usize]) -> Vec<i64> {
-        let last = self.data.options.window - 1;
-        starts.iter().map(|&s| self.t_ns[s + last]).collect()
+    fn timeline(&self) -> Timeline<'_> {
+        Timeline { t_ns: &self.t_ns, window: self.data.options.window }
+    }
+
+    fn windows(&self, split: Split) -> &SplitWindows {
+        match split {
+            Split::Train => &self.data.train,
+            Split::Val => &self.data.val,
+            Split::Test => &self.data.test,
+        }
+    }
+
+    /// Everything the test windows say about a model's predictions.
+    pub(crate) fn assess_model(&self, model: &mut TrainedModel) -> Result<Assessment> {
+        self.assess(Prediction::of(model.predict(&self.data.test)?)?)
+    }
+
+    /// Everything the test windows say about one predictor's output, once.
+    fn assess(&self, prediction: Prediction) -> Result<Assessment> {
+        let truth = self.data.test.target.view();
+        let velocity = prediction.velocity.as_ref().map(|v| Velocities { predicted: v.view(), truth });
+        eval::assess(&self.test_windows()?, prediction.dp, velocity)
     }
 }
 
@@ -166,21 +201,20 @@ fn predict_linear(ridge: &Ridge, scalers: &Scalers, windows: &SplitWindows) -> R
 
 /// The study's architectures, with the input layer sized for `features`
 /// (6 channels x W samples; 60 for the study's W = 10).
-fn architecture(name: &str, features: usize) -> Result<Architecture> {
-    match name {
-        "mlp" => Ok(Architecture::Mlp(MlpConfig { inputs: features, ..MlpConfig::default() })),
-        "kan" => {
+fn architecture(kind: ModelKind, features: usize) -> Architecture {
+    match kind {
+        ModelKind::Mlp => Architecture::Mlp(MlpConfig { inputs: features, ..MlpConfig::default() }),
+        ModelKind::Kan => {
             let mut config = KanConfig::default();
             config.width[0] = features;
-            Ok(Architecture::Kan(config))
+            Architecture::Kan(config)
         }
-        other => bail!("unknown model {other:?} (known: {})", MODEL_NAMES.join(", ")),
     }
 }
 
 /// Loads a model file and checks it was trained on windows built like `options`.
-pub fn load_matching(path: &Path, name: &str, options: &DatasetOptions) -> Result<TrainedModel> {
-    let model = TrainedModel::load_kind(path, name)?;
+pub fn load_matching(path: &Path, kind: ModelKind, options: &DatasetOptions) -> Result<TrainedModel> {
+    let model = TrainedModel::load_kind(path, kind.name())?;
     if let Some(mismatch) = options.mismatch(&model.dataset) {
         bail!(
             "{}: the model was trained with other settings than given ({mismatch}; model vs options)",
@@ -190,40 +224,32 @@ pub fn load_matching(path: &Path, name: &str, options: &DatasetOptions) -> Resul
     Ok(model)
 }
 
-/// What a command line may change of the study's training options.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct TrainChoices {
-    pub batch_size: Option<usize>,
-    pub max_epochs: Option<usize>,
-    pub design: Design,
-}
-
-/// Trains a fresh model of `name` with `seed` on a training set; `baselines`
+/// Trains a fresh model of `kind` with `seed` on a training set; `baselines`
 /// are the ones fitted on the same set (once for every seed: they do not
 /// depend on it), stored in the model file and, for the residual design, the
 /// network's base.
 pub fn train_model(
-    name: &str,
+    kind: ModelKind,
     data: TrainingSet<'_>,
     dataset: &DatasetOptions,
-    choices: TrainChoices,
+    overrides: &TrainOverrides,
     baselines: &StoredBaselines,
     seed: u64,
     quiet: bool,
 ) -> Result<TrainedModel> {
-    let arch = architecture(name, data.train.features.ncols())?;
+    let arch = architecture(kind, data.train.features.ncols());
     let mut options = TrainOptions::for_architecture(&arch);
     options.seed = seed;
-    options.design = choices.design;
-    if let Some(b) = choices.batch_size {
+    options.design = overrides.design;
+    if let Some(b) = overrides.batch_size {
         options.batch_size = b;
     }
-    if let Some(e) = choices.max_epochs {
+    if let Some(e) = overrides.max_epochs {
         options.max_epochs = e;
     }
     let mut model = arch.build::<f32>(seed)?;
     let progress = if crate::progress::visible(quiet) { Progress::Bar } else { Progress::Hidden };
-    let base = match choices.design {
+    let base = match overrides.design {
         Design::Direct => None,
         Design::LinearResidual => Some(&baselines.linear),
     };
@@ -239,120 +265,42 @@ pub fn train_model(
     })
 }
 
-/// Trains a fresh model with the first seed, or loads `weights` and checks
-/// it fits these windows.
-pub(crate) fn obtain_model(
-    name: &str,
+/// Trains a fresh model of `kind` with `seed` on the recording's training windows.
+pub(crate) fn train_on(
+    kind: ModelKind,
     prepared: &Prepared,
-    opts: &EvaluateOptions,
-) -> Result<(TrainedModel, bool)> {
-    let seed = opts.seeds.first().copied().context("no seed given")?;
-    obtain_seeded(name, prepared, opts, seed)
-}
-
-fn obtain_seeded(
-    name: &str,
-    prepared: &Prepared,
-    opts: &EvaluateOptions,
+    overrides: &TrainOverrides,
     seed: u64,
-) -> Result<(TrainedModel, bool)> {
-    if let Some(path) = &opts.weights {
-        let path = seeded_path(path, seed, opts.seeds.len());
-        return Ok((load_matching(&path, name, &prepared.data.options)?, false));
-    }
+    quiet: bool,
+) -> Result<TrainedModel> {
     let data = TrainingSet::of(&prepared.data)?;
     let (baselines, _) = prepared.fitted.as_ref().context("no training windows to fit the baselines on")?;
-    let model = train_model(name, data, &prepared.data.options, opts.training, baselines, seed, opts.quiet)?;
-    Ok((model, true))
+    train_model(kind, data, &prepared.data.options, overrides, baselines, seed, quiet)
 }
 
-/// Writes the dp series, trajectories and drift of one predictor under `prefix`.
-fn annotate_predictor(
-    ann: &mut Annotations,
-    prefix: &str,
+/// The model of `kind` for `seed`, trained here or loaded (checked to fit
+/// these windows); true when trained here.
+fn obtain(
+    kind: ModelKind,
     prepared: &Prepared,
-    dp_pred_test: &[[f64; 3]],
-) -> Result<()> {
-    let windows = prepared.test_windows()?;
-    let ends = prepared.window_end_times(windows.starts());
-    ann.scalars(&format!("{prefix}/dp_pred"), series(&ends, dp_pred_test));
-    let errors = eval::step_errors(&windows, dp_pred_test)?;
-    ann.scalars(
-        &format!("{prefix}/dp_error"),
-        ends.iter().zip(&errors).map(|(&t, &e)| (t, vec![e])).collect(),
-    );
-    for integration in Integration::ALL {
-        let traj = eval::trajectory(&windows, dp_pred_test, integration)?;
-        let mode = integration_name(integration);
-        let times: Vec<i64> = traj.sample_indices.iter().map(|&i| prepared.t_ns[i]).collect();
-        ann.scalars(
-            &format!("{prefix}/drift/{mode}"),
-            times.iter().zip(&traj.drift_m).map(|(&t, &d)| (t, vec![d])).collect(),
-        );
-        if integration == Integration::Chained {
-            annotate_trajectory(ann, prefix, &times, &traj);
+    source: &ModelSource,
+    seed: u64,
+    quiet: bool,
+) -> Result<(TrainedModel, bool)> {
+    match source {
+        ModelSource::Load { path, seeds } => {
+            let path = seeded_path(path, seed, seeds.len());
+            Ok((load_matching(&path, kind, &prepared.data.options)?, false))
         }
-    }
-    Ok(())
-}
-
-fn annotate_trajectory(ann: &mut Annotations, prefix: &str, times: &[i64], traj: &Trajectory) {
-    let frame = log::frames::WORLD;
-    let poses: Vec<(i64, [f64; 3], [f64; 4])> =
-        times.iter().zip(&traj.estimated).map(|(&t, &p)| (t, p, NO_ROTATION)).collect();
-    ann.poses(&format!("{prefix}/pose"), frame, poses.clone());
-    let child = prefix.trim_start_matches('/').replace('/', "_");
-    ann.transforms(&format!("{prefix}/tf"), frame, &child, poses);
-    // The whole path at the start of the test split, so a 3D view shows the
-    // line from the moment playback reaches the test part.
-    let path = traj.estimated.iter().map(|&p| (p, NO_ROTATION)).collect();
-    ann.path(&format!("{prefix}/trajectory"), frame, times[0], path);
-}
-
-fn integration_name(integration: Integration) -> &'static str {
-    match integration {
-        Integration::Chained => "chained",
-        Integration::Overlapping => "overlapping",
+        ModelSource::Train(overrides) => Ok((train_on(kind, prepared, overrides, seed, quiet)?, true)),
     }
 }
-
-fn series(times: &[i64], rows: &[[f64; 3]]) -> Vec<(i64, Vec<f64>)> {
-    times.iter().zip(rows).map(|(&t, r)| (t, r.to_vec())).collect()
-}
-
-/// What the ground-truth side of the plots needs once per file.
-fn annotate_ground_truth(ann: &mut Annotations, prepared: &Prepared) -> Result<()> {
-    let windows = prepared.test_windows()?;
-    let ends = prepared.window_end_times(windows.starts());
-    let prefix = format!("{TOPIC_ROOT}/groundtruth");
-    ann.scalars(&format!("{prefix}/dp"), series(&ends, &prepared.dp_test));
-    // True dp of the training and validation windows, beside `dp_pred_train`/`_val`.
-    for (split, split_windows) in [("train", &prepared.data.train), ("val", &prepared.data.val)] {
-        if split_windows.is_empty() {
-            continue;
-        }
-        let dp = eval::rows_from_array(split_windows.dp.view())?;
-        ann.scalars(
-            &format!("{prefix}/dp_{split}"),
-            series(&prepared.window_end_times(&split_windows.start), &dp),
-        );
-    }
-    // The perfect-prediction trajectory is the true chain: the reference line in 3D.
-    let truth = eval::trajectory(&windows, &prepared.dp_test, Integration::Chained)?;
-    let times: Vec<i64> = truth.sample_indices.iter().map(|&i| prepared.t_ns[i]).collect();
-    let path = truth.truth.iter().map(|&p| (p, NO_ROTATION)).collect();
-    ann.path(&format!("{prefix}/trajectory"), log::frames::WORLD, times[0], path);
-    Ok(())
-}
-
-/// A baseline and its predictions for the test windows.
-pub(crate) type NamedPrediction = (Baseline, Prediction);
 
 /// A predictor's test-window output as the metrics take it.
-pub(crate) struct Prediction {
-    pub(crate) dp: Vec<[f64; 3]>,
+struct Prediction {
+    dp: Vec<[f64; 3]>,
     /// Body velocity at each window's last sample (velocity targets).
-    pub(crate) velocity: Option<Array2<f64>>,
+    velocity: Option<Array2<f64>>,
 }
 
 impl Prediction {
@@ -364,7 +312,7 @@ impl Prediction {
 /// The baselines' predictions on the test windows, in `Baseline::ALL` order
 /// (mean and linear only when they were fitted: on this recording's training
 /// windows, or stored in a loaded model).
-pub(crate) fn baseline_predictions(prepared: &Prepared) -> Result<Vec<NamedPrediction>> {
+fn baseline_predictions(prepared: &Prepared) -> Result<Vec<(Baseline, Prediction)>> {
     let windows = prepared.test_windows()?;
     let test = &prepared.data.test;
     let velocity_zero = test.velocity_rows.as_ref().map(|_| Array2::zeros((test.len(), 3)));
@@ -391,23 +339,12 @@ pub(crate) fn baseline_predictions(prepared: &Prepared) -> Result<Vec<NamedPredi
     Ok(out)
 }
 
-/// Metrics of one predictor on the test windows, with the velocity error
-/// for velocity targets.
-fn metrics_of(prepared: &Prepared, prediction: &Prediction) -> Result<ModeMetrics> {
-    let mut metrics = eval::evaluate(&prepared.test_windows()?, &prediction.dp)?;
-    if let Some(velocity) = &prediction.velocity {
-        metrics.velocity_rmse_mps =
-            Some(eval::velocity_rmse(velocity.view(), prepared.data.test.target.view())?);
-    }
-    Ok(metrics)
-}
-
 /// A baseline's summary row, with the note a reader needs to judge it.
 pub(crate) fn baseline_summary(
     prepared: &Prepared,
     baseline: Baseline,
-    prediction: &Prediction,
-) -> Result<BaselineSummary> {
+    assessment: &Assessment,
+) -> BaselineSummary {
     let without_biases = prepared.aligned_gt.iter().all(|g| g.gyro_bias.is_none() || g.accel_bias.is_none());
     let note = match baseline {
         Baseline::DeadReckoning if without_biases => Some(
@@ -421,26 +358,31 @@ pub(crate) fn baseline_summary(
         }),
         Baseline::Zero | Baseline::Mean | Baseline::DeadReckoning => None,
     };
-    Ok(BaselineSummary {
-        name: baseline.name().to_string(),
-        metrics: metrics_of(prepared, prediction)?,
-        note,
-    })
+    BaselineSummary { name: baseline.name().to_string(), metrics: assessment.metrics, note }
 }
 
-/// The baselines of the protocol, on the same test windows.
-fn baselines(prepared: &Prepared, ann: &mut Annotations) -> Result<Vec<BaselineSummary>> {
-    let mut out = Vec::new();
-    for (baseline, prediction) in baseline_predictions(prepared)? {
-        annotate_predictor(
-            ann,
-            &format!("{TOPIC_ROOT}/baseline/{}", baseline.name()),
-            prepared,
-            &prediction.dp,
-        )?;
-        out.push(baseline_summary(prepared, baseline, &prediction)?);
+/// Every baseline of the protocol assessed on the test windows, in `Baseline::ALL` order.
+pub(crate) fn assess_baselines(prepared: &Prepared) -> Result<Vec<(Baseline, Assessment)>> {
+    baseline_predictions(prepared)?
+        .into_iter()
+        .map(|(baseline, prediction)| Ok((baseline, prepared.assess(prediction)?)))
+        .collect()
+}
+
+/// The true dp of every split with windows, and the true chain (which every
+/// chained trajectory, e.g. `chain`'s, is compared with).
+fn write_ground_truth(writer: &mut ResultsWriter, prepared: &Prepared, chain: &Assessment) -> Result<()> {
+    writer.truth_dp(Split::Test, &prepared.data.test.start, &prepared.dp_test);
+    // True dp of the training and validation windows, beside the models' `dp_pred_train`/`_val`.
+    for split in Split::FITTED {
+        let windows = prepared.windows(split);
+        if windows.is_empty() {
+            continue;
+        }
+        writer.truth_dp(split, &windows.start, &eval::rows_from_array(windows.dp.view())?);
     }
-    Ok(out)
+    writer.truth_path(chain.trajectory(eval::Integration::Chained));
+    Ok(())
 }
 
 fn protocol_name(prepared: &Prepared) -> String {
@@ -450,30 +392,23 @@ fn protocol_name(prepared: &Prepared) -> String {
         .unwrap_or_default()
 }
 
-/// Reads the summary evaluate stored in a file earlier, if any.
-pub fn stored_summary(path: &Path) -> Result<Option<Summary>> {
-    let Some(summary) = log::read_json_document::<Summary>(path, SUMMARY_NAME)? else {
-        return Ok(None);
-    };
-    ensure!(
-        summary.format == SUMMARY_FORMAT,
-        "{}: summary format {} (this kanodo reads {SUMMARY_FORMAT}); run evaluate again",
-        path.display(),
-        summary.format
-    );
-    Ok(Some(summary))
-}
-
 pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
     ensure!(!opts.models.is_empty(), "no model selected");
-    ensure!(!opts.seeds.is_empty(), "no seed given");
+    let seeds = opts.source.seeds();
+    ensure!(!seeds.is_empty(), "no seed given");
+    let loaded = match &opts.source {
+        ModelSource::Load { path, .. } => Some(path),
+        ModelSource::Train(_) => None,
+    };
     ensure!(
-        opts.weights.is_none() || opts.models.len() == 1,
-        "--weights holds one model: pick it with --model mlp or --model kan"
+        loaded.is_none() || opts.models.len() == 1,
+        "--weights holds one model: {}",
+        ModelKind::pick_one()
     );
     ensure!(
         opts.save_model.is_none() || opts.models.len() == 1,
-        "--save-model writes one model: pick it with --model mlp or --model kan"
+        "--save-model writes one model: {}",
+        ModelKind::pick_one()
     );
     let output = opts.output.as_deref().unwrap_or(&opts.input);
     // Held from the first read to the rename, so a concurrent evaluate waits
@@ -482,10 +417,7 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
     let plan = match opts.split {
         EvalSplit::Test => SplitPlan::Study,
         EvalSplit::All => {
-            ensure!(
-                opts.weights.is_some(),
-                "--split all tests on the whole file: give the model with --weights"
-            );
+            ensure!(loaded.is_some(), "--split all tests on the whole file: give the model with --weights");
             SplitPlan::TestOnly
         }
     };
@@ -493,18 +425,18 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
     // Every seed's model, loaded or trained, before any baseline: a loaded
     // model brings the baselines fitted on its own training windows.
     let mut runs = Vec::new();
-    for name in &opts.models {
-        for &seed in &opts.seeds {
-            runs.push((name, seed, obtain_seeded(name, &prepared, opts, seed)?));
+    for &kind in &opts.models {
+        for &seed in seeds {
+            runs.push((kind, seed, obtain(kind, &prepared, &opts.source, seed, opts.quiet)?));
         }
     }
-    if opts.weights.is_some() {
+    if let Some(path) = loaded {
         // One --weights model (checked above); its first seed's baselines stand for all.
         let (_, _, (model, _)) = &runs[0];
         let stored = model.baselines.clone().with_context(|| {
             format!(
                 "{}: the model file holds no fitted baselines (saved by an older kanodo); train it again",
-                opts.weights.as_ref().map(|p| p.display().to_string()).unwrap_or_default()
+                path.display()
             )
         });
         match (stored, plan) {
@@ -513,9 +445,14 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
             (Err(_), _) => {}
         }
     }
-    let mut ann = Annotations::new();
-    annotate_ground_truth(&mut ann, &prepared)?;
-    let baselines = baselines(&prepared, &mut ann)?;
+    let baselines = assess_baselines(&prepared)?;
+    let mut writer = ResultsWriter::new(prepared.timeline());
+    // Zero motion is always assessed; its chain's truth is the true chain.
+    let (_, zero) = baselines.first().context("no baseline assessed")?;
+    write_ground_truth(&mut writer, &prepared, zero)?;
+    for (baseline, assessment) in &baselines {
+        writer.predictor(Predictor::Baseline(*baseline), &prepared.data.test.start, assessment);
+    }
     let options = &prepared.data.options;
     let mut summary = Summary {
         format: SUMMARY_FORMAT,
@@ -533,32 +470,33 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
             test_windows: prepared.data.test.len(),
         },
         models: Vec::new(),
-        baselines,
+        baselines: baselines
+            .iter()
+            .map(|(b, assessment)| baseline_summary(&prepared, *b, assessment))
+            .collect(),
     };
     // Earlier models stay in the summary when they were evaluated on the same
     // windows; otherwise their annotations go too.
-    let mut replace: Vec<String> =
-        ["groundtruth", "baseline", "summary"].iter().map(|p| format!("{TOPIC_ROOT}/{p}")).collect();
+    let mut replaced = Replaced::Shared(&opts.models);
     match stored_summary(&opts.input)? {
         Some(old) if old.same_protocol(&summary) => summary.models = old.models,
-        Some(_) => replace = vec![format!("{TOPIC_ROOT}/")],
+        Some(_) => replaced = Replaced::Everything,
         None => {}
     }
 
-    for name in &opts.models {
+    for &kind in &opts.models {
         let mut seed_runs = Vec::new();
-        for (run_name, seed, (model, trained_here)) in runs.iter_mut() {
-            if *run_name != name {
+        for (run_kind, seed, (model, trained_here)) in runs.iter_mut() {
+            if *run_kind != kind {
                 continue;
             }
-            let prediction = Prediction::of(model.predict(&prepared.data.test)?)?;
-            let metrics = metrics_of(&prepared, &prediction)?;
+            let assessment = prepared.assess_model(model)?;
             if seed_runs.is_empty() {
                 // The first seed's model is the one annotated and attached.
-                annotate_model(&mut ann, name, &prepared, model, &prediction)?;
+                write_model(&mut writer, kind, &prepared, model, &assessment)?;
             }
             if let Some(path) = &opts.save_model {
-                model.save(&seeded_path(path, *seed, opts.seeds.len()))?;
+                model.save(&seeded_path(path, *seed, seeds.len()))?;
             }
             let r = &model.report;
             let training = TrainingSummary {
@@ -571,68 +509,49 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
             let counts = model.parameter_counts();
             let params =
                 ParamCounts { trainable: counts.trainable, pykan_equivalent: counts.pykan_equivalent };
-            seed_runs.push((params, SeedRun { seed: *seed, metrics, training }));
+            seed_runs.push((params, SeedRun { seed: *seed, metrics: assessment.metrics, training }));
         }
         let (params, first) = seed_runs[0].clone();
         let seeds: Vec<SeedRun> = seed_runs.into_iter().map(|(_, run)| run).collect();
         let all: Vec<ModeMetrics> = seeds.iter().map(|r| r.metrics).collect();
         summary.upsert_model(ModelSummary {
-            name: name.clone(),
+            name: kind.name().to_string(),
             params,
             training: first.training,
             metrics: ModeMetrics::mean(&all),
             seeds: if seeds.len() > 1 { seeds } else { Vec::new() },
         });
-        replace.push(format!("{TOPIC_ROOT}/{name}/"));
     }
 
-    let t0 = prepared.t_ns[0];
-    ann.json_document(SUMMARY_NAME, t0, &summary)?;
-    ann.log_text(&format!("{TOPIC_ROOT}/summary"), t0, "kanodo", &summary.table());
-    log::annotate(&opts.input, output, &replace, &ann)?;
+    writer.summary(&summary)?;
+    writer.write(&opts.input, output, replaced)?;
     Ok(summary)
 }
 
-/// Everything one model writes into the file: its dp series, trajectories,
-/// drift, the other splits' dp, its splines and the model file itself.
-fn annotate_model(
-    ann: &mut Annotations,
-    name: &str,
+/// Everything one model writes into the file: its test-split results, its
+/// dp on the splits it learned from, its splines and the model file itself.
+fn write_model(
+    writer: &mut ResultsWriter,
+    kind: ModelKind,
     prepared: &Prepared,
     model: &mut TrainedModel,
-    prediction: &Prediction,
+    assessment: &Assessment,
 ) -> Result<()> {
-    let prefix = format!("{TOPIC_ROOT}/{name}");
-    annotate_predictor(ann, &prefix, prepared, &prediction.dp)?;
-    annotate_all_splits(ann, &prefix, prepared, model)?;
-    if let Some(panel) = spline_panel(model, prepared) {
-        annotate_splines(ann, &prefix, prepared.t_ns[0], &panel)?;
-    }
-    ann.attachment(
-        &format!("kanodo.{name}.model.json"),
-        "application/json",
-        prepared.t_ns[0],
-        model.to_json()?.into_bytes(),
-    );
-    Ok(())
-}
-
-/// Predicted dp for the training and validation windows too, so a plot shows
-/// how the model fits the data it learned from next to the test part.
-fn annotate_all_splits(
-    ann: &mut Annotations,
-    prefix: &str,
-    prepared: &Prepared,
-    model: &mut TrainedModel,
-) -> Result<()> {
-    for (split, windows) in [("train", &prepared.data.train), ("val", &prepared.data.val)] {
+    writer.predictor(Predictor::Model(kind), &prepared.data.test.start, assessment);
+    // Predicted dp for the training and validation windows too, so a plot shows
+    // how the model fits the data it learned from next to the test part.
+    for split in Split::FITTED {
+        let windows = prepared.windows(split);
         if windows.is_empty() {
             continue;
         }
         let dp = eval::rows_from_array(model.predict_dp(windows)?.view())?;
-        let ends = prepared.window_end_times(&windows.start);
-        ann.scalars(&format!("{prefix}/dp_pred_{split}"), series(&ends, &dp));
+        writer.model_dp(kind, split, &windows.start, &dp);
     }
+    if let Some(panel) = spline_panel(model, prepared)? {
+        writer.splines(kind, &panel)?;
+    }
+    writer.model_file(kind, model.to_json()?);
     Ok(())
 }
 
@@ -642,12 +561,15 @@ const SPLINE_GRID_RANGE: f64 = 3.0;
 /// Training windows used for the importance scores (evenly spaced).
 const IMPORTANCE_WINDOWS: usize = 2_000;
 
-/// The first-layer edge functions of a model that has them (the KAN).
-fn spline_panel(model: &TrainedModel, prepared: &Prepared) -> Option<SplinePanel> {
+/// The first-layer edge functions of a model that has them (the KAN), one
+/// per input, each labelled with what the feature layout says it is.
+fn spline_panel(model: &TrainedModel, prepared: &Prepared) -> Result<Option<SplinePanel>> {
     let x: Vec<f64> = (0..SPLINE_GRID_POINTS)
         .map(|n| -SPLINE_GRID_RANGE + 2.0 * SPLINE_GRID_RANGE * n as f64 / (SPLINE_GRID_POINTS - 1) as f64)
         .collect();
-    let curves = model.model.edge_functions(0, &x)?;
+    let Some(curves) = model.model.edge_functions(0, &x) else {
+        return Ok(None);
+    };
     // Importance over the windows the model learned from, or, for a file it
     // only tests on, over those.
     let data = &prepared.data;
@@ -655,37 +577,33 @@ fn spline_panel(model: &TrainedModel, prepared: &Prepared) -> Option<SplinePanel
     let train = model.scalers.feature.transform_f32(seen.features.view());
     let step = (train.nrows() / IMPORTANCE_WINDOWS).max(1);
     let sampled = train.slice(ndarray::s![..;step, ..]).mapv(f64::from);
-    let activations = model.model.edge_activations(0, sampled.view())?;
-    let (_, outputs, _) = curves.dim();
-    // The window's samples; attitude and history inputs are not samples.
-    let inputs = (0..CHANNEL_NAMES.len() * prepared.data.options.window)
-        .map(|i| {
+    let activations = model
+        .model
+        .edge_activations(0, sampled.view())
+        .context("the model's first layer does not take these windows' features")?;
+    let (inputs, outputs, _) = curves.dim();
+    let labels = input_labels(data.options.features, data.options.window);
+    ensure!(
+        labels.len() == inputs,
+        "the model's first layer takes {inputs} inputs, but {} features over W = {} make {}",
+        data.options.features.name(),
+        data.options.window,
+        labels.len()
+    );
+    let inputs = labels
+        .into_iter()
+        .enumerate()
+        .map(|(i, label)| {
             // Mean |phi| over the sampled windows, summed over the node's edges.
             let importance = activations.slice(ndarray::s![.., i, ..]).iter().map(|v| v.abs()).sum::<f64>()
                 / sampled.nrows() as f64;
             SplineInput {
                 input: i,
-                channel: CHANNEL_NAMES[i % CHANNEL_NAMES.len()].to_string(),
-                sample: i / CHANNEL_NAMES.len(),
+                label,
                 importance,
                 edges: (0..outputs).map(|o| curves.slice(ndarray::s![i, o, ..]).to_vec()).collect(),
             }
         })
         .collect();
-    Some(SplinePanel { window: prepared.data.options.window, x, inputs })
-}
-
-/// The panel as an attachment (for `kanodo report`) and, per input node, one
-/// message whose data are its edge functions one after another (in a viewer,
-/// plot `.data[:]` against the index: `outputs` curves of `x.len()` points).
-fn annotate_splines(ann: &mut Annotations, prefix: &str, t0: i64, panel: &SplinePanel) -> Result<()> {
-    for input in &panel.inputs {
-        let topic = format!("{prefix}/spline/{}/sample{:02}", input.channel, input.sample);
-        ann.scalars(&topic, vec![(t0, input.edges.concat())]);
-    }
-    let importance: BTreeMap<String, String> =
-        panel.channel_importance().into_iter().map(|(c, v)| (c, format!("{v:.6}"))).collect();
-    ann.metadata("kanodo.kan.channel_importance", importance);
-    ann.attachment(SPLINES_NAME, "application/json", t0, serde_json::to_vec(panel)?);
-    Ok(())
+    Ok(Some(SplinePanel { window: data.options.window, x, inputs }))
 }

@@ -7,18 +7,17 @@
 //!   format, so `evo_ape tum groundtruth.tum kan.tum` reproduces
 //!   `metrics.chained.ate_m` (see `eval::odometry`).
 //! - `--csv DIR`: `train.csv`, `val.csv`, `test.csv`, one row per window:
-//!   its end time, the true dp and every predictor's dp (see [`Split`] and
-//!   the README for the columns).
+//!   its end time, the true dp and every predictor's dp (see the README for
+//!   the columns).
 //!
 //! Every file is written to a temporary file and renamed into place.
 
-use super::evaluate::stored_summary;
-use super::study_report::{groundtruth_prefix, predictor_topics, PredictorTopics};
 use crate::atomic::AtomicOutput;
 use crate::eval::write_tum;
 use crate::log;
 use crate::recording::GroundTruthSample;
-use crate::report::Summary;
+use crate::results::layout::{self, Quantity, Truth};
+use crate::results::{evaluated_summary, stored_predictors, Predictor, Split, Summary};
 use anyhow::{bail, ensure, Context, Result};
 use nalgebra::{Quaternion, UnitQuaternion};
 use std::fs::File;
@@ -43,38 +42,9 @@ pub struct ExportOutput {
 /// File stem of the ground-truth trajectory and column prefix of the true dp.
 pub const GROUND_TRUTH_NAME: &str = "groundtruth";
 
-/// The window splits evaluate annotates, each exported as `<name>.csv`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Split {
-    Train,
-    Val,
-    Test,
-}
-
-impl Split {
-    pub const ALL: [Split; 3] = [Split::Train, Split::Val, Split::Test];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Split::Train => "train",
-            Split::Val => "val",
-            Split::Test => "test",
-        }
-    }
-
-    /// The topic suffix evaluate gives this split's dp series: none for the
-    /// test split, `_train` / `_val` for the others.
-    fn topic_suffix(self) -> String {
-        match self {
-            Split::Test => String::new(),
-            other => format!("_{}", other.name()),
-        }
-    }
-
-    /// Baselines are evaluated on the test split only; models on all three.
-    fn has(self, predictor: &PredictorTopics) -> bool {
-        predictor.model || self == Split::Test
-    }
+/// Baselines are evaluated on the test split only; models on all three.
+fn has(split: Split, predictor: Predictor) -> bool {
+    predictor.is_model() || split == Split::Test
 }
 
 pub fn export(opts: &ExportOptions) -> Result<ExportOutput> {
@@ -83,15 +53,14 @@ pub fn export(opts: &ExportOptions) -> Result<ExportOutput> {
         "nothing to export: give --tum DIR or --csv DIR"
     );
     let input = &opts.input;
-    let summary = stored_summary(input)?
-        .with_context(|| format!("{} holds no summary: run kanodo evaluate on it first", input.display()))?;
-    let predictors = predictor_topics(&summary);
+    let summary = evaluated_summary(input)?;
+    let predictors = stored_predictors(input, &summary)?;
     for (i, p) in predictors.iter().enumerate() {
         ensure!(
-            p.name != GROUND_TRUTH_NAME && !predictors[..i].iter().any(|q| q.name == p.name),
+            p.name() != GROUND_TRUTH_NAME && !predictors[..i].contains(p),
             "{}: predictor name {:?} is used twice, so its exported files would collide",
             input.display(),
-            p.name
+            p.name()
         );
     }
     let mut files = Vec::new();
@@ -143,16 +112,11 @@ fn read_positions(input: &Path, topic: String) -> Result<Positions> {
     Ok(Positions { topic, points })
 }
 
-fn export_tum(
-    input: &Path,
-    summary: &Summary,
-    predictors: &[PredictorTopics],
-    dir: &Path,
-) -> Result<Vec<PathBuf>> {
+fn export_tum(input: &Path, summary: &Summary, predictors: &[Predictor], dir: &Path) -> Result<Vec<PathBuf>> {
     create_dir(dir)?;
     let estimates = predictors
         .iter()
-        .map(|p| read_positions(input, format!("{}/pose", p.prefix)))
+        .map(|&p| read_positions(input, layout::topic(p, Quantity::Pose)))
         .collect::<Result<Vec<_>>>()?;
     // Every predictor's chain has the same points; the first gives the times.
     let Some(first) = estimates.first() else {
@@ -174,7 +138,7 @@ fn export_tum(
         same_times(input, first, estimate)?;
     }
     // The true chain is one path message at the first point's time.
-    let truth = read_positions(input, format!("{}/trajectory", groundtruth_prefix()))?;
+    let truth = read_positions(input, layout::truth_topic(Truth::Trajectory))?;
     ensure!(
         truth.points.len() == times.len(),
         "{}: {} holds {} points but {} holds {}",
@@ -216,7 +180,7 @@ fn export_tum(
     for (predictor, estimate) in predictors.iter().zip(&estimates) {
         let positions: Vec<[f64; 3]> = estimate.points.iter().map(|(_, p)| *p).collect();
         write_trajectory(
-            &predictor.name,
+            predictor.name(),
             "positions from the chained dp; it predicts no attitude, so the attitude is the ground truth's at that time",
             &positions,
         )?;
@@ -274,18 +238,16 @@ struct DpColumns {
     rows: Vec<(i64, Vec<f64>)>,
 }
 
-fn export_csv(input: &Path, predictors: &[PredictorTopics], dir: &Path) -> Result<Vec<PathBuf>> {
+fn export_csv(input: &Path, predictors: &[Predictor], dir: &Path) -> Result<Vec<PathBuf>> {
     create_dir(dir)?;
     let mut files = Vec::new();
     for split in Split::ALL {
-        let suffix = split.topic_suffix();
-        let mut groups =
-            vec![(GROUND_TRUTH_NAME.to_string(), format!("{}/dp{suffix}", groundtruth_prefix()))];
+        let mut groups = vec![(GROUND_TRUTH_NAME.to_string(), layout::truth_topic(Truth::Dp(split)))];
         groups.extend(
             predictors
                 .iter()
-                .filter(|p| split.has(p))
-                .map(|p| (p.name.clone(), format!("{}/dp_pred{suffix}", p.prefix))),
+                .filter(|&&p| has(split, p))
+                .map(|&p| (p.name().to_string(), layout::topic(p, Quantity::DpPred(split)))),
         );
         let columns = groups
             .into_iter()

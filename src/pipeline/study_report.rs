@@ -4,11 +4,11 @@
 //! be regenerated from the file alone.
 
 use super::ablate::stored_ablation;
-use super::evaluate::{stored_summary, TOPIC_ROOT};
-use crate::eval::Metrics;
+use crate::eval::{Baseline, Integration};
 use crate::log;
 use crate::plots::{self, Histogram, LineChart, Series};
-use crate::report::{SplinePanel, Summary, SPLINES_NAME};
+use crate::results::layout::{self, Quantity, Truth};
+use crate::results::{evaluated_summary, stored_predictors, stored_splines, Predictor, Summary};
 use anyhow::{Context, Result};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 /// Dead reckoning drifts by kilometres within a minute; drawn on the same
 /// axes it would flatten every other line, so the figures leave it out and
 /// the tables keep it.
-const LEFT_OUT_OF_FIGURES: &str = "dead_reckoning";
+const LEFT_OUT_OF_FIGURES: Predictor = Predictor::Baseline(Baseline::DeadReckoning);
 const HISTOGRAM_BINS: usize = 60;
 
 pub struct ReportOptions {
@@ -32,53 +32,35 @@ pub struct ReportOutput {
     pub figures: Vec<PathBuf>,
 }
 
-/// A predictor as evaluate writes it into a file: its name in the summary,
-/// the prefix of its annotation topics, and whether it is a model (else a
-/// baseline). `report` and `export` both find the topics through this.
-pub(crate) struct PredictorTopics {
-    pub(crate) name: String,
-    pub(crate) prefix: String,
-    pub(crate) model: bool,
-}
-
-/// Every model, then every baseline, of `summary`.
-pub(crate) fn predictor_topics(summary: &Summary) -> Vec<PredictorTopics> {
-    let models = summary.models.iter().map(|m| PredictorTopics {
-        name: m.name.clone(),
-        prefix: format!("{TOPIC_ROOT}/{}", m.name),
-        model: true,
-    });
-    let baselines = summary.baselines.iter().map(|b| PredictorTopics {
-        name: b.name.clone(),
-        prefix: format!("{TOPIC_ROOT}/baseline/{}", b.name),
-        model: false,
-    });
-    models.chain(baselines).collect()
-}
-
-/// Prefix of the ground-truth side of the annotations (true dp, true chain).
-pub(crate) fn groundtruth_prefix() -> String {
-    format!("{TOPIC_ROOT}/groundtruth")
-}
-
-/// A predictor as a figure draws it: its label, topic prefix and colour.
-struct Predictor {
+/// A predictor as a figure draws it: its label, predictor and colour.
+struct Drawn {
     label: String,
-    prefix: String,
-    model: bool,
+    predictor: Predictor,
     /// Palette slot (0 is the ground truth's).
     color: usize,
 }
 
-fn predictors(summary: &Summary) -> Vec<Predictor> {
-    predictor_topics(summary)
-        .into_iter()
+impl Drawn {
+    fn topic(&self, quantity: Quantity) -> String {
+        layout::topic(self.predictor, quantity)
+    }
+
+    fn emphasis(&self) -> bool {
+        self.predictor.is_model()
+    }
+}
+
+fn drawn(predictors: &[Predictor]) -> Vec<Drawn> {
+    predictors
+        .iter()
         .enumerate()
-        .filter(|(_, p)| p.model || p.name != LEFT_OUT_OF_FIGURES)
-        .map(|(i, p)| Predictor {
-            label: if p.model { p.name } else { format!("baseline {}", p.name) },
-            prefix: p.prefix,
-            model: p.model,
+        .filter(|(_, &p)| p != LEFT_OUT_OF_FIGURES)
+        .map(|(i, &predictor)| Drawn {
+            label: match predictor {
+                Predictor::Model(kind) => kind.name().to_string(),
+                Predictor::Baseline(baseline) => format!("baseline {}", baseline.name()),
+            },
+            predictor,
             color: i + 1,
         })
         .collect()
@@ -105,11 +87,10 @@ fn relative(out_dir: &Path, figure: &Path) -> String {
 
 pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
     let input = &opts.input;
-    let summary = stored_summary(input)?
-        .with_context(|| format!("{} holds no summary: run kanodo evaluate on it first", input.display()))?;
+    let summary = evaluated_summary(input)?;
     std::fs::create_dir_all(&opts.out_dir).with_context(|| format!("creating {}", opts.out_dir.display()))?;
     let out = |name: &str| opts.out_dir.join(name);
-    let predictors = predictors(&summary);
+    let predictors = drawn(&stored_predictors(input, &summary)?);
     let mut figures = Vec::new();
     let mut md = String::new();
     // Writing into a String cannot fail.
@@ -129,15 +110,15 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
 
     let mut top = vec![Series {
         label: "ground truth".into(),
-        points: xy(input, &format!("{}/trajectory", groundtruth_prefix()))?,
+        points: xy(input, &layout::truth_topic(Truth::Trajectory))?,
         emphasis: true,
         color: 0,
     }];
     for p in &predictors {
         top.push(Series {
             label: p.label.clone(),
-            points: xy(input, &format!("{}/trajectory", p.prefix))?,
-            emphasis: p.model,
+            points: xy(input, &p.topic(Quantity::Trajectory))?,
+            emphasis: p.emphasis(),
             color: p.color,
         });
     }
@@ -150,14 +131,15 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
     };
     let figure1a = plots::line_chart(&chart, &out("figure1_top_view"))?;
     let mut drift_figures = Vec::new();
-    for mode in ["chained", "overlapping"] {
+    for integration in Integration::ALL {
+        let mode = integration.name();
         let series = predictors
             .iter()
             .map(|p| {
                 Ok(Series {
                     label: p.label.clone(),
-                    points: over_time(input, &format!("{}/drift/{mode}", p.prefix))?,
-                    emphasis: p.model,
+                    points: over_time(input, &p.topic(Quantity::Drift(integration)))?,
+                    emphasis: p.emphasis(),
                     color: p.color,
                 })
             })
@@ -174,8 +156,7 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
     let groups = predictors
         .iter()
         .map(|p| {
-            let errors =
-                over_time(input, &format!("{}/dp_error", p.prefix))?.into_iter().map(|(_, e)| e).collect();
+            let errors = over_time(input, &p.topic(Quantity::DpError))?.into_iter().map(|(_, e)| e).collect();
             Ok((p.label.clone(), p.color, errors))
         })
         .collect::<Result<Vec<_>>>()?;
@@ -191,7 +172,8 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
     let _ = writeln!(
         md,
         "Top view (X-Y) of the ground truth and each chained trajectory, then the drift over time in both integration modes. \
-         The {LEFT_OUT_OF_FIGURES} baseline is in the tables but not the figures: its drift of kilometres would flatten every other line.\n"
+         The {} baseline is in the tables but not the figures: its drift of kilometres would flatten every other line.\n",
+        LEFT_OUT_OF_FIGURES.name()
     );
     let _ = writeln!(md, "![top view]({})\n", relative(&opts.out_dir, &figure1a[0]));
     for (mode, files) in &drift_figures {
@@ -211,10 +193,7 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
             figures.extend(files);
         }
     }
-    if let Some(bytes) = log::read_attachment(input, SPLINES_NAME)? {
-        let panel: SplinePanel = serde_json::from_slice(&bytes).with_context(|| {
-            format!("{}: attachment {SPLINES_NAME} is not a spline panel", input.display())
-        })?;
+    if let Some(panel) = stored_splines(input)? {
         let files = plots::spline_panel(&panel, &out("kan_splines"))?;
         let _ = writeln!(md, "## KAN first-layer splines\n");
         let _ = writeln!(md, "Importance = mean |phi(x)| over training windows, summed over a node's edges, averaged per channel:\n");
@@ -222,7 +201,7 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
         for (channel, importance) in panel.channel_importance() {
             let _ = writeln!(md, "| {channel} | {importance:.4} |");
         }
-        let by_sample = importance_by_sample(&panel);
+        let by_sample = panel.importance_by_sample();
         let _ = writeln!(
             md,
             "\nPer window sample (0 = oldest): {}\n",
@@ -236,28 +215,12 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
     Ok(ReportOutput { markdown, figures })
 }
 
-/// Mean importance per window position, over channels (locality preference).
-fn importance_by_sample(panel: &SplinePanel) -> Vec<f64> {
-    (0..panel.window)
-        .map(|s| {
-            let of: Vec<f64> = panel.inputs.iter().filter(|i| i.sample == s).map(|i| i.importance).collect();
-            of.iter().sum::<f64>() / of.len().max(1) as f64
-        })
-        .collect()
-}
-
 /// Table 2 in both modes; every number at 4 decimals, as the JSON summary holds it rounded.
 fn write_tables(md: &mut String, summary: &Summary) {
-    for mode in ["chained", "overlapping"] {
-        let _ = writeln!(md, "## Table 2, {mode} integration\n");
+    for integration in Integration::ALL {
+        let _ = writeln!(md, "## Table 2, {} integration\n", integration.name());
         let _ = writeln!(md, "| row | params | dRMSE m | dMAE m | P50 m | P90 m | final m |\n| --- | --- | --- | --- | --- | --- | --- |");
-        let pick = |m: &crate::eval::ModeMetrics| -> Metrics {
-            if mode == "chained" {
-                m.chained
-            } else {
-                m.overlapping
-            }
-        };
+        let pick = |m: &crate::eval::ModeMetrics| m.of(integration);
         let rows = summary
             .models
             .iter()

@@ -5,9 +5,10 @@
 //! also stores the linear and mean baselines fitted on the same windows, so
 //! `evaluate --weights MODEL.json --split all FILE` judges it zero-shot.
 
-use super::evaluate::{fit_baselines, seeded_path, train_model, TrainChoices};
+use super::evaluate::{fit_baselines, seeded_path, train_model, TrainOverrides};
 use crate::dataset::{self, AlignedSeries, DatasetOptions, Scalers, SplitPlan, SplitWindows};
 use crate::log;
+use crate::results::ModelKind;
 use crate::train::{Design, TrainingSet};
 use anyhow::{bail, ensure, Context, Result};
 use std::fmt::Write as _;
@@ -18,12 +19,10 @@ pub struct TrainCommandOptions {
     pub inputs: Vec<PathBuf>,
     /// Validation recordings; empty means each training file's tail.
     pub val: Vec<PathBuf>,
-    /// `mlp` or `kan`.
-    pub model: String,
+    pub model: ModelKind,
     pub dataset: DatasetOptions,
-    pub training: TrainChoices,
-    /// One model file per seed (see `evaluate::seeded_path`).
-    pub seeds: Vec<u64>,
+    /// How to train; one model file per seed (see `evaluate::seeded_path`).
+    pub training: TrainOverrides,
     pub out: PathBuf,
     pub quiet: bool,
 }
@@ -31,7 +30,7 @@ pub struct TrainCommandOptions {
 /// What each file contributed and what each seed's training gave.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct TrainOutcome {
-    pub model: String,
+    pub model: ModelKind,
     pub files: Vec<FileWindows>,
     pub runs: Vec<SeedOutcome>,
     /// Validation MSE (standardized) of the linear baseline fitted on the same windows.
@@ -141,7 +140,8 @@ fn pooled(parts: &[FileParts], options: &DatasetOptions) -> Result<(Scalers, Spl
 
 pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
     ensure!(!opts.inputs.is_empty(), "no training recording given");
-    ensure!(!opts.seeds.is_empty(), "no seed given");
+    let seeds = &opts.training.seeds;
+    ensure!(!seeds.is_empty(), "no seed given");
     let train_plan = if opts.val.is_empty() { SplitPlan::TrainWithTail } else { SplitPlan::TrainOnly };
     let mut rate = None;
     let mut files = Vec::new();
@@ -166,15 +166,15 @@ pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
         TrainingSet { train: &train, val: &val, scalers: &scalers, window: opts.dataset.window, base: None };
     let baselines = fit_baselines(data)?;
     let mut models = Vec::new();
-    for &seed in &opts.seeds {
+    for &seed in seeds {
         let model =
-            train_model(&opts.model, data, &opts.dataset, opts.training, &baselines, seed, opts.quiet)?;
+            train_model(opts.model, data, &opts.dataset, &opts.training, &baselines, seed, opts.quiet)?;
         models.push((seed, model));
     }
     // Written only once every seed has trained, so a failure leaves nothing behind.
     let mut runs = Vec::new();
     for (seed, model) in &models {
-        let path = seeded_path(&opts.out, *seed, opts.seeds.len());
+        let path = seeded_path(&opts.out, *seed, seeds.len());
         model.save(&path)?;
         let r = &model.report;
         runs.push(SeedOutcome {
@@ -185,7 +185,7 @@ pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
             seconds: r.seconds,
         });
     }
-    Ok(TrainOutcome { model: opts.model.clone(), files, runs, linear_val_mse: baselines.linear.val_mse })
+    Ok(TrainOutcome { model: opts.model, files, runs, linear_val_mse: baselines.linear.val_mse })
 }
 
 /// The standard EuRoC split's training sequences (Brossard et al. 2020).
@@ -193,9 +193,8 @@ pub const STANDARD_TRAIN_SEQUENCES: [&str; 6] =
     ["MH_01_easy", "MH_03_medium", "MH_05_difficult", "V1_02_medium", "V2_01_easy", "V2_03_difficult"];
 /// Epochs `scripts/standard_split.sh` trains for by default.
 pub const STANDARD_MAX_EPOCHS: usize = 30;
-/// How `kanodo bench` trains the KAN: `scripts/standard_split.sh`'s defaults.
-const STANDARD_CHOICES: TrainChoices =
-    TrainChoices { batch_size: None, max_epochs: Some(STANDARD_MAX_EPOCHS), design: Design::Direct };
+/// The seed `kanodo bench` trains the KAN with.
+const STANDARD_SEED: u64 = 42;
 /// The goal for training the KAN on every training sequence in s.
 pub const TRAINING_BUDGET_S: f64 = 60.0;
 
@@ -245,7 +244,14 @@ pub fn bench_standard_training(data_dir: &Path) -> Result<Option<TrainingBench>>
     let data =
         TrainingSet { train: &train, val: &val, scalers: &scalers, window: options.window, base: None };
     let baselines = fit_baselines(data)?;
-    let model = train_model("kan", data, &options, STANDARD_CHOICES, &baselines, 42, true)?;
+    // `scripts/standard_split.sh`'s defaults.
+    let overrides = TrainOverrides {
+        batch_size: None,
+        max_epochs: Some(STANDARD_MAX_EPOCHS),
+        design: Design::Direct,
+        seeds: vec![STANDARD_SEED],
+    };
+    let model = train_model(ModelKind::Kan, data, &options, &overrides, &baselines, STANDARD_SEED, true)?;
     let seconds = started.elapsed().as_secs_f64();
     Ok(Some(TrainingBench {
         sequences,

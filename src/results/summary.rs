@@ -2,15 +2,15 @@
 //! `kanodo summary --json`) and the table laid out like the study's Table 2,
 //! with the baselines beside the models.
 
+use super::names::{ModelKind, Predictor};
 use crate::dataset::{FeatureSet, Target};
-use crate::eval::{Baseline, ModeMetrics};
+use crate::eval::{Baseline, Integration, ModeMetrics};
+use anyhow::Result;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 
 /// Bumped when the summary layout changes incompatibly.
 pub const SUMMARY_FORMAT: u32 = 1;
-/// Name of the metadata record and attachment holding the summary.
-pub const SUMMARY_NAME: &str = "kanodo.summary";
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Summary {
@@ -152,6 +152,13 @@ pub struct BaselineSummary {
 }
 
 impl Summary {
+    /// Every model, then every baseline, as the predictor its row names.
+    pub fn predictors(&self) -> Result<Vec<Predictor>> {
+        let models = self.models.iter().map(|m| Predictor::of_row(&m.name, true));
+        let baselines = self.baselines.iter().map(|b| Predictor::of_row(&b.name, false));
+        models.chain(baselines).collect()
+    }
+
     /// Puts `model` in place of an earlier result of the same name, keeping
     /// the order models were first added in.
     pub fn upsert_model(&mut self, model: ModelSummary) {
@@ -214,18 +221,18 @@ impl Summary {
             .map(|m| &m.metrics)
             .chain(self.baselines.iter().map(|b| &b.metrics))
             .any(|m| m.velocity_rmse_mps.is_some());
-        for (mode, pick) in [
-            ("chained (kanodo default: windows end to start)", 0usize),
-            ("overlapping (the study's sum of every window)", 1),
+        for (mode, integration) in [
+            ("chained (kanodo default: windows end to start)", Integration::Chained),
+            ("overlapping (the study's sum of every window)", Integration::Overlapping),
         ] {
             let _ = writeln!(out, "\n{mode}");
-            let metric = |m: &ModeMetrics| if pick == 0 { m.chained } else { m.overlapping };
+            let chained = integration == Integration::Chained;
             // AirIO's trajectory metrics exist for the chained trajectory only.
             let mut header = format!(
                 "{:<16} {:>9} {:>15} {:>9} {:>9} {:>9} {:>9} {:>9}",
                 "model", "params", "dRMSE m", "dMAE m", "P50 m", "P90 m", "final m", "val MSE"
             );
-            if pick == 0 {
+            if chained {
                 let _ = write!(header, " {:>13} {:>13} {:>13}", "ATE m", "RTE1s m", "RTE5s m");
                 if velocity {
                     let _ = write!(header, " {:>13}", "vel m/s");
@@ -238,13 +245,13 @@ impl Summary {
                 .map(|m| (m.name.as_str(), Some(m), &m.metrics))
                 .chain(self.baselines.iter().map(|b| (b.name.as_str(), None, &b.metrics)));
             for (name, model, metrics) in rows {
-                let m = metric(metrics);
+                let m = metrics.of(integration);
                 // A model's cells spread over its seeds; a baseline's are points.
                 let spread = |pick: MetricPick| match model {
                     Some(model) => model.spread(pick),
                     None => pick(metrics).map(|v| Spread { mean: v, std: 0.0 }),
                 };
-                let step = if pick == 0 {
+                let step = if chained {
                     spread(|m| Some(m.chained.drmse_m))
                 } else {
                     spread(|m| Some(m.overlapping.drmse_m))
@@ -272,7 +279,7 @@ impl Summary {
                     m.final_m,
                     val
                 );
-                if pick == 0 {
+                if chained {
                     let _ = write!(
                         row,
                         " {:>13} {:>13} {:>13}",
@@ -381,7 +388,7 @@ impl Summary {
 /// One row of the study's Table 2 (V1_01_easy, W = 10), as published. Its
 /// drift columns use the overlapping sum.
 pub struct StudyRow {
-    pub name: &'static str,
+    pub model: ModelKind,
     pub params: usize,
     pub drmse_m: f64,
     pub dmae_m: f64,
@@ -393,7 +400,7 @@ pub struct StudyRow {
 /// The study's Table 2 (PROTOCOL.md), the reference kanodo's rows stand beside.
 pub const STUDY_TABLE2: [StudyRow; 2] = [
     StudyRow {
-        name: "mlp",
+        model: ModelKind::Mlp,
         params: 57_859,
         drmse_m: 0.023,
         dmae_m: 0.021,
@@ -402,7 +409,7 @@ pub const STUDY_TABLE2: [StudyRow; 2] = [
         final_m: 17.23,
     },
     StudyRow {
-        name: "kan",
+        model: ModelKind::Kan,
         params: 8_444,
         drmse_m: 0.022,
         dmae_m: 0.019,
@@ -430,7 +437,7 @@ pub fn study_comparison(summary: &Summary) -> String {
         let _ = writeln!(
             out,
             "{:<22} {:>9} {:>9.3} {:>9.3} {:>9.2} {:>9.2} {:>9.2}",
-            format!("study {}", study.name),
+            format!("study {}", study.model),
             study.params,
             study.drmse_m,
             study.dmae_m,
@@ -438,7 +445,7 @@ pub fn study_comparison(summary: &Summary) -> String {
             study.p90_m,
             study.final_m
         );
-        if let Some(ours) = summary.models.iter().find(|m| m.name == study.name) {
+        if let Some(ours) = summary.models.iter().find(|m| m.name == study.model.name()) {
             let m = &ours.metrics.overlapping;
             let params = ours.params.pykan_equivalent.unwrap_or(ours.params.trainable);
             let _ = writeln!(
@@ -469,50 +476,6 @@ pub fn study_comparison(summary: &Summary) -> String {
         );
     }
     out
-}
-
-/// Name of the attachment holding the KAN's first-layer edge functions.
-pub const SPLINES_NAME: &str = "kanodo.kan.splines.json";
-/// IMU channels in feature order within each window sample.
-pub const CHANNEL_NAMES: [&str; 6] = ["gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z"];
-
-/// The KAN's first-layer edge functions sampled on a grid, with how much each
-/// input node contributes, so the study's interpretability claim (which IMU
-/// channels and which window positions the KAN relies on) can be looked at.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-pub struct SplinePanel {
-    /// Samples per window; input node i is channel i % 6 of sample i / 6.
-    pub window: usize,
-    /// Grid in standardized input units (the layer's own input).
-    pub x: Vec<f64>,
-    pub inputs: Vec<SplineInput>,
-}
-
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-pub struct SplineInput {
-    pub input: usize,
-    pub channel: String,
-    /// Position of the sample within the window, 0 = oldest.
-    pub sample: usize,
-    /// Mean |phi(x)| over the training windows, summed over the node's edges:
-    /// how much this input moves the next layer.
-    pub importance: f64,
-    /// phi on `x`, one row per output node of the layer.
-    pub edges: Vec<Vec<f64>>,
-}
-
-impl SplinePanel {
-    /// Mean importance per IMU channel, over window positions.
-    pub fn channel_importance(&self) -> Vec<(String, f64)> {
-        CHANNEL_NAMES
-            .iter()
-            .map(|&name| {
-                let of: Vec<f64> =
-                    self.inputs.iter().filter(|i| i.channel == name).map(|i| i.importance).collect();
-                (name.to_string(), of.iter().sum::<f64>() / of.len().max(1) as f64)
-            })
-            .collect()
-    }
 }
 
 #[cfg(test)]

@@ -1,0 +1,215 @@
+//! Where results live in an MCAP: every topic, metadata record and
+//! attachment name evaluate, ablate and crosseval write, built here from the
+//! typed names and nowhere else. `report`, `export` and the viewer files
+//! (checked by `tests/viewers.rs` against [`evaluated_topics`]) read the same.
+
+use super::inputs::{InputGroup, InputLabel};
+use super::names::{ModelKind, Predictor, Split};
+use super::splines::SplinePanel;
+use super::summary::Summary;
+use crate::eval::Integration;
+use crate::log::PATH_POINTS_SUFFIX;
+use anyhow::Result;
+
+/// Every topic of the results starts with this.
+const TOPIC_ROOT: &str = "/kanodo";
+
+/// The metadata record and attachment (`.json`) holding the summary.
+pub const SUMMARY_NAME: &str = "kanodo.summary";
+/// The attachment holding the KAN's first-layer edge functions.
+pub const SPLINES_NAME: &str = "kanodo.kan.splines.json";
+/// The metadata record of the KAN's mean importance per input row.
+pub const CHANNEL_IMPORTANCE_NAME: &str = "kanodo.kan.channel_importance";
+/// The metadata record and attachment (`.json`) holding the ablation.
+pub const ABLATION_NAME: &str = "kanodo.ablation";
+
+/// The attachment holding a model's file.
+pub fn model_attachment(kind: ModelKind) -> String {
+    format!("kanodo.{}.model.json", kind.name())
+}
+
+/// What a predictor's topic carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Quantity<'a> {
+    /// Predicted dp per window of a split (baselines: the test split only).
+    DpPred(Split),
+    /// |dp_hat - dp| per test window.
+    DpError,
+    /// Drift of the trajectory integrated this way.
+    Drift(Integration),
+    /// The chained trajectory, one pose per point.
+    Pose,
+    /// The chained trajectory as a moving frame ([`frame`]).
+    Tf,
+    /// The chained trajectory as one path message.
+    Trajectory,
+    /// The same path as a point cloud (which `log` writes beside every path).
+    TrajectoryPoints,
+    /// One first-layer edge function group of the KAN.
+    Spline(&'a InputLabel),
+}
+
+/// What a ground-truth topic carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Truth {
+    /// True dp per window of a split.
+    Dp(Split),
+    /// The true chained path over the test split.
+    Trajectory,
+    /// The same path as a point cloud.
+    TrajectoryPoints,
+}
+
+fn predictor_prefix(predictor: Predictor) -> String {
+    match predictor {
+        Predictor::Model(kind) => format!("{TOPIC_ROOT}/{}", kind.name()),
+        Predictor::Baseline(baseline) => format!("{TOPIC_ROOT}/baseline/{}", baseline.name()),
+    }
+}
+
+fn truth_prefix() -> String {
+    format!("{TOPIC_ROOT}/groundtruth")
+}
+
+/// `_train` / `_val` after a dp topic, nothing for the test split.
+fn split_suffix(split: Split) -> String {
+    match split {
+        Split::Test => String::new(),
+        Split::Train | Split::Val => format!("_{}", split.name()),
+    }
+}
+
+/// The topic of `quantity` of `predictor`.
+pub fn topic(predictor: Predictor, quantity: Quantity) -> String {
+    let prefix = predictor_prefix(predictor);
+    match quantity {
+        Quantity::DpPred(split) => format!("{prefix}/dp_pred{}", split_suffix(split)),
+        Quantity::DpError => format!("{prefix}/dp_error"),
+        Quantity::Drift(integration) => format!("{prefix}/drift/{}", integration.name()),
+        Quantity::Pose => format!("{prefix}/pose"),
+        Quantity::Tf => format!("{prefix}/tf"),
+        Quantity::Trajectory => format!("{prefix}/trajectory"),
+        Quantity::TrajectoryPoints => format!("{prefix}/trajectory{PATH_POINTS_SUFFIX}"),
+        Quantity::Spline(label) => match label.group {
+            InputGroup::Window => format!("{prefix}/spline/{}/sample{:02}", label.channel, label.sample),
+            InputGroup::History => format!("{prefix}/spline/{}/block{:02}", label.channel, label.sample),
+            InputGroup::Up => format!("{prefix}/spline/{}", label.channel),
+        },
+    }
+}
+
+/// The topic of a ground-truth quantity.
+pub fn truth_topic(truth: Truth) -> String {
+    let prefix = truth_prefix();
+    match truth {
+        Truth::Dp(split) => format!("{prefix}/dp{}", split_suffix(split)),
+        Truth::Trajectory => format!("{prefix}/trajectory"),
+        Truth::TrajectoryPoints => format!("{prefix}/trajectory{PATH_POINTS_SUFFIX}"),
+    }
+}
+
+/// The summary table as a log message.
+pub fn summary_topic() -> String {
+    format!("{TOPIC_ROOT}/summary")
+}
+
+/// The child frame of a predictor's moving frame (`kanodo_kan`, `kanodo_baseline_zero`).
+pub fn frame(predictor: Predictor) -> String {
+    predictor_prefix(predictor).trim_start_matches('/').replace('/', "_")
+}
+
+/// What one evaluation replaces of an earlier one's topics.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Replaced<'a> {
+    /// The ground truth, the baselines, the summary and these models: the
+    /// earlier models stay (their windows were the same).
+    Shared(&'a [ModelKind]),
+    /// Every result topic (the earlier results came from other windows).
+    Everything,
+}
+
+/// The topic prefixes `replaced` covers.
+pub fn replaced_prefixes(replaced: Replaced) -> Vec<String> {
+    match replaced {
+        Replaced::Everything => vec![format!("{TOPIC_ROOT}/")],
+        Replaced::Shared(models) => [truth_prefix(), format!("{TOPIC_ROOT}/baseline"), summary_topic()]
+            .into_iter()
+            .chain(models.iter().map(|&kind| format!("{}/", predictor_prefix(Predictor::Model(kind)))))
+            .collect(),
+    }
+}
+
+/// The splits whose windows `summary` says exist.
+fn splits_of(summary: &Summary) -> Vec<Split> {
+    let s = &summary.splits;
+    Split::ALL
+        .into_iter()
+        .filter(|split| match split {
+            Split::Train => s.train_windows > 0,
+            Split::Val => s.val_windows > 0,
+            Split::Test => s.test_windows > 0,
+        })
+        .collect()
+}
+
+/// Every result topic of a file evaluate wrote `summary` (and, for the KAN,
+/// `panel`) into, sorted.
+pub fn evaluated_topics(summary: &Summary, panel: Option<&SplinePanel>) -> Result<Vec<String>> {
+    let splits = splits_of(summary);
+    let mut topics =
+        vec![summary_topic(), truth_topic(Truth::Trajectory), truth_topic(Truth::TrajectoryPoints)];
+    topics.extend(splits.iter().map(|&split| truth_topic(Truth::Dp(split))));
+    for predictor in summary.predictors()? {
+        let mut quantities = vec![
+            Quantity::DpError,
+            Quantity::Pose,
+            Quantity::Tf,
+            Quantity::Trajectory,
+            Quantity::TrajectoryPoints,
+        ];
+        quantities.extend(Integration::ALL.map(Quantity::Drift));
+        quantities.push(Quantity::DpPred(Split::Test));
+        if predictor.is_model() {
+            quantities.extend(splits.iter().filter(|&&s| s != Split::Test).map(|&s| Quantity::DpPred(s)));
+        }
+        if let (Predictor::Model(ModelKind::Kan), Some(panel)) = (predictor, panel) {
+            quantities.extend(panel.inputs.iter().map(|input| Quantity::Spline(&input.label)));
+        }
+        topics.extend(quantities.into_iter().map(|q| topic(predictor, q)));
+    }
+    topics.sort();
+    Ok(topics)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::Baseline;
+
+    #[test]
+    fn topics_keep_the_names_files_were_written_with() {
+        let kan = Predictor::Model(ModelKind::Kan);
+        let zero = Predictor::Baseline(Baseline::Zero);
+        assert_eq!(topic(kan, Quantity::DpPred(Split::Test)), "/kanodo/kan/dp_pred");
+        assert_eq!(topic(kan, Quantity::DpPred(Split::Val)), "/kanodo/kan/dp_pred_val");
+        assert_eq!(
+            topic(zero, Quantity::Drift(Integration::Overlapping)),
+            "/kanodo/baseline/zero/drift/overlapping"
+        );
+        assert_eq!(topic(zero, Quantity::TrajectoryPoints), "/kanodo/baseline/zero/trajectory_points");
+        assert_eq!(truth_topic(Truth::Dp(Split::Train)), "/kanodo/groundtruth/dp_train");
+        assert_eq!(frame(zero), "kanodo_baseline_zero");
+        let label = InputLabel { channel: "gyro_y".into(), sample: 2, group: InputGroup::Window };
+        assert_eq!(topic(kan, Quantity::Spline(&label)), "/kanodo/kan/spline/gyro_y/sample02");
+        let up = InputLabel { channel: "up_z".into(), sample: 0, group: InputGroup::Up };
+        assert_eq!(topic(kan, Quantity::Spline(&up)), "/kanodo/kan/spline/up_z");
+        assert_eq!(model_attachment(ModelKind::Mlp), "kanodo.mlp.model.json");
+    }
+
+    #[test]
+    fn a_new_evaluation_replaces_the_shared_topics_and_its_own_models() {
+        let prefixes = replaced_prefixes(Replaced::Shared(&[ModelKind::Kan]));
+        assert_eq!(prefixes, ["/kanodo/groundtruth", "/kanodo/baseline", "/kanodo/summary", "/kanodo/kan/"]);
+        assert_eq!(replaced_prefixes(Replaced::Everything), ["/kanodo/"]);
+    }
+}

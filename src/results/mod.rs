@@ -1,0 +1,27 @@
+//! The results of an evaluation and where they live in an MCAP. This module
+//! owns the names (model kinds, predictors, splits, input labels), the
+//! layout (one function from a predictor and a quantity to a topic, plus the
+//! metadata and attachment names), the summary and spline panel types, and
+//! the JSON-document form. Evaluate, ablate and crosseval write through its
+//! [`ResultsWriter`]; `summary`, `report` and `export` read through its
+//! reader functions, so no other module spells a topic or a predictor name.
+
+mod document;
+mod inputs;
+pub mod layout;
+mod names;
+mod reader;
+mod splines;
+mod summary;
+mod writer;
+
+pub use document::{read_document, store_document};
+pub use inputs::{input_labels, InputGroup, InputLabel, CHANNEL_NAMES};
+pub use names::{ModelKind, Predictor, Split};
+pub use reader::{evaluated_summary, stored_predictors, stored_splines, stored_summary};
+pub use splines::{SplineInput, SplinePanel};
+pub use summary::{
+    study_comparison, BaselineSummary, MetricPick, ModelSummary, ParamCounts, SeedRun, Splits, Spread,
+    StudyRow, Summary, TrainingSummary, STUDY_TABLE2, SUMMARY_FORMAT,
+};
+pub use writer::{ResultsWriter, Timeline};

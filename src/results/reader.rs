@@ -1,0 +1,46 @@
+//! Reading an evaluated file's results back: the summary, its predictors
+//! and the KAN's spline panel (used by `summary`, `report` and `export`).
+
+use super::document::read_document;
+use super::layout::{SPLINES_NAME, SUMMARY_NAME};
+use super::names::Predictor;
+use super::splines::SplinePanel;
+use super::summary::{Summary, SUMMARY_FORMAT};
+use crate::log;
+use anyhow::{ensure, Context, Result};
+use std::path::Path;
+
+/// The summary evaluate stored in a file earlier, if any.
+pub fn stored_summary(path: &Path) -> Result<Option<Summary>> {
+    let Some(summary) = read_document::<Summary>(path, SUMMARY_NAME)? else {
+        return Ok(None);
+    };
+    ensure!(
+        summary.format == SUMMARY_FORMAT,
+        "{}: summary format {} (this kanodo reads {SUMMARY_FORMAT}); run evaluate again",
+        path.display(),
+        summary.format
+    );
+    Ok(Some(summary))
+}
+
+/// The summary of a file evaluate must have annotated.
+pub fn evaluated_summary(path: &Path) -> Result<Summary> {
+    stored_summary(path)?
+        .with_context(|| format!("{} holds no summary: run kanodo evaluate on it first", path.display()))
+}
+
+/// The predictors `summary` (read from `path`) has rows for: models, then baselines.
+pub fn stored_predictors(path: &Path, summary: &Summary) -> Result<Vec<Predictor>> {
+    summary.predictors().with_context(|| format!("{}: the summary", path.display()))
+}
+
+/// The KAN's spline panel stored in a file, if any.
+pub fn stored_splines(path: &Path) -> Result<Option<SplinePanel>> {
+    let Some(bytes) = log::read_attachment(path, SPLINES_NAME)? else {
+        return Ok(None);
+    };
+    let panel = serde_json::from_slice(&bytes)
+        .with_context(|| format!("{}: attachment {SPLINES_NAME} is not a spline panel", path.display()))?;
+    Ok(Some(panel))
+}
