@@ -88,7 +88,18 @@ fn foxglove_layout_names_only_topics_the_files_have() {
     kanodo(&["evaluate", mcap.to_str().unwrap(), "--model", "all", "--max-epochs", "1", "--quiet"]);
     let info = kanodo::log::info(&mcap).unwrap();
     let topics: Vec<&str> = info.channels.iter().map(|c| c.topic.as_str()).collect();
+    let referenced = foxglove_layout_topics();
+    assert!(referenced.len() > 10, "{referenced:?}");
+    for topic in &referenced {
+        assert!(
+            topics.contains(&topic.as_str()),
+            "layout refers to {topic}, which the file lacks: {topics:?}"
+        );
+    }
+}
 
+/// Every topic the shipped Foxglove layout refers to.
+fn foxglove_layout_topics() -> Vec<String> {
     let layout_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("viewers").join("foxglove-layout.json");
     let layout: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(layout_path).unwrap()).unwrap();
@@ -107,11 +118,84 @@ fn foxglove_layout_names_only_topics_the_files_have() {
             referenced.extend(topic.map(str::to_string));
         }
     }
-    assert!(referenced.len() > 10, "{referenced:?}");
-    for topic in &referenced {
+    referenced
+}
+
+/// The result-topic patterns of the shipped Rerun blueprint: its string
+/// constants that start with `/kanodo/`.
+fn rerun_patterns() -> Vec<String> {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("viewers").join("rerun_view.py");
+    std::fs::read_to_string(script)
+        .unwrap()
+        .lines()
+        .filter_map(|line| {
+            let (_, value) = line.split_once(" = \"/kanodo/")?;
+            Some(format!("/kanodo/{}", value.strip_suffix('"')?))
+        })
+        .collect()
+}
+
+/// rerun_view.py's pattern semantics: `*` is one path segment, `**` any number.
+fn pattern_matches(pattern: &str, topic: &str) -> bool {
+    match pattern.split_once('*') {
+        None => pattern == topic,
+        Some((head, rest)) => {
+            let Some(tail) = topic.strip_prefix(head) else { return false };
+            let (any_depth, rest) = match rest.strip_prefix('*') {
+                Some(rest) => (true, rest),
+                None => (false, rest),
+            };
+            (0..=tail.len())
+                .filter(|&n| tail.is_char_boundary(n))
+                .any(|n| (any_depth || !tail[..n].contains('/')) && pattern_matches(rest, &tail[n..]))
+        }
+    }
+}
+
+#[test]
+fn the_pattern_semantics_are_those_of_the_blueprint_script() {
+    assert!(pattern_matches("/kanodo/*/dp_pred", "/kanodo/kan/dp_pred"));
+    assert!(!pattern_matches("/kanodo/*/dp_pred", "/kanodo/baseline/zero/dp_pred"));
+    assert!(pattern_matches("/kanodo/**/drift/chained", "/kanodo/baseline/zero/drift/chained"));
+    assert!(!pattern_matches("/kanodo/**/drift/chained", "/kanodo/kan/drift/overlapping"));
+    assert!(!pattern_matches("/kanodo/groundtruth/dp", "/kanodo/groundtruth/dp_train"));
+}
+
+/// The results layout lists exactly the result topics evaluate writes, and
+/// both viewers name only topics of that layout: renaming a topic in
+/// `kanodo::results` fails here rather than emptying a panel or a view.
+#[test]
+fn viewer_files_name_only_topics_of_the_results_layout() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = common::synthetic_recording(dir.path(), 4, 32, 24);
+    let mcap = dir.path().join("layout.mcap");
+    kanodo(&["convert", seq.to_str().unwrap(), mcap.to_str().unwrap(), "--quiet"]);
+    kanodo(&["evaluate", mcap.to_str().unwrap(), "--model", "all", "--max-epochs", "1", "--quiet"]);
+    let summary = kanodo::results::stored_summary(&mcap).unwrap().unwrap();
+    let panel = kanodo::results::stored_splines(&mcap).unwrap();
+    assert!(panel.is_some(), "the KAN's spline panel");
+    let layout = kanodo::results::layout::evaluated_topics(&summary, panel.as_ref()).unwrap();
+    let info = kanodo::log::info(&mcap).unwrap();
+    let mut written: Vec<String> =
+        info.channels.iter().map(|c| c.topic.clone()).filter(|t| t.starts_with("/kanodo/")).collect();
+    written.sort();
+    assert_eq!(written, layout, "evaluate wrote other result topics than the layout lists");
+
+    let foxglove: Vec<String> =
+        foxglove_layout_topics().into_iter().filter(|t| t.starts_with("/kanodo/")).collect();
+    assert!(foxglove.len() > 10, "{foxglove:?}");
+    for topic in &foxglove {
         assert!(
-            topics.contains(&topic.as_str()),
-            "layout refers to {topic}, which the file lacks: {topics:?}"
+            layout.contains(topic),
+            "the Foxglove layout refers to {topic}, which the results layout lacks"
+        );
+    }
+    let patterns = rerun_patterns();
+    assert_eq!(patterns.len(), 5, "{patterns:?}");
+    for pattern in &patterns {
+        assert!(
+            layout.iter().any(|topic| pattern_matches(pattern, topic)),
+            "rerun_view.py's {pattern} matches no topic of the results layout: {layout:?}"
         );
     }
 }

@@ -11,21 +11,52 @@ drift, and the IMU; both camera images. Rerun names the recording after the
 file stem, so the blueprint is sent under that application id. With --save the
 blueprint is written to an .rbl file instead of spawning a viewer (a blueprint
 file applies to recordings of the same application id, i.e. the same stem).
+
+Rerun's entity filters match a path or a whole subtree (`/**` at the end)
+only, so the views list kanodo's result topics one by one: the file's topics
+that match the patterns below. The patterns follow kanodo's results layout
+(src/results/layout.rs); tests/viewers.rs checks that each one matches topics
+of that layout, so a renamed topic fails the test instead of emptying a view.
 """
 
 import argparse
+import re
 from pathlib import Path
 
 import rerun as rr
 import rerun.blueprint as rrb
+from mcap.reader import make_reader
+
+# `*` stands for one path segment, `**` for any number of them.
+TRAJECTORY_POINTS = "/kanodo/**/trajectory_points"
+TRUE_DP = "/kanodo/groundtruth/dp"
+MODEL_DP = "/kanodo/*/dp_pred"
+DRIFT_CHAINED = "/kanodo/**/drift/chained"
+DRIFT_OVERLAPPING = "/kanodo/**/drift/overlapping"
 
 
-def blueprint() -> rrb.Blueprint:
+def pattern_regex(pattern: str) -> "re.Pattern[str]":
+    pieces = re.split(r"(\*\*|\*)", pattern)
+    return re.compile("".join(".*" if p == "**" else "[^/]*" if p == "*" else re.escape(p) for p in pieces) + "$")
+
+
+def file_topics(mcap: Path) -> list[str]:
+    with open(mcap, "rb") as f:
+        summary = make_reader(f).get_summary()
+    return sorted(c.topic for c in summary.channels.values()) if summary else []
+
+
+def matching(topics: list[str], *patterns: str) -> list[str]:
+    regexes = [pattern_regex(p) for p in patterns]
+    return [f"+ {t}" for t in topics if any(r.match(t) for r in regexes)]
+
+
+def blueprint(topics: list[str]) -> rrb.Blueprint:
     trajectories = rrb.Spatial3DView(
         name="trajectories (test split, chained)",
         origin="/",
         contents=[
-            "+ /kanodo/**/trajectory_points",
+            *matching(topics, TRAJECTORY_POINTS),
             "+ /groundtruth/pose",
             "+ /tf/**",
             "+ /tf_static/**",
@@ -39,10 +70,12 @@ def blueprint() -> rrb.Blueprint:
     plots = rrb.Vertical(
         rrb.TimeSeriesView(
             name="dp: true vs predicted [m]",
-            contents=["+ /kanodo/groundtruth/dp", "+ /kanodo/mlp/dp_pred", "+ /kanodo/kan/dp_pred"],
+            contents=matching(topics, TRUE_DP, MODEL_DP),
         ),
-        rrb.TimeSeriesView(name="drift, chained [m]", contents=["+ /kanodo/**/drift/chained"]),
-        rrb.TimeSeriesView(name="drift, overlapping (the study's) [m]", contents=["+ /kanodo/**/drift/overlapping"]),
+        rrb.TimeSeriesView(name="drift, chained [m]", contents=matching(topics, DRIFT_CHAINED)),
+        rrb.TimeSeriesView(
+            name="drift, overlapping (the study's) [m]", contents=matching(topics, DRIFT_OVERLAPPING)
+        ),
         rrb.TimeSeriesView(name="IMU", contents=["+ /imu0/**"]),
     )
     cameras = rrb.Horizontal(
@@ -61,11 +94,12 @@ def main() -> None:
     parser.add_argument("--save", type=Path, help="write the blueprint to this .rbl file and exit")
     args = parser.parse_args()
     application_id = args.mcap.stem
+    view = blueprint(file_topics(args.mcap))
     if args.save:
-        blueprint().save(application_id, str(args.save))
+        view.save(application_id, str(args.save))
         return
     rr.init(application_id, spawn=True)
-    rr.send_blueprint(blueprint())
+    rr.send_blueprint(view)
     rr.log_file_from_path(args.mcap)
 
 
