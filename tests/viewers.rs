@@ -82,10 +82,7 @@ fn converted_recording_reads_in_rerun_as_the_expected_archetypes() {
 #[test]
 fn foxglove_layout_names_only_topics_the_files_have() {
     let dir = tempfile::tempdir().unwrap();
-    let seq = common::synthetic_recording(dir.path(), 4, 32, 24);
-    let mcap = dir.path().join("layout.mcap");
-    kanodo(&["convert", seq.to_str().unwrap(), mcap.to_str().unwrap(), "--quiet"]);
-    kanodo(&["evaluate", mcap.to_str().unwrap(), "--model", "all", "--max-epochs", "1", "--quiet"]);
+    let mcap = evaluated_recording(dir.path());
     let info = kanodo::log::info(&mcap).unwrap();
     let topics: Vec<&str> = info.channels.iter().map(|c| c.topic.as_str()).collect();
     let referenced = foxglove_layout_topics();
@@ -96,6 +93,15 @@ fn foxglove_layout_names_only_topics_the_files_have() {
             "layout refers to {topic}, which the file lacks: {topics:?}"
         );
     }
+}
+
+/// A synthetic recording converted and evaluated with every model (one epoch).
+fn evaluated_recording(dir: &Path) -> PathBuf {
+    let seq = common::synthetic_recording(dir, 4, 32, 24);
+    let mcap = dir.join("layout.mcap");
+    kanodo(&["convert", seq.to_str().unwrap(), mcap.to_str().unwrap(), "--quiet"]);
+    kanodo(&["evaluate", mcap.to_str().unwrap(), "--model", "all", "--max-epochs", "1", "--quiet"]);
+    mcap
 }
 
 /// Every topic the shipped Foxglove layout refers to.
@@ -167,10 +173,7 @@ fn the_pattern_semantics_are_those_of_the_blueprint_script() {
 #[test]
 fn viewer_files_name_only_topics_of_the_results_layout() {
     let dir = tempfile::tempdir().unwrap();
-    let seq = common::synthetic_recording(dir.path(), 4, 32, 24);
-    let mcap = dir.path().join("layout.mcap");
-    kanodo(&["convert", seq.to_str().unwrap(), mcap.to_str().unwrap(), "--quiet"]);
-    kanodo(&["evaluate", mcap.to_str().unwrap(), "--model", "all", "--max-epochs", "1", "--quiet"]);
+    let mcap = evaluated_recording(dir.path());
     let summary = kanodo::results::stored_summary(&mcap).unwrap().unwrap();
     let panel = kanodo::results::stored_splines(&mcap).unwrap();
     assert!(panel.is_some(), "the KAN's spline panel");

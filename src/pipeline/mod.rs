@@ -1,5 +1,5 @@
 //! Orchestration: each command wires the stages together in the one direction
-//! data flows (ingest -> log -> dataset -> models/train -> eval -> log/report).
+//! data flows (ingest -> log -> dataset -> models/train -> eval -> results).
 //! The CLI in main.rs only parses flags and calls these.
 
 pub mod ablate;
