@@ -5,11 +5,9 @@ use super::TestWindows;
 use crate::recording::{GroundTruthSample, ImuSample};
 use anyhow::{bail, ensure, Context, Result};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
-use serde::{Deserialize, Serialize};
 
 /// The baselines every summary shows beside the models, in table order.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Baseline {
     /// No movement: dp = 0.
     Zero,

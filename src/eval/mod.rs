@@ -28,8 +28,7 @@ use ndarray::ArrayView2;
 use serde::{Deserialize, Serialize};
 
 /// How window displacements are accumulated into a trajectory.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Integration {
     /// kanodo's default: every (W-1)-th window from the first, so consecutive
     /// chained windows share exactly one sample; p_hat starts at the true
@@ -47,12 +46,19 @@ impl Integration {
     /// Both modes, in the order summaries report them.
     pub const ALL: [Integration; 2] = [Integration::Chained, Integration::Overlapping];
 
-    /// The name in topics, tables and JSON (serde's, checked by a test).
+    /// The name in topics, tables and JSON.
     pub fn name(self) -> &'static str {
         match self {
             Integration::Chained => "chained",
             Integration::Overlapping => "overlapping",
         }
+    }
+}
+
+/// Stored as its name.
+impl Serialize for Integration {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> std::result::Result<S::Ok, S::Error> {
+        serializer.serialize_str(self.name())
     }
 }
 
@@ -624,13 +630,11 @@ mod tests {
     }
 
     #[test]
-    fn integration_names_are_their_json_names() {
+    fn summaries_key_the_metrics_by_the_integration_names() {
+        let example = HandExample::new();
+        let json = serde_json::to_value(evaluate(&example.windows(), &example.dp_true).unwrap()).unwrap();
         for mode in Integration::ALL {
-            assert_eq!(serde_json::to_string(&mode).unwrap(), format!("\"{}\"", mode.name()));
-            let json = serde_json::to_value(
-                evaluate(&HandExample::new().windows(), &HandExample::new().dp_true).unwrap(),
-            )
-            .unwrap();
+            assert_eq!(serde_json::to_value(mode).unwrap(), mode.name());
             assert!(json.get(mode.name()).is_some(), "ModeMetrics has no {} field: {json}", mode.name());
         }
     }
