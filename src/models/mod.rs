@@ -9,6 +9,7 @@
 //! same code in `f64`, where central differences are accurate to ~1e-8.
 
 pub mod kan;
+mod kind;
 pub mod layers;
 pub mod linear;
 pub mod mlp;
@@ -18,6 +19,7 @@ use ndarray::{Array2, ArrayView2};
 use serde::{Deserialize, Serialize};
 
 pub use kan::{Kan, KanConfig};
+pub use kind::ModelKind;
 pub use linear::Ridge;
 pub use mlp::{Mlp, MlpConfig};
 
@@ -113,11 +115,15 @@ pub enum Architecture {
 }
 
 impl Architecture {
-    pub fn name(&self) -> &'static str {
+    pub fn kind(&self) -> ModelKind {
         match self {
-            Architecture::Mlp(_) => "mlp",
-            Architecture::Kan(_) => "kan",
+            Architecture::Mlp(_) => ModelKind::Mlp,
+            Architecture::Kan(_) => ModelKind::Kan,
         }
+    }
+
+    pub fn name(&self) -> &'static str {
+        self.kind().name()
     }
 
     /// Features per sample the model takes.

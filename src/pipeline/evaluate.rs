@@ -212,7 +212,7 @@ fn architecture(kind: ModelKind, features: usize) -> Architecture {
 
 /// Loads a model file and checks it was trained on windows built like `options`.
 pub fn load_matching(path: &Path, kind: ModelKind, options: &DatasetOptions) -> Result<TrainedModel> {
-    let model = TrainedModel::load_kind(path, kind.name())?;
+    let model = TrainedModel::load_kind(path, kind)?;
     if let Some(mismatch) = options.mismatch(&model.dataset) {
         bail!(
             "{}: the model was trained with other settings than given ({mismatch}; model vs options)",

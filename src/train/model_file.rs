@@ -5,7 +5,7 @@
 use super::{predict_targets, Design, TrainOptions, TrainReport};
 use crate::atomic;
 use crate::dataset::{DatasetOptions, Scaler, Scalers, SplitPrediction, SplitWindows, CHANNELS};
-use crate::models::{Architecture, Model, NamedTensor, Ridge};
+use crate::models::{Architecture, Model, ModelKind, NamedTensor, Ridge};
 use anyhow::{bail, ensure, Context, Result};
 use ndarray::Array2;
 use serde::{Deserialize, Serialize};
@@ -172,10 +172,10 @@ impl TrainedModel {
         Self::from_json(&text, &path.display().to_string())
     }
 
-    /// Loads and checks that the file holds the expected kind (`mlp`, `kan`).
-    pub fn load_kind(path: &Path, kind: &str) -> Result<TrainedModel> {
+    /// Loads and checks that the file holds the expected kind of model.
+    pub fn load_kind(path: &Path, kind: ModelKind) -> Result<TrainedModel> {
         let loaded = Self::load(path)?;
-        let found = loaded.model.architecture().name();
+        let found = loaded.model.architecture().kind();
         ensure!(found == kind, "{}: holds a {found} model, expected {kind}", path.display());
         Ok(loaded)
     }
@@ -244,14 +244,14 @@ mod tests {
         let kan = Kan::<f32>::new(KanConfig { width: vec![24, 3, 3], ..KanConfig::default() }, 1).unwrap();
         for model in [Box::new(mlp) as Box<dyn Model<f32>>, Box::new(kan)] {
             let (mut t, data) = trained(model);
-            let kind = t.model.architecture().name();
+            let kind = t.model.architecture().kind();
             let path = dir.path().join(format!("{kind}.json"));
             t.save(&path).unwrap();
             let mut back = TrainedModel::load_kind(&path, kind).unwrap();
             assert_eq!(back.predict_dp(&data.test).unwrap(), t.predict_dp(&data.test).unwrap());
             assert_eq!(back.report, t.report);
             assert_eq!(back.parameter_counts(), t.parameter_counts());
-            let other = if kind == "mlp" { "kan" } else { "mlp" };
+            let other = if kind == ModelKind::Mlp { ModelKind::Kan } else { ModelKind::Mlp };
             let err = TrainedModel::load_kind(&path, other).err().unwrap().to_string();
             assert!(err.contains("expected"), "{err}");
         }
