@@ -6,7 +6,7 @@
 
 use kanodo::dataset::{self, Alignment, DatasetOptions};
 use kanodo::eval::{
-    dead_reckoning, evaluate, rows_from_array, trajectory, zero_motion, Integration, TestWindows,
+    assess, dead_reckoning, rows_from_array, trajectory, zero_motion, Integration, TestWindows,
 };
 use kanodo::ingest::{self, IngestOptions};
 use kanodo::recording::{GroundTruthSample, ImuSample};
@@ -49,12 +49,12 @@ fn v1_01_easy_reproduces_the_protocol_anchors() {
     assert_eq!(split.starts.len(), 5_815);
     let windows = TestWindows::new(&split.starts, &split.positions, &split.dp_true, WINDOW, 200).unwrap();
 
-    let zero = evaluate(&windows, &zero_motion(&windows)).unwrap();
+    let zero = assess(&windows, zero_motion(&windows), None).unwrap().metrics;
     assert_near(zero.chained.drmse_m, 0.0215, 5e-5, "zero dRMSE");
     assert_near(zero.chained.dmae_m, 0.0179, 5e-5, "zero dMAE");
     assert_near(zero.overlapping.final_m, 1.375, 5e-4, "zero overlapping final");
 
-    let perfect = evaluate(&windows, &split.dp_true).unwrap();
+    let perfect = assess(&windows, split.dp_true.clone(), None).unwrap().metrics;
     assert!(perfect.chained.final_m < 1e-9 && perfect.chained.p90_m < 1e-9, "{perfect:?}");
     assert_near(perfect.overlapping.final_m, 11.13, 5e-3, "perfect overlapping final");
     assert_near(perfect.overlapping.p90_m, 19.46, 1e-2, "perfect overlapping P90");
@@ -84,9 +84,9 @@ fn v1_01_easy_reproduces_the_protocol_anchors() {
 fn v1_02_medium_dead_reckoning_with_true_biases_beats_zero_motion_per_window() {
     let split = test_split("V1_02_medium");
     let windows = TestWindows::new(&split.starts, &split.positions, &split.dp_true, WINDOW, 200).unwrap();
-    let zero = evaluate(&windows, &zero_motion(&windows)).unwrap();
+    let zero = assess(&windows, zero_motion(&windows), None).unwrap().metrics;
     let dp = dead_reckoning(&windows, &split.imu, &split.aligned).unwrap();
-    let reckoned = evaluate(&windows, &dp).unwrap();
+    let reckoned = assess(&windows, dp.clone(), None).unwrap().metrics;
     // Cross-checked against an independent numpy integration of the same scheme.
     assert_near(zero.chained.drmse_m, 0.0425, 5e-5, "zero dRMSE");
     assert_near(reckoned.chained.drmse_m, 0.0114, 5e-5, "dead-reckoning dRMSE");

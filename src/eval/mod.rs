@@ -356,12 +356,6 @@ pub fn assess(
     Ok(Assessment { dp: dp_pred, step_errors, trajectories, metrics })
 }
 
-/// Step and drift metrics of the predictions under one integration mode.
-pub fn metrics(windows: &TestWindows, dp_pred: &[[f64; 3]], integration: Integration) -> Result<Metrics> {
-    let errors = step_errors(windows, dp_pred)?;
-    Ok(summarize(windows, &errors, &trajectory(windows, dp_pred, integration)?))
-}
-
 /// The metrics of a trajectory, given the step errors of its predictions.
 fn summarize(windows: &TestWindows, errors: &[f64], path: &Trajectory) -> Metrics {
     let n = errors.len() as f64;
@@ -386,11 +380,6 @@ fn summarize(windows: &TestWindows, errors: &[f64], path: &Trajectory) -> Metric
         rte_1s_m,
         rte_5s_m,
     }
-}
-
-/// Metrics under both integration modes.
-pub fn evaluate(windows: &TestWindows, dp_pred: &[[f64; 3]]) -> Result<ModeMetrics> {
-    Ok(assess(windows, dp_pred.to_vec(), None)?.metrics)
 }
 
 /// Root mean squared norm of the velocity error, sqrt(mean_i |v_hat_i - v_i|^2),
@@ -423,6 +412,18 @@ fn distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Step and drift metrics under one integration mode, computed on their
+    /// own (what `assess` must agree with).
+    fn metrics(windows: &TestWindows, dp_pred: &[[f64; 3]], integration: Integration) -> Result<Metrics> {
+        let errors = step_errors(windows, dp_pred)?;
+        Ok(summarize(windows, &errors, &trajectory(windows, dp_pred, integration)?))
+    }
+
+    /// Metrics under both integration modes.
+    fn evaluate(windows: &TestWindows, dp_pred: &[[f64; 3]]) -> Result<ModeMetrics> {
+        Ok(assess(windows, dp_pred.to_vec(), None)?.metrics)
+    }
 
     fn along_x(values: &[f64]) -> Vec<[f64; 3]> {
         values.iter().map(|&x| [x, 0.0, 0.0]).collect()
