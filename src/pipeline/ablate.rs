@@ -12,7 +12,7 @@
 //! the same code.
 
 use super::evaluate::{assess_baselines, baseline_summary, prepare_recording, train_on, TrainOverrides};
-use crate::atomic::AtomicOutput;
+use crate::atomic;
 use crate::dataset::{Alignment, DatasetOptions, FeatureSet};
 use crate::eval::{Baseline, ModeMetrics};
 use crate::log;
@@ -327,10 +327,8 @@ struct StoredCell {
 }
 
 fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
-    let out = AtomicOutput::new(path)?;
-    std::fs::write(out.temp_path(), serde_json::to_vec_pretty(value)?)
-        .with_context(|| format!("writing {}", out.temp_path().display()))?;
-    out.commit()
+    let json = serde_json::to_vec_pretty(value)?;
+    atomic::write_file(path, |w| Ok(w.write_all(&json)?))
 }
 
 fn read_json<T: DeserializeOwned>(path: &Path, what: &str) -> Result<T> {

@@ -12,7 +12,7 @@
 //!
 //! Every file is written to a temporary file and renamed into place.
 
-use crate::atomic::AtomicOutput;
+use crate::atomic;
 use crate::eval::write_tum;
 use crate::log;
 use crate::recording::GroundTruthSample;
@@ -20,8 +20,7 @@ use crate::results::layout::{self, Quantity, Truth};
 use crate::results::{evaluated_summary, stored_predictors, Predictor, Split, Summary};
 use anyhow::{bail, ensure, Context, Result};
 use nalgebra::{Quaternion, UnitQuaternion};
-use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 pub struct ExportOptions {
@@ -75,17 +74,6 @@ pub fn export(opts: &ExportOptions) -> Result<ExportOutput> {
 
 fn create_dir(dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))
-}
-
-/// Writes `path` through a temporary file, renamed into place once `write` succeeds.
-fn write_atomically(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> Result<()>) -> Result<()> {
-    let output = AtomicOutput::new(path)?;
-    let file = File::create(output.temp_path())
-        .with_context(|| format!("creating {}", output.temp_path().display()))?;
-    let mut writer = BufWriter::new(file);
-    write(&mut writer).with_context(|| format!("writing {}", path.display()))?;
-    writer.flush().with_context(|| format!("writing {}", path.display()))?;
-    output.commit()
 }
 
 /// A position series read back from one annotation topic.
@@ -165,7 +153,7 @@ fn export_tum(input: &Path, summary: &Summary, predictors: &[Predictor], dir: &P
         let poses: Vec<(i64, [f64; 3], [f64; 4])> =
             times.iter().zip(positions).zip(&attitudes).map(|((&t, &p), &q)| (t, p, q)).collect();
         let path = dir.join(format!("{name}.tum"));
-        write_atomically(&path, |w| {
+        atomic::write_file(&path, |w| {
             writeln!(w, "{about}\n# {name}: {note}\n{columns}")?;
             write_tum(w, &poses)
         })?;
@@ -277,7 +265,7 @@ fn export_csv(input: &Path, predictors: &[Predictor], dir: &Path) -> Result<Vec<
             );
         }
         let path = dir.join(format!("{}.csv", split.name()));
-        write_atomically(&path, |w| write_dp_table(w, &columns))?;
+        atomic::write_file(&path, |w| write_dp_table(w, &columns))?;
         files.push(path);
     }
     Ok(files)
@@ -286,7 +274,7 @@ fn export_csv(input: &Path, predictors: &[Predictor], dir: &Path) -> Result<Vec<
 /// `window_end_ns,groundtruth_dp_x,groundtruth_dp_y,groundtruth_dp_z,<name>_dp_x,...`:
 /// the time of each window's last sample (integer ns), then x, y, z of each
 /// group, values printed so they read back as the same f64.
-fn write_dp_table(w: &mut impl Write, columns: &[DpColumns]) -> Result<()> {
+fn write_dp_table(w: &mut dyn Write, columns: &[DpColumns]) -> Result<()> {
     let mut table = csv::Writer::from_writer(w);
     let mut header = vec!["window_end_ns".to_string()];
     for group in columns {
