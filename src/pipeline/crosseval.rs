@@ -62,13 +62,7 @@ impl CrossEval {
                 .iter()
                 .map(|m| {
                     let spread = m.spread(|m| Some(m.chained.drmse_m));
-                    let drmse = spread.map_or(String::new(), |s| {
-                        if m.seeds.is_empty() {
-                            format!("{:.4}", s.mean)
-                        } else {
-                            format!("{:.4}±{:.4}", s.mean, s.std)
-                        }
-                    });
+                    let drmse = spread.map_or(String::new(), |s| s.cell(4));
                     (m.name.as_str(), &m.metrics, drmse)
                 })
                 .chain(

@@ -112,7 +112,8 @@ impl Spread {
         }
     }
 
-    fn cell(&self, decimals: usize) -> String {
+    /// `mean±std` to `decimals` places, or the mean alone when the runs agree.
+    pub fn cell(&self, decimals: usize) -> String {
         if self.std > 0.0 {
             format!("{:.*}±{:.*}", decimals, self.mean, decimals, self.std)
         } else {
