@@ -372,33 +372,44 @@ pub fn read_attachment(path: &Path, name: &str) -> Result<Option<Vec<u8>>> {
     }
 }
 
+/// A topic's messages as (log time in ns, values).
+pub type Series = Vec<(i64, Vec<f64>)>;
+
 /// The messages of one annotation topic as (log time, values): a
 /// Float64MultiArray gives its data, a PoseInFrame its position, a
 /// PosesInFrame (a path) one entry per pose at the message's time.
-pub fn read_series(path: &Path, topic: &str) -> Result<Vec<(i64, Vec<f64>)>> {
+pub fn read_series(path: &Path, topic: &str) -> Result<Series> {
+    Ok(read_series_of(path, &[topic])?.remove(topic).unwrap_or_default())
+}
+
+/// [`read_series`] of several topics in one pass over the file, by topic (a
+/// topic without messages is absent).
+pub fn read_series_of(path: &Path, topics: &[&str]) -> Result<BTreeMap<String, Series>> {
     let mut file = McapFile::open(path)?;
     let display = path.display().to_string();
-    let mut out = Vec::new();
-    file.for_each_message(Some(&[topic]), |channel, header, data, _| {
+    let mut out: BTreeMap<String, Series> = BTreeMap::new();
+    file.for_each_message(Some(topics), |channel, header, data, _| {
+        let topic = channel.topic.as_str();
         let t_ns = i64::try_from(header.log_time)
             .with_context(|| format!("{display}: log time {} beyond i64", header.log_time))?;
         let context = || format!("{display}: decoding the message on {topic} at {t_ns} ns");
+        let series = out.entry(channel.topic.clone()).or_default();
         let schema = channel.schema.as_ref().map_or("", |s| s.name.as_str());
         match schema {
             "foxglove.PoseInFrame" => {
                 let message = PoseInFrame::decode(data).with_context(context)?;
                 let (position, _) = pose_parts(message.pose.as_ref()).with_context(context)?;
-                out.push((t_ns, position.to_vec()));
+                series.push((t_ns, position.to_vec()));
             }
             "foxglove.PosesInFrame" => {
                 let message = PosesInFrame::decode(data).with_context(context)?;
                 for pose in &message.poses {
-                    out.push((t_ns, pose_parts(Some(pose)).with_context(context)?.0.to_vec()));
+                    series.push((t_ns, pose_parts(Some(pose)).with_context(context)?.0.to_vec()));
                 }
             }
             _ => {
                 let message: RosFloat64MultiArray = cdr::deserialize(data).with_context(context)?;
-                out.push((t_ns, message.data));
+                series.push((t_ns, message.data));
             }
         }
         Ok(())

@@ -76,40 +76,53 @@ fn create_dir(dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))
 }
 
-/// A position series read back from one annotation topic.
-struct Positions {
+/// An x, y, z series read back from one annotation topic: a chain's
+/// positions or the dp of a split's windows.
+struct Xyz {
     topic: String,
     points: Vec<(i64, [f64; 3])>,
 }
 
-fn read_positions(input: &Path, topic: String) -> Result<Positions> {
-    let points = log::read_series(input, &topic)?
+/// Reads `topics` in one pass over the file, each as x, y, z rows, in the
+/// order given; a topic without messages is an error.
+fn read_xyz(input: &Path, topics: Vec<String>) -> Result<Vec<Xyz>> {
+    let names: Vec<&str> = topics.iter().map(String::as_str).collect();
+    let mut series = log::read_series_of(input, &names)?;
+    topics
         .into_iter()
-        .map(|(t, v)| {
-            let xyz: [f64; 3] = v.as_slice().try_into().with_context(|| {
-                format!(
-                    "{}: {topic} at {t} ns holds {} values, expected a position",
-                    input.display(),
-                    v.len()
-                )
-            })?;
-            Ok((t, xyz))
+        .map(|topic| {
+            let rows = series.remove(&topic).unwrap_or_default();
+            ensure!(!rows.is_empty(), "{}: no messages on {topic} (evaluate it again)", input.display());
+            let points = rows
+                .into_iter()
+                .map(|(t, v)| {
+                    let xyz: [f64; 3] = v.as_slice().try_into().with_context(|| {
+                        format!(
+                            "{}: {topic} at {t} ns holds {} values, expected x, y, z",
+                            input.display(),
+                            v.len()
+                        )
+                    })?;
+                    Ok((t, xyz))
+                })
+                .collect::<Result<Vec<_>>>()?;
+            Ok(Xyz { topic, points })
         })
-        .collect::<Result<Vec<_>>>()?;
-    ensure!(!points.is_empty(), "{}: no messages on {topic} (evaluate it again)", input.display());
-    Ok(Positions { topic, points })
+        .collect()
 }
 
 fn export_tum(input: &Path, summary: &Summary, predictors: &[Predictor], dir: &Path) -> Result<Vec<PathBuf>> {
     create_dir(dir)?;
-    let estimates = predictors
-        .iter()
-        .map(|&p| read_positions(input, layout::topic(p, Quantity::Pose)))
-        .collect::<Result<Vec<_>>>()?;
+    ensure!(!predictors.is_empty(), "{}: the summary lists no model or baseline", input.display());
+    // The true chain (one path message at the first point's time), then every predictor's.
+    let topics = std::iter::once(layout::truth_topic(Truth::Trajectory))
+        .chain(predictors.iter().map(|&p| layout::topic(p, Quantity::Pose)))
+        .collect();
+    let mut series = read_xyz(input, topics)?;
+    let estimates = series.split_off(1);
+    let truth = series.pop().context("read_xyz returns one series per topic")?;
     // Every predictor's chain has the same points; the first gives the times.
-    let Some(first) = estimates.first() else {
-        bail!("{}: the summary lists no model or baseline", input.display());
-    };
+    let first = &estimates[0];
     let times: Vec<i64> = first.points.iter().map(|(t, _)| *t).collect();
     // TUM readers (evo) expect increasing stamps; evaluate writes them so.
     if let Some(i) = times.windows(2).position(|pair| pair[1] <= pair[0]) {
@@ -125,8 +138,6 @@ fn export_tum(input: &Path, summary: &Summary, predictors: &[Predictor], dir: &P
     for estimate in &estimates {
         same_times(input, first, estimate)?;
     }
-    // The true chain is one path message at the first point's time.
-    let truth = read_positions(input, layout::truth_topic(Truth::Trajectory))?;
     ensure!(
         truth.points.len() == times.len(),
         "{}: {} holds {} points but {} holds {}",
@@ -176,7 +187,7 @@ fn export_tum(input: &Path, summary: &Summary, predictors: &[Predictor], dir: &P
     Ok(files)
 }
 
-fn same_times(input: &Path, reference: &Positions, other: &Positions) -> Result<()> {
+fn same_times(input: &Path, reference: &Xyz, other: &Xyz) -> Result<()> {
     let mismatch = reference.points.len() != other.points.len()
         || reference.points.iter().zip(&other.points).any(|(a, b)| a.0 != b.0);
     ensure!(
@@ -219,53 +230,22 @@ fn attitudes_at(ground_truth: &[GroundTruthSample], times: &[i64]) -> Result<Vec
         .collect())
 }
 
-/// One dp column group of a split's table: its name and series.
-struct DpColumns {
-    name: String,
-    topic: String,
-    rows: Vec<(i64, Vec<f64>)>,
-}
-
 fn export_csv(input: &Path, predictors: &[Predictor], dir: &Path) -> Result<Vec<PathBuf>> {
     create_dir(dir)?;
     let mut files = Vec::new();
     for split in Split::ALL {
-        let mut groups = vec![(GROUND_TRUTH_NAME.to_string(), layout::truth_topic(Truth::Dp(split)))];
-        groups.extend(
-            predictors
-                .iter()
-                .filter(|&&p| has(split, p))
-                .map(|&p| (p.name().to_string(), layout::topic(p, Quantity::DpPred(split)))),
-        );
-        let columns = groups
-            .into_iter()
-            .map(|(name, topic)| {
-                let rows = log::read_series(input, &topic)?;
-                ensure!(!rows.is_empty(), "{}: no messages on {topic} (evaluate it again)", input.display());
-                if let Some((t, bad)) = rows.iter().find(|(_, v)| v.len() != 3) {
-                    bail!(
-                        "{}: {topic} at {t} ns holds {} values, expected dp x, y, z",
-                        input.display(),
-                        bad.len()
-                    );
-                }
-                Ok(DpColumns { name, topic, rows })
-            })
-            .collect::<Result<Vec<_>>>()?;
-        let truth = &columns[0];
+        let mut names = vec![GROUND_TRUTH_NAME];
+        let mut topics = vec![layout::truth_topic(Truth::Dp(split))];
+        for &p in predictors.iter().filter(|&&p| has(split, p)) {
+            names.push(p.name());
+            topics.push(layout::topic(p, Quantity::DpPred(split)));
+        }
+        let columns = read_xyz(input, topics)?;
         for other in &columns[1..] {
-            let aligned = other.rows.len() == truth.rows.len()
-                && other.rows.iter().zip(&truth.rows).all(|(a, b)| a.0 == b.0);
-            ensure!(
-                aligned,
-                "{}: {} and {} do not hold the same window end times; evaluate the file again",
-                input.display(),
-                truth.topic,
-                other.topic
-            );
+            same_times(input, &columns[0], other)?;
         }
         let path = dir.join(format!("{}.csv", split.name()));
-        atomic::write_file(&path, |w| write_dp_table(w, &columns))?;
+        atomic::write_file(&path, |w| write_dp_table(w, &names, &columns))?;
         files.push(path);
     }
     Ok(files)
@@ -274,17 +254,17 @@ fn export_csv(input: &Path, predictors: &[Predictor], dir: &Path) -> Result<Vec<
 /// `window_end_ns,groundtruth_dp_x,groundtruth_dp_y,groundtruth_dp_z,<name>_dp_x,...`:
 /// the time of each window's last sample (integer ns), then x, y, z of each
 /// group, values printed so they read back as the same f64.
-fn write_dp_table(w: &mut dyn Write, columns: &[DpColumns]) -> Result<()> {
+fn write_dp_table(w: &mut dyn Write, names: &[&str], columns: &[Xyz]) -> Result<()> {
     let mut table = csv::Writer::from_writer(w);
     let mut header = vec!["window_end_ns".to_string()];
-    for group in columns {
-        header.extend(["x", "y", "z"].iter().map(|axis| format!("{}_dp_{axis}", group.name)));
+    for name in names {
+        header.extend(["x", "y", "z"].iter().map(|axis| format!("{name}_dp_{axis}")));
     }
     table.write_record(&header)?;
-    for (row, (t_ns, _)) in columns[0].rows.iter().enumerate() {
+    for (row, (t_ns, _)) in columns[0].points.iter().enumerate() {
         let mut record = vec![t_ns.to_string()];
         for group in columns {
-            record.extend(group.rows[row].1.iter().map(f64::to_string));
+            record.extend(group.points[row].1.iter().map(f64::to_string));
         }
         table.write_record(&record)?;
     }
@@ -324,15 +304,11 @@ mod tests {
     #[test]
     fn dp_table_has_the_documented_columns_and_round_trips_values() {
         let columns = [
-            DpColumns {
-                name: "groundtruth".into(),
-                topic: "t".into(),
-                rows: vec![(5, vec![0.1, -2.0, 1e-17])],
-            },
-            DpColumns { name: "kan".into(), topic: "k".into(), rows: vec![(5, vec![0.3, 0.0, 7.0])] },
+            Xyz { topic: "t".into(), points: vec![(5, [0.1, -2.0, 1e-17])] },
+            Xyz { topic: "k".into(), points: vec![(5, [0.3, 0.0, 7.0])] },
         ];
         let mut out = Vec::new();
-        write_dp_table(&mut out, &columns).unwrap();
+        write_dp_table(&mut out, &["groundtruth", "kan"], &columns).unwrap();
         assert_eq!(
             String::from_utf8(out).unwrap(),
             "window_end_ns,groundtruth_dp_x,groundtruth_dp_y,groundtruth_dp_z,kan_dp_x,kan_dp_y,kan_dp_z\n\
