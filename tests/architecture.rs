@@ -1,8 +1,9 @@
 //! The module layering a newcomer reads from the folder tree, checked on the
 //! source itself: no module imports another that imports it back.
 //!
-//! A module counts together with its submodules: when `models::saved` uses
-//! `train` and `train` uses `models`, `models` and `train` form a cycle. A
+//! A module counts together with its submodules: when `models::saved` used
+//! `train` and `train` used `models`, `models` and `train` formed a cycle
+//! (the one this test found before the model file moved to `train`). A
 //! module's use of its own ancestors or descendants is not an edge (a
 //! `mod.rs` re-exporting its children, a child using its parent's items).
 //! Paths through re-exports (`pub use x::Name` in a `mod.rs`) are followed to
@@ -214,9 +215,9 @@ fn modules(src: &Path) -> BTreeMap<ModulePath, String> {
 
 /// The paths a `use` tree names: `a::{b, c::{d, e}}` -> `a::b`, `a::c::d`, `a::c::e`.
 fn expand_use_tree(tree: &str) -> Vec<String> {
-    let tree: String = tree.chars().filter(|c| !c.is_whitespace()).collect();
+    let tree = without_renames(tree);
     let Some(open) = tree.find('{') else {
-        return vec![tree.split(" as ").next().unwrap_or(&tree).to_string()];
+        return vec![tree];
     };
     let prefix = &tree[..open];
     // The matching brace is the last one: a use tree has nothing after it.
@@ -240,6 +241,22 @@ fn expand_use_tree(tree: &str) -> Vec<String> {
     }
     parts.push(current);
     parts.iter().filter(|p| !p.is_empty()).flat_map(|p| expand_use_tree(&format!("{prefix}{p}"))).collect()
+}
+
+/// A use tree without its renames (`x as y` -> `x`) and whitespace.
+fn without_renames(tree: &str) -> String {
+    let mut out = String::new();
+    let mut words = tree.split_whitespace();
+    while let Some(word) = words.next() {
+        if word == "as" {
+            // Drop the alias, keep what follows it (`,`, `}`).
+            let alias = words.next().unwrap_or_default();
+            out.push_str(alias.trim_start_matches(|c: char| c.is_alphanumeric() || c == '_'));
+        } else {
+            out.push_str(word);
+        }
+    }
+    out
 }
 
 /// Every path the code names: `use` trees, and inline `crate::`/`super::` paths.
@@ -448,10 +465,13 @@ fn the_checker_finds_real_imports_and_cycles() {
 
 #[test]
 fn parsing_skips_comments_literals_and_test_items() {
-    let text = "use crate::a; // use crate::b;\nlet s = \"crate::c {\"; let c = '{'; let r = r#\"x\"y\"#;\n#[cfg(test)]\nmod tests { use crate::d; fn f() { let t = \"/kanodo/t\"; } }\nfn g<'a>() -> &'a str { crate::e::f(); \"/kanodo/g\" }";
+    let text = "use crate::a; use crate::log as l; use crate::x::{y as z, w}; // use crate::b;\nlet s = \"crate::c {\"; let c = '{'; let r = r#\"x\"y\"#;\n#[cfg(test)]\nmod tests { use crate::d; fn f() { let t = \"/kanodo/t\"; } }\nfn g<'a>() -> &'a str { crate::e::f(); \"/kanodo/g\" }";
     let source = Source::parse(text);
     let paths: BTreeSet<String> = named_paths(&source.code).into_iter().collect();
-    let expected: BTreeSet<String> = ["crate::a", "crate::e::f"].map(String::from).into();
+    let expected: BTreeSet<String> =
+        ["crate::a", "crate::log", "crate::x", "crate::x::y", "crate::x::w", "crate::e::f"]
+            .map(String::from)
+            .into();
     assert_eq!(paths, expected);
     assert_eq!(source.strings, ["crate::c {", "x\"y", "/kanodo/g"]);
 }
@@ -484,7 +504,9 @@ fn result_names_are_spelled_only_in_results() {
 /// Each model and baseline name is spelled by one module, its definition.
 #[test]
 fn predictor_names_are_spelled_once() {
-    for predictor in ["mlp", "kan", "zero", "mean", "dead_reckoning", "linear"] {
+    let models = kanodo::models::ModelKind::ALL.map(|k| k.name());
+    let baselines = kanodo::eval::Baseline::ALL.map(|b| b.name());
+    for predictor in models.into_iter().chain(baselines) {
         let spelled = modules_spelling(|s| s == predictor);
         assert_eq!(spelled.len(), 1, "{predictor:?} is spelled in {:?}", spelled.keys().collect::<Vec<_>>());
     }
