@@ -25,6 +25,7 @@ pub mod atomic;
 pub mod bench;
 pub mod fixtures;
 pub mod interrupt;
+mod named;
 pub mod pipeline;
 pub mod progress;
 #[cfg(test)]

@@ -35,6 +35,8 @@ impl Baseline {
     }
 }
 
+crate::named::spelled_by_name!(Baseline, "baseline");
+
 /// Gravity magnitude removed in the world frame (EuRoC world z points up).
 pub const GRAVITY_M_S2: f64 = 9.81;
 

@@ -55,12 +55,7 @@ impl Integration {
     }
 }
 
-/// Stored as its name.
-impl Serialize for Integration {
-    fn serialize<S: serde::Serializer>(&self, serializer: S) -> std::result::Result<S::Ok, S::Error> {
-        serializer.serialize_str(self.name())
-    }
-}
+crate::named::spelled_by_name!(Integration, "integration mode");
 
 /// Test-split metrics of one predictor under one integration mode.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -91,7 +91,7 @@ pub struct AblationCell {
 
 impl AblationCell {
     fn baseline(&self, baseline: Baseline) -> Option<&ModeMetrics> {
-        self.baselines.iter().find(|b| b.name == baseline.name()).map(|b| &b.metrics)
+        self.baselines.iter().find(|b| b.name == baseline).map(|b| &b.metrics)
     }
 }
 
@@ -561,11 +561,7 @@ mod tests {
             epochs: 1,
             seconds: 0.0,
             metrics: mode(drmse),
-            baselines: vec![BaselineSummary {
-                name: Baseline::Zero.name().into(),
-                metrics: mode(zero),
-                note: None,
-            }],
+            baselines: vec![BaselineSummary { name: Baseline::Zero, metrics: mode(zero), note: None }],
         }
     }
 

@@ -63,13 +63,13 @@ impl CrossEval {
                 .map(|m| {
                     let spread = m.spread(|m| Some(m.chained.drmse_m));
                     let drmse = spread.map_or(String::new(), |s| s.cell(4));
-                    (m.name.as_str(), &m.metrics, drmse)
+                    (m.name.name(), &m.metrics, drmse)
                 })
                 .chain(
                     summary
                         .baselines
                         .iter()
-                        .map(|b| (b.name.as_str(), &b.metrics, format!("{:.4}", b.metrics.chained.drmse_m))),
+                        .map(|b| (b.name.name(), &b.metrics, format!("{:.4}", b.metrics.chained.drmse_m))),
                 );
             for (name, m, drmse) in rows {
                 let (c, o) = (&m.chained, &m.overlapping);

@@ -365,7 +365,7 @@ pub(crate) fn baseline_summary(
         }),
         Baseline::Zero | Baseline::Mean | Baseline::DeadReckoning => None,
     };
-    BaselineSummary { name: baseline.name().to_string(), metrics: assessment.metrics, note }
+    BaselineSummary { name: baseline, metrics: assessment.metrics, note }
 }
 
 /// Every baseline of the protocol assessed on the test windows, in `Baseline::ALL` order.
@@ -522,7 +522,7 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
         let seeds: Vec<SeedRun> = seed_runs.into_iter().map(|(_, run)| run).collect();
         let all: Vec<ModeMetrics> = seeds.iter().map(|r| r.metrics).collect();
         summary.upsert_model(ModelSummary {
-            name: kind.name().to_string(),
+            name: kind,
             params,
             training: first.training,
             metrics: ModeMetrics::mean(&all),

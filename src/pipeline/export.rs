@@ -17,7 +17,7 @@ use crate::eval::write_tum;
 use crate::log;
 use crate::recording::GroundTruthSample;
 use crate::results::layout::{self, Quantity, Truth};
-use crate::results::{evaluated_summary, stored_predictors, Predictor, Split, Summary};
+use crate::results::{evaluated_summary, Predictor, Split, Summary};
 use anyhow::{bail, ensure, Context, Result};
 use nalgebra::{Quaternion, UnitQuaternion};
 use std::io::Write;
@@ -53,7 +53,7 @@ pub fn export(opts: &ExportOptions) -> Result<ExportOutput> {
     );
     let input = &opts.input;
     let summary = evaluated_summary(input)?;
-    let predictors = stored_predictors(input, &summary)?;
+    let predictors = summary.predictors();
     for (i, p) in predictors.iter().enumerate() {
         ensure!(
             p.name() != GROUND_TRUTH_NAME && !predictors[..i].contains(p),

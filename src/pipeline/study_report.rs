@@ -8,7 +8,7 @@ use crate::eval::{Baseline, Integration};
 use crate::log;
 use crate::plots::{self, Histogram, LineChart, Series};
 use crate::results::layout::{self, Quantity, Truth};
-use crate::results::{evaluated_summary, stored_predictors, stored_splines, Predictor, Summary};
+use crate::results::{evaluated_summary, stored_splines, Predictor, Summary};
 use anyhow::{Context, Result};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -55,14 +55,7 @@ fn drawn(predictors: &[Predictor]) -> Vec<Drawn> {
         .iter()
         .enumerate()
         .filter(|(_, &p)| p != LEFT_OUT_OF_FIGURES)
-        .map(|(i, &predictor)| Drawn {
-            label: match predictor {
-                Predictor::Model(kind) => kind.name().to_string(),
-                Predictor::Baseline(baseline) => format!("baseline {}", baseline.name()),
-            },
-            predictor,
-            color: i + 1,
-        })
+        .map(|(i, &predictor)| Drawn { label: predictor.label(), predictor, color: i + 1 })
         .collect()
 }
 
@@ -90,7 +83,7 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
     let summary = evaluated_summary(input)?;
     std::fs::create_dir_all(&opts.out_dir).with_context(|| format!("creating {}", opts.out_dir.display()))?;
     let out = |name: &str| opts.out_dir.join(name);
-    let predictors = drawn(&stored_predictors(input, &summary)?);
+    let predictors = drawn(&summary.predictors());
     let mut figures = Vec::new();
     let mut md = String::new();
     // Writing into a String cannot fail.
@@ -224,12 +217,12 @@ fn write_tables(md: &mut String, summary: &Summary) {
         let rows = summary
             .models
             .iter()
-            .map(|m| (m.name.clone(), m.params.trainable.to_string(), pick(&m.metrics)))
+            .map(|m| (Predictor::Model(m.name).label(), m.params.trainable.to_string(), pick(&m.metrics)))
             .chain(
                 summary
                     .baselines
                     .iter()
-                    .map(|b| (format!("baseline {}", b.name), "-".to_string(), pick(&b.metrics))),
+                    .map(|b| (Predictor::Baseline(b.name).label(), "-".to_string(), pick(&b.metrics))),
             );
         for (name, params, m) in rows {
             let _ = writeln!(

@@ -159,7 +159,7 @@ pub fn evaluated_topics(summary: &Summary, panel: Option<&SplinePanel>) -> Resul
     let mut topics =
         vec![summary_topic(), truth_topic(Truth::Trajectory), truth_topic(Truth::TrajectoryPoints)];
     topics.extend(splits.iter().map(|&split| truth_topic(Truth::Dp(split))));
-    for predictor in summary.predictors()? {
+    for predictor in summary.predictors() {
         let mut quantities = vec![
             Quantity::DpError,
             Quantity::Pose,

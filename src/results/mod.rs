@@ -18,7 +18,7 @@ mod writer;
 pub use document::{read_document, store_document};
 pub use inputs::{input_labels, InputGroup, InputLabel, CHANNEL_NAMES};
 pub use names::{ModelKind, Predictor, Split};
-pub use reader::{evaluated_summary, stored_predictors, stored_splines, stored_summary};
+pub use reader::{evaluated_summary, stored_splines, stored_summary};
 pub use splines::{SplineInput, SplinePanel};
 pub use summary::{
     study_comparison, BaselineSummary, MetricPick, ModelSummary, ParamCounts, SeedRun, Splits, Spread,

@@ -6,7 +6,6 @@
 
 use crate::eval::Baseline;
 pub use crate::models::ModelKind;
-use anyhow::{bail, Result};
 
 /// Anything that predicts a window's dp: a trained model or a baseline.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -24,17 +23,12 @@ impl Predictor {
         }
     }
 
-    /// The predictor a summary row names: a model row's name is a model kind,
-    /// a baseline row's a baseline.
-    pub fn of_row(name: &str, model: bool) -> Result<Predictor> {
-        if model {
-            return Ok(Predictor::Model(name.parse()?));
-        }
-        match Baseline::ALL.into_iter().find(|b| b.name() == name) {
-            Some(baseline) => Ok(Predictor::Baseline(baseline)),
-            None => {
-                bail!("unknown baseline {name:?} (known: {})", Baseline::ALL.map(|b| b.name()).join(", "))
-            }
+    /// How tables and figures label it: a model by its name, a baseline as
+    /// `baseline <name>`.
+    pub fn label(self) -> String {
+        match self {
+            Predictor::Model(kind) => kind.name().to_string(),
+            Predictor::Baseline(baseline) => format!("baseline {}", baseline.name()),
         }
     }
 
@@ -65,23 +59,5 @@ impl Split {
             Split::Val => "val",
             Split::Test => "test",
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn summary_rows_name_their_predictors() {
-        assert_eq!(Predictor::of_row("kan", true).unwrap(), Predictor::Model(ModelKind::Kan));
-        for baseline in Baseline::ALL {
-            let predictor = Predictor::of_row(baseline.name(), false).unwrap();
-            assert_eq!(predictor, Predictor::Baseline(baseline));
-            assert_eq!(predictor.name(), baseline.name());
-            assert!(!predictor.is_model());
-        }
-        assert!(Predictor::of_row("kan", false).is_err(), "kan is no baseline");
-        assert!(Predictor::of_row("zero", true).is_err(), "zero is no model");
     }
 }

@@ -3,7 +3,6 @@
 
 use super::document::read_document;
 use super::layout::{SPLINES_NAME, SUMMARY_NAME};
-use super::names::Predictor;
 use super::splines::SplinePanel;
 use super::summary::{Summary, SUMMARY_FORMAT};
 use crate::log;
@@ -28,11 +27,6 @@ pub fn stored_summary(path: &Path) -> Result<Option<Summary>> {
 pub fn evaluated_summary(path: &Path) -> Result<Summary> {
     stored_summary(path)?
         .with_context(|| format!("{} holds no summary: run kanodo evaluate on it first", path.display()))
-}
-
-/// The predictors `summary` (read from `path`) has rows for: models, then baselines.
-pub fn stored_predictors(path: &Path, summary: &Summary) -> Result<Vec<Predictor>> {
-    summary.predictors().with_context(|| format!("{}: the summary", path.display()))
 }
 
 /// The KAN's spline panel stored in a file, if any.

@@ -5,7 +5,6 @@
 use super::names::{ModelKind, Predictor};
 use crate::dataset::{FeatureSet, Target};
 use crate::eval::{Baseline, Integration, ModeMetrics};
-use anyhow::Result;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 
@@ -62,7 +61,7 @@ pub struct TrainingSummary {
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct ModelSummary {
-    pub name: String,
+    pub name: ModelKind,
     pub params: ParamCounts,
     /// The first seed's training.
     pub training: TrainingSummary,
@@ -145,7 +144,7 @@ const VERDICT_METRICS: [(&str, MetricPick); 3] = [
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct BaselineSummary {
-    pub name: String,
+    pub name: Baseline,
     pub metrics: ModeMetrics,
     /// What a reader must know to judge the row (e.g. missing biases).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -154,9 +153,9 @@ pub struct BaselineSummary {
 
 impl Summary {
     /// Every model, then every baseline, as the predictor its row names.
-    pub fn predictors(&self) -> Result<Vec<Predictor>> {
-        let models = self.models.iter().map(|m| Predictor::of_row(&m.name, true));
-        let baselines = self.baselines.iter().map(|b| Predictor::of_row(&b.name, false));
+    pub fn predictors(&self) -> Vec<Predictor> {
+        let models = self.models.iter().map(|m| Predictor::Model(m.name));
+        let baselines = self.baselines.iter().map(|b| Predictor::Baseline(b.name));
         models.chain(baselines).collect()
     }
 
@@ -243,8 +242,8 @@ impl Summary {
             let rows = self
                 .models
                 .iter()
-                .map(|m| (m.name.as_str(), Some(m), &m.metrics))
-                .chain(self.baselines.iter().map(|b| (b.name.as_str(), None, &b.metrics)));
+                .map(|m| (m.name.name(), Some(m), &m.metrics))
+                .chain(self.baselines.iter().map(|b| (b.name.name(), None, &b.metrics)));
             for (name, model, metrics) in rows {
                 let m = metrics.of(integration);
                 // A model's cells spread over its seeds; a baseline's are points.
@@ -319,7 +318,7 @@ impl Summary {
                 );
             }
         }
-        if let Some(zero) = self.baselines.iter().find(|b| b.name == Baseline::Zero.name()) {
+        if let Some(zero) = self.baselines.iter().find(|b| b.name == Baseline::Zero) {
             let z = &zero.metrics.chained;
             for model in &self.models {
                 let m = &model.metrics.chained;
@@ -348,8 +347,8 @@ impl Summary {
         let rivals: Vec<(&str, &ModeMetrics)> = self
             .baselines
             .iter()
-            .filter(|b| b.name == Baseline::Zero.name() || b.name == Baseline::Linear.name())
-            .map(|b| (b.name.as_str(), &b.metrics))
+            .filter(|b| matches!(b.name, Baseline::Zero | Baseline::Linear))
+            .map(|b| (b.name.name(), &b.metrics))
             .collect();
         for model in &self.models {
             let mut lines = Vec::new();
@@ -363,7 +362,7 @@ impl Summary {
                     self.models
                         .iter()
                         .filter(|other| other.name != model.name)
-                        .filter_map(|other| other.spread(pick).map(|s| (other.name.clone(), s))),
+                        .filter_map(|other| other.spread(pick).map(|s| (other.name.to_string(), s))),
                 );
                 for (rival, theirs) in against {
                     let word = match ours.below(&theirs) {
@@ -446,7 +445,7 @@ pub fn study_comparison(summary: &Summary) -> String {
             study.p90_m,
             study.final_m
         );
-        if let Some(ours) = summary.models.iter().find(|m| m.name == study.model.name()) {
+        if let Some(ours) = summary.models.iter().find(|m| m.name == study.model) {
             let m = &ours.metrics.overlapping;
             let params = ours.params.pykan_equivalent.unwrap_or(ours.params.trainable);
             let _ = writeln!(
@@ -467,7 +466,7 @@ pub fn study_comparison(summary: &Summary) -> String {
         let _ = writeln!(
             out,
             "{:<22} {:>9} {:>9.3} {:>9.3} {:>9.2} {:>9.2} {:>9.2}",
-            format!("baseline {}", baseline.name),
+            Predictor::Baseline(baseline.name).label(),
             "-",
             m.drmse_m,
             m.dmae_m,
@@ -498,10 +497,13 @@ mod tests {
         ModeMetrics { chained: m, overlapping: m, velocity_rmse_mps: None }
     }
 
-    fn model(name: &str, drmse: f64, dmae: f64, epochs: usize) -> ModelSummary {
+    fn model(name: ModelKind, drmse: f64, dmae: f64, epochs: usize) -> ModelSummary {
         ModelSummary {
-            name: name.to_string(),
-            params: ParamCounts { trainable: 4_700, pykan_equivalent: (name == "kan").then_some(8_444) },
+            name,
+            params: ParamCounts {
+                trainable: 4_700,
+                pykan_equivalent: (name == ModelKind::Kan).then_some(8_444),
+            },
             training: TrainingSummary {
                 epochs,
                 best_epoch: 1,
@@ -526,9 +528,9 @@ mod tests {
             history_ms: None,
             ground_truth_attitude: false,
             splits: Splits { train_windows: 18_629, val_windows: 4_658, test_windows: 5_815 },
-            models: vec![model("mlp", 0.023, 0.021, 5), model("kan", 0.020, 0.017, 7)],
+            models: vec![model(ModelKind::Mlp, 0.023, 0.021, 5), model(ModelKind::Kan, 0.020, 0.017, 7)],
             baselines: vec![BaselineSummary {
-                name: "zero".into(),
+                name: Baseline::Zero,
                 metrics: metrics(0.0215, 0.0179),
                 note: None,
             }],
@@ -538,8 +540,8 @@ mod tests {
     #[test]
     fn upsert_replaces_by_name_and_keeps_order() {
         let mut s = summary();
-        s.upsert_model(model("mlp", 0.5, 0.5, 99));
-        assert_eq!(s.models.iter().map(|m| m.name.as_str()).collect::<Vec<_>>(), ["mlp", "kan"]);
+        s.upsert_model(model(ModelKind::Mlp, 0.5, 0.5, 99));
+        assert_eq!(s.models.iter().map(|m| m.name).collect::<Vec<_>>(), [ModelKind::Mlp, ModelKind::Kan]);
         assert_eq!(s.models[0].training.epochs, 99);
         let mut other = summary();
         other.protocol = "sound".into();
@@ -548,13 +550,12 @@ mod tests {
 
     #[test]
     fn table_states_plainly_which_model_beats_zero_motion() {
-        let mut s = summary();
-        s.models.push(model("kan", 0.021, 0.0185, 1));
-        s.models[2].name = "third".into();
-        let table = s.table();
+        let table = summary().table();
         assert!(table.contains("mlp does not beat zero motion"), "{table}");
         assert!(table.contains("kan beats zero motion"), "{table}");
-        assert!(table.contains("third beats zero motion on only one"), "{table}");
+        let mut s = summary();
+        s.models[1] = model(ModelKind::Kan, 0.021, 0.0185, 1);
+        assert!(s.table().contains("kan beats zero motion on only one"), "{}", s.table());
         assert!(table.contains("pykan counts 8444"), "{table}");
         assert!(table.contains("18629") && table.contains("0.0215"), "{table}");
     }
@@ -579,7 +580,7 @@ mod tests {
         assert!(text.contains("baseline zero"), "{text}");
     }
 
-    fn seeded(name: &str, drmse: &[f64]) -> ModelSummary {
+    fn seeded(name: ModelKind, drmse: &[f64]) -> ModelSummary {
         let mut m = model(name, 0.0, 0.0, 1);
         m.seeds = drmse
             .iter()
@@ -599,9 +600,9 @@ mod tests {
     fn a_claim_is_printed_only_when_the_seed_intervals_do_not_overlap() {
         let mut s = summary();
         // kan 0.010 ± 0.001, mlp 0.0205 ± 0.0015 (overlaps zero's 0.0215), linear 0.019.
-        s.models = vec![seeded("kan", &[0.009, 0.011]), seeded("mlp", &[0.019, 0.022])];
+        s.models = vec![seeded(ModelKind::Kan, &[0.009, 0.011]), seeded(ModelKind::Mlp, &[0.019, 0.022])];
         s.baselines.push(BaselineSummary {
-            name: "linear".into(),
+            name: Baseline::Linear,
             metrics: metrics(0.019, 0.019),
             note: None,
         });
