@@ -10,11 +10,12 @@ use kanodo::pipeline::ablate::{ablate, ablate_shard, merge, AblateOptions, Ablat
 use kanodo::pipeline::convert::{convert, ConvertOptions};
 use kanodo::pipeline::crosseval::{crosseval, CrossEvalOptions};
 use kanodo::pipeline::demo::{run_demo, DemoOptions};
-use kanodo::pipeline::evaluate::{evaluate, EvalSplit, EvaluateOptions, ModelSource, TrainOverrides};
+use kanodo::pipeline::evaluate::{evaluate, EvalSplit, EvaluateOptions};
 use kanodo::pipeline::export::{export, ExportOptions};
+use kanodo::pipeline::models::{ModelSource, TrainOverrides};
 use kanodo::pipeline::study_report::{report, ReportOptions};
 use kanodo::pipeline::train::{train_command, TrainCommandOptions};
-use kanodo::results::{stored_summary, ModelKind};
+use kanodo::results::{evaluated_summary, ModelKind};
 use kanodo::train::Design;
 use std::io::Write as _;
 use std::path::PathBuf;
@@ -258,12 +259,11 @@ impl TrainingArgs {
     }
 
     fn overrides(&self, design: Design) -> TrainOverrides {
-        TrainOverrides {
-            batch_size: self.batch_size,
-            max_epochs: self.max_epochs,
-            design,
-            seeds: self.seeds.clone().unwrap_or_else(|| vec![self.seed]),
-        }
+        TrainOverrides { batch_size: self.batch_size, max_epochs: self.max_epochs, design }
+    }
+
+    fn seeds(&self) -> Vec<u64> {
+        self.seeds.clone().unwrap_or_else(|| vec![self.seed])
     }
 
     fn models(&self) -> Vec<ModelKind> {
@@ -271,6 +271,14 @@ impl TrainingArgs {
             ModelArg::Mlp => vec![ModelKind::Mlp],
             ModelArg::Kan => vec![ModelKind::Kan],
             ModelArg::All => ModelKind::ALL.to_vec(),
+        }
+    }
+
+    /// The one model of a command that writes one.
+    fn model(&self, command: &str) -> anyhow::Result<ModelKind> {
+        match self.models()[..] {
+            [kind] => Ok(kind),
+            _ => anyhow::bail!("{command} writes one model: {}", ModelKind::pick_one()),
         }
     }
 }
@@ -375,7 +383,6 @@ struct EvaluateArgs {
 impl EvaluateArgs {
     fn options(self, quiet: bool) -> EvaluateOptions {
         let t = &self.training;
-        let overrides = t.overrides(self.design);
         EvaluateOptions {
             models: t.models(),
             dataset: t.dataset(self.window, self.rate),
@@ -384,9 +391,10 @@ impl EvaluateArgs {
                 SplitArg::All => EvalSplit::All,
             },
             source: match self.weights {
-                Some(path) => ModelSource::Load { path, seeds: overrides.seeds },
-                None => ModelSource::Train(overrides),
+                Some(path) => ModelSource::Load(path),
+                None => ModelSource::Train(t.overrides(self.design)),
             },
+            seeds: t.seeds(),
             input: self.file,
             output: self.out,
             save_model: self.save_model,
@@ -419,17 +427,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Evaluate(args) => emit(&evaluate(&args.options(cli.quiet))?.table())?,
         Command::Train(args) => {
             let t = &args.training;
-            let model = match t.model {
-                ModelArg::Mlp => ModelKind::Mlp,
-                ModelArg::Kan => ModelKind::Kan,
-                ModelArg::All => anyhow::bail!("train writes one model: {}", ModelKind::pick_one()),
-            };
             let opts = TrainCommandOptions {
                 inputs: args.files.clone(),
                 val: args.val.clone(),
-                model,
+                model: t.model("train")?,
                 dataset: t.dataset(args.window, args.rate),
                 training: t.overrides(args.design),
+                seeds: t.seeds(),
                 out: args.out.clone(),
                 quiet: cli.quiet,
             };
@@ -468,6 +472,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 model_dir: args.model_dir.clone(),
                 dataset: t.dataset(args.window, args.rate),
                 training: t.overrides(Design::Direct),
+                seeds: t.seeds(),
                 quiet: cli.quiet,
             };
             emit(&crosseval(&opts)?.table())?;
@@ -482,9 +487,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             emit(&format!("wrote {}", names.join(", ")))?;
         }
         Command::Summary { file, json } => {
-            let summary = stored_summary(&file)?.with_context(|| {
-                format!("{} holds no summary yet: run kanodo evaluate on it", file.display())
-            })?;
+            let summary = evaluated_summary(&file)?;
             if json {
                 emit(&serde_json::to_string_pretty(&summary)?)?;
             } else {

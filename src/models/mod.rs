@@ -115,6 +115,19 @@ pub enum Architecture {
 }
 
 impl Architecture {
+    /// The study's architecture of `kind`, with the input layer sized for
+    /// `inputs` features (6 channels x W samples; 60 for the study's W = 10).
+    pub fn study(kind: ModelKind, inputs: usize) -> Architecture {
+        match kind {
+            ModelKind::Mlp => Architecture::Mlp(MlpConfig { inputs, ..MlpConfig::default() }),
+            ModelKind::Kan => {
+                let mut config = KanConfig::default();
+                config.width[0] = inputs;
+                Architecture::Kan(config)
+            }
+        }
+    }
+
     pub fn kind(&self) -> ModelKind {
         match self {
             Architecture::Mlp(_) => ModelKind::Mlp,

@@ -11,7 +11,8 @@
 //! the MCAP copy from the stored cells exactly as a single run would, through
 //! the same code.
 
-use super::evaluate::{assess_baselines, baseline_summary, prepare_recording, train_on, TrainOverrides};
+use super::evaluate::{assess_baselines, baseline_summary, prepare_recording, train_on};
+use super::models::TrainOverrides;
 use crate::atomic;
 use crate::dataset::{Alignment, DatasetOptions, FeatureSet};
 use crate::eval::{Baseline, ModeMetrics};
@@ -52,6 +53,17 @@ pub struct AblationSettings {
     pub batch_size: Option<usize>,
     pub max_epochs: Option<usize>,
     pub seed: u64,
+}
+
+impl AblationSettings {
+    /// How every cell trains: the study's direct design with these overrides.
+    fn overrides(&self) -> TrainOverrides {
+        TrainOverrides {
+            batch_size: self.batch_size,
+            max_epochs: self.max_epochs,
+            design: crate::train::Design::Direct,
+        }
+    }
 }
 
 /// What names one cell of the grid. Every grid dimension is a field here
@@ -382,14 +394,8 @@ fn run_cell(logged: &log::LoggedRecording, opts: &AblateOptions, key: &CellKey) 
         .iter()
         .map(|(baseline, assessment)| baseline_summary(&prepared, *baseline, assessment))
         .collect();
-    let overrides = TrainOverrides {
-        batch_size: opts.settings.batch_size,
-        max_epochs: opts.settings.max_epochs,
-        design: crate::train::Design::Direct,
-        seeds: vec![opts.settings.seed],
-    };
     // The bar over cells is the only one drawn.
-    let mut model = train_on(key.model, &prepared, &overrides, opts.settings.seed, true)
+    let mut model = train_on(key.model, &prepared, opts.settings.overrides(), opts.settings.seed, true)
         .with_context(|| format!("training cell {key}"))?;
     Ok(AblationCell {
         key: key.clone(),

@@ -4,7 +4,8 @@
 //! with `weights` does exactly that); each test file gets evaluate's
 //! annotations.
 
-use super::evaluate::{evaluate, EvalSplit, EvaluateOptions, ModelSource, TrainOverrides};
+use super::evaluate::{evaluate, EvalSplit, EvaluateOptions};
+use super::models::{ModelSource, TrainOverrides};
 use crate::dataset::DatasetOptions;
 use crate::results::{ModelKind, Summary};
 use anyhow::{ensure, Result};
@@ -18,8 +19,10 @@ pub struct CrossEvalOptions {
     /// Where the trained models are saved; default beside the training file.
     pub model_dir: Option<PathBuf>,
     pub dataset: DatasetOptions,
-    /// How the models are trained; one training per seed, the tables show the mean ± std.
+    /// How the models are trained.
     pub training: TrainOverrides,
+    /// One training per seed; the tables show the mean ± std.
+    pub seeds: Vec<u64>,
     pub quiet: bool,
 }
 
@@ -112,6 +115,7 @@ pub fn crosseval(opts: &CrossEvalOptions) -> Result<CrossEval> {
             output: None,
             models: vec![model],
             source,
+            seeds: opts.seeds.clone(),
             save_model,
             dataset: opts.dataset.clone(),
             split: EvalSplit::Test,
@@ -121,15 +125,14 @@ pub fn crosseval(opts: &CrossEvalOptions) -> Result<CrossEval> {
     let mut train = None;
     for &model in &opts.models {
         let save_model = Some(model_path(&dir, &opts.train, model));
-        train = Some(run(&opts.train, model, ModelSource::Train(opts.training.clone()), save_model)?);
+        train = Some(run(&opts.train, model, ModelSource::Train(opts.training), save_model)?);
     }
     let mut tests = Vec::new();
     for test in &opts.tests {
         let mut summary = None;
         for &model in &opts.models {
             let path = model_path(&dir, &opts.train, model);
-            let source = ModelSource::Load { path, seeds: opts.training.seeds.clone() };
-            summary = Some(run(test, model, source, None)?);
+            summary = Some(run(test, model, ModelSource::Load(path), None)?);
         }
         // `models` is non-empty (checked above), so each loop ran at least once.
         tests.extend(summary);

@@ -2,7 +2,8 @@
 //! `fixtures/`, so a fresh clone shows what kanodo does with no download.
 
 use super::convert::{convert, ConvertOptions};
-use super::evaluate::{evaluate, EvalSplit, EvaluateOptions, ModelSource, TrainOverrides};
+use super::evaluate::{evaluate, EvalSplit, EvaluateOptions};
+use super::models::{ModelSource, TrainOverrides};
 use crate::dataset::{Alignment, DatasetOptions};
 use crate::fixtures;
 use crate::ingest::IngestOptions;
@@ -44,8 +45,8 @@ pub fn run_demo(opts: &DemoOptions) -> Result<String> {
             batch_size: None,
             max_epochs: opts.max_epochs,
             design: crate::train::Design::Direct,
-            seeds: vec![42],
         }),
+        seeds: vec![42],
         save_model: None,
         dataset: DatasetOptions { alignment: opts.alignment, ..DatasetOptions::default() },
         split: EvalSplit::Test,

@@ -3,19 +3,20 @@
 //! trajectories, drift and baselines on the test split, and write all of it
 //! back into the file with a summary.
 
+use super::models::{fit_baselines, load_matching, seeded_path, train_model, ModelSource, TrainOverrides};
 use crate::dataset::{
     self, Dataset, DatasetOptions, FeatureSet, Scalers, SplitPlan, SplitPrediction, SplitWindows,
 };
 use crate::eval::{self, Assessment, Baseline, ModeMetrics, TestWindows, Velocities};
 use crate::log;
-use crate::models::{Architecture, KanConfig, MlpConfig, Ridge};
+use crate::models::Ridge;
 use crate::results::layout::Replaced;
 use crate::results::{
     input_labels, stored_summary, BaselineSummary, ModelKind, ModelSummary, ParamCounts, Predictor,
     ResultsWriter, SeedRun, SplineInput, SplinePanel, Split, Splits, Summary, Timeline, TrainingSummary,
     SUMMARY_FORMAT,
 };
-use crate::train::{self, Design, StoredBaselines, TrainOptions, TrainedModel, TrainingSet};
+use crate::train::{StoredBaselines, TrainedModel, TrainingSet};
 use anyhow::{bail, ensure, Context, Result};
 use ndarray::Array2;
 use std::path::{Path, PathBuf};
@@ -27,40 +28,13 @@ pub struct EvaluateOptions {
     pub models: Vec<ModelKind>,
     /// Train each model here, or load it.
     pub source: ModelSource,
+    /// One training (or one saved model) per seed.
+    pub seeds: Vec<u64>,
     pub save_model: Option<PathBuf>,
     pub dataset: DatasetOptions,
     /// Which windows are the test: the study's tail, or the whole file.
     pub split: EvalSplit,
     pub quiet: bool,
-}
-
-/// Where the evaluated models come from.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum ModelSource {
-    /// Trained on the recording's training windows, once per seed.
-    Train(TrainOverrides),
-    /// Loaded from a model file, one per seed (see [`seeded_path`]).
-    Load { path: PathBuf, seeds: Vec<u64> },
-}
-
-impl ModelSource {
-    /// One model (and one result row) per seed.
-    pub fn seeds(&self) -> &[u64] {
-        match self {
-            ModelSource::Train(overrides) => &overrides.seeds,
-            ModelSource::Load { seeds, .. } => seeds,
-        }
-    }
-}
-
-/// What a command line may change of the study's training options.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct TrainOverrides {
-    pub batch_size: Option<usize>,
-    pub max_epochs: Option<usize>,
-    pub design: Design,
-    /// One training per seed.
-    pub seeds: Vec<u64>,
 }
 
 /// What `evaluate` tests on.
@@ -70,16 +44,6 @@ pub enum EvalSplit {
     Test,
     /// The whole file is one test sequence; models come from `--weights`.
     All,
-}
-
-/// The model file of one seed: `path` itself for a single seed, else
-/// `<stem>.seed<N>.json` beside it (what `train --seeds` writes).
-pub fn seeded_path(path: &Path, seed: u64, seeds: usize) -> PathBuf {
-    if seeds <= 1 {
-        return path.to_path_buf();
-    }
-    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-    path.with_file_name(format!("{stem}.seed{seed}.json"))
 }
 
 /// The windows of one recording with everything the metrics need, built once
@@ -176,19 +140,6 @@ pub(crate) fn prepare_split(
     Ok(Prepared { sequence, data, dp_test, positions, t_ns, fitted })
 }
 
-/// The linear and mean baselines on a training set's windows.
-pub fn fit_baselines(data: TrainingSet<'_>) -> Result<StoredBaselines> {
-    let scale = |w: &SplitWindows| {
-        (data.scalers.feature.transform(w.features.view()), data.scalers.target.transform(w.target.view()))
-    };
-    let (x_train, y_train) = scale(data.train);
-    let (x_val, y_val) = scale(data.val);
-    let linear = Ridge::fit(x_train.view(), y_train.view(), x_val.view(), y_val.view())
-        .context("fitting the linear baseline")?;
-    let training_mean_dp = eval::mean_displacement(&eval::rows_from_array(data.train.dp.view())?)?;
-    Ok(StoredBaselines { linear, training_mean_dp })
-}
-
 /// The linear baseline's predictions for a split.
 fn predict_linear(ridge: &Ridge, scalers: &Scalers, windows: &SplitWindows) -> Result<SplitPrediction> {
     windows.predict(|rows| {
@@ -197,77 +148,11 @@ fn predict_linear(ridge: &Ridge, scalers: &Scalers, windows: &SplitWindows) -> R
     })
 }
 
-/// The study's architectures, with the input layer sized for `features`
-/// (6 channels x W samples; 60 for the study's W = 10).
-fn architecture(kind: ModelKind, features: usize) -> Architecture {
-    match kind {
-        ModelKind::Mlp => Architecture::Mlp(MlpConfig { inputs: features, ..MlpConfig::default() }),
-        ModelKind::Kan => {
-            let mut config = KanConfig::default();
-            config.width[0] = features;
-            Architecture::Kan(config)
-        }
-    }
-}
-
-/// Loads a model file and checks it was trained on windows built like `options`.
-pub fn load_matching(path: &Path, kind: ModelKind, options: &DatasetOptions) -> Result<TrainedModel> {
-    let model = TrainedModel::load_kind(path, kind)?;
-    if let Some(mismatch) = options.mismatch(&model.dataset) {
-        bail!(
-            "{}: the model was trained with other settings than given ({mismatch}; model vs options)",
-            path.display()
-        );
-    }
-    Ok(model)
-}
-
-/// Trains a fresh model of `kind` with `seed` on a training set; `baselines`
-/// are the ones fitted on the same set (once for every seed: they do not
-/// depend on it), stored in the model file and, for the residual design, the
-/// network's base.
-pub fn train_model(
-    kind: ModelKind,
-    data: TrainingSet<'_>,
-    dataset: &DatasetOptions,
-    overrides: &TrainOverrides,
-    baselines: &StoredBaselines,
-    seed: u64,
-    quiet: bool,
-) -> Result<TrainedModel> {
-    let arch = architecture(kind, data.train.features.ncols());
-    let mut options = TrainOptions::for_architecture(&arch);
-    options.seed = seed;
-    options.design = overrides.design;
-    if let Some(b) = overrides.batch_size {
-        options.batch_size = b;
-    }
-    if let Some(e) = overrides.max_epochs {
-        options.max_epochs = e;
-    }
-    let mut model = arch.build::<f32>(seed)?;
-    let bar = crate::progress::EpochBar::new(arch.name(), options.max_epochs, quiet);
-    let base = match overrides.design {
-        Design::Direct => None,
-        Design::LinearResidual => Some(&baselines.linear),
-    };
-    let report = train::train(model.as_mut(), TrainingSet { base, ..data }, &options, &mut |p| bar.show(p))?;
-    crate::interrupt::check()?;
-    Ok(TrainedModel {
-        model,
-        scalers: data.scalers.clone(),
-        dataset: dataset.clone(),
-        training: options,
-        report,
-        baselines: Some(baselines.clone()),
-    })
-}
-
 /// Trains a fresh model of `kind` with `seed` on the recording's training windows.
 pub(crate) fn train_on(
     kind: ModelKind,
     prepared: &Prepared,
-    overrides: &TrainOverrides,
+    overrides: TrainOverrides,
     seed: u64,
     quiet: bool,
 ) -> Result<TrainedModel> {
@@ -276,21 +161,20 @@ pub(crate) fn train_on(
     train_model(kind, data, &prepared.data.options, overrides, baselines, seed, quiet)
 }
 
-/// The model of `kind` for `seed`, trained here or loaded (checked to fit
-/// these windows); true when trained here.
+/// The model of `kind` for `seed` (one of `seeds`), trained here or loaded
+/// (checked to fit these windows); true when trained here.
 fn obtain(
     kind: ModelKind,
     prepared: &Prepared,
-    source: &ModelSource,
+    opts: &EvaluateOptions,
     seed: u64,
-    quiet: bool,
 ) -> Result<(TrainedModel, bool)> {
-    match source {
-        ModelSource::Load { path, seeds } => {
-            let path = seeded_path(path, seed, seeds.len());
+    match &opts.source {
+        ModelSource::Load(path) => {
+            let path = seeded_path(path, seed, opts.seeds.len());
             Ok((load_matching(&path, kind, &prepared.data.options)?, false))
         }
-        ModelSource::Train(overrides) => Ok((train_on(kind, prepared, overrides, seed, quiet)?, true)),
+        ModelSource::Train(overrides) => Ok((train_on(kind, prepared, *overrides, seed, opts.quiet)?, true)),
     }
 }
 
@@ -401,10 +285,10 @@ fn protocol_name(prepared: &Prepared) -> String {
 
 pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
     ensure!(!opts.models.is_empty(), "no model selected");
-    let seeds = opts.source.seeds();
+    let seeds = &opts.seeds;
     ensure!(!seeds.is_empty(), "no seed given");
     let loaded = match &opts.source {
-        ModelSource::Load { path, .. } => Some(path),
+        ModelSource::Load(path) => Some(path),
         ModelSource::Train(_) => None,
     };
     ensure!(
@@ -434,7 +318,7 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
     let mut runs = Vec::new();
     for &kind in &opts.models {
         for &seed in seeds {
-            runs.push((kind, seed, obtain(kind, &prepared, &opts.source, seed, opts.quiet)?));
+            runs.push((kind, seed, obtain(kind, &prepared, opts, seed)?));
         }
     }
     if let Some(path) = loaded {
@@ -454,8 +338,10 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
     }
     let baselines = assess_baselines(&prepared)?;
     let mut writer = ResultsWriter::new(prepared.timeline());
-    // Zero motion is always assessed; its chain's truth is the true chain.
-    let (_, zero) = baselines.first().context("no baseline assessed")?;
+    // Zero motion is always assessed; its chain's truth is the true chain
+    // (any predictor's would do: the truth does not depend on the prediction).
+    let (_, zero) =
+        baselines.iter().find(|(b, _)| *b == Baseline::Zero).context("zero motion was not assessed")?;
     write_ground_truth(&mut writer, &prepared, zero)?;
     for (baseline, assessment) in &baselines {
         writer.predictor(Predictor::Baseline(*baseline), &prepared.data.test.start, assessment);

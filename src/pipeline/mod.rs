@@ -8,5 +8,6 @@ pub mod crosseval;
 pub mod demo;
 pub mod evaluate;
 pub mod export;
+pub mod models;
 pub mod study_report;
 pub mod train;

@@ -5,7 +5,7 @@
 //! also stores the linear and mean baselines fitted on the same windows, so
 //! `evaluate --weights MODEL.json --split all FILE` judges it zero-shot.
 
-use super::evaluate::{fit_baselines, seeded_path, train_model, TrainOverrides};
+use super::models::{fit_baselines, seeded_path, train_model, TrainOverrides};
 use crate::dataset::{self, AlignedSeries, DatasetOptions, Scalers, SplitPlan, SplitWindows};
 use crate::log;
 use crate::results::ModelKind;
@@ -21,8 +21,10 @@ pub struct TrainCommandOptions {
     pub val: Vec<PathBuf>,
     pub model: ModelKind,
     pub dataset: DatasetOptions,
-    /// How to train; one model file per seed (see `evaluate::seeded_path`).
+    /// How to train.
     pub training: TrainOverrides,
+    /// One model file per seed (see `models::seeded_path`).
+    pub seeds: Vec<u64>,
     pub out: PathBuf,
     pub quiet: bool,
 }
@@ -140,7 +142,7 @@ fn pooled(parts: &[FileParts], options: &DatasetOptions) -> Result<(Scalers, Spl
 
 pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
     ensure!(!opts.inputs.is_empty(), "no training recording given");
-    let seeds = &opts.training.seeds;
+    let seeds = &opts.seeds;
     ensure!(!seeds.is_empty(), "no seed given");
     let train_plan = if opts.val.is_empty() { SplitPlan::TrainWithTail } else { SplitPlan::TrainOnly };
     let mut rate = None;
@@ -168,7 +170,7 @@ pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
     let mut models = Vec::new();
     for &seed in seeds {
         let model =
-            train_model(opts.model, data, &opts.dataset, &opts.training, &baselines, seed, opts.quiet)?;
+            train_model(opts.model, data, &opts.dataset, opts.training, &baselines, seed, opts.quiet)?;
         models.push((seed, model));
     }
     // Written only once every seed has trained, so a failure leaves nothing behind.
@@ -245,13 +247,9 @@ pub fn bench_standard_training(data_dir: &Path) -> Result<Option<TrainingBench>>
         TrainingSet { train: &train, val: &val, scalers: &scalers, window: options.window, base: None };
     let baselines = fit_baselines(data)?;
     // `scripts/standard_split.sh`'s defaults.
-    let overrides = TrainOverrides {
-        batch_size: None,
-        max_epochs: Some(STANDARD_MAX_EPOCHS),
-        design: Design::Direct,
-        seeds: vec![STANDARD_SEED],
-    };
-    let model = train_model(ModelKind::Kan, data, &options, &overrides, &baselines, STANDARD_SEED, true)?;
+    let overrides =
+        TrainOverrides { batch_size: None, max_epochs: Some(STANDARD_MAX_EPOCHS), design: Design::Direct };
+    let model = train_model(ModelKind::Kan, data, &options, overrides, &baselines, STANDARD_SEED, true)?;
     let seconds = started.elapsed().as_secs_f64();
     Ok(Some(TrainingBench {
         sequences,

@@ -1,0 +1,137 @@
+//! Where the models of a command come from: trained with a command line's
+//! overrides of the study's settings (once per seed, beside the baselines
+//! fitted on the same windows), or loaded from a model file. Evaluate,
+//! train, ablate, crosseval and the benchmark all obtain models here.
+
+use crate::dataset::{DatasetOptions, SplitWindows};
+use crate::eval;
+use crate::models::{Architecture, ModelKind, Ridge};
+use crate::train::{self, Design, StoredBaselines, TrainOptions, TrainedModel, TrainingSet};
+use anyhow::{bail, Context, Result};
+use std::path::{Path, PathBuf};
+
+/// Where the evaluated models come from; either way one model per seed.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ModelSource {
+    /// Trained on the recording's training windows.
+    Train(TrainOverrides),
+    /// Loaded from a model file (one per seed, see [`seeded_path`]).
+    Load(PathBuf),
+}
+
+/// What a command line may change of the study's training options.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TrainOverrides {
+    pub batch_size: Option<usize>,
+    pub max_epochs: Option<usize>,
+    pub design: Design,
+}
+
+impl TrainOverrides {
+    /// `options` with these overrides applied.
+    fn apply(&self, mut options: TrainOptions) -> TrainOptions {
+        options.design = self.design;
+        if let Some(b) = self.batch_size {
+            options.batch_size = b;
+        }
+        if let Some(e) = self.max_epochs {
+            options.max_epochs = e;
+        }
+        options
+    }
+}
+
+/// The model file of one seed: `path` itself for a single seed, else
+/// `<stem>.seed<N>.json` beside it (what `train --seeds` writes).
+pub fn seeded_path(path: &Path, seed: u64, seeds: usize) -> PathBuf {
+    if seeds <= 1 {
+        return path.to_path_buf();
+    }
+    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    path.with_file_name(format!("{stem}.seed{seed}.json"))
+}
+
+/// The linear and mean baselines on a training set's windows.
+pub fn fit_baselines(data: TrainingSet<'_>) -> Result<StoredBaselines> {
+    let scale = |w: &SplitWindows| {
+        (data.scalers.feature.transform(w.features.view()), data.scalers.target.transform(w.target.view()))
+    };
+    let (x_train, y_train) = scale(data.train);
+    let (x_val, y_val) = scale(data.val);
+    let linear = Ridge::fit(x_train.view(), y_train.view(), x_val.view(), y_val.view())
+        .context("fitting the linear baseline")?;
+    let training_mean_dp = eval::mean_displacement(&eval::rows_from_array(data.train.dp.view())?)?;
+    Ok(StoredBaselines { linear, training_mean_dp })
+}
+
+/// Loads a model file and checks it was trained on windows built like `options`.
+pub fn load_matching(path: &Path, kind: ModelKind, options: &DatasetOptions) -> Result<TrainedModel> {
+    let model = TrainedModel::load_kind(path, kind)?;
+    if let Some(mismatch) = options.mismatch(&model.dataset) {
+        bail!(
+            "{}: the model was trained with other settings than given ({mismatch}; model vs options)",
+            path.display()
+        );
+    }
+    Ok(model)
+}
+
+/// Trains a fresh model of `kind` with `seed` on a training set; `baselines`
+/// are the ones fitted on the same set (once for every seed: they do not
+/// depend on it), stored in the model file and, for the residual design, the
+/// network's base.
+pub fn train_model(
+    kind: ModelKind,
+    data: TrainingSet<'_>,
+    dataset: &DatasetOptions,
+    overrides: TrainOverrides,
+    baselines: &StoredBaselines,
+    seed: u64,
+    quiet: bool,
+) -> Result<TrainedModel> {
+    let arch = Architecture::study(kind, data.train.features.ncols());
+    let options = overrides.apply(TrainOptions { seed, ..TrainOptions::for_architecture(&arch) });
+    let mut model = arch.build::<f32>(seed)?;
+    let bar = crate::progress::EpochBar::new(kind.name(), options.max_epochs, quiet);
+    let base = match options.design {
+        Design::Direct => None,
+        Design::LinearResidual => Some(&baselines.linear),
+    };
+    let report = train::train(model.as_mut(), TrainingSet { base, ..data }, &options, &mut |p| bar.show(p))?;
+    crate::interrupt::check()?;
+    Ok(TrainedModel {
+        model,
+        scalers: data.scalers.clone(),
+        dataset: dataset.clone(),
+        training: options,
+        report,
+        baselines: Some(baselines.clone()),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn overrides_change_only_what_they_name() {
+        let study = TrainOptions::for_architecture(&Architecture::study(ModelKind::Kan, 60));
+        let none = TrainOverrides { batch_size: None, max_epochs: None, design: Design::Direct };
+        assert_eq!(none.apply(study.clone()), study);
+        let some =
+            TrainOverrides { batch_size: Some(7), max_epochs: Some(3), design: Design::LinearResidual };
+        let changed = some.apply(study.clone());
+        assert_eq!((changed.batch_size, changed.max_epochs, changed.design), (7, 3, Design::LinearResidual));
+        assert_eq!(
+            TrainOptions { batch_size: 7, max_epochs: 3, design: Design::LinearResidual, ..study },
+            changed
+        );
+    }
+
+    #[test]
+    fn one_seed_keeps_the_path_and_several_get_their_own_files() {
+        let path = Path::new("dir/kan.json");
+        assert_eq!(seeded_path(path, 42, 1), path);
+        assert_eq!(seeded_path(path, 43, 5), Path::new("dir/kan.seed43.json"));
+    }
+}
