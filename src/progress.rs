@@ -35,18 +35,20 @@ pub struct EpochBar {
 }
 
 impl EpochBar {
-    pub fn new(model: &str, max_epochs: usize, quiet: bool) -> EpochBar {
+    pub fn new(model: &str, quiet: bool) -> EpochBar {
         if !visible(quiet) {
             return EpochBar { bar: ProgressBar::hidden() };
         }
         // The template is a constant checked by the test below; it cannot fail at run time.
         let style = ProgressStyle::with_template(EPOCH_TEMPLATE).expect("valid epoch template");
-        let bar = ProgressBar::new(max_epochs as u64).with_style(style).with_prefix(model.to_string());
+        // The length is the epoch cap, which the first epoch's progress brings.
+        let bar = ProgressBar::new(0).with_style(style).with_prefix(model.to_string());
         EpochBar { bar }
     }
 
     /// Shows where training stands after `p.epoch`.
     pub fn show(&self, p: &EpochProgress) {
+        self.bar.set_length(p.max_epochs as u64);
         self.bar.set_position(p.epoch as u64);
         self.bar.set_message(format!(
             "train {:.4} val {:.4} (best {:.4} @ {}) lr {:.1e}",
@@ -70,7 +72,7 @@ mod tests {
         assert!(bar(10, "frames", true).is_hidden());
         // Tests never run on a terminal, so parse the template here.
         assert!(ProgressStyle::with_template(&template("frames")).is_ok());
-        assert!(EpochBar::new("kan", 10, true).bar.is_hidden());
+        assert!(EpochBar::new("kan", true).bar.is_hidden());
         assert!(ProgressStyle::with_template(EPOCH_TEMPLATE).is_ok());
     }
 }

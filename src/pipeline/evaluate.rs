@@ -433,7 +433,8 @@ fn write_model(
     writer.predictor(Predictor::Model(kind), &prepared.data.test.start, assessment);
     // Predicted dp for the training and validation windows too, so a plot shows
     // how the model fits the data it learned from next to the test part.
-    for split in Split::FITTED {
+    let fitted = Predictor::Model(kind).dp_splits().iter().filter(|&&s| s != Split::Test);
+    for &split in fitted {
         let windows = prepared.windows(split);
         if windows.is_empty() {
             continue;

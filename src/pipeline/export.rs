@@ -41,11 +41,6 @@ pub struct ExportOutput {
 /// File stem of the ground-truth trajectory and column prefix of the true dp.
 pub const GROUND_TRUTH_NAME: &str = "groundtruth";
 
-/// Baselines are evaluated on the test split only; models on all three.
-fn has(split: Split, predictor: Predictor) -> bool {
-    predictor.is_model() || split == Split::Test
-}
-
 pub fn export(opts: &ExportOptions) -> Result<ExportOutput> {
     ensure!(
         opts.tum_dir.is_some() || opts.csv_dir.is_some(),
@@ -236,7 +231,7 @@ fn export_csv(input: &Path, predictors: &[Predictor], dir: &Path) -> Result<Vec<
     for split in Split::ALL {
         let mut names = vec![GROUND_TRUTH_NAME];
         let mut topics = vec![layout::truth_topic(Truth::Dp(split))];
-        for &p in predictors.iter().filter(|&&p| has(split, p)) {
+        for &p in predictors.iter().filter(|p| p.dp_splits().contains(&split)) {
             names.push(p.name());
             topics.push(layout::topic(p, Quantity::DpPred(split)));
         }

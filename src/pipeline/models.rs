@@ -92,7 +92,7 @@ pub fn train_model(
     let arch = Architecture::study(kind, data.train.features.ncols());
     let options = overrides.apply(TrainOptions { seed, ..TrainOptions::for_architecture(&arch) });
     let mut model = arch.build::<f32>(seed)?;
-    let bar = crate::progress::EpochBar::new(kind.name(), options.max_epochs, quiet);
+    let bar = crate::progress::EpochBar::new(kind.name(), quiet);
     let base = match options.design {
         Design::Direct => None,
         Design::LinearResidual => Some(&baselines.linear),

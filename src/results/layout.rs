@@ -168,10 +168,8 @@ pub fn evaluated_topics(summary: &Summary, panel: Option<&SplinePanel>) -> Resul
             Quantity::TrajectoryPoints,
         ];
         quantities.extend(Integration::ALL.map(Quantity::Drift));
-        quantities.push(Quantity::DpPred(Split::Test));
-        if predictor.is_model() {
-            quantities.extend(splits.iter().filter(|&&s| s != Split::Test).map(|&s| Quantity::DpPred(s)));
-        }
+        let written = predictor.dp_splits().iter().filter(|s| splits.contains(s));
+        quantities.extend(written.map(|&s| Quantity::DpPred(s)));
         if let (Predictor::Model(ModelKind::Kan), Some(panel)) = (predictor, panel) {
             quantities.extend(panel.inputs.iter().map(|input| Quantity::Spline(&input.label)));
         }

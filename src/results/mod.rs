@@ -2,9 +2,10 @@
 //! owns the names (model kinds, predictors, splits, input labels), the
 //! layout (one function from a predictor and a quantity to a topic, plus the
 //! metadata and attachment names), the summary and spline panel types, and
-//! the JSON-document form. Evaluate, ablate and crosseval write through its
-//! [`ResultsWriter`]; `summary`, `report` and `export` read through its
-//! reader functions, so no other module spells a topic or a predictor name.
+//! the JSON-document form. Evaluate (and crosseval, which runs evaluate)
+//! writes through its [`ResultsWriter`], ablate stores its grid as one of its
+//! documents; `summary`, `report` and `export` read through its reader
+//! functions, so no other module spells a topic or a predictor name.
 
 mod document;
 mod inputs;
@@ -22,6 +23,6 @@ pub use reader::{evaluated_summary, stored_splines, stored_summary};
 pub use splines::{SplineInput, SplinePanel};
 pub use summary::{
     study_comparison, BaselineSummary, MetricPick, ModelSummary, ParamCounts, SeedRun, Splits, Spread,
-    StudyRow, Summary, TrainingSummary, STUDY_TABLE2, SUMMARY_FORMAT,
+    Summary, TrainingSummary, SUMMARY_FORMAT,
 };
 pub use writer::{ResultsWriter, Timeline};

@@ -32,6 +32,16 @@ impl Predictor {
         }
     }
 
+    /// The splits whose dp it is run on and written for: a model on every
+    /// split (so plots show how it fits what it learned from), a baseline on
+    /// the test split only.
+    pub fn dp_splits(self) -> &'static [Split] {
+        match self {
+            Predictor::Model(_) => &Split::ALL,
+            Predictor::Baseline(_) => &[Split::Test],
+        }
+    }
+
     /// Whether it is a trained model (models are also run on the training
     /// and validation windows, and have a model file).
     pub fn is_model(self) -> bool {

@@ -30,15 +30,20 @@ impl Timeline<'_> {
     /// Timestamp of the last sample of each window starting at `starts`.
     pub fn window_ends(&self, starts: &[usize]) -> Vec<i64> {
         let last = self.window - 1;
+        // The dataset builds every window inside the aligned samples, so its
+        // last sample s + W - 1 indexes `t_ns`.
         starts.iter().map(|&s| self.t_ns[s + last]).collect()
     }
 
+    /// Timestamps of trajectory points, which are aligned-sample indices.
     fn at(&self, samples: &[usize]) -> Vec<i64> {
         samples.iter().map(|&i| self.t_ns[i]).collect()
     }
 
     /// The first sample's time, where file-wide results are stamped.
     fn start(&self) -> i64 {
+        // A recording without aligned samples has no windows and never gets
+        // this far (evaluate refuses it while building the windows).
         self.t_ns[0]
     }
 }
@@ -71,6 +76,8 @@ impl<'a> ResultsWriter<'a> {
     /// The true chain (the perfect prediction's trajectory, the truth of
     /// every chained trajectory): the reference line in 3D.
     pub fn truth_path(&mut self, chained: &Trajectory) {
+        // A trajectory holds at least its anchor point (`TestWindows` refuses
+        // an empty test split), so `times[0]` exists.
         let times = self.timeline.at(&chained.sample_indices);
         let path = chained.truth.iter().map(|&p| (p, NO_ROTATION)).collect();
         self.ann.path(&layout::truth_topic(Truth::Trajectory), log::frames::WORLD, times[0], path);
@@ -101,7 +108,8 @@ impl<'a> ResultsWriter<'a> {
         self.ann.poses(&layout::topic(predictor, Quantity::Pose), world, poses.clone());
         self.ann.transforms(&layout::topic(predictor, Quantity::Tf), world, &layout::frame(predictor), poses);
         // The whole path at the start of the test split, so a 3D view shows the
-        // line from the moment playback reaches the test part.
+        // line from the moment playback reaches the test part (a trajectory
+        // holds at least its anchor point, so `times[0]` exists).
         let path = trajectory.estimated.iter().map(|&p| (p, NO_ROTATION)).collect();
         self.ann.path(&layout::topic(predictor, Quantity::Trajectory), world, times[0], path);
     }
