@@ -158,13 +158,45 @@ fn pattern_matches(pattern: &str, topic: &str) -> bool {
     }
 }
 
+/// Patterns, topics and whether the one matches the other.
+const PATTERN_CASES: [(&str, &str, bool); 5] = [
+    ("/kanodo/*/dp_pred", "/kanodo/kan/dp_pred", true),
+    ("/kanodo/*/dp_pred", "/kanodo/baseline/zero/dp_pred", false),
+    ("/kanodo/**/drift/chained", "/kanodo/baseline/zero/drift/chained", true),
+    ("/kanodo/**/drift/chained", "/kanodo/kan/drift/overlapping", false),
+    ("/kanodo/groundtruth/dp", "/kanodo/groundtruth/dp_train", false),
+];
+
+/// The test's matcher agrees with `pattern_regex` of `viewers/rerun_view.py`
+/// itself (its source run by the system Python: the function needs only `re`).
 #[test]
 fn the_pattern_semantics_are_those_of_the_blueprint_script() {
-    assert!(pattern_matches("/kanodo/*/dp_pred", "/kanodo/kan/dp_pred"));
-    assert!(!pattern_matches("/kanodo/*/dp_pred", "/kanodo/baseline/zero/dp_pred"));
-    assert!(pattern_matches("/kanodo/**/drift/chained", "/kanodo/baseline/zero/drift/chained"));
-    assert!(!pattern_matches("/kanodo/**/drift/chained", "/kanodo/kan/drift/overlapping"));
-    assert!(!pattern_matches("/kanodo/groundtruth/dp", "/kanodo/groundtruth/dp_train"));
+    for (pattern, topic, expected) in PATTERN_CASES {
+        assert_eq!(pattern_matches(pattern, topic), expected, "{pattern} on {topic}");
+    }
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("viewers").join("rerun_view.py");
+    let cases: Vec<String> = PATTERN_CASES.iter().map(|(p, t, _)| format!("({p:?}, {t:?})")).collect();
+    let program = format!(
+        "import ast, re, sys\n\
+         tree = ast.parse(open(sys.argv[1]).read())\n\
+         [f] = [n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == 'pattern_regex']\n\
+         scope = {{'re': re}}\n\
+         exec(compile(ast.Module(body=[f], type_ignores=[]), 'rerun_view.py', 'exec'), scope)\n\
+         for p, t in [{}]: print(bool(scope['pattern_regex'](p).match(t)))\n",
+        cases.join(", ")
+    );
+    let out = match Command::new("python3").arg("-c").arg(&program).arg(&script).output() {
+        Ok(out) => out,
+        Err(err) if std::env::var("CI").as_deref() != Ok("true") => {
+            eprintln!("skipped the comparison with rerun_view.py: no python3 ({err})");
+            return;
+        }
+        Err(err) => panic!("python3: {err}"),
+    };
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let python: Vec<bool> = String::from_utf8_lossy(&out.stdout).lines().map(|l| l == "True").collect();
+    let expected: Vec<bool> = PATTERN_CASES.iter().map(|c| c.2).collect();
+    assert_eq!(python, expected, "rerun_view.py's pattern_regex on {cases:?}");
 }
 
 /// The results layout lists exactly the result topics evaluate writes, and
