@@ -290,3 +290,20 @@ pub(crate) mod gradcheck {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The model file's `kind` tag (serde's name of the variant) is the
+    /// kind's one name, so a file and a command line never disagree.
+    #[test]
+    fn the_model_file_tag_is_the_kind_name() {
+        for kind in ModelKind::ALL {
+            let architecture = Architecture::study(kind, 60);
+            assert_eq!(architecture.kind(), kind);
+            let json = serde_json::to_value(&architecture).unwrap();
+            assert_eq!(json["kind"], kind.name());
+        }
+    }
+}
