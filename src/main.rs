@@ -127,11 +127,27 @@ enum Command {
     },
 }
 
-#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+/// `--model`: one kind, or all of them; the values are `ModelKind`'s names.
+#[derive(Clone, Copy, PartialEq, Eq)]
 enum ModelArg {
-    Mlp,
-    Kan,
+    One(ModelKind),
     All,
+}
+
+impl clap::ValueEnum for ModelArg {
+    fn value_variants<'a>() -> &'a [Self] {
+        static VARIANTS: std::sync::LazyLock<Vec<ModelArg>> = std::sync::LazyLock::new(|| {
+            ModelKind::ALL.iter().map(|&kind| ModelArg::One(kind)).chain([ModelArg::All]).collect()
+        });
+        &VARIANTS
+    }
+
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        Some(clap::builder::PossibleValue::new(match self {
+            ModelArg::One(kind) => kind.name(),
+            ModelArg::All => "all",
+        }))
+    }
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -268,8 +284,7 @@ impl TrainingArgs {
 
     fn models(&self) -> Vec<ModelKind> {
         match self.model {
-            ModelArg::Mlp => vec![ModelKind::Mlp],
-            ModelArg::Kan => vec![ModelKind::Kan],
+            ModelArg::One(kind) => vec![kind],
             ModelArg::All => ModelKind::ALL.to_vec(),
         }
     }
