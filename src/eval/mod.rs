@@ -307,16 +307,19 @@ pub struct Assessment {
     pub dp: Vec<[f64; 3]>,
     /// |dp_hat - dp| per test window in metres.
     pub step_errors: Vec<f64>,
-    /// One trajectory per mode, in [`Integration::ALL`] order.
-    pub trajectories: Vec<Trajectory>,
+    /// The trajectory of each integration mode (see [`Assessment::trajectory`]).
+    pub chained: Trajectory,
+    pub overlapping: Trajectory,
     pub metrics: ModeMetrics,
 }
 
 impl Assessment {
     /// The trajectory integrated by `integration`.
     pub fn trajectory(&self, integration: Integration) -> &Trajectory {
-        // `assess` builds one trajectory per mode of Integration::ALL.
-        self.trajectories.iter().find(|t| t.integration == integration).expect("one trajectory per mode")
+        match integration {
+            Integration::Chained => &self.chained,
+            Integration::Overlapping => &self.overlapping,
+        }
     }
 }
 
@@ -335,20 +338,14 @@ pub fn assess(
     velocity: Option<Velocities>,
 ) -> Result<Assessment> {
     let step_errors = step_errors(windows, &dp_pred)?;
-    let trajectories = Integration::ALL
-        .iter()
-        .map(|&mode| trajectory(windows, &dp_pred, mode))
-        .collect::<Result<Vec<_>>>()?;
-    let mode_metrics = |mode: Integration| {
-        let path = trajectories.iter().find(|t| t.integration == mode).expect("one trajectory per mode");
-        summarize(windows, &step_errors, path)
-    };
+    let chained = trajectory(windows, &dp_pred, Integration::Chained)?;
+    let overlapping = trajectory(windows, &dp_pred, Integration::Overlapping)?;
     let metrics = ModeMetrics {
-        chained: mode_metrics(Integration::Chained),
-        overlapping: mode_metrics(Integration::Overlapping),
+        chained: summarize(windows, &step_errors, &chained),
+        overlapping: summarize(windows, &step_errors, &overlapping),
         velocity_rmse_mps: velocity.map(|v| velocity_rmse(v.predicted, v.truth)).transpose()?,
     };
-    Ok(Assessment { dp: dp_pred, step_errors, trajectories, metrics })
+    Ok(Assessment { dp: dp_pred, step_errors, chained, overlapping, metrics })
 }
 
 /// The metrics of a trajectory, given the step errors of its predictions.
