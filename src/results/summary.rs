@@ -430,13 +430,13 @@ pub fn study_comparison(summary: &Summary) -> String {
     );
     let _ = writeln!(
         out,
-        "{:<22} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
+        "{:<24} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
         "row", "params", "dRMSE m", "dMAE m", "P50 m", "P90 m", "final m"
     );
     for study in &STUDY_TABLE2 {
         let _ = writeln!(
             out,
-            "{:<22} {:>9} {:>9.3} {:>9.3} {:>9.2} {:>9.2} {:>9.2}",
+            "{:<24} {:>9} {:>9.3} {:>9.3} {:>9.2} {:>9.2} {:>9.2}",
             format!("study {}", study.model),
             study.params,
             study.drmse_m,
@@ -450,7 +450,7 @@ pub fn study_comparison(summary: &Summary) -> String {
             let params = ours.params.pykan_equivalent.unwrap_or(ours.params.trainable);
             let _ = writeln!(
                 out,
-                "{:<22} {:>9} {:>9.3} {:>9.3} {:>9.2} {:>9.2} {:>9.2}",
+                "{:<24} {:>9} {:>9.3} {:>9.3} {:>9.2} {:>9.2} {:>9.2}",
                 format!("kanodo {}", ours.name),
                 params,
                 m.drmse_m,
@@ -465,7 +465,7 @@ pub fn study_comparison(summary: &Summary) -> String {
         let m = &baseline.metrics.overlapping;
         let _ = writeln!(
             out,
-            "{:<22} {:>9} {:>9.3} {:>9.3} {:>9.2} {:>9.2} {:>9.2}",
+            "{:<24} {:>9} {:>9.3} {:>9.3} {:>9.2} {:>9.2} {:>9.2}",
             Predictor::Baseline(baseline.name).label(),
             "-",
             m.drmse_m,
@@ -578,6 +578,17 @@ mod tests {
         let study = lines.iter().position(|l| l.starts_with("study kan")).unwrap();
         assert!(lines[study + 1].starts_with("kanodo kan") && lines[study + 1].contains("8444"), "{text}");
         assert!(text.contains("baseline zero"), "{text}");
+        // The longest label, "baseline dead_reckoning", still leaves the columns aligned.
+        let mut s = summary();
+        s.baselines.push(BaselineSummary {
+            name: Baseline::DeadReckoning,
+            metrics: metrics(3.3, 2.5),
+            note: None,
+        });
+        let text = study_comparison(&s);
+        let header = text.lines().position(|l| l.starts_with("row")).unwrap();
+        let widths: Vec<usize> = text.lines().skip(header).filter(|l| !l.is_empty()).map(str::len).collect();
+        assert!(widths.len() > 5 && widths.iter().all(|&w| w == widths[0]), "{text}");
     }
 
     fn seeded(name: ModelKind, drmse: &[f64]) -> ModelSummary {
