@@ -4,16 +4,14 @@
 
 mod common;
 
+use common::arg as s;
+
 use kanodo::log::validate;
 use serde_json::Value;
 use std::fs::{self, File, OpenOptions};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::Duration;
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("temp paths are UTF-8")
-}
 
 fn spawn(args: &[&str]) -> Child {
     Command::new(env!("CARGO_BIN_EXE_kanodo"))
@@ -30,15 +28,13 @@ fn ok(args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
-fn stderr(out: &Output) -> String {
-    String::from_utf8_lossy(&out.stderr).into_owned()
+/// The small synthetic recording every test here writes to.
+fn converted(dir: &Path) -> PathBuf {
+    common::converted_synthetic(dir, "v.mcap", 4, 16, 8)
 }
 
-fn converted(dir: &Path) -> PathBuf {
-    let seq = common::synthetic_recording(dir, 4, 16, 8);
-    let mcap = dir.join("v.mcap");
-    ok(&["convert", s(&seq), s(&mcap), "--quiet"]);
-    mcap
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
 fn evaluate_args<'a>(mcap: &'a Path, model: &'a str) -> Vec<&'a str> {

@@ -3,21 +3,15 @@
 
 mod common;
 
+use common::{arg as s, kanodo};
+
 use kanodo::recording::GroundTruthSample;
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn kanodo(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).output().expect("the kanodo binary runs")
-}
+use std::process::Output;
 
 fn stderr(out: &Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("temp paths are UTF-8")
 }
 
 /// Unpacks a bundled sequence and returns (folder, its TUM ground truth if bundled).

@@ -4,20 +4,12 @@
 
 mod common;
 
+use common::{arg as s, kanodo_ok as kanodo};
+
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::fs;
 use std::path::Path;
-use std::process::Command;
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("temp paths are UTF-8")
-}
-
-fn kanodo(args: &[&str]) {
-    let out = Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).output().unwrap();
-    assert!(out.status.success(), "kanodo {args:?}: {}", String::from_utf8_lossy(&out.stderr));
-}
 
 /// Every message on a `/kanodo/` topic: (topic, log time, sequence) -> bytes.
 fn annotation_messages(path: &Path) -> BTreeMap<(String, u64, u32), Vec<u8>> {

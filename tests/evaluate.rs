@@ -5,40 +5,14 @@
 
 mod common;
 
+use common::{arg as s, converted_fixture, kanodo_fails as fails, kanodo_ok as ok};
+
 use kanodo::log::{read_recording, validate, LogWriter};
 use serde_json::Value;
 use std::fs;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
+use std::process::Command;
 use std::time::Instant;
-
-fn kanodo(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).output().expect("the kanodo binary runs")
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = kanodo(args);
-    assert!(out.status.success(), "kanodo {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-fn fails(args: &[&str]) -> String {
-    let out = kanodo(args);
-    assert!(!out.status.success(), "kanodo {args:?} should fail");
-    String::from_utf8_lossy(&out.stderr).into_owned()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("temp paths are UTF-8")
-}
-
-/// The real V1_01_easy converted with its TUM ground truth.
-fn real_mcap(dir: &Path) -> PathBuf {
-    let seq = kanodo::fixtures::materialize("V1_01_easy", dir).unwrap();
-    let mcap = dir.join("V1_01_easy.mcap");
-    ok(&["convert", s(&seq), s(&mcap), "--groundtruth", s(&seq.join("groundtruth.tum")), "--quiet"]);
-    mcap
-}
 
 fn summary_json(mcap: &Path) -> Value {
     serde_json::from_str(&ok(&["summary", s(mcap), "--json"])).expect("summary --json is JSON")
@@ -59,7 +33,7 @@ fn assert_near(actual: f64, expected: f64, tolerance: f64, what: &str) {
 #[test]
 fn paper_protocol_on_real_v1_01_easy_meets_the_sanity_anchors() {
     let dir = tempfile::tempdir().unwrap();
-    let mcap = real_mcap(dir.path());
+    let mcap = converted_fixture(dir.path(), "V1_01_easy");
     let original = read_recording(&mcap).unwrap();
     let table =
         ok(&["evaluate", s(&mcap), "--model", "all", "--protocol", "paper", "--max-epochs", "2", "--quiet"]);
@@ -129,9 +103,7 @@ fn paper_protocol_on_real_v1_01_easy_meets_the_sanity_anchors() {
 #[test]
 fn saved_weights_evaluate_zero_shot_and_wrong_architecture_is_refused() {
     let dir = tempfile::tempdir().unwrap();
-    let seq = common::synthetic_recording(dir.path(), 2, 16, 8);
-    let mcap = dir.path().join("train.mcap");
-    ok(&["convert", s(&seq), s(&mcap), "--quiet"]);
+    let mcap = common::converted_synthetic(dir.path(), "train.mcap", 2, 16, 8);
     let weights = dir.path().join("kan.json");
     ok(&[
         "evaluate",
@@ -201,9 +173,7 @@ fn missing_ground_truth_too_few_samples_and_truncated_files_are_clear_errors() {
 fn killed_mid_write_leaves_a_valid_file() {
     let dir = tempfile::tempdir().unwrap();
     // Images make the rewrite long enough to be caught in the middle.
-    let seq = common::synthetic_recording(dir.path(), 120, 752, 480);
-    let mcap = dir.path().join("big.mcap");
-    ok(&["convert", s(&seq), s(&mcap), "--quiet"]);
+    let mcap = common::converted_synthetic(dir.path(), "big.mcap", 120, 752, 480);
     let original = fs::read(&mcap).unwrap();
     let args = ["evaluate", s(&mcap), "--model", "kan", "--max-epochs", "1", "--quiet"];
 

@@ -17,9 +17,7 @@ use std::process::Command;
 
 /// A synthetic recording converted and evaluated with every model (1 epoch).
 fn evaluated_synthetic(dir: &Path) -> PathBuf {
-    let seq = common::synthetic_recording(dir, 40, 8, 8);
-    let mcap = dir.join("synthetic.mcap");
-    ok(&["convert", s(&seq), s(&mcap), "--quiet"]);
+    let mcap = common::converted_synthetic(dir, "synthetic.mcap", 40, 8, 8);
     ok(&["evaluate", s(&mcap), "--max-epochs", "1", "--quiet"]);
     mcap
 }
@@ -123,9 +121,7 @@ fn tum_and_csv_files_hold_every_predictor_in_the_documented_format() {
 #[test]
 fn exporting_a_file_without_an_evaluation_is_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();
-    let seq = common::synthetic_recording(dir.path(), 0, 8, 8);
-    let mcap = dir.path().join("plain.mcap");
-    ok(&["convert", s(&seq), s(&mcap), "--quiet"]);
+    let mcap = common::converted_synthetic(dir.path(), "plain.mcap", 0, 8, 8);
     let tum = dir.path().join("tum");
     let out = kanodo(&["export", s(&mcap), "--tum", s(&tum)]);
     assert!(!out.status.success());
@@ -185,9 +181,7 @@ fn evo_agrees_with_kanodos_ate_and_rte_on_v1_01_easy() {
         return;
     };
     let dir = tempfile::tempdir().unwrap();
-    let seq = kanodo::fixtures::materialize("V1_01_easy", dir.path()).unwrap();
-    let mcap = dir.path().join("V1_01_easy.mcap");
-    ok(&["convert", s(&seq), s(&mcap), "--groundtruth", s(&seq.join("groundtruth.tum")), "--quiet"]);
+    let mcap = common::converted_fixture(dir.path(), "V1_01_easy");
     ok(&["evaluate", s(&mcap), "--max-epochs", "2", "--quiet"]);
     let tum = dir.path().join("tum");
     ok(&["export", s(&mcap), "--tum", s(&tum)]);

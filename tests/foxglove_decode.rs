@@ -44,9 +44,7 @@ fn foxglove_decoders_read_every_message_and_every_layout_path() {
         return;
     };
     let dir = tempfile::tempdir().unwrap();
-    let seq = common::synthetic_recording(dir.path(), 4, 32, 24);
-    let mcap = dir.path().join("foxglove.mcap");
-    kanodo_ok(&["convert", arg(&seq), arg(&mcap), "--quiet"]);
+    let mcap = common::converted_synthetic(dir.path(), "foxglove.mcap", 4, 32, 24);
     kanodo_ok(&["evaluate", arg(&mcap), "--model", "all", "--max-epochs", "1", "--quiet"]);
     let layout = manifest_dir().join("viewers").join("foxglove-layout.json");
 

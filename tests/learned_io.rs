@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{arg as s, converted_fixture as converted, kanodo, kanodo_ok as ok};
+use common::{arg as s, converted_fixture as converted, kanodo_ok as ok};
 use kanodo::dataset::{build_split, DatasetOptions, FeatureSet, Scalers, SplitPlan, Target};
 use kanodo::log::read_recording;
 use serde_json::Value;
@@ -15,9 +15,7 @@ use std::process::Command;
 
 /// The error line of a run that must fail.
 fn fails(args: &[&str]) -> String {
-    let out = kanodo(args);
-    assert!(!out.status.success(), "kanodo {args:?} should fail");
-    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    let stderr = common::kanodo_fails(args);
     assert_eq!(stderr.trim_end().lines().count(), 1, "one line: {stderr}");
     stderr
 }

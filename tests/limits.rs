@@ -6,14 +6,12 @@
 
 mod common;
 
+use common::arg as s;
+
 use std::fs;
 use std::os::unix::process::CommandExt as _;
 use std::path::Path;
 use std::process::{Command, Output};
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("temp paths are UTF-8")
-}
 
 fn kanodo(args: &[&str], file_size_limit: Option<u64>) -> Output {
     let mut command = Command::new(env!("CARGO_BIN_EXE_kanodo"));

@@ -14,13 +14,14 @@
 
 mod common;
 
+use common::{arg as s, kanodo_ok as kanodo};
+
 use kanodo::ingest::IngestOptions;
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, TestCaseError, TestRng, TestRunner};
 use std::fs;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::mpsc;
 use std::time::Duration;
 
@@ -297,22 +298,11 @@ fn camera_index_and_body_yaml() {
     ingest_property("mav0/body.yaml", None);
 }
 
-fn s(p: &Path) -> &str {
-    p.to_str().expect("temp paths are UTF-8")
-}
-
-fn kanodo(args: &[&str]) {
-    let out = Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).output().unwrap();
-    assert!(out.status.success(), "kanodo {args:?}: {}", String::from_utf8_lossy(&out.stderr));
-}
-
 /// A converted and evaluated recording (every record kind kanodo writes:
 /// chunks of each stream, metadata, attachments, the summary) and the KAN and
 /// MLP model files.
 fn evaluated(dir: &Path) -> (PathBuf, [PathBuf; 2]) {
-    let seq = common::synthetic_recording(dir, 3, 16, 8);
-    let mcap = dir.join("v.mcap");
-    kanodo(&["convert", s(&seq), s(&mcap), "--quiet"]);
+    let mcap = common::converted_synthetic(dir, "v.mcap", 3, 16, 8);
     let models = ["mlp", "kan"].map(|m| dir.join(format!("{m}.json")));
     for (name, path) in ["mlp", "kan"].iter().zip(&models) {
         kanodo(&[

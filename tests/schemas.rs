@@ -4,19 +4,10 @@
 
 mod common;
 
+use common::{arg as s, kanodo_ok as kanodo};
+
 use serde_json::Value;
 use std::path::Path;
-use std::process::Command;
-
-fn kanodo(args: &[&str]) -> String {
-    let out = Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).output().expect("the kanodo binary runs");
-    assert!(out.status.success(), "kanodo {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("temp paths are UTF-8")
-}
 
 fn validator(name: &str) -> jsonschema::Validator {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas").join(name);
@@ -32,9 +23,7 @@ fn violations(validator: &jsonschema::Validator, value: &Value) -> Vec<String> {
 #[test]
 fn saved_models_and_summaries_of_a_real_run_conform() {
     let dir = tempfile::tempdir().unwrap();
-    let seq = common::synthetic_recording(dir.path(), 2, 16, 8);
-    let mcap = dir.path().join("run.mcap");
-    kanodo(&["convert", s(&seq), s(&mcap), "--quiet"]);
+    let mcap = common::converted_synthetic(dir.path(), "run.mcap", 2, 16, 8);
     let (model_schema, summary_schema) = (validator("model.schema.json"), validator("summary.schema.json"));
     for model in ["mlp", "kan"] {
         let weights = dir.path().join(format!("{model}.json"));

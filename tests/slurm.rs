@@ -8,6 +8,9 @@
 //! Outside CI, `KANODO_SKIP_SLURM=1` skips it with a message; in CI
 //! (`CI=true`) it always runs and fails if Slurm cannot start.
 
+mod common;
+
+use common::{arg as s, kanodo, kanodo_ok as ok};
 use kanodo::pipeline::ablate::{stored_ablation, Ablation};
 use std::fs;
 use std::net::TcpListener;
@@ -17,20 +20,6 @@ use std::time::{Duration, Instant};
 
 /// The 4-cell grid of both tests (2 windows x 2 models, one epoch each).
 const GRID: [&str; 6] = ["--rates", "50", "--windows", "5,10", "--max-epochs", "1"];
-
-fn kanodo(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).output().expect("the kanodo binary runs")
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = kanodo(args);
-    assert!(out.status.success(), "kanodo {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("temp paths are UTF-8")
-}
 
 /// V1_01_easy converted into `dir` under its own name (the sequence name in
 /// the tables comes from the file).

@@ -10,17 +10,14 @@
 
 mod common;
 
+use common::kanodo_ok as kanodo;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn rerun_venv() -> Option<PathBuf> {
     let venv = PathBuf::from(std::env::var_os("RERUN_VENV")?);
     venv.join("bin").join("rerun").is_file().then_some(venv)
-}
-
-fn kanodo(args: &[&str]) {
-    let out = Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).output().expect("kanodo runs");
-    assert!(out.status.success(), "kanodo {args:?}: {}", String::from_utf8_lossy(&out.stderr));
 }
 
 /// Runs the check script on `mcap`, asserts the archetypes it reported, and
@@ -43,9 +40,7 @@ fn converted_recording_reads_in_rerun_as_the_expected_archetypes() {
         return;
     };
     let dir = tempfile::tempdir().unwrap();
-    let seq = common::synthetic_recording(dir.path(), 4, 32, 24);
-    let mcap = dir.path().join("viewer.mcap");
-    kanodo(&["convert", seq.to_str().unwrap(), mcap.to_str().unwrap(), "--quiet"]);
+    let mcap = common::converted_synthetic(dir.path(), "viewer.mcap", 4, 32, 24);
     let report =
         viewer_check(&venv, &mcap, &["Scalars", "InstancePoses3D", "Transform3D", "EncodedImage", "Pinhole"]);
     for camera in ["cam0", "cam1"] {
@@ -97,9 +92,7 @@ fn foxglove_layout_names_only_topics_the_files_have() {
 
 /// A synthetic recording converted and evaluated with every model (one epoch).
 fn evaluated_recording(dir: &Path) -> PathBuf {
-    let seq = common::synthetic_recording(dir, 4, 32, 24);
-    let mcap = dir.join("layout.mcap");
-    kanodo(&["convert", seq.to_str().unwrap(), mcap.to_str().unwrap(), "--quiet"]);
+    let mcap = common::converted_synthetic(dir, "layout.mcap", 4, 32, 24);
     kanodo(&["evaluate", mcap.to_str().unwrap(), "--model", "all", "--max-epochs", "1", "--quiet"]);
     mcap
 }

@@ -34,6 +34,27 @@ pub fn arg(path: &Path) -> &str {
     path.to_str().expect("temp paths are UTF-8")
 }
 
+/// Runs kanodo, asserts it failed, and returns its stderr.
+pub fn kanodo_fails(args: &[&str]) -> String {
+    let out = kanodo(args);
+    assert!(!out.status.success(), "kanodo {args:?} should fail");
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// A [`synthetic_recording`] converted to `dir/<file_name>`.
+pub fn converted_synthetic(
+    dir: &Path,
+    file_name: &str,
+    frames_per_camera: usize,
+    width: u32,
+    height: u32,
+) -> PathBuf {
+    let seq = synthetic_recording(dir, frames_per_camera, width, height);
+    let mcap = dir.join(file_name);
+    kanodo_ok(&["convert", arg(&seq), arg(&mcap), "--quiet"]);
+    mcap
+}
+
 /// A bundled real sequence converted to MCAP into `dir`, with its TUM ground
 /// truth where it has one (V1_01_easy's ground truth is TUM only).
 pub fn converted_fixture(dir: &Path, sequence: &str) -> PathBuf {
