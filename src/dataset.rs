@@ -872,6 +872,14 @@ pub(crate) mod tests {
 
     /// 200 Hz IMU from t=0 and 200 Hz ground truth from `gt_offset_ns`, moving
     /// along x at 1 m/s.
+    /// Every ground-truth attitude rolled 90 degrees about x.
+    fn roll_90_degrees_about_x(gt: &mut [GroundTruthSample]) {
+        let half = std::f64::consts::FRAC_PI_4;
+        for g in gt {
+            g.orientation_wxyz = [half.cos(), half.sin(), 0.0, 0.0];
+        }
+    }
+
     fn synthetic(n_imu: usize, n_gt: usize, gt_offset_ns: i64) -> (Vec<ImuSample>, Vec<GroundTruthSample>) {
         let imu = (0..n_imu)
             .map(|i| ImuSample {
@@ -1043,11 +1051,8 @@ pub(crate) mod tests {
     #[test]
     fn attitude_and_gravity_aligned_features_use_the_ground_truth_orientation() {
         let (imu, mut gt) = synthetic(200, 200, 0);
-        // Rolled 90 degrees about x: IMU y is world z.
-        let half = std::f64::consts::FRAC_PI_4;
-        for g in &mut gt {
-            g.orientation_wxyz = [half.cos(), half.sin(), 0.0, 0.0];
-        }
+        // IMU y is world z.
+        roll_90_degrees_about_x(&mut gt);
         let base = DatasetOptions { window: 4, ..DatasetOptions::default() };
         let raw = build(&imu, &gt, &base).unwrap();
         let attitude =
@@ -1166,11 +1171,8 @@ pub(crate) mod tests {
     #[test]
     fn body_history_holds_block_means_then_up_at_the_last_sample() {
         let (imu, mut gt) = synthetic(600, 600, 0);
-        // Rolled 90 degrees about x: world up is the IMU's y axis.
-        let half = std::f64::consts::FRAC_PI_4;
-        for g in &mut gt {
-            g.orientation_wxyz = [half.cos(), half.sin(), 0.0, 0.0];
-        }
+        // World up is the IMU's y axis.
+        roll_90_degrees_about_x(&mut gt);
         // 100 ms of history at 200 Hz: 20 samples, 10 blocks of 2.
         let opts = DatasetOptions {
             window: 4,
