@@ -59,19 +59,15 @@ fn drawn(predictors: &[Predictor]) -> Vec<Drawn> {
         .collect()
 }
 
-fn xy(path: &Path, topic: &str) -> Result<Vec<(f64, f64)>> {
-    Ok(log::read_series(path, topic)?
-        .into_iter()
-        .filter(|(_, v)| v.len() >= 2)
-        .map(|(_, v)| (v[0], v[1]))
-        .collect())
+/// The x, y of each position of a path or pose series.
+fn xy(series: &[(i64, Vec<f64>)]) -> Vec<(f64, f64)> {
+    series.iter().filter(|(_, v)| v.len() >= 2).map(|(_, v)| (v[0], v[1])).collect()
 }
 
 /// A scalar series against seconds since its first sample.
-fn over_time(path: &Path, topic: &str) -> Result<Vec<(f64, f64)>> {
-    let series = log::read_series(path, topic)?;
+fn over_time(series: &[(i64, Vec<f64>)]) -> Vec<(f64, f64)> {
     let t0 = series.first().map_or(0, |s| s.0);
-    Ok(series.into_iter().filter_map(|(t, v)| Some(((t - t0) as f64 * 1e-9, *v.first()?))).collect())
+    series.iter().filter_map(|(t, v)| Some(((t - t0) as f64 * 1e-9, *v.first()?))).collect()
 }
 
 fn relative(out_dir: &Path, figure: &Path) -> String {
@@ -101,16 +97,29 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
     );
     write_tables(&mut md, &summary);
 
+    // Every series the figures draw, read in one pass over the file.
+    let truth_path = layout::truth_topic(Truth::Trajectory);
+    let mut topics = vec![truth_path.clone()];
+    for p in &predictors {
+        topics.push(p.topic(Quantity::Trajectory));
+        topics.push(p.topic(Quantity::DpError));
+        topics.extend(Integration::ALL.map(|i| p.topic(Quantity::Drift(i))));
+    }
+    let names: Vec<&str> = topics.iter().map(String::as_str).collect();
+    let stored = log::read_series_of(input, &names)?;
+    // A topic without messages draws as an empty series.
+    let read = |topic: &str| stored.get(topic).map_or(&[][..], Vec::as_slice);
+
     let mut top = vec![Series {
         label: "ground truth".into(),
-        points: xy(input, &layout::truth_topic(Truth::Trajectory))?,
+        points: xy(read(&truth_path)),
         emphasis: true,
         color: 0,
     }];
     for p in &predictors {
         top.push(Series {
             label: p.label.clone(),
-            points: xy(input, &p.topic(Quantity::Trajectory))?,
+            points: xy(read(&p.topic(Quantity::Trajectory))),
             emphasis: p.emphasis(),
             color: p.color,
         });
@@ -128,15 +137,13 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
         let mode = integration.name();
         let series = predictors
             .iter()
-            .map(|p| {
-                Ok(Series {
-                    label: p.label.clone(),
-                    points: over_time(input, &p.topic(Quantity::Drift(integration)))?,
-                    emphasis: p.emphasis(),
-                    color: p.color,
-                })
+            .map(|p| Series {
+                label: p.label.clone(),
+                points: over_time(read(&p.topic(Quantity::Drift(integration)))),
+                emphasis: p.emphasis(),
+                color: p.color,
             })
-            .collect::<Result<Vec<_>>>()?;
+            .collect();
         let chart = LineChart {
             title: format!("{}: cumulative drift, {mode} integration", summary.sequence),
             x_label: "time into the test split [s]".into(),
@@ -149,10 +156,10 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
     let groups = predictors
         .iter()
         .map(|p| {
-            let errors = over_time(input, &p.topic(Quantity::DpError))?.into_iter().map(|(_, e)| e).collect();
-            Ok((p.label.clone(), p.color, errors))
+            let errors = over_time(read(&p.topic(Quantity::DpError))).into_iter().map(|(_, e)| e).collect();
+            (p.label.clone(), p.color, errors)
         })
-        .collect::<Result<Vec<_>>>()?;
+        .collect();
     let hist = Histogram {
         title: format!("{}: |dp error| per test window", summary.sequence),
         x_label: "|dp_hat - dp| [m]".into(),
