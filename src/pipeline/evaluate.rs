@@ -106,14 +106,14 @@ pub(crate) fn prepare_recording(
     prepare_split(logged, path, options, SplitPlan::Study)
 }
 
-/// Builds the windows of a recording read from `path`, split by `plan`, and
-/// fits the linear baseline on its training windows if it has any.
-pub(crate) fn prepare_split(
+/// The windows of a recording read from `path`, split by `plan`; a file
+/// without IMU or ground truth is an error naming what to convert.
+pub(crate) fn windows_of(
     logged: &log::LoggedRecording,
     path: &Path,
     options: &DatasetOptions,
     plan: SplitPlan,
-) -> Result<Prepared> {
+) -> Result<Dataset> {
     if logged.imu.is_empty() {
         bail!("{} has no IMU messages on {} (convert a recording first)", path.display(), log::topics::IMU);
     }
@@ -124,8 +124,19 @@ pub(crate) fn prepare_split(
             log::topics::GROUND_TRUTH_POSE
         );
     }
-    let data = dataset::build_split(&logged.imu, &logged.ground_truth, options, plan)
-        .with_context(|| format!("building windows from {}", path.display()))?;
+    dataset::build_split(&logged.imu, &logged.ground_truth, options, plan)
+        .with_context(|| format!("building windows from {}", path.display()))
+}
+
+/// Builds the windows of a recording read from `path`, split by `plan`, and
+/// fits the linear baseline on its training windows if it has any.
+pub(crate) fn prepare_split(
+    logged: &log::LoggedRecording,
+    path: &Path,
+    options: &DatasetOptions,
+    plan: SplitPlan,
+) -> Result<Prepared> {
+    let data = windows_of(logged, path, options, plan)?;
     let dp_test = eval::rows_from_array(data.test.dp.view())?;
     let positions = data.aligned.positions();
     let t_ns = data.aligned.rows.iter().map(|r| r.imu.t_ns).collect();

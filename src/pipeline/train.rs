@@ -5,6 +5,7 @@
 //! also stores the linear and mean baselines fitted on the same windows, so
 //! `evaluate --weights MODEL.json --split all FILE` judges it zero-shot.
 
+use super::evaluate::windows_of;
 use super::models::{fit_baselines, seeded_path, train_model, TrainOverrides};
 use crate::dataset::{self, AlignedSeries, DatasetOptions, Scalers, SplitPlan, SplitWindows};
 use crate::log;
@@ -97,7 +98,7 @@ fn recorded_rate_hz(imu: &[crate::recording::ImuSample]) -> Option<u32> {
 }
 
 /// One file's windows under `plan`, with its recorded rate checked against the first file's.
-fn windows_of(
+fn file_parts(
     path: &Path,
     options: &DatasetOptions,
     plan: SplitPlan,
@@ -115,14 +116,7 @@ fn windows_of(
         Some(_) => {}
         None => *rate = Some((path.to_path_buf(), recorded)),
     }
-    ensure!(
-        !logged.ground_truth.is_empty(),
-        "{} has no ground truth on {} (convert with --groundtruth FILE)",
-        path.display(),
-        log::topics::GROUND_TRUTH_POSE
-    );
-    let data = dataset::build_split(&logged.imu, &logged.ground_truth, options, plan)
-        .with_context(|| format!("building windows from {}", path.display()))?;
+    let data = windows_of(&logged, path, options, plan)?;
     Ok((data.aligned, data.train, data.val))
 }
 
@@ -149,7 +143,7 @@ pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
     let mut files = Vec::new();
     let mut parts = Vec::new();
     for path in &opts.inputs {
-        let part = windows_of(path, &opts.dataset, train_plan, &mut rate)?;
+        let part = file_parts(path, &opts.dataset, train_plan, &mut rate)?;
         files.push(FileWindows {
             path: path.clone(),
             train_windows: part.1.len(),
@@ -159,7 +153,7 @@ pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
     }
     for path in &opts.val {
         // A validation-only file has no training windows (an empty split).
-        let part = windows_of(path, &opts.dataset, SplitPlan::ValOnly, &mut rate)?;
+        let part = file_parts(path, &opts.dataset, SplitPlan::ValOnly, &mut rate)?;
         files.push(FileWindows { path: path.clone(), train_windows: 0, val_windows: part.2.len() });
         parts.push(part);
     }
