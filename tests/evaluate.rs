@@ -234,3 +234,21 @@ fn demo_runs_the_whole_pipeline_on_the_bundled_recording() {
     let summary = summary_json(&mcap);
     assert_eq!(summary["models"].as_array().unwrap().len(), 2);
 }
+
+/// A summary of another format is refused with the command that writes it
+/// again, not misread.
+#[test]
+fn a_summary_of_another_format_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let mcap = common::converted_synthetic(dir.path(), "v.mcap", 2, 16, 8);
+    ok(&["evaluate", s(&mcap), "--model", "kan", "--max-epochs", "1", "--quiet"]);
+    let mut summary = summary_json(&mcap);
+    summary["format"] = 99.into();
+    kanodo::results::store_document(&mcap, kanodo::results::layout::SUMMARY_NAME, 0, &summary).unwrap();
+    let err = fails(&["summary", s(&mcap)]);
+    let expected = format!(
+        "summary format 99 (this kanodo reads {}); run evaluate again",
+        kanodo::results::SUMMARY_FORMAT
+    );
+    assert!(err.contains(&expected), "{err}");
+}

@@ -19,7 +19,7 @@ use crate::eval::{Baseline, ModeMetrics};
 use crate::log;
 use crate::plots::{self, Heatmap};
 use crate::results::layout::ABLATION_NAME;
-use crate::results::{read_document, store_document, BaselineSummary, ModelKind};
+use crate::results::{read_versioned, store_document, BaselineSummary, ModelKind, Versioned};
 use anyhow::{bail, ensure, Context, Result};
 use rayon::prelude::*;
 use serde::de::DeserializeOwned;
@@ -532,16 +532,14 @@ fn publish(ablation: &Ablation, dir: &Path, recording: &Path, logged: &log::Logg
 
 /// The ablation stored in a file by an earlier `kanodo ablate`, if any.
 pub fn stored_ablation(path: &Path) -> Result<Option<Ablation>> {
-    let Some(ablation) = read_document::<Ablation>(path, ABLATION_NAME)? else {
-        return Ok(None);
+    let kind = Versioned {
+        name: ABLATION_NAME,
+        what: "ablation",
+        format: ABLATION_FORMAT,
+        format_of: |a: &Ablation| a.grid.format,
+        written_by: "ablate",
     };
-    ensure!(
-        ablation.grid.format == ABLATION_FORMAT,
-        "{}: ablation format {} (this kanodo reads {ABLATION_FORMAT}); run ablate again",
-        path.display(),
-        ablation.grid.format
-    );
-    Ok(Some(ablation))
+    read_versioned(path, &kind)
 }
 
 #[cfg(test)]

@@ -4,7 +4,7 @@
 //! extract files. This module is the only one that writes or reads that form.
 
 use crate::log::{self, Annotations};
-use anyhow::{Context, Result};
+use anyhow::{ensure, Context, Result};
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -38,5 +38,35 @@ pub fn read_document<T: DeserializeOwned>(path: &Path, name: &str) -> Result<Opt
         .with_context(|| format!("{}: metadata record {name} has no json field", path.display()))?;
     let document = serde_json::from_str(json)
         .with_context(|| format!("{}: the stored {name} is not readable", path.display()))?;
+    Ok(Some(document))
+}
+
+/// What a document with a format number is and which command writes it.
+pub struct Versioned<T> {
+    /// The document's name in the file.
+    pub name: &'static str,
+    /// What it is, in the error: `summary`, `ablation`.
+    pub what: &'static str,
+    /// The format this kanodo reads, and where the document holds its own.
+    pub format: u32,
+    pub format_of: fn(&T) -> u32,
+    /// The command that writes it again in this kanodo's format.
+    pub written_by: &'static str,
+}
+
+/// [`read_document`], refusing a document of another format than this kanodo reads.
+pub fn read_versioned<T: DeserializeOwned>(path: &Path, kind: &Versioned<T>) -> Result<Option<T>> {
+    let Some(document) = read_document::<T>(path, kind.name)? else {
+        return Ok(None);
+    };
+    let found = (kind.format_of)(&document);
+    ensure!(
+        found == kind.format,
+        "{}: {} format {found} (this kanodo reads {}); run {} again",
+        path.display(),
+        kind.what,
+        kind.format,
+        kind.written_by
+    );
     Ok(Some(document))
 }

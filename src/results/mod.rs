@@ -16,7 +16,7 @@ mod splines;
 mod summary;
 mod writer;
 
-pub use document::{read_document, store_document};
+pub use document::{read_versioned, store_document, Versioned};
 pub use inputs::{input_labels, InputGroup, InputLabel, CHANNEL_NAMES};
 pub use names::{ModelKind, Predictor, Split};
 pub use reader::{evaluated_summary, stored_splines, stored_summary};

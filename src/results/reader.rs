@@ -1,26 +1,24 @@
 //! Reading an evaluated file's results back: the summary, its predictors
 //! and the KAN's spline panel (used by `summary`, `report` and `export`).
 
-use super::document::read_document;
+use super::document::{read_versioned, Versioned};
 use super::layout::{SPLINES_NAME, SUMMARY_NAME};
 use super::splines::SplinePanel;
 use super::summary::{Summary, SUMMARY_FORMAT};
 use crate::log;
-use anyhow::{ensure, Context, Result};
+use anyhow::{Context, Result};
 use std::path::Path;
 
 /// The summary evaluate stored in a file earlier, if any.
 pub fn stored_summary(path: &Path) -> Result<Option<Summary>> {
-    let Some(summary) = read_document::<Summary>(path, SUMMARY_NAME)? else {
-        return Ok(None);
+    let kind = Versioned {
+        name: SUMMARY_NAME,
+        what: "summary",
+        format: SUMMARY_FORMAT,
+        format_of: |s: &Summary| s.format,
+        written_by: "evaluate",
     };
-    ensure!(
-        summary.format == SUMMARY_FORMAT,
-        "{}: summary format {} (this kanodo reads {SUMMARY_FORMAT}); run evaluate again",
-        path.display(),
-        summary.format
-    );
-    Ok(Some(summary))
+    read_versioned(path, &kind)
 }
 
 /// The summary of a file evaluate must have annotated.
