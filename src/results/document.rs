@@ -29,7 +29,7 @@ pub fn store_document<T: Serialize>(path: &Path, name: &str, t_ns: i64, document
 }
 
 /// The document `name` stored in the file at `path`, if it has one.
-pub fn read_document<T: DeserializeOwned>(path: &Path, name: &str) -> Result<Option<T>> {
+fn read_document<T: DeserializeOwned>(path: &Path, name: &str) -> Result<Option<T>> {
     let Some(record) = log::read_metadata(path, name)? else {
         return Ok(None);
     };
@@ -54,7 +54,8 @@ pub struct Versioned<T> {
     pub written_by: &'static str,
 }
 
-/// [`read_document`], refusing a document of another format than this kanodo reads.
+/// The document `kind.name` stored in the file at `path`, if it has one,
+/// refusing one of another format than this kanodo reads.
 pub fn read_versioned<T: DeserializeOwned>(path: &Path, kind: &Versioned<T>) -> Result<Option<T>> {
     let Some(document) = read_document::<T>(path, kind.name)? else {
         return Ok(None);
