@@ -12,6 +12,7 @@
 // The stages, in data-flow order.
 pub mod dataset;
 pub mod eval;
+pub mod fusion;
 pub mod ingest;
 pub mod log;
 pub mod models;

@@ -1,0 +1,457 @@
+//! Drives the [`ErrorStateEkf`] over a recording's aligned samples: the start
+//! (the first true state, or a still start without any truth), the gyro and
+//! accelerometer biases of a still period, propagation at every IMU sample
+//! and a velocity update every [`UPDATE_PERIOD_S`].
+//!
+//! The velocity source is a callback, so this stage knows nothing of models:
+//! it hands the callback the filter's attitude history and gets back the
+//! body-frame velocity at that sample (see `pipeline::evaluate`).
+
+use super::ekf::{
+    Covariance, ErrorStateEkf, ImuNoiseModel, NominalState, ACCEL_BIAS, ATTITUDE, GYRO_BIAS, POSITION,
+    VELOCITY,
+};
+use crate::dataset::AlignedSeries;
+use crate::eval::GRAVITY_M_S2;
+use anyhow::{bail, ensure, Context, Result};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+
+/// Seconds between two velocity updates: 20 Hz, about AirIO's rate (one
+/// every 9 IMU samples). The network's outputs at neighbouring samples see
+/// almost the same window, so their errors are far from independent, and
+/// fusing each of them would count one error many times.
+pub const UPDATE_PERIOD_S: f64 = 0.05;
+/// Length of the blocks whose means a still period is judged by [s].
+const STILL_BLOCK_S: f64 = 0.1;
+/// Largest spread (standard deviation over blocks, worst axis) of the gyro's
+/// and the accelerometer's block means in a still period. Rotors shake the
+/// IMU even on the ground (per-sample spreads of 0.1-1 m/s² on EuRoC), but
+/// their block means stay put: 0.0005-0.005 rad/s and 0.007-0.05 m/s² over
+/// the still starts of the bundled flights, 0.07-0.35 rad/s where they move.
+const STILL_GYRO_SPREAD: f64 = 0.01;
+const STILL_ACCEL_SPREAD: f64 = 0.1;
+/// The shortest still period whose mean is trusted as a bias [s].
+const SHORTEST_STILL_S: f64 = 0.5;
+/// What `--init rest` needs still at the start [s].
+pub const REST_START_S: f64 = 1.0;
+
+/// How the filter starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FilterInit {
+    /// From the true pose and velocity at the first test sample (AirIO's start).
+    Truth,
+    /// From a still start: roll and pitch from the mean accelerometer, yaw 0,
+    /// velocity 0; no ground truth at all (the path is placed on the truth
+    /// afterwards, for the metrics only).
+    Rest,
+}
+
+impl FilterInit {
+    pub const ALL: [FilterInit; 2] = [FilterInit::Truth, FilterInit::Rest];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            FilterInit::Truth => "truth",
+            FilterInit::Rest => "rest",
+        }
+    }
+}
+
+crate::named::spelled_by_name!(FilterInit, "filter start");
+
+/// A still period at the start of the recording and what it says.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StillStart {
+    /// Aligned samples `0..samples` are still.
+    pub samples: usize,
+    pub seconds: f64,
+    /// The mean gyro over the period [rad/s].
+    pub gyro_bias: Vector3<f64>,
+    /// The mean accelerometer over the period [m/s²].
+    pub mean_accel: Vector3<f64>,
+}
+
+/// How still the first blocks of a recording are: the spread of the gyro's
+/// and the accelerometer's block means over `0..samples`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stillness {
+    pub gyro_spread: f64,
+    pub accel_spread: f64,
+}
+
+impl Stillness {
+    fn is_still(&self) -> bool {
+        self.gyro_spread < STILL_GYRO_SPREAD && self.accel_spread < STILL_ACCEL_SPREAD
+    }
+}
+
+fn block_samples(rate_hz: u32) -> usize {
+    ((STILL_BLOCK_S * f64::from(rate_hz)).round() as usize).max(1)
+}
+
+/// The spread of the block means over the first `blocks` blocks.
+fn stillness(aligned: &AlignedSeries, block: usize, blocks: usize) -> Stillness {
+    let means: Vec<(Vector3<f64>, Vector3<f64>)> = (0..blocks)
+        .map(|b| {
+            let rows = &aligned.rows[b * block..(b + 1) * block];
+            let sum = rows.iter().fold((Vector3::zeros(), Vector3::zeros()), |(g, a), r| {
+                (g + Vector3::from(r.imu.gyro), a + Vector3::from(r.imu.accel))
+            });
+            (sum.0 / block as f64, sum.1 / block as f64)
+        })
+        .collect();
+    let spread = |pick: fn(&(Vector3<f64>, Vector3<f64>)) -> Vector3<f64>| {
+        let mean = means.iter().map(pick).sum::<Vector3<f64>>() / means.len() as f64;
+        let var =
+            means.iter().map(|m| (pick(m) - mean).map(|v| v * v)).sum::<Vector3<f64>>() / means.len() as f64;
+        var.max().sqrt()
+    };
+    Stillness { gyro_spread: spread(|m| m.0), accel_spread: spread(|m| m.1) }
+}
+
+/// The longest still period starting at aligned sample 0 and ending by
+/// `limit` (the filter's first sample, so that nothing after the start is
+/// used), if it lasts at least [`SHORTEST_STILL_S`].
+pub fn still_start(aligned: &AlignedSeries, rate_hz: u32, limit: usize) -> Option<StillStart> {
+    let block = block_samples(rate_hz);
+    let most = limit.min(aligned.len()) / block;
+    let mut blocks = 0;
+    while blocks < most && stillness(aligned, block, blocks + 1).is_still() {
+        blocks += 1;
+    }
+    let samples = blocks * block;
+    let seconds = samples as f64 / f64::from(rate_hz);
+    if seconds + 1e-9 < SHORTEST_STILL_S {
+        return None;
+    }
+    let rows = &aligned.rows[..samples];
+    let mean = |pick: fn(&crate::recording::ImuSample) -> [f64; 3]| {
+        rows.iter().map(|r| Vector3::from(pick(&r.imu))).sum::<Vector3<f64>>() / samples as f64
+    };
+    Some(StillStart { samples, seconds, gyro_bias: mean(|s| s.gyro), mean_accel: mean(|s| s.accel) })
+}
+
+/// What the filter ran with, for the summary.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FusionSettings {
+    pub init: FilterInit,
+    pub noise: ImuNoiseModel,
+    /// The measurement variance of each body axis [(m/s)²].
+    pub velocity_variance: [f64; 3],
+}
+
+/// The filter's output over aligned samples `first..`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FusedRun {
+    pub first: usize,
+    /// The state at each aligned sample from `first` on.
+    pub states: Vec<NominalState>,
+    /// The position's 1σ per world axis at each of those samples [m].
+    pub position_sigma: Vec<[f64; 3]>,
+    /// The aligned samples where a velocity update was made.
+    pub updates: Vec<usize>,
+    /// The mean normalised innovation squared of the updates (3 for a
+    /// consistent filter); `None` without updates.
+    pub mean_nis: Option<f64>,
+    pub still: Option<StillStart>,
+}
+
+impl FusedRun {
+    /// The state at aligned sample `i` (at least `first`).
+    pub fn at(&self, i: usize) -> &NominalState {
+        &self.states[i - self.first]
+    }
+}
+
+/// The filter's attitude history, as the velocity callback reads it.
+pub struct AttitudeHistory<'a> {
+    first: usize,
+    states: &'a [NominalState],
+}
+
+impl AttitudeHistory<'_> {
+    /// IMU to world at aligned sample `i`; samples before the start read the
+    /// starting attitude (the filter knows nothing earlier).
+    pub fn at(&self, i: usize) -> UnitQuaternion<f64> {
+        // `states` holds at least the start, and the callback is asked only
+        // for samples up to the current one.
+        self.states[i.saturating_sub(self.first).min(self.states.len() - 1)].attitude
+    }
+}
+
+/// The body velocity [m/s] at an aligned sample, given the filter's attitudes so far.
+pub type VelocitySource<'a> = dyn FnMut(usize, &AttitudeHistory) -> Result<[f64; 3]> + 'a;
+
+fn imu_of(aligned: &AlignedSeries, i: usize) -> (Vector3<f64>, Vector3<f64>) {
+    let imu = &aligned.rows[i].imu;
+    (Vector3::from(imu.gyro), Vector3::from(imu.accel))
+}
+
+fn true_attitude(wxyz: [f64; 4]) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_quaternion(Quaternion::new(wxyz[0], wxyz[1], wxyz[2], wxyz[3]))
+}
+
+/// The true world velocity at aligned sample `i`: the ground truth's own
+/// where it has one, else the central difference of its positions.
+fn true_velocity(aligned: &AlignedSeries, i: usize) -> Vector3<f64> {
+    if let Some(v) = aligned.rows[i].truth.velocity {
+        return Vector3::from(v);
+    }
+    let (before, after) = (i.saturating_sub(1), (i + 1).min(aligned.len() - 1));
+    let dt = (aligned.rows[after].imu.t_ns - aligned.rows[before].imu.t_ns) as f64 * 1e-9;
+    let dp = Vector3::from(aligned.rows[after].truth.position)
+        - Vector3::from(aligned.rows[before].truth.position);
+    if dt > 0.0 {
+        dp / dt
+    } else {
+        Vector3::zeros()
+    }
+}
+
+/// The attitude whose "up" is along the mean specific force at rest, yaw 0.
+fn level_attitude(mean_accel: &Vector3<f64>) -> Result<UnitQuaternion<f64>> {
+    let up = mean_accel.try_normalize(1e-6).context("the accelerometer reads nothing at rest")?;
+    // The rotation taking the IMU's up to the world's +z, then without yaw.
+    let tilt = UnitQuaternion::rotation_between(&up, &Vector3::z()).unwrap_or_else(UnitQuaternion::identity);
+    let (roll, pitch, _) = tilt.euler_angles();
+    Ok(UnitQuaternion::from_euler_angles(roll, pitch, 0.0))
+}
+
+fn diagonal(blocks: [(usize, [f64; 3]); 5]) -> Covariance {
+    let mut p = Covariance::zeros();
+    for (at, sigma) in blocks {
+        for (i, s) in sigma.iter().enumerate() {
+            p[(at + i, at + i)] = s * s;
+        }
+    }
+    p
+}
+
+/// The samples `--init rest` needs still: its first second, and at least up
+/// to the filter's start (where velocity 0 is assumed).
+/// Rounded up to whole blocks, which is how still periods are measured.
+fn rest_samples(first: usize, rate_hz: u32) -> usize {
+    let block = block_samples(rate_hz);
+    ((REST_START_S * f64::from(rate_hz)).round() as usize).max(first).div_ceil(block) * block
+}
+
+/// The starting state and covariance at aligned sample `first`.
+fn start(
+    aligned: &AlignedSeries,
+    first: usize,
+    rate_hz: u32,
+    init: FilterInit,
+    still: Option<StillStart>,
+) -> Result<(NominalState, Covariance)> {
+    let gravity_in =
+        |attitude: &UnitQuaternion<f64>| attitude.inverse() * Vector3::new(0.0, 0.0, GRAVITY_M_S2);
+    match init {
+        FilterInit::Truth => {
+            let truth = &aligned.rows[first].truth;
+            let attitude = true_attitude(truth.orientation_wxyz);
+            // The accelerometer bias is observable at rest only where the
+            // attitude at rest is known: when the still period lasts up to
+            let accel_bias =
+                still.filter(|s| s.samples >= first).map(|s| s.mean_accel - gravity_in(&attitude));
+            let state = NominalState {
+                attitude,
+                velocity: true_velocity(aligned, first),
+                position: Vector3::from(truth.position),
+                gyro_bias: still.map(|s| s.gyro_bias).unwrap_or_else(Vector3::zeros),
+                accel_bias: accel_bias.unwrap_or_else(Vector3::zeros),
+            };
+            let gyro_sigma = if still.is_some() { 0.002 } else { 0.05 };
+            let accel_sigma = if accel_bias.is_some() { 0.02 } else { 0.2 };
+            let p = diagonal([
+                (ATTITUDE, [0.01; 3]),
+                (VELOCITY, [0.05; 3]),
+                (POSITION, [0.01; 3]),
+                (GYRO_BIAS, [gyro_sigma; 3]),
+                (ACCEL_BIAS, [accel_sigma; 3]),
+            ]);
+            Ok((state, p))
+        }
+        FilterInit::Rest => {
+            let needed = rest_samples(first, rate_hz);
+            let Some(still) = still.filter(|s| s.samples >= needed) else {
+                let block = block_samples(rate_hz);
+                let measured =
+                    stillness(aligned, block, (needed.div_ceil(block)).min(aligned.len() / block).max(1));
+                bail!(
+                    "--init rest needs the recording to start still for {:.2} s, but it moves: the spread of \
+                     its {STILL_BLOCK_S} s gyro means is {:.4} rad/s (still: below {STILL_GYRO_SPREAD}) and of \
+                     its accelerometer means {:.3} m/s² (still: below {STILL_ACCEL_SPREAD})",
+                    needed as f64 / f64::from(rate_hz),
+                    measured.gyro_spread,
+                    measured.accel_spread
+                );
+            };
+            let state = NominalState {
+                attitude: level_attitude(&still.mean_accel)?,
+                velocity: Vector3::zeros(),
+                position: Vector3::zeros(),
+                gyro_bias: still.gyro_bias,
+                accel_bias: Vector3::zeros(),
+            };
+            // Yaw 0 defines the filter's world frame, so it is known exactly;
+            // roll and pitch from the accelerometer carry its bias.
+            let p = diagonal([
+                (ATTITUDE, [0.02, 0.02, 1e-3]),
+                (VELOCITY, [0.01; 3]),
+                (POSITION, [1e-3; 3]),
+                (GYRO_BIAS, [0.002; 3]),
+                (ACCEL_BIAS, [0.2; 3]),
+            ]);
+            Ok((state, p))
+        }
+    }
+}
+
+/// Runs the filter from aligned sample `first` to the last one. With a
+/// `velocity` source it is updated every [`UPDATE_PERIOD_S`] from sample
+/// `first_update` on; without one it integrates the IMU alone.
+pub fn run(
+    aligned: &AlignedSeries,
+    rate_hz: u32,
+    first: usize,
+    first_update: usize,
+    settings: &FusionSettings,
+    mut velocity: Option<&mut VelocitySource>,
+) -> Result<FusedRun> {
+    ensure!(first + 1 < aligned.len(), "the filter needs at least two samples after its start");
+    // Nothing after the start goes into the biases, except for a rest start,
+    // which is told the first second is still.
+    let limit = match settings.init {
+        FilterInit::Truth => first.max(1),
+        FilterInit::Rest => rest_samples(first, rate_hz),
+    };
+    let still = still_start(aligned, rate_hz, limit);
+    let (state, covariance) = start(aligned, first, rate_hz, settings.init, still)?;
+    let mut filter = ErrorStateEkf::new(state, covariance, settings.noise.checked()?);
+    let every = ((UPDATE_PERIOD_S * f64::from(rate_hz)).round() as usize).max(1);
+    let variance = Vector3::from(settings.velocity_variance);
+    let mut states = vec![filter.state];
+    let mut position_sigma = vec![filter.position_sigma()];
+    let mut updates = Vec::new();
+    let mut nis_sum = 0.0;
+    for i in first + 1..aligned.len() {
+        let dt = (aligned.rows[i].imu.t_ns - aligned.rows[i - 1].imu.t_ns) as f64 * 1e-9;
+        ensure!(
+            dt > 0.0,
+            "IMU timestamps must increase: aligned samples {} and {i} are at {} ns",
+            i - 1,
+            aligned.rows[i].imu.t_ns
+        );
+        let (g0, a0) = imu_of(aligned, i - 1);
+        let (g1, a1) = imu_of(aligned, i);
+        filter.propagate(&((g0 + g1) * 0.5), &((a0 + a1) * 0.5), dt);
+        states.push(filter.state);
+        if let Some(source) = velocity.as_mut() {
+            if i >= first_update && (i - first) % every == 0 {
+                let history = AttitudeHistory { first, states: &states };
+                let measured = Vector3::from(source(i, &history)?);
+                let innovation = filter
+                    .update_body_velocity(&measured, &variance)
+                    .with_context(|| format!("the velocity update at aligned sample {i}"))?;
+                nis_sum += innovation.normalized_squared;
+                updates.push(i);
+                // The sample's state is the updated one.
+                *states.last_mut().expect("pushed above") = filter.state;
+            }
+        }
+        position_sigma.push(filter.position_sigma());
+    }
+    let mean_nis = (!updates.is_empty()).then(|| nis_sum / updates.len() as f64);
+    Ok(FusedRun { first, states, position_sigma, updates, mean_nis, still })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::AlignedSample;
+    use crate::recording::{GroundTruthSample, ImuSample};
+
+    /// `n` samples at 200 Hz of a level IMU at rest, then moving (a rocking
+    /// gyro) after `still` samples; biases added to the readings.
+    fn resting(n: usize, still: usize, gyro_bias: [f64; 3]) -> AlignedSeries {
+        let rows = (0..n)
+            .map(|i| {
+                let t = i as f64 / 200.0;
+                let rock = if i < still { 0.0 } else { 0.5 * (6.0 * t).sin() };
+                // Rotor shake: a fast oscillation whose block means vanish.
+                let shake = 0.3 * (2.0 * std::f64::consts::PI * 50.0 * t).sin();
+                AlignedSample {
+                    imu: ImuSample {
+                        t_ns: (i as i64) * 5_000_000,
+                        gyro: [gyro_bias[0] + rock, gyro_bias[1], gyro_bias[2]],
+                        accel: [shake, 0.0, GRAVITY_M_S2],
+                    },
+                    truth: GroundTruthSample {
+                        t_ns: (i as i64) * 5_000_000,
+                        position: [0.0; 3],
+                        orientation_wxyz: [1.0, 0.0, 0.0, 0.0],
+                        velocity: None,
+                        gyro_bias: None,
+                        accel_bias: None,
+                    },
+                }
+            })
+            .collect();
+        AlignedSeries { rows }
+    }
+
+    #[test]
+    fn a_still_start_gives_the_gyro_bias_and_ends_where_motion_begins() {
+        let bias = [-0.002, 0.02, 0.08];
+        let aligned = resting(2000, 300, bias);
+        let still = still_start(&aligned, 200, 1000).unwrap();
+        // Blocks of 20 samples: the still ones are 0..300, and the block that
+        // holds the first rocking samples may still pass.
+        assert!((300..=320).contains(&still.samples), "{still:?}");
+        assert!((still.gyro_bias - Vector3::from(bias)).norm() < 0.01, "{still:?}");
+        // Never past the limit (the filter's start).
+        assert_eq!(still_start(&aligned, 200, 200).unwrap().samples, 200);
+        // Too short to trust.
+        assert!(still_start(&resting(2000, 60, bias), 200, 1000).is_none());
+    }
+
+    #[test]
+    fn a_rest_start_refuses_a_moving_recording_with_what_it_measured() {
+        let settings = FusionSettings {
+            init: FilterInit::Rest,
+            noise: crate::fusion::ekf::tests::EUROC_NOISE,
+            velocity_variance: [0.01; 3],
+        };
+        let err = run(&resting(1000, 0, [0.0; 3]), 200, 210, 211, &settings, None).unwrap_err().to_string();
+        assert!(err.contains("--init rest") && err.contains("rad/s") && err.contains("m/s²"), "{err}");
+        // Still long enough: roll and pitch level, velocity zero, the gyro bias measured.
+        let run = run(&resting(1000, 600, [0.01, 0.0, 0.0]), 200, 210, 211, &settings, None).unwrap();
+        let start = run.states[0];
+        assert!(start.attitude.angle() < 1e-9 && start.velocity == Vector3::zeros());
+        assert!((start.gyro_bias.x - 0.01).abs() < 1e-3, "{start:?}");
+    }
+
+    #[test]
+    fn the_velocity_source_is_asked_every_update_period_with_the_filters_attitude() {
+        let settings = FusionSettings {
+            init: FilterInit::Truth,
+            noise: crate::fusion::ekf::tests::EUROC_NOISE,
+            velocity_variance: [0.01; 3],
+        };
+        let aligned = resting(1000, 1000, [0.0; 3]);
+        let mut asked = Vec::new();
+        let mut source = |i: usize, history: &AttitudeHistory| -> Result<[f64; 3]> {
+            asked.push(i);
+            assert!(history.at(i).angle() < 0.01);
+            Ok([0.0; 3])
+        };
+        let run = run(&aligned, 200, 100, 105, &settings, Some(&mut source)).unwrap();
+        assert_eq!(asked.first(), Some(&110));
+        assert!(asked.windows(2).all(|w| w[1] - w[0] == 10));
+        assert_eq!(run.updates, asked);
+        assert_eq!(run.states.len(), 900);
+        // At rest with zero velocity measured, the filter stays put.
+        assert!(run.states.last().unwrap().position.norm() < 0.01, "{:?}", run.states.last());
+        assert!(run.mean_nis.is_some());
+    }
+}
