@@ -705,9 +705,8 @@ fn imu_to_world(wxyz: [f64; 4]) -> UnitQuaternion<f64> {
     UnitQuaternion::from_quaternion(Quaternion::new(wxyz[0], wxyz[1], wxyz[2], wxyz[3]))
 }
 
-/// A sample's channels in the world frame.
-fn world_channels(sample: &ImuSample, wxyz: [f64; 4]) -> [f64; CHANNELS] {
-    let r = imu_to_world(wxyz);
+/// A sample's channels in the world frame, `r` its IMU to world.
+fn world_channels(sample: &ImuSample, r: UnitQuaternion<f64>) -> [f64; CHANNELS] {
     let gyro = r * Vector3::from(sample.gyro);
     let accel = r * Vector3::from(sample.accel);
     [gyro.x, gyro.y, gyro.z, accel.x, accel.y, accel.z]
@@ -716,25 +715,58 @@ fn world_channels(sample: &ImuSample, wxyz: [f64; 4]) -> [f64; CHANNELS] {
 /// Extra features giving the direction of "up" in the IMU frame.
 const UP_FEATURES: usize = 3;
 
-/// World up (+z, against gravity) seen from the IMU at aligned sample `i`.
-fn up_in_imu(aligned: &AlignedSeries, i: usize) -> Vector3<f64> {
-    imu_to_world(aligned.rows[i].truth.orientation_wxyz).inverse() * Vector3::z()
+/// IMU to world at an aligned sample: the ground truth's, or an estimate's.
+pub type AttitudeAt<'a> = dyn Fn(usize) -> UnitQuaternion<f64> + 'a;
+
+/// The ground truth's attitude at each aligned sample.
+fn true_attitudes(aligned: &AlignedSeries) -> impl Fn(usize) -> UnitQuaternion<f64> + '_ {
+    |i| imu_to_world(aligned.rows[i].truth.orientation_wxyz)
 }
 
-/// Fills `row` with the features of the window starting at `start`.
-fn fill_features(aligned: &AlignedSeries, start: usize, opts: &DatasetOptions, row: &mut [f64]) {
+/// World up (+z, against gravity) seen from the IMU with attitude `r`.
+fn up_in_imu(r: UnitQuaternion<f64>) -> Vector3<f64> {
+    r.inverse() * Vector3::z()
+}
+
+/// The features of the window ending at aligned sample `end`, with the
+/// attitudes of `attitude` (an estimator's, such as a filter's) in place of
+/// the ground truth's: what a model reads when no truth is at hand.
+pub fn features_ending_at(
+    aligned: &AlignedSeries,
+    end: usize,
+    opts: &DatasetOptions,
+    attitude: &AttitudeAt,
+) -> Result<Vec<f64>> {
+    let first = (end + 1).checked_sub(opts.window).filter(|&s| s >= opts.lookback() && end < aligned.len());
+    let Some(start) = first else {
+        bail!("no window of {} samples with its history ends at aligned sample {end}", opts.window);
+    };
+    let mut row = vec![0.0; opts.feature_count()];
+    fill_features(aligned, start, opts, attitude, &mut row);
+    Ok(row)
+}
+
+/// Fills `row` with the features of the window starting at `start`, its
+/// attitudes read from `attitude`.
+fn fill_features(
+    aligned: &AlignedSeries,
+    start: usize,
+    opts: &DatasetOptions,
+    attitude: &AttitudeAt,
+    row: &mut [f64],
+) {
     let window = opts.window;
     for (j, sample) in aligned.rows[start..start + window].iter().enumerate() {
         let channels = match opts.features {
             FeatureSet::Raw | FeatureSet::Attitude | FeatureSet::BodyHistory => imu_channels(&sample.imu),
-            FeatureSet::GravityAligned => world_channels(&sample.imu, sample.truth.orientation_wxyz),
+            FeatureSet::GravityAligned => world_channels(&sample.imu, attitude(start + j)),
         };
         row[j * CHANNELS..(j + 1) * CHANNELS].copy_from_slice(&channels);
     }
     let tail = &mut row[CHANNELS * window..];
     match opts.features {
         FeatureSet::Raw | FeatureSet::GravityAligned => {}
-        FeatureSet::Attitude => tail.copy_from_slice(up_in_imu(aligned, start).as_slice()),
+        FeatureSet::Attitude => tail.copy_from_slice(up_in_imu(attitude(start)).as_slice()),
         FeatureSet::BodyHistory => {
             let block = opts.history_block();
             let end = start + window;
@@ -750,7 +782,7 @@ fn fill_features(aligned: &AlignedSeries, start: usize, opts: &DatasetOptions, r
                     tail[b * CHANNELS + c] = s / block as f64;
                 }
             }
-            tail[CHANNELS * HISTORY_BLOCKS..].copy_from_slice(up_in_imu(aligned, end - 1).as_slice());
+            tail[CHANNELS * HISTORY_BLOCKS..].copy_from_slice(up_in_imu(attitude(end - 1)).as_slice());
         }
     }
 }
@@ -804,9 +836,11 @@ fn feature_rows(
     opts: &DatasetOptions,
 ) -> Array2<f64> {
     let mut features = Array2::<f64>::zeros((starts.len(), opts.feature_count()));
+    let truth = true_attitudes(aligned);
     for (mut row, start) in features.rows_mut().into_iter().zip(starts) {
         // A freshly allocated row is contiguous.
-        fill_features(aligned, start, opts, row.as_slice_mut().expect("rows of a standard-layout array"));
+        let row = row.as_slice_mut().expect("rows of a standard-layout array");
+        fill_features(aligned, start, opts, &truth, row);
     }
     features
 }

@@ -5,6 +5,7 @@ use anyhow::Context as _;
 use clap::{Parser, Subcommand};
 use kanodo::bench::{run_bench, BenchOptions};
 use kanodo::dataset::{Alignment, DatasetOptions, FeatureSet, Target};
+use kanodo::fusion::{FilterInit, ImuNoiseModel};
 use kanodo::ingest::{IngestOptions, Selection, Stream, StreamChoice, TimeBound};
 use kanodo::pipeline::ablate::{ablate, ablate_shard, merge, AblateOptions, AblationSettings, Shard};
 use kanodo::pipeline::convert::{convert, ConvertOptions};
@@ -12,6 +13,7 @@ use kanodo::pipeline::crosseval::{crosseval, CrossEvalOptions};
 use kanodo::pipeline::demo::{run_demo, DemoOptions};
 use kanodo::pipeline::evaluate::{evaluate, EvalSplit, EvaluateOptions};
 use kanodo::pipeline::export::{export, ExportOptions};
+use kanodo::pipeline::fuse::{self, FuseOptions};
 use kanodo::pipeline::models::{ModelSource, TrainOverrides};
 use kanodo::pipeline::study_report::{report, ReportOptions};
 use kanodo::pipeline::train::{train_command, TrainCommandOptions};
@@ -393,6 +395,50 @@ struct EvaluateArgs {
     /// Write the annotated file here instead of updating FILE.
     #[arg(long, value_name = "FILE")]
     out: Option<PathBuf>,
+    /// Also fuse each model's body velocity with the IMU in an error-state EKF that carries its
+    /// own attitude (fed to the network), with no ground truth after the start; adds the
+    /// rows <model>_ekf and imu_ekf (the IMU alone in the same filter). Needs --target
+    /// body-velocity.
+    #[arg(long, value_enum)]
+    fuse: Option<FuseArg>,
+    /// How the filter starts: from the true state at the first test sample, or from rest (the
+    /// recording's first second still; roll and pitch from the accelerometer, yaw 0, velocity 0;
+    /// needs --split all).
+    #[arg(long, value_enum, default_value_t = InitArg(FilterInit::Truth), requires = "fuse")]
+    init: InitArg,
+    /// The IMU noise model, in place of the file's imu0/sensor.yaml: gyroscope and
+    /// accelerometer noise densities, then their random walks (Kalibr's units).
+    #[arg(long, value_name = "G,A,GW,AW", value_parser = fuse::parse_imu_noise, requires = "fuse")]
+    imu_noise: Option<ImuNoiseModel>,
+}
+
+/// The filters `--fuse` can run.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum FuseArg {
+    /// The 15-state error-state EKF (AirIO's filter).
+    Ekf,
+}
+
+/// `--init`'s values: [`FilterInit`]'s names.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+struct InitArg(FilterInit);
+
+impl clap::ValueEnum for InitArg {
+    fn value_variants<'a>() -> &'a [Self] {
+        static VARIANTS: std::sync::LazyLock<Vec<InitArg>> =
+            std::sync::LazyLock::new(|| FilterInit::ALL.iter().map(|&init| InitArg(init)).collect());
+        &VARIANTS
+    }
+
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        Some(clap::builder::PossibleValue::new(self.0.name()))
+    }
+}
+
+impl std::fmt::Display for InitArg {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.0.name())
+    }
 }
 
 impl EvaluateArgs {
@@ -413,6 +459,7 @@ impl EvaluateArgs {
             input: self.file,
             output: self.out,
             save_model: self.save_model,
+            fuse: self.fuse.map(|FuseArg::Ekf| FuseOptions { init: self.init.0, imu_noise: self.imu_noise }),
             quiet,
         }
     }

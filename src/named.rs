@@ -68,6 +68,8 @@ mod tests {
         round_trips(&ModelKind::ALL, |k| k.name());
         round_trips(&Baseline::ALL, |b| b.name());
         round_trips(&Integration::ALL, |i| i.name());
+        round_trips(&crate::fusion::Fused::ALL, |f| f.name());
+        round_trips(&crate::fusion::FilterInit::ALL, |i| i.name());
     }
 
     #[test]

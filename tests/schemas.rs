@@ -9,16 +9,7 @@ use common::{arg as s, kanodo_ok as kanodo};
 use serde_json::Value;
 use std::path::Path;
 
-fn validator(name: &str) -> jsonschema::Validator {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas").join(name);
-    let schema: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-    jsonschema::meta::validate(&schema).unwrap_or_else(|e| panic!("{name} is not a valid JSON Schema: {e}"));
-    jsonschema::draft202012::new(&schema).unwrap()
-}
-
-fn violations(validator: &jsonschema::Validator, value: &Value) -> Vec<String> {
-    validator.iter_errors(value).map(|e| format!("{}: {e}", e.instance_path())).collect()
-}
+use common::{schema_validator as validator, schema_violations as violations};
 
 #[test]
 fn saved_models_and_summaries_of_a_real_run_conform() {

@@ -15,10 +15,12 @@
 //! overlap by W-1 samples, which counts each displacement about W-1 times and
 //! therefore drifts even for perfect predictions.
 
+mod attitude;
 mod baselines;
 mod odometry;
 mod tum;
 
+pub use attitude::{attitude_error_deg, attitude_metrics, AttitudeMetrics};
 pub use baselines::{dead_reckoning, mean_displacement, zero_motion, Baseline, GRAVITY_M_S2};
 pub use odometry::{absolute_trajectory_error, relative_trajectory_error, steps_spanning};
 pub use tum::write_tum;

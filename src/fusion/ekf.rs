@@ -59,7 +59,7 @@ pub const ACCEL_BIAS: usize = 12;
 
 /// The IMU's noise model: Kalibr's continuous-time white-noise densities
 /// and bias random walks (`imu0/sensor.yaml`).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ImuNoiseModel {
     /// `gyroscope_noise_density` [rad/s/√Hz].
     pub gyro_noise_density: f64,
@@ -520,17 +520,16 @@ pub(crate) mod tests {
             let cholesky = p0.cholesky().expect("a diagonal prior with positive entries");
             let start_error = cholesky.l() * ErrorState::from_fn(|_, _| gauss());
             let mut filter = ErrorStateEkf::new(truth0.inject(&start_error), p0, assumed);
-            let mut reading =
-                |t: f64, gb: &Vector3<f64>, ab: &Vector3<f64>, gauss: &mut dyn FnMut() -> f64| {
-                    let (gyro, accel) = SmoothFlight::imu(t);
-                    let white = |density: f64, gauss: &mut dyn FnMut() -> f64| {
-                        Vector3::new(gauss(), gauss(), gauss()) * (density / dt.sqrt())
-                    };
-                    (
-                        gyro + gb + white(noise.gyro_noise_density, gauss),
-                        accel + ab + white(noise.accel_noise_density, gauss),
-                    )
+            let reading = |t: f64, gb: &Vector3<f64>, ab: &Vector3<f64>, gauss: &mut dyn FnMut() -> f64| {
+                let (gyro, accel) = SmoothFlight::imu(t);
+                let white = |density: f64, gauss: &mut dyn FnMut() -> f64| {
+                    Vector3::new(gauss(), gauss(), gauss()) * (density / dt.sqrt())
                 };
+                (
+                    gyro + gb + white(noise.gyro_noise_density, gauss),
+                    accel + ab + white(noise.accel_noise_density, gauss),
+                )
+            };
             let mut previous = reading(0.0, &gyro_bias, &accel_bias, &mut gauss);
             for k in 1..=seconds * RATE_HZ as usize {
                 let t = k as f64 * dt;

@@ -4,7 +4,41 @@
 //! feeding the network the filter's own attitude.
 
 pub mod ekf;
+pub mod measurement;
 pub mod run;
 
 pub use ekf::ImuNoiseModel;
 pub use run::{run, AttitudeHistory, FilterInit, FusedRun, FusionSettings, StillStart};
+
+use crate::models::ModelKind;
+
+/// What the filter fuses with the IMU: a model's body velocity, or nothing
+/// (pure strapdown in the same filter, the baseline a fused model must beat).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Fused {
+    Model(ModelKind),
+    ImuOnly,
+}
+
+impl Fused {
+    pub const ALL: [Fused; 3] = [Fused::Model(ModelKind::Mlp), Fused::Model(ModelKind::Kan), Fused::ImuOnly];
+
+    /// The name in summaries, tables, exported file names and topics.
+    pub fn name(self) -> &'static str {
+        match self {
+            Fused::Model(ModelKind::Mlp) => "mlp_ekf",
+            Fused::Model(ModelKind::Kan) => "kan_ekf",
+            Fused::ImuOnly => "imu_ekf",
+        }
+    }
+
+    /// The model whose velocity it fuses, if any.
+    pub fn model(self) -> Option<ModelKind> {
+        match self {
+            Fused::Model(kind) => Some(kind),
+            Fused::ImuOnly => None,
+        }
+    }
+}
+
+crate::named::spelled_by_name!(Fused, "fused predictor");

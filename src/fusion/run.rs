@@ -154,6 +154,8 @@ pub struct FusedRun {
     /// consistent filter); `None` without updates.
     pub mean_nis: Option<f64>,
     pub still: Option<StillStart>,
+    /// Whether the accelerometer bias started at the still period's mean.
+    pub accel_bias_from_still: bool,
 }
 
 impl FusedRun {
@@ -235,14 +237,15 @@ fn rest_samples(first: usize, rate_hz: u32) -> usize {
     ((REST_START_S * f64::from(rate_hz)).round() as usize).max(first).div_ceil(block) * block
 }
 
-/// The starting state and covariance at aligned sample `first`.
+/// The starting state and covariance at aligned sample `first`, and whether
+/// the accelerometer bias came from the still start.
 fn start(
     aligned: &AlignedSeries,
     first: usize,
     rate_hz: u32,
     init: FilterInit,
     still: Option<StillStart>,
-) -> Result<(NominalState, Covariance)> {
+) -> Result<(NominalState, Covariance, bool)> {
     let gravity_in =
         |attitude: &UnitQuaternion<f64>| attitude.inverse() * Vector3::new(0.0, 0.0, GRAVITY_M_S2);
     match init {
@@ -269,7 +272,7 @@ fn start(
                 (GYRO_BIAS, [gyro_sigma; 3]),
                 (ACCEL_BIAS, [accel_sigma; 3]),
             ]);
-            Ok((state, p))
+            Ok((state, p, accel_bias.is_some()))
         }
         FilterInit::Rest => {
             let needed = rest_samples(first, rate_hz);
@@ -302,7 +305,7 @@ fn start(
                 (GYRO_BIAS, [0.002; 3]),
                 (ACCEL_BIAS, [0.2; 3]),
             ]);
-            Ok((state, p))
+            Ok((state, p, false))
         }
     }
 }
@@ -326,7 +329,7 @@ pub fn run(
         FilterInit::Rest => rest_samples(first, rate_hz),
     };
     let still = still_start(aligned, rate_hz, limit);
-    let (state, covariance) = start(aligned, first, rate_hz, settings.init, still)?;
+    let (state, covariance, accel_bias_from_still) = start(aligned, first, rate_hz, settings.init, still)?;
     let mut filter = ErrorStateEkf::new(state, covariance, settings.noise.checked()?);
     let every = ((UPDATE_PERIOD_S * f64::from(rate_hz)).round() as usize).max(1);
     let variance = Vector3::from(settings.velocity_variance);
@@ -362,7 +365,7 @@ pub fn run(
         position_sigma.push(filter.position_sigma());
     }
     let mean_nis = (!updates.is_empty()).then(|| nis_sum / updates.len() as f64);
-    Ok(FusedRun { first, states, position_sigma, updates, mean_nis, still })
+    Ok(FusedRun { first, states, position_sigma, updates, mean_nis, still, accel_bias_from_still })
 }
 
 #[cfg(test)]

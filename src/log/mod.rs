@@ -35,8 +35,8 @@ mod writer;
 pub use annotate::{annotate, Annotations};
 pub use info::{info, ChannelInfo, FileInfo};
 pub use reader::{
-    read_attachment, read_images, read_metadata, read_recording, read_series, read_series_of, validate,
-    LoggedFrame, LoggedRecording,
+    read_attachment, read_images, read_metadata, read_pose_attitudes, read_recording, read_series,
+    read_series_of, validate, LoggedFrame, LoggedRecording,
 };
 pub use sink::FileSpan;
 pub use writer::{LogWriter, WriteStats};

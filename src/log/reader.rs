@@ -382,6 +382,22 @@ pub fn read_series(path: &Path, topic: &str) -> Result<Series> {
     Ok(read_series_of(path, &[topic])?.remove(topic).unwrap_or_default())
 }
 
+/// The orientation (x, y, z, w) of every `foxglove.PoseInFrame` on `topic`, with its log time.
+pub fn read_pose_attitudes(path: &Path, topic: &str) -> Result<Vec<(i64, [f64; 4])>> {
+    let mut file = McapFile::open(path)?;
+    let display = path.display().to_string();
+    let mut out = Vec::new();
+    file.for_each_message(Some(&[topic]), |channel, header, data, _| {
+        let t_ns = i64::try_from(header.log_time)
+            .with_context(|| format!("{display}: log time {} beyond i64", header.log_time))?;
+        let context = || format!("{display}: decoding the pose on {} at {t_ns} ns", channel.topic);
+        let message = PoseInFrame::decode(data).with_context(context)?;
+        out.push((t_ns, pose_parts(message.pose.as_ref()).with_context(context)?.1));
+        Ok(())
+    })?;
+    Ok(out)
+}
+
 /// [`read_series`] of several topics in one pass over the file, by topic (a
 /// topic without messages is absent).
 pub fn read_series_of(path: &Path, topics: &[&str]) -> Result<BTreeMap<String, Series>> {

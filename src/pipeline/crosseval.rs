@@ -119,6 +119,7 @@ pub fn crosseval(opts: &CrossEvalOptions) -> Result<CrossEval> {
             save_model,
             dataset: opts.dataset.clone(),
             split: EvalSplit::Test,
+            fuse: None,
             quiet: opts.quiet,
         })
     };

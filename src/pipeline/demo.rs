@@ -50,6 +50,7 @@ pub fn run_demo(opts: &DemoOptions) -> Result<String> {
         save_model: None,
         dataset: DatasetOptions { alignment: opts.alignment, ..DatasetOptions::default() },
         split: EvalSplit::Test,
+        fuse: None,
         quiet: opts.quiet,
     })?;
     let mut text = String::new();

@@ -3,6 +3,7 @@
 //! trajectories, drift and baselines on the test split, and write all of it
 //! back into the file with a summary.
 
+use super::fuse::{self, FuseOptions};
 use super::models::{fit_baselines, load_matching, seeded_path, train_model, ModelSource, TrainOverrides};
 use crate::dataset::{
     self, Dataset, DatasetOptions, FeatureSet, Scalers, SplitPlan, SplitPrediction, SplitWindows,
@@ -34,6 +35,8 @@ pub struct EvaluateOptions {
     pub dataset: DatasetOptions,
     /// Which windows are the test: the study's tail, or the whole file.
     pub split: EvalSplit,
+    /// `--fuse ekf`: each model's velocity fused with the IMU as well.
+    pub fuse: Option<FuseOptions>,
     pub quiet: bool,
 }
 
@@ -90,7 +93,7 @@ impl Prepared {
     }
 
     /// Everything the test windows say about one predictor's output, once.
-    fn assess(&self, prediction: Prediction) -> Result<Assessment> {
+    pub(crate) fn assess(&self, prediction: Prediction) -> Result<Assessment> {
         let truth = self.data.test.target.view();
         let velocity = prediction.velocity.as_ref().map(|v| Velocities { predicted: v.view(), truth });
         eval::assess(&self.test_windows()?, prediction.dp, velocity)
@@ -190,10 +193,10 @@ fn obtain(
 }
 
 /// A predictor's test-window output as the metrics take it.
-struct Prediction {
-    dp: Vec<[f64; 3]>,
+pub(crate) struct Prediction {
+    pub(crate) dp: Vec<[f64; 3]>,
     /// Body velocity at each window's last sample (velocity targets).
-    velocity: Option<Array2<f64>>,
+    pub(crate) velocity: Option<Array2<f64>>,
 }
 
 impl Prediction {
@@ -323,6 +326,13 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
             SplitPlan::TestOnly
         }
     };
+    let noise = match &opts.fuse {
+        Some(fuse) => {
+            fuse::check(opts.dataset.target, fuse, plan == SplitPlan::TestOnly)?;
+            Some(fuse::imu_noise(&opts.input, fuse.imu_noise)?)
+        }
+        None => None,
+    };
     let mut prepared = prepare_split(&log::read_recording(&opts.input)?, &opts.input, &opts.dataset, plan)?;
     // Every seed's model, loaded or trained, before any baseline: a loaded
     // model brings the baselines fitted on its own training windows.
@@ -378,14 +388,34 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
             .iter()
             .map(|(b, assessment)| baseline_summary(&prepared, *b, assessment))
             .collect(),
+        fused: Vec::new(),
     };
     // Earlier models stay in the summary when they were evaluated on the same
-    // windows; otherwise their annotations go too.
+    // windows; otherwise their annotations go too. So do earlier filters of
+    // the models not evaluated now (the IMU-only one is a baseline, replaced).
     let mut replaced = Replaced::Shared(&opts.models);
     match stored_summary(&opts.input)? {
-        Some(old) if old.same_protocol(&summary) => summary.models = old.models,
+        Some(old) if old.same_protocol(&summary) => {
+            summary.models = old.models;
+            summary.fused = old
+                .fused
+                .into_iter()
+                .filter(|f| f.name.model().is_some_and(|kind| !opts.models.contains(&kind)))
+                .collect();
+        }
         Some(_) => replaced = Replaced::Everything,
         None => {}
+    }
+    if let (Some(fuse), Some(noise)) = (&opts.fuse, noise) {
+        let mut models: Vec<(ModelKind, u64, &mut TrainedModel)> =
+            runs.iter_mut().map(|(kind, seed, (model, _))| (*kind, *seed, model)).collect();
+        let fused = fuse::fuse_all(&prepared, &mut models, fuse, noise)?;
+        for (name, assessment, channels) in &fused.annotated {
+            writer.filter(*name, &prepared.data.test.start, assessment, channels);
+        }
+        for row in fused.rows {
+            summary.upsert_fused(row);
+        }
     }
 
     for &kind in &opts.models {

@@ -155,31 +155,57 @@ fn export_tum(input: &Path, summary: &Summary, predictors: &[Predictor], dir: &P
 
     let mut files = Vec::new();
     let truth_positions: Vec<[f64; 3]> = truth.points.iter().map(|(_, p)| *p).collect();
-    let mut write_trajectory = |name: &str, note: &str, positions: &[[f64; 3]]| -> Result<()> {
-        let poses: Vec<(i64, [f64; 3], [f64; 4])> =
-            times.iter().zip(positions).zip(&attitudes).map(|((&t, &p), &q)| (t, p, q)).collect();
-        let path = dir.join(format!("{name}.tum"));
-        atomic::write_file(&path, |w| {
-            writeln!(w, "{about}\n# {name}: {note}\n{columns}")?;
-            write_tum(w, &poses)
-        })?;
-        files.push(path);
-        Ok(())
-    };
+    let mut write_trajectory =
+        |name: &str, note: &str, positions: &[[f64; 3]], attitudes: &[[f64; 4]]| -> Result<()> {
+            let poses: Vec<(i64, [f64; 3], [f64; 4])> =
+                times.iter().zip(positions).zip(attitudes).map(|((&t, &p), &q)| (t, p, q)).collect();
+            let path = dir.join(format!("{name}.tum"));
+            atomic::write_file(&path, |w| {
+                writeln!(w, "{about}\n# {name}: {note}\n{columns}")?;
+                write_tum(w, &poses)
+            })?;
+            files.push(path);
+            Ok(())
+        };
     write_trajectory(
         GROUND_TRUTH_NAME,
         "the true position at each chained point, attitude from /groundtruth/pose (slerp at that time)",
         &truth_positions,
+        &attitudes,
     )?;
     for (predictor, estimate) in predictors.iter().zip(&estimates) {
         let positions: Vec<[f64; 3]> = estimate.points.iter().map(|(_, p)| *p).collect();
-        write_trajectory(
-            predictor.name(),
-            "positions from the chained dp; it predicts no attitude, so the attitude is the ground truth's at that time",
-            &positions,
-        )?;
+        match predictor {
+            Predictor::Fused(_) => {
+                let own = filter_attitudes(input, *predictor, &times)?;
+                write_trajectory(
+                    predictor.name(),
+                    "the filter's own path and attitude (no ground truth after its start)",
+                    &positions,
+                    &own,
+                )?;
+            }
+            Predictor::Model(_) | Predictor::Baseline(_) => write_trajectory(
+                predictor.name(),
+                "positions from the chained dp; it predicts no attitude, so the attitude is the ground truth's at that time",
+                &positions,
+                &attitudes,
+            )?,
+        }
     }
     Ok(files)
+}
+
+/// A filter's attitude at each chained point, read from its pose topic.
+fn filter_attitudes(input: &Path, predictor: Predictor, times: &[i64]) -> Result<Vec<[f64; 4]>> {
+    let topic = layout::topic(predictor, Quantity::Pose);
+    let poses = log::read_pose_attitudes(input, &topic)?;
+    ensure!(
+        poses.len() == times.len() && poses.iter().zip(times).all(|((t, _), want)| t == want),
+        "{}: {topic} does not hold one pose per chained point; evaluate the file again",
+        input.display()
+    );
+    Ok(poses.into_iter().map(|(_, q)| q).collect())
 }
 
 fn same_times(input: &Path, reference: &Xyz, other: &Xyz) -> Result<()> {

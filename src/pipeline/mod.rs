@@ -8,6 +8,7 @@ pub mod crosseval;
 pub mod demo;
 pub mod evaluate;
 pub mod export;
+pub mod fuse;
 pub mod models;
 pub mod study_report;
 pub mod train;

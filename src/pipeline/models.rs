@@ -5,6 +5,7 @@
 
 use crate::dataset::{DatasetOptions, SplitWindows};
 use crate::eval;
+use crate::fusion::{measurement::correlation_inflation, run::UPDATE_PERIOD_S};
 use crate::models::{Architecture, ModelKind, Ridge};
 use crate::train::{self, Design, StoredBaselines, TrainOptions, TrainedModel, TrainingSet};
 use anyhow::{bail, Context, Result};
@@ -99,14 +100,33 @@ pub fn train_model(
     };
     let report = train::train(model.as_mut(), TrainingSet { base, ..data }, &options, &mut |p| bar.show(p))?;
     crate::interrupt::check()?;
-    Ok(TrainedModel {
+    let mut trained = TrainedModel {
         model,
         scalers: data.scalers.clone(),
         dataset: dataset.clone(),
         training: options,
         report,
         baselines: Some(baselines.clone()),
-    })
+    };
+    if !dataset.target.is_world_dp() && !data.val.is_empty() {
+        let (mse, inflation) = velocity_errors(&mut trained, data.val)?;
+        trained.report.val_velocity_mse = Some(mse);
+        trained.report.val_velocity_inflation = Some(inflation);
+    }
+    Ok(trained)
+}
+
+/// The mean squared error per velocity axis of `model` on `windows`, and
+/// its inflation for the filter's update period (`fusion::measurement`).
+fn velocity_errors(model: &mut TrainedModel, windows: &SplitWindows) -> Result<([f64; 3], [f64; 3])> {
+    let predicted = model.predict_targets(windows.features.view())?;
+    let n = windows.len() as f64;
+    let lag = ((UPDATE_PERIOD_S * f64::from(model.dataset.rate_hz)).round() as usize).max(1);
+    let errors: Vec<Vec<f64>> =
+        (0..3).map(|axis| (&predicted.column(axis) - &windows.target.column(axis)).to_vec()).collect();
+    let mse = std::array::from_fn(|axis| errors[axis].iter().map(|e| e * e).sum::<f64>() / n);
+    let inflation = std::array::from_fn(|axis| correlation_inflation(&errors[axis], &windows.start, lag));
+    Ok((mse, inflation))
 }
 
 #[cfg(test)]

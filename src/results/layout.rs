@@ -4,7 +4,7 @@
 //! (checked by `tests/viewers.rs` against [`evaluated_topics`]) read the same.
 
 use super::inputs::{InputGroup, InputLabel};
-use super::names::{ModelKind, Predictor, Split};
+use super::names::{Fused, ModelKind, Predictor, Split};
 use super::splines::SplinePanel;
 use super::summary::Summary;
 use crate::eval::Integration;
@@ -47,7 +47,19 @@ pub enum Quantity<'a> {
     TrajectoryPoints,
     /// One first-layer edge function group of the KAN.
     Spline(&'a InputLabel),
+    /// A filter's 1σ of the position per world axis [m], at each update.
+    PositionSigma,
+    /// A filter's gyro bias estimate [rad/s], at each update.
+    GyroBias,
+    /// A filter's accelerometer bias estimate [m/s²], at each update.
+    AccelBias,
+    /// A filter's attitude error against the truth, `[roll/pitch, yaw]` [deg], at each update.
+    AttitudeError,
 }
+
+/// What only a filter's predictor carries, beside the quantities of every predictor.
+pub const FILTER_QUANTITIES: [Quantity<'static>; 4] =
+    [Quantity::PositionSigma, Quantity::GyroBias, Quantity::AccelBias, Quantity::AttitudeError];
 
 /// What a ground-truth topic carries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -64,6 +76,9 @@ fn predictor_prefix(predictor: Predictor) -> String {
     match predictor {
         Predictor::Model(kind) => format!("{TOPIC_ROOT}/{}", kind.name()),
         Predictor::Baseline(baseline) => format!("{TOPIC_ROOT}/baseline/{}", baseline.name()),
+        // Pure IMU integration is a baseline, replaced with the others.
+        Predictor::Fused(Fused::ImuOnly) => format!("{TOPIC_ROOT}/baseline/{}", Fused::ImuOnly.name()),
+        Predictor::Fused(fused) => format!("{TOPIC_ROOT}/{}", fused.name()),
     }
 }
 
@@ -95,6 +110,10 @@ pub fn topic(predictor: Predictor, quantity: Quantity) -> String {
             InputGroup::History => format!("{prefix}/spline/{}/block{:02}", label.channel, label.sample),
             InputGroup::Up => format!("{prefix}/spline/{}", label.channel),
         },
+        Quantity::PositionSigma => format!("{prefix}/position_sigma"),
+        Quantity::GyroBias => format!("{prefix}/gyro_bias"),
+        Quantity::AccelBias => format!("{prefix}/accel_bias"),
+        Quantity::AttitudeError => format!("{prefix}/attitude_error"),
     }
 }
 
@@ -121,8 +140,9 @@ pub fn frame(predictor: Predictor) -> String {
 /// What one evaluation replaces of an earlier one's topics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Replaced<'a> {
-    /// The ground truth, the baselines, the summary and these models: the
-    /// earlier models stay (their windows were the same).
+    /// The ground truth, the baselines, the summary and these models with
+    /// the filters fusing them: the earlier models stay (their windows were
+    /// the same).
     Shared(&'a [ModelKind]),
     /// Every result topic (the earlier results came from other windows).
     Everything,
@@ -134,7 +154,10 @@ pub fn replaced_prefixes(replaced: Replaced) -> Vec<String> {
         Replaced::Everything => vec![format!("{TOPIC_ROOT}/")],
         Replaced::Shared(models) => [truth_prefix(), format!("{TOPIC_ROOT}/baseline"), summary_topic()]
             .into_iter()
-            .chain(models.iter().map(|&kind| format!("{}/", predictor_prefix(Predictor::Model(kind)))))
+            .chain(models.iter().flat_map(|&kind| {
+                [Predictor::Model(kind), Predictor::Fused(Fused::Model(kind))]
+                    .map(|p| format!("{}/", predictor_prefix(p)))
+            }))
             .collect(),
     }
 }
@@ -170,8 +193,12 @@ pub fn evaluated_topics(summary: &Summary, panel: Option<&SplinePanel>) -> Resul
         quantities.extend(Integration::ALL.map(Quantity::Drift));
         let written = predictor.dp_splits().iter().filter(|s| splits.contains(s));
         quantities.extend(written.map(|&s| Quantity::DpPred(s)));
-        if let (Predictor::Model(ModelKind::Kan), Some(panel)) = (predictor, panel) {
-            quantities.extend(panel.inputs.iter().map(|input| Quantity::Spline(&input.label)));
+        match (predictor, panel) {
+            (Predictor::Model(ModelKind::Kan), Some(panel)) => {
+                quantities.extend(panel.inputs.iter().map(|input| Quantity::Spline(&input.label)))
+            }
+            (Predictor::Fused(_), _) => quantities.extend(FILTER_QUANTITIES),
+            _ => {}
         }
         topics.extend(quantities.into_iter().map(|q| topic(predictor, q)));
     }
@@ -202,12 +229,30 @@ mod tests {
         let up = InputLabel { channel: "up_z".into(), sample: 0, group: InputGroup::Up };
         assert_eq!(topic(kan, Quantity::Spline(&up)), "/kanodo/kan/spline/up_z");
         assert_eq!(model_attachment(ModelKind::Mlp), "kanodo.mlp.model.json");
+        // A filter fusing a model has topics of its own; the IMU alone in it is a baseline.
+        let kan_ekf = Predictor::Fused(Fused::Model(ModelKind::Kan));
+        assert_eq!(topic(kan_ekf, Quantity::Pose), "/kanodo/kan_ekf/pose");
+        assert_eq!(topic(kan_ekf, Quantity::PositionSigma), "/kanodo/kan_ekf/position_sigma");
+        assert_eq!(topic(kan_ekf, Quantity::AttitudeError), "/kanodo/kan_ekf/attitude_error");
+        let imu_ekf = Predictor::Fused(Fused::ImuOnly);
+        assert_eq!(topic(imu_ekf, Quantity::GyroBias), "/kanodo/baseline/imu_ekf/gyro_bias");
+        assert_eq!(frame(kan_ekf), "kanodo_kan_ekf");
     }
 
     #[test]
     fn a_new_evaluation_replaces_the_shared_topics_and_its_own_models() {
         let prefixes = replaced_prefixes(Replaced::Shared(&[ModelKind::Kan]));
-        assert_eq!(prefixes, ["/kanodo/groundtruth", "/kanodo/baseline", "/kanodo/summary", "/kanodo/kan/"]);
+        // A model's filter goes with the model: it fused the model being replaced.
+        assert_eq!(
+            prefixes,
+            [
+                "/kanodo/groundtruth",
+                "/kanodo/baseline",
+                "/kanodo/summary",
+                "/kanodo/kan/",
+                "/kanodo/kan_ekf/"
+            ]
+        );
         assert_eq!(replaced_prefixes(Replaced::Everything), ["/kanodo/"]);
     }
 }

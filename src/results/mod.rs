@@ -18,11 +18,11 @@ mod writer;
 
 pub use document::{read_versioned, store_document, Versioned};
 pub use inputs::{input_labels, InputGroup, InputLabel, CHANNEL_NAMES};
-pub use names::{ModelKind, Predictor, Split};
+pub use names::{Fused, ModelKind, Predictor, Split};
 pub use reader::{evaluated_summary, stored_splines, stored_summary};
 pub use splines::{SplineInput, SplinePanel};
 pub use summary::{
-    study_comparison, BaselineSummary, MetricPick, ModelSummary, ParamCounts, SeedRun, Splits, Spread,
-    Summary, TrainingSummary, SUMMARY_FORMAT,
+    study_comparison, BaselineSummary, FilterSummary, FusedSeedRun, FusedSummary, MetricPick, ModelSummary,
+    ParamCounts, SeedRun, Splits, Spread, Summary, TrainingSummary, SUMMARY_FORMAT,
 };
-pub use writer::{ResultsWriter, Timeline};
+pub use writer::{FilterChannels, ResultsWriter, Timeline};

@@ -5,13 +5,16 @@
 //! types.
 
 use crate::eval::Baseline;
+pub use crate::fusion::Fused;
 pub use crate::models::ModelKind;
 
-/// Anything that predicts a window's dp: a trained model or a baseline.
+/// Anything that predicts a window's dp: a trained model, a baseline, or
+/// the EKF fusing the IMU with a model (or with nothing).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Predictor {
     Model(ModelKind),
     Baseline(Baseline),
+    Fused(Fused),
 }
 
 impl Predictor {
@@ -20,6 +23,7 @@ impl Predictor {
         match self {
             Predictor::Model(kind) => kind.name(),
             Predictor::Baseline(baseline) => baseline.name(),
+            Predictor::Fused(fused) => fused.name(),
         }
     }
 
@@ -29,6 +33,7 @@ impl Predictor {
         match self {
             Predictor::Model(kind) => kind.name().to_string(),
             Predictor::Baseline(baseline) => format!("baseline {}", baseline.name()),
+            Predictor::Fused(fused) => format!("filter {}", fused.name()),
         }
     }
 
@@ -38,7 +43,7 @@ impl Predictor {
     pub fn dp_splits(self) -> &'static [Split] {
         match self {
             Predictor::Model(_) => &Split::ALL,
-            Predictor::Baseline(_) => &[Split::Test],
+            Predictor::Baseline(_) | Predictor::Fused(_) => &[Split::Test],
         }
     }
 

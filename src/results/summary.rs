@@ -2,9 +2,10 @@
 //! `kanodo summary --json`) and the table laid out like the study's Table 2,
 //! with the baselines beside the models.
 
-use super::names::{ModelKind, Predictor};
+use super::names::{Fused, ModelKind, Predictor};
 use crate::dataset::{FeatureSet, Target};
-use crate::eval::{Baseline, Integration, ModeMetrics};
+use crate::eval::{AttitudeMetrics, Baseline, Integration, ModeMetrics};
+use crate::fusion::{FilterInit, ImuNoiseModel};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 
@@ -34,6 +35,65 @@ pub struct Summary {
     pub splits: Splits,
     pub models: Vec<ModelSummary>,
     pub baselines: Vec<BaselineSummary>,
+    /// The error-state EKF's rows (`--fuse ekf`): the IMU fused with each
+    /// model's velocity, and with nothing (`imu_ekf`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub fused: Vec<FusedSummary>,
+}
+
+/// How a filter ran, the same for every seed.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct FilterSummary {
+    pub init: FilterInit,
+    /// The IMU noise model of its propagation.
+    pub imu_noise: ImuNoiseModel,
+    /// The velocity updates' rate [Hz] (none for `imu_ekf`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub update_hz: Option<f64>,
+    /// The measurement variance per body axis [(m/s)²]: the model's mean
+    /// squared velocity error on its validation windows (the first seed's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocity_variance: Option<[f64; 3]>,
+    /// The still period at the start of the recording the biases came from [s].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub still_start_s: Option<f64>,
+    /// Whether the gyro bias started at the still period's mean (else 0).
+    pub gyro_bias_from_still: bool,
+    /// Whether the accelerometer bias did (possible only where the attitude at rest is known).
+    pub accel_bias_from_still: bool,
+}
+
+/// One filter's row: its test metrics, attitude errors and, per seed, both.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct FusedSummary {
+    pub name: Fused,
+    pub filter: FilterSummary,
+    /// The mean over `seeds` when there are several.
+    pub metrics: ModeMetrics,
+    pub attitude: AttitudeMetrics,
+    /// The mean normalised innovation squared of the velocity updates (3 for
+    /// a consistent filter), the mean over seeds; absent without updates.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mean_nis: Option<f64>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub seeds: Vec<FusedSeedRun>,
+}
+
+/// One seed's filter result.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct FusedSeedRun {
+    pub seed: u64,
+    pub metrics: ModeMetrics,
+    pub attitude: AttitudeMetrics,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mean_nis: Option<f64>,
+}
+
+impl FusedSummary {
+    /// A metric over this filter's seeds (its single run when only one ran).
+    pub fn spread(&self, pick: MetricPick) -> Option<Spread> {
+        spread_over(&self.metrics, self.seeds.iter().map(|s| &s.metrics), pick)
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -124,12 +184,21 @@ impl Spread {
 impl ModelSummary {
     /// A metric over this model's seeds (its single run when only one seed ran).
     pub fn spread(&self, pick: MetricPick) -> Option<Spread> {
-        if self.seeds.is_empty() {
-            return pick(&self.metrics).map(|v| Spread { mean: v, std: 0.0 });
-        }
-        let values: Option<Vec<f64>> = self.seeds.iter().map(|s| pick(&s.metrics)).collect();
-        Spread::of(&values?)
+        spread_over(&self.metrics, self.seeds.iter().map(|s| &s.metrics), pick)
     }
+}
+
+/// A metric over the runs of several seeds, or the one run `single` when there are none.
+fn spread_over<'a>(
+    single: &ModeMetrics,
+    seeds: impl ExactSizeIterator<Item = &'a ModeMetrics>,
+    pick: MetricPick,
+) -> Option<Spread> {
+    if seeds.len() == 0 {
+        return pick(single).map(|v| Spread { mean: v, std: 0.0 });
+    }
+    let values: Option<Vec<f64>> = seeds.map(pick).collect();
+    Spread::of(&values?)
 }
 
 /// Picks one metric out of a predictor's metrics, if it has it.
@@ -156,16 +225,19 @@ impl Summary {
     pub fn predictors(&self) -> Vec<Predictor> {
         let models = self.models.iter().map(|m| Predictor::Model(m.name));
         let baselines = self.baselines.iter().map(|b| Predictor::Baseline(b.name));
-        models.chain(baselines).collect()
+        let fused = self.fused.iter().map(|f| Predictor::Fused(f.name));
+        models.chain(baselines).chain(fused).collect()
     }
 
     /// Puts `model` in place of an earlier result of the same name, keeping
     /// the order models were first added in.
     pub fn upsert_model(&mut self, model: ModelSummary) {
-        match self.models.iter_mut().find(|m| m.name == model.name) {
-            Some(slot) => *slot = model,
-            None => self.models.push(model),
-        }
+        upsert(&mut self.models, model, |a, b| a.name == b.name);
+    }
+
+    /// Puts a filter's row in place of an earlier one of the same name.
+    pub fn upsert_fused(&mut self, fused: FusedSummary) {
+        upsert(&mut self.fused, fused, |a, b| a.name == b.name);
     }
 
     /// Whether both summaries describe the same windows, so their model rows
@@ -336,6 +408,83 @@ impl Summary {
             }
         }
         let _ = write!(out, "{}", self.comparisons());
+        let _ = write!(out, "{}", self.fused_table());
+        out
+    }
+
+    /// The filters' rows, and whether each fused model beats the IMU alone
+    /// in the same filter and zero motion; empty without `--fuse`.
+    fn fused_table(&self) -> String {
+        let mut out = String::new();
+        let Some(first) = self.fused.first() else { return out };
+        let f = &first.filter;
+        let start = match f.init {
+            FilterInit::Truth => "from the true state at the first test sample".to_string(),
+            FilterInit::Rest => "from rest (roll and pitch from the accelerometer, yaw 0, velocity 0; the path is placed on the true position and heading at the start for the metrics only)".to_string(),
+        };
+        let still = match f.still_start_s {
+            Some(s) => format!(
+                "gyro bias{} from the {s:.2} s still start",
+                if f.accel_bias_from_still { " and accelerometer bias" } else { "" }
+            ),
+            None => "biases start at 0 (the recording does not start still)".to_string(),
+        };
+        let _ = writeln!(
+            out,
+            "\nfused with the IMU (error-state EKF, started {start}; {still}; no ground truth after the start)"
+        );
+        let _ = writeln!(
+            out,
+            "{:<16} {:>13} {:>13} {:>13} {:>13} {:>11} {:>9} {:>11} {:>7}",
+            "filter", "ATE m", "RTE1s m", "RTE5s m", "vel m/s", "tilt deg", "yaw deg", "yaw deg/min", "NIS"
+        );
+        let cell = |s: Option<Spread>, decimals| s.map_or("-".to_string(), |s| s.cell(decimals));
+        for row in &self.fused {
+            let a = &row.attitude;
+            let _ = writeln!(
+                out,
+                "{:<16} {:>13} {:>13} {:>13} {:>13} {:>11.2} {:>9.2} {:>11.2} {:>7}",
+                row.name.name(),
+                cell(row.spread(|m| m.chained.ate_m), 3),
+                cell(row.spread(|m| m.chained.rte_1s_m), 3),
+                cell(row.spread(|m| m.chained.rte_5s_m), 3),
+                cell(row.spread(|m| m.velocity_rmse_mps), 3),
+                a.roll_pitch_rmse_deg,
+                a.yaw_rmse_deg,
+                a.yaw_drift_deg_per_min,
+                row.mean_nis.map_or("-".to_string(), |n| format!("{n:.2}"))
+            );
+        }
+        let imu = self.fused.iter().find(|r| r.name == Fused::ImuOnly);
+        let zero = self.baselines.iter().find(|b| b.name == Baseline::Zero);
+        let ate: MetricPick = |m| m.chained.ate_m;
+        let rte5: MetricPick = |m| m.chained.rte_5s_m;
+        for row in self.fused.iter().filter(|r| r.name != Fused::ImuOnly) {
+            let mut rivals: Vec<(String, &str, MetricPick, Option<Spread>)> = Vec::new();
+            if let Some(imu) = imu {
+                rivals.push((imu.name.to_string(), "ATE", ate, imu.spread(ate)));
+                rivals.push((imu.name.to_string(), "RTE(5 s)", rte5, imu.spread(rte5)));
+            }
+            if let Some(zero) = zero {
+                let point = rte5(&zero.metrics).map(|v| Spread { mean: v, std: 0.0 });
+                rivals.push((zero.name.to_string(), "RTE(5 s)", rte5, point));
+            }
+            let lines: Vec<String> = rivals
+                .into_iter()
+                .filter_map(|(rival, metric, pick, theirs)| {
+                    let (ours, theirs) = (row.spread(pick)?, theirs?);
+                    let word = match ours.below(&theirs) {
+                        Some(true) => "beats",
+                        Some(false) => "does not beat",
+                        None => "is not distinguishable from (intervals overlap)",
+                    };
+                    Some(format!("{word} {rival} on {metric} ({} vs {})", ours.cell(3), theirs.cell(3)))
+                })
+                .collect();
+            if !lines.is_empty() {
+                let _ = writeln!(out, "{}: {}.", row.name, lines.join("; "));
+            }
+        }
         out
     }
 
@@ -382,6 +531,14 @@ impl Summary {
             }
         }
         out
+    }
+}
+
+/// Puts `row` in place of the first of `rows` that `same` matches, or after them.
+fn upsert<T>(rows: &mut Vec<T>, row: T, same: impl Fn(&T, &T) -> bool) {
+    match rows.iter_mut().find(|r| same(r, &row)) {
+        Some(slot) => *slot = row,
+        None => rows.push(row),
     }
 }
 
@@ -534,6 +691,7 @@ mod tests {
                 metrics: metrics(0.0215, 0.0179),
                 note: None,
             }],
+            fused: Vec::new(),
         }
     }
 

@@ -6,7 +6,7 @@ use super::document::add_document;
 use super::layout::{
     self, model_attachment, Quantity, Truth, CHANNEL_IMPORTANCE_NAME, SPLINES_NAME, SUMMARY_NAME,
 };
-use super::names::{ModelKind, Predictor, Split};
+use super::names::{Fused, ModelKind, Predictor, Split};
 use super::splines::SplinePanel;
 use super::summary::Summary;
 use crate::eval::{Assessment, Integration, Trajectory};
@@ -56,6 +56,21 @@ fn scalar_series(times: &[i64], values: &[f64]) -> Vec<(i64, Vec<f64>)> {
     times.iter().zip(values).map(|(&t, &v)| (t, vec![v])).collect()
 }
 
+/// What a filter writes beside a predictor's channels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FilterChannels {
+    /// The filter's attitude (x, y, z, w) at each chained trajectory point.
+    pub attitudes: Vec<[f64; 4]>,
+    /// The aligned samples of the velocity updates (every filter sample
+    /// period for `imu_ekf`, which has none), where the rows below are.
+    pub updates: Vec<usize>,
+    pub position_sigma: Vec<[f64; 3]>,
+    pub gyro_bias: Vec<[f64; 3]>,
+    pub accel_bias: Vec<[f64; 3]>,
+    /// `[roll/pitch, yaw]` error against the truth [deg].
+    pub attitude_error_deg: Vec<[f64; 2]>,
+}
+
 /// The results of one evaluation, collected for one `log::annotate`.
 pub struct ResultsWriter<'a> {
     ann: Annotations,
@@ -86,6 +101,18 @@ impl<'a> ResultsWriter<'a> {
     /// A predictor's test-split dp, step errors, drift per mode and its
     /// chained trajectory (poses, moving frame, path).
     pub fn predictor(&mut self, predictor: Predictor, test_starts: &[usize], assessment: &Assessment) {
+        self.predictor_with_attitude(predictor, test_starts, assessment, None);
+    }
+
+    /// [`Self::predictor`], the poses carrying `attitudes` (x, y, z, w, one
+    /// per chained trajectory point) instead of no rotation.
+    fn predictor_with_attitude(
+        &mut self,
+        predictor: Predictor,
+        test_starts: &[usize],
+        assessment: &Assessment,
+        attitudes: Option<&[[f64; 4]]>,
+    ) {
         let topic = |q| layout::topic(predictor, q);
         let ends = self.timeline.window_ends(test_starts);
         self.ann.scalars(&topic(Quantity::DpPred(Split::Test)), series(&ends, &assessment.dp));
@@ -96,21 +123,56 @@ impl<'a> ResultsWriter<'a> {
             self.ann
                 .scalars(&topic(Quantity::Drift(integration)), scalar_series(&times, &trajectory.drift_m));
             if integration == Integration::Chained {
-                self.chained_trajectory(predictor, &times, trajectory);
+                self.chained_trajectory(predictor, &times, trajectory, attitudes);
             }
         }
     }
 
-    fn chained_trajectory(&mut self, predictor: Predictor, times: &[i64], trajectory: &Trajectory) {
+    /// A filter's results: those of every predictor, its poses with the
+    /// filter's own attitude, and at each update its position 1σ, its bias
+    /// estimates and its attitude error.
+    pub fn filter(
+        &mut self,
+        fused: Fused,
+        test_starts: &[usize],
+        assessment: &Assessment,
+        channels: &FilterChannels,
+    ) {
+        let predictor = Predictor::Fused(fused);
+        self.predictor_with_attitude(predictor, test_starts, assessment, Some(&channels.attitudes));
+        let times = self.timeline.at(&channels.updates);
+        for (quantity, rows) in [
+            (Quantity::PositionSigma, &channels.position_sigma),
+            (Quantity::GyroBias, &channels.gyro_bias),
+            (Quantity::AccelBias, &channels.accel_bias),
+        ] {
+            self.ann.scalars(&layout::topic(predictor, quantity), series(&times, rows));
+        }
+        let errors = times.iter().zip(&channels.attitude_error_deg).map(|(&t, e)| (t, e.to_vec())).collect();
+        self.ann.scalars(&layout::topic(predictor, Quantity::AttitudeError), errors);
+    }
+
+    fn chained_trajectory(
+        &mut self,
+        predictor: Predictor,
+        times: &[i64],
+        trajectory: &Trajectory,
+        attitudes: Option<&[[f64; 4]]>,
+    ) {
         let world = log::frames::WORLD;
-        let poses: Vec<(i64, [f64; 3], [f64; 4])> =
-            times.iter().zip(&trajectory.estimated).map(|(&t, &p)| (t, p, NO_ROTATION)).collect();
+        let attitude = |i: usize| attitudes.map_or(NO_ROTATION, |a| a[i]);
+        let poses: Vec<(i64, [f64; 3], [f64; 4])> = times
+            .iter()
+            .zip(&trajectory.estimated)
+            .enumerate()
+            .map(|(i, (&t, &p))| (t, p, attitude(i)))
+            .collect();
         self.ann.poses(&layout::topic(predictor, Quantity::Pose), world, poses.clone());
         self.ann.transforms(&layout::topic(predictor, Quantity::Tf), world, &layout::frame(predictor), poses);
         // The whole path at the start of the test split, so a 3D view shows the
         // line from the moment playback reaches the test part (a trajectory
         // holds at least its anchor point, so `times[0]` exists).
-        let path = trajectory.estimated.iter().map(|&p| (p, NO_ROTATION)).collect();
+        let path = trajectory.estimated.iter().enumerate().map(|(i, &p)| (p, attitude(i))).collect();
         self.ann.path(&layout::topic(predictor, Quantity::Trajectory), world, times[0], path);
     }
 

@@ -146,6 +146,17 @@ pub struct TrainReport {
     pub seconds: f64,
     pub stop_reason: StopReason,
     pub history: Vec<EpochRecord>,
+    /// For velocity targets: the kept weights' mean squared error per body
+    /// axis on the validation windows [(m/s)²], the measurement noise a
+    /// filter fusing this model uses (`--fuse ekf`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub val_velocity_mse: Option<[f64; 3]>,
+    /// For velocity targets: how much less the validation errors, sampled at
+    /// the filter's update period, tell than independent ones (their
+    /// integrated autocorrelation, see `fusion::measurement`); the filter's
+    /// noise is `val_velocity_mse` times this.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub val_velocity_inflation: Option<[f64; 3]>,
 }
 
 /// Adam with PyTorch's update (bias corrections folded into step and denominator).
@@ -324,6 +335,8 @@ pub fn train(
         seconds: started.elapsed().as_secs_f64(),
         stop_reason,
         history,
+        val_velocity_mse: None,
+        val_velocity_inflation: None,
     })
 }
 

@@ -7,7 +7,7 @@ use crate::atomic;
 use crate::dataset::{DatasetOptions, Scaler, Scalers, SplitPrediction, SplitWindows, CHANNELS};
 use crate::models::{Architecture, Model, ModelKind, NamedTensor, Ridge};
 use anyhow::{bail, ensure, Context, Result};
-use ndarray::Array2;
+use ndarray::{Array2, ArrayView2};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -82,15 +82,21 @@ impl TrainedModel {
             windows.features.ncols(),
             self.dataset.window
         );
-        let base = match self.training.design {
-            Design::Direct => None,
-            // from_json and train_model guarantee the baselines of a residual model.
-            Design::LinearResidual => Some(
-                &self.baselines.as_ref().context("a linear-residual model needs its linear baseline")?.linear,
-            ),
-        };
+        let base = linear_base(&self.training, &self.baselines)?;
         let (model, scalers) = (self.model.as_mut(), &self.scalers);
         windows.predict(|rows| predict_targets(model, rows, scalers, base))
+    }
+
+    /// The physical targets this model predicts for raw feature rows.
+    pub fn predict_targets(&mut self, features: ArrayView2<f64>) -> Result<Array2<f64>> {
+        let expected = self.model.architecture().inputs();
+        ensure!(
+            features.ncols() == expected,
+            "{} features for a model of {expected} inputs",
+            features.ncols()
+        );
+        let base = linear_base(&self.training, &self.baselines)?;
+        predict_targets(self.model.as_mut(), features, &self.scalers, base)
     }
 
     pub fn to_json(&self) -> Result<String> {
@@ -178,6 +184,20 @@ impl TrainedModel {
         let found = loaded.model.architecture().kind();
         ensure!(found == kind, "{}: holds a {found} model, expected {kind}", path.display());
         Ok(loaded)
+    }
+}
+
+/// The ridge a linear-residual model adds its network's output to.
+fn linear_base<'a>(
+    training: &TrainOptions,
+    baselines: &'a Option<StoredBaselines>,
+) -> Result<Option<&'a Ridge>> {
+    match training.design {
+        Design::Direct => Ok(None),
+        // from_json and train_model guarantee the baselines of a residual model.
+        Design::LinearResidual => {
+            Ok(Some(&baselines.as_ref().context("a linear-residual model needs its linear baseline")?.linear))
+        }
     }
 }
 

@@ -360,3 +360,17 @@ pub fn synthetic_zip(work: &Path, frames_per_camera: usize) -> PathBuf {
     }
     zip
 }
+
+/// A validator for one of the published schemas (`schemas/<name>`), itself
+/// checked against the JSON Schema meta-schema.
+pub fn schema_validator(name: &str) -> jsonschema::Validator {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas").join(name);
+    let schema: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    jsonschema::meta::validate(&schema).unwrap_or_else(|e| panic!("{name} is not a valid JSON Schema: {e}"));
+    jsonschema::draft202012::new(&schema).unwrap()
+}
+
+/// Every way `value` breaks `validator`'s schema, with where.
+pub fn schema_violations(validator: &jsonschema::Validator, value: &serde_json::Value) -> Vec<String> {
+    validator.iter_errors(value).map(|e| format!("{}: {e}", e.instance_path())).collect()
+}

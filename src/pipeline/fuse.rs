@@ -1,0 +1,334 @@
+//! `evaluate --fuse ekf`: each model's body velocity fused with the IMU by
+//! the error-state EKF (`fusion`), with the network fed the filter's own
+//! attitude, and the IMU alone in the same filter beside it. Each filter
+//! becomes a predictor of its own: its dp per test window comes from its
+//! path, so every metric and channel of the other predictors applies.
+
+use super::evaluate::{Prediction, Prepared};
+use crate::dataset::{features_ending_at, Target};
+use crate::eval::{attitude_error_deg, attitude_metrics, Assessment, AttitudeMetrics};
+use crate::fusion::{
+    self, ekf::NominalState, run::UPDATE_PERIOD_S, AttitudeHistory, FilterInit, FusedRun, FusionSettings,
+    ImuNoiseModel,
+};
+use crate::log;
+use crate::results::{FilterChannels, FilterSummary, Fused, FusedSeedRun, FusedSummary, ModelKind};
+use crate::train::TrainedModel;
+use anyhow::{bail, ensure, Context, Result};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use ndarray::{Array2, ArrayView2};
+use std::path::Path;
+
+/// What `--fuse ekf` was given.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FuseOptions {
+    pub init: FilterInit,
+    /// `--imu-noise`, in place of the recording's `imu0/sensor.yaml`.
+    pub imu_noise: Option<ImuNoiseModel>,
+}
+
+/// The `sensor.yaml` fields of the noise model, in `--imu-noise`'s order.
+const NOISE_FIELDS: [&str; 4] = [
+    "gyroscope_noise_density",
+    "accelerometer_noise_density",
+    "gyroscope_random_walk",
+    "accelerometer_random_walk",
+];
+
+/// Parses `--imu-noise G,A,GW,AW` (the four `sensor.yaml` values).
+pub fn parse_imu_noise(text: &str) -> Result<ImuNoiseModel> {
+    let values: Vec<f64> = text
+        .split(',')
+        .map(|v| v.trim().parse::<f64>().with_context(|| format!("--imu-noise: {v:?} is not a number")))
+        .collect::<Result<_>>()?;
+    let [gyro, accel, gyro_walk, accel_walk] = values[..] else {
+        bail!("--imu-noise takes four numbers, {}; got {}", NOISE_FIELDS.join(","), values.len());
+    };
+    ImuNoiseModel {
+        gyro_noise_density: gyro,
+        accel_noise_density: accel,
+        gyro_random_walk: gyro_walk,
+        accel_random_walk: accel_walk,
+    }
+    .checked()
+}
+
+/// The IMU noise model: `--imu-noise`, else the `imu0/sensor.yaml` that
+/// convert stored in the file's `sensor/imu0` metadata record.
+pub fn imu_noise(path: &Path, given: Option<ImuNoiseModel>) -> Result<ImuNoiseModel> {
+    if let Some(noise) = given {
+        return Ok(noise);
+    }
+    let record = format!("{}imu0", log::SENSOR_METADATA_PREFIX);
+    let fields = log::read_metadata(path, &record)?.unwrap_or_default();
+    let value = |field: &str| -> Result<f64> {
+        let text = fields.get(field).with_context(|| {
+            format!(
+                "{} has no imu0/sensor.yaml noise value `{field}` (metadata record {record}); give the four values \
+                 with --imu-noise {}",
+                path.display(),
+                NOISE_FIELDS.join(",")
+            )
+        })?;
+        text.trim().parse::<f64>().with_context(|| {
+            format!("{}: {record} field `{field}` is {text:?}, not a number", path.display())
+        })
+    };
+    ImuNoiseModel {
+        gyro_noise_density: value(NOISE_FIELDS[0])?,
+        accel_noise_density: value(NOISE_FIELDS[1])?,
+        gyro_random_walk: value(NOISE_FIELDS[2])?,
+        accel_random_walk: value(NOISE_FIELDS[3])?,
+    }
+    .checked()
+    .with_context(|| format!("{}: {record}", path.display()))
+}
+
+/// Refuses what `--fuse` cannot do, before anything is trained or read.
+pub fn check(target: Target, fuse: &FuseOptions, whole_file: bool) -> Result<()> {
+    ensure!(
+        !target.is_world_dp(),
+        "--fuse ekf fuses a body velocity, but these models predict {}: use --target body-velocity",
+        target.name()
+    );
+    ensure!(
+        fuse.init == FilterInit::Truth || whole_file,
+        "--init rest starts the filter at the recording's still start: use it with --split all"
+    );
+    Ok(())
+}
+
+fn true_attitude(wxyz: [f64; 4]) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_quaternion(Quaternion::new(wxyz[0], wxyz[1], wxyz[2], wxyz[3]))
+}
+
+/// The rotation about world z that turns the filter's heading at its start
+/// into the true one: identity for a start from the truth, the placement of
+/// a rest start's path (whose yaw 0 is arbitrary) for the metrics.
+fn heading_placement(run: &FusedRun, truth: UnitQuaternion<f64>) -> UnitQuaternion<f64> {
+    let q = (truth * run.states[0].attitude.inverse()).into_inner();
+    let twist = Quaternion::new(q.w, 0.0, 0.0, q.k);
+    if twist.norm() < 1e-9 {
+        // A tilt of exactly 180 degrees has no heading to take.
+        return UnitQuaternion::identity();
+    }
+    UnitQuaternion::from_quaternion(twist)
+}
+
+/// One filter run as a predictor: placed on the truth at its start.
+struct Placed {
+    positions: Vec<Vector3<f64>>,
+    attitudes: Vec<UnitQuaternion<f64>>,
+}
+
+fn place(run: &FusedRun, prepared: &Prepared) -> Placed {
+    let aligned = &prepared.data.aligned;
+    let truth = &aligned.rows[run.first].truth;
+    let rotation = heading_placement(run, true_attitude(truth.orientation_wxyz));
+    let (origin, start) = (Vector3::from(truth.position), run.states[0].position);
+    Placed {
+        positions: run.states.iter().map(|s| origin + rotation * (s.position - start)).collect(),
+        attitudes: run.states.iter().map(|s| rotation * s.attitude).collect(),
+    }
+}
+
+/// The filter's dp per test window and body velocity at each window's last sample.
+fn prediction(run: &FusedRun, placed: &Placed, prepared: &Prepared) -> Prediction {
+    let test = &prepared.data.test;
+    let window = prepared.data.options.window;
+    let at = |i: usize| i - run.first;
+    let dp = test
+        .start
+        .iter()
+        .map(|&s| {
+            let d = placed.positions[at(s + window - 1)] - placed.positions[at(s)];
+            [d.x, d.y, d.z]
+        })
+        .collect();
+    let mut velocity = Array2::<f64>::zeros((test.len(), 3));
+    for (w, &s) in test.start.iter().enumerate() {
+        let v: &NominalState = run.at(s + window - 1);
+        let body = v.body_velocity();
+        for axis in 0..3 {
+            velocity[[w, axis]] = body[axis];
+        }
+    }
+    Prediction { dp, velocity: Some(velocity) }
+}
+
+fn xyzw(q: &UnitQuaternion<f64>) -> [f64; 4] {
+    let q = q.quaternion();
+    [q.i, q.j, q.k, q.w]
+}
+
+/// A filter's assessment, its attitude metrics and its channels.
+struct FilterResult {
+    assessment: Assessment,
+    attitude: AttitudeMetrics,
+    channels: FilterChannels,
+}
+
+fn assess_run(run: &FusedRun, prepared: &Prepared) -> Result<FilterResult> {
+    let aligned = &prepared.data.aligned;
+    let placed = place(run, prepared);
+    let assessment = prepared.assess(prediction(run, &placed, prepared))?;
+    let samples: Vec<usize> = (run.first..aligned.len()).collect();
+    let errors: Vec<[f64; 2]> = samples
+        .iter()
+        .map(|&i| {
+            attitude_error_deg(
+                &placed.attitudes[i - run.first],
+                &true_attitude(aligned.rows[i].truth.orientation_wxyz),
+            )
+        })
+        .collect();
+    let t_ns: Vec<i64> = samples.iter().map(|&i| aligned.rows[i].imu.t_ns).collect();
+    let attitude = attitude_metrics(&t_ns, &errors)?;
+    // The channels at each update, or for the IMU alone at the same rate.
+    let every = ((UPDATE_PERIOD_S * f64::from(prepared.data.options.rate_hz)).round() as usize).max(1);
+    let updates: Vec<usize> = if run.updates.is_empty() {
+        samples.iter().copied().step_by(every).collect()
+    } else {
+        run.updates.clone()
+    };
+    let pick = |f: fn(&NominalState) -> Vector3<f64>| -> Vec<[f64; 3]> {
+        updates.iter().map(|&i| f(run.at(i)).into()).collect()
+    };
+    let channels = FilterChannels {
+        attitudes: assessment
+            .chained
+            .sample_indices
+            .iter()
+            .map(|&i| xyzw(&placed.attitudes[i - run.first]))
+            .collect(),
+        position_sigma: updates.iter().map(|&i| run.position_sigma[i - run.first]).collect(),
+        gyro_bias: pick(|s| s.gyro_bias),
+        accel_bias: pick(|s| s.accel_bias),
+        attitude_error_deg: updates.iter().map(|&i| errors[i - run.first]).collect(),
+        updates,
+    };
+    Ok(FilterResult { assessment, attitude, channels })
+}
+
+/// The filter's run with `model`'s velocity (or none), fed the filter's attitude.
+fn run_filter(
+    prepared: &Prepared,
+    settings: &FusionSettings,
+    model: Option<&mut TrainedModel>,
+) -> Result<FusedRun> {
+    let data = &prepared.data;
+    let test = &data.test;
+    let first = *test.start.first().context("no test windows to run the filter over")?;
+    // Velocity rows start one sample after the first window's start.
+    let first_update = test.velocity_rows.as_ref().map_or(first + 1, |rows| rows.first_end);
+    let rate = data.options.rate_hz;
+    match model {
+        None => fusion::run(&data.aligned, rate, first, first_update, settings, None),
+        Some(model) => {
+            let options = &data.options;
+            let mut source = |end: usize, history: &AttitudeHistory| -> Result<[f64; 3]> {
+                let row = features_ending_at(&data.aligned, end, options, &|i| history.at(i))?;
+                let features = ArrayView2::from_shape((1, row.len()), &row)?;
+                let v = model.predict_targets(features)?;
+                Ok([v[[0, 0]], v[[0, 1]], v[[0, 2]]])
+            };
+            fusion::run(&data.aligned, rate, first, first_update, settings, Some(&mut source))
+        }
+    }
+}
+
+fn filter_summary(settings: &FusionSettings, run: &FusedRun, fused: Fused) -> FilterSummary {
+    FilterSummary {
+        init: settings.init,
+        imu_noise: settings.noise,
+        update_hz: fused.model().map(|_| 1.0 / UPDATE_PERIOD_S),
+        velocity_variance: fused.model().map(|_| settings.velocity_variance),
+        still_start_s: run.still.map(|s| s.seconds),
+        gyro_bias_from_still: run.still.is_some(),
+        accel_bias_from_still: run.accel_bias_from_still,
+    }
+}
+
+/// Every filter of one evaluation: per model its seeds' runs, then the IMU alone.
+pub(crate) struct FusedResults {
+    /// Summary rows, the models' in `runs` order, then `imu_ekf`.
+    pub rows: Vec<FusedSummary>,
+    /// The first seed's assessment and channels of each row, to annotate.
+    pub annotated: Vec<(Fused, Assessment, FilterChannels)>,
+}
+
+/// Runs the filter with each model of `runs` (kind, seed, model) and with the IMU alone.
+pub(crate) fn fuse_all(
+    prepared: &Prepared,
+    runs: &mut [(ModelKind, u64, &mut TrainedModel)],
+    fuse: &FuseOptions,
+    noise: ImuNoiseModel,
+) -> Result<FusedResults> {
+    let mut rows = Vec::new();
+    let mut annotated = Vec::new();
+    let kinds: Vec<ModelKind> = runs.iter().fold(Vec::new(), |mut kinds, (k, _, _)| {
+        if !kinds.contains(k) {
+            kinds.push(*k);
+        }
+        kinds
+    });
+    for kind in kinds {
+        let fused = Fused::Model(kind);
+        let mut seeds = Vec::new();
+        let mut first_settings = None;
+        for (_, seed, model) in runs.iter_mut().filter(|(k, _, _)| *k == kind) {
+            let report = &model.report;
+            let (Some(mse), Some(inflation)) = (report.val_velocity_mse, report.val_velocity_inflation)
+            else {
+                bail!(
+                    "the {kind} model records no velocity error on validation windows (saved by an older kanodo, \
+                     or trained without validation): train it again to fuse it"
+                );
+            };
+            let variance = std::array::from_fn(|axis| mse[axis] * inflation[axis]);
+            let settings = FusionSettings { init: fuse.init, noise, velocity_variance: variance };
+            let run = run_filter(prepared, &settings, Some(model))?;
+            let result = assess_run(&run, prepared)?;
+            if first_settings.is_none() {
+                first_settings = Some(filter_summary(&settings, &run, fused));
+                annotated.push((fused, result.assessment.clone(), result.channels));
+            }
+            seeds.push(FusedSeedRun {
+                seed: *seed,
+                metrics: result.assessment.metrics,
+                attitude: result.attitude,
+                mean_nis: run.mean_nis,
+            });
+        }
+        // `kinds` lists only kinds with runs.
+        let filter = first_settings.context("no run of a listed model")?;
+        rows.push(summary_row(fused, filter, seeds));
+    }
+    let settings = FusionSettings { init: fuse.init, noise, velocity_variance: [0.0; 3] };
+    let run = run_filter(prepared, &settings, None)?;
+    let result = assess_run(&run, prepared)?;
+    let filter = filter_summary(&settings, &run, Fused::ImuOnly);
+    annotated.push((Fused::ImuOnly, result.assessment.clone(), result.channels));
+    let only = FusedSeedRun {
+        seed: 0,
+        metrics: result.assessment.metrics,
+        attitude: result.attitude,
+        mean_nis: None,
+    };
+    rows.push(FusedSummary { seeds: Vec::new(), ..summary_row(Fused::ImuOnly, filter, vec![only]) });
+    Ok(FusedResults { rows, annotated })
+}
+
+fn summary_row(name: Fused, filter: FilterSummary, seeds: Vec<FusedSeedRun>) -> FusedSummary {
+    let metrics: Vec<_> = seeds.iter().map(|s| s.metrics).collect();
+    let attitude: Vec<_> = seeds.iter().map(|s| s.attitude).collect();
+    let nis: Option<Vec<f64>> = seeds.iter().map(|s| s.mean_nis).collect();
+    FusedSummary {
+        name,
+        filter,
+        metrics: crate::eval::ModeMetrics::mean(&metrics),
+        attitude: AttitudeMetrics::mean(&attitude),
+        mean_nis: nis.map(|v| v.iter().sum::<f64>() / v.len().max(1) as f64),
+        seeds: if seeds.len() > 1 { seeds } else { Vec::new() },
+    }
+}

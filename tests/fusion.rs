@@ -1,0 +1,224 @@
+//! `evaluate --fuse ekf` through the binary on the bundled real sequences: a
+//! body-velocity KAN trained on V1_02_medium, fused with the IMU on all of
+//! V1_01_easy from the true start and from rest; the filter rows, channels
+//! and model-file noise they record; and the bad inputs, each one line that
+//! writes nothing.
+
+mod common;
+
+use common::{arg as s, converted_fixture, kanodo_ok as ok};
+use kanodo::results::{layout, Fused, ModelKind, Predictor};
+use serde_json::Value;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+const BODY: [&str; 4] = ["--features", "body-history", "--target", "body-velocity"];
+
+/// The converted fixtures and a trained model, made once for every test here.
+struct Setup {
+    dir: PathBuf,
+    v1_01: PathBuf,
+    model: PathBuf,
+}
+
+fn setup() -> &'static Setup {
+    static SETUP: OnceLock<Setup> = OnceLock::new();
+    SETUP.get_or_init(|| {
+        // Kept for the whole test run (the files are shared by the tests).
+        let dir = tempfile::tempdir().unwrap().keep();
+        let v1_01 = converted_fixture(&dir, "V1_01_easy");
+        let v1_02 = converted_fixture(&dir, "V1_02_medium");
+        let model = dir.join("kan.json");
+        let mut args = vec!["--quiet", "train", "--model", "kan", "--max-epochs", "3", "--out", s(&model)];
+        args.extend(BODY);
+        args.push(s(&v1_02));
+        ok(&args);
+        Setup { dir, v1_01, model }
+    })
+}
+
+/// A fresh copy of V1_01_easy evaluated with the model and `extra` flags; its summary.
+fn fused(name: &str, extra: &[&str]) -> (PathBuf, Value) {
+    let setup = setup();
+    let file = setup.dir.join(format!("{name}.mcap"));
+    fs::copy(&setup.v1_01, &file).unwrap();
+    let mut args = vec!["--quiet", "evaluate", s(&file), "--weights", s(&setup.model), "--split", "all"];
+    args.extend(["--model", "kan"]);
+    args.extend(BODY);
+    args.extend(["--fuse", "ekf"]);
+    args.extend(extra);
+    ok(&args);
+    let summary = serde_json::from_str(&ok(&["summary", "--json", s(&file)])).unwrap();
+    (file, summary)
+}
+
+fn row<'a>(summary: &'a Value, name: &str) -> &'a Value {
+    summary["fused"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["name"] == name)
+        .unwrap_or_else(|| panic!("no {name} row"))
+}
+
+fn metric(row: &Value, name: &str) -> f64 {
+    row["metrics"]["chained"][name].as_f64().unwrap()
+}
+
+#[test]
+fn the_filter_rows_beat_the_imu_alone_and_hold_their_settings() {
+    let (file, summary) = fused("truth", &[]);
+    let kan = row(&summary, "kan_ekf");
+    let imu = row(&summary, "imu_ekf");
+    // Real-data anchors on V1_01_easy: pure integration runs away by hundreds
+    // of metres even with the still start's gyro bias; the fused path stays
+    // within metres.
+    assert!(metric(imu, "ate_m") > 100.0, "{imu}");
+    assert!(metric(kan, "ate_m") < 15.0 && metric(kan, "ate_m") < metric(imu, "ate_m") / 10.0, "{kan}");
+    assert!(metric(kan, "rte_5s_m") < metric(imu, "rte_5s_m"), "{kan}");
+    // Roll and pitch stay within a few degrees (V1_01_easy's recalibrated
+    // ground truth itself sits about 3 degrees off the accelerometer's gravity).
+    assert!(kan["attitude"]["roll_pitch_rmse_deg"].as_f64().unwrap() < 4.0, "{kan}");
+    let filter = &kan["filter"];
+    assert_eq!(filter["init"], "truth");
+    assert_eq!(filter["update_hz"], 20.0);
+    // The still start of V1_01_easy gives the gyro bias.
+    assert_eq!(filter["gyro_bias_from_still"], true);
+    assert!(filter["still_start_s"].as_f64().unwrap() >= 0.5);
+    // The sensor.yaml noise went in, and the measurement noise is the model
+    // file's validation error times its inflation.
+    assert_eq!(filter["imu_noise"]["gyro_noise_density"], 1.6968e-4);
+    let model: Value = serde_json::from_str(&fs::read_to_string(&setup().model).unwrap()).unwrap();
+    let (mse, inflation) = (&model["report"]["val_velocity_mse"], &model["report"]["val_velocity_inflation"]);
+    for axis in 0..3 {
+        let want = mse[axis].as_f64().unwrap() * inflation[axis].as_f64().unwrap();
+        let got = filter["velocity_variance"][axis].as_f64().unwrap();
+        assert!((got - want).abs() <= 1e-12 * want, "axis {axis}: {got} vs {want}");
+        assert!(inflation[axis].as_f64().unwrap() >= 1.0);
+    }
+    assert!(imu["filter"].get("velocity_variance").is_none(), "{imu}");
+    // Both files conform to their published schemas.
+    let summary_schema = common::schema_validator("summary.schema.json");
+    assert_eq!(common::schema_violations(&summary_schema, &summary), Vec::<String>::new());
+    let model_schema = common::schema_validator("model.schema.json");
+    assert_eq!(common::schema_violations(&model_schema, &model), Vec::<String>::new());
+    // The table says it, and every filter topic the layout lists is in the file.
+    let table = ok(&["summary", s(&file)]);
+    assert!(
+        table.contains("fused with the IMU (error-state EKF")
+            && table.contains("kan_ekf: beats imu_ekf on ATE"),
+        "{table}"
+    );
+    let info = ok(&["info", s(&file)]);
+    for fused in [Fused::Model(ModelKind::Kan), Fused::ImuOnly] {
+        for quantity in layout::FILTER_QUANTITIES.into_iter().chain([layout::Quantity::Pose]) {
+            let topic = layout::topic(Predictor::Fused(fused), quantity);
+            assert!(info.contains(&topic), "{topic} missing from:\n{info}");
+        }
+    }
+}
+
+#[test]
+fn the_filters_pose_carries_its_own_attitude() {
+    let (file, _) = fused("pose", &[]);
+    let topic = layout::topic(Predictor::Fused(Fused::Model(ModelKind::Kan)), layout::Quantity::Pose);
+    let series = kanodo::log::read_series_of(&file, &[topic.as_str()]).unwrap();
+    assert!(series[&topic].len() > 100);
+    let exported = setup().dir.join("tum");
+    ok(&["export", s(&file), "--tum", s(&exported)]);
+    // The exported TUM file of the filter carries its attitude, not the truth's.
+    let read = |name: &str| -> Vec<Vec<f64>> {
+        fs::read_to_string(exported.join(format!("{name}.tum")))
+            .unwrap()
+            .lines()
+            .filter(|l| !l.starts_with('#'))
+            .map(|l| l.split_whitespace().map(|v| v.parse().unwrap()).collect())
+            .collect()
+    };
+    let (filter, truth) = (read("kan_ekf"), read("groundtruth"));
+    assert_eq!(filter.len(), truth.len());
+    let differs =
+        filter.iter().zip(&truth).filter(|(f, t)| (3..7).any(|i| (f[i] - t[i]).abs() > 1e-3)).count();
+    assert!(
+        differs > filter.len() / 2,
+        "{differs} of {} poses differ from the truth's attitude",
+        filter.len()
+    );
+}
+
+#[test]
+fn a_rest_start_needs_no_truth_and_says_so() {
+    let (_, summary) = fused("rest", &["--init", "rest"]);
+    let kan = row(&summary, "kan_ekf");
+    assert_eq!(kan["filter"]["init"], "rest");
+    assert_eq!(kan["filter"]["accel_bias_from_still"], false);
+    assert!(metric(kan, "ate_m") < metric(row(&summary, "imu_ekf"), "ate_m"), "{kan}");
+}
+
+/// The one error line of a failing run, after checking it wrote nothing.
+fn refused(file: &Path, args: &[&str]) -> String {
+    let before = fs::read(file).unwrap();
+    let err = common::kanodo_fails(args);
+    assert_eq!(err.trim_end().lines().count(), 1, "one line: {err}");
+    assert_eq!(fs::read(file).unwrap(), before, "{} changed", file.display());
+    err
+}
+
+#[test]
+fn what_the_filter_cannot_do_is_refused_in_one_line() {
+    let setup = setup();
+    let file = setup.dir.join("refused.mcap");
+    fs::copy(&setup.v1_01, &file).unwrap();
+    let err = refused(&file, &["evaluate", s(&file), "--model", "kan", "--fuse", "ekf"]);
+    assert!(err.contains("--fuse ekf fuses a body velocity") && err.contains("world-dp"), "{err}");
+    let mut args = vec!["evaluate", s(&file), "--model", "kan", "--fuse", "ekf", "--init", "rest"];
+    args.extend(BODY);
+    let err = refused(&file, &args);
+    assert!(err.contains("--init rest") && err.contains("--split all"), "{err}");
+    // A recording that starts mid-flight is not still.
+    let seq = kanodo::fixtures::materialize("V1_01_easy", &setup.dir.join("moving")).unwrap();
+    let moving = setup.dir.join("moving.mcap");
+    let tum = seq.join("groundtruth.tum");
+    ok(&["--quiet", "convert", s(&seq), s(&moving), "--groundtruth", s(&tum), "--start", "40s"]);
+    let mut args =
+        vec!["evaluate", s(&moving), "--weights", s(&setup.model), "--split", "all", "--model", "kan"];
+    args.extend(BODY);
+    args.extend(["--fuse", "ekf", "--init", "rest"]);
+    let err = refused(&moving, &args);
+    assert!(err.contains("start still") && err.contains("rad/s") && err.contains("m/s²"), "{err}");
+}
+
+#[test]
+fn a_recording_without_imu_noise_needs_imu_noise() {
+    let setup = setup();
+    let seq = kanodo::fixtures::materialize("V1_01_easy", &setup.dir.join("quiet")).unwrap();
+    let yaml = seq.join("mav0/imu0/sensor.yaml");
+    let kept: String = fs::read_to_string(&yaml)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.contains("noise_density") && !l.contains("random_walk"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    fs::write(&yaml, kept).unwrap();
+    let file = setup.dir.join("quiet.mcap");
+    ok(&["--quiet", "convert", s(&seq), s(&file), "--groundtruth", s(&seq.join("groundtruth.tum"))]);
+    let mut args = vec!["--quiet", "evaluate", s(&file), "--weights", s(&setup.model), "--split", "all"];
+    args.extend(["--model", "kan"]);
+    args.extend(BODY);
+    args.extend(["--fuse", "ekf"]);
+    let err = refused(&file, &args);
+    assert!(err.contains("gyroscope_noise_density") && err.contains("--imu-noise"), "{err}");
+    let mut given = args.clone();
+    given.extend(["--imu-noise", "1e-4,2e-3,2e-5"]);
+    // A value clap rejects: its own error (with its usage hint) names the flag.
+    let before = fs::read(&file).unwrap();
+    let err = common::kanodo_fails(&given);
+    assert!(err.lines().next().unwrap().contains("--imu-noise") && err.contains("four numbers"), "{err}");
+    assert_eq!(fs::read(&file).unwrap(), before);
+    given.pop();
+    given.push("1.6968e-4,2e-3,1.9393e-5,3e-3");
+    ok(&given);
+    let summary: Value = serde_json::from_str(&ok(&["summary", "--json", s(&file)])).unwrap();
+    assert_eq!(row(&summary, "kan_ekf")["filter"]["imu_noise"]["accel_random_walk"], 3e-3);
+}
