@@ -3,13 +3,17 @@
 # whichever of its sequences are present: train the MLP and the KAN on the
 # training sequences (body-history features, body-velocity target, one
 # training per seed), test each zero-shot on every test sequence as a whole
-# (`evaluate --split all`), and print one table with the baselines.
+# (`evaluate --split all`), and print one table with the baselines. Each
+# model is also fused with the IMU by the error-state EKF (`--fuse ekf`,
+# started from the true state, no ground truth after it), beside the IMU alone
+# in the same filter (imu_ekf); FUSE=0 leaves the filter out.
 #
 # usage: scripts/standard_split.sh [DATA_DIR]
 #   DATA_DIR  EuRoC sequences as folders (default $EUROC_DIR, else ../shared/data/euroc);
 #             sequences missing there are taken from fixtures/euroc/ when bundled.
 # env: SEEDS (default 42,43,44,45,46), MAX_EPOCHS (default 30), MODELS (default "mlp kan"),
 #      DESIGN (direct or linear-residual, default direct; see `kanodo train --help`),
+#      FUSE (1: also the EKF rows, default 1),
 #      OUT (work folder, default standard-split), KANODO (the binary).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -19,10 +23,13 @@ SEEDS=${SEEDS:-42,43,44,45,46}
 MAX_EPOCHS=${MAX_EPOCHS:-30}
 MODELS=${MODELS:-mlp kan}
 DESIGN=${DESIGN:-direct}
+FUSE=${FUSE:-1}
 KANODO=${KANODO:-target/release/kanodo}
 TRAIN=(MH_01_easy MH_03_medium MH_05_difficult V1_02_medium V2_01_easy V2_03_difficult)
 TEST=(MH_02_easy MH_04_difficult V1_01_easy V1_03_difficult V2_02_medium)
 BODY=(--features body-history --target body-velocity --history 1s)
+FUSED=()
+[[ "$FUSE" == 1 ]] && FUSED=(--fuse ekf)
 
 [[ -x "$KANODO" ]] || cargo build --release --locked --quiet
 mkdir -p "$OUT"
@@ -72,7 +79,7 @@ for s in "${test_names[@]}"; do
   cp "$OUT/$s.mcap" "$OUT/$s.tested.mcap"
   for m in $MODELS; do
     "$KANODO" --quiet evaluate "$OUT/$s.tested.mcap" --weights "$OUT/$m.json" --split all --model "$m" \
-      "${BODY[@]}" --seeds "$SEEDS" >/dev/null
+      "${BODY[@]}" --seeds "$SEEDS" "${FUSED[@]}" >/dev/null
   done
   "$KANODO" summary --json "$OUT/$s.tested.mcap" > "$OUT/$s.summary.json"
 done
@@ -96,5 +103,11 @@ for name in names:
     summary = json.load(open(f"{out}/{name}.summary.json"))
     for entry in summary["models"] + [b for b in summary["baselines"] if b["name"] != "dead_reckoning"]:
         print(f"{name:<16} {entry['name']:<15}" + "".join(f" {cell(entry, p):>16}" for _, p in cols))
-print("model rows: mean±std over seeds; zero-shot on each whole test sequence; ground-truth attitude used (network-only, as AirIO's figures).")
+    for entry in summary.get("fused", []):
+        tilt = [r["attitude"]["roll_pitch_rmse_deg"] for r in (entry.get("seeds") or [entry])]
+        yaw = [r["attitude"]["yaw_drift_deg_per_min"] for r in (entry.get("seeds") or [entry])]
+        extra = f"  tilt {statistics.mean(tilt):.2f} deg, yaw drift {statistics.mean(yaw):+.1f} deg/min"
+        print(f"{name:<16} {entry['name']:<15}" + "".join(f" {cell(entry, p):>16}" for _, p in cols) + extra)
+print("model and baseline rows: mean±std over seeds; zero-shot on each whole test sequence; ground-truth attitude used (network-only, as AirIO's figures).")
+print("*_ekf rows: the error-state EKF from the true state at the first sample, no ground truth after it (imu_ekf: the IMU alone in the same filter).")
 PY

@@ -104,6 +104,9 @@ pub struct BenchReport {
     /// the 60 s goal; absent without EuRoC data.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub standard_split_training: Option<crate::pipeline::train::TrainingBench>,
+    /// The KAN-fused error-state EKF over a whole bundled sequence, against the 1 s goal.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub filter: Option<crate::pipeline::fuse::FilterBench>,
 }
 
 impl BenchReport {
@@ -157,6 +160,13 @@ impl fmt::Display for BenchReport {
                 c.seconds,
                 c.peak_rss_mb,
                 throughput
+            )?;
+        }
+        if let Some(t) = &self.filter {
+            writeln!(
+                f,
+                "EKF with the KAN over all of {} ({} samples, {} updates): {:.3} s, {:.2}x the 1 s goal",
+                t.sequence, t.samples, t.updates, t.seconds, t.budget_ratio
             )?;
         }
         if let Some(t) = &self.standard_split_training {
@@ -218,7 +228,8 @@ pub fn run_bench(options: &BenchOptions) -> Result<BenchReport> {
         Some(dir) => crate::pipeline::train::bench_standard_training(dir)?,
         None => None,
     };
-    Ok(BenchReport { models, reference, commands, standard_split_training })
+    let filter = Some(crate::pipeline::fuse::bench_filter()?);
+    Ok(BenchReport { models, reference, commands, standard_split_training, filter })
 }
 
 /// The bundled recording the commands run on.
@@ -350,6 +361,10 @@ mod tests {
         assert_eq!(json["models"][1]["name"], "kan");
         assert!(json["models"][0]["epoch_seconds"].is_f64() && json["reference"].is_array());
         assert_eq!(json["commands"], serde_json::json!([]), "no binary given, no commands timed");
+        // The filter over the bundled V1_01_easy: one update every 10 of its ~28,500 samples.
+        let filter = report.filter.as_ref().unwrap();
+        assert!(filter.samples > 28_000 && filter.updates > 2_800 && filter.seconds > 0.0, "{filter:?}");
+        assert!(report.to_string().contains("EKF with the KAN over all of V1_01_easy"));
         let with_ref = BenchReport {
             reference: vec![BenchRow {
                 name: "kan".into(),

@@ -1253,6 +1253,59 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn features_with_an_estimated_attitude_differ_only_where_the_attitude_is_read() {
+        let (imu, mut gt) = synthetic(600, 600, 0);
+        roll_90_degrees_about_x(&mut gt);
+        for features in
+            [FeatureSet::Attitude, FeatureSet::BodyHistory, FeatureSet::GravityAligned, FeatureSet::Raw]
+        {
+            let opts = DatasetOptions {
+                window: 4,
+                features,
+                target: Target::BodyVelocity,
+                history_ms: 100,
+                ..DatasetOptions::default()
+            };
+            let ds = build_split(&imu, &gt, &opts, SplitPlan::TestOnly).unwrap();
+            let rows = ds.test.velocity_rows.as_ref().unwrap();
+            let end = rows.first_end + 5;
+            let truth = true_attitudes(&ds.aligned);
+            // With the ground truth's attitude: the row the windows hold.
+            let same = features_ending_at(&ds.aligned, end, &opts, &truth).unwrap();
+            assert_eq!(same.as_slice(), rows.features.row(5).as_slice().unwrap(), "{features:?}");
+            // With a level attitude instead: "up" is +z, and world channels are the raw ones.
+            let level = features_ending_at(&ds.aligned, end, &opts, &|_| UnitQuaternion::identity()).unwrap();
+            let window = CHANNELS * opts.window;
+            match features {
+                FeatureSet::Raw => assert_eq!(level, same),
+                FeatureSet::Attitude | FeatureSet::BodyHistory => {
+                    assert_eq!(level[..level.len() - 3], same[..same.len() - 3]);
+                    assert_eq!(level[level.len() - 3..], [0.0, 0.0, 1.0]);
+                }
+                FeatureSet::GravityAligned => {
+                    let raw = features_ending_at(
+                        &ds.aligned,
+                        end,
+                        &DatasetOptions { features: FeatureSet::Raw, ..opts.clone() },
+                        &truth,
+                    )
+                    .unwrap();
+                    assert_eq!(level[..window], raw[..window]);
+                    assert_ne!(level[..window], same[..window]);
+                }
+            }
+        }
+        let opts = DatasetOptions {
+            features: FeatureSet::BodyHistory,
+            history_ms: 100,
+            ..DatasetOptions::default()
+        };
+        let aligned = build_split(&imu, &gt, &opts, SplitPlan::TestOnly).unwrap().aligned;
+        let err = features_ending_at(&aligned, 5, &opts, &true_attitudes(&aligned)).unwrap_err().to_string();
+        assert!(err.contains("no window of 10 samples with its history ends at aligned sample 5"), "{err}");
+    }
+
+    #[test]
     fn body_features_without_attitude_are_a_clear_error() {
         let (imu, mut gt) = synthetic(300, 300, 0);
         for g in &mut gt[100..] {

@@ -70,6 +70,7 @@ mod tests {
         round_trips(&Integration::ALL, |i| i.name());
         round_trips(&crate::fusion::Fused::ALL, |f| f.name());
         round_trips(&crate::fusion::FilterInit::ALL, |i| i.name());
+        round_trips(&crate::fusion::GyroBiasStart::ALL, |g| g.name());
     }
 
     #[test]

@@ -84,7 +84,7 @@ fn the_filter_rows_beat_the_imu_alone_and_hold_their_settings() {
     assert_eq!(filter["init"], "truth");
     assert_eq!(filter["update_hz"], 20.0);
     // The still start of V1_01_easy gives the gyro bias.
-    assert_eq!(filter["gyro_bias_from_still"], true);
+    assert_eq!(filter["gyro_bias_start"], "still_start");
     assert!(filter["still_start_s"].as_f64().unwrap() >= 0.5);
     // The sensor.yaml noise went in, and the measurement noise is the model
     // file's validation error times its inflation.

@@ -7,7 +7,6 @@ mod common;
 use common::{arg as s, kanodo_ok as kanodo};
 
 use serde_json::Value;
-use std::path::Path;
 
 use common::{schema_validator as validator, schema_violations as violations};
 

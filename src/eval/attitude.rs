@@ -10,11 +10,11 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AttitudeMetrics {
     /// RMS of the tilt error: the angle between the estimated and the true
-    /// "up" seen from the IMU [deg].
+    /// "up" seen from the IMU \[deg\].
     pub roll_pitch_rmse_deg: f64,
-    /// RMS of the heading error [deg].
+    /// RMS of the heading error \[deg\].
     pub yaw_rmse_deg: f64,
-    /// Least-squares slope of the (unwrapped) heading error over time [deg/min].
+    /// Least-squares slope of the (unwrapped) heading error over time \[deg/min\].
     pub yaw_drift_deg_per_min: f64,
 }
 
@@ -31,7 +31,7 @@ impl AttitudeMetrics {
     }
 }
 
-/// The tilt and heading errors [deg] of `estimated` against `truth` (both
+/// The tilt and heading errors \[deg\] of `estimated` against `truth` (both
 /// IMU to world). The heading error is the twist about world z of
 /// `estimated · truthᵀ`, in (-180, 180].
 pub fn attitude_error_deg(estimated: &UnitQuaternion<f64>, truth: &UnitQuaternion<f64>) -> [f64; 2] {
@@ -50,7 +50,7 @@ pub fn attitude_error_deg(estimated: &UnitQuaternion<f64>, truth: &UnitQuaternio
     [tilt.to_degrees(), wrapped.to_degrees()]
 }
 
-/// The metrics of per-sample `[tilt, yaw]` errors [deg] at `t_ns`.
+/// The metrics of per-sample `[tilt, yaw]` errors \[deg\] at `t_ns`.
 pub fn attitude_metrics(t_ns: &[i64], errors: &[[f64; 2]]) -> Result<AttitudeMetrics> {
     ensure!(
         t_ns.len() == errors.len() && errors.len() >= 2,

@@ -89,6 +89,15 @@ impl ImuNoiseModel {
     }
 }
 
+/// EuRoC's `imu0/sensor.yaml` (its ADIS16448, the same in every sequence):
+/// what the tests simulate and the benchmark runs with.
+pub const EUROC_NOISE: ImuNoiseModel = ImuNoiseModel {
+    gyro_noise_density: 1.6968e-4,
+    accel_noise_density: 2.0e-3,
+    gyro_random_walk: 1.9393e-5,
+    accel_random_walk: 3.0e-3,
+};
+
 /// World gravity: down along z, as EuRoC's world frame has it.
 fn gravity() -> Vector3<f64> {
     Vector3::new(0.0, 0.0, -GRAVITY_M_S2)
@@ -123,7 +132,7 @@ pub struct NominalState {
     pub attitude: UnitQuaternion<f64>,
     /// World frame [m/s].
     pub velocity: Vector3<f64>,
-    /// World frame [m].
+    /// World frame \[m\].
     pub position: Vector3<f64>,
     /// [rad/s]
     pub gyro_bias: Vector3<f64>,
@@ -301,7 +310,7 @@ impl ErrorStateEkf {
         self.covariance = (self.covariance + self.covariance.transpose()) * 0.5;
     }
 
-    /// The 1σ of the position per world axis [m].
+    /// The 1σ of the position per world axis \[m\].
     pub fn position_sigma(&self) -> [f64; 3] {
         std::array::from_fn(|i| self.covariance[(POSITION + i, POSITION + i)].max(0.0).sqrt())
     }
@@ -312,13 +321,7 @@ pub(crate) mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
 
-    /// EuRoC's `imu0/sensor.yaml` (ADIS16448).
-    pub(crate) const EUROC_NOISE: ImuNoiseModel = ImuNoiseModel {
-        gyro_noise_density: 1.6968e-4,
-        accel_noise_density: 2.0e-3,
-        gyro_random_walk: 1.9393e-5,
-        accel_random_walk: 3.0e-3,
-    };
+    pub(crate) use super::EUROC_NOISE;
 
     fn some_state() -> NominalState {
         NominalState {

@@ -12,7 +12,7 @@
 //! (the effective sample size of a time series), summed up to the first lag
 //! whose correlation is no longer positive.
 
-/// The longest lag summed [updates]: 20 s at 20 Hz, far beyond the
+/// The longest lag summed \[updates\]: 20 s at 20 Hz, far beyond the
 /// correlation of any error seen on EuRoC.
 const MOST_LAGS: usize = 400;
 

@@ -21,7 +21,7 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 /// almost the same window, so their errors are far from independent, and
 /// fusing each of them would count one error many times.
 pub const UPDATE_PERIOD_S: f64 = 0.05;
-/// Length of the blocks whose means a still period is judged by [s].
+/// Length of the blocks whose means a still period is judged by \[s\].
 const STILL_BLOCK_S: f64 = 0.1;
 /// Largest spread (standard deviation over blocks, worst axis) of the gyro's
 /// and the accelerometer's block means in a still period. Rotors shake the
@@ -30,9 +30,9 @@ const STILL_BLOCK_S: f64 = 0.1;
 /// the still starts of the bundled flights, 0.07-0.35 rad/s where they move.
 const STILL_GYRO_SPREAD: f64 = 0.01;
 const STILL_ACCEL_SPREAD: f64 = 0.1;
-/// The shortest still period whose mean is trusted as a bias [s].
+/// The shortest still period whose mean is trusted as a bias \[s\].
 const SHORTEST_STILL_S: f64 = 0.5;
-/// What `--init rest` needs still at the start [s].
+/// What `--init rest` needs still at the start \[s\].
 pub const REST_START_S: f64 = 1.0;
 
 /// How the filter starts.
@@ -89,9 +89,12 @@ fn block_samples(rate_hz: u32) -> usize {
     ((STILL_BLOCK_S * f64::from(rate_hz)).round() as usize).max(1)
 }
 
+/// The mean gyro and accelerometer reading of one block.
+type BlockMean = (Vector3<f64>, Vector3<f64>);
+
 /// The spread of the block means over the first `blocks` blocks.
 fn stillness(aligned: &AlignedSeries, block: usize, blocks: usize) -> Stillness {
-    let means: Vec<(Vector3<f64>, Vector3<f64>)> = (0..blocks)
+    let means: Vec<BlockMean> = (0..blocks)
         .map(|b| {
             let rows = &aligned.rows[b * block..(b + 1) * block];
             let sum = rows.iter().fold((Vector3::zeros(), Vector3::zeros()), |(g, a), r| {
@@ -100,7 +103,7 @@ fn stillness(aligned: &AlignedSeries, block: usize, blocks: usize) -> Stillness 
             (sum.0 / block as f64, sum.1 / block as f64)
         })
         .collect();
-    let spread = |pick: fn(&(Vector3<f64>, Vector3<f64>)) -> Vector3<f64>| {
+    let spread = |pick: fn(&BlockMean) -> Vector3<f64>| {
         let mean = means.iter().map(pick).sum::<Vector3<f64>>() / means.len() as f64;
         let var =
             means.iter().map(|m| (pick(m) - mean).map(|v| v * v)).sum::<Vector3<f64>>() / means.len() as f64;
@@ -111,7 +114,7 @@ fn stillness(aligned: &AlignedSeries, block: usize, blocks: usize) -> Stillness 
 
 /// The longest still period starting at aligned sample 0 and ending by
 /// `limit` (the filter's first sample, so that nothing after the start is
-/// used), if it lasts at least [`SHORTEST_STILL_S`].
+/// used), if it lasts at least half a second.
 pub fn still_start(aligned: &AlignedSeries, rate_hz: u32, limit: usize) -> Option<StillStart> {
     let block = block_samples(rate_hz);
     let most = limit.min(aligned.len()) / block;
@@ -131,6 +134,44 @@ pub fn still_start(aligned: &AlignedSeries, rate_hz: u32, limit: usize) -> Optio
     Some(StillStart { samples, seconds, gyro_bias: mean(|s| s.gyro), mean_accel: mean(|s| s.accel) })
 }
 
+/// The mean gyro over the still starts of `recordings` (those that start
+/// still): a prior for the gyro bias of the same IMU on a recording that
+/// does not start still. EuRoC's one ADIS16448 reads (-0.002, 0.019-0.024,
+/// 0.077-0.084) rad/s at rest in every flight here, and its z component is
+/// unobservable from a body velocity: without a start value, it becomes
+/// yaw drift.
+pub fn gyro_bias_prior(recordings: &[&AlignedSeries], rate_hz: u32) -> Option<[f64; 3]> {
+    let biases: Vec<Vector3<f64>> =
+        recordings.iter().filter_map(|a| still_start(a, rate_hz, a.len())).map(|s| s.gyro_bias).collect();
+    (!biases.is_empty()).then(|| (biases.iter().sum::<Vector3<f64>>() / biases.len() as f64).into())
+}
+
+/// Where the filter's gyro bias started.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GyroBiasStart {
+    /// The mean gyro over the recording's own still start.
+    StillStart,
+    /// The model's prior from its training flights' still starts.
+    TrainingFlights,
+    /// Zero, with a wide uncertainty.
+    Zero,
+}
+
+impl GyroBiasStart {
+    pub const ALL: [GyroBiasStart; 3] =
+        [GyroBiasStart::StillStart, GyroBiasStart::TrainingFlights, GyroBiasStart::Zero];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            GyroBiasStart::StillStart => "still_start",
+            GyroBiasStart::TrainingFlights => "training_flights",
+            GyroBiasStart::Zero => "zero",
+        }
+    }
+}
+
+crate::named::spelled_by_name!(GyroBiasStart, "gyro bias start");
+
 /// What the filter ran with, for the summary.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FusionSettings {
@@ -138,6 +179,9 @@ pub struct FusionSettings {
     pub noise: ImuNoiseModel,
     /// The measurement variance of each body axis [(m/s)²].
     pub velocity_variance: [f64; 3],
+    /// The gyro bias to start from where the recording does not start
+    /// still (see [`gyro_bias_prior`]).
+    pub gyro_bias_prior: Option<[f64; 3]>,
 }
 
 /// The filter's output over aligned samples `first..`.
@@ -146,7 +190,7 @@ pub struct FusedRun {
     pub first: usize,
     /// The state at each aligned sample from `first` on.
     pub states: Vec<NominalState>,
-    /// The position's 1σ per world axis at each of those samples [m].
+    /// The position's 1σ per world axis at each of those samples \[m\].
     pub position_sigma: Vec<[f64; 3]>,
     /// The aligned samples where a velocity update was made.
     pub updates: Vec<usize>,
@@ -156,6 +200,7 @@ pub struct FusedRun {
     pub still: Option<StillStart>,
     /// Whether the accelerometer bias started at the still period's mean.
     pub accel_bias_from_still: bool,
+    pub gyro_bias_start: GyroBiasStart,
 }
 
 impl FusedRun {
@@ -237,15 +282,23 @@ fn rest_samples(first: usize, rate_hz: u32) -> usize {
     ((REST_START_S * f64::from(rate_hz)).round() as usize).max(first).div_ceil(block) * block
 }
 
-/// The starting state and covariance at aligned sample `first`, and whether
-/// the accelerometer bias came from the still start.
+/// Where the filter starts.
+struct Start {
+    state: NominalState,
+    covariance: Covariance,
+    accel_bias_from_still: bool,
+    gyro_bias: GyroBiasStart,
+}
+
+/// The starting state and covariance at aligned sample `first`.
 fn start(
     aligned: &AlignedSeries,
     first: usize,
     rate_hz: u32,
-    init: FilterInit,
+    settings: &FusionSettings,
     still: Option<StillStart>,
-) -> Result<(NominalState, Covariance, bool)> {
+) -> Result<Start> {
+    let init = settings.init;
     let gravity_in =
         |attitude: &UnitQuaternion<f64>| attitude.inverse() * Vector3::new(0.0, 0.0, GRAVITY_M_S2);
     match init {
@@ -256,14 +309,20 @@ fn start(
             // attitude at rest is known: when the still period lasts up to
             let accel_bias =
                 still.filter(|s| s.samples >= first).map(|s| s.mean_accel - gravity_in(&attitude));
+            // The spread of the still-start means between EuRoC's flights is
+            // about 0.003 rad/s, within one still period 0.001.
+            let (gyro_bias, gyro_sigma, source) = match (still, settings.gyro_bias_prior) {
+                (Some(s), _) => (s.gyro_bias, 0.002, GyroBiasStart::StillStart),
+                (None, Some(prior)) => (Vector3::from(prior), 0.005, GyroBiasStart::TrainingFlights),
+                (None, None) => (Vector3::zeros(), 0.05, GyroBiasStart::Zero),
+            };
             let state = NominalState {
                 attitude,
                 velocity: true_velocity(aligned, first),
                 position: Vector3::from(truth.position),
-                gyro_bias: still.map(|s| s.gyro_bias).unwrap_or_else(Vector3::zeros),
+                gyro_bias,
                 accel_bias: accel_bias.unwrap_or_else(Vector3::zeros),
             };
-            let gyro_sigma = if still.is_some() { 0.002 } else { 0.05 };
             let accel_sigma = if accel_bias.is_some() { 0.02 } else { 0.2 };
             let p = diagonal([
                 (ATTITUDE, [0.01; 3]),
@@ -272,7 +331,7 @@ fn start(
                 (GYRO_BIAS, [gyro_sigma; 3]),
                 (ACCEL_BIAS, [accel_sigma; 3]),
             ]);
-            Ok((state, p, accel_bias.is_some()))
+            Ok(Start { state, covariance: p, accel_bias_from_still: accel_bias.is_some(), gyro_bias: source })
         }
         FilterInit::Rest => {
             let needed = rest_samples(first, rate_hz);
@@ -305,7 +364,12 @@ fn start(
                 (GYRO_BIAS, [0.002; 3]),
                 (ACCEL_BIAS, [0.2; 3]),
             ]);
-            Ok((state, p, false))
+            Ok(Start {
+                state,
+                covariance: p,
+                accel_bias_from_still: false,
+                gyro_bias: GyroBiasStart::StillStart,
+            })
         }
     }
 }
@@ -329,8 +393,8 @@ pub fn run(
         FilterInit::Rest => rest_samples(first, rate_hz),
     };
     let still = still_start(aligned, rate_hz, limit);
-    let (state, covariance, accel_bias_from_still) = start(aligned, first, rate_hz, settings.init, still)?;
-    let mut filter = ErrorStateEkf::new(state, covariance, settings.noise.checked()?);
+    let start = start(aligned, first, rate_hz, settings, still)?;
+    let mut filter = ErrorStateEkf::new(start.state, start.covariance, settings.noise.checked()?);
     let every = ((UPDATE_PERIOD_S * f64::from(rate_hz)).round() as usize).max(1);
     let variance = Vector3::from(settings.velocity_variance);
     let mut states = vec![filter.state];
@@ -350,7 +414,7 @@ pub fn run(
         filter.propagate(&((g0 + g1) * 0.5), &((a0 + a1) * 0.5), dt);
         states.push(filter.state);
         if let Some(source) = velocity.as_mut() {
-            if i >= first_update && (i - first) % every == 0 {
+            if i >= first_update && (i - first).is_multiple_of(every) {
                 let history = AttitudeHistory { first, states: &states };
                 let measured = Vector3::from(source(i, &history)?);
                 let innovation = filter
@@ -365,7 +429,16 @@ pub fn run(
         position_sigma.push(filter.position_sigma());
     }
     let mean_nis = (!updates.is_empty()).then(|| nis_sum / updates.len() as f64);
-    Ok(FusedRun { first, states, position_sigma, updates, mean_nis, still, accel_bias_from_still })
+    Ok(FusedRun {
+        first,
+        states,
+        position_sigma,
+        updates,
+        mean_nis,
+        still,
+        accel_bias_from_still: start.accel_bias_from_still,
+        gyro_bias_start: start.gyro_bias,
+    })
 }
 
 #[cfg(test)]
@@ -419,11 +492,43 @@ mod tests {
     }
 
     #[test]
+    fn a_moving_start_takes_the_training_flights_gyro_bias_or_zero() {
+        let bias = [-0.002, 0.02, 0.08];
+        // Two training flights that start still with the same IMU, one that does not.
+        let (a, b, moving) = (resting(1000, 500, bias), resting(1000, 400, bias), resting(1000, 0, bias));
+        let prior = gyro_bias_prior(&[&a, &b, &moving], 200).unwrap();
+        assert!((Vector3::from(prior) - Vector3::from(bias)).norm() < 0.01, "{prior:?}");
+        assert_eq!(gyro_bias_prior(&[&moving], 200), None);
+        let mut settings = FusionSettings {
+            init: FilterInit::Truth,
+            noise: crate::fusion::ekf::tests::EUROC_NOISE,
+            velocity_variance: [0.01; 3],
+            gyro_bias_prior: Some(prior),
+        };
+        let fused = run(&moving, 200, 210, 211, &settings, None).unwrap();
+        assert_eq!(fused.gyro_bias_start, GyroBiasStart::TrainingFlights);
+        assert_eq!(fused.states[0].gyro_bias, Vector3::from(prior));
+        settings.gyro_bias_prior = None;
+        let fused = run(&moving, 200, 210, 211, &settings, None).unwrap();
+        assert_eq!(
+            (fused.gyro_bias_start, fused.states[0].gyro_bias),
+            (GyroBiasStart::Zero, Vector3::zeros())
+        );
+        // The recording's own still start wins over the prior.
+        settings.gyro_bias_prior = Some([0.0; 3]);
+        assert_eq!(
+            run(&a, 200, 210, 211, &settings, None).unwrap().gyro_bias_start,
+            GyroBiasStart::StillStart
+        );
+    }
+
+    #[test]
     fn a_rest_start_refuses_a_moving_recording_with_what_it_measured() {
         let settings = FusionSettings {
             init: FilterInit::Rest,
             noise: crate::fusion::ekf::tests::EUROC_NOISE,
             velocity_variance: [0.01; 3],
+            gyro_bias_prior: None,
         };
         let err = run(&resting(1000, 0, [0.0; 3]), 200, 210, 211, &settings, None).unwrap_err().to_string();
         assert!(err.contains("--init rest") && err.contains("rad/s") && err.contains("m/s²"), "{err}");
@@ -440,6 +545,7 @@ mod tests {
             init: FilterInit::Truth,
             noise: crate::fusion::ekf::tests::EUROC_NOISE,
             velocity_variance: [0.01; 3],
+            gyro_bias_prior: None,
         };
         let aligned = resting(1000, 1000, [0.0; 3]);
         let mut asked = Vec::new();

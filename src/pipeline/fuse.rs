@@ -5,7 +5,8 @@
 //! path, so every metric and channel of the other predictors applies.
 
 use super::evaluate::{Prediction, Prepared};
-use crate::dataset::{features_ending_at, Target};
+use super::models::{fit_baselines, train_model, TrainOverrides};
+use crate::dataset::{self, features_ending_at, Dataset, DatasetOptions, SplitPlan, SplitWindows, Target};
 use crate::eval::{attitude_error_deg, attitude_metrics, Assessment, AttitudeMetrics};
 use crate::fusion::{
     self, ekf::NominalState, run::UPDATE_PERIOD_S, AttitudeHistory, FilterInit, FusedRun, FusionSettings,
@@ -13,7 +14,7 @@ use crate::fusion::{
 };
 use crate::log;
 use crate::results::{FilterChannels, FilterSummary, Fused, FusedSeedRun, FusedSummary, ModelKind};
-use crate::train::TrainedModel;
+use crate::train::{Design, TrainedModel, TrainingSet};
 use anyhow::{bail, ensure, Context, Result};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use ndarray::{Array2, ArrayView2};
@@ -210,17 +211,27 @@ fn assess_run(run: &FusedRun, prepared: &Prepared) -> Result<FilterResult> {
     Ok(FilterResult { assessment, attitude, channels })
 }
 
-/// The filter's run with `model`'s velocity (or none), fed the filter's attitude.
+/// The filter's run over the test windows with `model`'s velocity (or none).
 fn run_filter(
     prepared: &Prepared,
     settings: &FusionSettings,
     model: Option<&mut TrainedModel>,
 ) -> Result<FusedRun> {
-    let data = &prepared.data;
-    let test = &data.test;
-    let first = *test.start.first().context("no test windows to run the filter over")?;
+    run_over(&prepared.data, &prepared.data.test, settings, model)
+}
+
+/// The filter's run from the first of `windows` to the end of the
+/// recording, updated with `model`'s velocity (or not at all), the network
+/// fed the filter's own attitude.
+fn run_over(
+    data: &Dataset,
+    windows: &SplitWindows,
+    settings: &FusionSettings,
+    model: Option<&mut TrainedModel>,
+) -> Result<FusedRun> {
+    let first = *windows.start.first().context("no windows to run the filter over")?;
     // Velocity rows start one sample after the first window's start.
-    let first_update = test.velocity_rows.as_ref().map_or(first + 1, |rows| rows.first_end);
+    let first_update = windows.velocity_rows.as_ref().map_or(first + 1, |rows| rows.first_end);
     let rate = data.options.rate_hz;
     match model {
         None => fusion::run(&data.aligned, rate, first, first_update, settings, None),
@@ -237,6 +248,64 @@ fn run_filter(
     }
 }
 
+/// The filter on a whole recording, timed: `kanodo bench`'s figure.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct FilterBench {
+    pub sequence: String,
+    /// IMU samples propagated.
+    pub samples: usize,
+    /// Velocity updates, each one network evaluation.
+    pub updates: usize,
+    pub seconds: f64,
+    /// `seconds` over the 1 s goal.
+    pub budget_ratio: f64,
+}
+
+/// The goal for the filter over a whole sequence \[s\].
+const FILTER_BUDGET_S: f64 = 1.0;
+/// The bundled sequence the filter is timed on.
+const FILTER_BENCH_SEQUENCE: &str = "V1_01_easy";
+
+/// Times the KAN-fused filter over all of the bundled V1_01_easy. The KAN is
+/// trained for one epoch on the same file first: its weights do not change
+/// the cost, which is the propagation, the updates and one network
+/// evaluation per update.
+pub fn bench_filter() -> Result<FilterBench> {
+    let dir = tempfile::tempdir().context("creating a folder for the filter benchmark")?;
+    let folder = crate::fixtures::materialize(FILTER_BENCH_SEQUENCE, dir.path())?;
+    let tum = folder.join("groundtruth.tum");
+    let ingest = crate::ingest::IngestOptions { ground_truth: Some(tum), skip_bad_rows: false };
+    let (recording, _) = crate::ingest::open(&folder, &ingest)?;
+    let options = DatasetOptions {
+        features: crate::dataset::FeatureSet::BodyHistory,
+        target: Target::BodyVelocity,
+        ..DatasetOptions::default()
+    };
+    let data =
+        dataset::build_split(&recording.imu, &recording.ground_truth, &options, SplitPlan::TrainWithTail)?;
+    let training = TrainingSet::of(&data)?;
+    let baselines = fit_baselines(training)?;
+    let overrides = TrainOverrides { batch_size: None, max_epochs: Some(1), design: Design::Direct };
+    let mut model = train_model(ModelKind::Kan, training, &options, overrides, &baselines, 42, true)?;
+    let mse = model.report.val_velocity_mse.context("a velocity model records its validation error")?;
+    let settings = FusionSettings {
+        init: FilterInit::Truth,
+        noise: crate::fusion::ekf::EUROC_NOISE,
+        velocity_variance: mse,
+        gyro_bias_prior: None,
+    };
+    let started = std::time::Instant::now();
+    let run = run_over(&data, &data.train, &settings, Some(&mut model))?;
+    let seconds = started.elapsed().as_secs_f64();
+    Ok(FilterBench {
+        sequence: FILTER_BENCH_SEQUENCE.to_string(),
+        samples: run.states.len(),
+        updates: run.updates.len(),
+        seconds,
+        budget_ratio: seconds / FILTER_BUDGET_S,
+    })
+}
+
 fn filter_summary(settings: &FusionSettings, run: &FusedRun, fused: Fused) -> FilterSummary {
     FilterSummary {
         init: settings.init,
@@ -244,7 +313,7 @@ fn filter_summary(settings: &FusionSettings, run: &FusedRun, fused: Fused) -> Fi
         update_hz: fused.model().map(|_| 1.0 / UPDATE_PERIOD_S),
         velocity_variance: fused.model().map(|_| settings.velocity_variance),
         still_start_s: run.still.map(|s| s.seconds),
-        gyro_bias_from_still: run.still.is_some(),
+        gyro_bias_start: run.gyro_bias_start,
         accel_bias_from_still: run.accel_bias_from_still,
     }
 }
@@ -286,7 +355,12 @@ pub(crate) fn fuse_all(
                 );
             };
             let variance = std::array::from_fn(|axis| mse[axis] * inflation[axis]);
-            let settings = FusionSettings { init: fuse.init, noise, velocity_variance: variance };
+            let settings = FusionSettings {
+                init: fuse.init,
+                noise,
+                velocity_variance: variance,
+                gyro_bias_prior: report.training_gyro_bias,
+            };
             let run = run_filter(prepared, &settings, Some(model))?;
             let result = assess_run(&run, prepared)?;
             if first_settings.is_none() {
@@ -304,7 +378,10 @@ pub(crate) fn fuse_all(
         let filter = first_settings.context("no run of a listed model")?;
         rows.push(summary_row(fused, filter, seeds));
     }
-    let settings = FusionSettings { init: fuse.init, noise, velocity_variance: [0.0; 3] };
+    // The IMU alone starts from the same gyro bias as the first model's filter.
+    let prior = runs.first().and_then(|(_, _, model)| model.report.training_gyro_bias);
+    let settings =
+        FusionSettings { init: fuse.init, noise, velocity_variance: [0.0; 3], gyro_bias_prior: prior };
     let run = run_filter(prepared, &settings, None)?;
     let result = assess_run(&run, prepared)?;
     let filter = filter_summary(&settings, &run, Fused::ImuOnly);

@@ -161,10 +161,17 @@ pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
     let data =
         TrainingSet { train: &train, val: &val, scalers: &scalers, window: opts.dataset.window, base: None };
     let baselines = fit_baselines(data)?;
+    // The training flights' still starts, for a filter fusing the model.
+    let training_series: Vec<&AlignedSeries> =
+        parts.iter().filter(|p| !p.1.is_empty()).map(|p| &p.0).collect();
+    let gyro_bias = (!opts.dataset.target.is_world_dp())
+        .then(|| crate::fusion::run::gyro_bias_prior(&training_series, opts.dataset.rate_hz))
+        .flatten();
     let mut models = Vec::new();
     for &seed in seeds {
-        let model =
+        let mut model =
             train_model(opts.model, data, &opts.dataset, opts.training, &baselines, seed, opts.quiet)?;
+        model.report.training_gyro_bias = gyro_bias;
         models.push((seed, model));
     }
     // Written only once every seed has trained, so a failure leaves nothing behind.

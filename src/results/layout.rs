@@ -47,13 +47,13 @@ pub enum Quantity<'a> {
     TrajectoryPoints,
     /// One first-layer edge function group of the KAN.
     Spline(&'a InputLabel),
-    /// A filter's 1σ of the position per world axis [m], at each update.
+    /// A filter's 1σ of the position per world axis \[m\], at each update.
     PositionSigma,
     /// A filter's gyro bias estimate [rad/s], at each update.
     GyroBias,
     /// A filter's accelerometer bias estimate [m/s²], at each update.
     AccelBias,
-    /// A filter's attitude error against the truth, `[roll/pitch, yaw]` [deg], at each update.
+    /// A filter's attitude error against the truth, `[roll/pitch, yaw]` \[deg\], at each update.
     AttitudeError,
 }
 

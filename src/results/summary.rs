@@ -5,7 +5,7 @@
 use super::names::{Fused, ModelKind, Predictor};
 use crate::dataset::{FeatureSet, Target};
 use crate::eval::{AttitudeMetrics, Baseline, Integration, ModeMetrics};
-use crate::fusion::{FilterInit, ImuNoiseModel};
+use crate::fusion::{FilterInit, GyroBiasStart, ImuNoiseModel};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 
@@ -47,18 +47,19 @@ pub struct FilterSummary {
     pub init: FilterInit,
     /// The IMU noise model of its propagation.
     pub imu_noise: ImuNoiseModel,
-    /// The velocity updates' rate [Hz] (none for `imu_ekf`).
+    /// The velocity updates' rate \[Hz\] (none for `imu_ekf`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub update_hz: Option<f64>,
     /// The measurement variance per body axis [(m/s)²]: the model's mean
     /// squared velocity error on its validation windows (the first seed's).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub velocity_variance: Option<[f64; 3]>,
-    /// The still period at the start of the recording the biases came from [s].
+    /// The still period at the start of the recording the biases came from \[s\].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub still_start_s: Option<f64>,
-    /// Whether the gyro bias started at the still period's mean (else 0).
-    pub gyro_bias_from_still: bool,
+    /// Where the gyro bias started: the still start's mean, the model's
+    /// training flights' (where this recording does not start still), or 0.
+    pub gyro_bias_start: GyroBiasStart,
     /// Whether the accelerometer bias did (possible only where the attitude at rest is known).
     pub accel_bias_from_still: bool,
 }
@@ -422,12 +423,16 @@ impl Summary {
             FilterInit::Truth => "from the true state at the first test sample".to_string(),
             FilterInit::Rest => "from rest (roll and pitch from the accelerometer, yaw 0, velocity 0; the path is placed on the true position and heading at the start for the metrics only)".to_string(),
         };
-        let still = match f.still_start_s {
-            Some(s) => format!(
+        let still = match (f.gyro_bias_start, f.still_start_s) {
+            (GyroBiasStart::StillStart, Some(s)) => format!(
                 "gyro bias{} from the {s:.2} s still start",
                 if f.accel_bias_from_still { " and accelerometer bias" } else { "" }
             ),
-            None => "biases start at 0 (the recording does not start still)".to_string(),
+            (GyroBiasStart::TrainingFlights, _) => {
+                "gyro bias from the still starts of the model's training flights (this one does not start still)"
+                    .to_string()
+            }
+            _ => "biases start at 0 (the recording does not start still)".to_string(),
         };
         let _ = writeln!(
             out,

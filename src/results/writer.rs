@@ -67,7 +67,7 @@ pub struct FilterChannels {
     pub position_sigma: Vec<[f64; 3]>,
     pub gyro_bias: Vec<[f64; 3]>,
     pub accel_bias: Vec<[f64; 3]>,
-    /// `[roll/pitch, yaw]` error against the truth [deg].
+    /// `[roll/pitch, yaw]` error against the truth \[deg\].
     pub attitude_error_deg: Vec<[f64; 2]>,
 }
 

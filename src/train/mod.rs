@@ -157,6 +157,11 @@ pub struct TrainReport {
     /// noise is `val_velocity_mse` times this.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub val_velocity_inflation: Option<[f64; 3]>,
+    /// For velocity targets trained by `kanodo train`: the mean gyro over
+    /// the still starts of the training flights [rad/s], the filter's gyro
+    /// bias where a recording of the same IMU does not start still.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub training_gyro_bias: Option<[f64; 3]>,
 }
 
 /// Adam with PyTorch's update (bias corrections folded into step and denominator).
@@ -337,6 +342,7 @@ pub fn train(
         history,
         val_velocity_mse: None,
         val_velocity_inflation: None,
+        training_gyro_bias: None,
     })
 }
 
