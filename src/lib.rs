@@ -4,8 +4,9 @@
 //!
 //! Data flows one way through the stage modules:
 //! `ingest` (EuRoC zip/folder) -> `recording` (typed streams) -> `log` (MCAP)
-//! -> `dataset` (windows) -> `models` + `train` (predictions) -> `eval`
-//! (results as plain values) -> `results` (the typed layout: annotations
+//! -> `dataset` (windows) -> `models` + `train` (predictions) -> `fusion`
+//! (the EKF fusing the IMU with a model's velocity) -> `eval` (results as
+//! plain values) -> `results` (the typed layout: annotations
 //! through `log::annotate`, and the summary). `pipeline` wires them together
 //! for each command; `main.rs` only parses flags.
 

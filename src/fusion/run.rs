@@ -153,19 +153,19 @@ pub enum GyroBiasStart {
     StillStart,
     /// The model's prior from its training flights' still starts.
     TrainingFlights,
-    /// Zero, with a wide uncertainty.
-    Zero,
+    /// Unknown: zero, with a wide uncertainty.
+    Unknown,
 }
 
 impl GyroBiasStart {
     pub const ALL: [GyroBiasStart; 3] =
-        [GyroBiasStart::StillStart, GyroBiasStart::TrainingFlights, GyroBiasStart::Zero];
+        [GyroBiasStart::StillStart, GyroBiasStart::TrainingFlights, GyroBiasStart::Unknown];
 
     pub fn name(self) -> &'static str {
         match self {
             GyroBiasStart::StillStart => "still_start",
             GyroBiasStart::TrainingFlights => "training_flights",
-            GyroBiasStart::Zero => "zero",
+            GyroBiasStart::Unknown => "unknown",
         }
     }
 }
@@ -314,7 +314,7 @@ fn start(
             let (gyro_bias, gyro_sigma, source) = match (still, settings.gyro_bias_prior) {
                 (Some(s), _) => (s.gyro_bias, 0.002, GyroBiasStart::StillStart),
                 (None, Some(prior)) => (Vector3::from(prior), 0.005, GyroBiasStart::TrainingFlights),
-                (None, None) => (Vector3::zeros(), 0.05, GyroBiasStart::Zero),
+                (None, None) => (Vector3::zeros(), 0.05, GyroBiasStart::Unknown),
             };
             let state = NominalState {
                 attitude,
@@ -512,7 +512,7 @@ mod tests {
         let fused = run(&moving, 200, 210, 211, &settings, None).unwrap();
         assert_eq!(
             (fused.gyro_bias_start, fused.states[0].gyro_bias),
-            (GyroBiasStart::Zero, Vector3::zeros())
+            (GyroBiasStart::Unknown, Vector3::zeros())
         );
         // The recording's own still start wins over the prior.
         settings.gyro_bias_prior = Some([0.0; 3]);

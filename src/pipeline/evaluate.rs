@@ -93,7 +93,7 @@ impl Prepared {
     }
 
     /// Everything the test windows say about one predictor's output, once.
-    pub(crate) fn assess(&self, prediction: Prediction) -> Result<Assessment> {
+    fn assess(&self, prediction: Prediction) -> Result<Assessment> {
         let truth = self.data.test.target.view();
         let velocity = prediction.velocity.as_ref().map(|v| Velocities { predicted: v.view(), truth });
         eval::assess(&self.test_windows()?, prediction.dp, velocity)
@@ -193,10 +193,10 @@ fn obtain(
 }
 
 /// A predictor's test-window output as the metrics take it.
-pub(crate) struct Prediction {
-    pub(crate) dp: Vec<[f64; 3]>,
+struct Prediction {
+    dp: Vec<[f64; 3]>,
     /// Body velocity at each window's last sample (velocity targets).
-    pub(crate) velocity: Option<Array2<f64>>,
+    velocity: Option<Array2<f64>>,
 }
 
 impl Prediction {
@@ -409,7 +409,8 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
     if let (Some(fuse), Some(noise)) = (&opts.fuse, noise) {
         let mut models: Vec<(ModelKind, u64, &mut TrainedModel)> =
             runs.iter_mut().map(|(kind, seed, (model, _))| (*kind, *seed, model)).collect();
-        let fused = fuse::fuse_all(&prepared, &mut models, fuse, noise)?;
+        let assess = |(dp, velocity)| prepared.assess(Prediction { dp, velocity: Some(velocity) });
+        let fused = fuse::fuse_all(&prepared.data, &assess, &mut models, fuse, noise)?;
         for (name, assessment, channels) in &fused.annotated {
             writer.filter(*name, &prepared.data.test.start, assessment, channels);
         }

@@ -4,7 +4,6 @@
 //! becomes a predictor of its own: its dp per test window comes from its
 //! path, so every metric and channel of the other predictors applies.
 
-use super::evaluate::{Prediction, Prepared};
 use super::models::{fit_baselines, train_model, TrainOverrides};
 use crate::dataset::{self, features_ending_at, Dataset, DatasetOptions, SplitPlan, SplitWindows, Target};
 use crate::eval::{attitude_error_deg, attitude_metrics, Assessment, AttitudeMetrics};
@@ -122,8 +121,8 @@ struct Placed {
     attitudes: Vec<UnitQuaternion<f64>>,
 }
 
-fn place(run: &FusedRun, prepared: &Prepared) -> Placed {
-    let aligned = &prepared.data.aligned;
+fn place(run: &FusedRun, data: &Dataset) -> Placed {
+    let aligned = &data.aligned;
     let truth = &aligned.rows[run.first].truth;
     let rotation = heading_placement(run, true_attitude(truth.orientation_wxyz));
     let (origin, start) = (Vector3::from(truth.position), run.states[0].position);
@@ -134,9 +133,15 @@ fn place(run: &FusedRun, prepared: &Prepared) -> Placed {
 }
 
 /// The filter's dp per test window and body velocity at each window's last sample.
-fn prediction(run: &FusedRun, placed: &Placed, prepared: &Prepared) -> Prediction {
-    let test = &prepared.data.test;
-    let window = prepared.data.options.window;
+/// The filter's test-window output: its dp per window, and its body velocity at each window's last sample.
+type FilterOutput = (Vec<[f64; 3]>, Array2<f64>);
+
+/// Assesses a filter's output on the test windows, as every predictor is.
+pub(crate) type Assess<'a> = dyn Fn(FilterOutput) -> Result<Assessment> + 'a;
+
+fn prediction(run: &FusedRun, placed: &Placed, data: &Dataset) -> FilterOutput {
+    let test = &data.test;
+    let window = data.options.window;
     let at = |i: usize| i - run.first;
     let dp = test
         .start
@@ -154,7 +159,7 @@ fn prediction(run: &FusedRun, placed: &Placed, prepared: &Prepared) -> Predictio
             velocity[[w, axis]] = body[axis];
         }
     }
-    Prediction { dp, velocity: Some(velocity) }
+    (dp, velocity)
 }
 
 fn xyzw(q: &UnitQuaternion<f64>) -> [f64; 4] {
@@ -169,10 +174,10 @@ struct FilterResult {
     channels: FilterChannels,
 }
 
-fn assess_run(run: &FusedRun, prepared: &Prepared) -> Result<FilterResult> {
-    let aligned = &prepared.data.aligned;
-    let placed = place(run, prepared);
-    let assessment = prepared.assess(prediction(run, &placed, prepared))?;
+fn assess_run(run: &FusedRun, data: &Dataset, assess: &Assess) -> Result<FilterResult> {
+    let aligned = &data.aligned;
+    let placed = place(run, data);
+    let assessment = assess(prediction(run, &placed, data))?;
     let samples: Vec<usize> = (run.first..aligned.len()).collect();
     let errors: Vec<[f64; 2]> = samples
         .iter()
@@ -186,7 +191,7 @@ fn assess_run(run: &FusedRun, prepared: &Prepared) -> Result<FilterResult> {
     let t_ns: Vec<i64> = samples.iter().map(|&i| aligned.rows[i].imu.t_ns).collect();
     let attitude = attitude_metrics(&t_ns, &errors)?;
     // The channels at each update, or for the IMU alone at the same rate.
-    let every = ((UPDATE_PERIOD_S * f64::from(prepared.data.options.rate_hz)).round() as usize).max(1);
+    let every = ((UPDATE_PERIOD_S * f64::from(data.options.rate_hz)).round() as usize).max(1);
     let updates: Vec<usize> = if run.updates.is_empty() {
         samples.iter().copied().step_by(every).collect()
     } else {
@@ -209,15 +214,6 @@ fn assess_run(run: &FusedRun, prepared: &Prepared) -> Result<FilterResult> {
         updates,
     };
     Ok(FilterResult { assessment, attitude, channels })
-}
-
-/// The filter's run over the test windows with `model`'s velocity (or none).
-fn run_filter(
-    prepared: &Prepared,
-    settings: &FusionSettings,
-    model: Option<&mut TrainedModel>,
-) -> Result<FusedRun> {
-    run_over(&prepared.data, &prepared.data.test, settings, model)
 }
 
 /// The filter's run from the first of `windows` to the end of the
@@ -328,7 +324,8 @@ pub(crate) struct FusedResults {
 
 /// Runs the filter with each model of `runs` (kind, seed, model) and with the IMU alone.
 pub(crate) fn fuse_all(
-    prepared: &Prepared,
+    data: &Dataset,
+    assess: &Assess,
     runs: &mut [(ModelKind, u64, &mut TrainedModel)],
     fuse: &FuseOptions,
     noise: ImuNoiseModel,
@@ -361,8 +358,8 @@ pub(crate) fn fuse_all(
                 velocity_variance: variance,
                 gyro_bias_prior: report.training_gyro_bias,
             };
-            let run = run_filter(prepared, &settings, Some(model))?;
-            let result = assess_run(&run, prepared)?;
+            let run = run_over(data, &data.test, &settings, Some(model))?;
+            let result = assess_run(&run, data, assess)?;
             if first_settings.is_none() {
                 first_settings = Some(filter_summary(&settings, &run, fused));
                 annotated.push((fused, result.assessment.clone(), result.channels));
@@ -382,8 +379,8 @@ pub(crate) fn fuse_all(
     let prior = runs.first().and_then(|(_, _, model)| model.report.training_gyro_bias);
     let settings =
         FusionSettings { init: fuse.init, noise, velocity_variance: [0.0; 3], gyro_bias_prior: prior };
-    let run = run_filter(prepared, &settings, None)?;
-    let result = assess_run(&run, prepared)?;
+    let run = run_over(data, &data.test, &settings, None)?;
+    let result = assess_run(&run, data, assess)?;
     let filter = filter_summary(&settings, &run, Fused::ImuOnly);
     annotated.push((Fused::ImuOnly, result.assessment.clone(), result.channels));
     let only = FusedSeedRun {
