@@ -4,24 +4,25 @@
 //! incoming edges (pykan's node/subnode scale and bias are fixed at 1 and 0
 //! and not trainable, so they are left out; no other biases are added).
 //!
-//! Speed comes from sparsity and layout. On one knot span only 4 cubic
-//! bases are non-zero, and there the whole spline sum_m w_s c_m B_m(x) of an
-//! edge is a single cubic in u = x - t_j. So each layer keeps, per knot
-//! change, the monomial coefficients of the 4 bases on every span, and per
-//! forward folds them with w_s * c into rows `[input][span][power][output]`
-//! (outputs padded to 8 lanes). A sample then costs, per input, one exp, a
-//! span lookup and 5 fixed-width multiply-add rows (silu and u^0..u^3); the
-//! backward pass accumulates into the same row layout and unfolds to w_b,
-//! w_s and c once per batch. When a pass is big enough it runs on rayon: the
-//! forward over chunks of samples, the backward over blocks of inputs (each
-//! owns its gradient rows), so no floating-point sum depends on the number
-//! of threads. Training-sized passes run on the calling thread, compiled for
-//! AVX2 where the CPU has it (same operations in the same order, so the same
-//! bits as the portable build; Rust never fuses a multiply and an add).
+//! A layer is two dense matrix products, as efficient-kan writes it: per
+//! batch, each input's silu and its G + k bases go into one feature row
+//! `phi` (batch, inputs * (1 + G + k)), evaluated once (only the 4 bases
+//! non-zero on x's knot span are computed, each one cubic in u = x - t_span),
+//! and the weights are packed once per pass into `W` (inputs * (1 + G + k),
+//! outputs): w_b, then w_s * c_m. The forward pass is `phi W`; the backward
+//! pass is `phi^T dy` (the gradients of w_b, w_s and c read off it) and,
+//! where the input gradient is wanted, `dy W^T`. The products run in
+//! ndarray's `general_mat_mul` (matrixmultiply, single-threaded: it is built
+//! without its threading feature), so their sums never depend on the number
+//! of threads; only filling `phi` for large batches runs on rayon, row by row,
+//! which has no sums to reorder. The fill is compiled for AVX2 where the CPU
+//! has it (same operations in the same order, so the same bits as the
+//! portable build; Rust never fuses a multiply and an add).
 
 use super::{load_tensor, Architecture, Mode, Model, NamedTensor, Parameter, Real};
 use anyhow::{ensure, Result};
 use nalgebra::{Matrix4, Vector4};
+use ndarray::linalg::general_mat_mul;
 use ndarray::{Array2, ArrayView2};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -30,21 +31,19 @@ use serde::{Deserialize, Serialize};
 
 /// Cubic splines only: the kernels are written for k + 1 = 4 bases per span.
 pub const SPLINE_ORDER: usize = 3;
-/// Output columns are padded to a multiple of this many lanes.
-const LANES: usize = 8;
-/// Samples per work unit; fixed so that reduction order is too.
+/// Samples per parallel work unit when filling `phi`.
 const CHUNK: usize = 32;
-/// Inputs per backward work unit.
-const INPUT_BLOCK: usize = 8;
-/// Multiply-adds per layer pass below which it runs on the calling thread.
-/// Measured on the 2-core VM: a training batch (64 x 60 inputs, ~31 k lane
-/// multiply-adds) ran an epoch in 0.12-0.19 s when split across rayon's two
-/// threads and in 0.056 s on the calling thread, because waking the other
-/// thread for every pass costs more than the pass; evaluation batches (4,096
-/// rows, ~2 M) are large enough to pay for it.
-const PARALLEL_MIN_WORK: usize = 1_048_576;
-/// Rows per span in the folded table: u^0, u^1, u^2, u^3.
+/// Basis evaluations per pass (batch x inputs) below which `phi` is filled
+/// on the calling thread (the threshold of the earlier lane kernels, kept:
+/// measured on the 2-core VM, a training batch of 64 x 60 ran an epoch in
+/// 0.12-0.19 s split across rayon's two threads and in 0.056 s on the
+/// calling thread, because waking the other thread for every pass costs more
+/// than the pass; evaluation batches of 4,096 x 60 are large enough to pay).
+const PARALLEL_MIN_EVALUATIONS: usize = 131_072;
+/// Terms of a basis' cubic on a span: u^0, u^1, u^2, u^3.
 const POWERS: usize = 4;
+/// Cubic bases non-zero on one span.
+const SPAN_BASES: usize = SPLINE_ORDER + 1;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct KanConfig {
@@ -77,19 +76,15 @@ impl Default for KanConfig {
     }
 }
 
-/// What the forward pass keeps per (sample, input) for the backward pass.
+/// What the forward pass keeps per (sample, input) for the input gradient.
 #[derive(Debug, Clone, Copy, Default)]
 struct InputCache<F> {
     /// Knot span of x; `n_knots - 1` (an all-zero span) outside the knots.
     span: usize,
     /// x - t_span.
     u: F,
-    silu: F,
     dsilu: F,
 }
-
-/// One forward work unit: chunk index, its caches and its output lanes.
-type ChunkOf<'a, F> = (usize, (&'a mut [InputCache<F>], &'a mut [[F; LANES]]));
 
 /// One KAN layer with `inputs x outputs` edges.
 #[derive(Debug, Clone)]
@@ -107,15 +102,16 @@ pub struct KanLayer<F> {
     grad_coef: Vec<F>,
     grad_scale_base: Vec<F>,
     grad_scale_sp: Vec<F>,
-    /// Per (input, span, q, power): monomial coefficients in u of basis
-    /// m = span - 3 + q on that span.
-    basis_poly: Vec<[[F; POWERS]; 4]>,
+    /// Per (input, span, power, q): monomial coefficients in u of basis
+    /// m = span - 3 + q on that span (q innermost, so the 4 bases are one
+    /// 4-lane Horner step per power).
+    basis_poly: Vec<[[F; SPAN_BASES]; POWERS]>,
     /// Per input: first knot and 1 / mean knot spacing, to find spans fast.
     span_guess: Vec<(F, F)>,
-    /// Folded weights: per input, row 0 = w_b, then per span POWERS rows of
-    /// sum_q w_s c_{span-3+q} * basis_poly; each row is `groups` lane arrays
-    /// of outputs (padded with zeros).
-    folded: Vec<[F; LANES]>,
+    /// W: per input, row 0 = w_b, row 1 + m = w_s * c_m; (features, outputs).
+    packed: Array2<F>,
+    /// The last forward's feature rows (batch, inputs * (1 + G + k)).
+    phi: Array2<F>,
     cache: Vec<InputCache<F>>,
 }
 
@@ -148,7 +144,8 @@ impl<F: Real> KanLayer<F> {
             grad_scale_sp: vec![F::zero(); inputs * outputs],
             basis_poly: Vec::new(),
             span_guess: Vec::new(),
-            folded: Vec::new(),
+            packed: Array2::zeros((inputs * (1 + n_basis), outputs)),
+            phi: Array2::zeros((0, inputs * (1 + n_basis))),
             cache: Vec::new(),
         };
         layer.derive_basis_polynomials();
@@ -168,19 +165,9 @@ impl<F: Real> KanLayer<F> {
         self.n_knots()
     }
 
-    fn rows(&self) -> usize {
-        1 + self.spans() * POWERS
-    }
-
-    /// Lane arrays per row.
-    fn groups(&self) -> usize {
-        self.outputs.div_ceil(LANES)
-    }
-
-    /// Index of the lane array holding row `r` of input `i`, group `g`.
-    #[inline(always)]
-    fn lane_index(&self, i: usize, r: usize, g: usize) -> usize {
-        (i * self.rows() + r) * self.groups() + g
+    /// Features per input in `phi` and rows per input in `packed`: silu, then the bases.
+    fn per_input(&self) -> usize {
+        1 + self.n_basis()
     }
 
     /// Computes `basis_poly` from `knots`: the 4 bases of each span are
@@ -202,62 +189,39 @@ impl<F: Real> KanLayer<F> {
                 let vandermonde = Matrix4::from_fn(|r, c| points[r].powi(c as i32));
                 let lu = vandermonde.lu();
                 let values: Vec<[f64; 4]> = points.iter().map(|u| span_bases(&t, j, t[j] + u)).collect();
-                let mut poly = [[F::zero(); POWERS]; 4];
-                for (q, row) in poly.iter_mut().enumerate() {
+                let mut poly = [[F::zero(); SPAN_BASES]; POWERS];
+                for q in 0..SPAN_BASES {
                     let rhs = Vector4::from_fn(|r, _| values[r][q]);
                     // Four distinct points: the Vandermonde matrix is invertible.
                     let c = lu.solve(&rhs).expect("distinct interpolation points");
-                    for d in 0..POWERS {
-                        row[d] = F::from_f64(c[d]);
+                    for (d, row) in poly.iter_mut().enumerate() {
+                        row[q] = F::from_f64(c[d]);
                     }
                 }
                 self.basis_poly.push(poly);
             }
-            self.basis_poly.push([[F::zero(); POWERS]; 4]);
+            self.basis_poly.push([[F::zero(); SPAN_BASES]; POWERS]);
         }
     }
 
-    /// Folds w_b and w_s * c with the basis polynomials into `folded`.
-    #[inline(always)]
-    fn fold_weights(&mut self) {
-        let (rows, groups, nb, spans) = (self.rows(), self.groups(), self.n_basis(), self.spans());
-        let mut folded = std::mem::take(&mut self.folded);
-        folded.resize(self.inputs * rows * groups, [F::zero(); LANES]);
-        // w_s * c of one input and lane group, per basis m.
-        let mut effective = vec![[F::zero(); LANES]; nb];
+    /// Writes w_b and w_s * c into `packed`, one multiply per weight.
+    fn pack_weights(&mut self) {
+        let (nb, per_input) = (self.n_basis(), self.per_input());
         for i in 0..self.inputs {
-            for g in 0..groups {
-                let mut base = [F::zero(); LANES];
-                effective.fill([F::zero(); LANES]);
-                for (l, o) in (g * LANES..self.outputs.min((g + 1) * LANES)).enumerate() {
-                    let edge = i * self.outputs + o;
-                    base[l] = self.scale_base[edge];
-                    for (m, e) in effective.iter_mut().enumerate() {
-                        e[l] = self.scale_sp[edge] * self.coef[edge * nb + m];
-                    }
-                }
-                folded[self.lane_index(i, 0, g)] = base;
-                for j in 0..spans {
-                    let mut power_rows = [[F::zero(); LANES]; POWERS];
-                    for (q, p) in self.basis_poly[i * spans + j].iter().enumerate() {
-                        let Some(e) = (j + q).checked_sub(SPLINE_ORDER).and_then(|m| effective.get(m)) else {
-                            continue;
-                        };
-                        for (row, &pd) in power_rows.iter_mut().zip(p) {
-                            lane_axpy(row, pd, e);
-                        }
-                    }
-                    for (d, row) in power_rows.into_iter().enumerate() {
-                        folded[self.lane_index(i, 1 + j * POWERS + d, g)] = row;
-                    }
+            for o in 0..self.outputs {
+                let edge = i * self.outputs + o;
+                self.packed[[i * per_input, o]] = self.scale_base[edge];
+                let w_s = self.scale_sp[edge];
+                for m in 0..nb {
+                    self.packed[[i * per_input + 1 + m, o]] = w_s * self.coef[edge * nb + m];
                 }
             }
         }
-        self.folded = folded;
     }
 
+    /// Knot span, u, silu, dsilu and the span's 4 bases of input i at x.
     #[inline(always)]
-    fn evaluate(&self, i: usize, x: F) -> InputCache<F> {
+    fn evaluate(&self, i: usize, x: F) -> (InputCache<F>, F, [F; SPAN_BASES]) {
         let sig = F::one() / (F::one() + (-x).exp());
         let nk = self.n_knots();
         let t = &self.knots.as_slice().expect("knots are kept in standard layout")[i * nk..(i + 1) * nk];
@@ -267,7 +231,9 @@ impl<F: Real> KanLayer<F> {
             // Guess from the mean knot spacing (exact for pykan's uniform
             // grid), then step to the span with t_j <= x < t_{j+1}.
             let (t0, inv_spacing) = self.span_guess[i];
-            let guess = ((x - t0) * inv_spacing).to_usize().unwrap_or(0);
+            // x >= t0 here, so the product is >= 0 (or NaN-free); `as`
+            // saturates, unlike num-traits' checked cast, which cost 5% of an epoch.
+            let guess = Real::to_f64((x - t0) * inv_spacing) as usize;
             let mut j = guess.min(nk - 2);
             while j > 0 && x < t[j] {
                 j -= 1;
@@ -279,13 +245,29 @@ impl<F: Real> KanLayer<F> {
         } else {
             (nk - 1, F::zero())
         };
-        InputCache { span, u, silu: x * sig, dsilu: sig * (F::one() + x * (F::one() - sig)) }
+        // The outside span's polynomials are zero, so are its bases.
+        let p = &self.basis_poly[i * self.spans() + span];
+        let basis = std::array::from_fn(|q| p[0][q] + u * (p[1][q] + u * (p[2][q] + u * p[3][q])));
+        let dsilu = sig * (F::one() + x * (F::one() - sig));
+        (InputCache { span, u, dsilu }, x * sig, basis)
     }
 
-    /// The forward pass, compiled for AVX2 where the CPU has it: the lane
-    /// loops then run 8 floats an instruction instead of 4. The operations
-    /// and their order are the same (Rust never fuses a multiply and an add),
-    /// so the results are bit for bit those of the portable build.
+    /// d B_{span-3+q} / dx at the cached point, q = 0..4.
+    #[inline(always)]
+    fn basis_slopes(&self, i: usize, c: &InputCache<F>) -> [F; SPAN_BASES] {
+        let p = &self.basis_poly[i * self.spans() + c.span];
+        let (two, three) = (F::from_f64(2.0), F::from_f64(3.0));
+        std::array::from_fn(|q| p[1][q] + c.u * (two * p[2][q] + three * c.u * p[3][q]))
+    }
+
+    /// Basis index m of the q-th basis on `span`, when it is one of the G + k.
+    #[inline(always)]
+    fn basis_index(&self, span: usize, q: usize) -> Option<usize> {
+        (span + q).checked_sub(SPLINE_ORDER).filter(|&m| m < self.n_basis())
+    }
+
+    /// The forward pass: `phi` filled (compiled for AVX2 where the CPU has
+    /// it, the same bits as the portable build), then `phi W`.
     fn forward(&mut self, x: ArrayView2<F>) -> Array2<F> {
         #[cfg(target_arch = "x86_64")]
         if std::is_x86_feature_detected!("avx2") {
@@ -304,229 +286,112 @@ impl<F: Real> KanLayer<F> {
     #[inline(always)]
     fn forward_portable(&mut self, x: ArrayView2<F>) -> Array2<F> {
         assert_eq!(x.ncols(), self.inputs, "KAN layer input width");
-        self.fold_weights();
-        let (batch, inputs, groups) = (x.nrows(), self.inputs, self.groups());
+        self.pack_weights();
+        let (batch, inputs, features) = (x.nrows(), self.inputs, self.packed.nrows());
         let mut cache = std::mem::take(&mut self.cache);
         cache.clear();
         cache.resize(batch * inputs, InputCache::default());
-        let mut out = vec![[F::zero(); LANES]; batch * groups];
-        let this = &*self;
-        if worth_parallel(batch, inputs, groups) {
-            cache
-                .par_chunks_mut(CHUNK * inputs)
-                .zip(out.par_chunks_mut(CHUNK * groups))
-                .enumerate()
-                .for_each(|work| this.forward_chunk(x, work));
+        let mut phi = std::mem::take(&mut self.phi);
+        if phi.dim() == (batch, features) {
+            phi.fill(F::zero());
         } else {
-            // A plain loop, so the chunk kernel is inlined into (and compiled
-            // with the target features of) the caller.
-            for work in cache.chunks_mut(CHUNK * inputs).zip(out.chunks_mut(CHUNK * groups)).enumerate() {
-                this.forward_chunk(x, work);
-            }
+            phi = Array2::zeros((batch, features));
         }
+        let rows = phi.as_slice_mut().expect("phi is created in standard layout");
+        let this = &*self;
+        if worth_parallel(batch, inputs) {
+            rows.par_chunks_mut(CHUNK * features)
+                .zip(cache.par_chunks_mut(CHUNK * inputs))
+                .enumerate()
+                .for_each(|(chunk, (rows, cache))| this.fill_features(x, chunk * CHUNK, rows, cache));
+        } else {
+            this.fill_features(x, 0, rows, &mut cache);
+        }
+        let mut out = Array2::zeros((batch, self.outputs));
+        general_mat_mul(F::one(), &phi, &self.packed, F::zero(), &mut out);
+        self.phi = phi;
         self.cache = cache;
-        Array2::from_shape_fn((batch, self.outputs), |(s, o)| out[s * groups + o / LANES][o % LANES])
+        out
     }
 
-    /// One forward work unit: evaluates the inputs of its samples into their
-    /// caches and sums the touched folded rows into their output lanes.
+    /// Feature rows of samples `first..` of x: per input silu at column 0
+    /// and the span's bases at 1 + m (the rest stays zero), and the caches.
     #[inline(always)]
-    fn forward_chunk(&self, x: ArrayView2<F>, (chunk, (cache, out)): ChunkOf<'_, F>) {
-        let (inputs, groups) = (self.inputs, self.groups());
-        for (s, (cache, out)) in cache.chunks_mut(inputs).zip(out.chunks_mut(groups)).enumerate() {
-            for (i, (slot, &xi)) in cache.iter_mut().zip(x.row(chunk * CHUNK + s).iter()).enumerate() {
-                *slot = self.evaluate(i, xi);
-            }
-            for (g, out) in out.iter_mut().enumerate() {
-                // A local accumulator stays in registers; one in `out`
-                // would be stored back before every bounds check.
-                let mut acc = [F::zero(); LANES];
-                for (i, c) in cache.iter().enumerate() {
-                    let [w_base, w0, w1, w2, w3] = self.touched_rows(i, c.span, g);
-                    lane_axpy(&mut acc, c.silu, &self.folded[w_base]);
-                    lane_axpy(&mut acc, F::one(), &self.folded[w0]);
-                    lane_axpy(&mut acc, c.u, &self.folded[w1]);
-                    lane_axpy(&mut acc, c.u * c.u, &self.folded[w2]);
-                    lane_axpy(&mut acc, c.u * c.u * c.u, &self.folded[w3]);
-                }
-                *out = acc;
-            }
-        }
-    }
-
-    /// Lane arrays a sample touches for input i on `span`: silu, u^0..u^3.
-    #[inline(always)]
-    fn touched_rows(&self, i: usize, span: usize, g: usize) -> [usize; 5] {
-        let r = 1 + span * POWERS;
-        [
-            self.lane_index(i, 0, g),
-            self.lane_index(i, r, g),
-            self.lane_index(i, r + 1, g),
-            self.lane_index(i, r + 2, g),
-            self.lane_index(i, r + 3, g),
-        ]
-    }
-
-    /// Parallel over blocks of inputs: each input owns its rows of the
-    /// gradient table, so blocks write disjoint memory, need no reduction,
-    /// and every row sums its samples in batch order whatever the threads.
-    fn backward(&mut self, dy: ArrayView2<F>, want_input_grad: bool) -> Option<Array2<F>> {
-        #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2, checked just above.
-            return unsafe { self.backward_avx2(dy, want_input_grad) };
-        }
-        self.backward_portable(dy, want_input_grad)
-    }
-
-    /// [`Self::backward`] compiled for AVX2 (same operations, same order,
-    /// see [`Self::forward`]).
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    unsafe fn backward_avx2(&mut self, dy: ArrayView2<F>, want_input_grad: bool) -> Option<Array2<F>> {
-        self.backward_portable(dy, want_input_grad)
-    }
-
-    #[inline(always)]
-    fn backward_portable(&mut self, dy: ArrayView2<F>, want_input_grad: bool) -> Option<Array2<F>> {
-        let (batch, groups, inputs, rows) = (dy.nrows(), self.groups(), self.inputs, self.rows());
-        assert_eq!(self.cache.len(), batch * inputs, "backward without a matching forward");
-        let grad_lanes: Vec<[F; LANES]> = (0..batch * groups)
-            .map(|k| {
-                let (s, g) = (k / groups, k % groups);
-                std::array::from_fn(|l| {
-                    let o = g * LANES + l;
-                    if o < self.outputs {
-                        dy[[s, o]]
-                    } else {
-                        F::zero()
-                    }
-                })
-            })
-            .collect();
-        let mut dfolded = vec![[F::zero(); LANES]; self.folded.len()];
-        let mut grad_in = vec![F::zero(); if want_input_grad { batch * inputs } else { 0 }];
-        let this = &*self;
-        let per_block = rows * groups * INPUT_BLOCK;
-        let blocks: Vec<Vec<F>> = if worth_parallel(batch, inputs, groups) {
-            dfolded
-                .par_chunks_mut(per_block)
-                .enumerate()
-                .map(|work| this.backward_block(&grad_lanes, want_input_grad, work))
-                .collect()
-        } else {
-            // A plain loop, so the block kernel is inlined into (and compiled
-            // with the target features of) the caller.
-            let mut blocks = Vec::with_capacity(inputs.div_ceil(INPUT_BLOCK));
-            for work in dfolded.chunks_mut(per_block).enumerate() {
-                blocks.push(this.backward_block(&grad_lanes, want_input_grad, work));
-            }
-            blocks
-        };
-        if want_input_grad {
-            for (block, dx) in blocks.iter().enumerate() {
-                let first = block * INPUT_BLOCK;
-                let width = dx.len() / batch;
-                for s in 0..batch {
-                    grad_in[s * inputs + first..s * inputs + first + width]
-                        .copy_from_slice(&dx[s * width..(s + 1) * width]);
-                }
-            }
-        }
-        self.unfold_gradients(&dfolded);
-        want_input_grad
-            .then(|| Array2::from_shape_vec((batch, inputs), grad_in).expect("batch x inputs values"))
-    }
-
-    /// One backward work unit: the gradient rows of a block of inputs,
-    /// summed over the batch in sample order, and (if wanted) the input
-    /// gradients of those inputs, (batch, block inputs).
-    #[inline(always)]
-    fn backward_block(
-        &self,
-        grad_lanes: &[[F; LANES]],
-        want_input_grad: bool,
-        (block, table): (usize, &mut [[F; LANES]]),
-    ) -> Vec<F> {
-        let (groups, inputs, rows) = (self.groups(), self.inputs, self.rows());
-        let batch = grad_lanes.len() / groups;
-        let (two, three) = (F::from_f64(2.0), F::from_f64(3.0));
-        let first = block * INPUT_BLOCK;
-        let block_inputs = table.len() / (rows * groups);
-        let mut dx = vec![F::zero(); if want_input_grad { batch * block_inputs } else { 0 }];
-        for s in 0..batch {
-            for b in 0..block_inputs {
-                let i = first + b;
-                // Copies, not references: the compiler then knows that the
-                // stores into `table` cannot change them and keeps the lane
-                // loops vectorized (through references it goes scalar).
-                let c = self.cache[s * inputs + i];
-                let local = |r: usize, g: usize| (b * rows + r) * groups + g;
-                let mut d_input = F::zero();
-                for g in 0..groups {
-                    let grad = &{ grad_lanes[s * groups + g] };
-                    let r = 1 + c.span * POWERS;
-                    lane_axpy(&mut table[local(0, g)], c.silu, grad);
-                    lane_axpy(&mut table[local(r, g)], F::one(), grad);
-                    lane_axpy(&mut table[local(r + 1, g)], c.u, grad);
-                    lane_axpy(&mut table[local(r + 2, g)], c.u * c.u, grad);
-                    lane_axpy(&mut table[local(r + 3, g)], c.u * c.u * c.u, grad);
-                    if want_input_grad {
-                        let [w_base, _, w1, w2, w3] = self.touched_rows(i, c.span, g);
-                        let w = &self.folded;
-                        d_input += c.dsilu * lane_dot(&w[w_base], grad)
-                            + lane_dot(&w[w1], grad)
-                            + two * c.u * lane_dot(&w[w2], grad)
-                            + three * c.u * c.u * lane_dot(&w[w3], grad);
-                    }
-                }
-                if want_input_grad {
-                    dx[s * block_inputs + b] = d_input;
-                }
-            }
-        }
-        dx
-    }
-
-    /// Chain rule from the folded rows back to w_b, w_s and c.
-    #[inline(always)]
-    fn unfold_gradients(&mut self, dfolded: &[[F; LANES]]) {
-        let (groups, nb, spans) = (self.groups(), self.n_basis(), self.spans());
-        // d loss / d (w_s c_m) of one input and lane group, per basis m.
-        let mut d_effective = vec![[F::zero(); LANES]; nb];
-        for i in 0..self.inputs {
-            for g in 0..groups {
-                d_effective.fill([F::zero(); LANES]);
-                for j in 0..spans {
-                    let power_rows: [[F; LANES]; POWERS] =
-                        std::array::from_fn(|d| dfolded[self.lane_index(i, 1 + j * POWERS + d, g)]);
-                    for (q, p) in self.basis_poly[i * spans + j].iter().enumerate() {
-                        let Some(e) = (j + q).checked_sub(SPLINE_ORDER).and_then(|m| d_effective.get_mut(m))
-                        else {
-                            continue;
-                        };
-                        for (row, &pd) in power_rows.iter().zip(p) {
-                            lane_axpy(e, pd, row);
+    fn fill_features(&self, x: ArrayView2<F>, first: usize, rows: &mut [F], cache: &mut [InputCache<F>]) {
+        let (inputs, per_input) = (self.inputs, self.per_input());
+        for (s, (row, cache)) in rows.chunks_mut(inputs * per_input).zip(cache.chunks_mut(inputs)).enumerate()
+        {
+            for (i, ((features, slot), &xi)) in
+                row.chunks_mut(per_input).zip(cache.iter_mut()).zip(x.row(first + s).iter()).enumerate()
+            {
+                let (c, silu, basis) = self.evaluate(i, xi);
+                features[0] = silu;
+                // Bases span-3 ..= span, all of them among the G + k on inner spans.
+                match features.get_mut(c.span.wrapping_sub(2)..c.span + 2) {
+                    Some(inner) if c.span >= SPLINE_ORDER => inner.copy_from_slice(&basis),
+                    _ => {
+                        for (q, b) in basis.into_iter().enumerate() {
+                            if let Some(m) = self.basis_index(c.span, q) {
+                                features[1 + m] = b;
+                            }
                         }
                     }
                 }
-                let d_base = dfolded[self.lane_index(i, 0, g)];
-                for (l, o) in (g * LANES..self.outputs.min((g + 1) * LANES)).enumerate() {
-                    let edge = i * self.outputs + o;
-                    self.grad_scale_base[edge] += d_base[l];
-                    let mut d_scale_sp = F::zero();
-                    for (m, d) in d_effective.iter().enumerate() {
-                        self.grad_coef[edge * nb + m] += self.scale_sp[edge] * d[l];
-                        d_scale_sp += self.coef[edge * nb + m] * d[l];
+                *slot = c;
+            }
+        }
+    }
+
+    /// `phi^T dy` gives the gradients of the packed weights, hence of w_b,
+    /// w_s and c; `dy W^T` the gradient of each feature, hence of the input.
+    fn backward(&mut self, dy: ArrayView2<F>, want_input_grad: bool) -> Option<Array2<F>> {
+        let (batch, inputs, per_input) = (dy.nrows(), self.inputs, self.per_input());
+        assert_eq!(self.phi.nrows(), batch, "backward without a matching forward");
+        let mut dpacked = Array2::zeros(self.packed.raw_dim());
+        general_mat_mul(F::one(), &self.phi.t(), &dy, F::zero(), &mut dpacked);
+        self.add_parameter_gradients(&dpacked);
+        if !want_input_grad {
+            return None;
+        }
+        let mut dphi = Array2::zeros(self.phi.raw_dim());
+        general_mat_mul(F::one(), &dy, &self.packed.t(), F::zero(), &mut dphi);
+        let mut dx = Array2::zeros((batch, inputs));
+        for ((mut dx, features), cache) in
+            dx.rows_mut().into_iter().zip(dphi.rows()).zip(self.cache.chunks(inputs))
+        {
+            for (i, (d, c)) in dx.iter_mut().zip(cache).enumerate() {
+                *d = c.dsilu * features[i * per_input];
+                for (q, slope) in self.basis_slopes(i, c).into_iter().enumerate() {
+                    if let Some(m) = self.basis_index(c.span, q) {
+                        *d += slope * features[i * per_input + 1 + m];
                     }
-                    self.grad_scale_sp[edge] += d_scale_sp;
                 }
+            }
+        }
+        Some(dx)
+    }
+
+    /// Chain rule from the packed weights to w_b, w_s and c.
+    fn add_parameter_gradients(&mut self, dpacked: &Array2<F>) {
+        let (nb, per_input) = (self.n_basis(), self.per_input());
+        for i in 0..self.inputs {
+            for o in 0..self.outputs {
+                let edge = i * self.outputs + o;
+                self.grad_scale_base[edge] += dpacked[[i * per_input, o]];
+                let w_s = self.scale_sp[edge];
+                let mut d_scale_sp = F::zero();
+                for m in 0..nb {
+                    let d = dpacked[[i * per_input + 1 + m, o]];
+                    self.grad_coef[edge * nb + m] += w_s * d;
+                    d_scale_sp += self.coef[edge * nb + m] * d;
+                }
+                self.grad_scale_sp[edge] += d_scale_sp;
             }
         }
     }
 
     /// phi(x) of edge (input i -> output o), evaluated directly from the
-    /// knots and coefficients (the reference form, not the folded fast path),
+    /// knots and coefficients (the reference form, not the matrix fast path),
     /// so what is shown to users is checked against the forward pass.
     fn edge_value(&self, i: usize, o: usize, x: f64) -> f64 {
         self.edge_value_on(&self.knots_f64(i), i, o, x)
@@ -595,30 +460,10 @@ fn span_bases(t: &[f64], j: usize, x: f64) -> [f64; 4] {
     n
 }
 
-/// acc += a * w on one lane array (fixed width: packed multiply-adds,
-/// the accumulator stays in registers).
-#[inline(always)]
-fn lane_axpy<F: Real>(acc: &mut [F; LANES], a: F, w: &[F; LANES]) {
-    for l in 0..LANES {
-        acc[l] += a * w[l];
-    }
-}
-
-/// Dot product of two lane arrays in a fixed summation order.
-#[inline(always)]
-fn lane_dot<F: Real>(a: &[F; LANES], b: &[F; LANES]) -> F {
-    let mut sum = F::zero();
-    for l in 0..LANES {
-        sum += a[l] * b[l];
-    }
-    sum
-}
-
-/// Whether a layer pass is big enough to pay for handing chunks to rayon
-/// (the small inner layers are not); either way chunks and their
-/// reduction order are the same.
-fn worth_parallel(batch: usize, inputs: usize, groups: usize) -> bool {
-    batch > CHUNK && batch * inputs * groups * LANES >= PARALLEL_MIN_WORK
+/// Whether filling a layer's `phi` is big enough to pay for handing chunks
+/// to rayon (the small inner layers are not); the rows are the same either way.
+fn worth_parallel(batch: usize, inputs: usize) -> bool {
+    batch > CHUNK && batch * inputs >= PARALLEL_MIN_EVALUATIONS
 }
 
 /// The KAN model: layers applied in sequence, node sums passed on as they are.
@@ -860,21 +705,20 @@ mod tests {
     fn span_polynomials_and_derivatives_match_the_full_recursion() {
         let kan = small_kan();
         let layer = &kan.layers[0];
-        let spans = layer.spans();
         for input in [0, 1] {
             let t: Vec<f64> = layer.knots.row(input).to_vec();
             for step in 0..400 {
                 let x = -3.2 + step as f64 * 0.016;
                 let full = cox_de_boor(&t, x);
-                let c = layer.evaluate(input, x);
-                let poly = &layer.basis_poly[input * spans + c.span];
+                let (c, _, basis) = layer.evaluate(input, x);
+                let slopes = layer.basis_slopes(input, &c);
                 let mut value = vec![0.0; full.len()];
                 let mut slope = vec![0.0; full.len()];
-                for (q, p) in poly.iter().enumerate() {
+                for q in 0..SPAN_BASES {
                     let m = c.span as isize + q as isize - 3;
                     if (0..full.len() as isize).contains(&m) {
-                        value[m as usize] = p[0] + c.u * (p[1] + c.u * (p[2] + c.u * p[3]));
-                        slope[m as usize] = p[1] + c.u * (2.0 * p[2] + 3.0 * c.u * p[3]);
+                        value[m as usize] = basis[q];
+                        slope[m as usize] = slopes[q];
                     }
                 }
                 for m in 0..full.len() {
@@ -911,9 +755,9 @@ mod tests {
 
     #[test]
     fn evaluation_batches_run_in_parallel_and_training_batches_do_not() {
-        assert!(worth_parallel(4096, 60, 1));
-        assert!(!worth_parallel(64, 60, 1));
-        assert!(!worth_parallel(4096, 7, 1));
+        assert!(worth_parallel(4096, 60));
+        assert!(!worth_parallel(64, 60));
+        assert!(!worth_parallel(4096, 7));
     }
 
     #[test]
@@ -935,7 +779,7 @@ mod tests {
     }
 
     #[test]
-    fn the_avx2_build_of_the_passes_gives_the_portable_bits() {
+    fn the_avx2_build_of_the_forward_gives_the_portable_bits() {
         // A training-sized batch: the serial path, which runs the AVX2 build
         // where the CPU has it.
         let x = inputs(64, 60, 1.5).mapv(|v| v as f32);
@@ -946,14 +790,11 @@ mod tests {
             for layer in &mut kan.layers {
                 y = if dispatch { layer.forward(y.view()) } else { layer.forward_portable(y.view()) };
             }
+            // The backward pass is matrix products only, one build; its inputs
+            // (phi and the caches) come from the forward under test.
             let mut grad = y.clone();
             for layer in kan.layers.iter_mut().rev() {
-                grad = if dispatch {
-                    layer.backward(grad.view(), true)
-                } else {
-                    layer.backward_portable(grad.view(), true)
-                }
-                .unwrap();
+                grad = layer.backward(grad.view(), true).unwrap();
             }
             let grads: Vec<Vec<u32>> =
                 kan.parameters().iter().map(|p| p.grad.iter().map(|g| g.to_bits()).collect()).collect();

@@ -17,7 +17,7 @@ pub use model_file::{ParameterCounts, StoredBaselines, TrainedModel, MODEL_FORMA
 use crate::dataset::{Dataset, Scalers, SplitWindows};
 use crate::models::{mse_loss, Architecture, Mode, Model, NamedTensor, Ridge};
 use anyhow::{ensure, Context, Result};
-use ndarray::{s, Array2, ArrayView2, Axis};
+use ndarray::{s, Array2, ArrayView2};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -360,8 +360,8 @@ fn run_epoch(
     let mut total = 0.0;
     let mut seen = 0;
     for batch in order.chunks(batch_size).filter(|b| b.len() >= 2) {
-        let xb = x.select(Axis(0), batch);
-        let yb = y.select(Axis(0), batch);
+        let xb = gather_rows(x, batch);
+        let yb = gather_rows(y, batch);
         let out = model.forward(xb.view(), Mode::Train);
         let (loss, grad) = mse_loss(out.view(), yb.view());
         model.zero_grad();
@@ -371,6 +371,21 @@ fn run_epoch(
         seen += batch.len();
     }
     total / seen.max(1) as f64
+}
+
+/// Rows `rows` of `x`, in that order: what `x.select(Axis(0), rows)` gives,
+/// row slices copied instead of ndarray 0.16's general concatenation, which
+/// took about 10% of a KAN epoch.
+fn gather_rows(x: ArrayView2<f32>, rows: &[usize]) -> Array2<f32> {
+    let mut out = Vec::with_capacity(rows.len() * x.ncols());
+    for &r in rows {
+        let row = x.row(r);
+        match row.as_slice() {
+            Some(values) => out.extend_from_slice(values),
+            None => out.extend(row.iter()),
+        }
+    }
+    Array2::from_shape_vec((rows.len(), x.ncols()), out).expect("rows x columns values")
 }
 
 /// Seconds for each of `epochs` training epochs over (x, y) with the
@@ -606,6 +621,17 @@ pub(crate) mod tests {
             );
             assert_eq!((p.best_epoch, p.best_val_mse), (1, report.best_val_mse));
         }
+    }
+
+    #[test]
+    fn gathered_rows_are_ndarray_selects_in_both_layouts() {
+        use ndarray::Axis;
+        let x = Array2::from_shape_fn((9, 5), |(r, c)| (r * 10 + c) as f32);
+        let rows = [7, 0, 7, 3];
+        assert_eq!(gather_rows(x.view(), &rows), x.select(Axis(0), &rows));
+        // A transposed view has no contiguous rows: the element-wise path.
+        let t = x.t();
+        assert_eq!(gather_rows(t, &[4, 1]), t.select(Axis(0), &[4, 1]));
     }
 
     #[test]
