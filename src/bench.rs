@@ -92,6 +92,26 @@ pub struct BenchRow {
     pub epoch_seconds: f64,
 }
 
+/// The machine's reference FLOP rate and the KAN epoch's share of it, in
+/// the same run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ArithmeticRate {
+    /// f32 GFLOP/s of a square matrix product through ndarray's
+    /// `general_mat_mul` on the calling thread: the products and the thread
+    /// a KAN training pass runs on (median of its timed repeats).
+    pub reference_gflops: f64,
+    /// Side of the reference product's matrices.
+    pub reference_size: usize,
+    /// The KAN epoch the fraction is of (the smallest batch size benched).
+    pub batch_size: usize,
+    /// Dense-formulation FLOPs of that epoch (`KanConfig::training_flops_per_sample`
+    /// times the rows), in GFLOP.
+    pub kan_epoch_gflop: f64,
+    pub kan_gflops: f64,
+    /// kan_gflops / reference_gflops.
+    pub fraction: f64,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BenchReport {
     pub models: Vec<BenchRow>,
@@ -104,6 +124,8 @@ pub struct BenchReport {
     /// the 60 s goal; absent without EuRoC data.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub standard_split_training: Option<crate::pipeline::train::TrainingBench>,
+    /// The KAN epoch against the machine's matrix-product rate.
+    pub arithmetic: ArithmeticRate,
 }
 
 impl BenchReport {
@@ -139,6 +161,17 @@ impl fmt::Display for BenchReport {
         if self.reference.is_empty() {
             writeln!(f, "(no reference: set KANODO_REFERENCE_PYTHON or run scripts/reference/setup.sh)")?;
         }
+        let a = &self.arithmetic;
+        writeln!(
+            f,
+            "KAN epoch at batch {}: {:.3} GFLOP in {:.1} GFLOP/s, {:.1}% of the {:.1} GFLOP/s of an f32 {n}x{n}x{n} product",
+            a.batch_size,
+            a.kan_epoch_gflop,
+            a.kan_gflops,
+            100.0 * a.fraction,
+            a.reference_gflops,
+            n = a.reference_size
+        )?;
         if !self.commands.is_empty() {
             writeln!(
                 f,
@@ -193,19 +226,32 @@ pub fn run_bench(options: &BenchOptions) -> Result<BenchReport> {
         Architecture::Kan(KanConfig { width: vec![options.features, 7, 5, 3], ..KanConfig::default() }),
     ];
     let mut models = Vec::new();
+    let mut arithmetic = None;
     for architecture in &architectures {
         for &batch_size in &options.batch_sizes {
             let mut model = architecture.build::<f32>(42)?;
             let training = TrainOptions { batch_size, ..TrainOptions::for_architecture(architecture) };
             let mut seconds = time_epochs(model.as_mut(), x.view(), y.view(), &training, options.epochs + 1);
             seconds.remove(0); // warm-up: first-touch allocations and caches
-            models.push(BenchRow {
-                name: architecture.name().to_string(),
-                batch_size,
-                epoch_seconds: median(&mut seconds),
-            });
+            let epoch_seconds = median(&mut seconds);
+            if let (Architecture::Kan(config), None) = (architecture, &arithmetic) {
+                let kan_epoch_gflop = config.training_flops_per_sample() * options.rows as f64 / 1e9;
+                arithmetic = Some((batch_size, kan_epoch_gflop, kan_epoch_gflop / epoch_seconds));
+            }
+            models.push(BenchRow { name: architecture.name().to_string(), batch_size, epoch_seconds });
         }
     }
+    let (batch_size, kan_epoch_gflop, kan_gflops) =
+        arithmetic.context("bench needs at least one batch size")?;
+    let reference_gflops = matrix_product_gflops(REFERENCE_SIZE);
+    let arithmetic = ArithmeticRate {
+        reference_gflops,
+        reference_size: REFERENCE_SIZE,
+        batch_size,
+        kan_epoch_gflop,
+        kan_gflops,
+        fraction: kan_gflops / reference_gflops,
+    };
     let reference = match &options.reference_python {
         Some(python) => run_reference(python, options)?,
         None => Vec::new(),
@@ -218,7 +264,30 @@ pub fn run_bench(options: &BenchOptions) -> Result<BenchReport> {
         Some(dir) => crate::pipeline::train::bench_standard_training(dir)?,
         None => None,
     };
-    Ok(BenchReport { models, reference, commands, standard_split_training })
+    Ok(BenchReport { models, reference, commands, standard_split_training, arithmetic })
+}
+
+/// Side of the reference product: 3 x 256 KB of f32 fits the L2 caches of
+/// current x86 cores, so this is the rate of the kernel, not of memory.
+const REFERENCE_SIZE: usize = 256;
+
+/// Median f32 GFLOP/s of 9 timed `n x n x n` products (after one warm-up)
+/// through ndarray's `general_mat_mul` on the calling thread.
+fn matrix_product_gflops(n: usize) -> f64 {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let a = Array2::<f32>::from_shape_simple_fn((n, n), || rng.gen_range(-1.0..1.0));
+    let b = Array2::<f32>::from_shape_simple_fn((n, n), || rng.gen_range(-1.0..1.0));
+    let mut c = Array2::<f32>::zeros((n, n));
+    let flops = 2.0 * (n * n * n) as f64;
+    let mut rates: Vec<f64> = (0..10)
+        .map(|_| {
+            let started = Instant::now();
+            ndarray::linalg::general_mat_mul(1.0, &a, &b, 0.0, &mut c);
+            flops / started.elapsed().as_secs_f64() / 1e9
+        })
+        .skip(1)
+        .collect();
+    median(&mut rates)
 }
 
 /// The bundled recording the commands run on.
@@ -362,5 +431,12 @@ mod tests {
         assert_eq!(speedups.len(), 1);
         assert!((speedups[0].2 - 20.0).abs() < 1e-9);
         assert!(with_ref.to_string().contains("20.0x"));
+        let a = &with_ref.arithmetic;
+        assert_eq!((a.batch_size, a.reference_size), (64, 256));
+        // [12, 7, 5, 3]: 12*9*7*2*2 + 7*9*5*2*3 + 5*9*3*2*3 = 3,024 + 1,890 + 810 FLOPs a row.
+        assert!((a.kan_epoch_gflop - 5_724.0 * 300.0 / 1e9).abs() < 1e-12, "{a:?}");
+        assert!((a.kan_gflops - a.kan_epoch_gflop / with_ref.models[1].epoch_seconds).abs() < 1e-9);
+        assert!(a.reference_gflops > 0.0 && (a.fraction - a.kan_gflops / a.reference_gflops).abs() < 1e-12);
+        assert!(with_ref.to_string().contains("GFLOP/s of an f32 256x256x256 product"));
     }
 }

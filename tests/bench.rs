@@ -38,4 +38,10 @@ fn bench_json_keeps_models_and_adds_convert_and_evaluate_end_to_end() {
     let expected = convert["input_mb"].as_f64().unwrap() / convert["seconds"].as_f64().unwrap();
     assert!((throughput - expected).abs() < 1e-9 * expected, "{convert}");
     assert!(commands[1].get("throughput_mb_s").is_none());
+    // The KAN epoch's FLOP rate against the reference product's, both measured.
+    let arithmetic = &json["arithmetic"];
+    assert_eq!(arithmetic["batch_size"], 64);
+    for key in ["reference_gflops", "kan_epoch_gflop", "kan_gflops", "fraction"] {
+        assert!(arithmetic[key].as_f64().unwrap() > 0.0, "{arithmetic}");
+    }
 }

@@ -62,6 +62,26 @@ pub struct KanConfig {
     pub noise_scale: f64,
 }
 
+impl KanConfig {
+    /// Floating-point operations of one training sample (forward and
+    /// backward) in the dense formulation that pykan's and efficient-kan's
+    /// products compute: per layer `phi W` (2 in (1 + G + k) out), `phi^T dy`
+    /// (the same) and, past the first layer, `dy W^T` (the same again).
+    /// Basis evaluation, the optimiser and the loss are not counted: this is
+    /// the arithmetic a KAN epoch cannot avoid, the numerator of its FLOP rate.
+    pub fn training_flops_per_sample(&self) -> f64 {
+        let features = 1 + self.grid + self.spline_order;
+        self.width
+            .windows(2)
+            .enumerate()
+            .map(|(l, w)| {
+                let product = 2 * w[0] * features * w[1];
+                product * if l == 0 { 2 } else { 3 }
+            })
+            .sum::<usize>() as f64
+    }
+}
+
 impl Default for KanConfig {
     /// The study's KAN with pykan's `MultKAN` defaults for what it leaves
     /// unsaid (`grid_range=[-1, 1]`, `noise_scale=0.3`).
@@ -729,6 +749,15 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_study_kan_costs_17820_flops_per_training_sample() {
+        // [60, 7, 5, 3], G + k = 8: 60*9*7*2 = 7,560 twice (no input gradient
+        // for the first layer), 7*9*5*2 = 630 and 5*9*3*2 = 270 three times.
+        assert_eq!(KanConfig::default().training_flops_per_sample(), 17_820.0);
+        let one = KanConfig { width: vec![2, 1], grid: 1, ..KanConfig::default() };
+        assert_eq!(one.training_flops_per_sample(), (2 * 2 * 5 * 2) as f64);
     }
 
     #[test]
