@@ -8,7 +8,8 @@
 # usage: scripts/standard_split.sh [DATA_DIR]
 #   DATA_DIR  EuRoC sequences as folders (default $EUROC_DIR, else ../shared/data/euroc);
 #             sequences missing there are taken from fixtures/euroc/ when bundled.
-# env: SEEDS (default 42,43,44,45,46), MAX_EPOCHS (default 30), MODELS (default "mlp kan"),
+# env: SEEDS (default 42,43,44,45,46), MAX_EPOCHS (default 30), PATIENCE (default 5: stop after
+#      that many epochs without a validation gain, keeping the best epoch), MODELS (default "mlp kan"),
 #      DESIGN (direct or linear-residual, default direct; see `kanodo train --help`),
 #      OUT (work folder, default standard-split), KANODO (the binary).
 set -euo pipefail
@@ -17,6 +18,7 @@ DATA=${1:-${EUROC_DIR:-../shared/data/euroc}}
 OUT=${OUT:-standard-split}
 SEEDS=${SEEDS:-42,43,44,45,46}
 MAX_EPOCHS=${MAX_EPOCHS:-30}
+PATIENCE=${PATIENCE:-5}
 MODELS=${MODELS:-mlp kan}
 DESIGN=${DESIGN:-direct}
 KANODO=${KANODO:-target/release/kanodo}
@@ -65,7 +67,8 @@ for s in "${TEST[@]}"; do f=$(converted "$s"); [[ -n "$f" ]] && test_names+=("$s
 echo "training on: ${train_files[*]}" >&2
 
 for m in $MODELS; do
-  "$KANODO" --quiet train --model "$m" "${BODY[@]}" --seeds "$SEEDS" --max-epochs "$MAX_EPOCHS" --design "$DESIGN" \
+  "$KANODO" --quiet train --model "$m" "${BODY[@]}" --seeds "$SEEDS" --max-epochs "$MAX_EPOCHS" --patience "$PATIENCE" \
+    --design "$DESIGN" \
     --out "$OUT/$m.json" "${train_files[@]}" >&2
 done
 for s in "${test_names[@]}"; do

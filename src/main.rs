@@ -254,6 +254,10 @@ struct TrainingArgs {
     /// Default 2000, with early stopping after 80 epochs without improvement.
     #[arg(long)]
     max_epochs: Option<usize>,
+    /// Epochs without a 1e-5 validation gain before training stops and keeps
+    /// the best epoch's weights (default 80); recorded in the model file.
+    #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
+    patience: Option<usize>,
     #[arg(long, default_value_t = 42)]
     seed: u64,
     /// Train once per seed (e.g. 42,43,44,45,46): tables show mean ± std.
@@ -275,7 +279,12 @@ impl TrainingArgs {
     }
 
     fn overrides(&self, design: Design) -> TrainOverrides {
-        TrainOverrides { batch_size: self.batch_size, max_epochs: self.max_epochs, design }
+        TrainOverrides {
+            batch_size: self.batch_size,
+            max_epochs: self.max_epochs,
+            patience: self.patience,
+            design,
+        }
     }
 
     fn seeds(&self) -> Vec<u64> {

@@ -132,6 +132,13 @@ fn seeds_train_one_model_each_and_the_summary_keeps_every_seed() {
     assert!(!model.exists(), "several seeds write one file each");
     let (one, two) = (dir.path().join("mlp.seed1.json"), dir.path().join("mlp.seed2.json"));
     assert_ne!(json(&one)["tensors"], json(&two)["tensors"], "each seed trains its own weights");
+    // The seeds train in parallel; each gives what it gives trained alone.
+    let alone = dir.path().join("alone.json");
+    let mut args = vec!["train", "--model", "mlp", "--out", s(&alone), s(&a), "--seed", "2"];
+    args.extend(BODY);
+    args.extend(["--max-epochs", "1", "--batch-size", "256", "--quiet"]);
+    ok(&args);
+    assert_eq!(json(&alone)["tensors"], json(&two)["tensors"], "seed 2 trained beside seed 1 and alone");
 
     let mut args =
         vec!["evaluate", s(&b), "--weights", s(&model), "--split", "all", "--model", "mlp", "--seeds", "1,2"];
@@ -189,6 +196,26 @@ fn a_linear_residual_model_file_records_its_design_and_is_applied_zero_shot() {
     let residual = velocity_rmse(&model, &dir.path().join("residual.mcap"));
     let without_ridge = velocity_rmse(&direct_model, &dir.path().join("direct.mcap"));
     assert!(residual.is_finite() && (residual - without_ridge).abs() > 1e-3, "{residual} vs {without_ridge}");
+}
+
+#[test]
+fn the_patience_stops_training_and_is_recorded_in_the_model_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = converted(dir.path(), "V1_02_medium");
+    let model = dir.path().join("kan.json");
+    let mut args = vec!["train", "--model", "kan", "--out", s(&model), s(&a), "--patience", "2"];
+    args.extend(BODY);
+    args.extend(["--max-epochs", "200", "--batch-size", "256", "--quiet"]);
+    ok(&args);
+    let file = json(&model);
+    assert_eq!(file["training"]["early_stop_patience"], 2);
+    let report = &file["report"];
+    assert_eq!(report["stop_reason"], "early_stop", "{report}");
+    let (run, best) = (report["epochs_run"].as_u64().unwrap(), report["best_epoch"].as_u64().unwrap());
+    assert_eq!(run, best + 2, "stops 2 epochs after its best");
+    let err =
+        common::kanodo_fails(&["train", "--model", "kan", "--out", s(&model), s(&a), "--patience", "0"]);
+    assert!(err.contains("--patience"), "{err}");
 }
 
 #[test]

@@ -61,6 +61,7 @@ impl AblationSettings {
         TrainOverrides {
             batch_size: self.batch_size,
             max_epochs: self.max_epochs,
+            patience: None,
             design: crate::train::Design::Direct,
         }
     }

@@ -44,6 +44,7 @@ pub fn run_demo(opts: &DemoOptions) -> Result<String> {
         source: ModelSource::Train(TrainOverrides {
             batch_size: None,
             max_epochs: opts.max_epochs,
+            patience: None,
             design: crate::train::Design::Direct,
         }),
         seeds: vec![42],

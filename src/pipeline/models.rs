@@ -24,6 +24,8 @@ pub enum ModelSource {
 pub struct TrainOverrides {
     pub batch_size: Option<usize>,
     pub max_epochs: Option<usize>,
+    /// Epochs without a validation gain before training stops.
+    pub patience: Option<usize>,
     pub design: Design,
 }
 
@@ -36,6 +38,9 @@ impl TrainOverrides {
         }
         if let Some(e) = self.max_epochs {
             options.max_epochs = e;
+        }
+        if let Some(p) = self.patience {
+            options.early_stop_patience = p;
         }
         options
     }
@@ -116,14 +121,28 @@ mod tests {
     #[test]
     fn overrides_change_only_what_they_name() {
         let study = TrainOptions::for_architecture(&Architecture::study(ModelKind::Kan, 60));
-        let none = TrainOverrides { batch_size: None, max_epochs: None, design: Design::Direct };
+        let none =
+            TrainOverrides { batch_size: None, max_epochs: None, patience: None, design: Design::Direct };
         assert_eq!(none.apply(study.clone()), study);
-        let some =
-            TrainOverrides { batch_size: Some(7), max_epochs: Some(3), design: Design::LinearResidual };
+        let some = TrainOverrides {
+            batch_size: Some(7),
+            max_epochs: Some(3),
+            patience: Some(2),
+            design: Design::LinearResidual,
+        };
         let changed = some.apply(study.clone());
-        assert_eq!((changed.batch_size, changed.max_epochs, changed.design), (7, 3, Design::LinearResidual));
         assert_eq!(
-            TrainOptions { batch_size: 7, max_epochs: 3, design: Design::LinearResidual, ..study },
+            (changed.batch_size, changed.max_epochs, changed.early_stop_patience, changed.design),
+            (7, 3, 2, Design::LinearResidual)
+        );
+        assert_eq!(
+            TrainOptions {
+                batch_size: 7,
+                max_epochs: 3,
+                early_stop_patience: 2,
+                design: Design::LinearResidual,
+                ..study
+            },
             changed
         );
     }

@@ -10,8 +10,9 @@ use super::models::{fit_baselines, seeded_path, train_model, TrainOverrides};
 use crate::dataset::{self, AlignedSeries, DatasetOptions, Scalers, SplitPlan, SplitWindows};
 use crate::log;
 use crate::results::ModelKind;
-use crate::train::{Design, TrainingSet};
+use crate::train::{Design, TrainedModel, TrainingSet};
 use anyhow::{bail, ensure, Context, Result};
+use rayon::prelude::*;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -161,12 +162,19 @@ pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
     let data =
         TrainingSet { train: &train, val: &val, scalers: &scalers, window: opts.dataset.window, base: None };
     let baselines = fit_baselines(data)?;
-    let mut models = Vec::new();
-    for &seed in seeds {
-        let model =
-            train_model(opts.model, data, &opts.dataset, opts.training, &baselines, seed, opts.quiet)?;
-        models.push((seed, model));
-    }
+    // Seeds train in parallel: one training runs its batches on one thread
+    // (see `models::kan::PARALLEL_MIN_EVALUATIONS`), so a second core would
+    // idle, and training is deterministic whatever the threads, so each seed
+    // gives the weights it gives alone. Only the first seed draws its bar:
+    // concurrent bars would draw over each other.
+    let models: Vec<(u64, TrainedModel)> = seeds
+        .par_iter()
+        .enumerate()
+        .map(|(k, &seed)| {
+            let quiet = opts.quiet || k > 0;
+            Ok((seed, train_model(opts.model, data, &opts.dataset, opts.training, &baselines, seed, quiet)?))
+        })
+        .collect::<Result<_>>()?;
     // Written only once every seed has trained, so a failure leaves nothing behind.
     let mut runs = Vec::new();
     for (seed, model) in &models {
@@ -241,8 +249,12 @@ pub fn bench_standard_training(data_dir: &Path) -> Result<Option<TrainingBench>>
         TrainingSet { train: &train, val: &val, scalers: &scalers, window: options.window, base: None };
     let baselines = fit_baselines(data)?;
     // `scripts/standard_split.sh`'s defaults.
-    let overrides =
-        TrainOverrides { batch_size: None, max_epochs: Some(STANDARD_MAX_EPOCHS), design: Design::Direct };
+    let overrides = TrainOverrides {
+        batch_size: None,
+        max_epochs: Some(STANDARD_MAX_EPOCHS),
+        patience: None,
+        design: Design::Direct,
+    };
     let model = train_model(ModelKind::Kan, data, &options, overrides, &baselines, STANDARD_SEED, true)?;
     let seconds = started.elapsed().as_secs_f64();
     Ok(Some(TrainingBench {
