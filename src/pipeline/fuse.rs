@@ -281,7 +281,8 @@ pub fn bench_filter() -> Result<FilterBench> {
         dataset::build_split(&recording.imu, &recording.ground_truth, &options, SplitPlan::TrainWithTail)?;
     let training = TrainingSet::of(&data)?;
     let baselines = fit_baselines(training)?;
-    let overrides = TrainOverrides { batch_size: None, max_epochs: Some(1), design: Design::Direct };
+    let overrides =
+        TrainOverrides { batch_size: None, max_epochs: Some(1), patience: None, design: Design::Direct };
     let mut model = train_model(ModelKind::Kan, training, &options, overrides, &baselines, 42, true)?;
     let mse = model.report.val_velocity_mse.context("a velocity model records its validation error")?;
     let settings = FusionSettings {
