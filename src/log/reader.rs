@@ -144,8 +144,19 @@ impl McapFile {
         let mut options = IndexedReaderOptions::new()
             .with_order(ReadOrder::File)
             .with_record_length_limit(record_length_limit(self.size));
-        if let Some(topics) = topics {
-            options = options.include_topics(topics.iter().copied());
+        // Guard for mcap 0.26.0 (`sans_io/indexed_reader.rs` tests
+        // `channel_ids.is_empty()`): an `include_topics` filter that matches
+        // no channel is taken as no filter, and every message of the file
+        // comes back. So the wanted topics are checked against the summary
+        // first, and every message is checked again below. Drop both once
+        // the crate returns nothing for such a filter (the test
+        // `a_filter_matching_no_channel_reads_nothing` will say so).
+        let wanted: Option<BTreeSet<&str>> = topics.map(|topics| topics.iter().copied().collect());
+        if let Some(wanted) = &wanted {
+            if !self.summary.channels.values().any(|channel| wanted.contains(channel.topic.as_str())) {
+                return Ok(0);
+            }
+            options = options.include_topics(wanted.iter().copied());
         }
         let mut reader = IndexedReader::new_with_options(&self.summary, options)
             .map_err(one_line)
@@ -172,7 +183,9 @@ impl McapFile {
                             header.channel_id
                         )
                     })?;
-                    visit(channel, &header, data, chunks_read)?;
+                    if wanted.as_ref().is_none_or(|wanted| wanted.contains(channel.topic.as_str())) {
+                        visit(channel, &header, data, chunks_read)?;
+                    }
                 }
             }
         }
@@ -517,6 +530,76 @@ mod tests {
         });
         assert_eq!((chunks_read.unwrap(), imu_messages), (2, 200));
         assert_eq!(read_recording(&path).unwrap().imu.len(), 200);
+    }
+
+    /// A file with camera frames only: none of `read_recording`'s topics.
+    fn frames_only(path: &Path) {
+        let mut writer = LogWriter::create(path).unwrap();
+        for i in 0..3 {
+            writer.write_frame("cam0", 1_000_000_000 + i * 10, &[7u8; 64], None).unwrap();
+        }
+        writer.finish().unwrap();
+    }
+
+    #[test]
+    fn mcap_0_26_takes_a_filter_matching_no_channel_as_no_filter() {
+        // The upstream behaviour the guard in `for_each_message` covers. When
+        // this fails, the crate is fixed: remove the guard and this test.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("frames.mcap");
+        frames_only(&path);
+        let bytes = std::fs::read(&path).unwrap();
+        let file = McapFile::open(&path).unwrap();
+        let options = IndexedReaderOptions::new().include_topics(["/nowhere"]);
+        let mut reader = IndexedReader::new_with_options(&file.summary, options).unwrap();
+        let mut messages = 0;
+        while let Some(event) = reader.next_event() {
+            match event.unwrap() {
+                IndexedReadEvent::ReadChunkRequest { offset, length } => {
+                    let start = usize::try_from(offset).unwrap();
+                    reader.insert_chunk_record_data(offset, &bytes[start..start + length]).unwrap();
+                }
+                IndexedReadEvent::Message { .. } => messages += 1,
+            }
+        }
+        assert_eq!(messages, 3, "mcap 0.26.0 returns every message for such a filter");
+    }
+
+    #[test]
+    fn a_filter_matching_no_channel_reads_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("frames.mcap");
+        frames_only(&path);
+        let mut file = McapFile::open(&path).unwrap();
+        let mut visited = 0;
+        let chunks = file.for_each_message(Some(&["/nowhere"]), |_, _, _, _| {
+            visited += 1;
+            Ok(())
+        });
+        assert_eq!((chunks.unwrap(), visited), (0, 0), "no chunk read, no message visited");
+        // The failure: every message reached the ground-truth arm
+        // and was decoded as a Float64MultiArray.
+        let recording = read_recording(&path).unwrap();
+        assert!(recording.imu.is_empty() && recording.ground_truth.is_empty());
+        assert!(read_series_of(&path, &["/kanodo/kan/dp_pred"]).unwrap().is_empty());
+    }
+
+    #[test]
+    fn a_filter_matching_some_topics_visits_only_those() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("mixed.mcap");
+        let mut writer = LogWriter::create(&path).unwrap();
+        writer.write_imu(&ImuSample { t_ns: 1_000_000_000, gyro: [0.0; 3], accel: [0.0; 3] }).unwrap();
+        writer.write_frame("cam0", 1_000_000_001, &[7u8; 64], None).unwrap();
+        writer.finish().unwrap();
+        let mut file = McapFile::open(&path).unwrap();
+        let mut topics_seen = Vec::new();
+        file.for_each_message(Some(&[topics::IMU, "/nowhere"]), |channel, _, _, _| {
+            topics_seen.push(channel.topic.clone());
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(topics_seen, [topics::IMU]);
     }
 
     #[test]
