@@ -39,7 +39,11 @@ fn main() {
     for sequence in ["V1_01_easy", "V1_02_medium"] {
         let dir = kanodo::fixtures::materialize(sequence, tmp.path()).expect("bundled sequence");
         let tum = dir.join("groundtruth.tum");
-        let opts = IngestOptions { ground_truth: tum.is_file().then_some(tum), skip_bad_rows: false };
+        let opts = IngestOptions {
+            ground_truth: tum.is_file().then_some(tum),
+            skip_bad_rows: false,
+            calibration: None,
+        };
         let zip = tmp.path().join(format!("{sequence}.zip"));
         common::official_zip(&dir, &zip, false);
         for (kind, path) in [("folder", dir.as_path()), ("zip", zip.as_path())] {
@@ -89,7 +93,7 @@ fn stream_full_size_frames(tmp: &Path) {
     let mut frame_bytes = 0usize;
     for camera in &recording.cameras {
         for frame in &camera.frames {
-            frame_bytes += source.read_frame(&camera.name, &frame.file_name).expect("frame reads").png.len();
+            frame_bytes += source.read_frame(&camera.name, frame).expect("frame reads").png.len();
         }
     }
     let streamed = start.elapsed();

@@ -2,8 +2,9 @@
 # The whole test suite, as CI runs it (.ci/run calls this file).
 # Installs what the tests need beyond the Rust toolchain, into venv-viewer/
 # (made once, reused): the Rerun CLI from the rerun-sdk wheel and the Python
-# mcap reader, for the viewer-compatibility test (tests/viewers.rs), and evo,
-# for the trajectory-metric agreement test (tests/export.rs). Set
+# mcap reader, for the viewer-compatibility test (tests/viewers.rs), evo,
+# for the trajectory-metric agreement test (tests/export.rs), and rosbags,
+# for the ROS 1 bag tests (tests/bag.rs). Set
 # KANODO_SKIP_RERUN=1 to run without them (those tests then say they were
 # skipped; under CI=true the evo test fails instead). Also installs, with
 # `npm ci` from the committed lock file, the Node packages of Foxglove's own
@@ -15,7 +16,9 @@ cd "$(dirname "$0")/.."
 if [[ "${KANODO_SKIP_RERUN:-0}" != 1 ]]; then
   # Pinned: the versions the viewer and evo tests were last checked against.
   # A change here reinstalls them into the existing venv.
-  viewer_requirements="rerun-sdk==0.46.1 mcap==1.6.0 evo==1.38.1"
+  # rosbags (with numpy and Pillow, which evo brings too) writes the ROS 1
+  # bags of tests/bag.rs and tests/properties.rs (scripts/asl_to_bag.py).
+  viewer_requirements="rerun-sdk==0.46.1 mcap==1.6.0 evo==1.38.1 rosbags==0.11.9 pillow==13.0.0"
   stamp=venv-viewer/.kanodo-requirements
   if [[ ! -x venv-viewer/bin/rerun || ! -x venv-viewer/bin/evo_ape || ! -x venv-viewer/bin/python \
     || "$(cat "$stamp" 2>/dev/null)" != "$viewer_requirements" ]]; then
@@ -24,7 +27,7 @@ if [[ "${KANODO_SKIP_RERUN:-0}" != 1 ]]; then
     venv-viewer/bin/pip install --quiet --disable-pip-version-check $viewer_requirements
     echo "$viewer_requirements" >"$stamp"
   fi
-  export RERUN_VENV="$PWD/venv-viewer" EVO_VENV="$PWD/venv-viewer"
+  export RERUN_VENV="$PWD/venv-viewer" EVO_VENV="$PWD/venv-viewer" ROSBAGS_VENV="$PWD/venv-viewer"
 fi
 if command -v npm >/dev/null; then
   lock=tests/foxglove/package-lock.json

@@ -865,6 +865,7 @@ pub(crate) mod tests {
         let opts = crate::ingest::IngestOptions {
             ground_truth: Some(seq.join("groundtruth.tum")),
             skip_bad_rows: false,
+            calibration: None,
         };
         let (recording, _) = crate::ingest::open(&seq, &opts).unwrap();
         (recording.imu, recording.ground_truth)

@@ -40,15 +40,18 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Convert a EuRoC MAV recording (official ASL zip or extracted folder) into an indexed MCAP.
+    /// Convert a EuRoC MAV recording (official ASL zip, extracted folder, or ROS 1 bag) into an indexed MCAP.
     Convert {
-        /// The recording: `V1_01_easy.zip` or a folder holding `mav0/`.
+        /// The recording: `V1_01_easy.zip`, a folder holding `mav0/`, or `V1_01_easy.bag`.
         input: PathBuf,
         /// The MCAP file to write (replaced atomically when complete).
         output: PathBuf,
         /// Ground truth to use instead of (or where missing) state_groundtruth_estimate0: a TUM file or a EuRoC CSV.
         #[arg(long, value_name = "FILE")]
         groundtruth: Option<PathBuf>,
+        /// The sensor.yaml files to use (a bag has none): a folder holding `mav0/`, or `mav0/` itself.
+        #[arg(long, value_name = "DIR")]
+        calibration: Option<PathBuf>,
         /// Skip rows holding NaN or infinite values (counted in the final line) instead of failing.
         #[arg(long)]
         skip_bad_rows: bool,
@@ -423,7 +426,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     kanodo::atomic::fail_writes_past_size_limit();
     kanodo::atomic::set_wait_for_other_writers(!cli.no_wait);
     match cli.command {
-        Command::Convert { input, output, groundtruth, skip_bad_rows, streams, no_images, start, end } => {
+        Command::Convert {
+            input,
+            output,
+            groundtruth,
+            calibration,
+            skip_bad_rows,
+            streams,
+            no_images,
+            start,
+            end,
+        } => {
             let streams = match (no_images, streams) {
                 (true, _) => StreamChoice::WithoutImages,
                 (false, Some(streams)) => StreamChoice::Only(streams),
@@ -432,7 +445,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let opts = ConvertOptions {
                 input,
                 output,
-                ingest: IngestOptions { ground_truth: groundtruth, skip_bad_rows },
+                ingest: IngestOptions { ground_truth: groundtruth, skip_bad_rows, calibration },
                 selection: Selection { streams, start, end },
                 quiet: cli.quiet,
             };

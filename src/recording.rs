@@ -47,13 +47,22 @@ pub struct PositionSample {
     pub position: [f64; 3],
 }
 
-/// One camera frame as listed in `camN/data.csv`; the PNG bytes are read
-/// lazily from the source so a recording never holds all frames at once.
+/// One camera frame; its bytes are read lazily from the source so a
+/// recording never holds all frames at once.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FrameRef {
     pub t_ns: i64,
-    /// File name as listed in data.csv, e.g. `1403715273262142976.png`.
-    pub file_name: String,
+    pub location: FrameLocation,
+}
+
+/// Where a frame's bytes are in its recording.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FrameLocation {
+    /// A PNG file of an ASL recording, named as in `camN/data.csv`, e.g.
+    /// `1403715273262142976.png`.
+    File(String),
+    /// The pixels of a mono8 `sensor_msgs/Image` in a ROS 1 bag.
+    Bag(crate::ingest::BagPixels),
 }
 
 /// The index of one camera stream.

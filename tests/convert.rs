@@ -30,8 +30,11 @@ fn convert_ok(args: &[&str]) -> String {
 /// Every IMU and ground-truth row of the source comes back from the MCAP
 /// with identical values and timestamps.
 fn assert_round_trip(seq: &Path, tum: Option<&Path>, mcap: &Path, imu_rows: usize, gt_rows: usize) {
-    let opts =
-        kanodo::ingest::IngestOptions { ground_truth: tum.map(Path::to_path_buf), skip_bad_rows: false };
+    let opts = kanodo::ingest::IngestOptions {
+        ground_truth: tum.map(Path::to_path_buf),
+        skip_bad_rows: false,
+        calibration: None,
+    };
     let (source, _) = kanodo::ingest::open(seq, &opts).unwrap();
     let logged = kanodo::log::read_recording(mcap).unwrap();
     assert_eq!(source.imu.len(), imu_rows);

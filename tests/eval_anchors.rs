@@ -25,7 +25,8 @@ fn test_split(sequence: &str) -> TestSplit {
     let dir = tempfile::tempdir().unwrap();
     let root = kanodo::fixtures::materialize(sequence, dir.path()).unwrap();
     let tum = root.join("groundtruth.tum");
-    let opts = IngestOptions { ground_truth: tum.is_file().then_some(tum), skip_bad_rows: false };
+    let opts =
+        IngestOptions { ground_truth: tum.is_file().then_some(tum), skip_bad_rows: false, calibration: None };
     let (recording, _) = ingest::open(&root, &opts).unwrap();
     let options = DatasetOptions { alignment: Alignment::Paper, window: WINDOW, ..DatasetOptions::default() };
     let data = dataset::build(&recording.imu, &recording.ground_truth, &options).unwrap();

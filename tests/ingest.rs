@@ -9,6 +9,7 @@ use common::{
     synthetic_png, synthetic_recording, synthetic_vicon, SYNTHETIC_SEQUENCE,
 };
 use kanodo::ingest::{open, IngestOptions, Recording, Source};
+use kanodo::recording::{FrameLocation, FrameRef};
 use std::fs;
 use std::path::{Path, PathBuf};
 use tempfile::TempDir;
@@ -28,7 +29,11 @@ fn open_err(path: &Path, opts: &IngestOptions) -> String {
 }
 
 fn tum_override(sequence_dir: &Path) -> IngestOptions {
-    IngestOptions { ground_truth: Some(sequence_dir.join("groundtruth.tum")), skip_bad_rows: false }
+    IngestOptions {
+        ground_truth: Some(sequence_dir.join("groundtruth.tum")),
+        skip_bad_rows: false,
+        calibration: None,
+    }
 }
 
 /// Every IMU row read back independently (csv crate, `#` as comment) so the
@@ -140,7 +145,7 @@ fn euroc_csv_given_as_ground_truth_override_is_detected() {
     fs::rename(sequence_dir.join("mav0/state_groundtruth_estimate0/data.csv"), &csv).unwrap();
     let (without, _) = open_ok(&sequence_dir, &IngestOptions::default());
     assert!(without.ground_truth.is_empty());
-    let opts = IngestOptions { ground_truth: Some(csv), skip_bad_rows: false };
+    let opts = IngestOptions { ground_truth: Some(csv), skip_bad_rows: false, calibration: None };
     let (with, _) = open_ok(&sequence_dir, &opts);
     assert_eq!(with.ground_truth.len(), 16_702);
     assert!(with.ground_truth[0].gyro_bias.is_some());
@@ -203,12 +208,12 @@ fn synthetic_recording_reads_back_exactly_with_byte_identical_frames() {
         assert_synthetic_streams(&recording, frames);
         for (camera_index, camera) in recording.cameras.iter().enumerate() {
             for (frame_index, frame) in camera.frames.iter().enumerate() {
-                let bytes = source.read_frame(&camera.name, &frame.file_name).unwrap().png;
+                let bytes = source.read_frame(&camera.name, frame).unwrap().png;
                 assert!(
                     bytes == synthetic_png(camera_index, frame_index, 64, 48),
-                    "{} {}",
+                    "{} {:?}",
                     camera.name,
-                    frame.file_name
+                    frame.location
                 );
             }
         }
@@ -297,7 +302,7 @@ fn nan_or_inf_is_an_error_unless_skip_bad_rows() {
         )
     );
 
-    let skip = IngestOptions { ground_truth: None, skip_bad_rows: true };
+    let skip = IngestOptions { ground_truth: None, skip_bad_rows: true, calibration: None };
     let (recording, _) = open_ok(&sequence_dir, &skip);
     // Lines 4 and 9 are samples 2 and 7 (line 1 is the header).
     let expected: Vec<_> =
@@ -403,7 +408,8 @@ fn missing_png_listed_in_data_csv_is_an_error() {
     // Vanishing after open: read_frame names camera and file.
     let (_, mut source) = open_ok(&sequence_dir, &IngestOptions::default());
     fs::remove_file(sequence_dir.join("mav0/cam1/data").join(&gone)).unwrap();
-    let message = format!("{:#}", source.read_frame("cam1", &gone).unwrap_err());
+    let gone_frame = FrameRef { t_ns: synthetic_frame_t_ns(1), location: FrameLocation::File(gone.clone()) };
+    let message = format!("{:#}", source.read_frame("cam1", &gone_frame).unwrap_err());
     assert!(
         message.starts_with(&format!("cam1: frame {gone} listed in cam1/data.csv is missing")),
         "{message}"

@@ -1,6 +1,7 @@
 //! Property tests of every parser kanodo has, on hostile input: the EuRoC
-//! CSV readers (IMU, ground truth), the TUM reader, sensor.yaml, the MCAP
-//! reader, the model file loader. Each case mutates a real, valid input
+//! CSV readers (IMU, ground truth), the TUM reader, sensor.yaml, the ROS 1
+//! bag reader (with rosbags from ROSBAGS_VENV), the MCAP reader, the model
+//! file loader. Each case mutates a real, valid input
 //! (bit flips, truncation, zeroed or random byte ranges, length fields pointed
 //! past the end, hostile values in a field) and checks the invariants: no
 //! panic, no hang (each call has a deadline), no huge allocation (a length of
@@ -258,8 +259,11 @@ fn ingest_property(inner: &str, ground_truth: Option<&str>) {
         None => seq.join(inner),
     };
     let original = fs::read(&file).unwrap();
-    let options =
-        IngestOptions { ground_truth: ground_truth.map(|n| dir.path().join(n)), skip_bad_rows: false };
+    let options = IngestOptions {
+        ground_truth: ground_truth.map(|n| dir.path().join(n)),
+        skip_bad_rows: false,
+        calibration: None,
+    };
     kanodo::ingest::open(&seq, &options).expect("the unmutated recording opens");
     let file_name = file.file_name().unwrap().to_string_lossy().into_owned();
     runner()
@@ -348,6 +352,35 @@ fn mcap_reader() {
         })
         .unwrap();
     assert!(peak_resident_bytes() < 1 << 30, "peak RSS {} bytes", peak_resident_bytes());
+}
+
+/// A ROS 1 bag written by rosbags (two seconds of every EuRoC topic),
+/// mutated, opened and every frame read.
+#[test]
+fn ros1_bag_reader() {
+    let Some(venv) = common::rosbags_venv() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let asl = common::asl_with_every_stream(dir.path());
+    let bag = dir.path().join("short.bag");
+    common::asl_to_bag(&venv, &asl, &bag, &["--seconds", "2"]);
+    let original = fs::read(&bag).unwrap();
+    let mutated = dir.path().join("mutated.bag");
+    runner()
+        .run(&prop::collection::vec(mutation(), 1..4), |mutations| {
+            fs::write(&mutated, apply(&original, &mutations)).unwrap();
+            let path = mutated.clone();
+            let result = guarded("bag", move || {
+                let (recording, mut source) = kanodo::ingest::open(&path, &IngestOptions::default())?;
+                for camera in &recording.cameras {
+                    for frame in &camera.frames {
+                        source.read_frame(&camera.name, frame)?;
+                    }
+                }
+                anyhow::Ok(())
+            })?;
+            names_file(result, "mutated.bag")
+        })
+        .unwrap();
 }
 
 /// This process's peak resident set (VmHWM).

@@ -1,5 +1,5 @@
-//! Ingest: a EuRoC MAV recording (official ASL zip or extracted folder) into
-//! the typed streams of [`crate::recording`].
+//! Ingest: a EuRoC MAV recording (official ASL zip, extracted folder, or
+//! ROS 1 bag) into the typed streams of [`crate::recording`].
 //!
 //! Only the small text files (CSV, YAML) are read up front; camera frames
 //! stay in the [`Source`] and are read one at a time with
@@ -10,13 +10,14 @@
 //! let (recording, mut source) = open("V1_01_easy.zip".as_ref(), &IngestOptions::default())?;
 //! for camera in &recording.cameras {
 //!     for frame in &camera.frames {
-//!         let frame = source.read_frame(&camera.name, &frame.file_name)?;
+//!         let frame = source.read_frame(&camera.name, frame)?;
 //!         assert!(!frame.png.is_empty());
 //!     }
 //! }
 //! # anyhow::Ok(())
 //! ```
 
+mod bag;
 mod cleanup;
 mod selection;
 mod sensor_yaml;
@@ -24,12 +25,13 @@ mod source;
 mod streams;
 mod table;
 
+pub use bag::BagPixels;
 pub use selection::{Selection, Stream, StreamChoice, TimeBound};
 pub use source::{Frame, Source};
 
 use crate::recording::{
-    CameraStream, GroundTruthSample, ImuNoise, ImuSample, PinholeCamera, PoseSample, PositionSample,
-    SensorConfig,
+    CameraStream, FrameLocation, FrameRef, GroundTruthSample, ImuNoise, ImuSample, PinholeCamera, PoseSample,
+    PositionSample, SensorConfig,
 };
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
@@ -46,6 +48,10 @@ pub struct IngestOptions {
     /// [`StreamCleanup::bad_rows_skipped`]) instead of failing. Malformed
     /// rows are an error either way.
     pub skip_bad_rows: bool,
+    /// A folder of `sensor.yaml` files in the ASL layout (`imu0/sensor.yaml`,
+    /// `cam0/sensor.yaml`, `body.yaml`, under a `mav0/` or not) that
+    /// replaces the recording's own: a bag has none.
+    pub calibration: Option<PathBuf>,
 }
 
 /// What was repaired in one stream while reading it.
@@ -123,7 +129,8 @@ pub fn open_selected(
     selection: &Selection,
 ) -> Result<(Recording, Source)> {
     let mut source = Source::open(path)?;
-    let mut recording = read_recording(&mut source, opts)?;
+    let mut recording =
+        if source.is_bag() { read_bag(&source, opts)? } else { read_recording(&mut source, opts)? };
     selection.apply(&mut recording)?;
     Ok((recording, source))
 }
@@ -132,7 +139,6 @@ const GROUND_TRUTH_STREAM: &str = Stream::GroundTruth.folder();
 
 fn read_recording(source: &mut Source, opts: &IngestOptions) -> Result<Recording> {
     let mut cleanup = Vec::new();
-    let mut missing_streams = Vec::new();
     let skip = opts.skip_bad_rows;
 
     let imu_path = stream_csv(IMU_FOLDER);
@@ -142,12 +148,7 @@ fn read_recording(source: &mut Source, opts: &IngestOptions) -> Result<Recording
     };
     type Parser<T> = fn(&TextFile, bool) -> Result<Parsed<T>>;
     let (ground_truth_text, ground_truth_parser): (_, Parser<GroundTruthSample>) = match &opts.ground_truth {
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("reading ground truth {}", path.display()))?;
-            let label = path.display().to_string();
-            (Some(Loaded { label, text }), streams::parse_ground_truth_file)
-        }
+        Some(path) => (Some(load_ground_truth_file(path)?), streams::parse_ground_truth_file),
         None => (load(source, &stream_csv(GROUND_TRUTH_STREAM))?, streams::parse_euroc_ground_truth),
     };
     let vicon_text = load(source, &stream_csv(Stream::Vicon.folder()))?;
@@ -185,45 +186,140 @@ fn read_recording(source: &mut Source, opts: &IngestOptions) -> Result<Recording
         }
     }
 
-    for stream in Stream::ALL {
-        let present = match stream {
-            Stream::Imu => true,
-            Stream::GroundTruth => ground_truth.is_some(),
-            Stream::Vicon => vicon.is_some(),
-            Stream::Leica => leica.is_some(),
-            Stream::Cam0 | Stream::Cam1 => cameras.iter().any(|c| c.name == stream.folder()),
+    let calibration = match &opts.calibration {
+        Some(folder) => read_calibration(&mut Source::open(folder)?)?,
+        None => read_calibration(source)?,
+    };
+    let streams = ReadStreams { imu, ground_truth, vicon, leica, cameras, cleanup };
+    Ok(streams.into_recording(source.sequence_name(), calibration))
+}
+
+/// A ROS 1 bag's streams, with the ground truth and calibration it lacks
+/// from the options.
+fn read_bag(source: &Source, opts: &IngestOptions) -> Result<Recording> {
+    let label = source.path().display().to_string();
+    let read = bag::read(source.path())?;
+    let imu_topic = bag::topic_of(Stream::Imu).context("the IMU has a topic")?;
+    if !read.has(Stream::Imu) {
+        bail!(
+            "{label}: no {imu_topic} topic (the IMU stream is required); the bag has: {}",
+            if read.topics.is_empty() { "no topics".to_string() } else { read.topics.join(", ") }
+        );
+    }
+    if read.imu.is_empty() {
+        bail!("{label}: no messages on {imu_topic}");
+    }
+    let has: Vec<Stream> = Stream::ALL.into_iter().filter(|s| read.has(*s)).collect();
+    let mut cleanup = Vec::new();
+    let imu = sorted(IMU_FOLDER, Parsed { samples: read.imu, bad_rows_skipped: 0 }, |s| s.t_ns, &mut cleanup);
+    let ground_truth = match &opts.ground_truth {
+        Some(path) => {
+            let loaded = load_ground_truth_file(path)?;
+            let parsed = streams::parse_ground_truth_file(&loaded.file(), opts.skip_bad_rows)?;
+            Some(sorted(GROUND_TRUTH_STREAM, parsed, |s| s.t_ns, &mut cleanup))
+        }
+        None => None,
+    };
+    let vicon = has.contains(&Stream::Vicon).then_some(Parsed { samples: read.vicon, bad_rows_skipped: 0 });
+    let vicon = vicon.map(|p| sorted(Stream::Vicon.folder(), p, |s| s.t_ns, &mut cleanup));
+    let leica = has.contains(&Stream::Leica).then_some(Parsed { samples: read.leica, bad_rows_skipped: 0 });
+    let leica = leica.map(|p| sorted(Stream::Leica.folder(), p, |s| s.t_ns, &mut cleanup));
+    let mut cameras = Vec::new();
+    let mut images = read.images;
+    for camera in [Stream::Cam0, Stream::Cam1] {
+        if !has.contains(&camera) {
+            continue;
+        }
+        let frames = match images.iter().position(|(stream, _)| *stream == camera) {
+            Some(index) => images.swap_remove(index).1,
+            None => Vec::new(),
         };
-        if !present {
-            missing_streams.push(stream.folder().to_string());
+        let frames = frames
+            .into_iter()
+            .map(|i| FrameRef { t_ns: i.t_ns, location: FrameLocation::Bag(i.pixels) })
+            .collect();
+        let frames = sorted(
+            camera.folder(),
+            Parsed { samples: frames, bad_rows_skipped: 0 },
+            |f| f.t_ns,
+            &mut cleanup,
+        );
+        cameras.push(CameraStream { name: camera.folder().to_string(), frames });
+    }
+    let calibration = match &opts.calibration {
+        Some(folder) => read_calibration(&mut Source::open(folder)?)?,
+        None => Calibration::default(),
+    };
+    let streams = ReadStreams { imu, ground_truth, vicon, leica, cameras, cleanup };
+    Ok(streams.into_recording(source.sequence_name(), calibration))
+}
+
+/// The streams of either layout as read, `None` for one the recording lacks.
+struct ReadStreams {
+    imu: Vec<ImuSample>,
+    ground_truth: Option<Vec<GroundTruthSample>>,
+    vicon: Option<Vec<PoseSample>>,
+    leica: Option<Vec<PositionSample>>,
+    cameras: Vec<CameraStream>,
+    cleanup: Vec<StreamCleanup>,
+}
+
+impl ReadStreams {
+    fn into_recording(self, sequence: String, calibration: Calibration) -> Recording {
+        let present = |stream: Stream| match stream {
+            Stream::Imu => true,
+            Stream::GroundTruth => self.ground_truth.is_some(),
+            Stream::Vicon => self.vicon.is_some(),
+            Stream::Leica => self.leica.is_some(),
+            Stream::Cam0 | Stream::Cam1 => self.cameras.iter().any(|c| c.name == stream.folder()),
+        };
+        let missing_streams =
+            Stream::ALL.into_iter().filter(|s| !present(*s)).map(|s| s.folder().to_string()).collect();
+        let Calibration { sensors, camera_models, imu_noise } = calibration;
+        Recording {
+            sequence,
+            imu: self.imu,
+            ground_truth: self.ground_truth.unwrap_or_default(),
+            vicon: self.vicon.unwrap_or_default(),
+            leica: self.leica.unwrap_or_default(),
+            cameras: self.cameras,
+            sensors,
+            camera_models,
+            imu_noise,
+            missing_streams,
+            cleanup: self.cleanup,
         }
     }
+}
 
+/// What the `sensor.yaml` files of a recording say.
+#[derive(Default)]
+struct Calibration {
+    sensors: Vec<SensorConfig>,
+    camera_models: Vec<PinholeCamera>,
+    imu_noise: Option<ImuNoise>,
+}
+
+fn read_calibration(source: &mut Source) -> Result<Calibration> {
     let parsed = read_sensors(source)?;
-    let mut camera_models = Vec::new();
-    let mut imu_noise = None;
+    let mut calibration = Calibration::default();
     for sensor in &parsed {
         let name = sensor.config.name.as_str();
         if CAMERAS.contains(&name) {
-            camera_models.extend(sensor.pinhole_camera()?);
+            calibration.camera_models.extend(sensor.pinhole_camera()?);
         } else if name == IMU_FOLDER {
-            imu_noise = sensor.imu_noise()?;
+            calibration.imu_noise = sensor.imu_noise()?;
         }
     }
-    let sensors = parsed.into_iter().map(|sensor| sensor.config).collect();
+    calibration.sensors = parsed.into_iter().map(|sensor| sensor.config).collect();
+    Ok(calibration)
+}
 
-    Ok(Recording {
-        sequence: source.sequence_name(),
-        imu,
-        ground_truth: ground_truth.unwrap_or_default(),
-        vicon: vicon.unwrap_or_default(),
-        leica: leica.unwrap_or_default(),
-        cameras,
-        sensors,
-        camera_models,
-        imu_noise,
-        missing_streams,
-        cleanup,
-    })
+/// The `--groundtruth` file, TUM or EuRoC CSV.
+fn load_ground_truth_file(path: &Path) -> Result<Loaded> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading ground truth {}", path.display()))?;
+    Ok(Loaded { label: path.display().to_string(), text })
 }
 
 /// Sorts a parsed stream and records what was repaired.

@@ -1,9 +1,11 @@
-//! Access to a EuRoC recording's files, whether it is an official ASL zip or
-//! the same tree extracted into a folder. Everything above this module names
-//! files by their path inside the recording (`mav0/imu0/data.csv`).
+//! Access to a EuRoC recording's files, whether it is an official ASL zip,
+//! the same tree extracted into a folder, or a ROS 1 bag. Everything above
+//! this module names the files of an ASL recording by their path inside it
+//! (`mav0/imu0/data.csv`); a bag has no files, only its frames.
 
+use super::bag;
 use crate::log::FileSpan;
-use crate::recording::FrameRef;
+use crate::recording::{FrameLocation, FrameRef};
 use anyhow::{bail, Context, Result};
 use std::collections::BTreeSet;
 use std::fs::{self, File};
@@ -31,6 +33,8 @@ enum Backing {
     /// is the zip opened a second time, with its own file position, for
     /// copying stored entries straight from it.
     Zip { archive: ZipArchive<BufReader<File>>, prefix: String, file: Arc<File> },
+    /// A ROS 1 bag, whose images are raw pixels at known offsets.
+    Bag { file: File },
 }
 
 /// One camera frame: its PNG bytes and, when they also sit verbatim in a file
@@ -47,8 +51,13 @@ impl Source {
     /// subfolder) or, when it is a file, as a zip.
     pub(crate) fn open(path: &Path) -> Result<Source> {
         let metadata = fs::metadata(path).with_context(|| format!("opening {}", path.display()))?;
-        let backing =
-            if metadata.is_dir() { Backing::Folder { root: folder_root(path)? } } else { open_zip(path)? };
+        let backing = if metadata.is_dir() {
+            Backing::Folder { root: folder_root(path)? }
+        } else if bag::is_bag(path) {
+            Backing::Bag { file: File::open(path).with_context(|| format!("opening {}", path.display()))? }
+        } else {
+            open_zip(path)?
+        };
         Ok(Source { path: path.to_path_buf(), backing })
     }
 
@@ -57,11 +66,16 @@ impl Source {
         &self.path
     }
 
+    /// Whether the recording is a ROS 1 bag rather than the ASL layout.
+    pub(crate) fn is_bag(&self) -> bool {
+        matches!(self.backing, Backing::Bag { .. })
+    }
+
     /// The recording's name: the folder name or the zip's file stem.
     pub(crate) fn sequence_name(&self) -> String {
         let named = match self.backing {
             Backing::Folder { .. } => self.path.file_name(),
-            Backing::Zip { .. } => self.path.file_stem(),
+            Backing::Zip { .. } | Backing::Bag { .. } => self.path.file_stem(),
         };
         named
             .map(|n| n.to_string_lossy().into_owned())
@@ -78,6 +92,7 @@ impl Source {
         match &self.backing {
             Backing::Folder { root } => root.join(inner).display().to_string(),
             Backing::Zip { prefix, .. } => format!("{}:{prefix}{inner}", self.path.display()),
+            Backing::Bag { .. } => format!("{}:{inner}", self.path.display()),
         }
     }
 
@@ -88,6 +103,7 @@ impl Source {
             Backing::Zip { archive, prefix, .. } => {
                 archive.index_for_name(&format!("{prefix}{inner}")).is_some()
             }
+            Backing::Bag { .. } => false,
         }
     }
 
@@ -113,6 +129,7 @@ impl Source {
                     .with_context(|| format!("reading {described} (corrupt zip entry)"))?;
                 Ok(Some(bytes))
             }
+            Backing::Bag { .. } => Ok(None),
         }
     }
 
@@ -149,17 +166,34 @@ impl Source {
                 .filter_map(|rest| rest.split_once('/').map(|(folder, _)| folder.to_string()))
                 .filter(|folder| !folder.is_empty())
                 .collect(),
+            Backing::Bag { .. } => BTreeSet::new(),
         };
         Ok(names.into_iter().collect())
     }
 
-    /// The PNG bytes of one frame exactly as stored. A frame listed in
-    /// `data.csv` but absent is an error naming the camera and the file, a
-    /// zip entry whose bytes fail its CRC-32 one naming the entry.
-    pub fn read_frame(&mut self, camera: &str, file_name: &str) -> Result<Frame> {
+    /// The PNG bytes of one frame: exactly as stored in an ASL recording,
+    /// a bag's mono8 pixels PNG-encoded. A frame listed in `data.csv` but
+    /// absent is an error naming the camera and the file, a zip entry whose
+    /// bytes fail its CRC-32 one naming the entry.
+    pub fn read_frame(&mut self, camera: &str, frame: &FrameRef) -> Result<Frame> {
+        let file_name = match (&frame.location, &mut self.backing) {
+            (FrameLocation::File(file_name), _) => file_name,
+            (FrameLocation::Bag(pixels), Backing::Bag { file }) => {
+                let label = self.path.display().to_string();
+                let raw = bag::read_pixels(file, &label, pixels)?;
+                let png = mono8_png(&raw, pixels.width, pixels.height).with_context(|| {
+                    format!("{label}: PNG-encoding the {camera} image at offset {}", pixels.offset)
+                })?;
+                return Ok(Frame { png, span: None });
+            }
+            (FrameLocation::Bag(_), _) => {
+                bail!("{}: a bag frame asked of a recording that is not a bag", self.path.display())
+            }
+        };
         let inner = frame_path(camera, file_name);
         let described = self.describe(&inner);
         let frame = match &mut self.backing {
+            Backing::Bag { .. } => None,
             Backing::Folder { root } => {
                 read_file_frame(&root.join(&inner)).with_context(|| format!("reading {described}"))?
             }
@@ -177,10 +211,15 @@ impl Source {
     /// Fails on the first listed frame the recording does not hold; a cheap
     /// index or stat lookup per frame, no frame data is read.
     pub(crate) fn check_frames_exist(&self, camera: &str, frames: &[FrameRef]) -> Result<()> {
-        match frames.iter().find(|f| !self.has_file(&frame_path(camera, &f.file_name))) {
-            Some(absent) => Err(self.missing_frame(camera, &absent.file_name)),
-            None => Ok(()),
+        for frame in frames {
+            match &frame.location {
+                FrameLocation::File(name) if !self.has_file(&frame_path(camera, name)) => {
+                    return Err(self.missing_frame(camera, name))
+                }
+                FrameLocation::File(_) | FrameLocation::Bag(_) => {}
+            }
         }
+        Ok(())
     }
 
     fn missing_frame(&self, camera: &str, file_name: &str) -> anyhow::Error {
@@ -218,16 +257,40 @@ fn read_file_frame(path: &Path) -> std::io::Result<Option<Frame>> {
     Ok(Some(Frame { png, span: Some(span) }))
 }
 
+/// Raw mono8 pixels as a lossless 8-bit grey PNG, the encoding the ASL
+/// layout stores frames in, so a bag's images go into the same
+/// `foxglove.CompressedImage` channels (both viewers decode PNG there) at
+/// about the size of the dataset's own PNGs, instead of raw frames of
+/// width x height bytes each. `Fast` is fdeflate's PNG-tuned mode.
+fn mono8_png(pixels: &[u8], width: u32, height: u32) -> Result<Vec<u8>> {
+    let mut png = Vec::with_capacity(pixels.len() / 2);
+    let mut encoder = png::Encoder::new(&mut png, width, height);
+    encoder.set_color(png::ColorType::Grayscale);
+    encoder.set_depth(png::BitDepth::Eight);
+    encoder.set_compression(png::Compression::Fast);
+    let mut writer = encoder.write_header()?;
+    writer.write_image_data(pixels)?;
+    writer.finish()?;
+    Ok(png)
+}
+
 /// Where a camera's frame lives inside the recording.
 fn frame_path(camera: &str, file_name: &str) -> String {
     format!("mav0/{camera}/data/{file_name}")
 }
 
-/// The folder holding `mav0/`: `path` itself or its only subfolder that has one
-/// (an official zip extracted with its top folder).
+/// The folder holding `mav0/`: `path` itself, its parent when it is `mav0/`,
+/// or its only subfolder that has one (an official zip extracted with its
+/// top folder).
 fn folder_root(path: &Path) -> Result<PathBuf> {
     if path.join("mav0").is_dir() {
         return Ok(path.to_path_buf());
+    }
+    // The mav0/ folder itself (as --calibration may name it).
+    if path.file_name().is_some_and(|name| name == "mav0") {
+        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+            return Ok(parent.to_path_buf());
+        }
     }
     let mut candidates = Vec::new();
     for entry in fs::read_dir(path).with_context(|| format!("listing {}", path.display()))? {

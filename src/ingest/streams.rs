@@ -4,7 +4,7 @@
 use super::table::{
     first_data_line, for_each_row, parse_numeric, NumericRows, Separator, TableLayout, TextFile, TimeUnit,
 };
-use crate::recording::{FrameRef, GroundTruthSample, ImuSample, PoseSample, PositionSample};
+use crate::recording::{FrameLocation, FrameRef, GroundTruthSample, ImuSample, PoseSample, PositionSample};
 use anyhow::Result;
 
 /// Samples of one stream plus the rows skipped for NaN/inf values.
@@ -153,9 +153,9 @@ pub(crate) fn parse_camera_index(file: &TextFile) -> Result<Vec<FrameRef>> {
         if file_name.is_empty() || file_name == ".." || file_name == "." || file_name.contains(['/', '\\']) {
             row.reject_previous(format_args!("`{file_name}` is not a plain file name"))?;
         }
-        let file_name = file_name.to_string();
+        let location = FrameLocation::File(file_name.to_string());
         row.finish()?;
-        frames.push(FrameRef { t_ns, file_name });
+        frames.push(FrameRef { t_ns, location });
         Ok(())
     })?;
     Ok(frames)

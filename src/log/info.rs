@@ -1,6 +1,8 @@
-//! `kanodo info`: what a file holds, from its summary alone.
+//! `kanodo info`: what a file holds, from its summary (and the `recording`
+//! metadata record, for what the recording lacked).
 
-use super::reader::McapFile;
+use super::reader::{last_named, McapFile};
+use super::RECORDING_METADATA;
 use anyhow::{Context, Result};
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -31,9 +33,12 @@ pub struct FileInfo {
     pub metadata_names: Vec<String>,
     /// In file order.
     pub attachment_names: Vec<String>,
+    /// What the converted recording lacked (its `recording` metadata's
+    /// `missing`: streams, calibration), when it lacked anything.
+    pub missing: Option<String>,
 }
 
-/// Describes the MCAP file at `path` (summary only; no chunk is read).
+/// Describes the MCAP file at `path` (summary and one metadata record; no chunk is read).
 pub fn info(path: &Path) -> Result<FileInfo> {
     let mut file = McapFile::open(path)?;
     let stats =
@@ -51,6 +56,10 @@ pub fn info(path: &Path) -> Result<FileInfo> {
         .collect();
     channels.sort_by(|a, b| (&a.topic, &a.schema_name).cmp(&(&b.topic, &b.schema_name)));
     let library = file.header_library()?;
+    let missing = match last_named(&file.summary.metadata_indexes, RECORDING_METADATA) {
+        Some(index) => file.metadata(&index)?.metadata.get("missing").cloned(),
+        None => None,
+    };
     let mut attachments: Vec<_> = file.summary.attachment_indexes.iter().collect();
     attachments.sort_by_key(|index| index.offset);
     Ok(FileInfo {
@@ -66,6 +75,7 @@ pub fn info(path: &Path) -> Result<FileInfo> {
             .then_some((stats.message_start_time, stats.message_end_time)),
         metadata_names: file.metadata_names(),
         attachment_names: attachments.iter().map(|index| index.name.clone()).collect(),
+        missing,
     })
 }
 
@@ -116,6 +126,9 @@ impl fmt::Display for FileInfo {
             )?;
         }
         writeln!(f, "{:<12} {}", "metadata:", list_or_none(&self.metadata_names))?;
+        if let Some(missing) = &self.missing {
+            writeln!(f, "{:<12} {missing}", "missing:")?;
+        }
         write!(f, "{:<12} {}", "attachments:", list_or_none(&self.attachment_names))
     }
 }

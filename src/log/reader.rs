@@ -356,7 +356,7 @@ impl NamedRecordIndex for mcap::records::AttachmentIndex {
 }
 
 /// The index of the last record called `name` in the file, if any.
-fn last_named<T: NamedRecordIndex>(indexes: &[T], name: &str) -> Option<T> {
+pub(super) fn last_named<T: NamedRecordIndex>(indexes: &[T], name: &str) -> Option<T> {
     indexes.iter().filter(|index| index.name() == name).max_by_key(|index| index.offset()).cloned()
 }
 

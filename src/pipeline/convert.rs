@@ -1,4 +1,4 @@
-//! `kanodo convert`: a EuRoC recording (zip or folder) into an indexed MCAP.
+//! `kanodo convert`: a EuRoC recording (zip, folder or ROS 1 bag) into an indexed MCAP.
 
 use crate::atomic::{refuse_overwrite_of_input, AtomicOutput};
 use crate::ingest::{self, IngestOptions, Selection, StreamChoice};
@@ -52,6 +52,18 @@ pub fn convert(opts: &ConvertOptions) -> Result<ConvertSummary> {
             info.insert(key.to_string(), bound.to_string());
         }
     }
+    if let Some(calibration) = &opts.ingest.calibration {
+        info.insert("calibration".to_string(), calibration.display().to_string());
+    }
+    // What `kanodo info` should say the file lacks: a bag has no ground
+    // truth or sensor.yaml files of its own.
+    let mut missing = recording.missing_streams.clone();
+    if recording.sensors.is_empty() {
+        missing.push("calibration (sensor.yaml)".to_string());
+    }
+    if !missing.is_empty() {
+        info.insert("missing".to_string(), missing.join(", "));
+    }
     writer.write_recording_info(&recording.sequence, &info)?;
     writer.write_sensor_configs(&recording.sensors, t0)?;
     for camera in &recording.camera_models {
@@ -86,7 +98,7 @@ pub fn convert(opts: &ConvertOptions) -> Result<ConvertSummary> {
     for camera in &recording.cameras {
         for frame in &camera.frames {
             interrupt::check()?;
-            let image = source.read_frame(&camera.name, &frame.file_name)?;
+            let image = source.read_frame(&camera.name, frame)?;
             image_bytes += image.png.len() as u64;
             writer.write_frame(&camera.name, frame.t_ns, &image.png, image.span.as_ref())?;
             bar.inc(1);

@@ -33,7 +33,11 @@ pub fn run_demo(opts: &DemoOptions) -> Result<String> {
         input: sequence.clone(),
         output: mcap.clone(),
         // The bundled recording's ground truth exists only as TUM (fixtures/euroc/PROVENANCE.md).
-        ingest: IngestOptions { ground_truth: Some(sequence.join("groundtruth.tum")), skip_bad_rows: false },
+        ingest: IngestOptions {
+            ground_truth: Some(sequence.join("groundtruth.tum")),
+            skip_bad_rows: false,
+            calibration: None,
+        },
         selection: crate::ingest::Selection::default(),
         quiet: opts.quiet,
     })?;

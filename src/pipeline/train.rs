@@ -223,8 +223,11 @@ pub fn bench_standard_training(data_dir: &Path) -> Result<Option<TrainingBench>>
             continue;
         }
         let tum = folder.join("groundtruth.tum");
-        let ingest =
-            crate::ingest::IngestOptions { ground_truth: tum.is_file().then_some(tum), skip_bad_rows: false };
+        let ingest = crate::ingest::IngestOptions {
+            ground_truth: tum.is_file().then_some(tum),
+            skip_bad_rows: false,
+            calibration: None,
+        };
         let (recording, _) = crate::ingest::open(&folder, &ingest)?;
         let data =
             dataset::build_split(&recording.imu, &recording.ground_truth, &options, SplitPlan::TrainWithTail)

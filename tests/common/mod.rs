@@ -360,3 +360,77 @@ pub fn synthetic_zip(work: &Path, frames_per_camera: usize) -> PathBuf {
     }
     zip
 }
+
+/// The venv with `rosbags` (and numpy, Pillow) that scripts/test.sh makes,
+/// from `ROSBAGS_VENV`; `None` (the test says it skipped) when unset, a
+/// failure under CI=true, which must run the bag tests.
+pub fn rosbags_venv() -> Option<PathBuf> {
+    match std::env::var_os("ROSBAGS_VENV") {
+        Some(venv) => Some(PathBuf::from(venv)),
+        None if std::env::var("CI").is_ok_and(|ci| ci == "true") => {
+            panic!(
+                "CI must run the bag tests: set ROSBAGS_VENV to a venv with rosbags (scripts/test.sh does)"
+            )
+        }
+        None => {
+            eprintln!("skipped: set ROSBAGS_VENV to a venv with rosbags (scripts/test.sh does)");
+            None
+        }
+    }
+}
+
+/// The bundled V1_02_medium in `dir` with every stream a EuRoC bag can
+/// have: its own IMU and ground truth, `vicon0` (the ground-truth poses,
+/// verbatim), `leica0` (every other ground-truth position) and `cam0`/`cam1`
+/// (small synthetic frames at 20 Hz over the whole recording).
+pub fn asl_with_every_stream(dir: &Path) -> PathBuf {
+    let seq = kanodo::fixtures::materialize("V1_02_medium", dir).unwrap();
+    let mav0 = seq.join("mav0");
+    let ground_truth = fs::read_to_string(mav0.join("state_groundtruth_estimate0/data.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = ground_truth
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.is_empty())
+        .map(|l| l.split(',').collect())
+        .collect();
+    let vicon = rows.iter().map(|r| r[..8].join(","));
+    write_csv(
+        &mav0.join("vicon0"),
+        "#timestamp [ns],p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m],q_RS_w [],q_RS_x [],q_RS_y [],q_RS_z []",
+        vicon,
+    );
+    let leica = rows.iter().step_by(2).map(|r| r[..4].join(","));
+    write_csv(&mav0.join("leica0"), "#timestamp [ns],p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m]", leica);
+    let imu = fs::read_to_string(mav0.join("imu0/data.csv")).unwrap();
+    let stamps: Vec<i64> = imu
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.is_empty())
+        .map(|l| l.split(',').next().unwrap().trim().parse().unwrap())
+        .step_by(10)
+        .collect();
+    for (camera_index, camera) in ["cam0", "cam1"].iter().enumerate() {
+        let folder = mav0.join(camera);
+        fs::create_dir_all(folder.join("data")).unwrap();
+        for (frame_index, t_ns) in stamps.iter().enumerate() {
+            fs::write(
+                folder.join("data").join(format!("{t_ns}.png")),
+                synthetic_png(camera_index, frame_index, 16, 8),
+            )
+            .unwrap();
+        }
+        write_csv(&folder, "#timestamp [ns],filename", stamps.iter().map(|t| format!("{t},{t}.png")));
+    }
+    seq
+}
+
+/// Runs scripts/asl_to_bag.py (rosbags' ROS 1 writer) on `asl` with `args`.
+pub fn asl_to_bag(venv: &Path, asl: &Path, bag: &Path, args: &[&str]) {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/asl_to_bag.py");
+    let out = Command::new(venv.join("bin/python"))
+        .arg(script)
+        .arg(asl)
+        .arg(bag)
+        .args(args)
+        .output()
+        .expect("the venv's python runs");
+    assert!(out.status.success(), "asl_to_bag.py: {}", String::from_utf8_lossy(&out.stderr));
+}

@@ -1,0 +1,144 @@
+#!/usr/bin/env python3
+"""Writes an EuRoC ASL folder as a ROS 1 bag with the `rosbags` library, with
+EuRoC's topic names and message types, as the dataset's own bags have them:
+
+  /imu0                           sensor_msgs/Imu             (mav0/imu0)
+  /cam0/image_raw, /cam1/image_raw sensor_msgs/Image, mono8  (mav0/camN, PNGs)
+  /vicon/firefly_sbx/firefly_sbx  geometry_msgs/TransformStamped (mav0/vicon0)
+  /leica/position                 geometry_msgs/PointStamped  (mav0/leica0)
+
+Each message's header stamp and bag time are the row's nanosecond stamp. Test
+data made by the ecosystem's writer, not by kanodo (tests/bag.rs):
+
+  python3 scripts/asl_to_bag.py ASL_DIR out.bag [--seconds 2] [--imu-backwards 5] [--drop /imu0]
+
+Needs rosbags, numpy and Pillow (scripts/test.sh installs them into venv-viewer/).
+"""
+
+import argparse
+import csv
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+from rosbags.rosbag1 import Writer
+from rosbags.typesys import Stores, get_typestore
+
+STORE = get_typestore(Stores.ROS1_NOETIC)
+T = STORE.types
+
+
+def rows(path):
+    """The data rows of a EuRoC CSV (the `#` header skipped)."""
+    with open(path, newline="") as f:
+        for row in csv.reader(f):
+            if row and not row[0].startswith("#"):
+                yield [field.strip() for field in row]
+
+
+def header(t_ns, frame_id):
+    stamp = T["builtin_interfaces/msg/Time"](sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000)
+    return T["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id=frame_id)
+
+
+def vector(x, y, z):
+    return T["geometry_msgs/msg/Vector3"](x=x, y=y, z=z)
+
+
+def imu(row):
+    t, gx, gy, gz, ax, ay, az = int(row[0]), *map(float, row[1:7])
+    zeros = np.zeros(9, dtype=np.float64)
+    return t, T["sensor_msgs/msg/Imu"](
+        header=header(t, "imu4"),
+        orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+        orientation_covariance=np.array([-1.0] + [0.0] * 8),
+        angular_velocity=vector(gx, gy, gz),
+        angular_velocity_covariance=zeros,
+        linear_acceleration=vector(ax, ay, az),
+        linear_acceleration_covariance=zeros,
+    )
+
+
+def vicon(row):
+    t = int(row[0])
+    px, py, pz, qw, qx, qy, qz = map(float, row[1:8])
+    transform = T["geometry_msgs/msg/Transform"](
+        translation=vector(px, py, pz), rotation=T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw)
+    )
+    return t, T["geometry_msgs/msg/TransformStamped"](
+        header=header(t, "/vicon/world"), child_frame_id="/vicon/firefly_sbx/firefly_sbx", transform=transform
+    )
+
+
+def leica(row):
+    t = int(row[0])
+    x, y, z = map(float, row[1:4])
+    point = T["geometry_msgs/msg/Point"](x=x, y=y, z=z)
+    return t, T["geometry_msgs/msg/PointStamped"](header=header(t, "leica"), point=point)
+
+
+def image(folder):
+    def message(row):
+        t = int(row[0])
+        pixels = np.asarray(Image.open(folder / "data" / row[1]).convert("L"), dtype=np.uint8)
+        height, width = pixels.shape
+        return t, T["sensor_msgs/msg/Image"](
+            header=header(t, folder.name),
+            height=height,
+            width=width,
+            encoding="mono8",
+            is_bigendian=0,
+            step=width,
+            data=pixels.reshape(-1),
+        )
+
+    return message
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("asl", type=Path, help="a folder holding mav0/")
+    parser.add_argument("bag", type=Path)
+    parser.add_argument("--seconds", type=float, help="only the first SECONDS after the first IMU sample")
+    parser.add_argument("--imu-backwards", type=int, metavar="N", help="swap the stamps of IMU messages N and N+1")
+    parser.add_argument("--drop", action="append", default=[], metavar="TOPIC", help="leave TOPIC out")
+    args = parser.parse_args()
+    mav0 = args.asl / "mav0"
+    streams = [
+        ("/imu0", "sensor_msgs/msg/Imu", mav0 / "imu0", imu),
+        ("/cam0/image_raw", "sensor_msgs/msg/Image", mav0 / "cam0", image(mav0 / "cam0")),
+        ("/cam1/image_raw", "sensor_msgs/msg/Image", mav0 / "cam1", image(mav0 / "cam1")),
+        ("/vicon/firefly_sbx/firefly_sbx", "geometry_msgs/msg/TransformStamped", mav0 / "vicon0", vicon),
+        ("/leica/position", "geometry_msgs/msg/PointStamped", mav0 / "leica0", leica),
+    ]
+    messages = []
+    for order, (topic, msgtype, folder, convert) in enumerate(streams):
+        if (folder / "data.csv").is_file():
+            for index, row in enumerate(rows(folder / "data.csv")):
+                messages.append((int(row[0]), order, index, topic, msgtype, convert, row))
+    first = min(m[0] for m in messages if m[3] == "/imu0")
+    if args.seconds is not None:
+        end = first + round(args.seconds * 1e9)
+        messages = [m for m in messages if m[0] < end]
+    messages = [m for m in messages if m[3] not in args.drop]
+    messages.sort(key=lambda m: m[:3])
+    imu_rows = [m[6] for m in messages if m[3] == "/imu0"]
+    args.bag.unlink(missing_ok=True)
+    with Writer(args.bag) as writer:
+        connections = {}
+        imu_index = 0
+        for t, _, _, topic, msgtype, convert, row in messages:
+            if topic not in connections:
+                connections[topic] = writer.add_connection(topic, msgtype, typestore=STORE)
+            stamp, message = convert(row)
+            if topic == "/imu0" and args.imu_backwards is not None:
+                # Message N gets N+1's stamp and N+1 gets N's: N+1 goes backwards.
+                swap = {args.imu_backwards: args.imu_backwards + 1, args.imu_backwards + 1: args.imu_backwards}
+                if imu_index in swap:
+                    stamp, message = convert([imu_rows[swap[imu_index]][0], *row[1:]])
+                imu_index += 1
+            writer.write(connections[topic], stamp, STORE.serialize_ros1(message, msgtype))
+
+
+if __name__ == "__main__":
+    main()
