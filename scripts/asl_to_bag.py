@@ -7,10 +7,18 @@ EuRoC's topic names and message types, as the dataset's own bags have them:
   /vicon/firefly_sbx/firefly_sbx  geometry_msgs/TransformStamped (mav0/vicon0)
   /leica/position                 geometry_msgs/PointStamped  (mav0/leica0)
 
-Each message's header stamp and bag time are the row's nanosecond stamp. Test
-data made by the ecosystem's writer, not by kanodo (tests/bag.rs):
+With --rosbag2, a ROS 2 bag in MCAP storage instead (OUT is then its
+folder, holding metadata.yaml and one .mcap file), as `ros2 bag record`
+would hold a robot's own recording: /imu (sensor_msgs/msg/Imu) and
+/mocap/pose (geometry_msgs/msg/PoseStamped, from state_groundtruth_estimate0
+or a --tum file), CDR.
+
+Each message's header stamp and log time are the row's nanosecond stamp.
+Test data made by the ecosystem's writer, not by kanodo (tests/bag.rs,
+tests/foreign.rs):
 
   python3 scripts/asl_to_bag.py ASL_DIR out.bag [--seconds 2] [--imu-backwards 5] [--drop /imu0]
+  python3 scripts/asl_to_bag.py ASL_DIR out_dir --rosbag2 [--tum gt.tum] [--also-imu /imu_raw]
 
 Needs rosbags, numpy and Pillow (scripts/test.sh installs them into venv-viewer/).
 """
@@ -21,11 +29,13 @@ from pathlib import Path
 
 import numpy as np
 from PIL import Image
-from rosbags.rosbag1 import Writer
+from rosbags import rosbag1, rosbag2
 from rosbags.typesys import Stores, get_typestore
 
+# The ROS 1 types, or the ROS 2 ones with --rosbag2 (set in main).
 STORE = get_typestore(Stores.ROS1_NOETIC)
 T = STORE.types
+ROS2 = False
 
 
 def rows(path):
@@ -36,9 +46,23 @@ def rows(path):
                 yield [field.strip() for field in row]
 
 
+def tum_rows(path):
+    """A TUM file's rows as EuRoC's (ns, px, py, pz, qw, qx, qy, qz), the stamp exact."""
+    for line in open(path):
+        fields = line.split()
+        if not fields or fields[0].startswith("#"):
+            continue
+        seconds, _, fraction = fields[0].partition(".")
+        t = int(seconds) * 1_000_000_000 + int((fraction + "000000000")[:9])
+        tx, ty, tz, qx, qy, qz, qw = fields[1:8]
+        yield [str(t), tx, ty, tz, qw, qx, qy, qz]
+
+
 def header(t_ns, frame_id):
     stamp = T["builtin_interfaces/msg/Time"](sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000)
-    return T["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id=frame_id)
+    # ROS 2 dropped the sequence number.
+    extra = {} if ROS2 else {"seq": 0}
+    return T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id, **extra)
 
 
 def vector(x, y, z):
@@ -70,6 +94,16 @@ def vicon(row):
     )
 
 
+def pose(row):
+    t = int(row[0])
+    px, py, pz, qw, qx, qy, qz = map(float, row[1:8])
+    value = T["geometry_msgs/msg/Pose"](
+        position=T["geometry_msgs/msg/Point"](x=px, y=py, z=pz),
+        orientation=T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
+    )
+    return t, T["geometry_msgs/msg/PoseStamped"](header=header(t, "world"), pose=value)
+
+
 def leica(row):
     t = int(row[0])
     x, y, z = map(float, row[1:4])
@@ -98,46 +132,64 @@ def image(folder):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("asl", type=Path, help="a folder holding mav0/")
-    parser.add_argument("bag", type=Path)
+    parser.add_argument("bag", type=Path, help="the bag (with --rosbag2, its folder, which must not exist)")
+    parser.add_argument("--rosbag2", action="store_true", help="a ROS 2 bag in MCAP storage: /imu, /mocap/pose")
+    parser.add_argument("--tum", type=Path, help="with --rosbag2: the ground truth as a TUM file")
+    parser.add_argument("--also-imu", metavar="TOPIC", help="with --rosbag2: the IMU on TOPIC as well")
     parser.add_argument("--seconds", type=float, help="only the first SECONDS after the first IMU sample")
     parser.add_argument("--imu-backwards", type=int, metavar="N", help="swap the stamps of IMU messages N and N+1")
     parser.add_argument("--drop", action="append", default=[], metavar="TOPIC", help="leave TOPIC out")
     args = parser.parse_args()
     mav0 = args.asl / "mav0"
-    streams = [
-        ("/imu0", "sensor_msgs/msg/Imu", mav0 / "imu0", imu),
-        ("/cam0/image_raw", "sensor_msgs/msg/Image", mav0 / "cam0", image(mav0 / "cam0")),
-        ("/cam1/image_raw", "sensor_msgs/msg/Image", mav0 / "cam1", image(mav0 / "cam1")),
-        ("/vicon/firefly_sbx/firefly_sbx", "geometry_msgs/msg/TransformStamped", mav0 / "vicon0", vicon),
-        ("/leica/position", "geometry_msgs/msg/PointStamped", mav0 / "leica0", leica),
-    ]
+    csv_rows = lambda folder: rows(folder / "data.csv") if (folder / "data.csv").is_file() else []
+    imu_topic = "/imu" if args.rosbag2 else "/imu0"
+    if args.rosbag2:
+        global STORE, T, ROS2
+        STORE, ROS2 = get_typestore(Stores.ROS2_HUMBLE), True
+        T = STORE.types
+        truth = tum_rows(args.tum) if args.tum else csv_rows(mav0 / "state_groundtruth_estimate0")
+        streams = [(imu_topic, "sensor_msgs/msg/Imu", csv_rows(mav0 / "imu0"), imu)]
+        if args.also_imu:
+            streams.append((args.also_imu, "sensor_msgs/msg/Imu", csv_rows(mav0 / "imu0"), imu))
+        streams.append(("/mocap/pose", "geometry_msgs/msg/PoseStamped", truth, pose))
+    else:
+        streams = [
+            (imu_topic, "sensor_msgs/msg/Imu", csv_rows(mav0 / "imu0"), imu),
+            ("/cam0/image_raw", "sensor_msgs/msg/Image", csv_rows(mav0 / "cam0"), image(mav0 / "cam0")),
+            ("/cam1/image_raw", "sensor_msgs/msg/Image", csv_rows(mav0 / "cam1"), image(mav0 / "cam1")),
+            ("/vicon/firefly_sbx/firefly_sbx", "geometry_msgs/msg/TransformStamped", csv_rows(mav0 / "vicon0"), vicon),
+            ("/leica/position", "geometry_msgs/msg/PointStamped", csv_rows(mav0 / "leica0"), leica),
+        ]
     messages = []
-    for order, (topic, msgtype, folder, convert) in enumerate(streams):
-        if (folder / "data.csv").is_file():
-            for index, row in enumerate(rows(folder / "data.csv")):
-                messages.append((int(row[0]), order, index, topic, msgtype, convert, row))
-    first = min(m[0] for m in messages if m[3] == "/imu0")
+    for order, (topic, msgtype, stream_rows, convert) in enumerate(streams):
+        for index, row in enumerate(stream_rows):
+            messages.append((int(row[0]), order, index, topic, msgtype, convert, row))
+    first = min(m[0] for m in messages if m[1] == 0)
     if args.seconds is not None:
         end = first + round(args.seconds * 1e9)
         messages = [m for m in messages if m[0] < end]
     messages = [m for m in messages if m[3] not in args.drop]
     messages.sort(key=lambda m: m[:3])
-    imu_rows = [m[6] for m in messages if m[3] == "/imu0"]
-    args.bag.unlink(missing_ok=True)
-    with Writer(args.bag) as writer:
+    imu_rows = [m[6] for m in messages if m[3] == imu_topic]
+    if args.rosbag2:
+        writer, serialize = rosbag2.Writer(args.bag, version=9, storage_plugin=rosbag2.StoragePlugin.MCAP), STORE.serialize_cdr
+    else:
+        args.bag.unlink(missing_ok=True)
+        writer, serialize = rosbag1.Writer(args.bag), STORE.serialize_ros1
+    with writer:
         connections = {}
         imu_index = 0
         for t, _, _, topic, msgtype, convert, row in messages:
             if topic not in connections:
                 connections[topic] = writer.add_connection(topic, msgtype, typestore=STORE)
             stamp, message = convert(row)
-            if topic == "/imu0" and args.imu_backwards is not None:
+            if topic == imu_topic and args.imu_backwards is not None:
                 # Message N gets N+1's stamp and N+1 gets N's: N+1 goes backwards.
                 swap = {args.imu_backwards: args.imu_backwards + 1, args.imu_backwards + 1: args.imu_backwards}
                 if imu_index in swap:
                     stamp, message = convert([imu_rows[swap[imu_index]][0], *row[1:]])
                 imu_index += 1
-            writer.write(connections[topic], stamp, STORE.serialize_ros1(message, msgtype))
+            writer.write(connections[topic], stamp, serialize(message, msgtype))
 
 
 if __name__ == "__main__":

@@ -370,8 +370,16 @@ struct TrainArgs {
 
 #[derive(clap::Args)]
 struct EvaluateArgs {
-    /// A file written by `kanodo convert`; updated in place unless --out is given.
+    /// A file written by `kanodo convert`, or any MCAP with an IMU and a ground-truth pose
+    /// topic (see --imu, --truth); updated in place unless --out is given.
     file: PathBuf,
+    /// The IMU topic (sensor_msgs/msg/Imu, CDR), when the file has several or is not kanodo's.
+    #[arg(long, value_name = "TOPIC")]
+    imu: Option<String>,
+    /// The ground-truth pose topic (geometry_msgs/msg/PoseStamped, TransformStamped,
+    /// nav_msgs/msg/Odometry or foxglove.PoseInFrame), when the file has several or is not kanodo's.
+    #[arg(long, value_name = "TOPIC")]
+    truth: Option<String>,
     /// Apply a saved model instead of training (zero-shot).
     #[arg(long, value_name = "FILE")]
     weights: Option<PathBuf>,
@@ -416,6 +424,7 @@ impl EvaluateArgs {
             input: self.file,
             output: self.out,
             save_model: self.save_model,
+            topics: kanodo::log::InputTopics { imu: self.imu, truth: self.truth },
             quiet,
         }
     }

@@ -1,6 +1,7 @@
 //! `kanodo info`: what a file holds, from its summary (and the `recording`
 //! metadata record, for what the recording lacked).
 
+use super::foreign::candidates;
 use super::reader::{last_named, McapFile};
 use super::RECORDING_METADATA;
 use anyhow::{Context, Result};
@@ -36,6 +37,10 @@ pub struct FileInfo {
     /// What the converted recording lacked (its `recording` metadata's
     /// `missing`: streams, calibration), when it lacked anything.
     pub missing: Option<String>,
+    /// Topics `evaluate --imu` can take, with their schemas.
+    pub imu_candidates: Vec<String>,
+    /// Topics `evaluate --truth` can take, with their schemas.
+    pub truth_candidates: Vec<String>,
 }
 
 /// Describes the MCAP file at `path` (summary and one metadata record; no chunk is read).
@@ -56,6 +61,8 @@ pub fn info(path: &Path) -> Result<FileInfo> {
         .collect();
     channels.sort_by(|a, b| (&a.topic, &a.schema_name).cmp(&(&b.topic, &b.schema_name)));
     let library = file.header_library()?;
+    let (imu_candidates, truth_candidates) = candidates(&file);
+    let listed = |found: Vec<super::Candidate>| found.iter().map(ToString::to_string).collect();
     let missing = match last_named(&file.summary.metadata_indexes, RECORDING_METADATA) {
         Some(index) => file.metadata(&index)?.metadata.get("missing").cloned(),
         None => None,
@@ -76,6 +83,8 @@ pub fn info(path: &Path) -> Result<FileInfo> {
         metadata_names: file.metadata_names(),
         attachment_names: attachments.iter().map(|index| index.name.clone()).collect(),
         missing,
+        imu_candidates: listed(imu_candidates),
+        truth_candidates: listed(truth_candidates),
     })
 }
 
@@ -129,6 +138,8 @@ impl fmt::Display for FileInfo {
         if let Some(missing) = &self.missing {
             writeln!(f, "{:<12} {missing}", "missing:")?;
         }
+        writeln!(f, "{:<12} {}", "imu topics:", list_or_none(&self.imu_candidates))?;
+        writeln!(f, "{:<12} {}", "truth topics:", list_or_none(&self.truth_candidates))?;
         write!(f, "{:<12} {}", "attachments:", list_or_none(&self.attachment_names))
     }
 }

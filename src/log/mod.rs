@@ -26,6 +26,7 @@
 //! integer nanosecond timestamp.
 
 mod annotate;
+mod foreign;
 mod info;
 mod reader;
 mod schemas;
@@ -33,6 +34,7 @@ mod sink;
 mod writer;
 
 pub use annotate::{annotate, Annotations};
+pub use foreign::{read_recording_from, Candidate, InputTopics, InputType};
 pub use info::{info, ChannelInfo, FileInfo};
 pub use reader::{
     read_attachment, read_images, read_metadata, read_recording, read_series, read_series_of, validate,

@@ -96,6 +96,37 @@ pub struct RosImu {
     pub linear_acceleration_covariance: [f64; 9],
 }
 
+/// `geometry_msgs/msg/Pose` (a Point and a Quaternion).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RosPose {
+    pub position: RosVector3,
+    pub orientation: RosQuaternion,
+}
+
+/// `geometry_msgs/msg/PoseStamped`, read from other writers' files.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RosPoseStamped {
+    pub header: RosHeader,
+    pub pose: RosPose,
+}
+
+/// `geometry_msgs/msg/TransformStamped` (Transform has the layout of Pose).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RosTransformStamped {
+    pub header: RosHeader,
+    pub child_frame_id: String,
+    pub transform: RosPose,
+}
+
+/// `nav_msgs/msg/Odometry` up to its pose: CDR reads fields in order, so
+/// the covariance and twist that follow need not be decoded.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RosOdometryPose {
+    pub header: RosHeader,
+    pub child_frame_id: String,
+    pub pose: RosPose,
+}
+
 /// ROS convention for "this IMU has no orientation estimate": element 0 of
 /// the orientation covariance is -1.
 pub const NO_ORIENTATION_COVARIANCE: [f64; 9] = [-1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];

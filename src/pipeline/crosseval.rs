@@ -119,6 +119,7 @@ pub fn crosseval(opts: &CrossEvalOptions) -> Result<CrossEval> {
             save_model,
             dataset: opts.dataset.clone(),
             split: EvalSplit::Test,
+            topics: Default::default(),
             quiet: opts.quiet,
         })
     };

@@ -54,6 +54,7 @@ pub fn run_demo(opts: &DemoOptions) -> Result<String> {
         save_model: None,
         dataset: DatasetOptions { alignment: opts.alignment, ..DatasetOptions::default() },
         split: EvalSplit::Test,
+        topics: Default::default(),
         quiet: opts.quiet,
     })?;
     let mut text = String::new();

@@ -34,6 +34,8 @@ pub struct EvaluateOptions {
     pub dataset: DatasetOptions,
     /// Which windows are the test: the study's tail, or the whole file.
     pub split: EvalSplit,
+    /// The IMU and ground-truth topics of a file kanodo did not write.
+    pub topics: log::InputTopics,
     pub quiet: bool,
 }
 
@@ -323,7 +325,8 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
             SplitPlan::TestOnly
         }
     };
-    let mut prepared = prepare_split(&log::read_recording(&opts.input)?, &opts.input, &opts.dataset, plan)?;
+    let recording = log::read_recording_from(&opts.input, &opts.topics)?;
+    let mut prepared = prepare_split(&recording, &opts.input, &opts.dataset, plan)?;
     // Every seed's model, loaded or trained, before any baseline: a loaded
     // model brings the baselines fitted on its own training windows.
     let mut runs = Vec::new();
