@@ -10,6 +10,11 @@
 //!    output before the rename), beside `cat zip > /dev/null`; and the
 //!    converter's peak resident memory (goal: under 200 MB).
 //!
+//! 3. The same recording as a ROS 1 bag written by rosbags
+//!    (scripts/asl_to_bag.py; raw mono8 frames, about 2.1 GB), when
+//!    ROSBAGS_VENV names a venv with rosbags: the same comparison with
+//!    `cp bag new && sync new` (goal 1.5x) and peak memory (goal 200 MB).
+//!
 //! Set KANODO_BENCH_FRAMES to use fewer frames per camera for a quick look,
 //! KANODO_BENCH_RUNS for the number of interleaved runs (default 3).
 
@@ -29,21 +34,23 @@ fn kanodo_binary() -> PathBuf {
     bin
 }
 
-/// Runs a command, returning (seconds, peak RSS in MB of the child).
+/// Runs a command, returning (seconds, peak RSS in MB of that child alone:
+/// wait4's usage, so no earlier child, such as the bag's Python writer,
+/// counts).
+// wait4 below reaps the child, which clippy cannot see.
+#[allow(clippy::zombie_processes)]
 fn timed(cmd: &mut Command) -> (f64, f64) {
     let started = Instant::now();
-    let status = cmd.status().expect("command starts");
-    let seconds = started.elapsed().as_secs_f64();
-    assert!(status.success(), "{cmd:?} failed");
-    (seconds, peak_child_rss_mb())
-}
-
-/// Largest resident set of any child waited for so far, from getrusage.
-fn peak_child_rss_mb() -> f64 {
-    // SAFETY: getrusage writes into the zeroed struct we pass and nothing else.
+    let child = cmd.spawn().expect("command starts");
+    let mut status = 0;
+    // SAFETY: wait4 writes only the status and the zeroed rusage we pass, for
+    // this one child, which nothing else waits for.
     let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-    unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut usage) };
-    usage.ru_maxrss as f64 / 1024.0
+    let pid = unsafe { libc::wait4(child.id() as libc::pid_t, &mut status, 0, &mut usage) };
+    let seconds = started.elapsed().as_secs_f64();
+    let succeeded = pid > 0 && libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0;
+    assert!(succeeded, "{cmd:?} failed");
+    (seconds, usage.ru_maxrss as f64 / 1024.0)
 }
 
 fn sorted(values: &[f64]) -> Vec<f64> {
@@ -93,29 +100,53 @@ fn main() {
         common::official_zip(&seq, &zip, false);
         std::fs::remove_dir_all(&seq_dir).expect("remove generated folder");
     }
-    let zip_bytes = std::fs::metadata(&zip).expect("zip").len() as f64;
     let runs: usize =
         std::env::var("KANODO_BENCH_RUNS").ok().and_then(|v| v.parse().ok()).unwrap_or(3).max(1);
-    let copy = work.join("synthetic_copy.zip");
+    println!("synthetic zip: {frames} frames per camera");
+    against_copy(&bin, &zip, &work, runs);
+
+    // 3. The same recording as a ROS 1 bag, written by rosbags.
+    let Some(venv) = std::env::var_os("ROSBAGS_VENV") else {
+        println!("bag: skipped (set ROSBAGS_VENV to a venv with rosbags, as scripts/test.sh makes)");
+        return;
+    };
+    let bag = work.join(format!("synthetic_{frames}.bag"));
+    if !bag.is_file() {
+        println!("writing {} with rosbags (once)...", bag.display());
+        let seq_dir = work.join(format!("synthetic_{frames}"));
+        let seq = common::synthetic_recording(&seq_dir, frames, 752, 480);
+        common::asl_to_bag(Path::new(&venv), &seq, &bag, &[]);
+        std::fs::remove_dir_all(&seq_dir).expect("remove generated folder");
+    }
+    println!("synthetic bag: {frames} frames per camera");
+    against_copy(&bin, &bag, &work, runs);
+}
+
+/// Converts `input` `runs` times, each beside `cat input` and the copy
+/// floor `cp input new && sync new`, and prints the times, the ratio and
+/// the converter's peak memory.
+fn against_copy(bin: &Path, input: &Path, work: &Path, runs: usize) {
+    let input_bytes = std::fs::metadata(input).expect("bench input").len() as f64;
+    let copy = work.join("synthetic_copy");
     let out = work.join("synthetic.mcap");
     let (mut cat, mut floor, mut conv, mut ratios) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut rss_mb: f64 = 0.0;
     for _ in 0..runs {
         let (cat_s, _) =
-            timed(Command::new("sh").arg("-c").arg(format!("cat '{}' > /dev/null", zip.display())));
+            timed(Command::new("sh").arg("-c").arg(format!("cat '{}' > /dev/null", input.display())));
         // The floor of any converter that writes the bytes out once and makes
         // them durable: the same size copied into a new file and synced.
         let (copy_s, _) = timed(Command::new("sh").arg("-c").arg(format!(
             "cp '{}' '{}' && sync '{}'",
-            zip.display(),
+            input.display(),
             copy.display(),
             copy.display()
         )));
         std::fs::remove_file(&copy).expect("remove the copy");
         let (conv_s, rss) = timed(
-            Command::new(&bin)
+            Command::new(bin)
                 .args(["convert", "--quiet"])
-                .arg(&zip)
+                .arg(input)
                 .arg(&out)
                 .stdout(std::process::Stdio::null()),
         );
@@ -126,10 +157,10 @@ fn main() {
         conv.push(conv_s);
         ratios.push(conv_s / copy_s);
     }
-    let mb = zip_bytes / 1e6;
-    println!("synthetic zip: {mb:.0} MB, {frames} frames per camera");
-    println!("cat zip > /dev/null:      {} s", spread(&cat));
-    println!("cp zip new && sync new:   {} s", spread(&floor));
+    let mb = input_bytes / 1e6;
+    println!("input: {} ({mb:.0} MB)", input.display());
+    println!("cat input > /dev/null:    {} s", spread(&cat));
+    println!("cp input new && sync new: {} s", spread(&floor));
     println!("kanodo convert:           {} s", spread(&conv));
     println!("convert / (cp + sync), same run: {} (goal <= 1.5)", spread(&ratios));
     println!("convert throughput: {:.0} MB/s (median run)", mb / sorted(&conv)[runs / 2]);
