@@ -120,6 +120,7 @@ pub fn crosseval(opts: &CrossEvalOptions) -> Result<CrossEval> {
             dataset: opts.dataset.clone(),
             split: EvalSplit::Test,
             fuse: None,
+            topics: Default::default(),
             quiet: opts.quiet,
         })
     };

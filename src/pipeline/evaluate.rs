@@ -37,6 +37,8 @@ pub struct EvaluateOptions {
     pub split: EvalSplit,
     /// `--fuse ekf`: each model's velocity fused with the IMU as well.
     pub fuse: Option<FuseOptions>,
+    /// The IMU and ground-truth topics of a file kanodo did not write.
+    pub topics: log::InputTopics,
     pub quiet: bool,
 }
 
@@ -333,7 +335,8 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
         }
         None => None,
     };
-    let mut prepared = prepare_split(&log::read_recording(&opts.input)?, &opts.input, &opts.dataset, plan)?;
+    let recording = log::read_recording_from(&opts.input, &opts.topics)?;
+    let mut prepared = prepare_split(&recording, &opts.input, &opts.dataset, plan)?;
     // Every seed's model, loaded or trained, before any baseline: a loaded
     // model brings the baselines fitted on its own training windows.
     let mut runs = Vec::new();

@@ -270,7 +270,7 @@ pub fn bench_filter() -> Result<FilterBench> {
     let dir = tempfile::tempdir().context("creating a folder for the filter benchmark")?;
     let folder = crate::fixtures::materialize(FILTER_BENCH_SEQUENCE, dir.path())?;
     let tum = folder.join("groundtruth.tum");
-    let ingest = crate::ingest::IngestOptions { ground_truth: Some(tum), skip_bad_rows: false };
+    let ingest = crate::ingest::IngestOptions { ground_truth: Some(tum), ..Default::default() };
     let (recording, _) = crate::ingest::open(&folder, &ingest)?;
     let options = DatasetOptions {
         features: crate::dataset::FeatureSet::BodyHistory,
