@@ -601,6 +601,28 @@ mod tests {
     }
 
     #[test]
+    fn lz4_chunks_of_another_writer_are_read() {
+        // Files other tools wrote (ROS 2, Foxglove) may hold lz4 chunks, which
+        // only mcap's `lz4` feature decompresses.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("lz4.mcap");
+        let options = mcap::WriteOptions::new().compression(Some(mcap::Compression::Lz4));
+        let mut writer =
+            options.create(std::io::BufWriter::new(std::fs::File::create(&path).unwrap())).unwrap();
+        let schema =
+            writer.add_schema("std_msgs/msg/Float64MultiArray", "ros2msg", b"float64[] data").unwrap();
+        let channel = writer.add_channel(schema, "/series", "cdr", &BTreeMap::new()).unwrap();
+        let message = super::super::schemas::float64_array(vec![1.5, -2.0]).unwrap();
+        let data = cdr::serialize::<_, _, cdr::CdrLe>(&message, cdr::Infinite).unwrap();
+        let header = MessageHeader { channel_id: channel, sequence: 0, log_time: 5, publish_time: 5 };
+        writer.write_to_known_channel(&header, &data).unwrap();
+        writer.finish().unwrap();
+        drop(writer);
+        let series = read_series_of(&path, &["/series"]).unwrap();
+        assert_eq!(series["/series"], vec![(5, vec![1.5, -2.0])]);
+    }
+
+    #[test]
     fn a_filter_matching_some_topics_visits_only_those() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("mixed.mcap");
