@@ -516,7 +516,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             };
             emit(&convert(&opts)?.line)?;
         }
-        Command::Info { file } => emit(&kanodo::log::info(&file)?.to_string())?,
+        Command::Info { file } => {
+            let info = kanodo::log::info(&file)?;
+            emit(&info.without_candidates_under(&kanodo::results::layout::results_prefix()).to_string())?
+        }
         Command::Evaluate(args) => emit(&evaluate(&args.options(cli.quiet))?.table())?,
         Command::Train(args) => {
             let t = &args.training;

@@ -62,7 +62,17 @@ pub enum FrameLocation {
     /// `1403715273262142976.png`.
     File(String),
     /// The pixels of a mono8 `sensor_msgs/Image` in a ROS 1 bag.
-    Bag(crate::ingest::BagPixels),
+    Bag(BagPixels),
+}
+
+/// Where one mono8 image's pixels lie in a ROS 1 bag: `height` rows of
+/// `step` bytes from `offset`, of which the first `width` are pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BagPixels {
+    pub offset: u64,
+    pub width: u32,
+    pub height: u32,
+    pub step: u32,
 }
 
 /// The index of one camera stream.

@@ -18,7 +18,7 @@
 //! arrays prefixed with a u32 length.
 
 use super::selection::Stream;
-use crate::recording::{ImuSample, PoseSample, PositionSample};
+use crate::recording::{BagPixels, ImuSample, PoseSample, PositionSample};
 use anyhow::{bail, Context, Result};
 use std::collections::HashMap;
 use std::fs::File;
@@ -96,16 +96,6 @@ const TOPICS: [(&str, Stream, MessageType); 5] = [
 /// The bag topic a stream comes from.
 pub(crate) fn topic_of(stream: Stream) -> Option<&'static str> {
     TOPICS.iter().find(|(_, s, _)| *s == stream).map(|(topic, _, _)| *topic)
-}
-
-/// Where one mono8 image's pixels lie in the bag: `height` rows of `step`
-/// bytes from `offset`, of which the first `width` are pixels.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct BagPixels {
-    pub offset: u64,
-    pub width: u32,
-    pub height: u32,
-    pub step: u32,
 }
 
 /// One image message: its stamp and where its pixels are.

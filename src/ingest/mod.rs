@@ -25,7 +25,6 @@ mod source;
 mod streams;
 mod table;
 
-pub use bag::BagPixels;
 pub use selection::{Selection, Stream, StreamChoice, TimeBound};
 pub use source::{Frame, Source};
 

@@ -63,11 +63,10 @@ impl std::fmt::Display for Candidate {
     }
 }
 
-/// Where `evaluate` writes its annotations.
-const KANODO_RESULTS: &str = "/kanodo/";
-
-/// The IMU and the ground-truth candidates of an open file, each sorted by topic.
-pub(super) fn candidates(file: &McapFile) -> (Vec<Candidate>, Vec<Candidate>) {
+/// The IMU and the ground-truth candidates of an open file, each sorted by
+/// topic, leaving out the topics under `ignored` (the results layout's
+/// root, which evaluate writes: `log` does not know result names).
+pub(super) fn candidates(file: &McapFile, ignored: &str) -> (Vec<Candidate>, Vec<Candidate>) {
     let mut found: Vec<Candidate> = file
         .summary
         .channels
@@ -81,7 +80,7 @@ pub(super) fn candidates(file: &McapFile) -> (Vec<Candidate>, Vec<Candidate>) {
         })
         .collect();
     // kanodo's own results are poses too, but never ground truth.
-    found.retain(|c| !c.topic.starts_with(KANODO_RESULTS));
+    found.retain(|c| ignored.is_empty() || !c.topic.starts_with(ignored));
     found.sort_by(|a, b| a.topic.cmp(&b.topic));
     found.dedup();
     found.into_iter().partition(|c| c.kind.is_imu())
@@ -141,21 +140,22 @@ fn pose_of(pose: &RosPose) -> ([f64; 3], [f64; 4]) {
 }
 
 /// kanodo's own streams when the file has them and no topic is asked for,
-/// else those of the chosen topics.
-pub fn read_recording_from(path: &Path, asked: &InputTopics) -> Result<LoggedRecording> {
+/// else those of the chosen topics; topics under `ignored` (kanodo's
+/// results) are never candidates.
+pub fn read_recording_from(path: &Path, asked: &InputTopics, ignored: &str) -> Result<LoggedRecording> {
     let own = McapFile::open(path)?.summary.channels.values().any(|c| c.topic == topics::IMU);
     if own && *asked == InputTopics::default() {
         read_recording(path)
     } else {
-        read_foreign_recording(path, asked)
+        read_foreign_recording(path, asked, ignored)
     }
 }
 
 /// IMU samples and ground-truth poses of any MCAP, from the chosen topics.
 /// IMU stamps that go backwards are an error naming the message.
-fn read_foreign_recording(path: &Path, topics: &InputTopics) -> Result<LoggedRecording> {
+fn read_foreign_recording(path: &Path, topics: &InputTopics, ignored: &str) -> Result<LoggedRecording> {
     let mut file = McapFile::open(path)?;
-    let (imu_candidates, truth_candidates) = candidates(&file);
+    let (imu_candidates, truth_candidates) = candidates(&file, ignored);
     let imu_topic = choose(path, "IMU", "--imu", topics.imu.as_deref(), &imu_candidates)?;
     let truth_topic = choose(path, "ground-truth", "--truth", topics.truth.as_deref(), &truth_candidates)?;
     let display = path.display().to_string();

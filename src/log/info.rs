@@ -61,7 +61,7 @@ pub fn info(path: &Path) -> Result<FileInfo> {
         .collect();
     channels.sort_by(|a, b| (&a.topic, &a.schema_name).cmp(&(&b.topic, &b.schema_name)));
     let library = file.header_library()?;
-    let (imu_candidates, truth_candidates) = candidates(&file);
+    let (imu_candidates, truth_candidates) = candidates(&file, "");
     let listed = |found: Vec<super::Candidate>| found.iter().map(ToString::to_string).collect();
     let missing = match last_named(&file.summary.metadata_indexes, RECORDING_METADATA) {
         Some(index) => file.metadata(&index)?.metadata.get("missing").cloned(),
@@ -91,6 +91,16 @@ pub fn info(path: &Path) -> Result<FileInfo> {
 /// Seconds with nine decimals, from integer ns without going through float.
 fn seconds(t_ns: u64) -> String {
     format!("{}.{:09}", t_ns / 1_000_000_000, t_ns % 1_000_000_000)
+}
+
+impl FileInfo {
+    /// The same, with no IMU or ground-truth candidate under `prefix`
+    /// (kanodo's results, which `log` does not name).
+    pub fn without_candidates_under(mut self, prefix: &str) -> FileInfo {
+        self.imu_candidates.retain(|c| !c.starts_with(prefix));
+        self.truth_candidates.retain(|c| !c.starts_with(prefix));
+        self
+    }
 }
 
 impl fmt::Display for FileInfo {

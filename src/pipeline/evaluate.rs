@@ -335,7 +335,8 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
         }
         None => None,
     };
-    let recording = log::read_recording_from(&opts.input, &opts.topics)?;
+    let recording =
+        log::read_recording_from(&opts.input, &opts.topics, &crate::results::layout::results_prefix())?;
     let mut prepared = prepare_split(&recording, &opts.input, &opts.dataset, plan)?;
     // Every seed's model, loaded or trained, before any baseline: a loaded
     // model brings the baselines fitted on its own training windows.

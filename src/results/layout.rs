@@ -137,6 +137,11 @@ pub fn frame(predictor: Predictor) -> String {
     predictor_prefix(predictor).trim_start_matches('/').replace('/', "_")
 }
 
+/// The root every result topic is under (`/kanodo/`): never an input topic.
+pub fn results_prefix() -> String {
+    format!("{TOPIC_ROOT}/")
+}
+
 /// What one evaluation replaces of an earlier one's topics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Replaced<'a> {
@@ -151,7 +156,7 @@ pub enum Replaced<'a> {
 /// The topic prefixes `replaced` covers.
 pub fn replaced_prefixes(replaced: Replaced) -> Vec<String> {
     match replaced {
-        Replaced::Everything => vec![format!("{TOPIC_ROOT}/")],
+        Replaced::Everything => vec![results_prefix()],
         Replaced::Shared(models) => [truth_prefix(), format!("{TOPIC_ROOT}/baseline"), summary_topic()]
             .into_iter()
             .chain(models.iter().flat_map(|&kind| {
