@@ -5,7 +5,7 @@
 
 use crate::recording::{GroundTruthSample, ImuSample};
 use anyhow::{bail, ensure, Result};
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use nalgebra::{UnitQuaternion, Vector3};
 use ndarray::{Array2, ArrayView2, Axis};
 use serde::{Deserialize, Serialize};
 
@@ -700,11 +700,6 @@ fn imu_channels(s: &ImuSample) -> [f64; CHANNELS] {
     [s.gyro[0], s.gyro[1], s.gyro[2], s.accel[0], s.accel[1], s.accel[2]]
 }
 
-/// Rotation from the IMU frame to the world frame.
-fn imu_to_world(wxyz: [f64; 4]) -> UnitQuaternion<f64> {
-    UnitQuaternion::from_quaternion(Quaternion::new(wxyz[0], wxyz[1], wxyz[2], wxyz[3]))
-}
-
 /// A sample's channels in the world frame, `r` its IMU to world.
 fn world_channels(sample: &ImuSample, r: UnitQuaternion<f64>) -> [f64; CHANNELS] {
     let gyro = r * Vector3::from(sample.gyro);
@@ -720,7 +715,7 @@ pub type AttitudeAt<'a> = dyn Fn(usize) -> UnitQuaternion<f64> + 'a;
 
 /// The ground truth's attitude at each aligned sample.
 fn true_attitudes(aligned: &AlignedSeries) -> impl Fn(usize) -> UnitQuaternion<f64> + '_ {
-    |i| imu_to_world(aligned.rows[i].truth.orientation_wxyz)
+    |i| aligned.rows[i].truth.attitude()
 }
 
 /// World up (+z, against gravity) seen from the IMU with attitude `r`.
@@ -827,7 +822,7 @@ fn body_velocity(aligned: &AlignedSeries, e: usize) -> Vector3<f64> {
     let (p1, p0) =
         (Vector3::from(aligned.rows[e].truth.position), Vector3::from(aligned.rows[e - 1].truth.position));
     let world = (p1 - p0) / spacing_s(aligned, e);
-    imu_to_world(aligned.rows[e].truth.orientation_wxyz).inverse() * world
+    aligned.rows[e].truth.attitude().inverse() * world
 }
 
 fn feature_rows(
@@ -866,10 +861,7 @@ fn windows(aligned: &AlignedSeries, starts: &[usize], opts: &DatasetOptions) -> 
             Some(VelocityRows {
                 first_end: first + 1,
                 features: feature_rows(aligned, ends.clone().map(|e| e + 1 - window), opts),
-                rotation: ends
-                    .clone()
-                    .map(|e| imu_to_world(aligned.rows[e].truth.orientation_wxyz))
-                    .collect(),
+                rotation: ends.clone().map(|e| aligned.rows[e].truth.attitude()).collect(),
                 dt_s: ends.map(|e| spacing_s(aligned, e)).collect(),
                 window,
             })

@@ -4,6 +4,8 @@
 //! reads them back, `dataset` turns them into windows. Timestamps stay
 //! integer nanoseconds end to end (never f32, never seconds as f64 in storage).
 
+use nalgebra::{Quaternion, UnitQuaternion};
+
 /// One IMU sample in the sensor frame S (EuRoC `imu0/data.csv`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ImuSample {
@@ -30,6 +32,14 @@ pub struct GroundTruthSample {
     pub gyro_bias: Option<[f64; 3]>,
     /// b_a_RS_S [m/s^2]
     pub accel_bias: Option<[f64; 3]>,
+}
+
+impl GroundTruthSample {
+    /// The orientation as a rotation from the IMU frame to the world frame.
+    pub fn attitude(&self) -> UnitQuaternion<f64> {
+        let [w, x, y, z] = self.orientation_wxyz;
+        UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z))
+    }
 }
 
 /// A pose from a motion-capture system (EuRoC `vicon0`, V* sequences).

@@ -14,13 +14,18 @@ use super::ekf::{
 use crate::dataset::AlignedSeries;
 use crate::eval::GRAVITY_M_S2;
 use anyhow::{bail, ensure, Context, Result};
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use nalgebra::{UnitQuaternion, Vector3};
 
 /// Seconds between two velocity updates: 20 Hz, about AirIO's rate (one
 /// every 9 IMU samples). The network's outputs at neighbouring samples see
 /// almost the same window, so their errors are far from independent, and
 /// fusing each of them would count one error many times.
 pub const UPDATE_PERIOD_S: f64 = 0.05;
+/// [`UPDATE_PERIOD_S`] in samples at `rate_hz` (at least one).
+pub fn update_every(rate_hz: u32) -> usize {
+    ((UPDATE_PERIOD_S * f64::from(rate_hz)).round() as usize).max(1)
+}
+
 /// Length of the blocks whose means a still period is judged by \[s\].
 const STILL_BLOCK_S: f64 = 0.1;
 /// Largest spread (standard deviation over blocks, worst axis) of the gyro's
@@ -234,10 +239,6 @@ fn imu_of(aligned: &AlignedSeries, i: usize) -> (Vector3<f64>, Vector3<f64>) {
     (Vector3::from(imu.gyro), Vector3::from(imu.accel))
 }
 
-fn true_attitude(wxyz: [f64; 4]) -> UnitQuaternion<f64> {
-    UnitQuaternion::from_quaternion(Quaternion::new(wxyz[0], wxyz[1], wxyz[2], wxyz[3]))
-}
-
 /// The true world velocity at aligned sample `i`: the ground truth's own
 /// where it has one, else the central difference of its positions.
 fn true_velocity(aligned: &AlignedSeries, i: usize) -> Vector3<f64> {
@@ -304,7 +305,7 @@ fn start(
     match init {
         FilterInit::Truth => {
             let truth = &aligned.rows[first].truth;
-            let attitude = true_attitude(truth.orientation_wxyz);
+            let attitude = truth.attitude();
             // The accelerometer bias is observable at rest only where the
             // attitude at rest is known: when the still period lasts up to
             let accel_bias =
@@ -395,7 +396,7 @@ pub fn run(
     let still = still_start(aligned, rate_hz, limit);
     let start = start(aligned, first, rate_hz, settings, still)?;
     let mut filter = ErrorStateEkf::new(start.state, start.covariance, settings.noise.checked()?);
-    let every = ((UPDATE_PERIOD_S * f64::from(rate_hz)).round() as usize).max(1);
+    let every = update_every(rate_hz);
     let variance = Vector3::from(settings.velocity_variance);
     let mut states = vec![filter.state];
     let mut position_sigma = vec![filter.position_sigma()];
@@ -491,6 +492,16 @@ mod tests {
         assert!(still_start(&resting(2000, 60, bias), 200, 1000).is_none());
     }
 
+    /// EuRoC's noise, a 0.1 m/s velocity and no gyro bias prior.
+    fn settings(init: FilterInit) -> FusionSettings {
+        FusionSettings {
+            init,
+            noise: crate::fusion::ekf::tests::EUROC_NOISE,
+            velocity_variance: [0.01; 3],
+            gyro_bias_prior: None,
+        }
+    }
+
     #[test]
     fn a_moving_start_takes_the_training_flights_gyro_bias_or_zero() {
         let bias = [-0.002, 0.02, 0.08];
@@ -499,12 +510,7 @@ mod tests {
         let prior = gyro_bias_prior(&[&a, &b, &moving], 200).unwrap();
         assert!((Vector3::from(prior) - Vector3::from(bias)).norm() < 0.01, "{prior:?}");
         assert_eq!(gyro_bias_prior(&[&moving], 200), None);
-        let mut settings = FusionSettings {
-            init: FilterInit::Truth,
-            noise: crate::fusion::ekf::tests::EUROC_NOISE,
-            velocity_variance: [0.01; 3],
-            gyro_bias_prior: Some(prior),
-        };
+        let mut settings = FusionSettings { gyro_bias_prior: Some(prior), ..settings(FilterInit::Truth) };
         let fused = run(&moving, 200, 210, 211, &settings, None).unwrap();
         assert_eq!(fused.gyro_bias_start, GyroBiasStart::TrainingFlights);
         assert_eq!(fused.states[0].gyro_bias, Vector3::from(prior));
@@ -524,12 +530,7 @@ mod tests {
 
     #[test]
     fn a_rest_start_refuses_a_moving_recording_with_what_it_measured() {
-        let settings = FusionSettings {
-            init: FilterInit::Rest,
-            noise: crate::fusion::ekf::tests::EUROC_NOISE,
-            velocity_variance: [0.01; 3],
-            gyro_bias_prior: None,
-        };
+        let settings = settings(FilterInit::Rest);
         let err = run(&resting(1000, 0, [0.0; 3]), 200, 210, 211, &settings, None).unwrap_err().to_string();
         assert!(err.contains("--init rest") && err.contains("rad/s") && err.contains("m/s²"), "{err}");
         // Still long enough: roll and pitch level, velocity zero, the gyro bias measured.
@@ -541,12 +542,7 @@ mod tests {
 
     #[test]
     fn the_velocity_source_is_asked_every_update_period_with_the_filters_attitude() {
-        let settings = FusionSettings {
-            init: FilterInit::Truth,
-            noise: crate::fusion::ekf::tests::EUROC_NOISE,
-            velocity_variance: [0.01; 3],
-            gyro_bias_prior: None,
-        };
+        let settings = settings(FilterInit::Truth);
         let aligned = resting(1000, 1000, [0.0; 3]);
         let mut asked = Vec::new();
         let mut source = |i: usize, history: &AttitudeHistory| -> Result<[f64; 3]> {

@@ -8,8 +8,10 @@ use super::models::{fit_baselines, train_model, TrainOverrides};
 use crate::dataset::{self, features_ending_at, Dataset, DatasetOptions, SplitPlan, SplitWindows, Target};
 use crate::eval::{attitude_error_deg, attitude_metrics, Assessment, AttitudeMetrics};
 use crate::fusion::{
-    self, ekf::NominalState, run::UPDATE_PERIOD_S, AttitudeHistory, FilterInit, FusedRun, FusionSettings,
-    ImuNoiseModel,
+    self,
+    ekf::NominalState,
+    run::{update_every, UPDATE_PERIOD_S},
+    AttitudeHistory, FilterInit, FusedRun, FusionSettings, ImuNoiseModel,
 };
 use crate::log;
 use crate::results::{FilterChannels, FilterSummary, Fused, FusedSeedRun, FusedSummary, ModelKind};
@@ -98,10 +100,6 @@ pub fn check(target: Target, fuse: &FuseOptions, whole_file: bool) -> Result<()>
     Ok(())
 }
 
-fn true_attitude(wxyz: [f64; 4]) -> UnitQuaternion<f64> {
-    UnitQuaternion::from_quaternion(Quaternion::new(wxyz[0], wxyz[1], wxyz[2], wxyz[3]))
-}
-
 /// The rotation about world z that turns the filter's heading at its start
 /// into the true one: identity for a start from the truth, the placement of
 /// a rest start's path (whose yaw 0 is arbitrary) for the metrics.
@@ -124,7 +122,7 @@ struct Placed {
 fn place(run: &FusedRun, data: &Dataset) -> Placed {
     let aligned = &data.aligned;
     let truth = &aligned.rows[run.first].truth;
-    let rotation = heading_placement(run, true_attitude(truth.orientation_wxyz));
+    let rotation = heading_placement(run, truth.attitude());
     let (origin, start) = (Vector3::from(truth.position), run.states[0].position);
     Placed {
         positions: run.states.iter().map(|s| origin + rotation * (s.position - start)).collect(),
@@ -132,7 +130,6 @@ fn place(run: &FusedRun, data: &Dataset) -> Placed {
     }
 }
 
-/// The filter's dp per test window and body velocity at each window's last sample.
 /// The filter's test-window output: its dp per window, and its body velocity at each window's last sample.
 type FilterOutput = (Vec<[f64; 3]>, Array2<f64>);
 
@@ -181,17 +178,12 @@ fn assess_run(run: &FusedRun, data: &Dataset, assess: &Assess) -> Result<FilterR
     let samples: Vec<usize> = (run.first..aligned.len()).collect();
     let errors: Vec<[f64; 2]> = samples
         .iter()
-        .map(|&i| {
-            attitude_error_deg(
-                &placed.attitudes[i - run.first],
-                &true_attitude(aligned.rows[i].truth.orientation_wxyz),
-            )
-        })
+        .map(|&i| attitude_error_deg(&placed.attitudes[i - run.first], &aligned.rows[i].truth.attitude()))
         .collect();
     let t_ns: Vec<i64> = samples.iter().map(|&i| aligned.rows[i].imu.t_ns).collect();
     let attitude = attitude_metrics(&t_ns, &errors)?;
     // The channels at each update, or for the IMU alone at the same rate.
-    let every = ((UPDATE_PERIOD_S * f64::from(data.options.rate_hz)).round() as usize).max(1);
+    let every = update_every(data.options.rate_hz);
     let updates: Vec<usize> = if run.updates.is_empty() {
         samples.iter().copied().step_by(every).collect()
     } else {

@@ -5,7 +5,7 @@
 
 use crate::dataset::{DatasetOptions, SplitWindows};
 use crate::eval;
-use crate::fusion::{measurement::correlation_inflation, run::UPDATE_PERIOD_S};
+use crate::fusion::{measurement::correlation_inflation, run::update_every};
 use crate::models::{Architecture, ModelKind, Ridge};
 use crate::train::{self, Design, StoredBaselines, TrainOptions, TrainedModel, TrainingSet};
 use anyhow::{bail, Context, Result};
@@ -126,7 +126,7 @@ pub fn train_model(
 fn velocity_errors(model: &mut TrainedModel, windows: &SplitWindows) -> Result<([f64; 3], [f64; 3])> {
     let predicted = model.predict_targets(windows.features.view())?;
     let n = windows.len() as f64;
-    let lag = ((UPDATE_PERIOD_S * f64::from(model.dataset.rate_hz)).round() as usize).max(1);
+    let lag = update_every(model.dataset.rate_hz);
     let errors: Vec<Vec<f64>> =
         (0..3).map(|axis| (&predicted.column(axis) - &windows.target.column(axis)).to_vec()).collect();
     let mse = std::array::from_fn(|axis| errors[axis].iter().map(|e| e * e).sum::<f64>() / n);

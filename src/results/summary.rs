@@ -172,6 +172,18 @@ impl Spread {
         }
     }
 
+    /// "beats `rival` on `metric` (ours vs theirs)", or "does not beat", only
+    /// when the intervals are apart (see [`Spread::below`]); the cells to
+    /// `decimals` places.
+    pub fn claim(&self, theirs: &Spread, rival: &str, metric: &str, decimals: usize) -> String {
+        let word = match self.below(theirs) {
+            Some(true) => "beats",
+            Some(false) => "does not beat",
+            None => "is not distinguishable from (intervals overlap)",
+        };
+        format!("{word} {rival} on {metric} ({} vs {})", self.cell(decimals), theirs.cell(decimals))
+    }
+
     /// `mean±std` to `decimals` places, or the mean alone when the runs agree.
     pub fn cell(&self, decimals: usize) -> String {
         if self.std > 0.0 {
@@ -477,13 +489,7 @@ impl Summary {
             let lines: Vec<String> = rivals
                 .into_iter()
                 .filter_map(|(rival, metric, pick, theirs)| {
-                    let (ours, theirs) = (row.spread(pick)?, theirs?);
-                    let word = match ours.below(&theirs) {
-                        Some(true) => "beats",
-                        Some(false) => "does not beat",
-                        None => "is not distinguishable from (intervals overlap)",
-                    };
-                    Some(format!("{word} {rival} on {metric} ({} vs {})", ours.cell(3), theirs.cell(3)))
+                    Some(row.spread(pick)?.claim(&theirs?, &rival, metric, 3))
                 })
                 .collect();
             if !lines.is_empty() {
@@ -519,16 +525,7 @@ impl Summary {
                         .filter_map(|other| other.spread(pick).map(|s| (other.name.to_string(), s))),
                 );
                 for (rival, theirs) in against {
-                    let word = match ours.below(&theirs) {
-                        Some(true) => "beats",
-                        Some(false) => "does not beat",
-                        None => "is not distinguishable from (intervals overlap)",
-                    };
-                    lines.push(format!(
-                        "{word} {rival} on {metric} ({} vs {})",
-                        ours.cell(4),
-                        theirs.cell(4)
-                    ));
+                    lines.push(ours.claim(&theirs, &rival, metric, 4));
                 }
             }
             if !lines.is_empty() {
