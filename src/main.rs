@@ -4,7 +4,7 @@
 use anyhow::Context as _;
 use clap::{CommandFactory as _, FromArgMatches as _, Parser, Subcommand};
 use kanodo::bench::{run_bench, BenchOptions};
-use kanodo::fusion::{FilterInit, ImuNoiseModel};
+use kanodo::fusion::{FilterInit, ImuNoiseModel, VelocityNoise};
 use kanodo::ingest::{IngestOptions, Selection, Stream, StreamChoice, TimeBound};
 use kanodo::pipeline::ablate::{ablate, ablate_shard, merge, AblateOptions, Shard};
 use kanodo::pipeline::convert::{convert, ConvertOptions};
@@ -311,6 +311,11 @@ struct EvaluateArgs {
     /// accelerometer noise densities, then their random walks (Kalibr's units).
     #[arg(long, value_name = "G,A,GW,AW", value_parser = fuse::parse_imu_noise, requires = "fuse")]
     imu_noise: Option<ImuNoiseModel>,
+    /// The velocity updates' measurement variance: the model's validation error per axis
+    /// (times its error's autocorrelation), or its variance head's σ² for each prediction
+    /// (times the same). [default: head where the model has a variance head, else validation]
+    #[arg(long, value_enum, requires = "fuse")]
+    velocity_noise: Option<VelocityNoise>,
     #[command(flatten)]
     wait: WaitArgs,
     #[command(flatten)]
@@ -338,6 +343,11 @@ impl EvaluateArgs {
             Some(path) => requested.from_model_file("evaluate", path)?,
             None => requested.protocol.clone(),
         };
+        anyhow::ensure!(
+            self.velocity_noise != Some(VelocityNoise::Head) || protocol.training.variance_head,
+            "--velocity-noise head needs a model with a variance head: add --variance-head{}",
+            if self.weights.is_some() { " when training the model given to --weights" } else { "" }
+        );
         Ok(EvaluateOptions {
             protocol,
             split: match self.split {
@@ -351,7 +361,11 @@ impl EvaluateArgs {
             input: self.file,
             output: self.out,
             save_model: self.save_model,
-            fuse: self.fuse.map(|FuseArg::Ekf| FuseOptions { init: self.init, imu_noise: self.imu_noise }),
+            fuse: self.fuse.map(|FuseArg::Ekf| FuseOptions {
+                init: self.init,
+                imu_noise: self.imu_noise,
+                velocity_noise: self.velocity_noise,
+            }),
             topics: kanodo::log::InputTopics {
                 imu: self.imu,
                 truth: self.truth,

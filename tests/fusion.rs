@@ -40,10 +40,15 @@ fn setup() -> &'static Setup {
 
 /// A fresh copy of V1_01_easy evaluated with the model and `extra` flags; its summary.
 fn fused(name: &str, extra: &[&str]) -> (PathBuf, Value) {
+    fused_with(&setup().model, name, extra)
+}
+
+/// [`fused`] with the model file `model`.
+fn fused_with(model: &Path, name: &str, extra: &[&str]) -> (PathBuf, Value) {
     let setup = setup();
     let file = setup.dir.join(format!("{name}.mcap"));
     fs::copy(&setup.v1_01, &file).unwrap();
-    let mut args = vec!["--quiet", "evaluate", s(&file), "--weights", s(&setup.model), "--split", "all"];
+    let mut args = vec!["--quiet", "evaluate", s(&file), "--weights", s(model), "--split", "all"];
     args.extend(["--model", "kan"]);
     args.extend(BODY);
     args.extend(["--fuse", "ekf"]);
@@ -97,7 +102,9 @@ fn the_filter_rows_beat_the_imu_alone_and_hold_their_settings() {
         assert!((got - want).abs() <= 1e-12 * want, "axis {axis}: {got} vs {want}");
         assert!(inflation[axis].as_f64().unwrap() >= 1.0);
     }
+    assert_eq!(filter["velocity_noise"], "validation");
     assert!(imu["filter"].get("velocity_variance").is_none(), "{imu}");
+    assert!(imu["filter"].get("velocity_noise").is_none(), "{imu}");
     // Both files conform to their published schemas.
     let summary_schema = common::schema_validator("summary.schema.json");
     assert_eq!(common::schema_violations(&summary_schema, &summary), Vec::<String>::new());
@@ -148,6 +155,41 @@ fn the_filters_pose_carries_its_own_attitude() {
 }
 
 #[test]
+fn a_variance_heads_sigma_is_the_measurement_noise_unless_told_otherwise() {
+    let setup = setup();
+    let model = setup.dir.join("kan-head.json");
+    let v1_02 = setup.dir.join("V1_02_medium.mcap");
+    let mut args = vec!["--quiet", "train", "--model", "kan", "--max-epochs", "3", "--variance-head"];
+    args.extend(["--out", s(&model)]);
+    args.extend(BODY);
+    args.push(s(&v1_02));
+    ok(&args);
+    let file: Value = serde_json::from_str(&fs::read_to_string(&model).unwrap()).unwrap();
+    let (mse, inflation) = (&file["report"]["val_velocity_mse"], &file["report"]["val_velocity_inflation"]);
+    let constant: Vec<f64> =
+        (0..3).map(|a| mse[a].as_f64().unwrap() * inflation[a].as_f64().unwrap()).collect();
+    let variance = |summary: &Value| -> Vec<f64> {
+        let filter = &row(summary, "kan_ekf")["filter"];
+        (0..3).map(|a| filter["velocity_variance"][a].as_f64().unwrap()).collect()
+    };
+    // By default the head's σ² of each prediction: its mean over the updates
+    // is not the validation constant.
+    let (_, head) = fused_with(&model, "head", &[]);
+    assert_eq!(row(&head, "kan_ekf")["filter"]["velocity_noise"], "head");
+    let by_head = variance(&head);
+    assert!(by_head.iter().zip(&constant).all(|(h, c)| h > &0.0 && (h - c).abs() > 1e-6 * c), "{by_head:?}");
+    assert!(metric(row(&head, "kan_ekf"), "ate_m") < metric(row(&head, "imu_ekf"), "ate_m") / 10.0);
+    let summary_schema = common::schema_validator("summary.schema.json");
+    assert_eq!(common::schema_violations(&summary_schema, &head), Vec::<String>::new());
+    // Told otherwise, the validation constant.
+    let (_, told) = fused_with(&model, "head-validation", &["--velocity-noise", "validation"]);
+    assert_eq!(row(&told, "kan_ekf")["filter"]["velocity_noise"], "validation");
+    for (got, want) in variance(&told).iter().zip(&constant) {
+        assert!((got - want).abs() <= 1e-12 * want, "{got} vs {want}");
+    }
+}
+
+#[test]
 fn a_rest_start_needs_no_truth_and_says_so() {
     let (_, summary) = fused("rest", &["--init", "rest"]);
     let kan = row(&summary, "kan_ekf");
@@ -187,6 +229,11 @@ fn what_the_filter_cannot_do_is_refused_in_one_line() {
     args.extend(["--fuse", "ekf", "--init", "rest"]);
     let err = refused(&moving, &args);
     assert!(err.contains("start still") && err.contains("rad/s") && err.contains("m/s²"), "{err}");
+    // A head's σ from a model that has no head.
+    let mut args = vec!["evaluate", s(&file), "--weights", s(&setup.model), "--split", "all"];
+    args.extend(["--fuse", "ekf", "--velocity-noise", "head"]);
+    let err = refused(&file, &args);
+    assert!(err.contains("--velocity-noise head") && err.contains("--variance-head"), "{err}");
 }
 
 #[test]

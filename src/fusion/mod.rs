@@ -8,7 +8,10 @@ pub mod measurement;
 pub mod run;
 
 pub use ekf::ImuNoiseModel;
-pub use run::{run, AttitudeHistory, FilterInit, FusedRun, FusionSettings, GyroBiasStart, StillStart};
+pub use run::{
+    run, AttitudeHistory, FilterInit, FusedRun, FusionSettings, GyroBiasStart, StillStart,
+    VelocityMeasurement, VelocityNoise,
+};
 
 use crate::models::ModelKind;
 

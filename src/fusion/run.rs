@@ -177,13 +177,34 @@ impl GyroBiasStart {
 
 crate::named::spelled_by_name!(GyroBiasStart, "gyro bias start");
 
+/// What a velocity update's measurement variance is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum VelocityNoise {
+    /// The model's mean squared velocity error on its validation windows,
+    /// one constant per axis.
+    Validation,
+    /// The model's variance head: the calibrated σ² of each prediction.
+    Head,
+}
+
+impl VelocityNoise {
+    pub const ALL: [VelocityNoise; 2] = [VelocityNoise::Validation, VelocityNoise::Head];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            VelocityNoise::Validation => "validation",
+            VelocityNoise::Head => "head",
+        }
+    }
+}
+
+crate::named::spelled_by_name!(VelocityNoise, "velocity noise");
+
 /// What the filter ran with, for the summary.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FusionSettings {
     pub init: FilterInit,
     pub noise: ImuNoiseModel,
-    /// The measurement variance of each body axis [(m/s)²].
-    pub velocity_variance: [f64; 3],
     /// The gyro bias to start from where the recording does not start
     /// still (see [`gyro_bias_prior`]).
     pub gyro_bias_prior: Option<[f64; 3]>,
@@ -202,6 +223,9 @@ pub struct FusedRun {
     /// The mean normalised innovation squared of the updates (3 for a
     /// consistent filter); `None` without updates.
     pub mean_nis: Option<f64>,
+    /// The mean measurement variance of the updates per body axis
+    /// [(m/s)²]; `None` without updates.
+    pub mean_velocity_variance: Option<[f64; 3]>,
     pub still: Option<StillStart>,
     /// Whether the accelerometer bias started at the still period's mean.
     pub accel_bias_from_still: bool,
@@ -231,8 +255,17 @@ impl AttitudeHistory<'_> {
     }
 }
 
-/// The body velocity [m/s] at an aligned sample, given the filter's attitudes so far.
-pub type VelocitySource<'a> = dyn FnMut(usize, &AttitudeHistory) -> Result<[f64; 3]> + 'a;
+/// One velocity update's measurement: the body velocity and the variance it is trusted with.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VelocityMeasurement {
+    /// Body velocity \[m/s\].
+    pub velocity: [f64; 3],
+    /// Variance per body axis [(m/s)²]: a constant, or a variance head's for this prediction.
+    pub variance: [f64; 3],
+}
+
+/// The velocity measurement at an aligned sample, given the filter's attitudes so far.
+pub type VelocitySource<'a> = dyn FnMut(usize, &AttitudeHistory) -> Result<VelocityMeasurement> + 'a;
 
 fn imu_of(aligned: &AlignedSeries, i: usize) -> (Vector3<f64>, Vector3<f64>) {
     let imu = &aligned.rows[i].imu;
@@ -397,11 +430,11 @@ pub fn run(
     let start = start(aligned, first, rate_hz, settings, still)?;
     let mut filter = ErrorStateEkf::new(start.state, start.covariance, settings.noise.checked()?);
     let every = update_every(rate_hz);
-    let variance = Vector3::from(settings.velocity_variance);
     let mut states = vec![filter.state];
     let mut position_sigma = vec![filter.position_sigma()];
     let mut updates = Vec::new();
     let mut nis_sum = 0.0;
+    let mut variance_sum = Vector3::zeros();
     for i in first + 1..aligned.len() {
         let dt = (aligned.rows[i].imu.t_ns - aligned.rows[i - 1].imu.t_ns) as f64 * 1e-9;
         ensure!(
@@ -417,11 +450,19 @@ pub fn run(
         if let Some(source) = velocity.as_mut() {
             if i >= first_update && (i - first).is_multiple_of(every) {
                 let history = AttitudeHistory { first, states: &states };
-                let measured = Vector3::from(source(i, &history)?);
+                let measured = source(i, &history)?;
+                let variance = Vector3::from(measured.variance);
+                ensure!(
+                    variance.iter().all(|v| v.is_finite() && *v > 0.0),
+                    "the velocity measurement at aligned sample {i} has variance {:?}: it must be finite and \
+                     positive",
+                    measured.variance
+                );
                 let innovation = filter
-                    .update_body_velocity(&measured, &variance)
+                    .update_body_velocity(&Vector3::from(measured.velocity), &variance)
                     .with_context(|| format!("the velocity update at aligned sample {i}"))?;
                 nis_sum += innovation.normalized_squared;
+                variance_sum += variance;
                 updates.push(i);
                 // The sample's state is the updated one.
                 *states.last_mut().expect("pushed above") = filter.state;
@@ -430,12 +471,14 @@ pub fn run(
         position_sigma.push(filter.position_sigma());
     }
     let mean_nis = (!updates.is_empty()).then(|| nis_sum / updates.len() as f64);
+    let mean_velocity_variance = (!updates.is_empty()).then(|| (variance_sum / updates.len() as f64).into());
     Ok(FusedRun {
         first,
         states,
         position_sigma,
         updates,
         mean_nis,
+        mean_velocity_variance,
         still,
         accel_bias_from_still: start.accel_bias_from_still,
         gyro_bias_start: start.gyro_bias,
@@ -494,12 +537,7 @@ mod tests {
 
     /// EuRoC's noise, a 0.1 m/s velocity and no gyro bias prior.
     fn settings(init: FilterInit) -> FusionSettings {
-        FusionSettings {
-            init,
-            noise: crate::fusion::ekf::tests::EUROC_NOISE,
-            velocity_variance: [0.01; 3],
-            gyro_bias_prior: None,
-        }
+        FusionSettings { init, noise: crate::fusion::ekf::tests::EUROC_NOISE, gyro_bias_prior: None }
     }
 
     #[test]
@@ -545,10 +583,12 @@ mod tests {
         let settings = settings(FilterInit::Truth);
         let aligned = resting(1000, 1000, [0.0; 3]);
         let mut asked = Vec::new();
-        let mut source = |i: usize, history: &AttitudeHistory| -> Result<[f64; 3]> {
+        let mut source = |i: usize, history: &AttitudeHistory| -> Result<VelocityMeasurement> {
             asked.push(i);
             assert!(history.at(i).angle() < 0.01);
-            Ok([0.0; 3])
+            // A variance that changes per update, so its mean is checked.
+            let variance = if asked.len() % 2 == 0 { 0.03 } else { 0.01 };
+            Ok(VelocityMeasurement { velocity: [0.0; 3], variance: [variance; 3] })
         };
         let run = run(&aligned, 200, 100, 105, &settings, Some(&mut source)).unwrap();
         assert_eq!(asked.first(), Some(&110));
@@ -558,5 +598,20 @@ mod tests {
         // At rest with zero velocity measured, the filter stays put.
         assert!(run.states.last().unwrap().position.norm() < 0.01, "{:?}", run.states.last());
         assert!(run.mean_nis.is_some());
+        let mean = run.mean_velocity_variance.unwrap();
+        let expected =
+            if asked.len() % 2 == 0 { 0.02 } else { (0.02 * asked.len() as f64 - 0.01) / asked.len() as f64 };
+        assert!((mean[0] - expected).abs() < 1e-12, "{mean:?} against {expected}");
+    }
+
+    #[test]
+    fn a_measurement_without_a_positive_variance_is_refused_naming_the_sample() {
+        let aligned = resting(300, 300, [0.0; 3]);
+        let mut source = |_: usize, _: &AttitudeHistory| -> Result<VelocityMeasurement> {
+            Ok(VelocityMeasurement { velocity: [0.0; 3], variance: [0.01, 0.0, 0.01] })
+        };
+        let error =
+            run(&aligned, 200, 100, 105, &settings(FilterInit::Truth), Some(&mut source)).unwrap_err();
+        assert!(error.to_string().contains("aligned sample 110"), "{error}");
     }
 }

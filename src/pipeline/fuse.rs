@@ -11,7 +11,7 @@ use crate::fusion::{
     self,
     ekf::NominalState,
     run::{update_every, UPDATE_PERIOD_S},
-    AttitudeHistory, FilterInit, FusedRun, FusionSettings, ImuNoiseModel,
+    AttitudeHistory, FilterInit, FusedRun, FusionSettings, ImuNoiseModel, VelocityMeasurement, VelocityNoise,
 };
 use crate::log;
 use crate::protocol::TrainOverrides;
@@ -28,6 +28,48 @@ pub struct FuseOptions {
     pub init: FilterInit,
     /// `--imu-noise`, in place of the recording's `imu0/sensor.yaml`.
     pub imu_noise: Option<ImuNoiseModel>,
+    /// `--velocity-noise`; `None`: the variance head's where the model has one.
+    pub velocity_noise: Option<VelocityNoise>,
+}
+
+impl FuseOptions {
+    /// The measurement noise for `model`: `--velocity-noise`, else the
+    /// variance head's where the model has one, else its validation error.
+    fn velocity_noise(&self, kind: ModelKind, model: &TrainedModel) -> Result<VelocityNoise> {
+        let has_head = model.report.val_sigma_scale.is_some();
+        match self.velocity_noise {
+            Some(VelocityNoise::Head) if !has_head => bail!(
+                "--velocity-noise head: the {kind} model has no variance head (train it with --variance-head, \
+                 or leave --velocity-noise out)"
+            ),
+            Some(noise) => Ok(noise),
+            None if has_head => Ok(VelocityNoise::Head),
+            None => Ok(VelocityNoise::Validation),
+        }
+    }
+}
+
+/// How the filter trusts one model's predictions.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Trust {
+    /// The same variance per axis for every prediction.
+    Constant([f64; 3]),
+    /// Each prediction's calibrated σ² from the variance head, times the
+    /// validation errors' correlation inflation.
+    Head { inflation: [f64; 3] },
+}
+
+impl Trust {
+    fn measurement(self, velocity: &Array2<f64>, sigma: Option<&Array2<f64>>) -> Result<VelocityMeasurement> {
+        let variance = match self {
+            Trust::Constant(variance) => variance,
+            Trust::Head { inflation } => {
+                let sigma = sigma.context("the model's variance head gave no σ")?;
+                std::array::from_fn(|axis| sigma[[0, axis]].powi(2) * inflation[axis])
+            }
+        };
+        Ok(VelocityMeasurement { velocity: std::array::from_fn(|axis| velocity[[0, axis]]), variance })
+    }
 }
 
 /// The `sensor.yaml` fields of the noise model, in `--imu-noise`'s order.
@@ -216,7 +258,7 @@ fn run_over(
     data: &Dataset,
     windows: &SplitWindows,
     settings: &FusionSettings,
-    model: Option<&mut TrainedModel>,
+    model: Option<(&mut TrainedModel, Trust)>,
 ) -> Result<FusedRun> {
     let first = *windows.start.first().context("no windows to run the filter over")?;
     // Velocity rows start one sample after the first window's start.
@@ -224,13 +266,13 @@ fn run_over(
     let rate = data.options.rate_hz;
     match model {
         None => fusion::run(&data.aligned, rate, first, first_update, settings, None),
-        Some(model) => {
+        Some((model, trust)) => {
             let options = &data.options;
-            let mut source = |end: usize, history: &AttitudeHistory| -> Result<[f64; 3]> {
+            let mut source = |end: usize, history: &AttitudeHistory| -> Result<VelocityMeasurement> {
                 let row = features_ending_at(&data.aligned, end, options, &|i| history.at(i))?;
                 let features = ArrayView2::from_shape((1, row.len()), &row)?;
-                let v = model.predict_targets(features)?;
-                Ok([v[[0, 0]], v[[0, 1]], v[[0, 2]]])
+                let (velocity, sigma) = model.predict_with_sigma(features)?;
+                trust.measurement(&velocity, sigma.as_ref())
             };
             fusion::run(&data.aligned, rate, first, first_update, settings, Some(&mut source))
         }
@@ -280,11 +322,10 @@ pub fn bench_filter() -> Result<FilterBench> {
     let settings = FusionSettings {
         init: FilterInit::Truth,
         noise: crate::fusion::ekf::EUROC_NOISE,
-        velocity_variance: mse,
         gyro_bias_prior: None,
     };
     let started = std::time::Instant::now();
-    let run = run_over(&data, &data.train, &settings, Some(&mut model))?;
+    let run = run_over(&data, &data.train, &settings, Some((&mut model, Trust::Constant(mse))))?;
     let seconds = started.elapsed().as_secs_f64();
     Ok(FilterBench {
         sequence: FILTER_BENCH_SEQUENCE.to_string(),
@@ -295,12 +336,18 @@ pub fn bench_filter() -> Result<FilterBench> {
     })
 }
 
-fn filter_summary(settings: &FusionSettings, run: &FusedRun, fused: Fused) -> FilterSummary {
+fn filter_summary(
+    settings: &FusionSettings,
+    run: &FusedRun,
+    fused: Fused,
+    velocity_noise: Option<VelocityNoise>,
+) -> FilterSummary {
     FilterSummary {
         init: settings.init,
         imu_noise: settings.noise,
         update_hz: fused.model().map(|_| 1.0 / UPDATE_PERIOD_S),
-        velocity_variance: fused.model().map(|_| settings.velocity_variance),
+        velocity_noise,
+        velocity_variance: run.mean_velocity_variance,
         still_start_s: run.still.map(|s| s.seconds),
         gyro_bias_start: run.gyro_bias_start,
         accel_bias_from_still: run.accel_bias_from_still,
@@ -344,17 +391,19 @@ pub(crate) fn fuse_all(
                      or trained without validation): train it again to fuse it"
                 );
             };
-            let variance = std::array::from_fn(|axis| mse[axis] * inflation[axis]);
-            let settings = FusionSettings {
-                init: fuse.init,
-                noise,
-                velocity_variance: variance,
-                gyro_bias_prior: report.training_gyro_bias,
+            let velocity_noise = fuse.velocity_noise(kind, model)?;
+            let trust = match velocity_noise {
+                VelocityNoise::Validation => {
+                    Trust::Constant(std::array::from_fn(|axis| mse[axis] * inflation[axis]))
+                }
+                VelocityNoise::Head => Trust::Head { inflation },
             };
-            let run = run_over(data, &data.test, &settings, Some(model))?;
+            let settings =
+                FusionSettings { init: fuse.init, noise, gyro_bias_prior: report.training_gyro_bias };
+            let run = run_over(data, &data.test, &settings, Some((&mut **model, trust)))?;
             let result = assess_run(&run, data, assess)?;
             if first_settings.is_none() {
-                first_settings = Some(filter_summary(&settings, &run, fused));
+                first_settings = Some(filter_summary(&settings, &run, fused, Some(velocity_noise)));
                 annotated.push((fused, result.assessment.clone(), result.channels));
             }
             seeds.push(FusedSeedRun {
@@ -370,11 +419,10 @@ pub(crate) fn fuse_all(
     }
     // The IMU alone starts from the same gyro bias as the first model's filter.
     let prior = runs.first().and_then(|(_, _, model)| model.report.training_gyro_bias);
-    let settings =
-        FusionSettings { init: fuse.init, noise, velocity_variance: [0.0; 3], gyro_bias_prior: prior };
+    let settings = FusionSettings { init: fuse.init, noise, gyro_bias_prior: prior };
     let run = run_over(data, &data.test, &settings, None)?;
     let result = assess_run(&run, data, assess)?;
-    let filter = filter_summary(&settings, &run, Fused::ImuOnly);
+    let filter = filter_summary(&settings, &run, Fused::ImuOnly, None);
     annotated.push((Fused::ImuOnly, result.assessment.clone(), result.channels));
     let only = FusedSeedRun {
         seed: 0,

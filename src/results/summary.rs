@@ -5,7 +5,7 @@
 use super::names::{Fused, ModelKind, Predictor};
 use crate::dataset::{Alignment, FeatureSet, Target};
 use crate::eval::{AttitudeMetrics, Baseline, Integration, ModeMetrics};
-use crate::fusion::{FilterInit, GyroBiasStart, ImuNoiseModel};
+use crate::fusion::{FilterInit, GyroBiasStart, ImuNoiseModel, VelocityNoise};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 
@@ -50,8 +50,12 @@ pub struct FilterSummary {
     /// The velocity updates' rate \[Hz\] (none for `imu_ekf`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub update_hz: Option<f64>,
-    /// The measurement variance per body axis [(m/s)²]: the model's mean
-    /// squared velocity error on its validation windows (the first seed's).
+    /// Where the velocity updates' measurement variance came from (none for `imu_ekf`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocity_noise: Option<VelocityNoise>,
+    /// The mean measurement variance of the updates per body axis
+    /// [(m/s)²] (the first seed's): the validation error times its
+    /// inflation, or the mean of the variance head's.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub velocity_variance: Option<[f64; 3]>,
     /// The still period at the start of the recording the biases came from \[s\].
