@@ -16,6 +16,8 @@ pub const NATIVE_IMU_RATE_HZ: u32 = 200;
 pub const SUPPORTED_RATES_HZ: [u32; 4] = [25, 50, 100, 200];
 /// IMU channels per sample: gyro xyz then accel xyz.
 pub const CHANNELS: usize = 6;
+/// Where the accelerometer's x sits among a sample's channels (gyro xyz first).
+const ACCEL_CHANNEL: usize = 3;
 
 /// How IMU samples are matched to ground truth.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
@@ -212,6 +214,17 @@ impl FeatureLayout {
     /// channel serves the whole row (the study's standardisation).
     fn is_imu_samples_only(&self) -> bool {
         self.parts == [FeaturePart::Samples { world_frame: false }]
+    }
+
+    /// Each row's mean IMU-frame specific force over its window's samples,
+    /// (n, 3); `None` where the window is rotated into the world frame.
+    pub fn mean_body_accel(&self, features: ArrayView2<f64>) -> Option<Array2<f64>> {
+        let (_, columns) = self.columns().find(|(p, _)| *p == FeaturePart::Samples { world_frame: false })?;
+        Some(Array2::from_shape_fn((features.nrows(), 3), |(r, axis)| {
+            let row = features.row(r);
+            (0..self.window).map(|j| row[columns.start + j * CHANNELS + ACCEL_CHANNEL + axis]).sum::<f64>()
+                / self.window as f64
+        }))
     }
 
     /// The first column of the up direction the tilt augmentation turns, if any.
@@ -823,7 +836,10 @@ fn window_starts(from: usize, to: usize, opts: &DatasetOptions) -> Vec<usize> {
 }
 
 fn imu_channels(s: &ImuSample) -> [f64; CHANNELS] {
-    [s.gyro[0], s.gyro[1], s.gyro[2], s.accel[0], s.accel[1], s.accel[2]]
+    let mut channels = [0.0; CHANNELS];
+    channels[..ACCEL_CHANNEL].copy_from_slice(&s.gyro);
+    channels[ACCEL_CHANNEL..].copy_from_slice(&s.accel);
+    channels
 }
 
 /// A sample's channels in the world frame, `r` its IMU to world.

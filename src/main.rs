@@ -14,7 +14,7 @@ use kanodo::pipeline::evaluate::{evaluate, EvalSplit, EvaluateOptions};
 use kanodo::pipeline::export::{export, ExportOptions};
 use kanodo::pipeline::fuse::{self, FuseOptions};
 use kanodo::pipeline::models::ModelSource;
-use kanodo::pipeline::prune::{prune, PruneOptions};
+use kanodo::pipeline::prune::{prune, KeepInputs, PruneOptions};
 use kanodo::pipeline::study_report::{report, ReportOptions};
 use kanodo::pipeline::train::{cross_validate, train_command, TrainCommandOptions};
 use kanodo::protocol::{ProtocolArgs, Requested, Setting};
@@ -255,6 +255,14 @@ struct PruneArgs {
     /// Inputs to keep, the highest scored.
     #[arg(long, default_value_t = 16)]
     inputs: usize,
+    /// Keep the inputs scored at least this instead of a count, as pykan's
+    /// prune_input(threshold) (its default is 1e-2).
+    #[arg(long, value_name = "SCORE", conflicts_with = "inputs")]
+    input_threshold: Option<f64>,
+    /// Also prune every edge of every layer scored below this, as pykan's prune_edge(threshold)
+    /// (its default is 3e-2) [default: no edge is pruned].
+    #[arg(long, value_name = "SCORE")]
+    edge_threshold: Option<f64>,
     /// Epochs of retraining after pruning; the best on validation is kept.
     #[arg(long, default_value_t = 5)]
     epochs: usize,
@@ -488,7 +496,11 @@ fn run(cli: Cli, matches: &clap::ArgMatches) -> anyhow::Result<()> {
                 out: args.out.clone(),
                 inputs: args.files.clone(),
                 val: args.val.clone(),
-                keep: args.inputs,
+                keep: match args.input_threshold {
+                    Some(score) => KeepInputs::ScoredAbove(score),
+                    None => KeepInputs::Count(args.inputs),
+                },
+                edge_threshold: args.edge_threshold,
                 epochs: args.epochs,
                 quiet: cli.quiet,
             };

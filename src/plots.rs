@@ -510,9 +510,12 @@ mod tests {
                     input: i,
                     label,
                     importance: i as f64,
+                    edge_importance: vec![i as f64],
                     edges: vec![vec![0.0, 1.0, 0.5]],
                 })
                 .collect(),
+            responses: Vec::new(),
+            drag: None,
         };
         let [svg, png] = spline_panel(&panel, &dir.path().join("splines")).unwrap();
         let text = std::fs::read_to_string(svg).unwrap();

@@ -471,6 +471,83 @@ fn prune_keeps_the_highest_scored_inputs_retrains_and_the_pruned_file_evaluates(
     let summary: Value = serde_json::from_str(&ok(&["summary", s(&b), "--json"])).unwrap();
     let kan = summary["models"].as_array().unwrap().iter().find(|m| m["name"] == "kan").unwrap();
     assert!(kan["metrics"]["chained"]["rte_5s_m"].as_f64().unwrap() > 0.0);
+    // The report shows the 8 inputs' edges with their forms, each input's
+    // effect, and the drag the ground truth shows beside the model's.
+    let report = dir.path().join("report");
+    ok(&["report", s(&b), "--out", s(&report)]);
+    let md = fs::read_to_string(report.join("report.md")).unwrap();
+    let kept_line =
+        md.lines().find(|l| l.contains("edges kept (8 inputs)")).unwrap_or_else(|| panic!("{md}"));
+    assert!(kept_line.starts_with("56 of 56 edges kept"), "{kept_line}");
+    assert!(md.contains("| edge | mean abs φ | form | R² |") && md.contains("→ node"), "{md}");
+    assert!(md.contains("## Each input's effect on the prediction"), "{md}");
+    let drag = md.lines().filter(|l| l.starts_with("| y |") || l.starts_with("| z |")).count();
+    assert_eq!(drag, 2, "the drag rows across the thrust axis:\n{md}");
+
+    // By score instead of a count, edges too (pykan's prune_input and
+    // prune_edge). A threshold below every score keeps all inputs and lists
+    // their scores; a threshold at their median then keeps the upper half.
+    let thresholds = dir.path().join("thresholds.json");
+    let prune_by = |input: &str, edge: &str| {
+        let mut args = vec!["--quiet", "prune", s(&model), s(&a), "--out", s(&thresholds), "--epochs", "1"];
+        args.extend(["--input-threshold", input, "--edge-threshold", edge]);
+        ok(&args)
+    };
+    let all = prune_by("1e-9", "1e-9");
+    let mut scores: Vec<f64> =
+        all.lines().filter_map(|l| l.split("score ").nth(1)).map(|v| v.trim().parse().unwrap()).collect();
+    assert_eq!(scores.len(), 123, "{all}");
+    scores.sort_by(f64::total_cmp);
+    // Halfway between two printed (rounded) scores, so rounding decides nothing.
+    let median = (scores[60] + scores[61]) / 2.0;
+    assert!(scores[61] - scores[60] > 2e-4, "{all}");
+    let table = prune_by(&median.to_string(), "0.3");
+    // "kept N of M inputs ..." and "kept E of F edges".
+    let kept = |what: &str| -> (usize, usize) {
+        let line = table
+            .lines()
+            .find(|l| l.starts_with("kept") && l.contains(what))
+            .unwrap_or_else(|| panic!("{table}"));
+        let words: Vec<&str> = line.split_whitespace().collect();
+        (words[1].parse().unwrap(), words[3].parse().unwrap())
+    };
+    let ((inputs, of_inputs), (edges, of_edges)) = (kept("inputs"), kept("edges"));
+    assert_eq!((inputs, of_inputs), (scores.iter().filter(|&&v| v >= median).count(), 123), "{table}");
+    let file = json(&thresholds);
+    let width = numbers(&file["architecture"]["width"]);
+    let edges_of = |first: f64| -> usize {
+        let w: Vec<f64> = std::iter::once(first).chain(width[1..].iter().copied()).collect();
+        w.windows(2).map(|p| (p[0] * p[1]) as usize).sum()
+    };
+    assert_eq!(of_edges, edges_of(123.0), "{table}");
+    assert!(edges < edges_of(inputs as f64), "no edge pruned: {table}");
+    assert_eq!(file["architecture"]["width"][0], inputs);
+    let masks = file["tensors"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|t| t["name"].as_str().unwrap().ends_with(".mask"))
+        .count();
+    assert!(masks >= 1, "a pruned edge leaves its layer's mask in the file");
+    // Pruned edges are not trainable parameters any more.
+    let trainable = |f: &Value| f["parameter_counts"]["trainable"].as_u64().unwrap();
+    let per_edge = trainable(&original) / edges_of(123.0) as u64;
+    assert_eq!(trainable(&file), per_edge * edges as u64, "{}", file["parameter_counts"]);
+    let err = common::kanodo_fails(&[
+        "prune",
+        s(&model),
+        s(&a),
+        "--out",
+        s(&thresholds),
+        "--inputs",
+        "8",
+        "--input-threshold",
+        "0.5",
+    ]);
+    assert!(err.contains("--input-threshold") && err.contains("--inputs"), "{err}");
+    let never = dir.path().join("nothing-scores-that-much.json");
+    let err = fails(&["prune", s(&model), s(&a), "--out", s(&never), "--input-threshold", "1000"]);
+    assert!(err.contains("no input scores that much") && !never.exists(), "{err}");
 
     // An MLP has no edges; a file of another format version is refused; nothing is written.
     let mlp = dir.path().join("mlp.json");

@@ -119,6 +119,9 @@ pub struct KanLayer<F> {
     scale_base: Vec<F>,
     /// w_s, (inputs, outputs).
     scale_sp: Vec<F>,
+    /// Whether each edge is kept, (inputs, outputs): a pruned edge's
+    /// parameters are 0 and stay 0 (pykan's `mask`, `prune_edge`).
+    kept: Vec<bool>,
     grad_coef: Vec<F>,
     grad_scale_base: Vec<F>,
     grad_scale_sp: Vec<F>,
@@ -161,6 +164,7 @@ impl<F: Real> KanLayer<F> {
             coef,
             scale_base,
             scale_sp,
+            kept: vec![true; inputs * outputs],
             grad_coef: vec![F::zero(); inputs * outputs * n_basis],
             grad_scale_base: vec![F::zero(); inputs * outputs],
             grad_scale_sp: vec![F::zero(); inputs * outputs],
@@ -416,6 +420,7 @@ impl<F: Real> KanLayer<F> {
             }
         }
         self.add_parameter_gradients(&dpacked);
+        self.hold_pruned_edges();
         if !want_input_grad {
             return None;
         }
@@ -503,6 +508,30 @@ impl<F: Real> KanLayer<F> {
 
     fn edges(&self) -> usize {
         self.inputs * self.outputs
+    }
+
+    fn kept_edges(&self) -> usize {
+        self.kept.iter().filter(|&&k| k).count()
+    }
+
+    /// Zeroes the gradients of pruned edges, so that an optimiser started
+    /// from their zero parameters leaves them at zero.
+    fn hold_pruned_edges(&mut self) {
+        let nb = self.n_basis();
+        for (edge, _) in self.kept.iter().enumerate().filter(|(_, &k)| !k) {
+            self.grad_coef[edge * nb..(edge + 1) * nb].fill(F::zero());
+            self.grad_scale_base[edge] = F::zero();
+            self.grad_scale_sp[edge] = F::zero();
+        }
+    }
+
+    /// Prunes edge `edge`: its function becomes 0 and stays 0.
+    fn prune_edge(&mut self, edge: usize) {
+        let nb = self.n_basis();
+        self.kept[edge] = false;
+        self.coef[edge * nb..(edge + 1) * nb].fill(F::zero());
+        self.scale_base[edge] = F::zero();
+        self.scale_sp[edge] = F::zero();
     }
 }
 
@@ -626,6 +655,8 @@ impl<F: Real> Kan<F> {
         layer.coef = edges(&first.coef, nb);
         layer.scale_base = edges(&first.scale_base, 1);
         layer.scale_sp = edges(&first.scale_sp, 1);
+        layer.kept =
+            keep.iter().flat_map(|&i| first.kept[i * outputs..(i + 1) * outputs].iter().copied()).collect();
         layer.grad_coef = vec![F::zero(); layer.coef.len()];
         layer.grad_scale_base = vec![F::zero(); layer.scale_base.len()];
         layer.grad_scale_sp = vec![F::zero(); layer.scale_sp.len()];
@@ -641,9 +672,50 @@ impl<F: Real> Kan<F> {
         Ok(Kan { config, layers, sparsity: self.sparsity })
     }
 
+    /// Prunes every edge whose score (`Kan::attribution`'s, per layer,
+    /// (inputs, outputs)) is below `threshold`, as pykan's `prune_edge`
+    /// does; returns how many edges are kept.
+    pub fn prune_edges(&mut self, scores: &[Array2<f64>], threshold: f64) -> Result<usize> {
+        ensure!(
+            scores.len() == self.layers.len(),
+            "{} layers of edge scores for {} layers",
+            scores.len(),
+            self.layers.len()
+        );
+        for (l, (layer, scores)) in self.layers.iter_mut().zip(scores).enumerate() {
+            ensure!(
+                scores.dim() == (layer.inputs, layer.outputs),
+                "layer {l}'s edge scores are {:?}, its edges {}x{}",
+                scores.dim(),
+                layer.inputs,
+                layer.outputs
+            );
+            for ((i, o), &score) in scores.indexed_iter() {
+                if score < threshold {
+                    layer.prune_edge(i * layer.outputs + o);
+                }
+            }
+        }
+        Ok(self.layers.iter().map(KanLayer::kept_edges).sum())
+    }
+
+    /// Edges in all layers, and how many of them are kept.
+    pub fn edge_counts(&self) -> (usize, usize) {
+        (self.layers.iter().map(KanLayer::edges).sum(), self.layers.iter().map(KanLayer::kept_edges).sum())
+    }
+
     pub fn knots(&self, layer: usize) -> ArrayView2<'_, F> {
         self.layers[layer].knots.view()
     }
+}
+
+/// pykan's attribution scores of a KAN on some samples.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Attribution {
+    /// Each first-layer input node's score.
+    pub inputs: Vec<f64>,
+    /// Each edge's score, per layer, (inputs, outputs).
+    pub edges: Vec<Array2<f64>>,
 }
 
 /// Scores are computed in f64, on a copy loaded from a model's tensors.
@@ -653,6 +725,12 @@ impl Kan<f64> {
     /// scores its activation scale (see `kan_sparsity`) times its output
     /// node's score over that node's std, and a node sums its edges' scores.
     pub fn input_scores(&self, x: ArrayView2<f64>) -> Vec<f64> {
+        self.attribution(x).inputs
+    }
+
+    /// pykan's `attribute()` on the samples `x`: every edge's score, per
+    /// layer (inputs, outputs), and the first layer's input scores.
+    pub fn attribution(&self, x: ArrayView2<f64>) -> Attribution {
         let mut layers = self.layers.clone();
         let mut activations = Vec::new();
         let mut h = x.to_owned();
@@ -665,16 +743,16 @@ impl Kan<f64> {
         }
         let outputs = self.layers.last().map_or(0, |l| l.outputs);
         let mut score = vec![1.0; outputs];
+        let mut edges = Vec::with_capacity(activations.len());
         for (scales, node_std) in activations.iter().rev() {
-            score = scales
-                .rows()
-                .into_iter()
-                .map(|edge| {
-                    edge.iter().zip(&score).zip(node_std).map(|((v, s), sd)| v * s / (sd + 1e-4)).sum()
-                })
-                .collect();
+            let edge = Array2::from_shape_fn(scales.dim(), |(i, o)| {
+                scales[[i, o]] * score[o] / (node_std[o] + 1e-4)
+            });
+            score = edge.rows().into_iter().map(|row| row.sum()).collect();
+            edges.push(edge);
         }
-        score
+        edges.reverse();
+        Attribution { inputs: score, edges }
     }
 }
 
@@ -769,9 +847,9 @@ impl<F: Real> Model<F> for Kan<F> {
         out
     }
 
-    /// Per edge: G + k coefficients, w_b and w_s (4,700 for the study's KAN).
+    /// Per kept edge: G + k coefficients, w_b and w_s (4,700 for the study's KAN).
     fn trainable_parameters(&self) -> usize {
-        self.layers.iter().map(|l| l.edges() * (l.n_basis() + 2)).sum()
+        self.layers.iter().map(|l| l.kept_edges() * (l.n_basis() + 2)).sum()
     }
 
     /// pykan also counts per edge a mask, 4 symbolic affine values and a
@@ -807,6 +885,11 @@ impl<F: Real> Model<F> for Kan<F> {
                 &[i, o],
                 layer.scale_sp.iter().copied(),
             ));
+            // Only a pruned network carries a mask, so every other model file reads as before.
+            if layer.kept_edges() < layer.edges() {
+                let mask = layer.kept.iter().map(|&k| if k { F::one() } else { F::zero() });
+                out.push(NamedTensor::new(format!("act_fun.{l}.mask"), &[i, o], mask));
+            }
         }
         out
     }
@@ -823,6 +906,17 @@ impl<F: Real> Model<F> for Kan<F> {
             load_tensor(tensors, &format!("act_fun.{l}.coef"), &[i, o, nb], &mut layer.coef)?;
             load_tensor(tensors, &format!("act_fun.{l}.scale_base"), &[i, o], &mut layer.scale_base)?;
             load_tensor(tensors, &format!("act_fun.{l}.scale_sp"), &[i, o], &mut layer.scale_sp)?;
+            let mask_name = format!("act_fun.{l}.mask");
+            layer.kept = vec![true; i * o];
+            if tensors.iter().any(|t| t.name == mask_name) {
+                let mut mask = vec![F::zero(); i * o];
+                load_tensor(tensors, &mask_name, &[i, o], &mut mask)?;
+                for (edge, &m) in mask.iter().enumerate() {
+                    if m == F::zero() {
+                        layer.prune_edge(edge);
+                    }
+                }
+            }
             layer.derive_basis_polynomials();
         }
         Ok(())
@@ -1045,6 +1139,78 @@ mod tests {
         restored.load_tensors(&pruned.tensors()).unwrap();
         assert_eq!(restored.forward(x.select(ndarray::Axis(1), &[0, 2]).view(), Mode::Eval), kept);
         assert!(kan.keep_inputs(&[3]).is_err() && kan.keep_inputs(&[]).is_err());
+    }
+
+    #[test]
+    fn pruned_edges_go_to_zero_stay_there_and_round_trip() {
+        let config = KanConfig { width: vec![3, 4, 2], grid: 3, ..KanConfig::default() };
+        let mut kan = Kan::<f64>::new(config, 4).unwrap();
+        let x = gradcheck::inputs(9, 3, 1.1);
+        let attribution = kan.attribution(x.view());
+        assert_eq!(attribution.edges.iter().map(|e| e.dim()).collect::<Vec<_>>(), [(3, 4), (4, 2)]);
+        // An input's score is the sum of its edges' (pykan's node score).
+        for (i, score) in attribution.inputs.iter().enumerate() {
+            assert!((attribution.edges[0].row(i).sum() - score).abs() < 1e-12);
+        }
+        // The median edge score of each layer as the threshold: about half go.
+        let threshold = {
+            let mut all: Vec<f64> = attribution.edges.iter().flat_map(|e| e.iter().copied()).collect();
+            all.sort_by(f64::total_cmp);
+            all[all.len() / 2]
+        };
+        let before = kan.trainable_parameters();
+        let kept = kan.prune_edges(&attribution.edges, threshold).unwrap();
+        assert_eq!(kan.edge_counts(), (20, kept));
+        assert!(kept > 0 && kept < 20, "{kept}");
+        assert_eq!(kan.trainable_parameters(), before / 20 * kept);
+        let pruned: Vec<(usize, usize, usize)> = attribution
+            .edges
+            .iter()
+            .enumerate()
+            .flat_map(|(l, e)| {
+                e.indexed_iter()
+                    .filter(|(_, &v)| v < threshold)
+                    .map(move |((i, o), _)| (l, i, o))
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        let samples = [-1.5, 0.0, 0.7];
+        for &(l, i, o) in &pruned {
+            assert!(kan
+                .sample_edges(l, &samples)
+                .unwrap()
+                .slice(ndarray::s![i, o, ..])
+                .iter()
+                .all(|&v| v == 0.0));
+        }
+        // A training step leaves them at zero: their gradients are held at 0.
+        kan.forward(x.view(), Mode::Train);
+        kan.backward(projection(9, 2).view(), false);
+        for p in kan.parameters() {
+            for (v, g) in p.value.iter_mut().zip(p.grad) {
+                *v -= 0.1 * g;
+            }
+        }
+        for &(l, i, o) in &pruned {
+            assert!(kan
+                .sample_edges(l, &samples)
+                .unwrap()
+                .slice(ndarray::s![i, o, ..])
+                .iter()
+                .all(|&v| v == 0.0));
+        }
+        // The mask travels with the file (pykan's act_fun.{l}.mask), and
+        // only a pruned network has one.
+        let mut restored = Kan::<f64>::new(kan.config.clone(), 8).unwrap();
+        restored.load_tensors(&kan.tensors()).unwrap();
+        assert_eq!(restored.edge_counts(), kan.edge_counts());
+        assert_eq!(restored.forward(x.view(), Mode::Eval), kan.forward(x.view(), Mode::Eval));
+        assert!(kan.tensors().iter().any(|t| t.name == "act_fun.0.mask"));
+        assert!(!small_kan().tensors().iter().any(|t| t.name.ends_with(".mask")));
+        // The input gradient is still the true one (the parameters' are held
+        // at 0 for pruned edges on purpose, so a finite difference disagrees there).
+        let (input_err, _) = check_model(&restored, &x, 2);
+        assert!(input_err < 1e-6, "input grad {input_err}");
     }
 
     #[test]

@@ -5,7 +5,9 @@
 
 use super::fuse::{self, FuseOptions};
 use super::models::{fit_baselines, load_matching, train_model, ModelSource};
-use crate::dataset::{self, Dataset, DatasetOptions, Scalers, SplitPlan, SplitPrediction, SplitWindows};
+use crate::dataset::{
+    self, Dataset, DatasetOptions, Scalers, SplitPlan, SplitPrediction, SplitWindows, Target,
+};
 use crate::eval::{self, Assessment, Baseline, ModeMetrics, TestWindows, Velocities};
 use crate::log;
 use crate::models::Ridge;
@@ -500,7 +502,7 @@ const IMPORTANCE_WINDOWS: usize = 2_000;
 
 /// The first-layer edge functions of a model that has them (the KAN), one
 /// per input, each labelled with what the feature layout says it is.
-fn spline_panel(model: &TrainedModel, prepared: &Prepared) -> Result<Option<SplinePanel>> {
+fn spline_panel(model: &mut TrainedModel, prepared: &Prepared) -> Result<Option<SplinePanel>> {
     let x: Vec<f64> = (0..SPLINE_GRID_POINTS)
         .map(|n| -SPLINE_GRID_RANGE + 2.0 * SPLINE_GRID_RANGE * n as f64 / (SPLINE_GRID_POINTS - 1) as f64)
         .collect();
@@ -516,6 +518,7 @@ fn spline_panel(model: &TrainedModel, prepared: &Prepared) -> Result<Option<Spli
         crate::train::network_columns(model.scalers.feature.transform_f32(seen.features.view()), columns);
     let step = (train.nrows() / IMPORTANCE_WINDOWS).max(1);
     let sampled = train.slice(ndarray::s![..;step, ..]).mapv(f64::from);
+    let sampled_rows = seen.features.slice(ndarray::s![..;step, ..]);
     let activations = model
         .model
         .edge_activations(0, sampled.view())
@@ -537,6 +540,13 @@ fn spline_panel(model: &TrainedModel, prepared: &Prepared) -> Result<Option<Spli
         .into_iter()
         .enumerate()
         .map(|(i, label)| {
+            // Mean |phi| of each edge over the sampled windows.
+            let edge_importance = (0..outputs)
+                .map(|o| {
+                    activations.slice(ndarray::s![.., i, o]).iter().map(|v| v.abs()).sum::<f64>()
+                        / sampled.nrows() as f64
+                })
+                .collect();
             // Mean |phi| over the sampled windows, summed over the node's edges.
             let importance = activations.slice(ndarray::s![.., i, ..]).iter().map(|v| v.abs()).sum::<f64>()
                 / sampled.nrows() as f64;
@@ -544,9 +554,23 @@ fn spline_panel(model: &TrainedModel, prepared: &Prepared) -> Result<Option<Spli
                 input: i,
                 label,
                 importance,
+                edge_importance,
                 edges: (0..outputs).map(|o| curves.slice(ndarray::s![i, o, ..]).to_vec()).collect(),
             }
         })
         .collect();
-    Ok(Some(SplinePanel { window: data.options.window, x, inputs }))
+    let network_inputs: Vec<usize> = match columns {
+        Some(columns) => columns.to_vec(),
+        None => (0..data.options.feature_count()).collect(),
+    };
+    let responses = eval::input_responses(sampled_rows, &network_inputs, |rows| model.predict_targets(rows))?;
+    let drag = match data.options.target {
+        Target::BodyVelocity => data
+            .options
+            .layout()
+            .mean_body_accel(sampled_rows)
+            .map(|force| eval::drag_fit(force.view(), seen.target.slice(ndarray::s![..;step, ..]))),
+        Target::WorldDp => None,
+    };
+    Ok(Some(SplinePanel { window: data.options.window, x, inputs, responses, drag }))
 }

@@ -24,11 +24,23 @@ pub struct PruneOptions {
     /// The model's training recordings and held-out validation flights.
     pub inputs: Vec<PathBuf>,
     pub val: Vec<PathBuf>,
-    /// Inputs to keep, the highest scored.
-    pub keep: usize,
+    /// Which inputs to keep.
+    pub keep: KeepInputs,
+    /// Also prune every edge (of every layer) scored below this, as pykan's
+    /// `prune_edge(threshold)`.
+    pub edge_threshold: Option<f64>,
     /// Epochs of retraining after pruning (the best on validation is kept).
     pub epochs: usize,
     pub quiet: bool,
+}
+
+/// Which inputs `prune` keeps, by pykan's attribution score.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum KeepInputs {
+    /// The N highest scored.
+    Count(usize),
+    /// Those scored at least this, as pykan's `prune_input(threshold)`.
+    ScoredAbove(f64),
 }
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -43,12 +55,18 @@ pub struct KeptInput {
 pub struct PruneOutcome {
     pub kept: Vec<KeptInput>,
     pub inputs_before: usize,
+    /// Edges of every layer before pruning, and those kept.
+    pub edges_before: usize,
+    pub edges_kept: usize,
     /// Validation MSE (standardized) of the model, of the pruned network
     /// before retraining, and after.
     pub val_mse_before: f64,
     pub val_mse_pruned: f64,
     pub val_mse_after: f64,
     pub epochs: usize,
+    /// Whether the retrained weights were kept: they are not where
+    /// validation was better before retraining.
+    pub retraining_kept: bool,
     pub out: PathBuf,
 }
 
@@ -65,13 +83,15 @@ impl PruneOutcome {
         for k in &self.kept {
             let _ = writeln!(out, "  {:<24} column {:>3}  score {:.4}", k.label, k.column, k.score);
         }
+        let _ = writeln!(out, "kept {} of {} edges", self.edges_kept, self.edges_before);
         let _ = writeln!(
             out,
-            "validation MSE (standardized): {:.4} before, {:.4} pruned, {:.4} after {} epochs of retraining -> {}",
+            "validation MSE (standardized): {:.4} before, {:.4} pruned, {:.4} after {} epochs of retraining{} -> {}",
             self.val_mse_before,
             self.val_mse_pruned,
             self.val_mse_after,
             self.epochs,
+            if self.retraining_kept { "" } else { " (undone: validation was better before it)" },
             self.out.display()
         );
         out
@@ -105,12 +125,27 @@ pub fn prune(opts: &PruneOptions) -> Result<PruneOutcome> {
         "no training recording given: prune retrains on the model's training files"
     );
     let inputs_before = config.width[0];
-    ensure!(
-        opts.keep >= 1 && opts.keep < inputs_before,
-        "--inputs {}: the model has {inputs_before} inputs; keep 1 to {}",
-        opts.keep,
-        inputs_before - 1
-    );
+    if let KeepInputs::Count(keep) = opts.keep {
+        ensure!(
+            keep >= 1 && keep < inputs_before,
+            "--inputs {keep}: the model has {inputs_before} inputs; keep 1 to {}",
+            inputs_before - 1
+        );
+    }
+    let input_threshold = match opts.keep {
+        KeepInputs::ScoredAbove(t) => Some(t),
+        KeepInputs::Count(_) => None,
+    };
+    for (flag, threshold) in
+        [("--input-threshold", input_threshold), ("--edge-threshold", opts.edge_threshold)]
+    {
+        if let Some(t) = threshold {
+            ensure!(
+                t.is_finite() && t > 0.0,
+                "{flag} {t}: a threshold is a score > 0 (pykan's defaults: 1e-2 for inputs, 3e-2 for edges)"
+            );
+        }
+    }
     let (_, parts) = training_files(&opts.inputs, &opts.val, &model.dataset)?;
     let (train_windows, val_windows) = pooled_windows(&parts)?;
     // The network as it runs (f32), and in f64 for its scores.
@@ -125,18 +160,36 @@ pub fn prune(opts: &PruneOptions) -> Result<PruneOutcome> {
         model.training.input_columns.clone().unwrap_or_else(|| (0..inputs_before).collect());
     let step = (train_windows.len() / SCORE_WINDOWS).max(1);
     let x = model.scalers.feature.transform(train_windows.features.slice(ndarray::s![..;step, ..]));
-    let scores = scorer.input_scores(train::network_columns(x, Some(&columns)).view());
+    let attribution = scorer.attribution(train::network_columns(x, Some(&columns)).view());
+    let scores = &attribution.inputs;
     let mut order: Vec<usize> = (0..scores.len()).collect();
     order.sort_by(|a, b| scores[*b].total_cmp(&scores[*a]).then(a.cmp(b)));
-    let mut keep: Vec<usize> = order[..opts.keep].to_vec();
+    let mut keep: Vec<usize> = match opts.keep {
+        KeepInputs::Count(n) => order[..n].to_vec(),
+        KeepInputs::ScoredAbove(t) => order.iter().copied().filter(|&i| scores[i] >= t).collect(),
+    };
+    ensure!(
+        !keep.is_empty(),
+        "--input-threshold: no input scores that much (the highest scores {:.4})",
+        scores[order[0]]
+    );
     keep.sort_unstable();
+    let (edges_before, _) = kan.edge_counts();
+    let mut network = kan.keep_inputs(&keep)?;
+    if let Some(threshold) = opts.edge_threshold {
+        // The kept inputs' first-layer edge scores, and every later layer's.
+        let mut edge_scores = attribution.edges.clone();
+        edge_scores[0] = edge_scores[0].select(ndarray::Axis(0), &keep);
+        network.prune_edges(&edge_scores, threshold)?;
+    }
+    let (_, edges_kept) = network.edge_counts();
 
     let val_mse_before = standardized_mse(&mut model, &val_windows)?;
     let mut training = model.training.clone();
     training.input_columns = Some(keep.iter().map(|&k| columns[k]).collect());
     training.max_epochs = opts.epochs;
     let mut pruned = TrainedModel {
-        model: Box::new(kan.keep_inputs(&keep)?),
+        model: Box::new(network),
         scalers: model.scalers.clone(),
         dataset: model.dataset.clone(),
         training,
@@ -157,12 +210,19 @@ pub fn prune(opts: &PruneOptions) -> Result<PruneOutcome> {
     };
     let bar = crate::progress::EpochBar::new("pruned kan", opts.quiet);
     let options = pruned.training.clone();
+    let untrained = pruned.model.tensors();
     let mut report = train::train(pruned.model.as_mut(), data, &options, &mut |p| bar.show(p))?;
     crate::interrupt::check()?;
+    let mut val_mse_after = standardized_mse(&mut pruned, &val_windows)?;
+    // Epoch 0 is a candidate too: retraining that makes validation worse is undone.
+    let retraining_kept = val_mse_after <= val_mse_pruned;
+    if !retraining_kept {
+        pruned.model.load_tensors(&untrained)?;
+        val_mse_after = standardized_mse(&mut pruned, &val_windows)?;
+    }
     report.training_gyro_bias = model.report.training_gyro_bias;
     pruned.report = report;
     record_validation_errors(&mut pruned, &val_windows)?;
-    let val_mse_after = standardized_mse(&mut pruned, &val_windows)?;
     pruned.save(&opts.out)?;
 
     let labels = input_labels(model.dataset.features, model.dataset.window);
@@ -177,10 +237,13 @@ pub fn prune(opts: &PruneOptions) -> Result<PruneOutcome> {
     Ok(PruneOutcome {
         kept,
         inputs_before,
+        edges_before,
+        edges_kept,
         val_mse_before,
         val_mse_pruned,
         val_mse_after,
         epochs: pruned.report.epochs_run,
+        retraining_kept,
         out: opts.out.clone(),
     })
 }

@@ -209,6 +209,7 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
             by_sample.iter().map(|v| format!("{v:.4}")).collect::<Vec<_>>().join(", ")
         );
         let _ = writeln!(md, "![KAN splines]({})\n", relative(&opts.out_dir, &files[0]));
+        md.push_str(&panel.edges_markdown());
         figures.extend(files);
     }
     let markdown = out("report.md");

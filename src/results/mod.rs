@@ -9,6 +9,7 @@
 
 pub mod ablation;
 mod document;
+mod edges;
 mod inputs;
 pub mod layout;
 mod names;

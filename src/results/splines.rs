@@ -2,6 +2,7 @@
 //! `SPLINES_NAME` attachment) and `report` draws them.
 
 use super::inputs::{InputGroup, InputLabel};
+use crate::eval::{DragFit, InputResponse};
 use serde::{Deserialize, Serialize};
 
 /// The KAN's first-layer edge functions sampled on a grid, with how much each
@@ -14,6 +15,14 @@ pub struct SplinePanel {
     /// Grid in standardized input units (the layer's own input).
     pub x: Vec<f64>,
     pub inputs: Vec<SplineInput>,
+    /// Each input's partial-dependence curve through the whole predictor,
+    /// in physical units, in `inputs` order (files before issue 18 have none).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub responses: Vec<InputResponse>,
+    /// Rotor drag fitted from the ground truth of the same windows, for
+    /// body-velocity models on IMU-frame windows.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub drag: Option<DragFit>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -24,6 +33,10 @@ pub struct SplineInput {
     /// Mean |phi(x)| over the training windows, summed over the node's edges:
     /// how much this input moves the next layer.
     pub importance: f64,
+    /// Mean |phi(x)| of each edge, one per output node of the layer (0 for
+    /// a pruned edge; files before issue 18 have none).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub edge_importance: Vec<f64>,
     /// phi on `x`, one row per output node of the layer.
     pub edges: Vec<Vec<f64>>,
 }
@@ -76,10 +89,11 @@ mod tests {
                 input,
                 label,
                 importance: input as f64,
+                edge_importance: Vec::new(),
                 edges: vec![vec![0.0]],
             })
             .collect();
-        SplinePanel { window: 2, x: vec![0.0], inputs }
+        SplinePanel { window: 2, x: vec![0.0], inputs, responses: Vec::new(), drag: None }
     }
 
     #[test]
