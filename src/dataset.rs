@@ -1527,6 +1527,18 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn the_mean_body_accel_is_read_from_the_window_samples_only() {
+        // Each feature is its column number: sample j's accel axis a sits at 6j + 3 + a.
+        let layout = FeatureLayout::new(FeatureSet::BodyHistory, 4);
+        let row = Array2::from_shape_fn((2, layout.count()), |(r, c)| (c + 1000 * r) as f64);
+        let mean = layout.mean_body_accel(row.view()).unwrap();
+        // Axis y: columns 4, 10, 16, 22, mean 13 (and 1013 for the second row).
+        assert_eq!(mean.row(0).to_vec(), [12.0, 13.0, 14.0]);
+        assert_eq!(mean[[1, 1]], 1013.0);
+        assert!(FeatureLayout::new(FeatureSet::GravityAligned, 4).mean_body_accel(row.view()).is_none());
+    }
+
+    #[test]
     fn too_few_samples_is_a_clear_error() {
         let (imu, gt) = synthetic(30, 30, 0);
         let err = build(&imu, &gt, &DatasetOptions::default()).unwrap_err().to_string();
