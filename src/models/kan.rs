@@ -1174,15 +1174,16 @@ mod tests {
                     .collect::<Vec<_>>()
             })
             .collect();
-        let samples = [-1.5, 0.0, 0.7];
-        for &(l, i, o) in &pruned {
-            assert!(kan
-                .sample_edges(l, &samples)
-                .unwrap()
-                .slice(ndarray::s![i, o, ..])
-                .iter()
-                .all(|&v| v == 0.0));
-        }
+        let all_pruned_are_zero = |kan: &Kan<f64>| {
+            pruned.iter().all(|&(l, i, o)| {
+                kan.sample_edges(l, &[-1.5, 0.0, 0.7])
+                    .unwrap()
+                    .slice(ndarray::s![i, o, ..])
+                    .iter()
+                    .all(|&v| v == 0.0)
+            })
+        };
+        assert!(all_pruned_are_zero(&kan));
         // A training step leaves them at zero: their gradients are held at 0.
         kan.forward(x.view(), Mode::Train);
         kan.backward(projection(9, 2).view(), false);
@@ -1191,14 +1192,7 @@ mod tests {
                 *v -= 0.1 * g;
             }
         }
-        for &(l, i, o) in &pruned {
-            assert!(kan
-                .sample_edges(l, &samples)
-                .unwrap()
-                .slice(ndarray::s![i, o, ..])
-                .iter()
-                .all(|&v| v == 0.0));
-        }
+        assert!(all_pruned_are_zero(&kan));
         // The mask travels with the file (pykan's act_fun.{l}.mask), and
         // only a pruned network has one.
         let mut restored = Kan::<f64>::new(kan.config.clone(), 8).unwrap();
