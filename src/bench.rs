@@ -123,12 +123,12 @@ pub struct BenchReport {
     /// Training the KAN on the standard split's training sequences, against
     /// the 60 s goal; absent without EuRoC data.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub standard_split_training: Option<crate::pipeline::train::TrainingBench>,
+    pub standard_split_training: Option<crate::study::pooled::TrainingBench>,
     /// The KAN epoch against the machine's matrix-product rate.
     pub arithmetic: ArithmeticRate,
     /// The KAN-fused error-state EKF over a whole bundled sequence, against the 1 s goal.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub filter: Option<crate::pipeline::fuse::FilterBench>,
+    pub filter: Option<crate::study::fuse::FilterBench>,
 }
 
 impl BenchReport {
@@ -271,10 +271,10 @@ pub fn run_bench(options: &BenchOptions) -> Result<BenchReport> {
         None => Vec::new(),
     };
     let standard_split_training = match &options.euroc_dir {
-        Some(dir) => crate::pipeline::train::bench_standard_training(dir)?,
+        Some(dir) => crate::study::pooled::bench_standard_training(dir)?,
         None => None,
     };
-    let filter = Some(crate::pipeline::fuse::bench_filter()?);
+    let filter = Some(crate::study::fuse::bench_filter()?);
     Ok(BenchReport { models, reference, commands, standard_split_training, arithmetic, filter })
 }
 

@@ -7,8 +7,10 @@
 //! -> `dataset` (windows) -> `models` + `train` (predictions) -> `fusion`
 //! (the EKF fusing the IMU with a model's velocity) -> `eval` (results as
 //! plain values) -> `results` (the typed layout: annotations
-//! through `log::annotate`, and the summary). `pipeline` wires them together
-//! for each command; `main.rs` only parses flags.
+//! through `log::annotate`, and the summary) -> `study` (a recording's
+//! windows, baselines, seeds and summary assembled, before anything is
+//! written). `pipeline` wires them together for each command: locks,
+//! reading, the stage, writing; `main.rs` only parses flags.
 
 // The stages, in data-flow order.
 pub mod dataset;
@@ -20,6 +22,7 @@ pub mod models;
 pub mod plots;
 pub mod recording;
 pub mod results;
+pub mod study;
 pub mod train;
 
 // Orchestration and the small shared services it uses.

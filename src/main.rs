@@ -12,13 +12,13 @@ use kanodo::pipeline::crosseval::{crosseval, CrossEvalOptions};
 use kanodo::pipeline::demo::{run_demo, DemoOptions};
 use kanodo::pipeline::evaluate::{evaluate, EvalSplit, EvaluateOptions};
 use kanodo::pipeline::export::{export, ExportOptions};
-use kanodo::pipeline::fuse::{self, FuseOptions};
-use kanodo::pipeline::models::ModelSource;
 use kanodo::pipeline::prune::{prune, PruneOptions};
 use kanodo::pipeline::study_report::{report, ReportOptions};
 use kanodo::pipeline::train::{cross_validate, train_command, TrainCommandOptions};
 use kanodo::protocol::{ProtocolArgs, Requested, Setting};
 use kanodo::results::evaluated_summary;
+use kanodo::study::fuse::{self, FuseOptions};
+use kanodo::study::models::ModelSource;
 use std::io::Write as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -207,8 +207,8 @@ struct CrossEvalArgs {
     #[arg(long, value_name = "FILE", num_args = 1.., required = true)]
     test: Vec<PathBuf>,
     /// Folder for the trained model files, <train stem>.<model>.model.json [default: beside --train].
-    #[arg(long, value_name = "DIR")]
-    model_dir: Option<PathBuf>,
+    #[arg(long, value_name = "DIR", alias = "model-dir")]
+    out: Option<PathBuf>,
     #[command(flatten)]
     wait: WaitArgs,
     #[command(flatten)]
@@ -221,8 +221,8 @@ struct TrainArgs {
     #[arg(required = true)]
     files: Vec<PathBuf>,
     /// The model file to write (with several --seeds: STEM.seedN.json beside it).
-    #[arg(long, value_name = "MODEL.json", required_unless_present = "cross_validate")]
-    out: Option<PathBuf>,
+    #[arg(long, value_name = "MODEL.json", alias = "out", required_unless_present = "cross_validate")]
+    model_out: Option<PathBuf>,
     /// Held-out validation flights, never trained on, that select the epoch (comma-separated or
     /// repeated) [default: the last 20% of each training file's windows].
     #[arg(long = "val-sequences", visible_alias = "val", value_delimiter = ',', value_name = "FILE")]
@@ -230,7 +230,7 @@ struct TrainArgs {
     /// Judge the settings on K folds of whole training flights instead of writing a model: each
     /// fold is held out in turn, trained on the others (K = the number of files: leave one flight
     /// out). Prints each fold's held-out MSE beside the ridge's.
-    #[arg(long, value_name = "K", conflicts_with_all = ["out", "val"])]
+    #[arg(long, value_name = "K", conflicts_with_all = ["model_out", "val"])]
     cross_validate: Option<usize>,
     #[command(flatten)]
     wait: WaitArgs,
@@ -246,8 +246,8 @@ struct PruneArgs {
     #[arg(required = true)]
     files: Vec<PathBuf>,
     /// The pruned model file to write.
-    #[arg(long, value_name = "PRUNED.json")]
-    out: PathBuf,
+    #[arg(long, value_name = "PRUNED.json", alias = "out")]
+    model_out: PathBuf,
     /// Held-out validation flights, as given to `kanodo train` [default: the last 20% of each
     /// training file's windows].
     #[arg(long = "val-sequences", value_delimiter = ',', value_name = "FILE")]
@@ -265,7 +265,7 @@ struct PruneArgs {
 #[derive(clap::Args)]
 struct EvaluateArgs {
     /// A file written by `kanodo convert`, or any MCAP with an IMU and a ground-truth pose
-    /// topic (see --imu, --truth); updated in place unless --out is given.
+    /// topic (see --imu, --truth); updated in place unless --mcap-out is given.
     file: PathBuf,
     /// The IMU topic (sensor_msgs/msg/Imu in CDR, or JSON with angular_velocity and
     /// linear_acceleration), when the file has several or is not kanodo's.
@@ -287,15 +287,16 @@ struct EvaluateArgs {
     /// features, target and history come from the file: a flag that says otherwise is an error.
     #[arg(long, value_name = "MODEL.json")]
     weights: Option<PathBuf>,
-    /// Also save the trained model as JSON here (one model: give --model).
-    #[arg(long, value_name = "MODEL.json")]
-    save_model: Option<PathBuf>,
+    /// Also write the trained model file here (one model: give --model; with several --seeds:
+    /// STEM.seedN.json beside it).
+    #[arg(long, value_name = "MODEL.json", alias = "save-model")]
+    model_out: Option<PathBuf>,
     /// Which windows are tested: the study's test split, or the whole file (with --weights).
     #[arg(long, value_enum, default_value_t = SplitArg::Test)]
     split: SplitArg,
-    /// Write the annotated file here instead of updating FILE.
-    #[arg(long, value_name = "FILE")]
-    out: Option<PathBuf>,
+    /// Write the annotated MCAP here instead of updating FILE.
+    #[arg(long, value_name = "FILE", alias = "out")]
+    mcap_out: Option<PathBuf>,
     /// Also fuse each model's body velocity with the IMU in an error-state EKF that carries its
     /// own attitude (fed to the network), with no ground truth after the start; adds the
     /// rows <model>_ekf and imu_ekf (the IMU alone in the same filter). Needs --target
@@ -349,8 +350,8 @@ impl EvaluateArgs {
                 None => ModelSource::Train,
             },
             input: self.file,
-            output: self.out,
-            save_model: self.save_model,
+            output: self.mcap_out,
+            model_out: self.model_out,
             fuse: self.fuse.map(|FuseArg::Ekf| FuseOptions { init: self.init, imu_noise: self.imu_noise }),
             topics: kanodo::log::InputTopics {
                 imu: self.imu,
@@ -428,7 +429,7 @@ fn run(cli: Cli, matches: &clap::ArgMatches) -> anyhow::Result<()> {
                 val: args.val,
                 protocol: args.protocol.requested(matches).protocol,
                 // Absent only with --cross-validate, which writes no model (clap enforces it).
-                out: args.out.unwrap_or_default(),
+                out: args.model_out.unwrap_or_default(),
                 quiet: cli.quiet,
             };
             match args.cross_validate {
@@ -471,20 +472,20 @@ fn run(cli: Cli, matches: &clap::ArgMatches) -> anyhow::Result<()> {
         Command::Prune(args) => {
             let opts = PruneOptions {
                 model: args.model.clone(),
-                out: args.out.clone(),
+                model_out: args.model_out.clone(),
                 inputs: args.files.clone(),
                 val: args.val.clone(),
                 keep: args.inputs,
                 epochs: args.epochs,
                 quiet: cli.quiet,
             };
-            emit(&prune(&opts)?.table())?;
+            emit(&prune(&opts)?.table(&opts.model_out))?;
         }
         Command::Crosseval(args) => {
             let opts = CrossEvalOptions {
                 train: args.train,
                 tests: args.test,
-                model_dir: args.model_dir,
+                model_dir: args.out,
                 protocol: args.protocol.requested(matches).protocol,
                 quiet: cli.quiet,
             };

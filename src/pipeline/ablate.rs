@@ -11,9 +11,8 @@
 //! the MCAP copy from the stored cells exactly as a single run would, through
 //! the same code.
 
-use super::evaluate::{assess_baselines, baseline_summary, prepare_recording, train_on};
 use crate::atomic;
-use crate::eval::{Baseline, ModeMetrics};
+use crate::eval::Baseline;
 use crate::log;
 use crate::plots::{self, Heatmap};
 use crate::protocol::Protocol;
@@ -22,6 +21,7 @@ use crate::results::ablation::{
 };
 use crate::results::layout::ABLATION_NAME;
 use crate::results::store_document;
+use crate::study::ablation::run_cell;
 use anyhow::{bail, ensure, Context, Result};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -202,40 +202,6 @@ fn grid_of(opts: &AblateOptions, logged: &log::LoggedRecording) -> Result<Grid> 
     })
 }
 
-/// Trains and evaluates one cell, once per seed (its metrics are their mean).
-fn run_cell(
-    logged: &log::LoggedRecording,
-    input: &Path,
-    settings: &AblationSettings,
-    key: &CellKey,
-) -> Result<AblationCell> {
-    let dataset = settings.dataset(key.rate_hz, key.window);
-    let prepared = prepare_recording(logged, input, &dataset).with_context(|| format!("cell {key}"))?;
-    let baselines = assess_baselines(&prepared)?
-        .iter()
-        .map(|(baseline, assessment)| baseline_summary(&prepared, *baseline, assessment))
-        .collect();
-    let (mut epochs, mut seconds, mut metrics) = (0, 0.0, Vec::new());
-    for seed in settings.all_seeds() {
-        // The bar over cells is the only one drawn.
-        let mut model = train_on(key.model, &prepared, settings.overrides(), seed, true)
-            .with_context(|| format!("training cell {key}, seed {seed}"))?;
-        if metrics.is_empty() {
-            epochs = model.report.epochs_run;
-        }
-        seconds += model.report.seconds;
-        metrics.push(prepared.assess_model(&mut model)?.metrics);
-    }
-    Ok(AblationCell {
-        key: key.clone(),
-        test_windows: prepared.data.test.len(),
-        epochs,
-        seconds,
-        metrics: ModeMetrics::mean(&metrics),
-        baselines,
-    })
-}
-
 /// Runs the cells of `keys` that `dir` holds no result of yet, each stored
 /// in `dir/cells/` as soon as it finishes; returns all of them in `keys` order.
 fn run_cells(
@@ -364,7 +330,7 @@ fn publish(ablation: &Ablation, dir: &Path, recording: &Path, logged: &log::Logg
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::eval::Metrics;
+    use crate::eval::{Metrics, ModeMetrics};
     use crate::results::{BaselineSummary, ModelKind};
 
     fn cell(rate: u32, window: usize, model: ModelKind, drmse: f64, zero: f64) -> AblationCell {

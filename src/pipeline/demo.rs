@@ -3,11 +3,11 @@
 
 use super::convert::{convert, ConvertOptions};
 use super::evaluate::{evaluate, EvalSplit, EvaluateOptions};
-use super::models::ModelSource;
 use crate::fixtures;
 use crate::ingest::IngestOptions;
 use crate::protocol::Protocol;
 use crate::results::study_comparison;
+use crate::study::models::ModelSource;
 use anyhow::{Context, Result};
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -46,7 +46,7 @@ pub fn run_demo(opts: &DemoOptions) -> Result<String> {
         output: None,
         protocol: opts.protocol.clone(),
         source: ModelSource::Train,
-        save_model: None,
+        model_out: None,
         split: EvalSplit::Test,
         fuse: None,
         topics: Default::default(),

@@ -1,26 +1,16 @@
-//! `kanodo prune`: a trained KAN with only its most important inputs, as
-//! pykan's `prune_input` leaves it, then retrained briefly. The inputs are
-//! ranked by pykan's attribution score (`Kan::input_scores`) on the model's
-//! training windows; the pruned network keeps the model's scalers, baselines
-//! and window settings and takes the kept feature columns only
-//! (`TrainOptions::input_columns`).
+//! `kanodo prune`: a trained KAN pruned to its most important inputs and
+//! retrained briefly (see `study::prune`), written as a new model file.
 
-use super::models::record_validation_errors;
-use super::train::{pooled_windows, training_files};
-use crate::dataset::SplitWindows;
-use crate::models::{Architecture, Kan, Model, ModelKind};
-use crate::results::input_labels;
-use crate::train::{self, Design, TrainedModel, TrainingSet};
-use anyhow::{ensure, Context, Result};
-use std::fmt::Write as _;
+use crate::results::training::PruneOutcome;
+use crate::study::prune::{prune as prune_model, Pruning};
+use anyhow::Result;
 use std::path::PathBuf;
 
-/// Windows the attribution scores are computed on (evenly spaced).
-const SCORE_WINDOWS: usize = 4_000;
-
 pub struct PruneOptions {
+    /// The KAN model file to prune.
     pub model: PathBuf,
-    pub out: PathBuf,
+    /// The pruned model file to write.
+    pub model_out: PathBuf,
     /// The model's training recordings and held-out validation flights.
     pub inputs: Vec<PathBuf>,
     pub val: Vec<PathBuf>,
@@ -31,156 +21,15 @@ pub struct PruneOptions {
     pub quiet: bool,
 }
 
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct KeptInput {
-    /// The feature column of a window.
-    pub column: usize,
-    pub label: String,
-    pub score: f64,
-}
-
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct PruneOutcome {
-    pub kept: Vec<KeptInput>,
-    pub inputs_before: usize,
-    /// Validation MSE (standardized) of the model, of the pruned network
-    /// before retraining, and after.
-    pub val_mse_before: f64,
-    pub val_mse_pruned: f64,
-    pub val_mse_after: f64,
-    pub epochs: usize,
-    pub out: PathBuf,
-}
-
-impl PruneOutcome {
-    pub fn table(&self) -> String {
-        let mut out = String::new();
-        // Writing into a String cannot fail.
-        let _ = writeln!(
-            out,
-            "kept {} of {} inputs (pykan attribution score):",
-            self.kept.len(),
-            self.inputs_before
-        );
-        for k in &self.kept {
-            let _ = writeln!(out, "  {:<24} column {:>3}  score {:.4}", k.label, k.column, k.score);
-        }
-        let _ = writeln!(
-            out,
-            "validation MSE (standardized): {:.4} before, {:.4} pruned, {:.4} after {} epochs of retraining -> {}",
-            self.val_mse_before,
-            self.val_mse_pruned,
-            self.val_mse_after,
-            self.epochs,
-            self.out.display()
-        );
-        out
-    }
-}
-
-/// The mean squared error of `model`'s targets on `windows`, in the
-/// target scaler's standardized units.
-fn standardized_mse(model: &mut TrainedModel, windows: &SplitWindows) -> Result<f64> {
-    let predicted = model.predict_targets(windows.features.view())?;
-    let std = &model.scalers.target.std;
-    let n = (windows.len() * std.len()).max(1) as f64;
-    let sum: f64 = ndarray::Zip::indexed(&predicted)
-        .and(&windows.target)
-        .fold(0.0, |acc, (_, c), p, t| acc + ((p - t) / std[c]).powi(2));
-    Ok(sum / n)
-}
-
 pub fn prune(opts: &PruneOptions) -> Result<PruneOutcome> {
-    let origin = opts.model.display();
-    let mut model = TrainedModel::load(&opts.model)?;
-    let Architecture::Kan(config) = model.model.architecture() else {
-        let kind = model.model.architecture().kind();
-        anyhow::bail!(
-            "{origin}: holds a {kind} model; only a {} has inputs and edges to prune",
-            ModelKind::Kan
-        );
-    };
-    ensure!(
-        !opts.inputs.is_empty(),
-        "no training recording given: prune retrains on the model's training files"
-    );
-    let inputs_before = config.width[0];
-    ensure!(
-        opts.keep >= 1 && opts.keep < inputs_before,
-        "--inputs {}: the model has {inputs_before} inputs; keep 1 to {}",
-        opts.keep,
-        inputs_before - 1
-    );
-    let (_, parts) = training_files(&opts.inputs, &opts.val, &model.dataset)?;
-    let (train_windows, val_windows) = pooled_windows(&parts)?;
-    // The network as it runs (f32), and in f64 for its scores.
-    let tensors = model.model.tensors();
-    let mut kan = Kan::<f32>::new(config.clone(), 0)?;
-    kan.load_tensors(&tensors).with_context(|| format!("{origin}: reading the KAN's weights"))?;
-    let mut scorer = Kan::<f64>::new(config, 0)?;
-    scorer.load_tensors(&tensors)?;
-
-    // Scores on evenly spaced training windows, as the network sees them.
-    let columns: Vec<usize> =
-        model.training.input_columns.clone().unwrap_or_else(|| (0..inputs_before).collect());
-    let step = (train_windows.len() / SCORE_WINDOWS).max(1);
-    let x = model.scalers.feature.transform(train_windows.features.slice(ndarray::s![..;step, ..]));
-    let scores = scorer.input_scores(train::network_columns(x, Some(&columns)).view());
-    let mut order: Vec<usize> = (0..scores.len()).collect();
-    order.sort_by(|a, b| scores[*b].total_cmp(&scores[*a]).then(a.cmp(b)));
-    let mut keep: Vec<usize> = order[..opts.keep].to_vec();
-    keep.sort_unstable();
-
-    let val_mse_before = standardized_mse(&mut model, &val_windows)?;
-    let mut training = model.training.clone();
-    training.input_columns = Some(keep.iter().map(|&k| columns[k]).collect());
-    training.max_epochs = opts.epochs;
-    let mut pruned = TrainedModel {
-        model: Box::new(kan.keep_inputs(&keep)?),
-        scalers: model.scalers.clone(),
-        dataset: model.dataset.clone(),
-        training,
-        report: model.report.clone(),
-        baselines: model.baselines.clone(),
-    };
-    let val_mse_pruned = standardized_mse(&mut pruned, &val_windows)?;
-    let base = match pruned.training.design {
-        Design::Direct => None,
-        Design::LinearResidual => pruned.baselines.as_ref().map(|b| &b.linear),
-    };
-    let data = TrainingSet {
-        train: &train_windows,
-        val: &val_windows,
-        scalers: &model.scalers,
-        window: model.dataset.window,
-        base,
-    };
-    let bar = crate::progress::EpochBar::new("pruned kan", opts.quiet);
-    let options = pruned.training.clone();
-    let mut report = train::train(pruned.model.as_mut(), data, &options, &mut |p| bar.show(p))?;
-    crate::interrupt::check()?;
-    report.training_gyro_bias = model.report.training_gyro_bias;
-    pruned.report = report;
-    record_validation_errors(&mut pruned, &val_windows)?;
-    let val_mse_after = standardized_mse(&mut pruned, &val_windows)?;
-    pruned.save(&opts.out)?;
-
-    let labels = input_labels(model.dataset.features, model.dataset.window);
-    let kept = keep
-        .iter()
-        .map(|&k| KeptInput {
-            column: columns[k],
-            label: labels.get(columns[k]).map(|l| l.to_string()).unwrap_or_default(),
-            score: scores[k],
-        })
-        .collect();
-    Ok(PruneOutcome {
-        kept,
-        inputs_before,
-        val_mse_before,
-        val_mse_pruned,
-        val_mse_after,
-        epochs: pruned.report.epochs_run,
-        out: opts.out.clone(),
-    })
+    let (pruned, outcome) = prune_model(&Pruning {
+        model: &opts.model,
+        inputs: &opts.inputs,
+        val: &opts.val,
+        keep: opts.keep,
+        epochs: opts.epochs,
+        quiet: opts.quiet,
+    })?;
+    pruned.save(&opts.model_out)?;
+    Ok(outcome)
 }

@@ -5,9 +5,12 @@
 //! the JSON-document form. Evaluate (and crosseval, which runs evaluate)
 //! writes through its [`ResultsWriter`], ablate stores its grid as one of its
 //! documents; `summary`, `report` and `export` read through its reader
-//! functions, so no other module spells a topic or a predictor name.
+//! functions, so no other module spells a topic or a predictor name. The
+//! reports of `train`, `prune` (`training`) and `crosseval` (`crosseval`)
+//! live here too, each with its table.
 
 pub mod ablation;
+pub mod crosseval;
 mod document;
 mod inputs;
 pub mod layout;
@@ -15,6 +18,7 @@ mod names;
 mod reader;
 mod splines;
 mod summary;
+pub mod training;
 mod writer;
 
 pub use document::{read_versioned, store_document, Versioned};

@@ -1,12 +1,13 @@
 //! Where the models of a command come from: trained with a command line's
 //! overrides of the study's settings (once per seed, beside the baselines
 //! fitted on the same windows), or loaded from a model file. Evaluate,
-//! train, ablate, crosseval and the benchmark all obtain models here.
+//! train, ablate, crosseval, prune and the benchmark all obtain models here.
 
+use super::prepare::Prepared;
 use crate::dataset::{DatasetOptions, SplitWindows};
 use crate::eval;
 use crate::fusion::{measurement::correlation_inflation, run::update_every};
-use crate::models::{Architecture, ModelKind, Ridge};
+use crate::models::{Architecture, ModelKind};
 use crate::protocol::TrainOverrides;
 use crate::train::{self, Design, StoredBaselines, TrainOptions, TrainedModel, TrainingSet};
 use anyhow::{bail, ensure, Context, Result};
@@ -19,19 +20,6 @@ pub enum ModelSource {
     Train,
     /// Loaded from a model file (one per seed, see [`crate::protocol::seeded_path`]).
     Load(PathBuf),
-}
-
-/// The linear and mean baselines on a training set's windows.
-pub fn fit_baselines(data: TrainingSet<'_>) -> Result<StoredBaselines> {
-    let scale = |w: &SplitWindows| {
-        (data.scalers.feature.transform(w.features.view()), data.scalers.target.transform(w.target.view()))
-    };
-    let (x_train, y_train) = scale(data.train);
-    let (x_val, y_val) = scale(data.val);
-    let linear = Ridge::fit(x_train.view(), y_train.view(), x_val.view(), y_val.view())
-        .context("fitting the linear baseline")?;
-    let training_mean_dp = eval::mean_displacement(&eval::rows_from_array(data.train.dp.view())?)?;
-    Ok(StoredBaselines { linear, training_mean_dp })
 }
 
 /// Loads a model file and checks it was trained on windows built like `options`.
@@ -89,6 +77,19 @@ pub fn train_model(
     };
     record_validation_errors(&mut trained, data.val)?;
     Ok(trained)
+}
+
+/// Trains a fresh model of `kind` with `seed` on the recording's training windows.
+pub(crate) fn train_on(
+    kind: ModelKind,
+    prepared: &Prepared,
+    overrides: TrainOverrides,
+    seed: u64,
+    quiet: bool,
+) -> Result<TrainedModel> {
+    let data = TrainingSet::of(&prepared.data)?;
+    let (baselines, _) = prepared.fitted.as_ref().context("no training windows to fit the baselines on")?;
+    train_model(kind, data, &prepared.data.options, overrides, baselines, seed, quiet)
 }
 
 /// Records what a velocity model's errors on the validation windows give

@@ -4,7 +4,10 @@
 //! becomes a predictor of its own: its dp per test window comes from its
 //! path, so every metric and channel of the other predictors applies.
 
-use super::models::{fit_baselines, train_model};
+use super::baselines::fit_baselines;
+use super::models::train_model;
+use super::prepare::{Prediction, Prepared};
+use super::seeds::SeedModel;
 use crate::dataset::{self, features_ending_at, Dataset, DatasetOptions, SplitPlan, SplitWindows, Target};
 use crate::eval::{attitude_error_deg, attitude_metrics, Assessment, AttitudeMetrics};
 use crate::fusion::{
@@ -134,9 +137,6 @@ fn place(run: &FusedRun, data: &Dataset) -> Placed {
 /// The filter's test-window output: its dp per window, and its body velocity at each window's last sample.
 type FilterOutput = (Vec<[f64; 3]>, Array2<f64>);
 
-/// Assesses a filter's output on the test windows, as every predictor is.
-pub(crate) type Assess<'a> = dyn Fn(FilterOutput) -> Result<Assessment> + 'a;
-
 fn prediction(run: &FusedRun, placed: &Placed, data: &Dataset) -> FilterOutput {
     let test = &data.test;
     let window = data.options.window;
@@ -172,10 +172,13 @@ struct FilterResult {
     channels: FilterChannels,
 }
 
-fn assess_run(run: &FusedRun, data: &Dataset, assess: &Assess) -> Result<FilterResult> {
+/// A filter's run assessed on the test windows, as every predictor is.
+fn assess_run(run: &FusedRun, prepared: &Prepared) -> Result<FilterResult> {
+    let data = &prepared.data;
     let aligned = &data.aligned;
     let placed = place(run, data);
-    let assessment = assess(prediction(run, &placed, data))?;
+    let (dp, velocity) = prediction(run, &placed, data);
+    let assessment = prepared.assess(Prediction::of_point(dp, Some(velocity)))?;
     let samples: Vec<usize> = (run.first..aligned.len()).collect();
     let errors: Vec<[f64; 2]> = samples
         .iter()
@@ -315,19 +318,19 @@ pub(crate) struct FusedResults {
     pub annotated: Vec<(Fused, Assessment, FilterChannels)>,
 }
 
-/// Runs the filter with each model of `runs` (kind, seed, model) and with the IMU alone.
+/// Runs the filter with each model of `runs` and with the IMU alone.
 pub(crate) fn fuse_all(
-    data: &Dataset,
-    assess: &Assess,
-    runs: &mut [(ModelKind, u64, &mut TrainedModel)],
+    prepared: &Prepared,
+    runs: &mut [SeedModel],
     fuse: &FuseOptions,
     noise: ImuNoiseModel,
 ) -> Result<FusedResults> {
+    let data = &prepared.data;
     let mut rows = Vec::new();
     let mut annotated = Vec::new();
-    let kinds: Vec<ModelKind> = runs.iter().fold(Vec::new(), |mut kinds, (k, _, _)| {
-        if !kinds.contains(k) {
-            kinds.push(*k);
+    let kinds: Vec<ModelKind> = runs.iter().fold(Vec::new(), |mut kinds, run| {
+        if !kinds.contains(&run.kind) {
+            kinds.push(run.kind);
         }
         kinds
     });
@@ -335,7 +338,7 @@ pub(crate) fn fuse_all(
         let fused = Fused::Model(kind);
         let mut seeds = Vec::new();
         let mut first_settings = None;
-        for (_, seed, model) in runs.iter_mut().filter(|(k, _, _)| *k == kind) {
+        for SeedModel { seed, model, .. } in runs.iter_mut().filter(|run| run.kind == kind) {
             let report = &model.report;
             let (Some(mse), Some(inflation)) = (report.val_velocity_mse, report.val_velocity_inflation)
             else {
@@ -352,7 +355,7 @@ pub(crate) fn fuse_all(
                 gyro_bias_prior: report.training_gyro_bias,
             };
             let run = run_over(data, &data.test, &settings, Some(model))?;
-            let result = assess_run(&run, data, assess)?;
+            let result = assess_run(&run, prepared)?;
             if first_settings.is_none() {
                 first_settings = Some(filter_summary(&settings, &run, fused));
                 annotated.push((fused, result.assessment.clone(), result.channels));
@@ -369,11 +372,11 @@ pub(crate) fn fuse_all(
         rows.push(summary_row(fused, filter, seeds));
     }
     // The IMU alone starts from the same gyro bias as the first model's filter.
-    let prior = runs.first().and_then(|(_, _, model)| model.report.training_gyro_bias);
+    let prior = runs.first().and_then(|run| run.model.report.training_gyro_bias);
     let settings =
         FusionSettings { init: fuse.init, noise, velocity_variance: [0.0; 3], gyro_bias_prior: prior };
     let run = run_over(data, &data.test, &settings, None)?;
-    let result = assess_run(&run, data, assess)?;
+    let result = assess_run(&run, prepared)?;
     let filter = filter_summary(&settings, &run, Fused::ImuOnly);
     annotated.push((Fused::ImuOnly, result.assessment.clone(), result.channels));
     let only = FusedSeedRun {

@@ -1,0 +1,389 @@
+//! One model's training on the windows of many recordings: each file's
+//! windows (its recorded rate checked against the others'), pooled with one
+//! scaler fitted on the training windows only, validated on each file's tail
+//! or on held-out flights, once per seed; and K folds of whole flights for
+//! `train --cross-validate`.
+
+use super::baselines::fit_baselines;
+use super::models::train_model;
+use super::prepare::windows_of;
+use crate::dataset::{self, AlignedSeries, DatasetOptions, Scalers, SplitPlan, SplitWindows};
+use crate::log;
+use crate::protocol::{Protocol, TrainOverrides};
+use crate::results::training::{CrossValidation, FileWindows, FoldOutcome, FoldRun};
+use crate::results::ModelKind;
+use crate::train::{StoredBaselines, TrainedModel, TrainingSet};
+use anyhow::{bail, ensure, Context, Result};
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+
+/// The IMU rate of a recording as recorded [Hz]: the median sample spacing,
+/// rounded to a whole Hz.
+fn recorded_rate_hz(imu: &[crate::recording::ImuSample]) -> Option<u32> {
+    let mut gaps: Vec<i64> = imu.windows(2).map(|w| w[1].t_ns - w[0].t_ns).filter(|g| *g > 0).collect();
+    if gaps.is_empty() {
+        return None;
+    }
+    gaps.sort_unstable();
+    Some((1e9 / gaps[gaps.len() / 2] as f64).round() as u32)
+}
+
+/// One file's windows under `plan`, with its recorded rate checked against the first file's.
+fn file_parts(
+    path: &Path,
+    options: &DatasetOptions,
+    plan: SplitPlan,
+    rate: &mut Option<(PathBuf, u32)>,
+) -> Result<FileParts> {
+    let logged = log::read_recording(path)?;
+    let recorded = recorded_rate_hz(&logged.imu)
+        .with_context(|| format!("{}: fewer than two IMU samples", path.display()))?;
+    match rate {
+        Some((first, r)) if *r != recorded => bail!(
+            "{}: IMU recorded at {recorded} Hz but {} at {r} Hz; training files must share one rate",
+            path.display(),
+            first.display()
+        ),
+        Some(_) => {}
+        None => *rate = Some((path.to_path_buf(), recorded)),
+    }
+    let data = windows_of(&logged, path, options, plan)?;
+    Ok((data.aligned, data.train, data.val))
+}
+
+/// One file's aligned series with its training and validation windows.
+pub(crate) type FileParts = (AlignedSeries, SplitWindows, SplitWindows);
+
+/// The training windows (with the series they come from) and the
+/// validation windows pooled, with the scalers fitted on the training
+/// windows only.
+fn pooled(
+    train: &[(&AlignedSeries, &SplitWindows)],
+    val: &[&SplitWindows],
+    options: &DatasetOptions,
+) -> Result<(Scalers, SplitWindows, SplitWindows)> {
+    let train: Vec<(&AlignedSeries, &SplitWindows)> =
+        train.iter().copied().filter(|p| !p.1.is_empty()).collect();
+    let scalers = Scalers::fit(&train, options)?;
+    let train_windows = SplitWindows::concatenate(&train.iter().map(|p| p.1).collect::<Vec<_>>())?;
+    let val_windows = SplitWindows::concatenate(val)?;
+    Ok((scalers, train_windows, val_windows))
+}
+
+/// `pooled` over files split each into training and validation windows.
+fn pooled_parts(
+    parts: &[FileParts],
+    options: &DatasetOptions,
+) -> Result<(Scalers, SplitWindows, SplitWindows)> {
+    let train: Vec<(&AlignedSeries, &SplitWindows)> = parts.iter().map(|(a, t, _)| (a, t)).collect();
+    pooled(&train, &parts.iter().map(|p| &p.2).collect::<Vec<_>>(), options)
+}
+
+/// Refuses a validation file that is also a training file: a held-out flight
+/// that was trained on measures nothing about transfer.
+fn check_held_out(inputs: &[PathBuf], val: &[PathBuf]) -> Result<()> {
+    let identity = |p: &PathBuf| std::fs::canonicalize(p).unwrap_or_else(|_| p.clone());
+    let training: Vec<PathBuf> = inputs.iter().map(identity).collect();
+    for v in val {
+        if let Some(k) = training.iter().position(|t| *t == identity(v)) {
+            bail!(
+                "--val-sequences {}: also a training file ({}); a held-out flight must not be trained on",
+                v.display(),
+                inputs[k].display()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Trains one model per seed on `data`, in parallel: one training runs its
+/// batches on one thread (see `models::kan::PARALLEL_MIN_EVALUATIONS`), so
+/// a second core would idle, and training is deterministic whatever the
+/// threads, so each seed gives the weights it gives alone. Only the first
+/// seed draws its bar: concurrent bars would draw over each other.
+fn train_seeds(
+    protocol: &Protocol,
+    quiet: bool,
+    data: TrainingSet<'_>,
+    baselines: &StoredBaselines,
+    gyro_bias: Option<[f64; 3]>,
+) -> Result<Vec<(u64, TrainedModel)>> {
+    let kind = protocol.one_model("train")?;
+    protocol
+        .seeds
+        .par_iter()
+        .enumerate()
+        .map(|(k, &seed)| {
+            let quiet = quiet || k > 0;
+            let mut model =
+                train_model(kind, data, &protocol.dataset, protocol.training, baselines, seed, quiet)?;
+            model.report.training_gyro_bias = gyro_bias;
+            Ok((seed, model))
+        })
+        .collect()
+}
+
+/// What one pooled training gave: each file's windows, the baselines fitted
+/// on the pooled windows, and one model per seed.
+pub(crate) struct PooledTraining {
+    pub(crate) files: Vec<FileWindows>,
+    pub(crate) baselines: StoredBaselines,
+    pub(crate) models: Vec<(u64, TrainedModel)>,
+}
+
+/// Trains `protocol`'s one model once per seed on the windows of `inputs`,
+/// validated on `val` (each input's tail without any), in parallel.
+pub(crate) fn train_pooled(
+    inputs: &[PathBuf],
+    val: &[PathBuf],
+    protocol: &Protocol,
+    quiet: bool,
+) -> Result<PooledTraining> {
+    ensure!(!inputs.is_empty(), "no training recording given");
+    protocol.one_model("train")?;
+    ensure!(!protocol.seeds.is_empty(), "no seed given");
+    let dataset = &protocol.dataset;
+    let (files, parts) = training_files(inputs, val, dataset)?;
+    let (scalers, train, val) = pooled_parts(&parts, dataset)?;
+    let data =
+        TrainingSet { train: &train, val: &val, scalers: &scalers, window: dataset.window, base: None };
+    let baselines = fit_baselines(data)?;
+    // The training flights' still starts, for a filter fusing the model.
+    let training_series: Vec<&AlignedSeries> =
+        parts.iter().filter(|p| !p.1.is_empty()).map(|p| &p.0).collect();
+    let gyro_bias = (!dataset.target.is_world_dp())
+        .then(|| crate::fusion::run::gyro_bias_prior(&training_series, dataset.rate_hz))
+        .flatten();
+    let models = train_seeds(protocol, quiet, data, &baselines, gyro_bias)?;
+    Ok(PooledTraining { files, baselines, models })
+}
+
+/// The windows of the training files and of the held-out validation files
+/// (each training file's tail without any), with what each contributed.
+pub(crate) fn training_files(
+    inputs: &[PathBuf],
+    val: &[PathBuf],
+    dataset: &DatasetOptions,
+) -> Result<(Vec<FileWindows>, Vec<FileParts>)> {
+    check_held_out(inputs, val)?;
+    let train_plan = if val.is_empty() { SplitPlan::TrainWithTail } else { SplitPlan::TrainOnly };
+    let mut rate = None;
+    let mut files = Vec::new();
+    let mut parts = Vec::new();
+    for path in inputs {
+        let part = file_parts(path, dataset, train_plan, &mut rate)?;
+        files.push(FileWindows {
+            path: path.clone(),
+            train_windows: part.1.len(),
+            val_windows: part.2.len(),
+        });
+        parts.push(part);
+    }
+    for path in val {
+        // A validation-only file has no training windows (an empty split).
+        let part = file_parts(path, dataset, SplitPlan::ValOnly, &mut rate)?;
+        files.push(FileWindows { path: path.clone(), train_windows: 0, val_windows: part.2.len() });
+        parts.push(part);
+    }
+    Ok((files, parts))
+}
+
+/// Every training and every validation window of `parts`, pooled.
+pub(crate) fn pooled_windows(parts: &[FileParts]) -> Result<(SplitWindows, SplitWindows)> {
+    let train: Vec<&SplitWindows> = parts.iter().map(|p| &p.1).filter(|w| !w.is_empty()).collect();
+    let val: Vec<&SplitWindows> = parts.iter().map(|p| &p.2).collect();
+    Ok((SplitWindows::concatenate(&train)?, SplitWindows::concatenate(&val)?))
+}
+
+/// The flights of fold `k` of `folds`: every `folds`-th file from the `k`-th,
+/// so folds differ by at most one flight and keep the order given.
+fn fold_members(files: usize, folds: usize, k: usize) -> Vec<usize> {
+    (k..files).step_by(folds).collect()
+}
+
+/// K folds of whole flights (`inputs` in order, see [`fold_members`]): for
+/// each, every seed trained on the other flights, selected and judged on the
+/// held-out ones.
+pub(crate) fn cross_validate(
+    inputs: &[PathBuf],
+    protocol: &Protocol,
+    folds: usize,
+    quiet: bool,
+) -> Result<CrossValidation> {
+    ensure!(
+        folds >= 2 && folds <= inputs.len(),
+        "--cross-validate {folds}: needs 2 to {} folds, one flight at least in each ({} training files given)",
+        inputs.len(),
+        inputs.len()
+    );
+    let kind = protocol.one_model("train")?;
+    let dataset = &protocol.dataset;
+    ensure!(!protocol.seeds.is_empty(), "no seed given");
+    let mut rate = None;
+    let flights: Vec<FileParts> = inputs
+        .iter()
+        .map(|path| file_parts(path, dataset, SplitPlan::TrainOnly, &mut rate))
+        .collect::<Result<_>>()?;
+    let mut outcomes = Vec::new();
+    for k in 0..folds {
+        let held_out = fold_members(flights.len(), folds, k);
+        let train: Vec<(&AlignedSeries, &SplitWindows)> = (0..flights.len())
+            .filter(|i| !held_out.contains(i))
+            .map(|i| (&flights[i].0, &flights[i].1))
+            .collect();
+        let val: Vec<&SplitWindows> = held_out.iter().map(|&i| &flights[i].1).collect();
+        let (scalers, train_windows, val_windows) = pooled(&train, &val, dataset)?;
+        let data = TrainingSet {
+            train: &train_windows,
+            val: &val_windows,
+            scalers: &scalers,
+            window: dataset.window,
+            base: None,
+        };
+        let baselines = fit_baselines(data)?;
+        let models = train_seeds(protocol, quiet, data, &baselines, None)?;
+        let y_val = scalers.target.transform(val_windows.target.view());
+        outcomes.push(FoldOutcome {
+            held_out: held_out.iter().map(|&i| inputs[i].clone()).collect(),
+            train_windows: train_windows.len(),
+            val_windows: val_windows.len(),
+            runs: models
+                .iter()
+                .map(|(seed, m)| FoldRun {
+                    seed: *seed,
+                    epochs: m.report.epochs_run,
+                    best_epoch: m.report.best_epoch,
+                    val_mse: m.report.best_val_mse,
+                })
+                .collect(),
+            linear_val_mse: baselines.linear.val_mse,
+            mean_val_mse: y_val.mapv(|v| v * v).mean().unwrap_or(f64::NAN),
+        });
+    }
+    Ok(CrossValidation { model: kind, folds: outcomes })
+}
+
+/// The standard EuRoC split's training sequences (Brossard et al. 2020).
+pub const STANDARD_TRAIN_SEQUENCES: [&str; 6] =
+    ["MH_01_easy", "MH_03_medium", "MH_05_difficult", "V1_02_medium", "V2_01_easy", "V2_03_difficult"];
+/// Epochs `scripts/standard_split.sh` trains for by default.
+pub const STANDARD_MAX_EPOCHS: usize = 30;
+/// The seed `kanodo bench` trains the KAN with.
+const STANDARD_SEED: u64 = 42;
+/// The goal for training the KAN on every training sequence in s.
+pub const TRAINING_BUDGET_S: f64 = 60.0;
+
+/// What `kanodo bench` reports for training the KAN on the standard split.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrainingBench {
+    pub sequences: Vec<String>,
+    pub train_windows: usize,
+    pub epochs: usize,
+    /// Wall time of the training (scalers, linear baseline, epochs) in s.
+    pub seconds: f64,
+    /// `seconds / TRAINING_BUDGET_S`: below 1 meets the goal.
+    pub budget_ratio: f64,
+}
+
+/// Trains the KAN (body-history, body-velocity, `STANDARD_MAX_EPOCHS`) on the
+/// standard split's training sequences found as EuRoC folders in
+/// `data_dir`; `None` when none is there.
+pub fn bench_standard_training(data_dir: &Path) -> Result<Option<TrainingBench>> {
+    let options = DatasetOptions {
+        features: crate::dataset::FeatureSet::BodyHistory,
+        target: crate::dataset::Target::BodyVelocity,
+        ..DatasetOptions::default()
+    };
+    let mut sequences = Vec::new();
+    let mut parts = Vec::new();
+    for name in STANDARD_TRAIN_SEQUENCES {
+        let folder = data_dir.join(name);
+        if !folder.join("mav0").is_dir() {
+            continue;
+        }
+        let tum = folder.join("groundtruth.tum");
+        let ingest = crate::ingest::IngestOptions {
+            ground_truth: tum.is_file().then_some(tum),
+            skip_bad_rows: false,
+            calibration: None,
+        };
+        let (recording, _) = crate::ingest::open(&folder, &ingest)?;
+        let data =
+            dataset::build_split(&recording.imu, &recording.ground_truth, &options, SplitPlan::TrainWithTail)
+                .with_context(|| format!("building windows from {}", folder.display()))?;
+        sequences.push(name.to_string());
+        parts.push((data.aligned, data.train, data.val));
+    }
+    if parts.is_empty() {
+        return Ok(None);
+    }
+    let started = std::time::Instant::now();
+    let (scalers, train, val) = pooled_parts(&parts, &options)?;
+    let data =
+        TrainingSet { train: &train, val: &val, scalers: &scalers, window: options.window, base: None };
+    let baselines = fit_baselines(data)?;
+    // `scripts/standard_split.sh`'s defaults.
+    let overrides = TrainOverrides { max_epochs: Some(STANDARD_MAX_EPOCHS), ..TrainOverrides::default() };
+    let model = train_model(ModelKind::Kan, data, &options, overrides, &baselines, STANDARD_SEED, true)?;
+    let seconds = started.elapsed().as_secs_f64();
+    Ok(Some(TrainingBench {
+        sequences,
+        train_windows: train.len(),
+        epochs: model.report.epochs_run,
+        seconds,
+        budget_ratio: seconds / TRAINING_BUDGET_S,
+    }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::recording::ImuSample;
+
+    #[test]
+    fn the_recorded_rate_is_the_median_spacing() {
+        let imu = |gaps: &[i64]| -> Vec<ImuSample> {
+            let mut t = 0;
+            let mut out = vec![ImuSample { t_ns: 0, gyro: [0.0; 3], accel: [0.0; 3] }];
+            for g in gaps {
+                t += g;
+                out.push(ImuSample { t_ns: t, gyro: [0.0; 3], accel: [0.0; 3] });
+            }
+            out
+        };
+        // One dropped sample does not move the median.
+        assert_eq!(recorded_rate_hz(&imu(&[5_000_000, 5_000_000, 10_000_000, 5_000_000])), Some(200));
+        assert_eq!(recorded_rate_hz(&imu(&[10_000_000; 4])), Some(100));
+        assert_eq!(recorded_rate_hz(&imu(&[])), None);
+    }
+
+    #[test]
+    fn folds_of_flights_are_disjoint_and_cover_every_flight() {
+        for (files, folds) in [(5, 5), (5, 2), (6, 3), (2, 2)] {
+            let members: Vec<Vec<usize>> = (0..folds).map(|k| fold_members(files, folds, k)).collect();
+            let mut all: Vec<usize> = members.concat();
+            all.sort_unstable();
+            assert_eq!(all, (0..files).collect::<Vec<_>>(), "{files} files in {folds} folds");
+            assert!(members.iter().all(|m| !m.is_empty()));
+        }
+        assert_eq!(fold_members(5, 2, 0), [0, 2, 4]);
+    }
+
+    #[test]
+    fn a_held_out_flight_may_not_be_a_training_file_under_any_spelling() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a.mcap"), dir.path().join("b.mcap"));
+        std::fs::write(&a, b"").unwrap();
+        std::fs::write(&b, b"").unwrap();
+        assert!(check_held_out(std::slice::from_ref(&a), std::slice::from_ref(&b)).is_ok());
+        let respelled = dir.path().join(".").join("a.mcap");
+        let err = check_held_out(&[a.clone(), b], &[respelled]).unwrap_err().to_string();
+        assert!(err.contains("also a training file") && err.contains("a.mcap"), "{err}");
+    }
+
+    #[test]
+    fn the_training_bench_needs_euroc_folders() {
+        let dir = tempfile::tempdir().unwrap();
+        assert_eq!(bench_standard_training(dir.path()).unwrap(), None);
+    }
+}
