@@ -16,12 +16,13 @@ use crate::models::ModelKind;
 use crate::train::{self, Design, TrainOptions, TrainedModel};
 use anyhow::{bail, Result};
 use clap::builder::TypedValueParser as _;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
 /// What a command line may change of the study's training options; `None`
 /// keeps the study's value ([`TrainOptions::for_architecture`]).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct TrainOverrides {
     pub batch_size: Option<usize>,
     pub max_epochs: Option<usize>,
@@ -53,8 +54,9 @@ impl TrainOverrides {
     }
 }
 
-/// Every setting of a run.
-#[derive(Debug, Clone, PartialEq)]
+/// Every setting of a run; serialised, it is what an ablation cell's file
+/// is keyed by (a stored cell is reused only for an equal protocol).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Protocol {
     /// How the windows are built (and so which model inputs and targets).
     pub dataset: DatasetOptions,

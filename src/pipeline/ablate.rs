@@ -17,7 +17,8 @@ use crate::log;
 use crate::plots::{self, Heatmap};
 use crate::protocol::Protocol;
 use crate::results::ablation::{
-    Ablation, AblationCell, AblationSettings, CellKey, Grid, StoredCell, ABLATION_FORMAT, GRID_DOCUMENT,
+    Ablation, AblationCell, AblationSettings, CellKey, Grid, StoredCell, ABLATION_FORMAT, CELL_FORMAT,
+    GRID_DOCUMENT,
 };
 use crate::results::layout::ABLATION_NAME;
 use crate::results::store_document;
@@ -169,7 +170,8 @@ fn read_grid(path: &Path) -> Result<Grid> {
     GRID_DOCUMENT.parse(&text, &path.display().to_string())
 }
 
-/// The stored result of `key` in `dir`, if there is one for `settings`.
+/// The stored result of `key` in `dir`, if there is one run under the
+/// protocol `settings` give the cell.
 fn stored_cell(dir: &Path, key: &CellKey, settings: &AblationSettings) -> Result<Option<AblationCell>> {
     let path = cell_path(dir, key);
     if !path.exists() {
@@ -179,7 +181,7 @@ fn stored_cell(dir: &Path, key: &CellKey, settings: &AblationSettings) -> Result
         return Ok(None);
     };
     ensure!(stored.cell.key == *key, "{} holds cell {} instead of {key}", path.display(), stored.cell.key);
-    Ok((stored.settings == *settings).then_some(stored.cell))
+    Ok((stored.protocol == settings.cell_protocol(key)).then_some(stored.cell))
 }
 
 /// The grid of `opts` on the recording `logged`.
@@ -226,8 +228,9 @@ fn run_cells(
                 return Ok(cell);
             }
             crate::interrupt::check()?;
-            let cell = run_cell(logged, &opts.input, settings, key)?;
-            let record = StoredCell { format: ABLATION_FORMAT, settings: settings.clone(), cell };
+            let protocol = settings.cell_protocol(key);
+            let cell = run_cell(logged, &opts.input, &protocol, key)?;
+            let record = StoredCell { format: CELL_FORMAT, protocol, cell };
             write_json(&cell_path(dir, key), &record)?;
             bar.inc(1);
             Ok(record.cell)
@@ -409,6 +412,44 @@ mod tests {
         for bad in ["0/4", "5/4", "1", "a/2", "1/0", ""] {
             assert!(bad.parse::<Shard>().is_err(), "{bad:?} accepted");
         }
+    }
+
+    /// A cell file is this run's only when it was run under the same whole
+    /// protocol: one stored under other seeds or another target is run again.
+    #[test]
+    fn a_cell_stored_under_other_settings_is_not_taken_as_this_runs() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir_all(dir.path().join("cells")).unwrap();
+        let settings_of = |protocol: Protocol| AblationSettings::of(&protocol).unwrap();
+        let this_run = settings_of(Protocol { seeds: vec![1, 2], ..Protocol::default() });
+        let key = CellKey { rate_hz: 50, window: 5, model: ModelKind::Kan };
+        let store = |protocol: Protocol| {
+            let record =
+                StoredCell { format: CELL_FORMAT, protocol, cell: cell(50, 5, ModelKind::Kan, 0.5, 1.0) };
+            write_json(&cell_path(dir.path(), &key), &record).unwrap();
+        };
+
+        store(this_run.cell_protocol(&key));
+        assert!(stored_cell(dir.path(), &key, &this_run).unwrap().is_some(), "the same protocol is reused");
+
+        let other_seeds = settings_of(Protocol { seeds: vec![1], ..Protocol::default() });
+        store(other_seeds.cell_protocol(&key));
+        assert_eq!(stored_cell(dir.path(), &key, &this_run).unwrap(), None, "other seeds");
+
+        let mut velocity = Protocol { seeds: vec![1, 2], ..Protocol::default() };
+        velocity.dataset.target = crate::dataset::Target::BodyVelocity;
+        store(settings_of(velocity).cell_protocol(&key));
+        assert_eq!(stored_cell(dir.path(), &key, &this_run).unwrap(), None, "another target");
+
+        // A cell of the same settings but another grid position is not this one either.
+        let elsewhere = CellKey { window: 10, ..key.clone() };
+        store(this_run.cell_protocol(&elsewhere));
+        assert_eq!(stored_cell(dir.path(), &key, &this_run).unwrap(), None, "another window");
+
+        // A cell file of format 1 (keyed by the settings alone) is run again.
+        let old = serde_json::json!({"format": 1, "settings": this_run, "cell": cell(50, 5, ModelKind::Kan, 0.5, 1.0)});
+        write_json(&cell_path(dir.path(), &key), &old).unwrap();
+        assert_eq!(stored_cell(dir.path(), &key, &this_run).unwrap(), None, "format 1");
     }
 
     #[test]

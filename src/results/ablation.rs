@@ -21,6 +21,10 @@ use std::path::Path;
 /// Bumped when the ablation JSON changes incompatibly.
 pub const ABLATION_FORMAT: u32 = 1;
 
+/// Bumped when a cell file changes: format 2 keys a cell by its whole
+/// [`Protocol`]. A cell file of another format is run again and replaced.
+pub const CELL_FORMAT: u32 = 2;
+
 /// Everything besides the grid that decides a cell's numbers: a stored cell
 /// is reused only when these are equal. The fields added after format 1's
 /// first layout are left out at their defaults, so earlier documents read
@@ -75,9 +79,21 @@ impl AblationSettings {
         })
     }
 
+    /// Everything one cell runs with: these settings at the cell's rate,
+    /// window and model. A stored cell is this run's only when its protocol
+    /// is equal.
+    pub fn cell_protocol(&self, key: &CellKey) -> Protocol {
+        Protocol {
+            dataset: self.dataset(key.rate_hz, key.window),
+            training: self.overrides(),
+            seeds: self.all_seeds(),
+            models: vec![key.model],
+        }
+    }
+
     /// How every cell trains (without a variance head or a sparsity
     /// penalty: ablate refuses those flags).
-    pub fn overrides(&self) -> TrainOverrides {
+    fn overrides(&self) -> TrainOverrides {
         TrainOverrides {
             batch_size: self.batch_size,
             max_epochs: self.max_epochs,
@@ -97,7 +113,7 @@ impl AblationSettings {
     }
 
     /// The windows of a cell at `rate_hz` and `window`.
-    pub fn dataset(&self, rate_hz: u32, window: usize) -> DatasetOptions {
+    fn dataset(&self, rate_hz: u32, window: usize) -> DatasetOptions {
         DatasetOptions {
             alignment: self.alignment,
             window,
@@ -264,12 +280,13 @@ impl Ablation {
     }
 }
 
-/// One finished cell as stored in `<results>/cells/`, with the settings it
-/// was run with, so a cell is only reused for the same settings.
+/// One finished cell as stored in `<results>/cells/`, with the whole
+/// protocol it was run under (its rate, window and model among it), so a
+/// cell is only reused for the same protocol.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StoredCell {
     pub format: u32,
-    pub settings: AblationSettings,
+    pub protocol: Protocol,
     pub cell: AblationCell,
 }
 
@@ -293,7 +310,7 @@ impl StoredCell {
         let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
         let value: serde_json::Value = serde_json::from_str(&text)
             .with_context(|| format!("{} is not JSON (delete it to run the cell again)", path.display()))?;
-        if format_of(&value) != Some(ABLATION_FORMAT.into()) {
+        if format_of(&value) != Some(CELL_FORMAT.into()) {
             return Ok(None);
         }
         let cell = serde_json::from_value(value).with_context(|| {
