@@ -30,7 +30,7 @@ fn setup() -> &'static Setup {
         let mcap = converted_fixture(dir.path(), "V1_01_easy");
         let model = dir.path().join("kan.json");
         let mut args =
-            vec!["train", "--model", "kan", "--out", s(&model), "--rate", "100", "--max-epochs", "1"];
+            vec!["train", "--model", "kan", "--model-out", s(&model), "--rate", "100", "--max-epochs", "1"];
         args.extend(BODY);
         args.extend([s(&mcap), "--quiet"]);
         ok(&args);
@@ -42,10 +42,11 @@ fn setup() -> &'static Setup {
 fn train_without_a_model_names_the_flag_its_help_requires() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("m.json");
-    let err = kanodo_fails(&["train", "--out", s(&out), s(&setup().mcap)]);
+    let err = kanodo_fails(&["train", "--model-out", s(&out), s(&setup().mcap)]);
     assert!(err.contains("--model <MODEL>") && err.contains("required"), "{err}");
     let help = ok(&["train", "--help"]);
-    let model_help = help.lines().skip_while(|l| !l.trim_start().starts_with("--model")).nth(1).unwrap_or("");
+    let model_help =
+        help.lines().skip_while(|l| !l.trim_start().starts_with("--model <")).nth(1).unwrap_or("");
     assert!(model_help.contains("The model to train"), "{help}");
     assert!(help.contains("[possible values: mlp, kan]"), "train offers only what it can write: {help}");
     assert!(!out.exists(), "nothing written");
@@ -63,7 +64,7 @@ fn evaluate_with_weights_needs_no_other_flag() {
         "--split",
         "all",
         s(&setup.mcap),
-        "--out",
+        "--mcap-out",
         s(&out),
         "--quiet",
     ]);
@@ -74,6 +75,13 @@ fn evaluate_with_weights_needs_no_other_flag() {
     assert_eq!(summary["history_ms"], 500);
     assert_eq!(summary["rate_hz"], 100);
     assert_eq!(summary["models"][0]["training"]["trained_here"], false);
+    // The row records the whole protocol it ran under, as the model file gave it.
+    let settings = &summary["models"][0]["settings"];
+    assert_eq!(settings["dataset"]["features"], "body-history");
+    assert_eq!(settings["dataset"]["history_ms"], 500);
+    assert_eq!(settings["training"]["max_epochs"], 1);
+    assert_eq!(settings["seeds"], serde_json::json!([42]));
+    assert_eq!(settings["models"], serde_json::json!(["kan"]));
 }
 
 #[test]
@@ -95,7 +103,7 @@ fn a_flag_that_contradicts_the_model_file_is_an_error_naming_both_values() {
         with(&["--features", "body-history", "--model", "kan", "--rate", "100", "--history", "0.5s"]);
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("same.mcap");
-    same.extend(["--out", s(&out), "--quiet"]);
+    same.extend(["--mcap-out", s(&out), "--quiet"]);
     ok(&same);
     assert_eq!(std::fs::read(&setup.mcap).unwrap(), before, "the failed runs left the file alone");
 }

@@ -6,6 +6,7 @@ use super::names::{Fused, ModelKind, Predictor};
 use crate::dataset::{Alignment, FeatureSet, Target};
 use crate::eval::{AttitudeMetrics, Baseline, Integration, ModeMetrics};
 use crate::fusion::{FilterInit, GyroBiasStart, ImuNoiseModel};
+use crate::protocol::Protocol;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 
@@ -131,6 +132,13 @@ pub struct ModelSummary {
     /// Every seed's own result, when more than one seed ran.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub seeds: Vec<SeedRun>,
+    /// The whole protocol the row ran under: its windows, its training as
+    /// the first seed's model records it (batch, epochs, patience, design,
+    /// variance head, sparsity), every seed and the model. Per row, not per
+    /// summary: a row kept from an earlier evaluation of the same windows
+    /// may have trained otherwise. Absent in summaries of kanodo before it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub settings: Option<Protocol>,
 }
 
 /// One seed's training and test metrics.
@@ -681,6 +689,7 @@ mod tests {
             },
             metrics: metrics(drmse, dmae),
             seeds: Vec::new(),
+            settings: None,
         }
     }
 
@@ -733,6 +742,11 @@ mod tests {
     fn json_follows_the_published_schema() {
         let mut s = summary();
         s.baselines[0].note = Some("why".into());
+        let mut protocol =
+            Protocol { models: vec![ModelKind::Kan], seeds: vec![1, 2], ..Protocol::default() };
+        protocol.training.sparsity = Some(0.001);
+        protocol.training.max_epochs = Some(3);
+        s.models[1].settings = Some(protocol);
         let value = serde_json::to_value(&s).unwrap();
         crate::schema_check::validate(&value, "summary.schema.json").unwrap();
         let mut broken = value.clone();

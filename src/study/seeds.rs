@@ -63,10 +63,13 @@ pub(crate) fn obtain_all(
 }
 
 /// The summary row of `first`'s kind over its seeds' `runs` (`first`'s own
-/// run first): the mean metrics, the first seed's training and size, and
-/// every seed's row when there are several.
+/// run first): the mean metrics, the first seed's training and size, every
+/// seed's row when there are several, and the protocol as `first`'s model
+/// records it (what it really trained with, loaded or not) with every seed.
 pub(crate) fn model_summary(first: &SeedModel, runs: Vec<SeedRun>) -> ModelSummary {
     let counts = first.model.parameter_counts();
+    let settings =
+        Protocol { seeds: runs.iter().map(|r| r.seed).collect(), ..Protocol::of_model(&first.model) };
     let all: Vec<ModeMetrics> = runs.iter().map(|r| r.metrics).collect();
     ModelSummary {
         name: first.kind,
@@ -74,5 +77,6 @@ pub(crate) fn model_summary(first: &SeedModel, runs: Vec<SeedRun>) -> ModelSumma
         training: runs[0].training.clone(),
         metrics: ModeMetrics::mean(&all),
         seeds: if runs.len() > 1 { runs } else { Vec::new() },
+        settings: Some(settings),
     }
 }
