@@ -113,7 +113,7 @@ fi
 for m in $MODELS; do
   "$KANODO" --quiet train --model "$m" "${BODY[@]}" --seeds "$SEEDS" --max-epochs "$MAX_EPOCHS" --patience "$PATIENCE" \
     --design "$DESIGN" "${HEAD[@]}" "${VALIDATION[@]}" \
-    --out "$OUT/$m.json" "${train_files[@]}" >&2
+    --model-out "$OUT/$m.json" "${train_files[@]}" >&2
 done
 for s in "${test_names[@]}" "${val_names[@]}"; do
   cp "$OUT/$s.mcap" "$OUT/$s.tested.mcap"

@@ -98,21 +98,21 @@ fn saved_weights_evaluate_zero_shot_and_wrong_architecture_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let mcap = common::converted_synthetic(dir.path(), "train.mcap", 2, 16, 8);
     let weights = dir.path().join("kan.json");
+    ok(&["evaluate", s(&mcap), "--model", "kan", "--max-epochs", "2", "--model-out", s(&weights), "--quiet"]);
+    let trained = summary_json(&mcap);
+
+    let copy = dir.path().join("zero_shot.mcap");
     ok(&[
         "evaluate",
         s(&mcap),
         "--model",
         "kan",
-        "--max-epochs",
-        "2",
-        "--save-model",
+        "--weights",
         s(&weights),
+        "--mcap-out",
+        s(&copy),
         "--quiet",
     ]);
-    let trained = summary_json(&mcap);
-
-    let copy = dir.path().join("zero_shot.mcap");
-    ok(&["evaluate", s(&mcap), "--model", "kan", "--weights", s(&weights), "--out", s(&copy), "--quiet"]);
     let zero_shot = summary_json(&copy);
     let (a, b) = (named(&trained["models"], "kan"), named(&zero_shot["models"], "kan"));
     assert_eq!(a["metrics"], b["metrics"], "the saved model predicts what the trained one did");

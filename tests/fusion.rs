@@ -30,7 +30,8 @@ fn setup() -> &'static Setup {
         let v1_01 = converted_fixture(&dir, "V1_01_easy");
         let v1_02 = converted_fixture(&dir, "V1_02_medium");
         let model = dir.join("kan.json");
-        let mut args = vec!["--quiet", "train", "--model", "kan", "--max-epochs", "3", "--out", s(&model)];
+        let mut args =
+            vec!["--quiet", "train", "--model", "kan", "--max-epochs", "3", "--model-out", s(&model)];
         args.extend(BODY);
         args.push(s(&v1_02));
         ok(&args);

@@ -53,7 +53,7 @@ fn assert_close(got: &[f64], want: &[f64], what: &str) {
 
 /// Trains a `kind` model on body-history windows of `file` for one epoch.
 fn train_quickly(kind: &str, out: &Path, file: &Path) {
-    let mut args = vec!["train", "--model", kind, "--out", s(out), s(file)];
+    let mut args = vec!["train", "--model", kind, "--model-out", s(out), s(file)];
     args.extend(BODY);
     args.extend(["--max-epochs", "1", "--batch-size", "256", "--quiet"]);
     ok(&args);
@@ -67,7 +67,7 @@ fn train_on_many_files_fits_one_scaler_on_the_training_files_only_then_tests_zer
     let quick = ["--max-epochs", "1", "--batch-size", "256", "--quiet"];
 
     // Both files train, each validating on its chronological tail.
-    let mut args = vec!["train", "--model", "kan", "--out", s(&model), s(&a), s(&b)];
+    let mut args = vec!["train", "--model", "kan", "--model-out", s(&model), s(&a), s(&b)];
     args.extend(BODY);
     args.extend(quick);
     let table = ok(&args);
@@ -79,7 +79,7 @@ fn train_on_many_files_fits_one_scaler_on_the_training_files_only_then_tests_zer
     assert!(file["baselines"]["linear"]["weights"].as_array().unwrap().len() == 124 * 3, "stored ridge");
 
     // --val B: B's windows only select, they never reach the scaler.
-    let mut args = vec!["train", "--model", "kan", "--out", s(&model), s(&a), "--val", s(&b)];
+    let mut args = vec!["train", "--model", "kan", "--model-out", s(&model), s(&a), "--val", s(&b)];
     args.extend(BODY);
     args.extend(quick);
     ok(&args);
@@ -126,7 +126,7 @@ fn seeds_train_one_model_each_and_the_summary_keeps_every_seed() {
     let dir = tempfile::tempdir().unwrap();
     let (a, b) = (converted(dir.path(), "V1_02_medium"), converted(dir.path(), "V1_01_easy"));
     let model = dir.path().join("mlp.json");
-    let mut args = vec!["train", "--model", "mlp", "--out", s(&model), s(&a), "--seeds", "1,2"];
+    let mut args = vec!["train", "--model", "mlp", "--model-out", s(&model), s(&a), "--seeds", "1,2"];
     args.extend(BODY);
     args.extend(["--max-epochs", "1", "--batch-size", "256", "--quiet"]);
     ok(&args);
@@ -135,7 +135,7 @@ fn seeds_train_one_model_each_and_the_summary_keeps_every_seed() {
     assert_ne!(json(&one)["tensors"], json(&two)["tensors"], "each seed trains its own weights");
     // The seeds train in parallel; each gives what it gives trained alone.
     let alone = dir.path().join("alone.json");
-    let mut args = vec!["train", "--model", "mlp", "--out", s(&alone), s(&a), "--seed", "2"];
+    let mut args = vec!["train", "--model", "mlp", "--model-out", s(&alone), s(&a), "--seed", "2"];
     args.extend(BODY);
     args.extend(["--max-epochs", "1", "--batch-size", "256", "--quiet"]);
     ok(&args);
@@ -163,7 +163,8 @@ fn a_linear_residual_model_file_records_its_design_and_is_applied_zero_shot() {
     let dir = tempfile::tempdir().unwrap();
     let (a, b) = (converted(dir.path(), "V1_02_medium"), converted(dir.path(), "V1_01_easy"));
     let model = dir.path().join("mlp.json");
-    let mut args = vec!["train", "--model", "mlp", "--out", s(&model), s(&a), "--design", "linear-residual"];
+    let mut args =
+        vec!["train", "--model", "mlp", "--model-out", s(&model), s(&a), "--design", "linear-residual"];
     args.extend(BODY);
     args.extend(["--max-epochs", "1", "--batch-size", "256", "--quiet"]);
     ok(&args);
@@ -185,7 +186,7 @@ fn a_linear_residual_model_file_records_its_design_and_is_applied_zero_shot() {
             "all",
             "--model",
             "mlp",
-            "--out",
+            "--mcap-out",
             s(out),
         ];
         args.extend(BODY);
@@ -204,7 +205,7 @@ fn the_patience_stops_training_and_is_recorded_in_the_model_file() {
     let dir = tempfile::tempdir().unwrap();
     let a = converted(dir.path(), "V1_02_medium");
     let model = dir.path().join("kan.json");
-    let mut args = vec!["train", "--model", "kan", "--out", s(&model), s(&a), "--patience", "2"];
+    let mut args = vec!["train", "--model", "kan", "--model-out", s(&model), s(&a), "--patience", "2"];
     args.extend(BODY);
     args.extend(["--max-epochs", "200", "--batch-size", "256", "--quiet"]);
     ok(&args);
@@ -214,8 +215,16 @@ fn the_patience_stops_training_and_is_recorded_in_the_model_file() {
     assert_eq!(report["stop_reason"], "early_stop", "{report}");
     let (run, best) = (report["epochs_run"].as_u64().unwrap(), report["best_epoch"].as_u64().unwrap());
     assert_eq!(run, best + 2, "stops 2 epochs after its best");
-    let err =
-        common::kanodo_fails(&["train", "--model", "kan", "--out", s(&model), s(&a), "--patience", "0"]);
+    let err = common::kanodo_fails(&[
+        "train",
+        "--model",
+        "kan",
+        "--model-out",
+        s(&model),
+        s(&a),
+        "--patience",
+        "0",
+    ]);
     assert!(err.contains("--patience"), "{err}");
 }
 
@@ -268,7 +277,7 @@ fn bad_inputs_fail_with_one_line_naming_the_file_and_write_nothing() {
     let half = dir.path().join("half.mcap");
     ok(&["convert", s(&seq), s(&half), "--quiet"]);
     let out = dir.path().join("mixed.json");
-    let mut args = vec!["train", "--model", "kan", "--out", s(&out), s(&a), s(&half)];
+    let mut args = vec!["train", "--model", "kan", "--model-out", s(&out), s(&a), s(&half)];
     args.extend(BODY);
     args.extend(["--max-epochs", "1", "--quiet"]);
     let err = fails(&args);
@@ -294,7 +303,7 @@ fn bad_inputs_fail_with_one_line_naming_the_file_and_write_nothing() {
     let flat_mcap = dir.path().join("flat.mcap");
     ok(&["convert", s(&seq), s(&flat_mcap), "--groundtruth", s(&flat_tum), "--quiet"]);
     let out = dir.path().join("flat.json");
-    let mut args = vec!["train", "--model", "kan", "--out", s(&out), s(&flat_mcap)];
+    let mut args = vec!["train", "--model", "kan", "--model-out", s(&out), s(&flat_mcap)];
     args.extend(BODY);
     let err = fails(&args);
     assert!(err.contains("flat.mcap") && err.contains("no attitude"), "{err}");
@@ -348,7 +357,7 @@ fn cross_validation_holds_out_whole_flights_and_a_validation_flight_is_never_a_t
     // The same file under another spelling is still a training file.
     let respelled = dir.path().join(".").join(a.file_name().unwrap());
     let mut args =
-        vec!["train", "--model", "kan", "--out", s(&model), s(&a), "--val-sequences", s(&respelled)];
+        vec!["train", "--model", "kan", "--model-out", s(&model), s(&a), "--val-sequences", s(&respelled)];
     args.extend(BODY);
     let err = fails(&args);
     assert!(err.contains("--val-sequences") && err.contains("also a training file"), "{err}");
@@ -387,7 +396,7 @@ fn a_variance_head_gives_each_velocity_a_calibrated_sigma_channel_and_a_coverage
     let dir = tempfile::tempdir().unwrap();
     let (a, b) = (converted(dir.path(), "V1_02_medium"), converted(dir.path(), "V1_01_easy"));
     let model = dir.path().join("kan.json");
-    let mut args = vec!["train", "--model", "kan", "--variance-head", "--out", s(&model), s(&a)];
+    let mut args = vec!["train", "--model", "kan", "--variance-head", "--model-out", s(&model), s(&a)];
     args.extend(BODY);
     args.extend(["--max-epochs", "2", "--batch-size", "256", "--quiet"]);
     ok(&args);
@@ -434,13 +443,15 @@ fn a_variance_head_gives_each_velocity_a_calibrated_sigma_channel_and_a_coverage
 
     // The sparsity penalty is the KAN's (it regularises edges), nothing is written.
     let mlp = dir.path().join("mlp.json");
-    let err = fails(&["train", "--model", "mlp", "--sparsity", "0.001", "--out", s(&mlp), s(&a), "--quiet"]);
+    let err =
+        fails(&["train", "--model", "mlp", "--sparsity", "0.001", "--model-out", s(&mlp), s(&a), "--quiet"]);
     assert!(err.contains("--sparsity") && err.contains("--model kan"), "{err}");
     assert!(!mlp.exists());
 
     // A variance head needs a velocity target; nothing is written.
     let refused = dir.path().join("dp.json");
-    let err = fails(&["train", "--model", "kan", "--variance-head", "--out", s(&refused), s(&a), "--quiet"]);
+    let err =
+        fails(&["train", "--model", "kan", "--variance-head", "--model-out", s(&refused), s(&a), "--quiet"]);
     assert!(err.contains("--variance-head") && err.contains("body-velocity"), "{err}");
     assert!(!refused.exists());
 }
@@ -452,8 +463,18 @@ fn prune_keeps_the_highest_scored_inputs_retrains_and_the_pruned_file_evaluates(
     let model = dir.path().join("kan.json");
     train_quickly("kan", &model, &a);
     let pruned = dir.path().join("pruned.json");
-    let table =
-        ok(&["--quiet", "prune", s(&model), s(&a), "--out", s(&pruned), "--inputs", "8", "--epochs", "1"]);
+    let table = ok(&[
+        "--quiet",
+        "prune",
+        s(&model),
+        s(&a),
+        "--model-out",
+        s(&pruned),
+        "--inputs",
+        "8",
+        "--epochs",
+        "1",
+    ]);
     assert!(table.contains("kept 8 of 123 inputs"), "{table}");
     let file = json(&pruned);
     assert_eq!(file["architecture"]["width"][0], 8);
@@ -476,13 +497,13 @@ fn prune_keeps_the_highest_scored_inputs_retrains_and_the_pruned_file_evaluates(
     let mlp = dir.path().join("mlp.json");
     train_quickly("mlp", &mlp, &a);
     let out = dir.path().join("never.json");
-    let err = fails(&["prune", s(&mlp), s(&a), "--out", s(&out)]);
+    let err = fails(&["prune", s(&mlp), s(&a), "--model-out", s(&out)]);
     assert!(err.contains("only a kan"), "{err}");
     let mut old = json(&model);
     old["format_version"] = serde_json::json!(kanodo::train::MODEL_FORMAT_VERSION - 1);
     let old_path = dir.path().join("old.json");
     fs::write(&old_path, old.to_string()).unwrap();
-    let err = fails(&["prune", s(&old_path), s(&a), "--out", s(&out)]);
+    let err = fails(&["prune", s(&old_path), s(&a), "--model-out", s(&out)]);
     assert!(err.contains("format version"), "{err}");
     assert!(!out.exists());
 }

@@ -316,7 +316,7 @@ fn evaluated(dir: &Path) -> (PathBuf, [PathBuf; 2]) {
             name,
             "--max-epochs",
             "1",
-            "--save-model",
+            "--model-out",
             s(path),
             "--quiet",
         ]);

@@ -1,5 +1,5 @@
 //! The published JSON Schemas hold for the files kanodo really writes: a
-//! model saved by `evaluate --save-model` and the `summary --json` of the
+//! model saved by `evaluate --model-out` and the `summary --json` of the
 //! same run, checked with a maintained JSON Schema (2020-12) validator.
 
 mod common;
@@ -24,7 +24,7 @@ fn saved_models_and_summaries_of_a_real_run_conform() {
             model,
             "--max-epochs",
             "2",
-            "--save-model",
+            "--model-out",
             s(&weights),
             "--quiet",
         ]);
