@@ -447,7 +447,8 @@ fn the_checker_finds_real_imports_and_cycles() {
     let all = library_imports();
     let has = |from: &str, to: &str| all.iter().any(|i| name(&i.from) == from && name(&i.to) == to);
     assert!(has("pipeline::convert", "ingest"), "convert reads the EuRoC recording through ingest");
-    assert!(has("pipeline::evaluate", "dataset"), "evaluate builds windows through dataset");
+    assert!(has("pipeline::evaluate", "study::prepare"), "evaluate prepares windows through the study stage");
+    assert!(has("study::prepare", "dataset"), "the study builds windows through dataset");
     assert!(has("atomic", "interrupt"), "inline crate:: paths count");
 
     let fake = |from: &[&str], to: &[&str]| Import {
@@ -515,7 +516,7 @@ fn predictor_names_are_spelled_once() {
 /// The stages in the README's data-flow order ("How the code is laid out"),
 /// each with the ones before it it may read: a stage never imports a later
 /// one, and none imports `pipeline`, which wires them per command.
-const STAGES: [&str; 11] = [
+const STAGES: [&str; 12] = [
     "recording",
     "ingest",
     "log",
@@ -526,6 +527,7 @@ const STAGES: [&str; 11] = [
     "fusion",
     "eval",
     "results",
+    "study",
     "plots",
 ];
 
@@ -565,6 +567,9 @@ fn the_layer_check_finds_a_stage_reading_a_later_one() {
         fake(&["dataset"], &["results"]),
         fake(&["results"], &["dataset"]),
         fake(&["pipeline", "evaluate"], &["results"]),
+        fake(&["study", "seeds"], &["pipeline", "evaluate"]),
+        fake(&["results", "summary"], &["study", "summary"]),
+        fake(&["study", "prepare"], &["results"]),
     ]);
-    assert_eq!(found.len(), 3, "{found:?}");
+    assert_eq!(found.len(), 5, "{found:?}");
 }

@@ -1,28 +1,15 @@
 //! The baselines every model is judged against, on the same test windows:
 //! zero motion, the training mean, dead reckoning and the ridge regression
-//! (the last two fitted here, on a recording's or a model's training windows).
+//! (the mean and the ridge as fitted on a recording's or a model's training
+//! windows, see [`super::prepare::fit_baselines`]).
 
 use super::prepare::{Prediction, Prepared};
 use crate::dataset::{Scalers, SplitPrediction, SplitWindows};
 use crate::eval::{self, Assessment, Baseline};
 use crate::models::Ridge;
 use crate::results::BaselineSummary;
-use crate::train::{StoredBaselines, TrainingSet};
-use anyhow::{Context, Result};
+use anyhow::Result;
 use ndarray::Array2;
-
-/// The linear and mean baselines on a training set's windows.
-pub fn fit_baselines(data: TrainingSet<'_>) -> Result<StoredBaselines> {
-    let scale = |w: &SplitWindows| {
-        (data.scalers.feature.transform(w.features.view()), data.scalers.target.transform(w.target.view()))
-    };
-    let (x_train, y_train) = scale(data.train);
-    let (x_val, y_val) = scale(data.val);
-    let linear = Ridge::fit(x_train.view(), y_train.view(), x_val.view(), y_val.view())
-        .context("fitting the linear baseline")?;
-    let training_mean_dp = eval::mean_displacement(&eval::rows_from_array(data.train.dp.view())?)?;
-    Ok(StoredBaselines { linear, training_mean_dp })
-}
 
 /// The linear baseline's predictions for a split.
 fn predict_linear(ridge: &Ridge, scalers: &Scalers, windows: &SplitWindows) -> Result<SplitPrediction> {

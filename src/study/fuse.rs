@@ -4,9 +4,8 @@
 //! becomes a predictor of its own: its dp per test window comes from its
 //! path, so every metric and channel of the other predictors applies.
 
-use super::baselines::fit_baselines;
 use super::models::train_model;
-use super::prepare::{Prediction, Prepared};
+use super::prepare::{fit_baselines, Prediction, Prepared};
 use super::seeds::SeedModel;
 use crate::dataset::{self, features_ending_at, Dataset, DatasetOptions, SplitPlan, SplitWindows, Target};
 use crate::eval::{attitude_error_deg, attitude_metrics, Assessment, AttitudeMetrics};

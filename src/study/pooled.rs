@@ -4,9 +4,8 @@
 //! or on held-out flights, once per seed; and K folds of whole flights for
 //! `train --cross-validate`.
 
-use super::baselines::fit_baselines;
 use super::models::train_model;
-use super::prepare::windows_of;
+use super::prepare::{fit_baselines, windows_of};
 use crate::dataset::{self, AlignedSeries, DatasetOptions, Scalers, SplitPlan, SplitWindows};
 use crate::log;
 use crate::protocol::{Protocol, TrainOverrides};

@@ -3,10 +3,10 @@
 //! fitted on its training windows, then shared by every model, seed and
 //! baseline (and by every cell of `ablate`).
 
-use super::baselines::fit_baselines;
 use crate::dataset::{self, Dataset, DatasetOptions, Scalers, SplitPlan, SplitPrediction, SplitWindows};
 use crate::eval::{self, Assessment, TestWindows, Velocities};
 use crate::log;
+use crate::models::Ridge;
 use crate::results::{Split, Timeline};
 use crate::train::{StoredBaselines, TrainedModel, TrainingSet};
 use anyhow::{bail, Context, Result};
@@ -83,6 +83,19 @@ impl Prepared {
         }
         Ok(())
     }
+}
+
+/// The linear and mean baselines on a training set's windows.
+pub fn fit_baselines(data: TrainingSet<'_>) -> Result<StoredBaselines> {
+    let scale = |w: &SplitWindows| {
+        (data.scalers.feature.transform(w.features.view()), data.scalers.target.transform(w.target.view()))
+    };
+    let (x_train, y_train) = scale(data.train);
+    let (x_val, y_val) = scale(data.val);
+    let linear = Ridge::fit(x_train.view(), y_train.view(), x_val.view(), y_val.view())
+        .context("fitting the linear baseline")?;
+    let training_mean_dp = eval::mean_displacement(&eval::rows_from_array(data.train.dp.view())?)?;
+    Ok(StoredBaselines { linear, training_mean_dp })
 }
 
 /// [`prepare_split`] with the study's split, on a recording already read from `path`.
