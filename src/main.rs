@@ -423,52 +423,8 @@ fn run(cli: Cli, matches: &clap::ArgMatches) -> anyhow::Result<()> {
             let requested = args.protocol.requested(matches);
             emit(&evaluate(&args.options(&requested, cli.quiet)?)?.table())?
         }
-        Command::Train(args) => {
-            let opts = TrainCommandOptions {
-                inputs: args.files,
-                val: args.val,
-                protocol: args.protocol.requested(matches).protocol,
-                // Absent only with --cross-validate, which writes no model (clap enforces it).
-                out: args.model_out.unwrap_or_default(),
-                quiet: cli.quiet,
-            };
-            match args.cross_validate {
-                Some(folds) => emit(&cross_validate(&opts, folds)?.table())?,
-                None => emit(&train_command(&opts)?.table())?,
-            }
-        }
-        Command::Ablate(args) => {
-            let requested = args.protocol.requested(matches);
-            requested.refuse("ablate", &[Setting::Rate], "is not used: the grid's rates are --rates")?;
-            requested.refuse(
-                "ablate",
-                &[Setting::VarianceHead, Setting::Sparsity],
-                "is not used: ablation cells train without it (use train or evaluate)",
-            )?;
-            requested.refuse(
-                "ablate",
-                &[Setting::Window],
-                "is not used: the grid's windows are --windows",
-            )?;
-            let opts = AblateOptions {
-                input: args.file.clone(),
-                rates: args.rates,
-                windows: args.windows,
-                protocol: requested.protocol.clone(),
-                out_dir: args.out,
-                quiet: cli.quiet,
-            };
-            let ablation = match (&args.merge, args.shard) {
-                (Some(dir), _) => {
-                    let why = "is not used with --merge: the grid's settings are the shards'";
-                    requested.refuse("ablate", &Setting::ALL, why)?;
-                    merge(dir, &args.file)?
-                }
-                (None, Some(shard)) => ablate_shard(&opts, shard)?,
-                (None, None) => ablate(&opts)?,
-            };
-            emit(&if args.json { serde_json::to_string_pretty(&ablation)? } else { ablation.table() })?;
-        }
+        Command::Train(args) => run_train(args, matches, cli.quiet)?,
+        Command::Ablate(args) => run_ablate(args, matches, cli.quiet)?,
         Command::Prune(args) => {
             let opts = PruneOptions {
                 model: args.model.clone(),
@@ -526,6 +482,54 @@ fn run(cli: Cli, matches: &clap::ArgMatches) -> anyhow::Result<()> {
             }
         }
     }
+    Ok(())
+}
+
+/// `kanodo train`: one model file per seed, or the folds' figures.
+fn run_train(args: TrainArgs, matches: &clap::ArgMatches, quiet: bool) -> anyhow::Result<()> {
+    let opts = TrainCommandOptions {
+        inputs: args.files,
+        val: args.val,
+        protocol: args.protocol.requested(matches).protocol,
+        // Absent only with --cross-validate, which writes no model (clap enforces it).
+        out: args.model_out.unwrap_or_default(),
+        quiet,
+    };
+    match args.cross_validate {
+        Some(folds) => emit(&cross_validate(&opts, folds)?.table())?,
+        None => emit(&train_command(&opts)?.table())?,
+    }
+    Ok(())
+}
+
+/// `kanodo ablate`: the whole grid, one shard of it, or the merge of the shards.
+fn run_ablate(args: AblateArgs, matches: &clap::ArgMatches, quiet: bool) -> anyhow::Result<()> {
+    let requested = args.protocol.requested(matches);
+    requested.refuse("ablate", &[Setting::Rate], "is not used: the grid's rates are --rates")?;
+    requested.refuse(
+        "ablate",
+        &[Setting::VarianceHead, Setting::Sparsity],
+        "is not used: ablation cells train without it (use train or evaluate)",
+    )?;
+    requested.refuse("ablate", &[Setting::Window], "is not used: the grid's windows are --windows")?;
+    let opts = AblateOptions {
+        input: args.file.clone(),
+        rates: args.rates,
+        windows: args.windows,
+        protocol: requested.protocol.clone(),
+        out_dir: args.out,
+        quiet,
+    };
+    let ablation = match (&args.merge, args.shard) {
+        (Some(dir), _) => {
+            let why = "is not used with --merge: the grid's settings are the shards'";
+            requested.refuse("ablate", &Setting::ALL, why)?;
+            merge(dir, &args.file)?
+        }
+        (None, Some(shard)) => ablate_shard(&opts, shard)?,
+        (None, None) => ablate(&opts)?,
+    };
+    emit(&if args.json { serde_json::to_string_pretty(&ablation)? } else { ablation.table() })?;
     Ok(())
 }
 

@@ -97,30 +97,80 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
         summary.splits.test_windows
     );
     write_tables(&mut md, &summary);
+    let series = read_series(input, &predictors)?;
+    let figure1 = figure1(&summary, &predictors, &series, &out)?;
+    let histogram = error_histogram(&summary, &predictors, &series, &out)?;
+    let _ = writeln!(md, "## Figure 1\n");
+    let _ = writeln!(
+        md,
+        "Top view (X-Y) of the ground truth and each chained trajectory, then the drift over time in both integration modes. \
+         The {} baseline is in the tables but not the figures: its drift of kilometres would flatten every other line.\n",
+        LEFT_OUT_OF_FIGURES.name()
+    );
+    let _ = writeln!(md, "![top view]({})\n", relative(&opts.out_dir, &figure1.top_view[0]));
+    for (mode, files) in &figure1.drift {
+        let _ = writeln!(md, "![drift, {mode}]({})\n", relative(&opts.out_dir, &files[0]));
+    }
+    let _ =
+        writeln!(md, "## dp errors\n\n![dp error histogram]({})\n", relative(&opts.out_dir, &histogram[0]));
+    figures.extend(figure1.top_view);
+    figures.extend(figure1.drift.into_iter().flat_map(|(_, f)| f));
+    figures.extend(histogram);
+    figures.extend(ablation_section(&mut md, input, &opts.out_dir)?);
+    figures.extend(splines_section(&mut md, input, &opts.out_dir)?);
+    let markdown = out("report.md");
+    crate::atomic::write_file(&markdown, |w| Ok(w.write_all(md.as_bytes())?))?;
+    Ok(ReportOutput { markdown, figures })
+}
 
-    // Every series the figures draw, read in one pass over the file.
+/// Every series the figures draw, by topic, read in one pass over the file.
+struct StoredSeries {
+    truth_path: String,
+    by_topic: std::collections::BTreeMap<String, Vec<(i64, Vec<f64>)>>,
+}
+
+impl StoredSeries {
+    /// A topic's series; one without messages draws as an empty series.
+    fn read(&self, topic: &str) -> &[(i64, Vec<f64>)] {
+        self.by_topic.get(topic).map_or(&[][..], Vec::as_slice)
+    }
+}
+
+fn read_series(input: &Path, predictors: &[Drawn]) -> Result<StoredSeries> {
     let truth_path = layout::truth_topic(Truth::Trajectory);
     let mut topics = vec![truth_path.clone()];
-    for p in &predictors {
+    for p in predictors {
         topics.push(p.topic(Quantity::Trajectory));
         topics.push(p.topic(Quantity::DpError));
         topics.extend(Integration::ALL.map(|i| p.topic(Quantity::Drift(i))));
     }
     let names: Vec<&str> = topics.iter().map(String::as_str).collect();
-    let stored = log::read_series_of(input, &names)?;
-    // A topic without messages draws as an empty series.
-    let read = |topic: &str| stored.get(topic).map_or(&[][..], Vec::as_slice);
+    let by_topic = log::read_series_of(input, &names)?;
+    Ok(StoredSeries { truth_path, by_topic })
+}
 
+/// Figure 1's files: the top view, and the drift per integration mode.
+struct Figure1 {
+    top_view: [PathBuf; 2],
+    drift: Vec<(&'static str, [PathBuf; 2])>,
+}
+
+fn figure1(
+    summary: &Summary,
+    predictors: &[Drawn],
+    series: &StoredSeries,
+    out: &dyn Fn(&str) -> PathBuf,
+) -> Result<Figure1> {
     let mut top = vec![Series {
         label: "ground truth".into(),
-        points: xy(read(&truth_path)),
+        points: xy(series.read(&series.truth_path)),
         emphasis: true,
         color: 0,
     }];
-    for p in &predictors {
+    for p in predictors {
         top.push(Series {
             label: p.label.clone(),
-            points: xy(read(&p.topic(Quantity::Trajectory))),
+            points: xy(series.read(&p.topic(Quantity::Trajectory))),
             emphasis: p.emphasis(),
             color: p.color,
         });
@@ -132,15 +182,15 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
         series: top,
         equal_axes: true,
     };
-    let figure1a = plots::line_chart(&chart, &out("figure1_top_view"))?;
-    let mut drift_figures = Vec::new();
+    let top_view = plots::line_chart(&chart, &out("figure1_top_view"))?;
+    let mut drift = Vec::new();
     for integration in Integration::ALL {
         let mode = integration.name();
         let series = predictors
             .iter()
             .map(|p| Series {
                 label: p.label.clone(),
-                points: over_time(read(&p.topic(Quantity::Drift(integration)))),
+                points: over_time(series.read(&p.topic(Quantity::Drift(integration)))),
                 emphasis: p.emphasis(),
                 color: p.color,
             })
@@ -152,12 +202,22 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
             series,
             equal_axes: false,
         };
-        drift_figures.push((mode, plots::line_chart(&chart, &out(&format!("figure1_drift_{mode}")))?));
+        drift.push((mode, plots::line_chart(&chart, &out(&format!("figure1_drift_{mode}")))?));
     }
+    Ok(Figure1 { top_view, drift })
+}
+
+fn error_histogram(
+    summary: &Summary,
+    predictors: &[Drawn],
+    series: &StoredSeries,
+    out: &dyn Fn(&str) -> PathBuf,
+) -> Result<[PathBuf; 2]> {
     let groups = predictors
         .iter()
         .map(|p| {
-            let errors = over_time(read(&p.topic(Quantity::DpError))).into_iter().map(|(_, e)| e).collect();
+            let errors =
+                over_time(series.read(&p.topic(Quantity::DpError))).into_iter().map(|(_, e)| e).collect();
             (p.label.clone(), p.color, errors)
         })
         .collect();
@@ -167,35 +227,28 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
         groups,
         bins: HISTOGRAM_BINS,
     };
-    let histogram = plots::histogram(&hist, &out("dp_error_histogram"))?;
+    plots::histogram(&hist, &out("dp_error_histogram"))
+}
 
-    let _ = writeln!(md, "## Figure 1\n");
-    let _ = writeln!(
-        md,
-        "Top view (X-Y) of the ground truth and each chained trajectory, then the drift over time in both integration modes. \
-         The {} baseline is in the tables but not the figures: its drift of kilometres would flatten every other line.\n",
-        LEFT_OUT_OF_FIGURES.name()
-    );
-    let _ = writeln!(md, "![top view]({})\n", relative(&opts.out_dir, &figure1a[0]));
-    for (mode, files) in &drift_figures {
-        let _ = writeln!(md, "![drift, {mode}]({})\n", relative(&opts.out_dir, &files[0]));
-    }
-    let _ =
-        writeln!(md, "## dp errors\n\n![dp error histogram]({})\n", relative(&opts.out_dir, &histogram[0]));
-    figures.extend(figure1a);
-    figures.extend(drift_figures.into_iter().flat_map(|(_, f)| f));
-    figures.extend(histogram);
-
+/// The ablation's table and heat maps, when `ablate` stored one in the file.
+fn ablation_section(md: &mut String, input: &Path, out_dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut figures = Vec::new();
     if let Some(ablation) = stored_ablation(input)? {
         let _ = writeln!(md, "## Ablation (sampling rate x window)\n\n```\n{}```\n", ablation.table());
         for (name, heatmap) in heatmaps(&ablation) {
-            let files = plots::heatmap(&heatmap, &out(&name))?;
-            let _ = writeln!(md, "![{name}]({})\n", relative(&opts.out_dir, &files[0]));
+            let files = plots::heatmap(&heatmap, &out_dir.join(&name))?;
+            let _ = writeln!(md, "![{name}]({})\n", relative(out_dir, &files[0]));
             figures.extend(files);
         }
     }
+    Ok(figures)
+}
+
+/// The KAN's first-layer splines and their importance, when the file holds them.
+fn splines_section(md: &mut String, input: &Path, out_dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut figures = Vec::new();
     if let Some(panel) = stored_splines(input)? {
-        let files = plots::spline_panel(&panel, &out("kan_splines"))?;
+        let files = plots::spline_panel(&panel, &out_dir.join("kan_splines"))?;
         let _ = writeln!(md, "## KAN first-layer splines\n");
         let _ = writeln!(md, "Importance = mean |phi(x)| over training windows, summed over a node's edges, averaged per channel:\n");
         let _ = writeln!(md, "| channel | importance |\n| --- | --- |");
@@ -208,12 +261,10 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
             "\nPer window sample (0 = oldest): {}\n",
             by_sample.iter().map(|v| format!("{v:.4}")).collect::<Vec<_>>().join(", ")
         );
-        let _ = writeln!(md, "![KAN splines]({})\n", relative(&opts.out_dir, &files[0]));
+        let _ = writeln!(md, "![KAN splines]({})\n", relative(out_dir, &files[0]));
         figures.extend(files);
     }
-    let markdown = out("report.md");
-    crate::atomic::write_file(&markdown, |w| Ok(w.write_all(md.as_bytes())?))?;
-    Ok(ReportOutput { markdown, figures })
+    Ok(figures)
 }
 
 /// Table 2 in both modes; every number at 4 decimals, as the JSON summary holds it rounded.

@@ -286,8 +286,32 @@ impl Summary {
     /// The plain-text table: one row per model and baseline, Table 2's
     /// columns, for both integration modes, then a verdict sentence per model.
     pub fn table(&self) -> String {
+        let mut out = self.table_header();
+        let velocity = self
+            .models
+            .iter()
+            .map(|m| &m.metrics)
+            .chain(self.baselines.iter().map(|b| &b.metrics))
+            .any(|m| m.velocity_rmse_mps.is_some());
+        for (mode, integration) in [
+            ("chained (kanodo default: windows end to start)", Integration::Chained),
+            ("overlapping (the study's sum of every window)", Integration::Overlapping),
+        ] {
+            // Writing into a String cannot fail.
+            let _ = writeln!(out, "\n{mode}");
+            out.push_str(&self.mode_table(integration, velocity));
+        }
+        let _ = writeln!(out);
+        out.push_str(&self.notes());
+        out.push_str(&self.verdicts());
+        let _ = write!(out, "{}", self.comparisons());
+        let _ = write!(out, "{}", self.fused_table());
+        out
+    }
+
+    /// The lines above the tables: the windows, the target, what the inputs read, the seeds.
+    fn table_header(&self) -> String {
         let mut out = String::new();
-        // Writing into a String cannot fail.
         let _ = writeln!(
             out,
             "{}  protocol {}  W={} at {} Hz  features {}  windows train {} / val {} / test {}",
@@ -317,86 +341,85 @@ impl Summary {
         if seeded > 1 {
             let _ = writeln!(out, "Model rows: mean ± standard deviation over {seeded} seeds.");
         }
-        let velocity = self
-            .models
-            .iter()
-            .map(|m| &m.metrics)
-            .chain(self.baselines.iter().map(|b| &b.metrics))
-            .any(|m| m.velocity_rmse_mps.is_some());
-        for (mode, integration) in [
-            ("chained (kanodo default: windows end to start)", Integration::Chained),
-            ("overlapping (the study's sum of every window)", Integration::Overlapping),
-        ] {
-            let _ = writeln!(out, "\n{mode}");
-            let chained = integration == Integration::Chained;
-            // AirIO's trajectory metrics exist for the chained trajectory only.
-            let mut header = format!(
-                "{:<16} {:>9} {:>15} {:>9} {:>9} {:>9} {:>9} {:>9}",
-                "model", "params", "dRMSE m", "dMAE m", "P50 m", "P90 m", "final m", "val MSE"
-            );
-            if chained {
-                let _ = write!(header, " {:>13} {:>13} {:>13}", "ATE m", "RTE1s m", "RTE5s m");
-                if velocity {
-                    let _ = write!(header, " {:>13}", "vel m/s");
-                }
-            }
-            let _ = writeln!(out, "{header}");
-            let rows = self
-                .models
-                .iter()
-                .map(|m| (m.name.name(), Some(m), &m.metrics))
-                .chain(self.baselines.iter().map(|b| (b.name.name(), None, &b.metrics)));
-            for (name, model, metrics) in rows {
-                let m = metrics.of(integration);
-                // A model's cells spread over its seeds; a baseline's are points.
-                let spread = |pick: MetricPick| match model {
-                    Some(model) => model.spread(pick),
-                    None => pick(metrics).map(|v| Spread { mean: v, std: 0.0 }),
-                };
-                let step = if chained {
-                    spread(|m| Some(m.chained.drmse_m))
-                } else {
-                    spread(|m| Some(m.overlapping.drmse_m))
-                };
-                let spreads = [
-                    step,
-                    spread(|m| m.chained.ate_m),
-                    spread(|m| m.chained.rte_1s_m),
-                    spread(|m| m.chained.rte_5s_m),
-                    spread(|m| m.velocity_rmse_mps),
-                ];
-                let params = model.map(|m| m.params.trainable);
-                let val = model.map(|m| m.training.best_val_mse);
-                let cell = |s: Option<Spread>, decimals| s.map_or("-".to_string(), |s| s.cell(decimals));
-                let params = params.map_or("-".to_string(), |p| p.to_string());
-                let val = val.map_or("-".to_string(), |v| format!("{v:.3}"));
-                let mut row = format!(
-                    "{:<16} {:>9} {:>15} {:>9.4} {:>9.3} {:>9.3} {:>9.3} {:>9}",
-                    name,
-                    params,
-                    cell(spreads[0], 4),
-                    m.dmae_m,
-                    m.p50_m,
-                    m.p90_m,
-                    m.final_m,
-                    val
-                );
-                if chained {
-                    let _ = write!(
-                        row,
-                        " {:>13} {:>13} {:>13}",
-                        cell(spreads[1], 3),
-                        cell(spreads[2], 3),
-                        cell(spreads[3], 3)
-                    );
-                    if velocity {
-                        let _ = write!(row, " {:>13}", cell(spreads[4], 3));
-                    }
-                }
-                let _ = writeln!(out, "{row}");
+        out
+    }
+
+    /// One integration mode's table: a header, then a row per model and baseline.
+    fn mode_table(&self, integration: Integration, velocity: bool) -> String {
+        let mut out = String::new();
+        let chained = integration == Integration::Chained;
+        // AirIO's trajectory metrics exist for the chained trajectory only.
+        let mut header = format!(
+            "{:<16} {:>9} {:>15} {:>9} {:>9} {:>9} {:>9} {:>9}",
+            "model", "params", "dRMSE m", "dMAE m", "P50 m", "P90 m", "final m", "val MSE"
+        );
+        if chained {
+            let _ = write!(header, " {:>13} {:>13} {:>13}", "ATE m", "RTE1s m", "RTE5s m");
+            if velocity {
+                let _ = write!(header, " {:>13}", "vel m/s");
             }
         }
-        let _ = writeln!(out);
+        let _ = writeln!(out, "{header}");
+        let rows = self
+            .models
+            .iter()
+            .map(|m| (m.name.name(), Some(m), &m.metrics))
+            .chain(self.baselines.iter().map(|b| (b.name.name(), None, &b.metrics)));
+        for (name, model, metrics) in rows {
+            let m = metrics.of(integration);
+            // A model's cells spread over its seeds; a baseline's are points.
+            let spread = |pick: MetricPick| match model {
+                Some(model) => model.spread(pick),
+                None => pick(metrics).map(|v| Spread { mean: v, std: 0.0 }),
+            };
+            let step = if chained {
+                spread(|m| Some(m.chained.drmse_m))
+            } else {
+                spread(|m| Some(m.overlapping.drmse_m))
+            };
+            let spreads = [
+                step,
+                spread(|m| m.chained.ate_m),
+                spread(|m| m.chained.rte_1s_m),
+                spread(|m| m.chained.rte_5s_m),
+                spread(|m| m.velocity_rmse_mps),
+            ];
+            let params = model.map(|m| m.params.trainable);
+            let val = model.map(|m| m.training.best_val_mse);
+            let cell = |s: Option<Spread>, decimals| s.map_or("-".to_string(), |s| s.cell(decimals));
+            let params = params.map_or("-".to_string(), |p| p.to_string());
+            let val = val.map_or("-".to_string(), |v| format!("{v:.3}"));
+            let mut row = format!(
+                "{:<16} {:>9} {:>15} {:>9.4} {:>9.3} {:>9.3} {:>9.3} {:>9}",
+                name,
+                params,
+                cell(spreads[0], 4),
+                m.dmae_m,
+                m.p50_m,
+                m.p90_m,
+                m.final_m,
+                val
+            );
+            if chained {
+                let _ = write!(
+                    row,
+                    " {:>13} {:>13} {:>13}",
+                    cell(spreads[1], 3),
+                    cell(spreads[2], 3),
+                    cell(spreads[3], 3)
+                );
+                if velocity {
+                    let _ = write!(row, " {:>13}", cell(spreads[4], 3));
+                }
+            }
+            let _ = writeln!(out, "{row}");
+        }
+        out
+    }
+
+    /// How each model trained, what each baseline's note says, and pykan's parameter counts.
+    fn notes(&self) -> String {
+        let mut out = String::new();
         for model in &self.models {
             let t = &model.training;
             let how = if t.trained_here { "trained here" } else { "loaded from a saved model" };
@@ -420,6 +443,12 @@ impl Summary {
                 );
             }
         }
+        out
+    }
+
+    /// Whether each model beats zero motion on both step metrics, one sentence each.
+    fn verdicts(&self) -> String {
+        let mut out = String::new();
         if let Some(zero) = self.baselines.iter().find(|b| b.name == Baseline::Zero) {
             let z = &zero.metrics.chained;
             for model in &self.models {
@@ -437,8 +466,6 @@ impl Summary {
                 );
             }
         }
-        let _ = write!(out, "{}", self.comparisons());
-        let _ = write!(out, "{}", self.fused_table());
         out
     }
 
