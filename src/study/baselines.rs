@@ -1,7 +1,7 @@
 //! The baselines every model is judged against, on the same test windows:
 //! zero motion, the training mean, dead reckoning and the ridge regression
 //! (the mean and the ridge as fitted on a recording's or a model's training
-//! windows, see [`super::prepare::fit_baselines`]).
+//! windows, see `prepare::fit_baselines`).
 
 use super::prepare::{Prediction, Prepared};
 use crate::dataset::{Scalers, SplitPrediction, SplitWindows};

@@ -3,16 +3,16 @@
 //! models before anything is written, so the commands in `pipeline` only
 //! take locks, read, call this and write.
 //!
-//! - [`prepare`]: one recording's windows, with what the metrics need;
-//! - [`baselines`]: zero motion, the training mean, dead reckoning, ridge;
-//! - [`models`]: a model trained with the protocol's settings, or loaded;
-//! - [`seeds`]: the models of every seed, and their rows' aggregate;
-//! - [`summary`]: the evaluation's summary assembled and merged with the file's;
-//! - [`splines`]: a KAN's first-layer edge functions, for the spline panel;
-//! - [`fuse`]: the error-state EKF fed each model's velocity (`--fuse ekf`);
-//! - [`ablation`]: one cell of `ablate`'s grid;
-//! - [`pooled`]: one model trained on many recordings (`train`), and folds of flights;
-//! - [`prune`]: a KAN cut to its most important inputs and retrained.
+//! - `prepare`: one recording's windows, with what the metrics need;
+//! - `baselines`: zero motion, the training mean, dead reckoning, ridge;
+//! - `models`: a model trained with the protocol's settings, or loaded;
+//! - `seeds`: the models of every seed, and their rows' aggregate;
+//! - `summary`: the evaluation's summary assembled and merged with the file's;
+//! - `splines`: a KAN's first-layer edge functions, for the spline panel;
+//! - `fuse`: the error-state EKF fed each model's velocity (`--fuse ekf`);
+//! - `ablation`: one cell of `ablate`'s grid;
+//! - `pooled`: one model trained on many recordings (`train`), and folds of flights;
+//! - `prune`: a KAN cut to its most important inputs and retrained.
 
 pub(crate) mod ablation;
 pub mod baselines;
