@@ -30,7 +30,8 @@ fn setup() -> &'static Setup {
         let v1_01 = converted_fixture(&dir, "V1_01_easy");
         let v1_02 = converted_fixture(&dir, "V1_02_medium");
         let model = dir.join("kan.json");
-        let mut args = vec!["--quiet", "train", "--model", "kan", "--max-epochs", "3", "--out", s(&model)];
+        let mut args =
+            vec!["--quiet", "train", "--model", "kan", "--max-epochs", "3", "--model-out", s(&model)];
         args.extend(BODY);
         args.push(s(&v1_02));
         ok(&args);
@@ -160,7 +161,7 @@ fn a_variance_heads_sigma_is_the_measurement_noise_unless_told_otherwise() {
     let model = setup.dir.join("kan-head.json");
     let v1_02 = setup.dir.join("V1_02_medium.mcap");
     let mut args = vec!["--quiet", "train", "--model", "kan", "--max-epochs", "3", "--variance-head"];
-    args.extend(["--out", s(&model)]);
+    args.extend(["--model-out", s(&model)]);
     args.extend(BODY);
     args.push(s(&v1_02));
     ok(&args);

@@ -1,249 +1,38 @@
-//! `kanodo prune`: a trained KAN with only its most important inputs, as
-//! pykan's `prune_input` leaves it, then retrained briefly. The inputs are
-//! ranked by pykan's attribution score (`Kan::input_scores`) on the model's
-//! training windows; the pruned network keeps the model's scalers, baselines
-//! and window settings and takes the kept feature columns only
-//! (`TrainOptions::input_columns`).
+//! `kanodo prune`: a trained KAN pruned to its most important inputs and
+//! retrained briefly (see `study::prune`), written as a new model file.
 
-use super::models::record_validation_errors;
-use super::train::{pooled_windows, training_files};
-use crate::dataset::SplitWindows;
-use crate::models::{Architecture, Kan, Model, ModelKind};
-use crate::results::input_labels;
-use crate::train::{self, Design, TrainedModel, TrainingSet};
-use anyhow::{ensure, Context, Result};
-use std::fmt::Write as _;
+use crate::results::training::PruneOutcome;
+use crate::study::prune::{prune as prune_model, KeepInputs, Pruning};
+use anyhow::Result;
 use std::path::PathBuf;
 
-/// Windows the attribution scores are computed on (evenly spaced).
-const SCORE_WINDOWS: usize = 4_000;
-
 pub struct PruneOptions {
+    /// The KAN model file to prune.
     pub model: PathBuf,
-    pub out: PathBuf,
+    /// The pruned model file to write.
+    pub model_out: PathBuf,
     /// The model's training recordings and held-out validation flights.
     pub inputs: Vec<PathBuf>,
     pub val: Vec<PathBuf>,
     /// Which inputs to keep.
     pub keep: KeepInputs,
-    /// Also prune every edge (of every layer) scored below this, as pykan's
-    /// `prune_edge(threshold)`.
+    /// Also prune every edge scored below this (`--edge-threshold`).
     pub edge_threshold: Option<f64>,
     /// Epochs of retraining after pruning (the best on validation is kept).
     pub epochs: usize,
     pub quiet: bool,
 }
 
-/// Which inputs `prune` keeps, by pykan's attribution score.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum KeepInputs {
-    /// The N highest scored.
-    Count(usize),
-    /// Those scored at least this, as pykan's `prune_input(threshold)`.
-    ScoredAbove(f64),
-}
-
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct KeptInput {
-    /// The feature column of a window.
-    pub column: usize,
-    pub label: String,
-    pub score: f64,
-}
-
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct PruneOutcome {
-    pub kept: Vec<KeptInput>,
-    pub inputs_before: usize,
-    /// Edges of every layer before pruning, and those kept.
-    pub edges_before: usize,
-    pub edges_kept: usize,
-    /// Validation MSE (standardized) of the model, of the pruned network
-    /// before retraining, and after.
-    pub val_mse_before: f64,
-    pub val_mse_pruned: f64,
-    pub val_mse_after: f64,
-    pub epochs: usize,
-    /// Whether the retrained weights were kept: they are not where
-    /// validation was better before retraining.
-    pub retraining_kept: bool,
-    pub out: PathBuf,
-}
-
-impl PruneOutcome {
-    pub fn table(&self) -> String {
-        let mut out = String::new();
-        // Writing into a String cannot fail.
-        let _ = writeln!(
-            out,
-            "kept {} of {} inputs (pykan attribution score):",
-            self.kept.len(),
-            self.inputs_before
-        );
-        for k in &self.kept {
-            let _ = writeln!(out, "  {:<24} column {:>3}  score {:.4}", k.label, k.column, k.score);
-        }
-        let _ = writeln!(out, "kept {} of {} edges", self.edges_kept, self.edges_before);
-        let _ = writeln!(
-            out,
-            "validation MSE (standardized): {:.4} before, {:.4} pruned, {:.4} after {} epochs of retraining{} -> {}",
-            self.val_mse_before,
-            self.val_mse_pruned,
-            self.val_mse_after,
-            self.epochs,
-            if self.retraining_kept { "" } else { " (undone: validation was better before it)" },
-            self.out.display()
-        );
-        out
-    }
-}
-
-/// The mean squared error of `model`'s targets on `windows`, in the
-/// target scaler's standardized units.
-fn standardized_mse(model: &mut TrainedModel, windows: &SplitWindows) -> Result<f64> {
-    let predicted = model.predict_targets(windows.features.view())?;
-    let std = &model.scalers.target.std;
-    let n = (windows.len() * std.len()).max(1) as f64;
-    let sum: f64 = ndarray::Zip::indexed(&predicted)
-        .and(&windows.target)
-        .fold(0.0, |acc, (_, c), p, t| acc + ((p - t) / std[c]).powi(2));
-    Ok(sum / n)
-}
-
 pub fn prune(opts: &PruneOptions) -> Result<PruneOutcome> {
-    let origin = opts.model.display();
-    let mut model = TrainedModel::load(&opts.model)?;
-    let Architecture::Kan(config) = model.model.architecture() else {
-        let kind = model.model.architecture().kind();
-        anyhow::bail!(
-            "{origin}: holds a {kind} model; only a {} has inputs and edges to prune",
-            ModelKind::Kan
-        );
-    };
-    ensure!(
-        !opts.inputs.is_empty(),
-        "no training recording given: prune retrains on the model's training files"
-    );
-    let inputs_before = config.width[0];
-    if let KeepInputs::Count(keep) = opts.keep {
-        ensure!(
-            keep >= 1 && keep < inputs_before,
-            "--inputs {keep}: the model has {inputs_before} inputs; keep 1 to {}",
-            inputs_before - 1
-        );
-    }
-    let input_threshold = match opts.keep {
-        KeepInputs::ScoredAbove(t) => Some(t),
-        KeepInputs::Count(_) => None,
-    };
-    for (flag, threshold) in
-        [("--input-threshold", input_threshold), ("--edge-threshold", opts.edge_threshold)]
-    {
-        if let Some(t) = threshold {
-            ensure!(
-                t.is_finite() && t > 0.0,
-                "{flag} {t}: a threshold is a score > 0 (pykan's defaults: 1e-2 for inputs, 3e-2 for edges)"
-            );
-        }
-    }
-    let (_, parts) = training_files(&opts.inputs, &opts.val, &model.dataset)?;
-    let (train_windows, val_windows) = pooled_windows(&parts)?;
-    // The network as it runs (f32), and in f64 for its scores.
-    let tensors = model.model.tensors();
-    let mut kan = Kan::<f32>::new(config.clone(), 0)?;
-    kan.load_tensors(&tensors).with_context(|| format!("{origin}: reading the KAN's weights"))?;
-    let mut scorer = Kan::<f64>::new(config, 0)?;
-    scorer.load_tensors(&tensors)?;
-
-    // Scores on evenly spaced training windows, as the network sees them.
-    let columns: Vec<usize> =
-        model.training.input_columns.clone().unwrap_or_else(|| (0..inputs_before).collect());
-    let step = (train_windows.len() / SCORE_WINDOWS).max(1);
-    let x = model.scalers.feature.transform(train_windows.features.slice(ndarray::s![..;step, ..]));
-    let attribution = scorer.attribution(train::network_columns(x, Some(&columns)).view());
-    let scores = &attribution.inputs;
-    let mut order: Vec<usize> = (0..scores.len()).collect();
-    order.sort_by(|a, b| scores[*b].total_cmp(&scores[*a]).then(a.cmp(b)));
-    let mut keep: Vec<usize> = match opts.keep {
-        KeepInputs::Count(n) => order[..n].to_vec(),
-        KeepInputs::ScoredAbove(t) => order.iter().copied().filter(|&i| scores[i] >= t).collect(),
-    };
-    ensure!(
-        !keep.is_empty(),
-        "--input-threshold: no input scores that much (the highest scores {:.4})",
-        scores[order[0]]
-    );
-    keep.sort_unstable();
-    let (edges_before, _) = kan.edge_counts();
-    let mut network = kan.keep_inputs(&keep)?;
-    if let Some(threshold) = opts.edge_threshold {
-        // The kept inputs' first-layer edge scores, and every later layer's.
-        let mut edge_scores = attribution.edges.clone();
-        edge_scores[0] = edge_scores[0].select(ndarray::Axis(0), &keep);
-        network.prune_edges(&edge_scores, threshold)?;
-    }
-    let (_, edges_kept) = network.edge_counts();
-
-    let val_mse_before = standardized_mse(&mut model, &val_windows)?;
-    let mut training = model.training.clone();
-    training.input_columns = Some(keep.iter().map(|&k| columns[k]).collect());
-    training.max_epochs = opts.epochs;
-    let mut pruned = TrainedModel {
-        model: Box::new(network),
-        scalers: model.scalers.clone(),
-        dataset: model.dataset.clone(),
-        training,
-        report: model.report.clone(),
-        baselines: model.baselines.clone(),
-    };
-    let val_mse_pruned = standardized_mse(&mut pruned, &val_windows)?;
-    let base = match pruned.training.design {
-        Design::Direct => None,
-        Design::LinearResidual => pruned.baselines.as_ref().map(|b| &b.linear),
-    };
-    let data = TrainingSet {
-        train: &train_windows,
-        val: &val_windows,
-        scalers: &model.scalers,
-        window: model.dataset.window,
-        base,
-    };
-    let bar = crate::progress::EpochBar::new("pruned kan", opts.quiet);
-    let options = pruned.training.clone();
-    let untrained = pruned.model.tensors();
-    let mut report = train::train(pruned.model.as_mut(), data, &options, &mut |p| bar.show(p))?;
-    crate::interrupt::check()?;
-    let mut val_mse_after = standardized_mse(&mut pruned, &val_windows)?;
-    // Epoch 0 is a candidate too: retraining that makes validation worse is undone.
-    let retraining_kept = val_mse_after <= val_mse_pruned;
-    if !retraining_kept {
-        pruned.model.load_tensors(&untrained)?;
-        val_mse_after = standardized_mse(&mut pruned, &val_windows)?;
-    }
-    report.training_gyro_bias = model.report.training_gyro_bias;
-    pruned.report = report;
-    record_validation_errors(&mut pruned, &val_windows)?;
-    pruned.save(&opts.out)?;
-
-    let labels = input_labels(model.dataset.features, model.dataset.window);
-    let kept = keep
-        .iter()
-        .map(|&k| KeptInput {
-            column: columns[k],
-            label: labels.get(columns[k]).map(|l| l.to_string()).unwrap_or_default(),
-            score: scores[k],
-        })
-        .collect();
-    Ok(PruneOutcome {
-        kept,
-        inputs_before,
-        edges_before,
-        edges_kept,
-        val_mse_before,
-        val_mse_pruned,
-        val_mse_after,
-        epochs: pruned.report.epochs_run,
-        retraining_kept,
-        out: opts.out.clone(),
-    })
+    let (pruned, outcome) = prune_model(&Pruning {
+        model: &opts.model,
+        inputs: &opts.inputs,
+        val: &opts.val,
+        keep: opts.keep,
+        edge_threshold: opts.edge_threshold,
+        epochs: opts.epochs,
+        quiet: opts.quiet,
+    })?;
+    pruned.save(&opts.model_out)?;
+    Ok(outcome)
 }
