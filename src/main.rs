@@ -271,6 +271,24 @@ struct PruneArgs {
     wait: WaitArgs,
 }
 
+impl PruneArgs {
+    fn options(self, quiet: bool) -> PruneOptions {
+        PruneOptions {
+            model: self.model,
+            model_out: self.model_out,
+            inputs: self.files,
+            val: self.val,
+            keep: match self.input_threshold {
+                Some(score) => KeepInputs::ScoredAbove(score),
+                None => KeepInputs::Count(self.inputs),
+            },
+            edge_threshold: self.edge_threshold,
+            epochs: self.epochs,
+            quiet,
+        }
+    }
+}
+
 #[derive(clap::Args)]
 struct EvaluateArgs {
     /// A file written by `kanodo convert`, or any MCAP with an IMU and a ground-truth pose
@@ -449,19 +467,7 @@ fn run(cli: Cli, matches: &clap::ArgMatches) -> anyhow::Result<()> {
         Command::Train(args) => run_train(args, matches, cli.quiet)?,
         Command::Ablate(args) => run_ablate(args, matches, cli.quiet)?,
         Command::Prune(args) => {
-            let opts = PruneOptions {
-                model: args.model.clone(),
-                model_out: args.model_out.clone(),
-                inputs: args.files.clone(),
-                val: args.val.clone(),
-                keep: match args.input_threshold {
-                    Some(score) => KeepInputs::ScoredAbove(score),
-                    None => KeepInputs::Count(args.inputs),
-                },
-                edge_threshold: args.edge_threshold,
-                epochs: args.epochs,
-                quiet: cli.quiet,
-            };
+            let opts = args.options(cli.quiet);
             emit(&prune(&opts)?.table(&opts.model_out))?;
         }
         Command::Crosseval(args) => {
