@@ -61,12 +61,16 @@ fn save(figure: &impl Figure, stem: &Path) -> Result<[PathBuf; 2]> {
         figure.draw(&root).with_context(|| format!("drawing {}", png.display()))?;
         root.present().map_err(plot_err).with_context(|| format!("drawing {}", png.display()))?;
     }
-    // The encoder and settings plotters' own file target uses (image's PNG
-    // defaults), so the figures keep their bytes.
+    // The png crate's default (balanced) compression and adaptive filter, as
+    // image's PNG encoder set them when plotters' file target wrote these.
     atomic::write_file(&png, |w| {
-        use image::ImageEncoder as _;
-        let encoder = image::codecs::png::PngEncoder::new(w);
-        Ok(encoder.write_image(&rgb, width, height, image::ColorType::Rgb8)?)
+        let mut encoder = png::Encoder::new(w, width, height);
+        encoder.set_color(png::ColorType::Rgb);
+        encoder.set_depth(png::BitDepth::Eight);
+        encoder.set_compression(png::Compression::Balanced);
+        let mut writer = encoder.write_header()?;
+        writer.write_image_data(&rgb)?;
+        Ok(writer.finish()?)
     })?;
     Ok([svg, png])
 }
