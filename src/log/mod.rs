@@ -26,6 +26,7 @@
 //! integer nanosecond timestamp.
 
 mod annotate;
+mod decompress;
 mod foreign;
 mod info;
 mod json;

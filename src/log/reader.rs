@@ -2,6 +2,7 @@
 //! the wanted channels, through positioned reads of the file (no mapping, so
 //! a file truncated by another process is an error, not a SIGBUS).
 
+use super::decompress::{Lz4Chunks, ZstdChunks};
 use super::schemas::{pose_parts, xyzw_to_wxyz, RosFloat64MultiArray, RosImu};
 use super::{topics, IMAGE_TOPIC_SUFFIX, RECORDING_METADATA};
 use crate::recording::{GroundTruthSample, ImuSample};
@@ -161,6 +162,8 @@ impl McapFile {
         let mut reader = IndexedReader::new_with_options(&self.summary, options)
             .map_err(one_line)
             .with_context(|| format!("indexing the chunks of {}", self.path.display()))?;
+        reader.add_decompressor(ZstdChunks::default()).map_err(one_line)?;
+        reader.add_decompressor(Lz4Chunks::default()).map_err(one_line)?;
         let mut buffer = Vec::new();
         let mut chunks_read = 0;
         while let Some(event) = reader.next_event() {
@@ -493,6 +496,8 @@ pub fn validate(path: &Path) -> Result<()> {
         .with_validate_summary_section_crc(true)
         .with_check_finishes_after_end_magic(true);
     let mut reader = LinearReader::new_with_options(options);
+    reader.add_decompressor(ZstdChunks::default()).map_err(one_line)?;
+    reader.add_decompressor(Lz4Chunks::default()).map_err(one_line)?;
     let mut footer_seen = false;
     while let Some(event) = reader.next_event() {
         match event.map_err(one_line).with_context(|| format!("{} fails validation", path.display()))? {
@@ -602,24 +607,16 @@ mod tests {
 
     #[test]
     fn lz4_chunks_of_another_writer_are_read() {
-        // Files other tools wrote (ROS 2, Foxglove) may hold lz4 chunks, which
-        // only mcap's `lz4` feature decompresses.
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("lz4.mcap");
-        let options = mcap::WriteOptions::new().compression(Some(mcap::Compression::Lz4));
-        let mut writer =
-            options.create(std::io::BufWriter::new(std::fs::File::create(&path).unwrap())).unwrap();
-        let schema =
-            writer.add_schema("std_msgs/msg/Float64MultiArray", "ros2msg", b"float64[] data").unwrap();
-        let channel = writer.add_channel(schema, "/series", "cdr", &BTreeMap::new()).unwrap();
-        let message = super::super::schemas::float64_array(vec![1.5, -2.0]).unwrap();
-        let data = cdr::serialize::<_, _, cdr::CdrLe>(&message, cdr::Infinite).unwrap();
-        let header = MessageHeader { channel_id: channel, sequence: 0, log_time: 5, publish_time: 5 };
-        writer.write_to_known_channel(&header, &data).unwrap();
-        writer.finish().unwrap();
-        drop(writer);
+        // Files other tools wrote (ROS 2, Foxglove) may hold lz4 chunks. This
+        // one's chunk is a liblz4 frame of two linked blocks, written by the
+        // `mcap` Python package (scripts/lz4_fixture.py).
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/lz4/series.mcap");
+        let file = McapFile::open(&path).unwrap();
+        assert!(file.summary.chunk_indexes.iter().all(|chunk| chunk.compression == "lz4"));
         let series = read_series_of(&path, &["/series"]).unwrap();
-        assert_eq!(series["/series"], vec![(5, vec![1.5, -2.0])]);
+        let expected: Vec<_> = (0..1200).map(|i| (5 + i as i64, vec![i as f64, -2.0])).collect();
+        assert_eq!(series["/series"], expected);
+        validate(&path).unwrap();
     }
 
     #[test]
