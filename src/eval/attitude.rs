@@ -2,7 +2,8 @@
 //! people read it: roll and pitch (the tilt, observable through gravity) and
 //! yaw (unobservable from an IMU and a body velocity, so it drifts).
 
-use anyhow::{ensure, Result};
+use super::LineFit;
+use anyhow::{ensure, Context, Result};
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -75,14 +76,11 @@ pub fn attitude_metrics(t_ns: &[i64], errors: &[[f64; 2]]) -> Result<AttitudeMet
         unwrapped.push(e[1] + offset);
     }
     let minutes: Vec<f64> = t_ns.iter().map(|&t| (t - t_ns[0]) as f64 / 60e9).collect();
-    let (mean_t, mean_y) = (minutes.iter().sum::<f64>() / n, unwrapped.iter().sum::<f64>() / n);
-    let covariance: f64 = minutes.iter().zip(&unwrapped).map(|(t, y)| (t - mean_t) * (y - mean_y)).sum();
-    let spread: f64 = minutes.iter().map(|t| (t - mean_t).powi(2)).sum();
-    ensure!(spread > 0.0, "attitude errors all at one time");
+    let drift = LineFit::of(&minutes, &unwrapped).context("attitude errors all at one time")?;
     Ok(AttitudeMetrics {
         roll_pitch_rmse_deg: rms(|e| e[0]),
         yaw_rmse_deg: rms(|e| e[1]),
-        yaw_drift_deg_per_min: covariance / spread,
+        yaw_drift_deg_per_min: drift.slope,
     })
 }
 

@@ -647,16 +647,14 @@ impl<F: Real> Kan<F> {
         let mut layer = first.clone();
         layer.inputs = keep.len();
         layer.knots = first.knots.select(ndarray::Axis(0), keep);
-        let edges = |v: &[F], per_edge: usize| -> Vec<F> {
-            keep.iter()
-                .flat_map(|&i| v[i * outputs * per_edge..(i + 1) * outputs * per_edge].iter().copied())
-                .collect()
-        };
-        layer.coef = edges(&first.coef, nb);
-        layer.scale_base = edges(&first.scale_base, 1);
-        layer.scale_sp = edges(&first.scale_sp, 1);
-        layer.kept =
-            keep.iter().flat_map(|&i| first.kept[i * outputs..(i + 1) * outputs].iter().copied()).collect();
+        /// The kept inputs' runs of `per_input` values, in `keep`'s order.
+        fn of_inputs<T: Copy>(v: &[T], keep: &[usize], per_input: usize) -> Vec<T> {
+            keep.iter().flat_map(|&i| v[i * per_input..(i + 1) * per_input].iter().copied()).collect()
+        }
+        layer.coef = of_inputs(&first.coef, keep, outputs * nb);
+        layer.scale_base = of_inputs(&first.scale_base, keep, outputs);
+        layer.scale_sp = of_inputs(&first.scale_sp, keep, outputs);
+        layer.kept = of_inputs(&first.kept, keep, outputs);
         layer.grad_coef = vec![F::zero(); layer.coef.len()];
         layer.grad_scale_base = vec![F::zero(); layer.scale_base.len()];
         layer.grad_scale_sp = vec![F::zero(); layer.scale_sp.len()];
@@ -674,8 +672,8 @@ impl<F: Real> Kan<F> {
 
     /// Prunes every edge whose score (`Kan::attribution`'s, per layer,
     /// (inputs, outputs)) is below `threshold`, as pykan's `prune_edge`
-    /// does; returns how many edges are kept.
-    pub fn prune_edges(&mut self, scores: &[Array2<f64>], threshold: f64) -> Result<usize> {
+    /// does ([`Kan::edge_counts`] then says how many are kept).
+    pub fn prune_edges(&mut self, scores: &[Array2<f64>], threshold: f64) -> Result<()> {
         ensure!(
             scores.len() == self.layers.len(),
             "{} layers of edge scores for {} layers",
@@ -696,7 +694,7 @@ impl<F: Real> Kan<F> {
                 }
             }
         }
-        Ok(self.layers.iter().map(KanLayer::kept_edges).sum())
+        Ok(())
     }
 
     /// Edges in all layers, and how many of them are kept.
@@ -1159,8 +1157,9 @@ mod tests {
             all[all.len() / 2]
         };
         let before = kan.trainable_parameters();
-        let kept = kan.prune_edges(&attribution.edges, threshold).unwrap();
-        assert_eq!(kan.edge_counts(), (20, kept));
+        kan.prune_edges(&attribution.edges, threshold).unwrap();
+        let (edges, kept) = kan.edge_counts();
+        assert_eq!(edges, 20);
         assert!(kept > 0 && kept < 20, "{kept}");
         assert_eq!(kan.trainable_parameters(), before / 20 * kept);
         let pruned: Vec<(usize, usize, usize)> = attribution

@@ -57,20 +57,18 @@ pub(crate) fn spline_panel(model: &mut TrainedModel, prepared: &Prepared) -> Res
         .into_iter()
         .enumerate()
         .map(|(i, label)| {
-            // Mean |phi| of each edge over the sampled windows.
-            let edge_importance = (0..outputs)
+            // Mean |phi| of each edge over the sampled windows; the node's
+            // importance is their sum.
+            let edge_importance: Vec<f64> = (0..outputs)
                 .map(|o| {
                     activations.slice(ndarray::s![.., i, o]).iter().map(|v| v.abs()).sum::<f64>()
                         / sampled.nrows() as f64
                 })
                 .collect();
-            // Mean |phi| over the sampled windows, summed over the node's edges.
-            let importance = activations.slice(ndarray::s![.., i, ..]).iter().map(|v| v.abs()).sum::<f64>()
-                / sampled.nrows() as f64;
             SplineInput {
                 input: i,
                 label,
-                importance,
+                importance: edge_importance.iter().sum(),
                 edge_importance,
                 edges: (0..outputs).map(|o| curves.slice(ndarray::s![i, o, ..]).to_vec()).collect(),
             }
