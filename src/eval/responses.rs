@@ -46,7 +46,7 @@ pub fn input_responses(
         ensure!(column < rows.ncols(), "feature column {column} of rows with {} columns", rows.ncols());
         let mut values = rows.column(column).to_vec();
         values.sort_by(f64::total_cmp);
-        let [lo, hi] = SWEEP_QUANTILES.map(|q| quantile(&values, q));
+        let [lo, hi] = SWEEP_QUANTILES.map(|q| super::percentile_of_sorted(&values, q));
         let x: Vec<f64> =
             (0..RESPONSE_POINTS).map(|n| lo + (hi - lo) * n as f64 / (RESPONSE_POINTS - 1) as f64).collect();
         let mut sweep = Array2::from_shape_fn((RESPONSE_POINTS, rows.ncols()), |(_, c)| mean[c]);
@@ -63,12 +63,6 @@ pub fn input_responses(
         responses.push(InputResponse { column, x, targets });
     }
     Ok(responses)
-}
-
-/// The q-quantile of sorted `values` (nearest rank).
-fn quantile(sorted: &[f64], q: f64) -> f64 {
-    let at = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[at]
 }
 
 /// A straight line fitted by least squares.

@@ -111,21 +111,18 @@ impl SplinePanel {
     }
 
     fn write_edges(&self, md: &mut String) {
-        let mut edges: Vec<(usize, usize, f64)> = self
+        let total: usize = self.inputs.iter().map(|i| i.edge_importance.len()).sum();
+        // Each kept edge with its simplest form, fitted once.
+        let mut edges: Vec<(usize, usize, f64, Option<PolynomialFit>)> = self
             .inputs
             .iter()
             .enumerate()
             .flat_map(|(i, input)| input.edge_importance.iter().enumerate().map(move |(o, &m)| (i, o, m)))
+            .filter(|e| e.2 > 0.0)
+            .map(|(i, o, m)| (i, o, m, PolynomialFit::simplest(&self.x, &self.inputs[i].edges[o])))
             .collect();
-        let total = edges.len();
-        edges.retain(|e| e.2 > 0.0);
         edges.sort_by(|a, b| b.2.total_cmp(&a.2));
-        let simple = edges
-            .iter()
-            .filter(|&&(i, o, _)| {
-                PolynomialFit::simplest(&self.x, &self.inputs[i].edges[o]).is_some_and(|f| f.is_simple())
-            })
-            .count();
+        let simple = edges.iter().filter(|e| e.3.as_ref().is_some_and(PolynomialFit::is_simple)).count();
         // Writing into a String cannot fail.
         let _ = writeln!(
             md,
@@ -139,14 +136,14 @@ impl SplinePanel {
             edges.len().min(EDGES_SHOWN),
         );
         let _ = writeln!(md, "| edge | mean abs φ | form | R² |\n|---|---|---|---|");
-        for &(i, o, importance) in edges.iter().take(EDGES_SHOWN) {
-            let (form, r2) = match PolynomialFit::simplest(&self.x, &self.inputs[i].edges[o]) {
+        for (i, o, importance, fit) in edges.iter().take(EDGES_SHOWN) {
+            let (form, r2) = match fit {
                 Some(fit) if fit.is_simple() => (fit.formula(), fit.r2),
                 Some(fit) => ("not a simple form".to_string(), fit.r2),
                 None => ("-".to_string(), f64::NAN),
             };
             let _ =
-                writeln!(md, "| {} → node {o} | {importance:.3} | {form} | {r2:.3} |", self.inputs[i].label);
+                writeln!(md, "| {} → node {o} | {importance:.3} | {form} | {r2:.3} |", self.inputs[*i].label);
         }
         md.push('\n');
     }
