@@ -59,6 +59,20 @@ fn train_quickly(kind: &str, out: &Path, file: &Path) {
     ok(&args);
 }
 
+/// Evaluates the body-history KAN file `model` on all of `file`; its summary.
+fn evaluated_with(model: &Path, file: &Path) -> Value {
+    let mut args =
+        vec!["evaluate", s(file), "--weights", s(model), "--split", "all", "--model", "kan", "--quiet"];
+    args.extend(BODY);
+    ok(&args);
+    common::summary_json(file)
+}
+
+/// The kan row of a summary.
+fn kan_row(summary: &Value) -> &Value {
+    summary["models"].as_array().unwrap().iter().find(|m| m["name"] == "kan").expect("a kan row")
+}
+
 #[test]
 fn train_on_many_files_fits_one_scaler_on_the_training_files_only_then_tests_zero_shot() {
     let dir = tempfile::tempdir().unwrap();
@@ -410,12 +424,8 @@ fn a_variance_head_gives_each_velocity_a_calibrated_sigma_channel_and_a_coverage
     let scale = numbers(&file["report"]["val_sigma_scale"]);
     assert!(scale.len() == 3 && scale.iter().all(|k| k.is_finite() && *k > 0.0), "{scale:?}");
 
-    let mut args =
-        vec!["evaluate", s(&b), "--weights", s(&model), "--split", "all", "--model", "kan", "--quiet"];
-    args.extend(BODY);
-    ok(&args);
-    let summary: Value = serde_json::from_str(&ok(&["summary", s(&b), "--json"])).unwrap();
-    let kan = summary["models"].as_array().unwrap().iter().find(|m| m["name"] == "kan").unwrap();
+    let summary = evaluated_with(&model, &b);
+    let kan = kan_row(&summary);
     let within = numbers(&kan["metrics"]["velocity_within_1sigma"]);
     assert!(within.len() == 3 && within.iter().all(|w| (0.0..=1.0).contains(w)), "{within:?}");
     // The channel holds one 1σ per test window and axis, and the figure is
@@ -485,12 +495,8 @@ fn prune_keeps_the_highest_scored_inputs_retrains_and_the_pruned_file_evaluates(
     let original = json(&model);
     assert_eq!(file["feature_scaler"], original["feature_scaler"]);
     assert_eq!(file["baselines"], original["baselines"]);
-    let mut args =
-        vec!["evaluate", s(&b), "--weights", s(&pruned), "--split", "all", "--model", "kan", "--quiet"];
-    args.extend(BODY);
-    ok(&args);
-    let summary: Value = serde_json::from_str(&ok(&["summary", s(&b), "--json"])).unwrap();
-    let kan = summary["models"].as_array().unwrap().iter().find(|m| m["name"] == "kan").unwrap();
+    let summary = evaluated_with(&pruned, &b);
+    let kan = kan_row(&summary);
     assert!(kan["metrics"]["chained"]["rte_5s_m"].as_f64().unwrap() > 0.0);
     // The report shows the 8 inputs' edges with their forms, each input's
     // effect, and the drag the ground truth shows beside the model's.
