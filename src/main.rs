@@ -19,7 +19,7 @@ use kanodo::protocol::{ProtocolArgs, Requested, Setting};
 use kanodo::results::evaluated_summary;
 use kanodo::study::fuse::{self, FuseOptions};
 use kanodo::study::models::ModelSource;
-use kanodo::study::prune::KeepInputs;
+use kanodo::study::prune::{KeepInputs, Pruning};
 use std::io::Write as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -273,9 +273,8 @@ struct PruneArgs {
 
 impl PruneArgs {
     fn options(self, quiet: bool) -> PruneOptions {
-        PruneOptions {
+        let pruning = Pruning {
             model: self.model,
-            model_out: self.model_out,
             inputs: self.files,
             val: self.val,
             keep: match self.input_threshold {
@@ -285,7 +284,8 @@ impl PruneArgs {
             edge_threshold: self.edge_threshold,
             epochs: self.epochs,
             quiet,
-        }
+        };
+        PruneOptions { pruning, model_out: self.model_out }
     }
 }
 

@@ -14,7 +14,7 @@ use crate::results::input_labels;
 use crate::results::training::{KeptInput, PruneOutcome};
 use crate::train::{self, Design, TrainedModel, TrainingSet};
 use anyhow::{ensure, Context, Result};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// Windows the attribution scores are computed on (evenly spaced).
 const SCORE_WINDOWS: usize = 4_000;
@@ -41,12 +41,12 @@ pub enum KeepInputs {
 }
 
 /// What to prune and how long to retrain.
-pub struct Pruning<'a> {
+pub struct Pruning {
     /// The KAN model file.
-    pub model: &'a Path,
+    pub model: PathBuf,
     /// The model's training recordings and held-out validation flights.
-    pub inputs: &'a [PathBuf],
-    pub val: &'a [PathBuf],
+    pub inputs: Vec<PathBuf>,
+    pub val: Vec<PathBuf>,
     /// Which inputs to keep.
     pub keep: KeepInputs,
     /// Also prune every edge (of every layer) scored below this, as pykan's
@@ -60,7 +60,7 @@ pub struct Pruning<'a> {
 /// The pruned and retrained KAN, and what pruning it measured.
 pub fn prune(opts: &Pruning) -> Result<(TrainedModel, PruneOutcome)> {
     let origin = opts.model.display();
-    let mut model = TrainedModel::load(opts.model)?;
+    let mut model = TrainedModel::load(&opts.model)?;
     let Architecture::Kan(config) = model.model.architecture() else {
         let kind = model.model.architecture().kind();
         anyhow::bail!(
@@ -74,7 +74,7 @@ pub fn prune(opts: &Pruning) -> Result<(TrainedModel, PruneOutcome)> {
     );
     let inputs_before = config.width[0];
     check_thresholds(opts, inputs_before)?;
-    let (_, parts) = training_files(opts.inputs, opts.val, &model.dataset)?;
+    let (_, parts) = training_files(&opts.inputs, &opts.val, &model.dataset)?;
     let (train_windows, val_windows) = pooled_windows(&parts)?;
     // The network as it runs (f32), and in f64 for its scores.
     let tensors = model.model.tensors();
