@@ -4,25 +4,29 @@
 //! incoming edges (pykan's node/subnode scale and bias are fixed at 1 and 0
 //! and not trainable, so they are left out; no other biases are added).
 //!
-//! A layer is two dense matrix products, as efficient-kan writes it: per
-//! batch, each input's silu and its G + k bases go into one feature row
-//! `phi` (batch, inputs * (1 + G + k)), evaluated once (only the 4 bases
-//! non-zero on x's knot span are computed, each one cubic in u = x - t_span),
-//! and the weights are packed once per pass into `W` (inputs * (1 + G + k),
-//! outputs): w_b, then w_s * c_m. The forward pass is `phi W`; the backward
-//! pass is `phi^T dy` (the gradients of w_b, w_s and c read off it) and,
-//! where the input gradient is wanted, `dy W^T`. The products run in
-//! ndarray's `general_mat_mul` (matrixmultiply, single-threaded: it is built
-//! without its threading feature), so their sums never depend on the number
-//! of threads; only filling `phi` for large batches runs on rayon, row by row,
-//! which has no sums to reorder. The fill is compiled for AVX2 where the CPU
-//! has it (same operations in the same order, so the same bits as the
-//! portable build; Rust never fuses a multiply and an add).
+//! A layer is the product of a batch's features and the packed weights, as
+//! efficient-kan writes it, but only over the features that are not zero:
+//! of an input's 1 + G + k features (silu, then the G + k bases) at most 5
+//! are non-zero at x, silu and the 4 bases of x's knot span (each one cubic
+//! in u = x - t_span). So each (sample, input) is evaluated once into those
+//! 5 values, and the weights are packed once per pass (w_b, then w_s * c_m;
+//! each input's rows padded with zero rows around the bases, so a span's 4
+//! bases always meet 4 consecutive rows, and each row padded to whole SIMD
+//! lanes). The forward pass adds, per sample, feature times row into the
+//! node sums; the backward pass adds, per sample in order, feature times the
+//! nodes' gradient into each row's gradient (whence those of w_b, w_s and c)
+//! and, where the input gradient is wanted, takes each row's dot product
+//! with it. Against the dense products (`phi W`, `phi^T dy`, `dy W^T`) this
+//! does 5 / (1 + G + k) of the arithmetic, with no zeros written or read.
+//! Only large (evaluation) batches run on rayon, sample by sample, which has
+//! no sums to reorder; training batches run on the calling thread, so no
+//! sum depends on the number of threads. Both passes are compiled for AVX2
+//! where the CPU has it (same operations in the same order, so the same bits
+//! as the portable build; Rust never fuses a multiply and an add).
 
 use super::{kan_sparsity, load_tensor, Architecture, Mode, Model, NamedTensor, Parameter, Real};
 use anyhow::{ensure, Result};
 use nalgebra::{Matrix4, Vector4};
-use ndarray::linalg::general_mat_mul;
 use ndarray::{Array2, ArrayView2};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -31,7 +35,7 @@ use serde::{Deserialize, Serialize};
 
 /// Cubic splines only: the kernels are written for k + 1 = 4 bases per span.
 pub const SPLINE_ORDER: usize = 3;
-/// Samples per parallel work unit when filling `phi`.
+/// Samples per parallel work unit of a forward pass.
 const CHUNK: usize = 32;
 /// Basis evaluations per pass (batch x inputs) below which `phi` is filled
 /// on the calling thread (the threshold of the earlier lane kernels, kept:
@@ -44,6 +48,9 @@ const PARALLEL_MIN_EVALUATIONS: usize = 131_072;
 const POWERS: usize = 4;
 /// Cubic bases non-zero on one span.
 const SPAN_BASES: usize = SPLINE_ORDER + 1;
+/// f32 lanes of an AVX2 register: rows of `KanLayer::packed` are padded to
+/// a multiple, so that every row operation is whole vectors.
+const LANES: usize = 8;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct KanConfig {
@@ -96,14 +103,47 @@ impl Default for KanConfig {
     }
 }
 
-/// What the forward pass keeps per (sample, input) for the input gradient.
+/// What the forward pass keeps per (sample, input) for the backward pass:
+/// the edge input's non-zero features.
 #[derive(Debug, Clone, Copy, Default)]
-struct InputCache<F> {
+struct EdgeInput<F> {
     /// Knot span of x; `n_knots - 1` (an all-zero span) outside the knots.
-    span: usize,
+    span: u32,
     /// x - t_span.
     u: F,
+    silu: F,
     dsilu: F,
+    /// The span's 4 cubics at x, B_{span-3+q} for q = 0..4 (those whose
+    /// index is not one of the G + k meet zero rows of `packed`).
+    basis: [F; SPAN_BASES],
+}
+
+/// Evenly spaced knots t_j = t_0 + j h: on every span the 4 non-zero bases
+/// are the same 4 cubics of f = (x - t_j) / h, so they need no table.
+#[derive(Debug, Clone, Copy)]
+struct UniformGrid<F> {
+    first: F,
+    spacing: F,
+    inverse_spacing: F,
+    /// Knot intervals, G + 2k, as F: x is inside the knots where
+    /// 0 <= (x - t_0) / h < intervals.
+    intervals: F,
+}
+
+impl<F: Real> UniformGrid<F> {
+    /// The grid of `knots` when every spacing is within 1e-5 of their mean
+    /// (relative: f32 rounding of pykan's grid leaves about 1e-7).
+    fn of(knots: &[F]) -> Option<UniformGrid<F>> {
+        let t: Vec<f64> = knots.iter().map(|&k| k.to_f64()).collect();
+        let intervals = t.len() - 1;
+        let spacing = (t[intervals] - t[0]) / intervals as f64;
+        t.windows(2).all(|w| ((w[1] - w[0]) - spacing).abs() <= 1e-5 * spacing).then(|| UniformGrid {
+            first: knots[0],
+            spacing: F::from_f64(spacing),
+            inverse_spacing: F::from_f64(1.0 / spacing),
+            intervals: F::from_f64(intervals as f64),
+        })
+    }
 }
 
 /// One KAN layer with `inputs x outputs` edges.
@@ -131,13 +171,20 @@ pub struct KanLayer<F> {
     basis_poly: Vec<[[F; SPAN_BASES]; POWERS]>,
     /// Per input: first knot and 1 / mean knot spacing, to find spans fast.
     span_guess: Vec<(F, F)>,
-    /// W: per input, row 0 = w_b, row 1 + m = w_s * c_m; (features, outputs).
-    packed: Array2<F>,
-    /// The last forward's feature rows (batch, inputs * (1 + G + k)).
-    phi: Array2<F>,
+    /// Per input: its grid when the knots are evenly spaced (pykan's, unless
+    /// a model file brings others), which `evaluate_lanes` computes in SIMD.
+    uniform: Vec<Option<UniformGrid<F>>>,
+    /// The weights each edge input's features meet, (inputs, rows_per_input,
+    /// vectors): per input row 0 = w_b, row 1 + k + m = w_s * c_m, and zero
+    /// rows around the bases (see `rows_per_input`); each row the outputs in
+    /// `vectors` SIMD vectors, padded with zeros.
+    packed: Vec<[F; LANES]>,
+    /// The backward pass's gradient of `packed`, kept to reuse its allocation.
+    dpacked: Vec<[F; LANES]>,
     /// The last forward's input, for the sparsity penalty's input scale.
     input: Array2<F>,
-    cache: Vec<InputCache<F>>,
+    /// The last forward's features, (batch, inputs).
+    cache: Vec<EdgeInput<F>>,
 }
 
 impl<F: Real> KanLayer<F> {
@@ -170,8 +217,9 @@ impl<F: Real> KanLayer<F> {
             grad_scale_sp: vec![F::zero(); inputs * outputs],
             basis_poly: Vec::new(),
             span_guess: Vec::new(),
-            packed: Array2::zeros((inputs * (1 + n_basis), outputs)),
-            phi: Array2::zeros((0, inputs * (1 + n_basis))),
+            uniform: Vec::new(),
+            packed: Vec::new(),
+            dpacked: Vec::new(),
             input: Array2::zeros((0, inputs)),
             cache: Vec::new(),
         };
@@ -192,9 +240,23 @@ impl<F: Real> KanLayer<F> {
         self.n_knots()
     }
 
-    /// Features per input in `phi` and rows per input in `packed`: silu, then the bases.
-    fn per_input(&self) -> usize {
-        1 + self.n_basis()
+    /// Rows of `packed` per input: w_b, k zero rows, the G + k bases' and
+    /// k + 1 zero rows, so that the q-th basis of span j meets row 1 + j + q
+    /// on every span, the outside one included, with no branch to drop the
+    /// bases beyond the ends (they meet zeros).
+    fn rows_per_input(&self) -> usize {
+        1 + SPLINE_ORDER + self.n_basis() + SPAN_BASES
+    }
+
+    /// SIMD vectors of `LANES` outputs in a row of `packed`.
+    fn vectors(&self) -> usize {
+        self.outputs.div_ceil(LANES)
+    }
+
+    /// Input i's rows of `packed`.
+    fn weights(&self, i: usize) -> &[[F; LANES]] {
+        let block = self.rows_per_input() * self.vectors();
+        &self.packed[i * block..(i + 1) * block]
     }
 
     /// Computes `basis_poly` from `knots`: the 4 bases of each span are
@@ -208,6 +270,7 @@ impl<F: Real> KanLayer<F> {
             .into_iter()
             .map(|t| (t[0], F::from_f64((nk - 1) as f64) / (t[nk - 1] - t[0])))
             .collect();
+        self.uniform = self.knots.rows().into_iter().map(|t| UniformGrid::of(t.as_slice()?)).collect();
         for t in self.knots.rows() {
             let t: Vec<f64> = t.iter().map(|&k| Real::to_f64(k)).collect();
             for j in 0..nk - 1 {
@@ -233,23 +296,27 @@ impl<F: Real> KanLayer<F> {
 
     /// Writes w_b and w_s * c into `packed`, one multiply per weight.
     fn pack_weights(&mut self) {
-        let (nb, per_input) = (self.n_basis(), self.per_input());
-        for i in 0..self.inputs {
+        let (nb, vectors) = (self.n_basis(), self.vectors());
+        let block = self.rows_per_input() * vectors;
+        self.packed.clear();
+        self.packed.resize(self.inputs * block, [F::zero(); LANES]);
+        for (i, rows) in self.packed.chunks_mut(block).enumerate() {
             for o in 0..self.outputs {
                 let edge = i * self.outputs + o;
-                self.packed[[i * per_input, o]] = self.scale_base[edge];
+                let (v, lane) = (o / LANES, o % LANES);
+                rows[v][lane] = self.scale_base[edge];
                 let w_s = self.scale_sp[edge];
                 for m in 0..nb {
-                    self.packed[[i * per_input + 1 + m, o]] = w_s * self.coef[edge * nb + m];
+                    rows[(1 + SPLINE_ORDER + m) * vectors + v][lane] = w_s * self.coef[edge * nb + m];
                 }
             }
         }
     }
 
-    /// Knot span, u, silu, dsilu and the span's 4 bases of input i at x.
+    /// Knot span, u, silu, dsilu and the span's 4 bases of input i at x,
+    /// given x's sigmoid.
     #[inline(always)]
-    fn evaluate(&self, i: usize, x: F) -> (InputCache<F>, F, [F; SPAN_BASES]) {
-        let sig = F::one() / (F::one() + (-x).exp());
+    fn evaluate(&self, i: usize, x: F, sigmoid: F) -> EdgeInput<F> {
         let nk = self.n_knots();
         let t = &self.knots.as_slice().expect("knots are kept in standard layout")[i * nk..(i + 1) * nk];
         // Outside [t_0, t_last) every basis is zero (pykan's half-open
@@ -275,26 +342,63 @@ impl<F: Real> KanLayer<F> {
         // The outside span's polynomials are zero, so are its bases.
         let p = &self.basis_poly[i * self.spans() + span];
         let basis = std::array::from_fn(|q| p[0][q] + u * (p[1][q] + u * (p[2][q] + u * p[3][q])));
-        let dsilu = sig * (F::one() + x * (F::one() - sig));
-        (InputCache { span, u, dsilu }, x * sig, basis)
+        let dsilu = sigmoid * (F::one() + x * (F::one() - sigmoid));
+        // At most G + 2k + 1 spans: far below u32::MAX.
+        EdgeInput { span: span as u32, u, silu: x * sigmoid, dsilu, basis }
+    }
+
+    /// `evaluate` of `LANES` samples of input i at once. On a uniform grid
+    /// in plain arithmetic over the lanes, which compiles to SIMD: the span
+    /// from (x - t_0) / h, and the uniform cubic B-spline's 4 pieces in its
+    /// fraction f (within rounding of the table's cubics in u = f h); on
+    /// other grids sample by sample.
+    #[inline(always)]
+    fn evaluate_lanes(&self, i: usize, x: &[F; LANES]) -> [EdgeInput<F>; LANES] {
+        let Some(grid) = self.uniform[i] else {
+            return std::array::from_fn(|l| self.evaluate(i, x[l], x[l].sigmoid()));
+        };
+        let (zero, one, sixth) = (F::zero(), F::one(), F::from_f64(1.0 / 6.0));
+        let (three, four, six) = (F::from_f64(3.0), F::from_f64(4.0), F::from_f64(6.0));
+        let outside = (self.n_knots() - 1) as u32;
+        let mut out = [EdgeInput::default(); LANES];
+        for (e, &x) in out.iter_mut().zip(x) {
+            let sigmoid = x.sigmoid();
+            let t = (x - grid.first) * grid.inverse_spacing;
+            // Outside [t_0, t_last) every basis is zero; NaN lands here too.
+            let inside = t >= zero && t < grid.intervals;
+            let whole = t.floor();
+            let f = if inside { t - whole } else { zero };
+            let g = one - f;
+            let f2 = f * f;
+            let f3 = f2 * f;
+            let basis = [
+                g * g * g * sixth,
+                (three * f3 - six * f2 + four) * sixth,
+                (three * (f2 - f3) + three * f + one) * sixth,
+                f3 * sixth,
+            ];
+            *e = EdgeInput {
+                // 0 <= whole < G + 2k inside.
+                span: if inside { whole.small_index() } else { outside },
+                u: f * grid.spacing,
+                silu: x * sigmoid,
+                dsilu: sigmoid * (one + x * (one - sigmoid)),
+                basis: if inside { basis } else { [zero; SPAN_BASES] },
+            };
+        }
+        out
     }
 
     /// d B_{span-3+q} / dx at the cached point, q = 0..4.
     #[inline(always)]
-    fn basis_slopes(&self, i: usize, c: &InputCache<F>) -> [F; SPAN_BASES] {
-        let p = &self.basis_poly[i * self.spans() + c.span];
+    fn basis_slopes(&self, i: usize, c: &EdgeInput<F>) -> [F; SPAN_BASES] {
+        let p = &self.basis_poly[i * self.spans() + c.span as usize];
         let (two, three) = (F::from_f64(2.0), F::from_f64(3.0));
         std::array::from_fn(|q| p[1][q] + c.u * (two * p[2][q] + three * c.u * p[3][q]))
     }
 
-    /// Basis index m of the q-th basis on `span`, when it is one of the G + k.
-    #[inline(always)]
-    fn basis_index(&self, span: usize, q: usize) -> Option<usize> {
-        (span + q).checked_sub(SPLINE_ORDER).filter(|&m| m < self.n_basis())
-    }
-
-    /// The forward pass: `phi` filled (compiled for AVX2 where the CPU has
-    /// it, the same bits as the portable build), then `phi W`.
+    /// The forward pass, compiled for AVX2 where the CPU has it (the same
+    /// bits as the portable build).
     fn forward(&mut self, x: ArrayView2<F>) -> Array2<F> {
         #[cfg(target_arch = "x86_64")]
         if std::is_x86_feature_detected!("avx2") {
@@ -314,56 +418,99 @@ impl<F: Real> KanLayer<F> {
     fn forward_portable(&mut self, x: ArrayView2<F>) -> Array2<F> {
         assert_eq!(x.ncols(), self.inputs, "KAN layer input width");
         self.pack_weights();
-        let (batch, inputs, features) = (x.nrows(), self.inputs, self.packed.nrows());
+        let x = x.as_standard_layout();
+        let xs = x.as_slice().expect("as_standard_layout gives standard layout");
+        let (batch, inputs, outputs) = (x.nrows(), self.inputs, self.outputs);
         let mut cache = std::mem::take(&mut self.cache);
         cache.clear();
-        cache.resize(batch * inputs, InputCache::default());
-        let mut phi = std::mem::take(&mut self.phi);
-        if phi.dim() == (batch, features) {
-            phi.fill(F::zero());
-        } else {
-            phi = Array2::zeros((batch, features));
+        cache.resize(batch * inputs, EdgeInput::default());
+        let mut out = Array2::zeros((batch, outputs));
+        let sums = out.as_slice_mut().expect("created in standard layout");
+        match self.vectors() {
+            1 => self.forward_batch(OneVector, xs, sums, &mut cache),
+            n => self.forward_batch(Vectors(n), xs, sums, &mut cache),
         }
-        let rows = phi.as_slice_mut().expect("phi is created in standard layout");
-        let this = &*self;
-        if worth_parallel(batch, inputs) {
-            rows.par_chunks_mut(CHUNK * features)
-                .zip(cache.par_chunks_mut(CHUNK * inputs))
-                .enumerate()
-                .for_each(|(chunk, (rows, cache))| this.fill_features(x, chunk * CHUNK, rows, cache));
-        } else {
-            this.fill_features(x, 0, rows, &mut cache);
-        }
-        let mut out = Array2::zeros((batch, self.outputs));
-        general_mat_mul(F::one(), &phi, &self.packed, F::zero(), &mut out);
-        self.phi = phi;
         self.cache = cache;
-        self.input.clone_from(&x.to_owned());
+        self.input = x.into_owned();
         out
     }
 
-    /// Input `i`'s columns of `phi` (batch, 1 + G + k) and rows of `W`
-    /// (1 + G + k, outputs): its edges are their product.
-    fn blocks(&self, i: usize) -> (ArrayView2<'_, F>, ArrayView2<'_, F>) {
-        let block = i * self.per_input()..(i + 1) * self.per_input();
-        (self.phi.slice(ndarray::s![.., block.clone()]), self.packed.slice(ndarray::s![block, ..]))
+    /// `forward_rows` over the batch: on rayon in chunks of samples where
+    /// that pays, else on the calling thread.
+    #[inline(always)]
+    fn forward_batch<R: RowVectors>(&self, row: R, x: &[F], sums: &mut [F], cache: &mut [EdgeInput<F>]) {
+        let (inputs, outputs) = (self.inputs, self.outputs);
+        if worth_parallel(x.len() / inputs, inputs) {
+            x.par_chunks(CHUNK * inputs)
+                .zip(sums.par_chunks_mut(CHUNK * outputs))
+                .zip(cache.par_chunks_mut(CHUNK * inputs))
+                .for_each(|((x, sums), cache)| self.forward_rows(row, x, sums, cache));
+        } else {
+            self.forward_rows(row, x, sums, cache);
+        }
+    }
+
+    /// Samples `x` (rows of `inputs`) through the layer: each edge input's
+    /// features into `cache`, input by input and `LANES` samples at a time
+    /// (`evaluate_lanes`), then each node's sum of its edges, w_b silu plus
+    /// the span's 4 bases times their rows of `packed`, into `sums`. The 5
+    /// terms go into 5 accumulators (5 sum chains through the inputs, not one
+    /// chain through memory: that was 2.5 times slower), added at the end.
+    #[inline(always)]
+    fn forward_rows<R: RowVectors>(&self, row: R, x: &[F], sums: &mut [F], cache: &mut [EdgeInput<F>]) {
+        let (inputs, n) = (self.inputs, row.count());
+        let block = self.rows_per_input() * n;
+        let batch = x.len() / inputs;
+        // Input by input: x's columns, each padded to whole lanes (reading
+        // 8 values gathered just before as one vector stalled the load).
+        let padded = batch.div_ceil(LANES) * LANES;
+        let mut columns = vec![F::zero(); inputs * padded];
+        for (s, row) in x.chunks_exact(inputs).enumerate() {
+            for (i, &x) in row.iter().enumerate() {
+                columns[i * padded + s] = x;
+            }
+        }
+        for (i, column) in columns.chunks_exact(padded).enumerate() {
+            for (first, xs) in column.chunks_exact(LANES).enumerate().map(|(k, xs)| (k * LANES, xs)) {
+                let xs = xs.try_into().expect("chunks of LANES");
+                let lanes = LANES.min(batch - first);
+                for (l, e) in self.evaluate_lanes(i, xs).into_iter().take(lanes).enumerate() {
+                    cache[(first + l) * inputs + i] = e;
+                }
+            }
+        }
+        for (sums, cache) in sums.chunks_mut(self.outputs).zip(cache.chunks(inputs)) {
+            for (v, sums) in sums.chunks_mut(LANES).enumerate().take(n) {
+                let mut terms = [[F::zero(); LANES]; 1 + SPAN_BASES];
+                for (w, e) in self.packed.chunks_exact(block).zip(cache) {
+                    let first = (1 + e.span as usize) * n + v;
+                    add_scaled(&mut terms[0], e.silu, &w[v]);
+                    for q in 0..SPAN_BASES {
+                        add_scaled(&mut terms[1 + q], e.basis[q], &w[first + q * n]);
+                    }
+                }
+                let [a, b, c, d, e] = terms;
+                for (lane, sum) in sums.iter_mut().enumerate() {
+                    *sum = ((a[lane] + b[lane]) + (c[lane] + d[lane])) + e[lane];
+                }
+            }
+        }
     }
 
     /// Each edge's output on the last forward's batch, (batch, inputs,
-    /// outputs): per input, its block of `phi` times its block of `W`.
+    /// outputs), from the cached features and `packed`.
     fn last_edge_outputs(&self) -> ndarray::Array3<F> {
-        let mut edges = ndarray::Array3::zeros((self.phi.nrows(), self.inputs, self.outputs));
-        for i in 0..self.inputs {
-            let (features, weights) = self.blocks(i);
-            general_mat_mul(
-                F::one(),
-                &features,
-                &weights,
-                F::zero(),
-                &mut edges.slice_mut(ndarray::s![.., i, ..]),
-            );
-        }
-        edges
+        let (inputs, vectors) = (self.inputs, self.vectors());
+        ndarray::Array3::from_shape_fn((self.input.nrows(), inputs, self.outputs), |(s, i, o)| {
+            let e = &self.cache[s * inputs + i];
+            let w = self.weights(i);
+            let (v, lane) = (o / LANES, o % LANES);
+            let first = (1 + e.span as usize) * vectors + v;
+            e.basis
+                .iter()
+                .enumerate()
+                .fold(e.silu * w[v][lane], |sum, (q, &b)| sum + b * w[first + q * vectors][lane])
+        })
     }
 
     /// pykan's sparsity penalty of the last forward's batch (see `kan_sparsity`).
@@ -371,100 +518,139 @@ impl<F: Real> KanLayer<F> {
         kan_sparsity::penalty(self.input.view(), &self.last_edge_outputs())
     }
 
-    /// Feature rows of samples `first..` of x: per input silu at column 0
-    /// and the span's bases at 1 + m (the rest stays zero), and the caches.
-    #[inline(always)]
-    fn fill_features(&self, x: ArrayView2<F>, first: usize, rows: &mut [F], cache: &mut [InputCache<F>]) {
-        let (inputs, per_input) = (self.inputs, self.per_input());
-        for (s, (row, cache)) in rows.chunks_mut(inputs * per_input).zip(cache.chunks_mut(inputs)).enumerate()
-        {
-            for (i, ((features, slot), &xi)) in
-                row.chunks_mut(per_input).zip(cache.iter_mut()).zip(x.row(first + s).iter()).enumerate()
-            {
-                let (c, silu, basis) = self.evaluate(i, xi);
-                features[0] = silu;
-                // Bases span-3 ..= span, all of them among the G + k on inner spans.
-                match features.get_mut(c.span.wrapping_sub(2)..c.span + 2) {
-                    Some(inner) if c.span >= SPLINE_ORDER => inner.copy_from_slice(&basis),
-                    _ => {
-                        for (q, b) in basis.into_iter().enumerate() {
-                            if let Some(m) = self.basis_index(c.span, q) {
-                                features[1 + m] = b;
-                            }
-                        }
-                    }
-                }
-                *slot = c;
-            }
+    /// The backward pass, compiled for AVX2 where the CPU has it (the same
+    /// bits as the portable build).
+    fn backward(&mut self, dy: ArrayView2<F>, want_input_grad: bool, sparsity: F) -> Option<Array2<F>> {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, checked just above.
+            return unsafe { self.backward_avx2(dy, want_input_grad, sparsity) };
         }
+        self.backward_portable(dy, want_input_grad, sparsity)
     }
 
-    /// `phi^T dy` gives the gradients of the packed weights, hence of w_b,
-    /// w_s and c; `dy W^T` the gradient of each feature, hence of the input.
-    /// With `sparsity` λ > 0 the gradient of λ times the layer's penalty on
-    /// this batch is added: through each edge's output into `W` and the
-    /// features, and through the input's std into the input gradient.
-    fn backward(&mut self, dy: ArrayView2<F>, want_input_grad: bool, sparsity: F) -> Option<Array2<F>> {
-        let (batch, inputs, per_input) = (dy.nrows(), self.inputs, self.per_input());
-        assert_eq!(self.phi.nrows(), batch, "backward without a matching forward");
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn backward_avx2(
+        &mut self,
+        dy: ArrayView2<F>,
+        want_input_grad: bool,
+        sparsity: F,
+    ) -> Option<Array2<F>> {
+        self.backward_portable(dy, want_input_grad, sparsity)
+    }
+
+    /// Per sample and edge input, in sample order (so no sum depends on the
+    /// thread count): the gradient g of its edges' outputs (the nodes'
+    /// gradient, plus with `sparsity` λ > 0 λ times the penalty's) is added
+    /// to its 5 rows of `packed`'s gradient, feature times g, and, where the
+    /// input gradient is wanted, each feature's gradient g . row goes
+    /// through dsilu and the bases' slopes into the input's. The penalty's
+    /// gradient through the input's std is added last.
+    #[inline(always)]
+    fn backward_portable(
+        &mut self,
+        dy: ArrayView2<F>,
+        want_input_grad: bool,
+        sparsity: F,
+    ) -> Option<Array2<F>> {
+        let (batch, inputs) = (dy.nrows(), self.inputs);
+        assert_eq!(self.cache.len(), batch * inputs, "backward without a matching forward");
         let penalty = (sparsity > F::zero()).then(|| self.penalty());
-        let mut dpacked = Array2::zeros(self.packed.raw_dim());
-        general_mat_mul(F::one(), &self.phi.t(), &dy, F::zero(), &mut dpacked);
-        if let Some(p) = &penalty {
-            // Per input: d/dW_i of λ penalty = λ phi_i^T d_edge_i.
-            for i in 0..inputs {
-                let (features, _) = self.blocks(i);
-                let d_edge = p.d_edge.slice(ndarray::s![.., i, ..]);
-                let mut block = dpacked.slice_mut(ndarray::s![i * per_input..(i + 1) * per_input, ..]);
-                general_mat_mul(sparsity, &features.t(), &d_edge, F::one(), &mut block);
-            }
+        let mut dpacked = std::mem::take(&mut self.dpacked);
+        dpacked.clear();
+        dpacked.resize(self.packed.len(), [F::zero(); LANES]);
+        let mut dx = vec![F::zero(); if want_input_grad { batch * inputs } else { 0 }];
+        let edge_gradient = penalty.as_ref().map(|p| (sparsity, &p.d_edge));
+        match self.vectors() {
+            1 => self.backward_rows(OneVector, dy, edge_gradient, &mut dpacked, &mut dx),
+            n => self.backward_rows(Vectors(n), dy, edge_gradient, &mut dpacked, &mut dx),
         }
         self.add_parameter_gradients(&dpacked);
+        self.dpacked = dpacked;
         self.hold_pruned_edges();
         if !want_input_grad {
             return None;
         }
-        let mut dphi = Array2::zeros(self.phi.raw_dim());
-        general_mat_mul(F::one(), &dy, &self.packed.t(), F::zero(), &mut dphi);
-        if let Some(p) = &penalty {
-            // Per input: d/dphi_i of λ penalty = λ d_edge_i W_i^T.
-            for i in 0..inputs {
-                let (_, weights) = self.blocks(i);
-                let d_edge = p.d_edge.slice(ndarray::s![.., i, ..]);
-                let mut block = dphi.slice_mut(ndarray::s![.., i * per_input..(i + 1) * per_input]);
-                general_mat_mul(sparsity, &d_edge, &weights.t(), F::one(), &mut block);
-            }
-        }
-        let mut dx = Array2::zeros((batch, inputs));
-        for ((mut dx, features), cache) in
-            dx.rows_mut().into_iter().zip(dphi.rows()).zip(self.cache.chunks(inputs))
-        {
-            for (i, (d, c)) in dx.iter_mut().zip(cache).enumerate() {
-                *d = c.dsilu * features[i * per_input];
-                for (q, slope) in self.basis_slopes(i, c).into_iter().enumerate() {
-                    if let Some(m) = self.basis_index(c.span, q) {
-                        *d += slope * features[i * per_input + 1 + m];
-                    }
-                }
-            }
-        }
+        let mut dx = Array2::from_shape_vec((batch, inputs), dx).expect("batch x inputs gradients");
         if let Some(p) = &penalty {
             dx.scaled_add(sparsity, &p.d_input);
         }
         Some(dx)
     }
 
+    /// Sample by sample in order (so no sum depends on the thread count),
+    /// each edge input's gradient g of its edges' outputs: the nodes' `dy`,
+    /// plus λ times the penalty's `d_edge` where `edge_gradient` is (λ,
+    /// d_edge). Feature times g is added to its 5 rows of `dpacked`; where
+    /// `dx` is not empty, g . (dsilu w_b + sum_q slope_q row_q) is the
+    /// input's gradient (the rows combined vector by vector, then one dot
+    /// product: 5 dot products chained lane by lane were a third of the pass).
+    #[inline(always)]
+    fn backward_rows<R: RowVectors>(
+        &self,
+        row: R,
+        dy: ArrayView2<F>,
+        edge_gradient: Option<(F, &ndarray::Array3<F>)>,
+        dpacked: &mut [[F; LANES]],
+        dx: &mut [F],
+    ) {
+        let (inputs, outputs, n) = (self.inputs, self.outputs, row.count());
+        let block = self.rows_per_input() * n;
+        let mut g = vec![[F::zero(); LANES]; n];
+        let fill = |g: &mut [[F; LANES]], s: usize, i: usize| {
+            for o in 0..outputs {
+                let d_edge = edge_gradient.map_or(F::zero(), |(sparsity, d)| sparsity * d[[s, i, o]]);
+                g[o / LANES][o % LANES] = dy[[s, o]] + d_edge;
+            }
+        };
+        for (s, cache) in self.cache.chunks_exact(inputs).enumerate() {
+            if edge_gradient.is_none() {
+                fill(&mut g, s, 0);
+            }
+            for (i, ((e, w), d)) in cache
+                .iter()
+                .zip(self.packed.chunks_exact(block))
+                .zip(dpacked.chunks_exact_mut(block))
+                .enumerate()
+            {
+                if edge_gradient.is_some() {
+                    fill(&mut g, s, i);
+                }
+                let first = (1 + e.span as usize) * n;
+                for (v, g) in g.iter().enumerate() {
+                    add_scaled(&mut d[v], e.silu, g);
+                    for q in 0..SPAN_BASES {
+                        add_scaled(&mut d[first + q * n + v], e.basis[q], g);
+                    }
+                }
+                if let Some(dx) = dx.get_mut(s * inputs + i) {
+                    let slopes = self.basis_slopes(i, e);
+                    *dx = g.iter().enumerate().fold(F::zero(), |sum, (v, g)| {
+                        let mut combined = [F::zero(); LANES];
+                        add_scaled(&mut combined, e.dsilu, &w[v]);
+                        for q in 0..SPAN_BASES {
+                            add_scaled(&mut combined, slopes[q], &w[first + q * n + v]);
+                        }
+                        sum + lane_sum(mul_lanes(g, &combined))
+                    });
+                }
+            }
+        }
+    }
+
     /// Chain rule from the packed weights to w_b, w_s and c.
-    fn add_parameter_gradients(&mut self, dpacked: &Array2<F>) {
-        let (nb, per_input) = (self.n_basis(), self.per_input());
-        for i in 0..self.inputs {
+    fn add_parameter_gradients(&mut self, dpacked: &[[F; LANES]]) {
+        let (nb, vectors) = (self.n_basis(), self.vectors());
+        for (i, d) in dpacked.chunks(self.rows_per_input() * vectors).enumerate() {
             for o in 0..self.outputs {
                 let edge = i * self.outputs + o;
-                self.grad_scale_base[edge] += dpacked[[i * per_input, o]];
+                let (v, lane) = (o / LANES, o % LANES);
+                self.grad_scale_base[edge] += d[v][lane];
                 let w_s = self.scale_sp[edge];
                 let mut d_scale_sp = F::zero();
                 for m in 0..nb {
-                    let d = dpacked[[i * per_input + 1 + m, o]];
+                    let d = d[(1 + SPLINE_ORDER + m) * vectors + v][lane];
                     self.grad_coef[edge * nb + m] += w_s * d;
                     d_scale_sp += self.coef[edge * nb + m] * d;
                 }
@@ -567,10 +753,68 @@ fn span_bases(t: &[f64], j: usize, x: f64) -> [f64; 4] {
     n
 }
 
-/// Whether filling a layer's `phi` is big enough to pay for handing chunks
-/// to rayon (the small inner layers are not); the rows are the same either way.
+/// Whether a layer's forward pass is big enough to pay for handing chunks
+/// of samples to rayon (the small inner layers are not); each sample's
+/// sums are the same either way.
 fn worth_parallel(batch: usize, inputs: usize) -> bool {
     batch > CHUNK && batch * inputs >= PARALLEL_MIN_EVALUATIONS
+}
+
+/// acc += a * row, lane by lane: one vector multiply and add.
+#[inline(always)]
+fn add_scaled<F: Real>(acc: &mut [F; LANES], a: F, row: &[F; LANES]) {
+    // Through locals, which the compiler knows do not overlap (through the
+    // references it kept 8 scalar multiplies and adds).
+    let (mut sum, w) = (*acc, *row);
+    for (sum, w) in sum.iter_mut().zip(w) {
+        *sum += a * w;
+    }
+    *acc = sum;
+}
+
+/// How many SIMD vectors of `LANES` outputs a row of `packed` holds: a
+/// type, so that layers of at most `LANES` outputs (all of the study's)
+/// run kernels whose loops over a row's vectors compile away (as a number
+/// known only at run time, those loops and their bounds took most of the
+/// instructions of a pass).
+trait RowVectors: Copy + Send + Sync {
+    fn count(self) -> usize;
+}
+
+/// A row of one vector: `outputs <= LANES`.
+#[derive(Clone, Copy)]
+struct OneVector;
+
+impl RowVectors for OneVector {
+    #[inline(always)]
+    fn count(self) -> usize {
+        1
+    }
+}
+
+/// A row of any number of vectors.
+#[derive(Clone, Copy)]
+struct Vectors(usize);
+
+impl RowVectors for Vectors {
+    #[inline(always)]
+    fn count(self) -> usize {
+        self.0
+    }
+}
+
+/// a * b, lane by lane.
+#[inline(always)]
+fn mul_lanes<F: Real>(a: &[F; LANES], b: &[F; LANES]) -> [F; LANES] {
+    std::array::from_fn(|l| a[l] * b[l])
+}
+
+/// The sum of a vector's lanes, pairwise in a fixed order (3 dependent
+/// adds, not 7).
+#[inline(always)]
+fn lane_sum<F: Real>(v: [F; LANES]) -> F {
+    let quad: [F; 4] = std::array::from_fn(|l| v[l] + v[l + 4]);
+    (quad[0] + quad[2]) + (quad[1] + quad[3])
 }
 
 /// The KAN model: layers applied in sequence, node sums passed on as they are.
@@ -658,8 +902,6 @@ impl<F: Real> Kan<F> {
         layer.grad_coef = vec![F::zero(); layer.coef.len()];
         layer.grad_scale_base = vec![F::zero(); layer.scale_base.len()];
         layer.grad_scale_sp = vec![F::zero(); layer.scale_sp.len()];
-        layer.packed = Array2::zeros((keep.len() * (1 + nb), outputs));
-        layer.phi = Array2::zeros((0, keep.len() * (1 + nb)));
         layer.input = Array2::zeros((0, keep.len()));
         layer.cache.clear();
         layer.derive_basis_polynomials();
@@ -956,16 +1198,25 @@ mod tests {
         kan
     }
 
+    /// Both ways of evaluating the bases: input 0's grid is uniform (the
+    /// closed-form pieces, in lanes), input 1's is not (the span table).
     #[test]
     fn span_polynomials_and_derivatives_match_the_full_recursion() {
         let kan = small_kan();
         let layer = &kan.layers[0];
+        assert!(layer.uniform[0].is_some() && layer.uniform[1].is_none());
         for input in [0, 1] {
             let t: Vec<f64> = layer.knots.row(input).to_vec();
             for step in 0..400 {
                 let x = -3.2 + step as f64 * 0.016;
                 let full = cox_de_boor(&t, x);
-                let (c, _, basis) = layer.evaluate(input, x);
+                let lanes = layer.evaluate_lanes(input, &std::array::from_fn(|l| x + l as f64 * 1e-3));
+                let c = lanes[0];
+                let basis = c.basis;
+                let sigmoid = 1.0 / (1.0 + (-x).exp());
+                let inside = (c.span as usize) < t.len() - 1;
+                assert!((c.silu - x * sigmoid).abs() < 1e-15);
+                assert!(!inside || (c.u - (x - t[c.span as usize])).abs() < 1e-12, "u at {x}");
                 let slopes = layer.basis_slopes(input, &c);
                 let mut value = vec![0.0; full.len()];
                 let mut slope = vec![0.0; full.len()];

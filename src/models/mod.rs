@@ -28,6 +28,14 @@ pub use mlp::{Mlp, MlpConfig};
 pub trait Real: ndarray::NdFloat + num_traits::Float + Default + Send + Sync {
     fn from_f64(v: f64) -> Self;
     fn to_f64(self) -> f64;
+    /// The logistic sigmoid 1 / (1 + e^-x). The KAN's silu branch takes one
+    /// per edge input, so f32 (training) computes it in plain arithmetic that
+    /// a loop over a slice turns into SIMD (`exp_f32`); f64 (the reference
+    /// fixture, finite differences, reports) keeps libm's exp.
+    fn sigmoid(self) -> Self;
+    /// A whole number 0 <= self < 2^23 as u32, vectorizable for f32 (see
+    /// `small_integer_bits`).
+    fn small_index(self) -> u32;
 }
 
 impl Real for f32 {
@@ -36,6 +44,14 @@ impl Real for f32 {
     }
     fn to_f64(self) -> f64 {
         f64::from(self)
+    }
+    #[inline(always)]
+    fn sigmoid(self) -> Self {
+        1.0 / (1.0 + exp_f32(-self))
+    }
+    #[inline(always)]
+    fn small_index(self) -> u32 {
+        small_integer_bits(self)
     }
 }
 
@@ -46,6 +62,44 @@ impl Real for f64 {
     fn to_f64(self) -> f64 {
         self
     }
+    #[inline(always)]
+    fn sigmoid(self) -> Self {
+        1.0 / (1.0 + (-self).exp())
+    }
+    #[inline(always)]
+    fn small_index(self) -> u32 {
+        self as u32
+    }
+}
+
+/// e^x in f32 without a libm call or a branch, so that loops over slices
+/// vectorize: Cephes' `expf` (x = n ln 2 + r with |r| <= ln 2 / 2, ln 2 in
+/// two parts, a degree-7 polynomial for e^r, 2^n built in the exponent
+/// bits), within 2 ulp of the exact value for x in [-87, 88]; x is clamped
+/// to that range (e^-87 = 1.6e-38 and e^88 = 1.7e38 stay normal, and
+/// 2^n with -125 <= n <= 127 is a normal power of two); NaN stays NaN.
+#[inline(always)]
+pub(crate) fn exp_f32(x: f32) -> f32 {
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    let x = x.clamp(-87.0, 88.0);
+    let n = (x * std::f32::consts::LOG2_E + 0.5).floor();
+    let r = x - n * LN2_HI - n * LN2_LO;
+    let p = ((((1.987_569_1e-4 * r + 1.398_2e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
+        + 1.666_666_5e-1)
+        * r
+        + 5.000_000_1e-1;
+    let e_r = p * r * r + r + 1.0;
+    e_r * f32::from_bits(small_integer_bits(n + 127.0) << 23)
+}
+
+/// The integer n (0 <= n < 2^23, held exactly in an f32) as u32, in float
+/// and bit operations: n + 2^23 has n as its mantissa bits. `as u32` would
+/// be right too, but its saturating conversion kept 8 scalar instructions
+/// where this compiles to vector ones.
+#[inline(always)]
+pub(crate) fn small_integer_bits(n: f32) -> u32 {
+    (n + 8_388_608.0).to_bits() & 0x007f_ffff
 }
 
 /// Training mode uses batch statistics and dropout; evaluation uses running
@@ -368,6 +422,26 @@ pub(crate) mod gradcheck {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `exp_f32` against f64's exp over its whole range, and at the clamp.
+    #[test]
+    fn exp_f32_is_within_two_ulp_of_the_exact_value() {
+        let mut worst_ulps: f64 = 0.0;
+        for k in 0..=1_750_000 {
+            let x = -87.0 + k as f32 * 1e-4;
+            let exact = f64::from(x).exp();
+            let ulp = f64::from(f32::EPSILON) * exact;
+            worst_ulps = worst_ulps.max((f64::from(exp_f32(x)) - exact).abs() / ulp);
+        }
+        assert!(worst_ulps <= 2.0, "{worst_ulps} ulp");
+        assert_eq!(exp_f32(-1000.0), exp_f32(-87.0));
+        assert!(exp_f32(1000.0).is_finite() && exp_f32(f32::NAN).is_nan());
+        assert!((f32::sigmoid(0.0) - 0.5).abs() < 1e-7 && f32::sigmoid(-200.0) >= 0.0);
+        for n in [0u32, 1, 11, 254, (1 << 23) - 1] {
+            assert_eq!((n as f32).small_index(), n);
+            assert_eq!((n as f64).small_index(), n);
+        }
+    }
 
     /// The means' gradient is that of their squared error alone (the
     /// likelihood sees them detached) and the log-variances' that of the
