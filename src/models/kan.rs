@@ -298,8 +298,10 @@ impl<F: Real> KanLayer<F> {
     fn pack_weights(&mut self) {
         let (nb, vectors) = (self.n_basis(), self.vectors());
         let block = self.rows_per_input() * vectors;
-        self.packed.clear();
-        self.packed.resize(self.inputs * block, [F::zero(); LANES]);
+        // Only the weights' places are written: the padding stays zero.
+        if self.packed.len() != self.inputs * block {
+            self.packed = vec![[F::zero(); LANES]; self.inputs * block];
+        }
         for (i, rows) in self.packed.chunks_mut(block).enumerate() {
             for o in 0..self.outputs {
                 let edge = i * self.outputs + o;
@@ -626,14 +628,16 @@ impl<F: Real> KanLayer<F> {
                 }
                 if let Some(dx) = dx.get_mut(s * inputs + i) {
                     let slopes = self.basis_slopes(i, e);
-                    *dx = g.iter().enumerate().fold(F::zero(), |sum, (v, g)| {
+                    let mut sum = F::zero();
+                    for (v, g) in g.iter().enumerate() {
                         let mut combined = [F::zero(); LANES];
                         add_scaled(&mut combined, e.dsilu, &w[v]);
                         for q in 0..SPAN_BASES {
                             add_scaled(&mut combined, slopes[q], &w[first + q * n + v]);
                         }
-                        sum + lane_sum(mul_lanes(g, &combined))
-                    });
+                        sum += lane_sum(mul_lanes(g, &combined));
+                    }
+                    *dx = sum;
                 }
             }
         }
