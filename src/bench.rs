@@ -129,9 +129,78 @@ pub struct BenchReport {
     /// The KAN-fused error-state EKF over a whole bundled sequence, against the 1 s goal.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub filter: Option<crate::study::fuse::FilterBench>,
+    /// The epoch goals this run measured, met or missed (`BenchReport::speed_goals`).
+    #[serde(default)]
+    pub goals: Vec<GoalRow>,
+}
+
+/// The batch size the epoch goals are stated at.
+const GOAL_BATCH: usize = 64;
+
+/// The epoch speed goals (issue 17), each a ratio taken within one run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SpeedGoal {
+    /// pykan's epoch / kanodo's KAN epoch at batch 64: at least 40.
+    KanEpochVsPykan,
+    /// PyTorch's epoch / kanodo's MLP epoch at batch 64: at least 5.
+    MlpEpochVsPytorch,
+    /// The KAN epoch's FLOP rate / the reference product's: at least 0.3.
+    KanFlopFraction,
+}
+
+impl SpeedGoal {
+    fn target(self) -> f64 {
+        match self {
+            SpeedGoal::KanEpochVsPykan => 40.0,
+            SpeedGoal::MlpEpochVsPytorch => 5.0,
+            SpeedGoal::KanFlopFraction => 0.3,
+        }
+    }
+
+    fn describe(self) -> &'static str {
+        match self {
+            SpeedGoal::KanEpochVsPykan => "KAN epoch at batch 64, times faster than pykan's",
+            SpeedGoal::MlpEpochVsPytorch => "MLP epoch at batch 64, times faster than PyTorch's",
+            SpeedGoal::KanFlopFraction => "KAN epoch's share of the reference FLOP rate",
+        }
+    }
+}
+
+/// One goal as measured: `measured / target` says by how much it is met
+/// (>= 1) or missed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GoalRow {
+    pub goal: SpeedGoal,
+    pub measured: f64,
+    pub target: f64,
+    pub met: bool,
+}
+
+impl GoalRow {
+    fn new(goal: SpeedGoal, measured: f64) -> GoalRow {
+        GoalRow { goal, measured, target: goal.target(), met: measured >= goal.target() }
+    }
 }
 
 impl BenchReport {
+    /// The goals this report has the figures for: the FLOP share always,
+    /// the ratios where the reference ran at batch 64.
+    pub fn speed_goals(&self) -> Vec<GoalRow> {
+        let ratio = |name: &str| {
+            self.speedups().into_iter().find(|(n, b, _)| n == name && *b == GOAL_BATCH).map(|(_, _, r)| r)
+        };
+        let mut goals = Vec::new();
+        if let Some(r) = ratio("kan") {
+            goals.push(GoalRow::new(SpeedGoal::KanEpochVsPykan, r));
+        }
+        if let Some(r) = ratio("mlp") {
+            goals.push(GoalRow::new(SpeedGoal::MlpEpochVsPytorch, r));
+        }
+        goals.push(GoalRow::new(SpeedGoal::KanFlopFraction, self.arithmetic.fraction));
+        goals
+    }
+
     /// Reference seconds / kanodo seconds for each configuration both ran.
     pub fn speedups(&self) -> Vec<(String, usize, f64)> {
         self.models
@@ -175,6 +244,17 @@ impl fmt::Display for BenchReport {
             a.reference_gflops,
             n = a.reference_size
         )?;
+        for g in &self.goals {
+            let verdict = if g.met { "met" } else { "missed" };
+            writeln!(
+                f,
+                "goal: {} {:.3} against >= {}: {verdict} ({:.2} of the goal)",
+                g.goal.describe(),
+                g.measured,
+                g.target,
+                g.measured / g.target
+            )?;
+        }
         if !self.commands.is_empty() {
             writeln!(
                 f,
@@ -275,7 +355,17 @@ pub fn run_bench(options: &BenchOptions) -> Result<BenchReport> {
         None => None,
     };
     let filter = Some(crate::study::fuse::bench_filter()?);
-    Ok(BenchReport { models, reference, commands, standard_split_training, arithmetic, filter })
+    let mut report = BenchReport {
+        models,
+        reference,
+        commands,
+        standard_split_training,
+        arithmetic,
+        filter,
+        goals: Vec::new(),
+    };
+    report.goals = report.speed_goals();
+    Ok(report)
 }
 
 /// Side of the reference product: 3 x 256 KB of f32 fits the L2 caches of
@@ -453,5 +543,13 @@ mod tests {
         assert!((a.kan_gflops - a.kan_epoch_gflop / with_ref.models[1].epoch_seconds).abs() < 1e-9);
         assert!(a.reference_gflops > 0.0 && (a.fraction - a.kan_gflops / a.reference_gflops).abs() < 1e-12);
         assert!(with_ref.to_string().contains("GFLOP/s of an f32 256x256x256 product"));
+        // Without a reference only the FLOP share is judged; with pykan 20x slower, 20 < 40 is a miss.
+        assert_eq!(json["goals"][0]["goal"], "kan_flop_fraction");
+        let goals = with_ref.speed_goals();
+        assert_eq!(goals[0].goal, SpeedGoal::KanEpochVsPykan);
+        assert!((goals[0].measured - 20.0).abs() < 1e-9 && !goals[0].met && goals[0].target == 40.0);
+        assert_eq!(goals.len(), 2, "no MLP reference, no MLP goal");
+        let twice = BenchReport { goals, ..with_ref };
+        assert!(twice.to_string().contains("against >= 40: missed (0.50 of the goal)"), "{twice}");
     }
 }

@@ -74,8 +74,10 @@ impl KanConfig {
     /// backward) in the dense formulation that pykan's and efficient-kan's
     /// products compute: per layer `phi W` (2 in (1 + G + k) out), `phi^T dy`
     /// (the same) and, past the first layer, `dy W^T` (the same again).
-    /// Basis evaluation, the optimiser and the loss are not counted: this is
-    /// the arithmetic a KAN epoch cannot avoid, the numerator of its FLOP rate.
+    /// Basis evaluation, the optimiser and the loss are not counted. This is
+    /// what pykan and efficient-kan compute, the numerator of the epoch's
+    /// FLOP rate in `kanodo bench`; kanodo's layer skips the bases that are
+    /// zero and does 5 / (1 + G + k) of it, so that rate is an effective one.
     pub fn training_flops_per_sample(&self) -> f64 {
         let features = 1 + self.grid + self.spline_order;
         self.width
