@@ -257,4 +257,29 @@ mod tests {
             decompressor.reset().unwrap();
         }
     }
+
+    /// `.cargo/config.toml` builds libzstd (zstd-sys 2.2.0+zstd.1.6.0)
+    /// without the block compressors of levels 5 to 22, which libzstd then
+    /// cascades down to the best strategy built in. Every level must still
+    /// write frames that decode, and no level may compress worse than
+    /// kanodo's own (the default, 3), whose dfast strategy is kept.
+    #[test]
+    fn every_zstd_level_still_compresses_with_the_high_level_strategies_left_out() {
+        let data = records(300_000);
+        let default = zstd::bulk::compress(&data, 0).unwrap();
+        assert_eq!(default, zstd::bulk::compress(&data, 3).unwrap());
+        let mut decompressor = ZstdChunks::default();
+        for level in 1..=22 {
+            let src = zstd::bulk::compress(&data, level).unwrap();
+            assert_eq!(
+                drip(&mut decompressor, &src, src.len(), data.len(), data.len()),
+                data,
+                "level {level}"
+            );
+            decompressor.reset().unwrap();
+            if level > 3 {
+                assert!(src.len() <= default.len(), "level {level}: {} > {} bytes", src.len(), default.len());
+            }
+        }
+    }
 }
