@@ -11,7 +11,7 @@
 //! memory: `convert` (with its throughput) and `evaluate` end to end. A
 //! command added to the pipeline gets a [`TimedCommand`] variant.
 
-use crate::models::{Architecture, KanConfig, MlpConfig};
+use crate::models::{Architecture, KanConfig, MlpConfig, ModelKind};
 use crate::train::{time_epochs, TrainOptions};
 use anyhow::{bail, Context, Result};
 use ndarray::Array2;
@@ -187,14 +187,17 @@ impl BenchReport {
     /// The goals this report has the figures for: the FLOP share always,
     /// the ratios where the reference ran at batch 64.
     pub fn speed_goals(&self) -> Vec<GoalRow> {
-        let ratio = |name: &str| {
-            self.speedups().into_iter().find(|(n, b, _)| n == name && *b == GOAL_BATCH).map(|(_, _, r)| r)
+        let ratio = |kind: ModelKind| {
+            self.speedups()
+                .into_iter()
+                .find(|(n, b, _)| n == kind.name() && *b == GOAL_BATCH)
+                .map(|(_, _, r)| r)
         };
         let mut goals = Vec::new();
-        if let Some(r) = ratio("kan") {
+        if let Some(r) = ratio(ModelKind::Kan) {
             goals.push(GoalRow::new(SpeedGoal::KanEpochVsPykan, r));
         }
-        if let Some(r) = ratio("mlp") {
+        if let Some(r) = ratio(ModelKind::Mlp) {
             goals.push(GoalRow::new(SpeedGoal::MlpEpochVsPytorch, r));
         }
         goals.push(GoalRow::new(SpeedGoal::KanFlopFraction, self.arithmetic.fraction));
