@@ -37,8 +37,8 @@ use serde::{Deserialize, Serialize};
 pub const SPLINE_ORDER: usize = 3;
 /// Samples per parallel work unit of a forward pass.
 const CHUNK: usize = 32;
-/// Basis evaluations per pass (batch x inputs) below which `phi` is filled
-/// on the calling thread (the threshold of the earlier lane kernels, kept:
+/// Basis evaluations per pass (batch x inputs) below which a forward pass
+/// runs on the calling thread (the threshold of the earlier lane kernels, kept:
 /// measured on the 2-core VM, a training batch of 64 x 60 ran an epoch in
 /// 0.12-0.19 s split across rayon's two threads and in 0.056 s on the
 /// calling thread, because waking the other thread for every pass costs more
@@ -247,7 +247,7 @@ impl<F: Real> KanLayer<F> {
     /// on every span, the outside one included, with no branch to drop the
     /// bases beyond the ends (they meet zeros).
     fn rows_per_input(&self) -> usize {
-        1 + SPLINE_ORDER + self.n_basis() + SPAN_BASES
+        basis_row(self.n_basis()) + SPAN_BASES
     }
 
     /// SIMD vectors of `LANES` outputs in a row of `packed`.
@@ -311,7 +311,7 @@ impl<F: Real> KanLayer<F> {
                 rows[v][lane] = self.scale_base[edge];
                 let w_s = self.scale_sp[edge];
                 for m in 0..nb {
-                    rows[(1 + SPLINE_ORDER + m) * vectors + v][lane] = w_s * self.coef[edge * nb + m];
+                    rows[basis_row(m) * vectors + v][lane] = w_s * self.coef[edge * nb + m];
                 }
             }
         }
@@ -442,15 +442,15 @@ impl<F: Real> KanLayer<F> {
     /// `forward_rows` over the batch: on rayon in chunks of samples where
     /// that pays, else on the calling thread.
     #[inline(always)]
-    fn forward_batch<R: RowVectors>(&self, row: R, x: &[F], sums: &mut [F], cache: &mut [EdgeInput<F>]) {
+    fn forward_batch<R: RowVectors>(&self, width: R, x: &[F], sums: &mut [F], cache: &mut [EdgeInput<F>]) {
         let (inputs, outputs) = (self.inputs, self.outputs);
         if worth_parallel(x.len() / inputs, inputs) {
             x.par_chunks(CHUNK * inputs)
                 .zip(sums.par_chunks_mut(CHUNK * outputs))
                 .zip(cache.par_chunks_mut(CHUNK * inputs))
-                .for_each(|((x, sums), cache)| self.forward_rows(row, x, sums, cache));
+                .for_each(|((x, sums), cache)| self.forward_rows(width, x, sums, cache));
         } else {
-            self.forward_rows(row, x, sums, cache);
+            self.forward_rows(width, x, sums, cache);
         }
     }
 
@@ -461,8 +461,8 @@ impl<F: Real> KanLayer<F> {
     /// terms go into 5 accumulators (5 sum chains through the inputs, not one
     /// chain through memory: that was 2.5 times slower), added at the end.
     #[inline(always)]
-    fn forward_rows<R: RowVectors>(&self, row: R, x: &[F], sums: &mut [F], cache: &mut [EdgeInput<F>]) {
-        let (inputs, n) = (self.inputs, row.count());
+    fn forward_rows<R: RowVectors>(&self, width: R, x: &[F], sums: &mut [F], cache: &mut [EdgeInput<F>]) {
+        let (inputs, n) = (self.inputs, width.count());
         let block = self.rows_per_input() * n;
         let batch = x.len() / inputs;
         // Input by input: x's columns, each padded to whole lanes (reading
@@ -487,7 +487,7 @@ impl<F: Real> KanLayer<F> {
             for (v, sums) in sums.chunks_mut(LANES).enumerate().take(n) {
                 let mut terms = [[F::zero(); LANES]; 1 + SPAN_BASES];
                 for (w, e) in self.packed.chunks_exact(block).zip(cache) {
-                    let first = (1 + e.span as usize) * n + v;
+                    let first = first_row(e.span) * n + v;
                     add_scaled(&mut terms[0], e.silu, &w[v]);
                     for q in 0..SPAN_BASES {
                         add_scaled(&mut terms[1 + q], e.basis[q], &w[first + q * n]);
@@ -509,7 +509,7 @@ impl<F: Real> KanLayer<F> {
             let e = &self.cache[s * inputs + i];
             let w = self.weights(i);
             let (v, lane) = (o / LANES, o % LANES);
-            let first = (1 + e.span as usize) * vectors + v;
+            let first = first_row(e.span) * vectors + v;
             e.basis
                 .iter()
                 .enumerate()
@@ -593,13 +593,13 @@ impl<F: Real> KanLayer<F> {
     #[inline(always)]
     fn backward_rows<R: RowVectors>(
         &self,
-        row: R,
+        width: R,
         dy: ArrayView2<F>,
         edge_gradient: Option<(F, &ndarray::Array3<F>)>,
         dpacked: &mut [[F; LANES]],
         dx: &mut [F],
     ) {
-        let (inputs, outputs, n) = (self.inputs, self.outputs, row.count());
+        let (inputs, outputs, n) = (self.inputs, self.outputs, width.count());
         let block = self.rows_per_input() * n;
         let mut g = vec![[F::zero(); LANES]; n];
         let fill = |g: &mut [[F; LANES]], s: usize, i: usize| {
@@ -621,7 +621,7 @@ impl<F: Real> KanLayer<F> {
                 if edge_gradient.is_some() {
                     fill(&mut g, s, i);
                 }
-                let first = (1 + e.span as usize) * n;
+                let first = first_row(e.span) * n;
                 for (v, g) in g.iter().enumerate() {
                     add_scaled(&mut d[v], e.silu, g);
                     for q in 0..SPAN_BASES {
@@ -656,7 +656,7 @@ impl<F: Real> KanLayer<F> {
                 let w_s = self.scale_sp[edge];
                 let mut d_scale_sp = F::zero();
                 for m in 0..nb {
-                    let d = d[(1 + SPLINE_ORDER + m) * vectors + v][lane];
+                    let d = d[basis_row(m) * vectors + v][lane];
                     self.grad_coef[edge * nb + m] += w_s * d;
                     d_scale_sp += self.coef[edge * nb + m] * d;
                 }
@@ -764,6 +764,20 @@ fn span_bases(t: &[f64], j: usize, x: f64) -> [f64; 4] {
 /// sums are the same either way.
 fn worth_parallel(batch: usize, inputs: usize) -> bool {
     batch > CHUNK && batch * inputs >= PARALLEL_MIN_EVALUATIONS
+}
+
+/// The row of `packed` (within an input's) of basis m: after w_b's row and
+/// k zero rows.
+#[inline(always)]
+fn basis_row(m: usize) -> usize {
+    1 + SPLINE_ORDER + m
+}
+
+/// The row of `packed` the first of span j's 4 bases (B_{j-3}) meets: those
+/// 4 meet 4 consecutive rows, zero ones where j-3+q is not one of the G + k.
+#[inline(always)]
+fn first_row(span: u32) -> usize {
+    1 + span as usize
 }
 
 /// acc += a * row, lane by lane: one vector multiply and add.
@@ -1300,7 +1314,7 @@ mod tests {
     }
 
     #[test]
-    fn the_avx2_build_of_the_forward_gives_the_portable_bits() {
+    fn the_avx2_builds_of_both_passes_give_the_portable_bits() {
         // A training-sized batch: the serial path, which runs the AVX2 build
         // where the CPU has it.
         let x = inputs(64, 60, 1.5).mapv(|v| v as f32);
@@ -1311,11 +1325,15 @@ mod tests {
             for layer in &mut kan.layers {
                 y = if dispatch { layer.forward(y.view()) } else { layer.forward_portable(y.view()) };
             }
-            // The backward pass is matrix products only, one build; its inputs
-            // (phi and the caches) come from the forward under test.
+            // The backward pass the same way: each build on the features of
+            // the forward under test.
             let mut grad = y.clone();
             for layer in kan.layers.iter_mut().rev() {
-                grad = layer.backward(grad.view(), true, 0.0).unwrap();
+                grad = if dispatch {
+                    layer.backward(grad.view(), true, 0.0).unwrap()
+                } else {
+                    layer.backward_portable(grad.view(), true, 0.0).unwrap()
+                };
             }
             let grads: Vec<Vec<u32>> =
                 kan.parameters().iter().map(|p| p.grad.iter().map(|g| g.to_bits()).collect()).collect();
