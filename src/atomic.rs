@@ -50,6 +50,10 @@ use tempfile::NamedTempFile;
 /// Whether a writer that finds its destination locked waits (true) or fails.
 static WAIT_FOR_OTHER_WRITERS: AtomicBool = AtomicBool::new(true);
 
+/// The random part of a temporary file's name, by which a later run
+/// recognises the ones a killed run left.
+const TEMP_RANDOM_CHARS: usize = 6;
+
 /// How often a waiting writer tries the lock again (and checks for Ctrl-C).
 const LOCK_POLL: Duration = Duration::from_millis(50);
 
@@ -153,6 +157,7 @@ pub fn lock_destination(destination: &Path) -> Result<DestinationLock> {
         return Ok(DestinationLock(held));
     }
     let file = lock_sidecar(&sidecar, destination)?;
+    remove_leftover_temporaries(destination);
     let held = Arc::new(Held {
         destination: destination.to_path_buf(),
         identity: Mutex::new(Identity::at(destination)?),
@@ -297,6 +302,7 @@ impl AtomicOutput {
         let temp = builder
             .prefix(&format!(".{name}.kanodo-"))
             .suffix(".partial")
+            .rand_bytes(TEMP_RANDOM_CHARS)
             .tempfile_in(dir)
             .with_context(|| format!("creating a temporary file in {}", dir.display()))?;
         Ok(Self { temp, destination: destination.to_path_buf(), lock })
@@ -336,16 +342,99 @@ pub fn write_file(destination: &Path, write: impl FnOnce(&mut dyn Write) -> Resu
     output.commit()
 }
 
-/// Refuses to write `output` over `input` (the same file, however spelled).
-pub fn refuse_overwrite_of_input(input: &Path, output: &Path) -> Result<()> {
-    let same = match (input.canonicalize(), output.canonicalize()) {
-        (Ok(a), Ok(b)) => a == b,
-        _ => false,
-    };
-    if same {
-        bail!("refusing to write the output over the input {}", input.display());
+/// What a command writes at a path: one file, or a folder of files.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OutputKind {
+    File,
+    Folder,
+}
+
+/// Checks, before any work, that `output` can be written as `kind` and is
+/// none of `inputs` under any spelling (`./`, a symlink, a hard link): a
+/// file output must not be a folder, a folder output not a file, and the
+/// folder that will hold it must exist (for a folder output: its nearest
+/// existing ancestor) and take a new file.
+pub fn check_output(output: &Path, kind: OutputKind, inputs: &[&Path]) -> Result<()> {
+    let existing = fs::metadata(output).ok();
+    match (kind, &existing) {
+        (OutputKind::File, Some(m)) if m.is_dir() => {
+            bail!("{} is a folder: give the output a file name", output.display())
+        }
+        (OutputKind::Folder, Some(m)) if !m.is_dir() => {
+            bail!("{} is a file, not a folder: give a folder for the output", output.display())
+        }
+        _ => {}
     }
+    if let Some(out) = &existing {
+        for input in inputs {
+            if fs::metadata(input).is_ok_and(|m| device_and_inode(&m) == device_and_inode(out)) {
+                bail!("refusing to write the output {} over the input {}", output.display(), input.display());
+            }
+        }
+    }
+    let writable_folder = match (kind, &existing) {
+        (OutputKind::Folder, Some(_)) => output.to_path_buf(),
+        (OutputKind::File, _) => folder_of(output)?.to_path_buf(),
+        (OutputKind::Folder, None) => nearest_existing_ancestor(output)?,
+    };
+    // An unnamed temporary file (O_TMPFILE on Linux) leaves nothing behind.
+    tempfile::tempfile_in(&writable_folder).with_context(|| {
+        format!("cannot write {}: {} takes no new file", output.display(), writable_folder.display())
+    })?;
     Ok(())
+}
+
+/// The deepest folder above (or at) `path` that exists; an existing file on
+/// the way is an error, since no folder can be made through it.
+fn nearest_existing_ancestor(path: &Path) -> Result<PathBuf> {
+    let mut at = path;
+    loop {
+        match fs::metadata(at) {
+            Ok(m) if m.is_dir() => return Ok(at.to_path_buf()),
+            Ok(_) => bail!("cannot make the folder {}: {} is a file", path.display(), at.display()),
+            Err(_) => {}
+        }
+        at = match at.parent() {
+            Some(parent) if !parent.as_os_str().is_empty() => parent,
+            _ => return Ok(PathBuf::from(".")),
+        };
+    }
+}
+
+/// Removes the temporary files that runs killed while writing `destination`
+/// left beside it (`.<name>.kanodo-XXXXXX.partial`); called with the lock
+/// held, so their writers are gone. Says on stderr how much it removed.
+fn remove_leftover_temporaries(destination: &Path) {
+    let (Some(name), Ok(dir)) = (destination.file_name(), folder_of(destination)) else { return };
+    let prefix = format!(".{}.kanodo-", name.to_string_lossy());
+    let Ok(entries) = fs::read_dir(dir) else { return };
+    let (mut count, mut bytes) = (0usize, 0u64);
+    for entry in entries.flatten() {
+        let file_name = entry.file_name();
+        let file_name = file_name.to_string_lossy();
+        let is_leftover = file_name
+            .strip_prefix(&prefix)
+            .and_then(|rest| rest.strip_suffix(".partial"))
+            .is_some_and(|random| {
+                random.len() == TEMP_RANDOM_CHARS && random.chars().all(|c| c.is_ascii_alphanumeric())
+            });
+        if !is_leftover {
+            continue;
+        }
+        let size = entry.metadata().map_or(0, |m| m.len());
+        if fs::remove_file(entry.path()).is_ok() {
+            count += 1;
+            bytes += size;
+        }
+    }
+    if count > 0 {
+        eprintln!(
+            "kanodo: removed {count} temporary file{} ({:.1} MB) that interrupted runs left beside {}",
+            if count == 1 { "" } else { "s" },
+            bytes as f64 / 1e6,
+            destination.display()
+        );
+    }
 }
 
 #[cfg(test)]
@@ -506,12 +595,99 @@ mod tests {
     }
 
     #[test]
-    fn same_file_is_refused() {
+    fn an_output_that_is_an_input_under_any_spelling_is_refused() {
         let dir = tempfile::tempdir().unwrap();
-        let f = dir.path().join("a.zip");
-        fs::write(&f, b"x").unwrap();
-        let again = dir.path().join(".").join("a.zip");
-        assert!(refuse_overwrite_of_input(&f, &again).is_err());
-        assert!(refuse_overwrite_of_input(&f, &dir.path().join("b.mcap")).is_ok());
+        let input = dir.path().join("gt.tum");
+        fs::write(&input, b"x").unwrap();
+        let other = dir.path().join("other.txt");
+        fs::write(&other, b"y").unwrap();
+        let inputs = [other.as_path(), input.as_path()];
+        let dotted = dir.path().join(".").join("gt.tum");
+        let hard = dir.path().join("hard.tum");
+        fs::hard_link(&input, &hard).unwrap();
+        let soft = dir.path().join("soft.tum");
+        #[cfg(unix)]
+        std::os::unix::fs::symlink(&input, &soft).unwrap();
+        #[cfg(not(unix))]
+        fs::copy(&input, &soft).unwrap();
+        for spelling in [&input, &dotted, &hard, &soft] {
+            let err = format!("{:#}", check_output(spelling, OutputKind::File, &inputs).unwrap_err());
+            assert!(err.contains("over the input") && err.contains("gt.tum"), "{spelling:?}: {err}");
+        }
+        check_output(&dir.path().join("new.mcap"), OutputKind::File, &inputs).unwrap();
+        // An existing output that is not an input is replaced as usual.
+        check_output(&other, OutputKind::File, &[input.as_path()]).unwrap();
+    }
+
+    #[test]
+    fn a_folder_where_a_file_is_meant_and_the_reverse_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("a.mcap");
+        fs::write(&file, b"x").unwrap();
+        let err = format!("{:#}", check_output(dir.path(), OutputKind::File, &[]).unwrap_err());
+        assert!(err.contains("is a folder"), "{err}");
+        let err = format!("{:#}", check_output(&file, OutputKind::Folder, &[]).unwrap_err());
+        assert!(err.contains("is a file, not a folder"), "{err}");
+        let err = format!("{:#}", check_output(&file.join("deeper"), OutputKind::Folder, &[]).unwrap_err());
+        assert!(err.contains("a.mcap is a file"), "{err}");
+        let err = format!(
+            "{:#}",
+            check_output(&dir.path().join("none/x.mcap"), OutputKind::File, &[]).unwrap_err()
+        );
+        assert!(err.contains("does not exist"), "{err}");
+        check_output(&dir.path().join("new/deeper"), OutputKind::Folder, &[]).unwrap();
+        assert_eq!(entries(dir.path()), ["a.mcap"], "checking writes nothing");
+    }
+
+    #[test]
+    fn a_folder_that_takes_no_new_file_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let locked = dir.path().join("ro");
+        fs::create_dir(&locked).unwrap();
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            fs::set_permissions(&locked, fs::Permissions::from_mode(0o500)).unwrap();
+            // root writes into a read-only folder anyway; only a real refusal counts here.
+            let refused = tempfile::tempfile_in(&locked).is_err();
+            let result = check_output(&locked.join("x.mcap"), OutputKind::File, &[]);
+            fs::set_permissions(&locked, fs::Permissions::from_mode(0o700)).unwrap();
+            if refused {
+                let err = format!("{:#}", result.unwrap_err());
+                assert!(err.contains("takes no new file"), "{err}");
+            } else {
+                result.unwrap();
+            }
+        }
+    }
+
+    #[test]
+    fn the_next_writer_removes_the_temporaries_killed_runs_left() {
+        let dir = tempfile::tempdir().unwrap();
+        let dest = dir.path().join("e.mcap");
+        fs::write(&dest, b"old").unwrap();
+        // What a run killed mid-write leaves: its temporary file, and others' files that only look alike.
+        fs::write(dir.path().join(".e.mcap.kanodo-Ab12Cd.partial"), vec![0u8; 4096]).unwrap();
+        fs::write(dir.path().join(".e.mcap.kanodo-Ab12Cd.partial.keep"), b"k").unwrap();
+        fs::write(dir.path().join(".f.mcap.kanodo-Ab12Cd.partial"), b"f").unwrap();
+        let held = lock_destination(&dest).unwrap();
+        assert_eq!(
+            entries(dir.path()),
+            [
+                ".e.mcap.kanodo-Ab12Cd.partial.keep",
+                ".e.mcap.kanodo-lock",
+                ".f.mcap.kanodo-Ab12Cd.partial",
+                "e.mcap"
+            ]
+        );
+        // This process's own temporary file, made under the lock, is its to commit.
+        let out = AtomicOutput::new(&dest).unwrap();
+        let again = lock_destination(&dest).unwrap();
+        assert!(out.temp_path().exists(), "a re-entrant lock removes nothing");
+        drop((again, out, held));
+        assert_eq!(
+            entries(dir.path()),
+            [".e.mcap.kanodo-Ab12Cd.partial.keep", ".f.mcap.kanodo-Ab12Cd.partial", "e.mcap"]
+        );
     }
 }

@@ -685,7 +685,7 @@ pub fn build_split(
     opts: &DatasetOptions,
     plan: SplitPlan,
 ) -> Result<Dataset> {
-    ensure!(opts.window >= 2, "window must be at least 2 samples (got {})", opts.window);
+    ensure!(opts.window >= 2, "--window must be at least 2, got {}", opts.window);
     ensure!(opts.stride >= 1, "stride must be at least 1 (got {})", opts.stride);
     ensure!(
         SUPPORTED_RATES_HZ.contains(&opts.rate_hz),

@@ -15,7 +15,7 @@ use kanodo::pipeline::export::{export, ExportOptions};
 use kanodo::pipeline::prune::{prune, PruneOptions};
 use kanodo::pipeline::study_report::{report, ReportOptions};
 use kanodo::pipeline::train::{cross_validate, train_command, TrainCommandOptions};
-use kanodo::protocol::{ProtocolArgs, Requested, Setting};
+use kanodo::protocol::{at_least, ProtocolArgs, Requested, Setting};
 use kanodo::results::evaluated_summary;
 use kanodo::study::fuse::{self, FuseOptions};
 use kanodo::study::models::ModelSource;
@@ -81,10 +81,12 @@ enum Command {
         /// Every stream but the cameras.
         #[arg(long)]
         no_images: bool,
-        /// Keep samples at or after this time: `12.5s` from the first sample, or absolute nanoseconds.
+        /// Keep samples at or after this time: `12.5s` or `500ms` after the first sample, or
+        /// `@1403715273262142976`, an absolute log time in nanoseconds.
         #[arg(long, value_name = "TIME", allow_hyphen_values = true)]
         start: Option<TimeBound>,
-        /// Keep samples before this time: `12.5s` from the first sample, or absolute nanoseconds.
+        /// Keep samples before this time: `12.5s` or `500ms` after the first sample, or
+        /// `@1403715273262142976`, an absolute log time in nanoseconds.
         #[arg(long, value_name = "TIME", allow_hyphen_values = true)]
         end: Option<TimeBound>,
         #[command(flatten)]
@@ -103,7 +105,12 @@ enum Command {
     Train(TrainArgs),
     /// Train and evaluate every (sampling rate, window, model) cell, with baselines; resumable per
     /// cell, and shardable across machines (`--shard K/N`, then `--merge`).
-    #[command(mut_arg("rate", |a| a.hide(true)), mut_arg("window", |a| a.hide(true)))]
+    #[command(
+        mut_arg("rate", |a| a.hide(true)),
+        mut_arg("window", |a| a.hide(true)),
+        mut_arg("variance_head", |a| a.hide(true)),
+        mut_arg("sparsity", |a| a.hide(true))
+    )]
     Ablate(AblateArgs),
     /// Train on one recording and evaluate zero-shot on others with its scalers.
     Crosseval(CrossEvalArgs),
@@ -121,11 +128,12 @@ enum Command {
         wait: WaitArgs,
     },
     /// Write an evaluated file's chained trajectories as TUM files (for evo) and its dp per window as CSV.
+    #[command(group(clap::ArgGroup::new("outputs").args(["tum", "csv"]).required(true).multiple(true)))]
     Export {
         /// A file `kanodo evaluate` has annotated (read only).
         file: PathBuf,
         /// Folder for groundtruth.tum and one <predictor>.tum per model and baseline.
-        #[arg(long, value_name = "DIR", required_unless_present = "csv")]
+        #[arg(long, value_name = "DIR")]
         tum: Option<PathBuf>,
         /// Folder for train.csv, val.csv and test.csv: window end time, true dp, each predictor's dp.
         #[arg(long, value_name = "DIR")]
@@ -160,10 +168,10 @@ enum Command {
         #[arg(long)]
         json: bool,
         /// Timed epochs per configuration (median reported).
-        #[arg(long, value_name = "N", default_value_t = 5)]
+        #[arg(long, value_name = "N", default_value_t = 5, value_parser = at_least(1))]
         epochs: usize,
         /// Cap on the training epochs of the timed end-to-end evaluate [default: full training].
-        #[arg(long, value_name = "N")]
+        #[arg(long, value_name = "N", value_parser = at_least(1))]
         max_epochs: Option<usize>,
     },
 }
@@ -173,10 +181,12 @@ struct AblateArgs {
     /// A file written by `kanodo convert`; the ablation is stored in it when the grid is complete.
     file: PathBuf,
     /// The grid's sampling rates in Hz (comma-separated; 25, 50, 100, 200).
-    #[arg(long, value_name = "HZ,...", value_delimiter = ',', default_value = "25,50,100,200")]
+    #[arg(long, value_name = "HZ,...", value_delimiter = ',', default_value = "25,50,100,200",
+          value_parser = kanodo::protocol::parse_rate)]
     rates: Vec<u32>,
     /// The grid's window sizes W in samples (comma-separated).
-    #[arg(long, value_name = "W,...", value_delimiter = ',', default_value = "5,10,20,50")]
+    #[arg(long, value_name = "W,...", value_delimiter = ',', default_value = "5,10,20,50",
+          value_parser = kanodo::protocol::at_least(2))]
     windows: Vec<usize>,
     /// Results folder: one file per finished cell, the result JSON and heat maps [default: FILE's
     /// stem + .ablation beside it].
@@ -207,7 +217,7 @@ struct CrossEvalArgs {
     /// The recordings the trained models are tested on zero-shot (each annotated in place).
     #[arg(long, value_name = "FILE", num_args = 1.., required = true)]
     test: Vec<PathBuf>,
-    /// Folder for the trained model files, <train stem>.<model>.model.json [default: beside --train].
+    /// Folder for the trained model files, <train stem>.<model>.json [default: beside --train].
     #[arg(long, value_name = "DIR", alias = "model-dir")]
     out: Option<PathBuf>,
     #[command(flatten)]
@@ -231,7 +241,7 @@ struct TrainArgs {
     /// Judge the settings on K folds of whole training flights instead of writing a model: each
     /// fold is held out in turn, trained on the others (K = the number of files: leave one flight
     /// out). Prints each fold's held-out MSE beside the ridge's.
-    #[arg(long, value_name = "K", conflicts_with_all = ["model_out", "val"])]
+    #[arg(long, value_name = "K", conflicts_with_all = ["model_out", "val"], value_parser = at_least(2))]
     cross_validate: Option<usize>,
     #[command(flatten)]
     wait: WaitArgs,
@@ -254,7 +264,7 @@ struct PruneArgs {
     #[arg(long = "val-sequences", value_delimiter = ',', value_name = "FILE")]
     val: Vec<PathBuf>,
     /// Inputs to keep, the highest scored.
-    #[arg(long, default_value_t = 16)]
+    #[arg(long, default_value_t = 16, value_parser = at_least(1))]
     inputs: usize,
     /// Keep the inputs scored at least this instead of a count, as pykan's
     /// prune_input(threshold) (its default is 1e-2).
@@ -265,7 +275,7 @@ struct PruneArgs {
     #[arg(long, value_name = "SCORE")]
     edge_threshold: Option<f64>,
     /// Epochs of retraining after pruning; the best on validation is kept.
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, value_parser = at_least(1))]
     epochs: usize,
     #[command(flatten)]
     wait: WaitArgs,
@@ -314,8 +324,8 @@ struct EvaluateArgs {
     /// features, target and history come from the file: a flag that says otherwise is an error.
     #[arg(long, value_name = "MODEL.json")]
     weights: Option<PathBuf>,
-    /// Also write the trained model file here (one model: give --model; with several --seeds:
-    /// STEM.seedN.json beside it).
+    /// Also write the trained model file here (with several models: STEM.<model>.json beside it;
+    /// with several --seeds: STEM[.<model>].seedN.json).
     #[arg(long, value_name = "MODEL.json", alias = "save-model")]
     model_out: Option<PathBuf>,
     /// Which windows are tested: the study's test split, or the whole file (with --weights).
@@ -575,9 +585,40 @@ fn emit(text: &str) -> std::io::Result<()> {
     out.flush()
 }
 
+/// Exit status of a command line clap refuses (a usage error).
+const USAGE_ERROR: u8 = 2;
+
+/// Every error on one line with kanodo's prefix: clap's usage errors
+/// (exit 2) as kanodo's own failed runs (exit 1).
+fn usage_error(err: &clap::Error) -> ExitCode {
+    use clap::error::ErrorKind;
+    if matches!(
+        err.kind(),
+        ErrorKind::DisplayHelp
+            | ErrorKind::DisplayVersion
+            | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+    ) {
+        err.exit();
+    }
+    // clap's message comes first, up to a blank line; its usage and tips
+    // follow, and `--help` says the rest.
+    let rendered = err.render().to_string();
+    let message: Vec<&str> = rendered.lines().map(str::trim).take_while(|line| !line.is_empty()).collect();
+    let message = message.join(" ");
+    let message = message.strip_prefix("error: ").unwrap_or(&message);
+    eprintln!("kanodo: error: {message} (see --help)");
+    ExitCode::from(USAGE_ERROR)
+}
+
 fn main() -> ExitCode {
-    let matches = Cli::command().get_matches();
-    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|err| err.exit());
+    let matches = match Cli::command().try_get_matches() {
+        Ok(matches) => matches,
+        Err(err) => return usage_error(&err),
+    };
+    let cli = match Cli::from_arg_matches(&matches) {
+        Ok(cli) => cli,
+        Err(err) => return usage_error(&err),
+    };
     let command_matches = matches.subcommand().map_or(&matches, |(_, sub)| sub);
     match run(cli, command_matches) {
         Ok(()) => ExitCode::SUCCESS,

@@ -184,7 +184,7 @@ impl Setting {
     fn arg_ids(self) -> &'static [&'static str] {
         match self {
             Setting::Model => &["model"],
-            Setting::Alignment => &["protocol"],
+            Setting::Alignment => &["alignment"],
             Setting::Window => &["window"],
             Setting::Rate => &["rate"],
             Setting::Features => &["features"],
@@ -272,7 +272,20 @@ fn parse_sparsity(text: &str) -> Result<f64, String> {
     }
 }
 
-fn parse_rate(text: &str) -> Result<u32, String> {
+/// A count with a lower bound, every one refused in the same words
+/// (`invalid value '0' for '--patience <N>': must be at least 1`).
+pub fn at_least(min: usize) -> impl clap::builder::TypedValueParser<Value = usize> {
+    move |text: &str| -> Result<usize, String> {
+        let value: usize = text.trim().parse().map_err(|_| format!("{text:?} is not a whole number"))?;
+        if value < min {
+            return Err(format!("must be at least {min}"));
+        }
+        Ok(value)
+    }
+}
+
+/// A sampling rate in Hz, one of [`SUPPORTED_RATES_HZ`].
+pub fn parse_rate(text: &str) -> Result<u32, String> {
     let rate: u32 = text.parse().map_err(|_| format!("{text:?} is not a rate in Hz"))?;
     if SUPPORTED_RATES_HZ.contains(&rate) {
         Ok(rate)
@@ -290,10 +303,10 @@ pub struct ProtocolArgs {
     #[arg(long, value_enum, value_name = "MODEL", default_value_t = ModelChoice::All)]
     pub model: ModelChoice,
     /// How IMU samples are matched to ground truth.
-    #[arg(long, value_enum, value_name = "ALIGNMENT", default_value_t = Alignment::Sound)]
-    pub protocol: Alignment,
+    #[arg(long, value_enum, value_name = "ALIGNMENT", default_value_t = Alignment::Sound, alias = "protocol")]
+    pub alignment: Alignment,
     /// Samples per window (W).
-    #[arg(long, value_name = "W", default_value_t = 10)]
+    #[arg(long, value_name = "W", default_value_t = 10, value_parser = at_least(2))]
     pub window: usize,
     /// IMU sampling rate after decimation, in Hz: 25, 50, 100 or 200.
     #[arg(long, value_name = "HZ", value_parser = parse_rate, default_value_t = crate::dataset::NATIVE_IMU_RATE_HZ)]
@@ -308,15 +321,14 @@ pub struct ProtocolArgs {
     #[arg(long, value_name = "DURATION", value_parser = parse_history, default_value = HISTORY_DEFAULT)]
     pub history: u32,
     /// Windows per training batch (the study does not say).
-    #[arg(long, value_name = "N", default_value_t = train::STUDY_BATCH_SIZE)]
+    #[arg(long, value_name = "N", default_value_t = train::STUDY_BATCH_SIZE, value_parser = at_least(train::MIN_BATCH_SIZE))]
     pub batch_size: usize,
     /// Most training epochs; training stops earlier after --patience epochs without a gain.
-    #[arg(long, value_name = "N", default_value_t = train::STUDY_MAX_EPOCHS)]
+    #[arg(long, value_name = "N", default_value_t = train::STUDY_MAX_EPOCHS, value_parser = at_least(1))]
     pub max_epochs: usize,
     /// Epochs without a 1e-5 validation gain before training stops and keeps the best epoch's
     /// weights; recorded in the model file.
-    #[arg(long, value_name = "N", default_value_t = train::STUDY_PATIENCE,
-          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
+    #[arg(long, value_name = "N", default_value_t = train::STUDY_PATIENCE, value_parser = at_least(1))]
     pub patience: usize,
     /// What the network outputs: the target itself (the study), or the residual of the ridge
     /// baseline.
@@ -357,7 +369,7 @@ impl ProtocolArgs {
         let pick = |setting: Setting, value: usize| given.contains(&setting).then_some(value);
         let protocol = Protocol {
             dataset: DatasetOptions {
-                alignment: self.protocol,
+                alignment: self.alignment,
                 window: self.window,
                 stride: 1,
                 rate_hz: self.rate,
@@ -440,14 +452,25 @@ impl Requested {
     }
 }
 
-/// The model file of one seed: `path` itself for a single seed, else
-/// `<stem>.seed<N>.json` beside it (what `train --seeds` writes).
+/// The one naming rule of the model files a run writes from `path`:
+/// `.<model>` goes before `.json` when `model` is given (a run writing
+/// several models, or a name kanodo makes from a recording), `.seed<N>`
+/// when `seed` is (a run training several seeds): `kan.json`,
+/// `V1_01_easy.kan.json`, `V1_01_easy.kan.seed43.json`.
+pub fn model_file_path(path: &Path, model: Option<ModelKind>, seed: Option<u64>) -> PathBuf {
+    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let model = model.map(|kind| format!(".{kind}")).unwrap_or_default();
+    let seed = seed.map(|seed| format!(".seed{seed}")).unwrap_or_default();
+    path.with_file_name(format!("{stem}{model}{seed}.json"))
+}
+
+/// The model file of one seed of one model: `path` itself for a single
+/// seed, else `<stem>.seed<N>.json` beside it (what `train --seeds` writes).
 pub fn seeded_path(path: &Path, seed: u64, seeds: usize) -> PathBuf {
     if seeds <= 1 {
         return path.to_path_buf();
     }
-    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-    path.with_file_name(format!("{stem}.seed{seed}.json"))
+    model_file_path(path, None, Some(seed))
 }
 
 #[cfg(test)]
@@ -497,7 +520,7 @@ mod tests {
         for setting in Setting::ALL {
             assert!(longs.contains(&setting.flag()), "{setting:?}: {} among {longs:?}", setting.flag());
         }
-        assert_eq!(Setting::Alignment.flag(), "--protocol");
+        assert_eq!(Setting::Alignment.flag(), "--alignment");
         assert_eq!(Setting::BatchSize.flag(), "--batch-size");
     }
 
@@ -506,5 +529,11 @@ mod tests {
         let path = Path::new("dir/kan.json");
         assert_eq!(seeded_path(path, 42, 1), path);
         assert_eq!(seeded_path(path, 43, 5), Path::new("dir/kan.seed43.json"));
+        let run = Path::new("dir/V1_01_easy.mcap");
+        assert_eq!(model_file_path(run, Some(ModelKind::Kan), None), Path::new("dir/V1_01_easy.kan.json"));
+        assert_eq!(
+            model_file_path(run, Some(ModelKind::Mlp), Some(43)),
+            Path::new("dir/V1_01_easy.mlp.seed43.json")
+        );
     }
 }

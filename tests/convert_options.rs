@@ -119,8 +119,8 @@ fn streams_and_time_range_select_what_is_written() {
     assert_eq!(recording["streams"], "imu,groundtruth");
     assert_eq!((recording["start"].as_str(), recording["end"].as_str()), ("1.5s", "2s"));
 
-    // Absolute nanoseconds, as `mcap filter` takes them: the same range.
-    let (start, end) = ((first + 1_500_000_000).to_string(), (first + 2_000_000_000).to_string());
+    // Absolute nanoseconds (`mcap filter`'s log times) after an @: the same range.
+    let (start, end) = (format!("@{}", first + 1_500_000_000), format!("@{}", first + 2_000_000_000));
     let absolute = converted(dir.path(), &["--streams", "imu,groundtruth", "--start", &start, "--end", &end]);
     assert_eq!(message_counts(&absolute), counts);
 

@@ -138,7 +138,7 @@ impl fmt::Display for TimeBound {
                     write!(f, "{seconds}.{fraction}s")
                 }
             }
-            TimeBound::Absolute(ns) => write!(f, "{ns}"),
+            TimeBound::Absolute(ns) => write!(f, "@{ns}"),
         }
     }
 }
@@ -146,17 +146,26 @@ impl fmt::Display for TimeBound {
 impl FromStr for TimeBound {
     type Err = String;
 
+    /// `12.5s` or `500ms` after the first sample, `@1403715273262142976`
+    /// for an absolute log time in nanoseconds; a bare number has no unit
+    /// and is refused, as `--history` refuses one.
     fn from_str(text: &str) -> std::result::Result<Self, String> {
         let expected = || {
-            format!("`{text}`: expected seconds from the first sample with an `s` (12.5s) or absolute nanoseconds (1403715273262142976)")
+            format!("{text:?}: give a unit, e.g. 12.5s or 500ms after the first sample, or @1403715273262142976 for an absolute time in nanoseconds")
         };
-        if let Some(seconds) = text.strip_suffix('s') {
-            return match seconds.parse::<f64>() {
-                Ok(s) if (0.0..1e9).contains(&s) => Ok(TimeBound::FromFirstSample((s * 1e9).round() as i64)),
-                _ => Err(expected()),
-            };
+        if let Some(ns) = text.strip_prefix('@') {
+            return ns.parse::<i64>().map(TimeBound::Absolute).map_err(|_| expected());
         }
-        text.parse::<i64>().map(TimeBound::Absolute).map_err(|_| expected())
+        let (number, scale) = match text.strip_suffix("ms") {
+            Some(ms) => (ms, 1e6),
+            None => (text.strip_suffix('s').ok_or_else(expected)?, 1e9),
+        };
+        match number.parse::<f64>() {
+            Ok(v) if (0.0..1e18).contains(&(v * scale)) => {
+                Ok(TimeBound::FromFirstSample((v * scale).round() as i64))
+            }
+            _ => Err(expected()),
+        }
     }
 }
 
@@ -240,17 +249,19 @@ mod tests {
     use super::*;
 
     #[test]
-    fn time_bounds_read_seconds_with_an_s_and_bare_integers_as_nanoseconds() {
+    fn time_bounds_need_a_unit_or_an_at_for_absolute_nanoseconds() {
         assert_eq!("12.5s".parse(), Ok(TimeBound::FromFirstSample(12_500_000_000)));
         assert_eq!("0s".parse(), Ok(TimeBound::FromFirstSample(0)));
-        assert_eq!("1403715273262142976".parse(), Ok(TimeBound::Absolute(1_403_715_273_262_142_976)));
-        for bad in ["12.5", "-1s", "s", "1e3", "tomorrow"] {
-            assert!(bad.parse::<TimeBound>().is_err(), "{bad}");
+        assert_eq!("250ms".parse(), Ok(TimeBound::FromFirstSample(250_000_000)));
+        assert_eq!("@1403715273262142976".parse(), Ok(TimeBound::Absolute(1_403_715_273_262_142_976)));
+        for bad in ["12.5", "10", "1403715273262142976", "-1s", "s", "1e3", "tomorrow", "@1.5s"] {
+            let err = bad.parse::<TimeBound>().unwrap_err();
+            assert!(err.contains("give a unit, e.g. 12.5s or 500ms"), "{bad}: {err}");
         }
         // Displayed as given, for the recording's metadata.
         assert_eq!(TimeBound::FromFirstSample(12_500_000_000).to_string(), "12.5s");
         assert_eq!(TimeBound::FromFirstSample(3_000_000_000).to_string(), "3s");
-        assert_eq!(TimeBound::Absolute(7).to_string(), "7");
+        assert_eq!(TimeBound::Absolute(7).to_string(), "@7");
     }
 
     #[test]

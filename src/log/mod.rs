@@ -39,8 +39,8 @@ pub use annotate::{annotate, Annotations};
 pub use foreign::{read_recording_from, Candidate, Encoding, ImuToBody, ImuType, InputTopics, PoseType};
 pub use info::{info, ChannelInfo, FileInfo};
 pub use reader::{
-    read_attachment, read_images, read_metadata, read_pose_attitudes, read_recording, read_series,
-    read_series_of, validate, LoggedFrame, LoggedRecording,
+    kind_of_content, read_attachment, read_images, read_metadata, read_pose_attitudes, read_recording,
+    read_series, read_series_of, validate, LoggedFrame, LoggedRecording,
 };
 pub use writer::{LogWriter, WriteStats};
 

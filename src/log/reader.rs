@@ -81,9 +81,44 @@ pub(super) struct McapFile {
     pub summary: mcap::Summary,
 }
 
+/// What a file's first bytes say it is, for errors that meet a file of
+/// the wrong kind: `an MCAP file`, `a zip archive`, `JSON text`, ...
+pub fn kind_of_content(start: &[u8]) -> &'static str {
+    const KINDS: [(&[u8], &str); 6] = [
+        (mcap::MAGIC, "an MCAP file"),
+        (b"PK\x03\x04", "a zip archive"),
+        (b"#ROSBAG", "a ROS 1 bag"),
+        (b"\x89PNG", "a PNG image"),
+        (b"\x28\xb5\x2f\xfd", "a zstd-compressed file"),
+        (b"SQLite format 3", "an SQLite database (a rosbag2 .db3?)"),
+    ];
+    if let Some((_, kind)) = KINDS.iter().find(|(magic, _)| start.starts_with(magic)) {
+        return kind;
+    }
+    match std::str::from_utf8(start) {
+        // A prefix may end inside a multi-byte character.
+        Err(e) if e.valid_up_to() + 4 < start.len() => "binary data",
+        _ if start.trim_ascii_start().first().is_some_and(|&b| b == b'{' || b == b'[') => "JSON text",
+        _ if start.is_empty() => "an empty file",
+        _ => "text",
+    }
+}
+
+/// Fails, naming what the file is instead, unless it starts with MCAP's magic.
+fn refuse_other_formats(file: &mut File, path: &Path) -> Result<()> {
+    let mut start = Vec::with_capacity(64);
+    file.by_ref().take(64).read_to_end(&mut start).with_context(|| format!("reading {}", path.display()))?;
+    file.rewind().with_context(|| format!("seeking in {}", path.display()))?;
+    if !start.starts_with(mcap::MAGIC) {
+        bail!("{} is not an MCAP file (it is {})", path.display(), kind_of_content(&start));
+    }
+    Ok(())
+}
+
 impl McapFile {
     pub fn open(path: &Path) -> Result<Self> {
         let mut file = File::open(path).with_context(|| format!("opening {}", path.display()))?;
+        refuse_other_formats(&mut file, path)?;
         let size = file.metadata().with_context(|| format!("reading the size of {}", path.display()))?.len();
         let mut reader = SummaryReader::new_with_options(
             SummaryReaderOptions::default()
@@ -488,6 +523,7 @@ pub fn read_images(path: &Path) -> Result<Vec<LoggedFrame>> {
 /// the summary CRC.
 pub fn validate(path: &Path) -> Result<()> {
     let mut file = File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    refuse_other_formats(&mut file, path)?;
     let size = file.metadata().with_context(|| format!("reading the size of {}", path.display()))?.len();
     let options = LinearReaderOptions::default()
         .with_record_length_limit(record_length_limit(size))

@@ -184,13 +184,32 @@ fn stored_cell(dir: &Path, key: &CellKey, settings: &AblationSettings) -> Result
     Ok((stored.protocol == settings.cell_protocol(key)).then_some(stored.cell))
 }
 
-/// The grid of `opts` on the recording `logged`.
+impl AblateOptions {
+    /// Refuses, before any file is read or folder made, a grid that cannot
+    /// run: no rate or window, a rate kanodo cannot decimate to, a window
+    /// too short, no model, settings an ablation cell cannot train with;
+    /// and a results folder that cannot be made. Returns the folder.
+    fn checked_out_dir(&self) -> Result<PathBuf> {
+        ensure!(
+            !self.rates.is_empty() && !self.windows.is_empty(),
+            "the grid needs at least one rate and one window"
+        );
+        for &rate in &self.rates {
+            crate::protocol::parse_rate(&rate.to_string()).map_err(|e| anyhow::anyhow!("--rates: {e}"))?;
+        }
+        if let Some(&short) = self.windows.iter().find(|&&w| w < 2) {
+            bail!("--windows must be at least 2, got {short}");
+        }
+        ensure!(!self.protocol.models.is_empty(), "no model selected");
+        AblationSettings::of(&self.protocol)?;
+        let dir = self.out_dir.clone().unwrap_or_else(|| default_out_dir(&self.input));
+        atomic::check_output(&dir, atomic::OutputKind::Folder, &[&self.input])?;
+        Ok(dir)
+    }
+}
+
+/// The grid of `opts` (checked) on the recording `logged`.
 fn grid_of(opts: &AblateOptions, logged: &log::LoggedRecording) -> Result<Grid> {
-    ensure!(
-        !opts.rates.is_empty() && !opts.windows.is_empty(),
-        "the grid needs at least one rate and one window"
-    );
-    ensure!(!opts.protocol.models.is_empty(), "no model selected");
     let sequence = logged.sequence.clone().unwrap_or_else(|| {
         opts.input.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
     });
@@ -243,12 +262,12 @@ fn run_cells(
 /// Runs (or resumes) the whole grid, then writes the result JSON and heat
 /// maps into the results folder and the ablation into the MCAP.
 pub fn ablate(opts: &AblateOptions) -> Result<Ablation> {
-    let dir = opts.out_dir.clone().unwrap_or_else(|| default_out_dir(&opts.input));
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let dir = opts.checked_out_dir()?;
     // Held from reading the recording until the result is renamed into it.
     let _writing = crate::atomic::lock_destination(&opts.input)?;
     let logged = log::read_recording(&opts.input)?;
     let grid = grid_of(opts, &logged)?;
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     // This run's grid replaces an earlier one; cells of other grids stay in
     // cells/ for a later run that includes them.
     write_json(&grid_path(&dir), &grid)?;
@@ -262,10 +281,10 @@ pub fn ablate(opts: &AblateOptions) -> Result<Ablation> {
 /// returns the shard's cells; the MCAP is left alone (shards may run at the
 /// same time), `merge` writes it once all shards are done.
 pub fn ablate_shard(opts: &AblateOptions, shard: Shard) -> Result<Ablation> {
-    let dir = opts.out_dir.clone().unwrap_or_else(|| default_out_dir(&opts.input));
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let dir = opts.checked_out_dir()?;
     let logged = log::read_recording(&opts.input)?;
     let grid = grid_of(opts, &logged)?;
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let grid_file = grid_path(&dir);
     if grid_file.exists() {
         let existing = read_grid(&grid_file)?;

@@ -1,6 +1,6 @@
 //! `kanodo convert`: a EuRoC recording (zip, folder or ROS 1 bag) into an indexed MCAP.
 
-use crate::atomic::{refuse_overwrite_of_input, AtomicOutput};
+use crate::atomic::{check_output, AtomicOutput, OutputKind};
 use crate::ingest::{self, Frame, IngestOptions, Selection, StreamChoice};
 use crate::interrupt;
 use crate::log::LogWriter;
@@ -29,7 +29,9 @@ pub struct ConvertSummary {
 
 pub fn convert(opts: &ConvertOptions) -> Result<ConvertSummary> {
     let started = Instant::now();
-    refuse_overwrite_of_input(&opts.input, &opts.output)?;
+    let inputs = [Some(&opts.input), opts.ingest.ground_truth.as_ref(), opts.ingest.calibration.as_ref()];
+    let inputs: Vec<&std::path::Path> = inputs.into_iter().flatten().map(PathBuf::as_path).collect();
+    check_output(&opts.output, OutputKind::File, &inputs)?;
     let (recording, mut source) = ingest::open_selected(&opts.input, &opts.ingest, &opts.selection)?;
     let output = AtomicOutput::new(&opts.output)?;
     let mut writer = LogWriter::create(output.temp_path())?;

@@ -5,7 +5,8 @@
 //! annotations.
 
 use super::evaluate::{evaluate, EvalSplit, EvaluateOptions};
-use crate::protocol::Protocol;
+use crate::atomic::{check_output, OutputKind};
+use crate::protocol::{model_file_path, Protocol};
 use crate::results::crosseval::CrossEval;
 use crate::results::ModelKind;
 use crate::study::models::ModelSource;
@@ -23,9 +24,10 @@ pub struct CrossEvalOptions {
     pub quiet: bool,
 }
 
+/// `<train stem>.<model>.json` in `dir`, by the one naming rule of model files.
 fn model_path(dir: &Path, train: &Path, model: ModelKind) -> PathBuf {
-    let stem = train.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "train".into());
-    dir.join(format!("{stem}.{model}.model.json"))
+    let name = train.file_name().map_or_else(|| "train".into(), |n| n.to_os_string());
+    model_file_path(&dir.join(name), Some(model), None)
 }
 
 pub fn crosseval(opts: &CrossEvalOptions) -> Result<CrossEval> {
@@ -36,6 +38,12 @@ pub fn crosseval(opts: &CrossEvalOptions) -> Result<CrossEval> {
         Some(d) => d.clone(),
         None => opts.train.parent().map(Path::to_path_buf).unwrap_or_default(),
     };
+    check_output(&dir, OutputKind::Folder, &[])?;
+    let inputs: Vec<&Path> =
+        std::iter::once(opts.train.as_path()).chain(opts.tests.iter().map(PathBuf::as_path)).collect();
+    for &model in models {
+        check_output(&model_path(&dir, &opts.train, model), OutputKind::File, &inputs)?;
+    }
     let run = |input: &Path, model: ModelKind, source: ModelSource, model_out: Option<PathBuf>| {
         evaluate(&EvaluateOptions {
             input: input.to_path_buf(),

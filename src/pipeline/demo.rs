@@ -26,6 +26,7 @@ pub struct DemoOptions {
 /// Runs convert, evaluate (every model) and summary; returns what to print.
 pub fn run_demo(opts: &DemoOptions) -> Result<String> {
     let started = Instant::now();
+    crate::atomic::check_output(&opts.out, crate::atomic::OutputKind::Folder, &[])?;
     std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
     let sequence = fixtures::materialize(DEMO_SEQUENCE, &opts.out)?;
     let mcap = opts.out.join(format!("{DEMO_SEQUENCE}.mcap"));

@@ -3,10 +3,11 @@
 //! seed, assess every model, baseline and filter on the test split, and
 //! write all of it back into the file with a summary.
 
+use crate::atomic::{check_output, OutputKind};
 use crate::dataset::SplitPlan;
 use crate::eval::{self, Assessment, Baseline};
 use crate::log;
-use crate::protocol::{seeded_path, Protocol};
+use crate::protocol::{model_file_path, Protocol};
 use crate::results::{stored_summary, ModelKind, Predictor, ResultsWriter, Split, Summary};
 use crate::study::fuse::{self, FuseOptions};
 use crate::study::models::ModelSource;
@@ -54,6 +55,36 @@ impl EvaluateOptions {
         }
     }
 
+    /// Where `--model-out` puts the model of `kind` trained with `seed`, by
+    /// the one naming rule ([`model_file_path`]).
+    fn model_out_path(&self, kind: ModelKind, seed: u64) -> Option<PathBuf> {
+        let several_models = self.protocol.models.len() > 1;
+        let several_seeds = self.protocol.seeds.len() > 1;
+        let path = self.model_out.as_deref()?;
+        Some(model_file_path(path, several_models.then_some(kind), several_seeds.then_some(seed)))
+    }
+
+    /// Refuses, before anything is read, outputs that cannot be written or
+    /// would overwrite an input.
+    fn check_outputs(&self) -> Result<()> {
+        let output = self.output.as_deref().unwrap_or(&self.input);
+        // Updating in place writes over the input on purpose; nothing else may.
+        let mut inputs: Vec<&Path> = self.loaded().into_iter().collect();
+        if self.output.is_some() {
+            inputs.push(&self.input);
+        }
+        check_output(output, OutputKind::File, &inputs)?;
+        inputs.extend([self.input.as_path(), output]);
+        for &kind in &self.protocol.models {
+            for &seed in &self.protocol.seeds {
+                if let Some(path) = self.model_out_path(kind, seed) {
+                    check_output(&path, OutputKind::File, &inputs)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// How the file's windows are split, once the options are known to fit together.
     fn plan(&self) -> Result<SplitPlan> {
         let models = &self.protocol.models;
@@ -62,11 +93,6 @@ impl EvaluateOptions {
         ensure!(
             self.loaded().is_none() || models.len() == 1,
             "--weights holds one model: {}",
-            ModelKind::pick_one()
-        );
-        ensure!(
-            self.model_out.is_none() || models.len() == 1,
-            "--model-out writes one model: {}",
             ModelKind::pick_one()
         );
         match self.split {
@@ -84,6 +110,7 @@ impl EvaluateOptions {
 
 pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
     let plan = opts.plan()?;
+    opts.check_outputs()?;
     let output = opts.output.as_deref().unwrap_or(&opts.input);
     // Held from the first read to the rename, so a concurrent evaluate waits
     // and then merges with this one's results instead of dropping them.
@@ -173,8 +200,8 @@ fn assess_seeds(
             // The first seed's model is the one annotated and attached.
             write_model(writer, run.kind, prepared, &mut run.model, &assessment)?;
         }
-        if let Some(path) = &opts.model_out {
-            run.model.save(&seeded_path(path, run.seed, opts.protocol.seeds.len()))?;
+        if let Some(path) = opts.model_out_path(run.kind, run.seed) {
+            run.model.save(&path)?;
         }
         seed_runs.push(run.seed_run(&assessment));
     }

@@ -47,6 +47,9 @@ pub fn export(opts: &ExportOptions) -> Result<ExportOutput> {
         "nothing to export: give --tum DIR or --csv DIR"
     );
     let input = &opts.input;
+    for dir in opts.tum_dir.iter().chain(&opts.csv_dir) {
+        atomic::check_output(dir, atomic::OutputKind::Folder, &[])?;
+    }
     let summary = evaluated_summary(input)?;
     let predictors = summary.predictors();
     for (i, p) in predictors.iter().enumerate() {

@@ -77,6 +77,7 @@ fn relative(out_dir: &Path, figure: &Path) -> String {
 
 pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
     let input = &opts.input;
+    crate::atomic::check_output(&opts.out_dir, crate::atomic::OutputKind::Folder, &[])?;
     let summary = evaluated_summary(input)?;
     std::fs::create_dir_all(&opts.out_dir).with_context(|| format!("creating {}", opts.out_dir.display()))?;
     let out = |name: &str| opts.out_dir.join(name);

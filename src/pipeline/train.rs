@@ -4,11 +4,12 @@
 //! stores the linear and mean baselines fitted on the same windows, so
 //! `evaluate --weights MODEL.json --split all FILE` judges it zero-shot.
 
+use crate::atomic::{check_output, OutputKind};
 use crate::protocol::{seeded_path, Protocol};
 use crate::results::training::{CrossValidation, SeedOutcome, TrainOutcome};
 use crate::study::pooled;
 use anyhow::{ensure, Result};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 pub struct TrainCommandOptions {
     /// The training recordings (converted MCAPs).
@@ -23,6 +24,10 @@ pub struct TrainCommandOptions {
 
 pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
     let kind = opts.protocol.one_model("train")?;
+    let inputs: Vec<&Path> = opts.inputs.iter().chain(&opts.val).map(PathBuf::as_path).collect();
+    for &seed in &opts.protocol.seeds {
+        check_output(&seeded_path(&opts.out, seed, opts.protocol.seeds.len()), OutputKind::File, &inputs)?;
+    }
     let trained = pooled::train_pooled(&opts.inputs, &opts.val, &opts.protocol, opts.quiet)?;
     // Written only once every seed has trained, so a failure leaves nothing behind.
     let mut runs = Vec::new();

@@ -114,6 +114,8 @@ crate::named::displayed_by_name!(Design);
 /// The study's batch size (it does not give one): a common choice for ~19k
 /// windows that keeps ~290 updates per epoch.
 pub const STUDY_BATCH_SIZE: usize = 64;
+/// The smallest batch: BatchNorm needs two samples to have a variance.
+pub const MIN_BATCH_SIZE: usize = 2;
 /// The study's epoch budget, with early stopping.
 pub const STUDY_MAX_EPOCHS: usize = 2000;
 /// Epochs without a validation gain before the study's training stops.
@@ -321,11 +323,11 @@ pub fn train(
     on_epoch: &mut dyn FnMut(&EpochProgress),
 ) -> Result<TrainReport> {
     ensure!(
-        options.batch_size >= 2,
-        "batch size must be at least 2 (BatchNorm needs two samples), got {}",
+        options.batch_size >= MIN_BATCH_SIZE,
+        "--batch-size must be at least {MIN_BATCH_SIZE}, got {}",
         options.batch_size
     );
-    ensure!(options.max_epochs >= 1, "max_epochs must be at least 1");
+    ensure!(options.max_epochs >= 1, "--max-epochs must be at least 1, got 0");
     let inputs = model.architecture().inputs();
     let columns = options.input_columns.as_deref();
     let features = columns.map_or(data.train.features.ncols(), <[usize]>::len);

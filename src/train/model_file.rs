@@ -132,11 +132,13 @@ impl TrainedModel {
     pub fn from_json(text: &str, origin: &str) -> Result<TrainedModel> {
         let value: serde_json::Value = serde_json::from_str(text)
             .with_context(|| format!("{origin}: not valid JSON (corrupt model file?)"))?;
-        let format = value.get("format").and_then(|v| v.as_str());
-        ensure!(
-            format == Some(FORMAT_NAME),
-            "{origin}: not a kanodo model file (format field is {format:?})"
-        );
+        match value.get("format") {
+            Some(serde_json::Value::String(format)) if format == FORMAT_NAME => {}
+            Some(other) => bail!(
+                "{origin} is not a kanodo model file (its \"format\" is {other}, not \"{FORMAT_NAME}\")"
+            ),
+            None => bail!("{origin} is not a kanodo model file (it has no \"format\": \"{FORMAT_NAME}\")"),
+        }
         let version = value.get("format_version").and_then(|v| v.as_u64());
         if version != Some(u64::from(MODEL_FORMAT_VERSION)) {
             bail!("{origin}: model format version {version:?}; this kanodo reads version {MODEL_FORMAT_VERSION}");
@@ -205,9 +207,14 @@ impl TrainedModel {
     }
 
     pub fn load(path: &Path) -> Result<TrainedModel> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("reading model file {}", path.display()))?;
-        Self::from_json(&text, &path.display().to_string())
+        let bytes = std::fs::read(path).with_context(|| format!("reading model file {}", path.display()))?;
+        let kind = crate::log::kind_of_content(&bytes[..bytes.len().min(64)]);
+        match String::from_utf8(bytes) {
+            Ok(text) if text.trim_start().starts_with('{') => {
+                Self::from_json(&text, &path.display().to_string())
+            }
+            _ => bail!("{} is not a kanodo model file (it is {kind})", path.display()),
+        }
     }
 
     /// Loads and checks that the file holds the expected kind of model.
