@@ -220,6 +220,10 @@ struct CrossEvalArgs {
     /// Folder for the trained model files, <train stem>.<model>.json [default: beside --train].
     #[arg(long, value_name = "DIR", alias = "model-dir")]
     out: Option<PathBuf>,
+    /// Remove a test file's results of other models made on other windows, which evaluate
+    /// otherwise refuses to do.
+    #[arg(long)]
+    replace: bool,
     #[command(flatten)]
     wait: WaitArgs,
     #[command(flatten)]
@@ -354,6 +358,10 @@ struct EvaluateArgs {
     /// (times the same). [default: head where the model has a variance head, else validation]
     #[arg(long, value_enum, requires = "fuse")]
     velocity_noise: Option<VelocityNoise>,
+    /// Remove the file's results of models not evaluated now when they were made on other
+    /// windows (another --window, --rate, ...), which evaluate otherwise refuses to do.
+    #[arg(long)]
+    replace: bool,
     #[command(flatten)]
     wait: WaitArgs,
     #[command(flatten)]
@@ -410,6 +418,7 @@ impl EvaluateArgs {
                 truth_frame: self.truth_frame,
                 imu_to_body: self.imu_to_body,
             },
+            replace: self.replace,
             quiet,
         })
     }
@@ -486,6 +495,7 @@ fn run(cli: Cli, matches: &clap::ArgMatches) -> anyhow::Result<()> {
                 tests: args.test,
                 model_dir: args.out,
                 protocol: args.protocol.requested(matches).protocol,
+                replace: args.replace,
                 quiet: cli.quiet,
             };
             emit(&crosseval(&opts)?.table())?;

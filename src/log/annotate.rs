@@ -65,6 +65,8 @@ pub struct Annotations {
     messages: Vec<Annotation>,
     attachments: Vec<PendingAttachment>,
     metadata: Vec<mcap::records::Metadata>,
+    /// Names of attachments and metadata records of the file to drop.
+    dropped_records: BTreeSet<String>,
 }
 
 impl Annotations {
@@ -132,6 +134,12 @@ impl Annotations {
             t_ns,
             data,
         });
+    }
+
+    /// Drops the file's attachment and metadata record of this name, if any
+    /// (the record of results whose topics are replaced).
+    pub fn drop_record(&mut self, name: &str) {
+        self.dropped_records.insert(name.to_string());
     }
 
     /// A metadata record; one of the same name already in the file is replaced.
@@ -238,7 +246,8 @@ fn point_cloud(
 
 /// Copies `input` to `output` (which may be the same path) with every message
 /// on a topic starting with one of `replace_prefixes`, and every attachment
-/// and metadata record named like a new one, dropped, then adds `annotations`.
+/// and metadata record named like a new or dropped one, dropped, then adds
+/// `annotations`.
 /// Kept messages keep their bytes, timestamps, sequence numbers, channel and
 /// schema ids, and their chunk grouping.
 ///
@@ -281,13 +290,16 @@ pub fn annotate(
         .with_context(|| format!("copying channel {} of {}", channel.topic, input.display()))?;
     }
 
-    let new_metadata: BTreeSet<&str> = annotations.metadata.iter().map(|m| m.name.as_str()).collect();
+    let dropped = annotations.dropped_records.iter().map(String::as_str);
+    let new_metadata: BTreeSet<&str> =
+        annotations.metadata.iter().map(|m| m.name.as_str()).chain(dropped.clone()).collect();
     for index in &kept_in_file_order(&source.summary.metadata_indexes, &new_metadata) {
         interrupt::check()?;
         let metadata = source.metadata(index)?;
         sink.write_metadata(&metadata).with_context(|| format!("copying metadata {}", index.name))?;
     }
-    let new_attachments: BTreeSet<&str> = annotations.attachments.iter().map(|a| a.name.as_str()).collect();
+    let new_attachments: BTreeSet<&str> =
+        annotations.attachments.iter().map(|a| a.name.as_str()).chain(dropped).collect();
     for index in &kept_in_file_order(&source.summary.attachment_indexes, &new_attachments) {
         interrupt::check()?;
         let attachment = source.attachment(index)?;

@@ -21,6 +21,8 @@ pub struct CrossEvalOptions {
     /// How the models are trained and tested; one training per seed (the
     /// tables show the mean ± std).
     pub protocol: Protocol,
+    /// Let an evaluation remove a file's results made on other windows.
+    pub replace: bool,
     pub quiet: bool,
 }
 
@@ -54,6 +56,7 @@ pub fn crosseval(opts: &CrossEvalOptions) -> Result<CrossEval> {
             split: EvalSplit::Test,
             fuse: None,
             topics: Default::default(),
+            replace: opts.replace,
             quiet: opts.quiet,
         })
     };

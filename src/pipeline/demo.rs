@@ -51,6 +51,8 @@ pub fn run_demo(opts: &DemoOptions) -> Result<String> {
         split: EvalSplit::Test,
         fuse: None,
         topics: Default::default(),
+        // The file was just converted: it holds no earlier results.
+        replace: false,
         quiet: opts.quiet,
     })?;
     let mut text = String::new();

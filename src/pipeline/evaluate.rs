@@ -14,7 +14,9 @@ use crate::study::models::ModelSource;
 use crate::study::prepare::{prepare_split, Prepared};
 use crate::study::seeds::{model_summary, obtain_all, SeedModel};
 use crate::study::splines::spline_panel;
-use crate::study::summary::{carry_over, summary_of};
+use crate::study::summary::{
+    carry_over, refuse_silent_removal, summary_of, window_settings_of, BuiltWindows,
+};
 use anyhow::{ensure, Context, Result};
 use std::path::{Path, PathBuf};
 
@@ -34,6 +36,9 @@ pub struct EvaluateOptions {
     pub fuse: Option<FuseOptions>,
     /// The IMU and ground-truth topics of a file kanodo did not write.
     pub topics: log::InputTopics,
+    /// Remove the file's results of other models made on other windows
+    /// (`--replace`), which evaluate otherwise refuses to do.
+    pub replace: bool,
     pub quiet: bool,
 }
 
@@ -122,9 +127,19 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
         }
         None => None,
     };
+    let earlier = stored_summary(&opts.input)?;
+    let settings = window_settings_of(&opts.protocol.dataset, plan);
+    let refuse_removal = |built: Option<&BuiltWindows>| match &earlier {
+        Some(earlier) => {
+            refuse_silent_removal(&opts.input, earlier, &settings, built, &opts.protocol.models, opts.replace)
+        }
+        None => Ok(()),
+    };
+    refuse_removal(None)?;
     let recording =
         log::read_recording_from(&opts.input, &opts.topics, &crate::results::layout::results_prefix())?;
     let mut prepared = prepare_split(&recording, &opts.input, &opts.protocol.dataset, plan)?;
+    refuse_removal(Some(&BuiltWindows { sequence: &prepared.sequence, splits: prepared.splits() }))?;
     // Every seed's model, loaded or trained, before any baseline: a loaded
     // model brings the baselines fitted on its own training windows.
     let mut runs = obtain_all(&prepared, &opts.protocol, &opts.source, opts.quiet)?;
@@ -137,7 +152,7 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
     write_baselines(&mut writer, &prepared, &baselines)?;
     let mut summary = summary_of(&prepared, &baselines);
     let models = &opts.protocol.models;
-    let replaced = carry_over(&mut summary, stored_summary(&opts.input)?, models);
+    let replaced = carry_over(&mut summary, earlier, models);
     if let (Some(fuse), Some(noise)) = (&opts.fuse, noise) {
         let fused = fuse::fuse_all(&prepared, &mut runs, fuse, noise)?;
         for (name, assessment, channels) in &fused.annotated {

@@ -174,6 +174,21 @@ pub fn replaced_prefixes(replaced: Replaced) -> Vec<String> {
     }
 }
 
+/// The attachments and metadata records that go with the results
+/// `replaced` covers, so none outlives its topics: each replaced model's
+/// file, and the KAN's spline panel and channel importance with the KAN.
+pub fn replaced_records(replaced: Replaced) -> Vec<String> {
+    let models = match replaced {
+        Replaced::Everything => &ModelKind::ALL[..],
+        Replaced::Shared(models) => models,
+    };
+    let mut names: Vec<String> = models.iter().map(|&kind| model_attachment(kind)).collect();
+    if models.contains(&ModelKind::Kan) {
+        names.extend([SPLINES_NAME, CHANNEL_IMPORTANCE_NAME].map(String::from));
+    }
+    names
+}
+
 /// The splits whose windows `summary` says exist.
 fn splits_of(summary: &Summary) -> Vec<Split> {
     let s = &summary.splits;

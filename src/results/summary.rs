@@ -42,6 +42,44 @@ pub struct Summary {
     pub fused: Vec<FusedSummary>,
 }
 
+/// What a summary's windows were built with, known before the recording
+/// is read: results of other settings cannot stand in one table.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WindowSettings {
+    pub alignment: Alignment,
+    pub window: usize,
+    pub rate_hz: u32,
+    pub features: FeatureSet,
+    pub target: Target,
+    /// The `body-history` horizon in ms, for that feature set only.
+    pub history_ms: Option<u32>,
+    /// Every window a test window (`--split all`), none trained on.
+    pub whole_file: bool,
+}
+
+impl WindowSettings {
+    /// Each setting of `self` that differs from `earlier`'s, as flags:
+    /// `--window 20 instead of 10`.
+    pub fn differences(&self, earlier: &WindowSettings) -> Vec<String> {
+        let split = |whole: bool| if whole { "all" } else { "test" };
+        let history = |h: Option<u32>| h.map_or("-".to_string(), |ms| format!("{ms}ms"));
+        let pairs = [
+            ("--alignment", self.alignment.to_string(), earlier.alignment.to_string()),
+            ("--window", self.window.to_string(), earlier.window.to_string()),
+            ("--rate", self.rate_hz.to_string(), earlier.rate_hz.to_string()),
+            ("--features", self.features.to_string(), earlier.features.to_string()),
+            ("--target", self.target.to_string(), earlier.target.to_string()),
+            ("--history", history(self.history_ms), history(earlier.history_ms)),
+            ("--split", split(self.whole_file).to_string(), split(earlier.whole_file).to_string()),
+        ];
+        pairs
+            .into_iter()
+            .filter(|(_, now, before)| now != before)
+            .map(|(flag, now, before)| format!("{flag} {now} instead of {before}"))
+            .collect()
+    }
+}
+
 /// How a filter ran, the same for every seed.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct FilterSummary {
@@ -128,6 +166,10 @@ pub struct TrainingSummary {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct ModelSummary {
     pub name: ModelKind,
+    /// True for a row an evaluation kept from an earlier one of the same
+    /// windows: this run did not train (or load) it. Not stored.
+    #[serde(skip)]
+    pub kept_from_earlier_run: bool,
     pub params: ParamCounts,
     /// The first seed's training.
     pub training: TrainingSummary,
@@ -278,13 +320,21 @@ impl Summary {
     /// can stand in one table.
     pub fn same_protocol(&self, other: &Summary) -> bool {
         self.sequence == other.sequence
-            && self.protocol == other.protocol
-            && self.window == other.window
-            && self.rate_hz == other.rate_hz
-            && self.features == other.features
-            && self.target == other.target
-            && self.history_ms == other.history_ms
+            && self.window_settings() == other.window_settings()
             && self.splits == other.splits
+    }
+
+    /// The settings its windows were built with.
+    pub fn window_settings(&self) -> WindowSettings {
+        WindowSettings {
+            alignment: self.protocol,
+            window: self.window,
+            rate_hz: self.rate_hz,
+            features: self.features,
+            target: self.target,
+            history_ms: self.history_ms,
+            whole_file: self.splits.train_windows == 0 && self.splits.val_windows == 0,
+        }
     }
 
     /// The plain-text table: one row per model and baseline, Table 2's
@@ -426,7 +476,11 @@ impl Summary {
         let mut out = String::new();
         for model in &self.models {
             let t = &model.training;
-            let how = if t.trained_here { "trained here" } else { "loaded from a saved model" };
+            let how = match (model.kept_from_earlier_run, t.trained_here) {
+                (true, _) => "kept from an earlier evaluation of this file",
+                (false, true) => "trained here",
+                (false, false) => "loaded from a saved model",
+            };
             let _ = writeln!(
                 out,
                 "{}: {} epochs, best epoch {}, best validation MSE {:.4} (standardized; 1.0 = predicting the training mean), {:.1} s, {how}.",
@@ -707,6 +761,7 @@ mod tests {
     fn model(name: ModelKind, drmse: f64, dmae: f64, epochs: usize) -> ModelSummary {
         ModelSummary {
             name,
+            kept_from_earlier_run: false,
             params: ParamCounts {
                 trainable: 4_700,
                 pykan_equivalent: (name == ModelKind::Kan).then_some(8_444),

@@ -221,7 +221,10 @@ impl<'a> ResultsWriter<'a> {
     }
 
     /// Copies `input` to `output` with the topics of `replaced` dropped and these results added.
-    pub fn write(self, input: &Path, output: &Path, replaced: layout::Replaced) -> Result<()> {
+    pub fn write(mut self, input: &Path, output: &Path, replaced: layout::Replaced) -> Result<()> {
+        for name in layout::replaced_records(replaced) {
+            self.ann.drop_record(&name);
+        }
         log::annotate(input, output, &layout::replaced_prefixes(replaced), &self.ann)
     }
 }

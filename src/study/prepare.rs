@@ -7,7 +7,7 @@ use crate::dataset::{self, Dataset, DatasetOptions, Scalers, SplitPlan, SplitPre
 use crate::eval::{self, Assessment, TestWindows, Velocities};
 use crate::log;
 use crate::models::Ridge;
-use crate::results::{Split, Timeline};
+use crate::results::{Split, Splits, Timeline};
 use crate::train::{StoredBaselines, TrainedModel, TrainingSet};
 use anyhow::{bail, Context, Result};
 use ndarray::Array2;
@@ -28,6 +28,15 @@ pub(crate) struct Prepared {
 }
 
 impl Prepared {
+    /// The count of windows per split, as a summary records it.
+    pub(crate) fn splits(&self) -> Splits {
+        Splits {
+            train_windows: self.data.train.len(),
+            val_windows: self.data.val.len(),
+            test_windows: self.data.test.len(),
+        }
+    }
+
     pub(crate) fn test_windows(&self) -> Result<TestWindows<'_>> {
         TestWindows::new(
             &self.data.test.start,

@@ -73,6 +73,7 @@ pub(crate) fn model_summary(first: &SeedModel, runs: Vec<SeedRun>) -> ModelSumma
     let all: Vec<ModeMetrics> = runs.iter().map(|r| r.metrics).collect();
     ModelSummary {
         name: first.kind,
+        kept_from_earlier_run: false,
         params: ParamCounts { trainable: counts.trainable, pykan_equivalent: counts.pykan_equivalent },
         training: runs[0].training.clone(),
         metrics: ModeMetrics::mean(&all),
