@@ -513,7 +513,7 @@ fn predictor_names_are_spelled_once() {
     }
 }
 
-/// The stages in the README's data-flow order ("How the code is laid out"),
+/// The stages in docs/ARCHITECTURE.md's data-flow order ("How the code is laid out"),
 /// each with the ones before it it may read: a stage never imports a later
 /// one, and none imports `pipeline`, which wires them per command.
 const STAGES: [&str; 12] = [

@@ -7,7 +7,7 @@
 //!   format, so `evo_ape tum groundtruth.tum kan.tum` reproduces
 //!   `metrics.chained.ate_m` (see `eval::odometry`).
 //! - `--csv DIR`: `train.csv`, `val.csv`, `test.csv`, one row per window:
-//!   its end time, the true dp and every predictor's dp (see the README for
+//!   its end time, the true dp and every predictor's dp (see docs/EVALUATING.md for
 //!   the columns).
 //!
 //! Every file is written to a temporary file and renamed into place.
