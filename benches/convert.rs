@@ -1,5 +1,5 @@
-//! `cargo bench --bench convert`: conversion speed and memory against the
-//! named references of the convert issue.
+//! `cargo bench --bench convert`: conversion speed and memory against their
+//! references, each measured in the same run.
 //!
 //! 1. The real V1_01_easy IMU + ground truth (no images): seconds, goal well
 //!    under one second.

@@ -137,7 +137,7 @@ pub struct BenchReport {
 /// The batch size the epoch goals are stated at.
 const GOAL_BATCH: usize = 64;
 
-/// The epoch speed goals (issue 17), each a ratio taken within one run.
+/// The epoch speed goals, each a ratio taken within one run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SpeedGoal {

@@ -1,5 +1,5 @@
 //! What a model makes of each input on its own, and the rotor drag the
-//! ground truth shows: the two sides of issue 18's readability check. A
+//! ground truth shows: the two sides of reading what a KAN learned. A
 //! KAN's first-layer edge ends in a hidden node, not in a velocity, so the
 //! input-to-velocity curve is read off the whole predictor instead: one
 //! input swept over the range the recording gives it, every other input at

@@ -598,8 +598,8 @@ mod tests {
             Ok(())
         });
         assert_eq!((chunks.unwrap(), visited), (0, 0), "no chunk read, no message visited");
-        // The failure: every message reached the ground-truth arm
-        // and was decoded as a Float64MultiArray.
+        // The failure this guards against: every message reaching the
+        // ground-truth arm and being decoded as a Float64MultiArray.
         let recording = read_recording(&path).unwrap();
         assert!(recording.imu.is_empty() && recording.ground_truth.is_empty());
         assert!(read_series_of(&path, &["/kanodo/kan/dp_pred"]).unwrap().is_empty());

@@ -38,11 +38,10 @@ pub const SPLINE_ORDER: usize = 3;
 /// Samples per parallel work unit of a forward pass.
 const CHUNK: usize = 32;
 /// Basis evaluations per pass (batch x inputs) below which a forward pass
-/// runs on the calling thread (the threshold of the earlier lane kernels, kept:
-/// measured on the 2-core VM, a training batch of 64 x 60 ran an epoch in
-/// 0.12-0.19 s split across rayon's two threads and in 0.056 s on the
-/// calling thread, because waking the other thread for every pass costs more
-/// than the pass; evaluation batches of 4,096 x 60 are large enough to pay).
+/// runs on the calling thread: waking another thread for every pass costs
+/// more than a training-sized pass (a batch of 64 x 60 ran an epoch 2-3x
+/// slower split across two of rayon's threads than on the calling thread),
+/// while evaluation batches of 4,096 x 60 are large enough to pay for it.
 const PARALLEL_MIN_EVALUATIONS: usize = 131_072;
 /// Terms of a basis' cubic on a span: u^0, u^1, u^2, u^3.
 const POWERS: usize = 4;

@@ -16,7 +16,7 @@ pub struct SplinePanel {
     pub x: Vec<f64>,
     pub inputs: Vec<SplineInput>,
     /// Each input's partial-dependence curve through the whole predictor,
-    /// in physical units, in `inputs` order (files before issue 18 have none).
+    /// in physical units, in `inputs` order (older files have none).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub responses: Vec<InputResponse>,
     /// Rotor drag fitted from the ground truth of the same windows, for
@@ -34,7 +34,7 @@ pub struct SplineInput {
     /// how much this input moves the next layer.
     pub importance: f64,
     /// Mean |phi(x)| of each edge, one per output node of the layer (0 for
-    /// a pruned edge; files before issue 18 have none).
+    /// a pruned edge; older files have none).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub edge_importance: Vec<f64>,
     /// phi on `x`, one row per output node of the layer.

@@ -269,7 +269,7 @@ pub const STANDARD_TRAIN_SEQUENCES: [&str; 6] =
 pub const STANDARD_MAX_EPOCHS: usize = 30;
 /// The seed `kanodo bench` trains the KAN with.
 const STANDARD_SEED: u64 = 42;
-/// The goal for training the KAN on every training sequence in s.
+/// The goal for training the KAN on every training sequence, in s.
 pub const TRAINING_BUDGET_S: f64 = 60.0;
 
 /// What `kanodo bench` reports for training the KAN on the standard split.

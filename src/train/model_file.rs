@@ -366,7 +366,7 @@ mod tests {
                 crate::schema_check::validate(&broken, "model.schema.json").is_err(),
                 "the validator must reject a bad enum"
             );
-            // Keywords the old hand-written checker ignored are enforced now.
+            // Keywords beyond type and enum (bounds, array lengths) are enforced too.
             let mut wide = value.clone();
             match wide["architecture"]["kind"].as_str() {
                 Some("mlp") => wide["architecture"]["dropout"] = serde_json::json!(1.0),
