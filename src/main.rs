@@ -347,8 +347,9 @@ struct EvaluateArgs {
     /// How the filter starts: from the true state at the first test sample, or from rest (the
     /// recording's first second still; roll and pitch from the accelerometer, yaw 0, velocity 0;
     /// needs --split all).
-    #[arg(long, value_enum, default_value_t = FilterInit::Truth, requires = "fuse")]
-    init: FilterInit,
+    /// [default: truth]
+    #[arg(long, value_enum, requires = "fuse")]
+    init: Option<FilterInit>,
     /// The IMU noise model, in place of the file's imu0/sensor.yaml: gyroscope and
     /// accelerometer noise densities, then their random walks (Kalibr's units).
     #[arg(long, value_name = "G,A,GW,AW", value_parser = fuse::parse_imu_noise, requires = "fuse")]
@@ -408,7 +409,7 @@ impl EvaluateArgs {
             output: self.mcap_out,
             model_out: self.model_out,
             fuse: self.fuse.map(|FuseArg::Ekf| FuseOptions {
-                init: self.init,
+                init: self.init.unwrap_or(FilterInit::Truth),
                 imu_noise: self.imu_noise,
                 velocity_noise: self.velocity_noise,
             }),

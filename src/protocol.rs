@@ -458,6 +458,9 @@ impl Requested {
 /// when `seed` is (a run training several seeds): `kan.json`,
 /// `V1_01_easy.kan.json`, `V1_01_easy.kan.seed43.json`.
 pub fn model_file_path(path: &Path, model: Option<ModelKind>, seed: Option<u64>) -> PathBuf {
+    if model.is_none() && seed.is_none() {
+        return path.to_path_buf();
+    }
     let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
     let model = model.map(|kind| format!(".{kind}")).unwrap_or_default();
     let seed = seed.map(|seed| format!(".seed{seed}")).unwrap_or_default();

@@ -29,12 +29,12 @@ fn paper_protocol_on_real_v1_01_easy_meets_the_sanity_anchors() {
     let mcap = converted_fixture(dir.path(), "V1_01_easy");
     let original = read_recording(&mcap).unwrap();
     let table =
-        ok(&["evaluate", s(&mcap), "--model", "all", "--protocol", "paper", "--max-epochs", "2", "--quiet"]);
+        ok(&["evaluate", s(&mcap), "--model", "all", "--alignment", "paper", "--max-epochs", "2", "--quiet"]);
     assert!(table.contains("zero") && table.contains("dead_reckoning"), "{table}");
 
     let summary = summary_json(&mcap);
     assert_eq!(summary["sequence"], "V1_01_easy");
-    assert_eq!(summary["protocol"], "paper");
+    assert_eq!(summary["alignment"], "paper");
     assert_eq!(summary["splits"]["train_windows"], 18_629);
     assert_eq!(summary["splits"]["val_windows"], 4_658);
     assert_eq!(summary["splits"]["test_windows"], 5_815);
@@ -58,7 +58,8 @@ fn paper_protocol_on_real_v1_01_easy_meets_the_sanity_anchors() {
     }
 
     // Evaluating one model again replaces its annotations, keeps the other's,
-    // and leaves every original message as it was.
+    // and leaves every original message as it was (`--protocol` is the
+    // alignment's older, hidden spelling).
     let before = kanodo::log::info(&mcap).unwrap();
     ok(&["evaluate", s(&mcap), "--model", "kan", "--protocol", "paper", "--max-epochs", "1", "--quiet"]);
     let after = kanodo::log::info(&mcap).unwrap();
@@ -197,8 +198,11 @@ fn killed_mid_write_leaves_a_valid_file() {
             .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().ends_with(".partial"))
             .count()
     };
+    // The next run on the file removes what the killed runs left, once it holds the lock.
+    fs::write(&mcap, &original).unwrap();
+    ok(&args);
+    assert_eq!(partials(), 0, "the killed runs' temporary files outlived the next run");
     for fraction in [0.3, 0.8] {
-        let partials_before = partials();
         fs::write(&mcap, &original).unwrap();
         let mut child = Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).spawn().unwrap();
         std::thread::sleep(full.mul_f64(fraction));
@@ -209,8 +213,7 @@ fn killed_mid_write_leaves_a_valid_file() {
         if !status.success() {
             assert_eq!(fs::read(&mcap).unwrap(), original, "interrupted run changed the file");
         }
-        // Earlier SIGKILLed runs may have left theirs; an interrupted one adds none.
-        assert_eq!(partials(), partials_before, "Ctrl-C left a temporary file");
+        assert_eq!(partials(), 0, "Ctrl-C left a temporary file");
     }
 }
 

@@ -9,7 +9,7 @@ use crate::log;
 use crate::plots::{self, Histogram, LineChart, Series};
 use crate::results::ablation::stored_ablation;
 use crate::results::layout::{self, Quantity, Truth};
-use crate::results::{evaluated_summary, stored_splines, Predictor, Summary};
+use crate::results::{evaluated_summary, stored_splines, Column, Predictor, Summary};
 use anyhow::{Context, Result};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -88,9 +88,9 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
     let _ = writeln!(md, "# kanodo report: {}\n", summary.sequence);
     let _ = writeln!(
         md,
-        "From `{}`: protocol {}, W = {} at {} Hz, windows train {} / val {} / test {}.\n",
+        "From `{}`: alignment {}, W = {} at {} Hz, windows train {} / val {} / test {}.\n",
         input.display(),
-        summary.protocol,
+        summary.alignment,
         summary.window,
         summary.rate_hz,
         summary.splits.train_windows,
@@ -273,7 +273,17 @@ fn splines_section(md: &mut String, input: &Path, out_dir: &Path) -> Result<Vec<
 fn write_tables(md: &mut String, summary: &Summary) {
     for integration in Integration::ALL {
         let _ = writeln!(md, "## Table 2, {} integration\n", integration.name());
-        let _ = writeln!(md, "| row | params | dRMSE m | dMAE m | P50 m | P90 m | final m |\n| --- | --- | --- | --- | --- | --- | --- |");
+        let columns = [
+            Column::Row,
+            Column::Params,
+            Column::Drmse,
+            Column::Dmae,
+            Column::P50,
+            Column::P90,
+            Column::Final,
+        ];
+        let headers: Vec<&str> = columns.iter().map(|c| c.header()).collect();
+        let _ = writeln!(md, "| {} |\n|{}", headers.join(" | "), " --- |".repeat(columns.len()));
         let pick = |m: &crate::eval::ModeMetrics| m.of(integration);
         let rows = summary
             .models

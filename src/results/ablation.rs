@@ -5,12 +5,13 @@
 //! per cell) and prints it; `report` reads it back. Every form carries
 //! [`ABLATION_FORMAT`], read before the rest of the document.
 
+use super::columns::Column;
 use super::document::{format_of, read_versioned, Versioned};
 use super::layout::ABLATION_NAME;
 use super::names::ModelKind;
 use super::summary::BaselineSummary;
 use crate::dataset::{Alignment, DatasetOptions, FeatureSet, Target, DEFAULT_HISTORY_MS};
-use crate::eval::{Baseline, ModeMetrics};
+use crate::eval::{Baseline, Integration, ModeMetrics};
 use crate::protocol::{Protocol, TrainOverrides};
 use crate::train::Design;
 use anyhow::{Context, Result};
@@ -218,8 +219,11 @@ impl Ablation {
         let s = &self.grid.settings;
         // Writing into a String cannot fail.
         let seeds = s.all_seeds().iter().map(u64::to_string).collect::<Vec<_>>().join(",");
-        let _ =
-            write!(out, "{} ablation  protocol {}  features {}", self.grid.sequence, s.alignment, s.features);
+        let _ = write!(
+            out,
+            "{} ablation  alignment {}  features {}",
+            self.grid.sequence, s.alignment, s.features
+        );
         if s.features.has_history() {
             let _ = write!(out, " (history {} ms)", s.history_ms);
         }
@@ -233,19 +237,19 @@ impl Ablation {
         );
         let _ = writeln!(
             out,
-            "{:>5} {:>4} {:<5} {:>6} {:>6} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
+            "{:>5} {:>4} {:<5} {:>6} {:>6} {:>9} {:>14} {:>14} {:>15} {:>20} {:>19} {:>24}",
             "Hz",
             "W",
             "model",
-            "test",
-            "epochs",
-            "dRMSE m",
-            Baseline::Zero.name(),
-            Baseline::Mean.name(),
-            "final ch",
-            "zero ch",
-            "final ov",
-            "zero ov"
+            Column::TestWindows.header(),
+            Column::Epochs.header(),
+            Column::Drmse.header(),
+            Column::Drmse.of_row(Baseline::Zero.name()),
+            Column::Drmse.of_row(Baseline::Mean.name()),
+            Column::Final.of_mode(Integration::Chained),
+            Column::Final.of_row_in_mode(Baseline::Zero.name(), Integration::Chained),
+            Column::Final.of_mode(Integration::Overlapping),
+            Column::Final.of_row_in_mode(Baseline::Zero.name(), Integration::Overlapping)
         );
         for c in &self.cells {
             let zero = c.baseline(Baseline::Zero);
@@ -253,7 +257,7 @@ impl Ablation {
             let pick = |m: Option<&ModeMetrics>, f: fn(&ModeMetrics) -> f64| m.map_or(f64::NAN, f);
             let _ = writeln!(
                 out,
-                "{:>5} {:>4} {:<5} {:>6} {:>6} {:>9.4} {:>9.4} {:>9.4} {:>9.3} {:>9.3} {:>9.3} {:>9.3}",
+                "{:>5} {:>4} {:<5} {:>6} {:>6} {:>9.4} {:>14.4} {:>14.4} {:>15.3} {:>20.3} {:>19.3} {:>24.3}",
                 c.key.rate_hz,
                 c.key.window,
                 c.key.model,

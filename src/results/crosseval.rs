@@ -1,7 +1,9 @@
 //! What `kanodo crosseval` reports: the training recording's own test split,
 //! then each recording the models were applied to zero-shot.
 
+use super::columns::Column;
 use super::summary::Summary;
+use crate::eval::Integration;
 use std::fmt::Write as _;
 
 /// The training recording's own test split, then each zero-shot recording.
@@ -18,23 +20,23 @@ impl CrossEval {
         // Writing into a String cannot fail.
         let _ = writeln!(
             out,
-            "trained on {} (protocol {}, W={} at {} Hz); the first block is its own test split, the rest zero-shot",
-            self.train.sequence, self.train.protocol, self.train.window, self.train.rate_hz
+            "trained on {} (alignment {}, W={} at {} Hz); the first block is its own test split, the rest zero-shot",
+            self.train.sequence, self.train.alignment, self.train.window, self.train.rate_hz
         );
         let _ = writeln!(
             out,
-            "{:<16} {:<16} {:>6} {:>15} {:>8} {:>8} {:>8} {:>9} {:>8} {:>8} {:>9}",
-            "sequence",
-            "row",
-            "test",
-            "dRMSE",
-            "dMAE",
-            "P50 ch",
-            "P90 ch",
-            "final ch",
-            "P50 ov",
-            "P90 ov",
-            "final ov"
+            "{:<16} {:<16} {:>6} {:>15} {:>8} {:>13} {:>13} {:>15} {:>17} {:>17} {:>19}",
+            Column::Sequence.header(),
+            Column::Row.header(),
+            Column::TestWindows.header(),
+            Column::Drmse.header(),
+            Column::Dmae.header(),
+            Column::P50.of_mode(Integration::Chained),
+            Column::P90.of_mode(Integration::Chained),
+            Column::Final.of_mode(Integration::Chained),
+            Column::P50.of_mode(Integration::Overlapping),
+            Column::P90.of_mode(Integration::Overlapping),
+            Column::Final.of_mode(Integration::Overlapping)
         );
         for summary in std::iter::once(&self.train).chain(&self.tests) {
             // A model's dRMSE is mean ± std over its seeds when several ran.
@@ -56,7 +58,7 @@ impl CrossEval {
                 let (c, o) = (&m.chained, &m.overlapping);
                 let _ = writeln!(
                     out,
-                    "{:<16} {:<16} {:>6} {:>15} {:>8.4} {:>8.3} {:>8.3} {:>9.3} {:>8.3} {:>8.3} {:>9.3}",
+                    "{:<16} {:<16} {:>6} {:>15} {:>8.4} {:>13.3} {:>13.3} {:>15.3} {:>17.3} {:>17.3} {:>19.3}",
                     summary.sequence,
                     name,
                     summary.splits.test_windows,

@@ -10,6 +10,7 @@
 //! live here too, each with its table.
 
 pub mod ablation;
+mod columns;
 pub mod crosseval;
 mod document;
 mod edges;
@@ -22,6 +23,7 @@ mod summary;
 pub mod training;
 mod writer;
 
+pub use columns::Column;
 pub use document::{read_versioned, store_document, Versioned};
 pub use inputs::{input_labels, InputGroup, InputLabel, CHANNEL_NAMES};
 pub use names::{Fused, ModelKind, Predictor, Split};

@@ -2,6 +2,7 @@
 //! `kanodo summary --json`) and the table laid out like the study's Table 2,
 //! with the baselines beside the models.
 
+use super::columns::Column;
 use super::names::{Fused, ModelKind, Predictor};
 use crate::dataset::{Alignment, FeatureSet, Target};
 use crate::eval::{AttitudeMetrics, Baseline, Integration, ModeMetrics};
@@ -17,7 +18,10 @@ pub const SUMMARY_FORMAT: u32 = 1;
 pub struct Summary {
     pub format: u32,
     pub sequence: String,
-    pub protocol: Alignment,
+    /// How IMU samples were matched to ground truth (`protocol` in
+    /// summaries written before the field was named for what it holds).
+    #[serde(alias = "protocol")]
+    pub alignment: Alignment,
     pub window: usize,
     pub rate_hz: u32,
     /// The model inputs (`raw`, the study's, unless `--features` said otherwise).
@@ -327,7 +331,7 @@ impl Summary {
     /// The settings its windows were built with.
     pub fn window_settings(&self) -> WindowSettings {
         WindowSettings {
-            alignment: self.protocol,
+            alignment: self.alignment,
             window: self.window,
             rate_hz: self.rate_hz,
             features: self.features,
@@ -368,9 +372,9 @@ impl Summary {
         let mut out = String::new();
         let _ = writeln!(
             out,
-            "{}  protocol {}  W={} at {} Hz  features {}  windows train {} / val {} / test {}",
+            "{}  alignment {}  W={} at {} Hz  features {}  windows train {} / val {} / test {}",
             self.sequence,
-            self.protocol,
+            self.alignment,
             self.window,
             self.rate_hz,
             serde_json::to_value(self.features)
@@ -405,12 +409,25 @@ impl Summary {
         // AirIO's trajectory metrics exist for the chained trajectory only.
         let mut header = format!(
             "{:<16} {:>9} {:>15} {:>9} {:>9} {:>9} {:>9} {:>9}",
-            "model", "params", "dRMSE m", "dMAE m", "P50 m", "P90 m", "final m", "val MSE"
+            Column::Row.header(),
+            Column::Params.header(),
+            Column::Drmse.header(),
+            Column::Dmae.header(),
+            Column::P50.header(),
+            Column::P90.header(),
+            Column::Final.header(),
+            Column::ValMse.header()
         );
         if chained {
-            let _ = write!(header, " {:>13} {:>13} {:>13}", "ATE m", "RTE1s m", "RTE5s m");
+            let _ = write!(
+                header,
+                " {:>13} {:>13} {:>13}",
+                Column::Ate.header(),
+                Column::Rte1s.header(),
+                Column::Rte5s.header()
+            );
             if velocity {
-                let _ = write!(header, " {:>13}", "vel m/s");
+                let _ = write!(header, " {:>13}", Column::Velocity.header());
             }
         }
         let _ = writeln!(out, "{header}");
@@ -555,7 +572,15 @@ impl Summary {
         let _ = writeln!(
             out,
             "{:<16} {:>13} {:>13} {:>13} {:>13} {:>11} {:>9} {:>11} {:>7}",
-            "filter", "ATE m", "RTE1s m", "RTE5s m", "vel m/s", "tilt deg", "yaw deg", "yaw deg/min", "NIS"
+            Column::Row.header(),
+            Column::Ate.header(),
+            Column::Rte1s.header(),
+            Column::Rte5s.header(),
+            Column::Velocity.header(),
+            Column::Tilt.header(),
+            Column::Yaw.header(),
+            Column::YawDrift.header(),
+            Column::Nis.header()
         );
         let cell = |s: Option<Spread>, decimals| s.map_or("-".to_string(), |s| s.cell(decimals));
         for row in &self.fused {
@@ -687,12 +712,18 @@ pub fn study_comparison(summary: &Summary) -> String {
     let _ = writeln!(
         out,
         "Beside the study's Table 2 (overlapping integration, as the study does it; {} protocol):",
-        summary.protocol
+        summary.alignment
     );
     let _ = writeln!(
         out,
         "{:<24} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
-        "row", "params", "dRMSE m", "dMAE m", "P50 m", "P90 m", "final m"
+        Column::Row.header(),
+        Column::Params.header(),
+        Column::Drmse.header(),
+        Column::Dmae.header(),
+        Column::P50.header(),
+        Column::P90.header(),
+        Column::Final.header()
     );
     for study in &STUDY_TABLE2 {
         let _ = writeln!(
@@ -808,7 +839,7 @@ mod tests {
         assert_eq!(s.models.iter().map(|m| m.name).collect::<Vec<_>>(), [ModelKind::Mlp, ModelKind::Kan]);
         assert_eq!(s.models[0].training.epochs, 99);
         let mut other = summary();
-        other.protocol = Alignment::Sound;
+        other.alignment = Alignment::Sound;
         assert!(s.same_protocol(&summary()) && !s.same_protocol(&other));
     }
 

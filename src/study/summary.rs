@@ -18,7 +18,7 @@ pub(crate) fn summary_of(prepared: &Prepared, baselines: &[(Baseline, Assessment
     Summary {
         format: SUMMARY_FORMAT,
         sequence: prepared.sequence.clone(),
-        protocol: options.alignment,
+        alignment: options.alignment,
         window: options.window,
         rate_hz: options.rate_hz,
         features: options.features,
