@@ -252,7 +252,7 @@ fn crosseval_trains_once_per_seed() {
     let table = ok(&args);
     assert!(table.contains('±'), "{table}");
     for seed in [3, 4] {
-        assert!(dir.path().join(format!("V1_02_medium.kan.model.seed{seed}.json")).exists());
+        assert!(dir.path().join(format!("V1_02_medium.kan.seed{seed}.json")).exists());
     }
     let summary: Value = serde_json::from_str(&ok(&["summary", s(&b), "--json"])).unwrap();
     assert_eq!(summary["models"][0]["seeds"].as_array().unwrap().len(), 2);

@@ -124,7 +124,7 @@ fn crosseval_applies_the_training_models_zero_shot() {
         models.iter().all(|m| m["training"]["trained_here"] == false),
         "zero-shot models are loaded, not trained"
     );
-    assert!(dir.path().join("V1_01_easy.kan.model.json").exists());
+    assert!(dir.path().join("V1_01_easy.kan.json").exists());
 }
 
 #[test]
@@ -149,15 +149,14 @@ fn attitude_models_load_zero_shot_and_refuse_windows_of_another_feature_set() {
     args.extend(common);
     ok(&args);
     let model: Value =
-        serde_json::from_str(&fs::read_to_string(dir.path().join("V1_01_easy.kan.model.json")).unwrap())
-            .unwrap();
+        serde_json::from_str(&fs::read_to_string(dir.path().join("V1_01_easy.kan.json")).unwrap()).unwrap();
     assert_eq!(model["dataset"]["features"], "attitude");
     assert_eq!(
         model["feature_scaler"]["mean"].as_array().unwrap().len(),
         5 * 6 + 3,
         "one scale per input column"
     );
-    let weights = dir.path().join("V1_01_easy.kan.model.json");
+    let weights = dir.path().join("V1_01_easy.kan.json");
     // The model file says how its windows are built: no other flag is needed.
     ok(&["evaluate", s(&test), "--weights", s(&weights), "--quiet"]);
     let summary: Value = serde_json::from_str(&ok(&["summary", s(&test), "--json"])).unwrap();

@@ -25,7 +25,7 @@ impl CrossEval {
         );
         let _ = writeln!(
             out,
-            "{:<16} {:<16} {:>6} {:>15} {:>8} {:>13} {:>13} {:>15} {:>17} {:>17} {:>19}",
+            "{:<16} {:<16} {:>6} {:>15} {:>8} {:>15} {:>15} {:>17} {:>19} {:>19} {:>21}",
             Column::Sequence.header(),
             Column::Row.header(),
             Column::TestWindows.header(),
@@ -58,7 +58,7 @@ impl CrossEval {
                 let (c, o) = (&m.chained, &m.overlapping);
                 let _ = writeln!(
                     out,
-                    "{:<16} {:<16} {:>6} {:>15} {:>8.4} {:>13.3} {:>13.3} {:>15.3} {:>17.3} {:>17.3} {:>19.3}",
+                    "{:<16} {:<16} {:>6} {:>15} {:>8.4} {:>15.3} {:>15.3} {:>17.3} {:>19.3} {:>19.3} {:>21.3}",
                     summary.sequence,
                     name,
                     summary.splits.test_windows,

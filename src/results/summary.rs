@@ -814,7 +814,7 @@ mod tests {
         Summary {
             format: SUMMARY_FORMAT,
             sequence: "V1_01_easy".into(),
-            protocol: Alignment::Paper,
+            alignment: Alignment::Paper,
             window: 10,
             rate_hz: 200,
             features: FeatureSet::Raw,
