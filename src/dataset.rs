@@ -317,6 +317,12 @@ impl DatasetOptions {
         self.layout().count()
     }
 
+    /// The first sample a window with its history can end at: where a
+    /// model can first predict on a series that starts with the recording.
+    pub fn first_window_end(&self) -> usize {
+        self.lookback() + self.window - 1
+    }
+
     /// Samples before a window's first one that its features read.
     fn lookback(&self) -> usize {
         if self.features.has_history() {
@@ -400,6 +406,74 @@ impl AlignedSeries {
     pub fn positions(&self) -> Vec<[f64; 3]> {
         self.rows.iter().map(|r| r.truth.position).collect()
     }
+}
+
+/// IMU samples in time order at the windows' rate, indexed as windows and
+/// the filter index them. Window features and the filter read nothing else,
+/// so the same code runs on an aligned series (which also carries ground
+/// truth, to judge) and on a recording's IMU alone ([`ImuOnly`]).
+pub trait ImuSeries {
+    fn sample_count(&self) -> usize;
+    fn imu(&self, i: usize) -> &ImuSample;
+}
+
+impl ImuSeries for AlignedSeries {
+    fn sample_count(&self) -> usize {
+        self.rows.len()
+    }
+
+    fn imu(&self, i: usize) -> &ImuSample {
+        &self.rows[i].imu
+    }
+}
+
+/// A recording's IMU alone, as the windows read it: its finite samples in
+/// time order, decimated to the options' rate exactly as [`build_split`]
+/// decimates before aligning.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ImuOnly {
+    pub samples: Vec<ImuSample>,
+}
+
+impl ImuSeries for ImuOnly {
+    fn sample_count(&self) -> usize {
+        self.samples.len()
+    }
+
+    fn imu(&self, i: usize) -> &ImuSample {
+        &self.samples[i]
+    }
+}
+
+/// The IMU rate of a recording as recorded [Hz]: the median sample spacing,
+/// rounded to a whole Hz; `None` for fewer than two distinct stamps.
+pub fn recorded_rate_hz(imu: &[ImuSample]) -> Option<u32> {
+    let mut gaps: Vec<i64> = imu.windows(2).map(|w| w[1].t_ns - w[0].t_ns).filter(|g| *g > 0).collect();
+    if gaps.is_empty() {
+        return None;
+    }
+    gaps.sort_unstable();
+    Some((1e9 / gaps[gaps.len() / 2] as f64).round() as u32)
+}
+
+/// `imu` as the windows of `opts` read it, with no ground truth.
+pub fn imu_only(imu: &[ImuSample], opts: &DatasetOptions) -> Result<ImuOnly> {
+    ensure!(
+        SUPPORTED_RATES_HZ.contains(&opts.rate_hz),
+        "rate {} Hz is not one of {SUPPORTED_RATES_HZ:?}",
+        opts.rate_hz
+    );
+    Ok(ImuOnly { samples: usable_imu(imu, opts).collect() })
+}
+
+/// The finite samples of `imu` in time order, every one the rate of `opts`
+/// keeps of the native 200 Hz.
+fn usable_imu(imu: &[ImuSample], opts: &DatasetOptions) -> impl Iterator<Item = ImuSample> {
+    let mut usable: Vec<ImuSample> =
+        imu.iter().filter(|s| s.gyro.iter().chain(&s.accel).all(|v| v.is_finite())).copied().collect();
+    usable.sort_by_key(|s| s.t_ns);
+    let step = (NATIVE_IMU_RATE_HZ / opts.rate_hz) as usize;
+    usable.into_iter().step_by(step)
 }
 
 /// What a velocity-target split needs to turn per-sample velocity
@@ -780,14 +854,10 @@ fn check_attitude(aligned: &AlignedSeries, opts: &DatasetOptions) -> Result<()> 
 /// Decimates the IMU stream, then gives each remaining sample its nearest
 /// ground-truth row (within half a ground-truth period for `Sound`).
 fn align(imu: &[ImuSample], gt: &[GroundTruthSample], opts: &DatasetOptions) -> Result<AlignedSeries> {
-    let mut imu: Vec<ImuSample> =
-        imu.iter().filter(|s| s.gyro.iter().chain(&s.accel).all(|v| v.is_finite())).copied().collect();
-    imu.sort_by_key(|s| s.t_ns);
     let mut gt: Vec<&GroundTruthSample> =
         gt.iter().filter(|g| g.position.iter().all(|v| v.is_finite())).collect();
     gt.sort_by_key(|g| g.t_ns);
     ensure!(!gt.is_empty(), "no ground-truth rows with finite positions to align the IMU to");
-    let step = (NATIVE_IMU_RATE_HZ / opts.rate_hz) as usize;
     let tolerance_ns = match opts.alignment {
         Alignment::Paper => i64::MAX,
         Alignment::Sound => {
@@ -802,7 +872,7 @@ fn align(imu: &[ImuSample], gt: &[GroundTruthSample], opts: &DatasetOptions) -> 
     };
     let mut aligned = AlignedSeries { rows: Vec::new() };
     let mut next = 0; // first ground-truth row at or after the current IMU time
-    for sample in imu.iter().step_by(step) {
+    for sample in usable_imu(imu, opts) {
         while next < gt.len() && gt[next].t_ns < sample.t_ns {
             next += 1;
         }
@@ -821,7 +891,7 @@ fn align(imu: &[ImuSample], gt: &[GroundTruthSample], opts: &DatasetOptions) -> 
             (None, None) => unreachable!("ground truth was checked to be non-empty"),
         };
         if (gt[nearest].t_ns - sample.t_ns).abs() <= tolerance_ns {
-            aligned.rows.push(AlignedSample { imu: *sample, truth: *gt[nearest] });
+            aligned.rows.push(AlignedSample { imu: sample, truth: *gt[nearest] });
         }
     }
     Ok(aligned)
@@ -868,25 +938,26 @@ fn up_in_imu(r: UnitQuaternion<f64>) -> Vector3<f64> {
 /// The features of the window ending at aligned sample `end`, with the
 /// attitudes of `attitude` (an estimator's, such as a filter's) in place of
 /// the ground truth's: what a model reads when no truth is at hand.
-pub fn features_ending_at(
-    aligned: &AlignedSeries,
+pub fn features_ending_at<S: ImuSeries + ?Sized>(
+    series: &S,
     end: usize,
     opts: &DatasetOptions,
     attitude: &AttitudeAt,
 ) -> Result<Vec<f64>> {
-    let first = (end + 1).checked_sub(opts.window).filter(|&s| s >= opts.lookback() && end < aligned.len());
+    let first =
+        (end + 1).checked_sub(opts.window).filter(|&s| s >= opts.lookback() && end < series.sample_count());
     let Some(start) = first else {
         bail!("no window of {} samples with its history ends at aligned sample {end}", opts.window);
     };
     let mut row = vec![0.0; opts.feature_count()];
-    fill_features(aligned, start, opts, attitude, &mut row);
+    fill_features(series, start, opts, attitude, &mut row);
     Ok(row)
 }
 
 /// Fills `row` with the features of the window starting at `start`, its
 /// attitudes read from `attitude`.
-fn fill_features(
-    aligned: &AlignedSeries,
+fn fill_features<S: ImuSeries + ?Sized>(
+    series: &S,
     start: usize,
     opts: &DatasetOptions,
     attitude: &AttitudeAt,
@@ -897,10 +968,11 @@ fn fill_features(
         let out = &mut row[columns];
         match part {
             FeaturePart::Samples { world_frame } => {
-                for (j, sample) in aligned.rows[start..end].iter().enumerate() {
+                for (j, i) in (start..end).enumerate() {
+                    let sample = series.imu(i);
                     let channels = match world_frame {
-                        true => world_channels(&sample.imu, attitude(start + j)),
-                        false => imu_channels(&sample.imu),
+                        true => world_channels(sample, attitude(i)),
+                        false => imu_channels(sample),
                     };
                     out[j * CHANNELS..(j + 1) * CHANNELS].copy_from_slice(&channels);
                 }
@@ -910,8 +982,8 @@ fn fill_features(
                 let from = end - HISTORY_BLOCKS * block;
                 for b in 0..HISTORY_BLOCKS {
                     let mut sum = [0.0; CHANNELS];
-                    for sample in &aligned.rows[from + b * block..from + (b + 1) * block] {
-                        for (s, v) in sum.iter_mut().zip(imu_channels(&sample.imu)) {
+                    for i in from + b * block..from + (b + 1) * block {
+                        for (s, v) in sum.iter_mut().zip(imu_channels(series.imu(i))) {
                             *s += v;
                         }
                     }

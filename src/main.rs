@@ -12,6 +12,7 @@ use kanodo::pipeline::crosseval::{crosseval, CrossEvalOptions};
 use kanodo::pipeline::demo::{run_demo, DemoOptions};
 use kanodo::pipeline::evaluate::{evaluate, EvalSplit, EvaluateOptions};
 use kanodo::pipeline::export::{export, ExportOptions};
+use kanodo::pipeline::odometry::{odometry, OdometryCommand};
 use kanodo::pipeline::prune::{prune, PruneOptions};
 use kanodo::pipeline::study_report::{report, ReportOptions};
 use kanodo::pipeline::train::{cross_validate, train_command, TrainCommandOptions};
@@ -100,6 +101,10 @@ enum Command {
     /// Train (or load) models on a converted recording, predict dp, measure drift beside the
     /// baselines, and write everything back into the MCAP.
     Evaluate(EvaluateArgs),
+    /// A trajectory from the IMU alone: the model (the one inside kanodo, or --weights) fused with
+    /// the IMU by the error-state EKF over the whole recording, written into the MCAP; where the
+    /// file has ground truth, it only judges (ATE, RTE, tilt beside zero motion and the IMU alone).
+    Odometry(OdometryArgs),
     /// Train one model on the windows of several recordings (one scaler, fitted on them) and save it.
     #[command(mut_arg("model", kanodo::protocol::one_model))]
     Train(TrainArgs),
@@ -344,11 +349,11 @@ struct EvaluateArgs {
     /// body-velocity.
     #[arg(long, value_enum)]
     fuse: Option<FuseArg>,
-    /// How the filter starts: from the true state at the first test sample, or from rest (the
-    /// recording's first second still; roll and pitch from the accelerometer, yaw 0, velocity 0;
-    /// needs --split all).
-    /// [default: truth]
-    #[arg(long, value_enum, requires = "fuse")]
+    /// How the filter starts: from the true state at the first test sample; from rest (the
+    /// recording's first second still; roll and pitch from the accelerometer, yaw 0, velocity 0);
+    /// or auto (the network's first velocity and the first second's gravity direction, yaw 0).
+    /// rest and auto need --split all. [default: truth]
+    #[arg(long, value_name = "INIT", value_parser = evaluate_init(), requires = "fuse")]
     init: Option<FilterInit>,
     /// The IMU noise model, in place of the file's imu0/sensor.yaml: gyroscope and
     /// accelerometer noise densities, then their random walks (Kalibr's units).
@@ -367,6 +372,52 @@ struct EvaluateArgs {
     wait: WaitArgs,
     #[command(flatten)]
     protocol: ProtocolArgs,
+}
+
+/// `evaluate --init`: the starts that need no values of their own.
+fn evaluate_init() -> impl clap::builder::TypedValueParser<Value = FilterInit> {
+    use clap::builder::TypedValueParser as _;
+    let names = [FilterInit::Truth, FilterInit::Rest, FilterInit::Auto].map(FilterInit::name);
+    clap::builder::PossibleValuesParser::new(names).try_map(|name| name.parse::<FilterInit>())
+}
+
+#[derive(clap::Args)]
+struct OdometryArgs {
+    /// An MCAP with an IMU: a file written by `kanodo convert` (with or without ground truth), a
+    /// ROS 2 recording (sensor_msgs/msg/Imu) or a Foxglove one (JSON IMU; see --imu); updated in
+    /// place unless --mcap-out is given.
+    file: PathBuf,
+    /// The model file (a body-velocity model from `kanodo train`) [default: the model inside kanodo,
+    /// trained on EuRoC's training flights: models/euroc-imu0.json].
+    #[arg(long, value_name = "MODEL.json")]
+    weights: Option<PathBuf>,
+    /// How the filter starts: auto (the network's first velocity and the first second's gravity
+    /// direction, yaw 0), rest (the first second still), or velocity=VX,VY,VZ,roll=DEG,pitch=DEG
+    /// (the body velocity in m/s and the attitude, yaw 0).
+    #[arg(long, value_name = "INIT", default_value = "auto", allow_hyphen_values = true)]
+    init: kanodo::study::odometry::StartChoice,
+    /// The IMU noise model, in place of the file's imu0/sensor.yaml: gyroscope and
+    /// accelerometer noise densities, then their random walks (Kalibr's units).
+    #[arg(long, value_name = "G,A,GW,AW", value_parser = fuse::parse_imu_noise)]
+    imu_noise: Option<ImuNoiseModel>,
+    /// The IMU topic, when the file has several or is not kanodo's.
+    #[arg(long, value_name = "TOPIC")]
+    imu: Option<String>,
+    /// The ground-truth pose topic that judges the estimate, when the file has several.
+    #[arg(long, value_name = "TOPIC")]
+    truth: Option<String>,
+    /// The child frame whose poses are the truth, on a topic of transforms that holds several.
+    #[arg(long, value_name = "FRAME")]
+    truth_frame: Option<String>,
+    /// The IMU's pose in the body frame, in place of the file's /tf_static: x,y,z in m, then the
+    /// quaternion qx,qy,qz,qw (an IMU whose axes differ from the body's).
+    #[arg(long, value_name = "X,Y,Z,QX,QY,QZ,QW", allow_hyphen_values = true)]
+    imu_to_body: Option<kanodo::log::ImuToBody>,
+    /// Write the annotated MCAP here instead of updating FILE.
+    #[arg(long, value_name = "FILE")]
+    mcap_out: Option<PathBuf>,
+    #[command(flatten)]
+    wait: WaitArgs,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -434,6 +485,7 @@ impl Command {
             | Command::Export { wait, .. }
             | Command::Demo { wait, .. }
             | Command::Evaluate(EvaluateArgs { wait, .. })
+            | Command::Odometry(OdometryArgs { wait, .. })
             | Command::Train(TrainArgs { wait, .. })
             | Command::Prune(PruneArgs { wait, .. })
             | Command::Ablate(AblateArgs { wait, .. })
@@ -483,6 +535,23 @@ fn run(cli: Cli, matches: &clap::ArgMatches) -> anyhow::Result<()> {
         Command::Evaluate(args) => {
             let requested = args.protocol.requested(matches);
             emit(&evaluate(&args.options(&requested, cli.quiet)?)?.table())?
+        }
+        Command::Odometry(args) => {
+            let opts = OdometryCommand {
+                input: args.file,
+                output: args.mcap_out,
+                weights: args.weights,
+                init: args.init.init,
+                given: args.init.given,
+                imu_noise: args.imu_noise,
+                topics: kanodo::log::InputTopics {
+                    imu: args.imu,
+                    truth: args.truth,
+                    truth_frame: args.truth_frame,
+                    imu_to_body: args.imu_to_body,
+                },
+            };
+            emit(&odometry(&opts)?.table())?;
         }
         Command::Train(args) => run_train(args, matches, cli.quiet)?,
         Command::Ablate(args) => run_ablate(args, matches, cli.quiet)?,
@@ -721,7 +790,9 @@ mod tests {
         for reader in ["info", "summary"] {
             assert!(!takes(reader), "{reader} never locks a file");
         }
-        for writer in ["convert", "evaluate", "train", "ablate", "crosseval", "report", "export", "demo"] {
+        for writer in
+            ["convert", "evaluate", "odometry", "train", "ablate", "crosseval", "report", "export", "demo"]
+        {
             assert!(takes(writer), "{writer} writes files");
         }
     }

@@ -178,3 +178,51 @@ impl ImuNoise {
         sigma_d * sigma_d
     }
 }
+
+/// A recording a model learned from, known by its content: the same IMU
+/// data under any file name or path is the same recording.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct RecordingId {
+    /// The recording's sequence name (`V1_01_easy`).
+    pub name: String,
+    /// FNV-1a (64 bit, hex) of every IMU sample's stamp and readings in
+    /// order: cheap, dependency-free, and enough to tell recordings apart
+    /// (it is no defence against a forged file).
+    pub imu_hash: String,
+    /// The first and last IMU stamps \[ns\].
+    pub start_ns: i64,
+    pub end_ns: i64,
+}
+
+impl RecordingId {
+    pub fn of(name: &str, imu: &[ImuSample]) -> RecordingId {
+        const OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+        const PRIME: u64 = 0x0000_0100_0000_01b3;
+        let mut hash = OFFSET;
+        for sample in imu {
+            let words = std::iter::once(sample.t_ns as u64)
+                .chain(sample.gyro.iter().chain(&sample.accel).map(|v| v.to_bits()));
+            for byte in words.flat_map(u64::to_le_bytes) {
+                hash = (hash ^ u64::from(byte)).wrapping_mul(PRIME);
+            }
+        }
+        RecordingId {
+            name: name.to_string(),
+            imu_hash: format!("{hash:016x}"),
+            start_ns: imu.first().map_or(0, |s| s.t_ns),
+            end_ns: imu.last().map_or(0, |s| s.t_ns),
+        }
+    }
+
+    /// Whether `other` is this recording or a part of it: the same IMU
+    /// content, or the same sequence over overlapping times.
+    pub fn overlaps(&self, other: &RecordingId) -> bool {
+        self.imu_hash == other.imu_hash
+            || (self.name == other.name && self.start_ns <= other.end_ns && other.start_ns <= self.end_ns)
+    }
+
+    /// Its duration \[s\].
+    pub fn seconds(&self) -> f64 {
+        (self.end_ns - self.start_ns) as f64 * 1e-9
+    }
+}

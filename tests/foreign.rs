@@ -186,7 +186,10 @@ fn evaluate_on_foxglove_recordings_equals_evaluate_on_the_conversion() {
     let info = kanodo_ok(&["info", arg(&schemaless)]);
     assert!(info.contains("imu topics:  none\n"), "{info}");
     let error = kanodo_fails(&["evaluate", arg(&schemaless), "--model", "mlp", "--quiet"]);
-    assert!(error.contains("no IMU topics, choose one with --imu; candidates: none"), "{error}");
+    assert!(
+        error.contains("has no IMU stream: no topic of the file is one (give it with --imu TOPIC)"),
+        "{error}"
+    );
     reference.assert_same(&schemaless, &["--imu", "/imu"], &["/imu", "/tf"]);
 
     // The mcap package: JSON throughout, one frame, picked by itself.
@@ -246,7 +249,7 @@ fn truth_without_orientation_and_backward_stamps_are_one_line_errors_that_write_
         rosbag2(&venv, &asl, &dir.path().join("points"), &[&short[..], &["--truth-points"]].concat());
     evaluate_fails_writing_nothing(
         &points,
-        "the ground truth on /mocap/position (geometry_msgs/msg/PointStamped) has positions only; evaluate needs its orientation (the body-* features and targets rotate by it",
+        "the ground truth on /mocap/position (geometry_msgs/msg/PointStamped) has positions only; kanodo needs its orientation (the body-* features and targets rotate by it",
     );
     let zeros =
         rosbag2(&venv, &asl, &dir.path().join("zeros"), &[&short[..], &["--zero-quaternions"]].concat());

@@ -11,7 +11,7 @@ use super::ekf::{
     Covariance, ErrorStateEkf, ImuNoiseModel, NominalState, ACCEL_BIAS, ATTITUDE, GYRO_BIAS, POSITION,
     VELOCITY,
 };
-use crate::dataset::AlignedSeries;
+use crate::dataset::{AlignedSeries, ImuSeries};
 use crate::recording::GRAVITY_M_S2;
 use anyhow::{bail, ensure, Context, Result};
 use nalgebra::{UnitQuaternion, Vector3};
@@ -49,15 +49,49 @@ pub enum FilterInit {
     /// velocity 0; no ground truth at all (the path is placed on the truth
     /// afterwards, for the metrics only).
     Rest,
+    /// From the network's own first velocity and the gravity direction of
+    /// the first second (the mean specific force less the acceleration the
+    /// network's velocities imply), yaw 0, with a covariance wide enough for
+    /// what that leaves unknown: a start that need not be still.
+    Auto,
+    /// From a velocity, roll and pitch the user gives, yaw 0.
+    Given,
 }
 
 impl FilterInit {
-    pub const ALL: [FilterInit; 2] = [FilterInit::Truth, FilterInit::Rest];
+    pub const ALL: [FilterInit; 4] =
+        [FilterInit::Truth, FilterInit::Rest, FilterInit::Auto, FilterInit::Given];
 
     pub fn name(self) -> &'static str {
         match self {
             FilterInit::Truth => "truth",
             FilterInit::Rest => "rest",
+            FilterInit::Auto => "auto",
+            FilterInit::Given => "given",
+        }
+    }
+}
+
+/// A state the filter starts from that is known from outside the IMU: the
+/// truth's (`--init truth`), or the user's (`--init velocity=...`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KnownStart {
+    /// IMU to world.
+    pub attitude: UnitQuaternion<f64>,
+    /// World velocity [m/s].
+    pub velocity: Vector3<f64>,
+    /// World position \[m\].
+    pub position: Vector3<f64>,
+}
+
+impl KnownStart {
+    /// The ground truth's state at aligned sample `first`.
+    pub fn truth_at(aligned: &AlignedSeries, first: usize) -> KnownStart {
+        let truth = &aligned.rows[first].truth;
+        KnownStart {
+            attitude: truth.attitude(),
+            velocity: true_velocity(aligned, first),
+            position: Vector3::from(truth.position),
         }
     }
 }
@@ -98,13 +132,12 @@ fn block_samples(rate_hz: u32) -> usize {
 type BlockMean = (Vector3<f64>, Vector3<f64>);
 
 /// The spread of the block means over the first `blocks` blocks.
-fn stillness(aligned: &AlignedSeries, block: usize, blocks: usize) -> Stillness {
+fn stillness<S: ImuSeries + ?Sized>(series: &S, block: usize, blocks: usize) -> Stillness {
     let means: Vec<BlockMean> = (0..blocks)
         .map(|b| {
-            let rows = &aligned.rows[b * block..(b + 1) * block];
-            let sum = rows.iter().fold((Vector3::zeros(), Vector3::zeros()), |(g, a), r| {
-                (g + Vector3::from(r.imu.gyro), a + Vector3::from(r.imu.accel))
-            });
+            let sum = (b * block..(b + 1) * block)
+                .map(|i| imu_of(series, i))
+                .fold((Vector3::zeros(), Vector3::zeros()), |(g, a), (gyro, accel)| (g + gyro, a + accel));
             (sum.0 / block as f64, sum.1 / block as f64)
         })
         .collect();
@@ -120,11 +153,11 @@ fn stillness(aligned: &AlignedSeries, block: usize, blocks: usize) -> Stillness 
 /// The longest still period starting at aligned sample 0 and ending by
 /// `limit` (the filter's first sample, so that nothing after the start is
 /// used), if it lasts at least half a second.
-pub fn still_start(aligned: &AlignedSeries, rate_hz: u32, limit: usize) -> Option<StillStart> {
+pub fn still_start<S: ImuSeries + ?Sized>(series: &S, rate_hz: u32, limit: usize) -> Option<StillStart> {
     let block = block_samples(rate_hz);
-    let most = limit.min(aligned.len()) / block;
+    let most = limit.min(series.sample_count()) / block;
     let mut blocks = 0;
-    while blocks < most && stillness(aligned, block, blocks + 1).is_still() {
+    while blocks < most && stillness(series, block, blocks + 1).is_still() {
         blocks += 1;
     }
     let samples = blocks * block;
@@ -132,11 +165,15 @@ pub fn still_start(aligned: &AlignedSeries, rate_hz: u32, limit: usize) -> Optio
     if seconds + 1e-9 < SHORTEST_STILL_S {
         return None;
     }
-    let rows = &aligned.rows[..samples];
-    let mean = |pick: fn(&crate::recording::ImuSample) -> [f64; 3]| {
-        rows.iter().map(|r| Vector3::from(pick(&r.imu))).sum::<Vector3<f64>>() / samples as f64
-    };
-    Some(StillStart { samples, seconds, gyro_bias: mean(|s| s.gyro), mean_accel: mean(|s| s.accel) })
+    let (gyro, accel) = (0..samples)
+        .map(|i| imu_of(series, i))
+        .fold((Vector3::zeros(), Vector3::zeros()), |(g, a), (gi, ai)| (g + gi, a + ai));
+    Some(StillStart {
+        samples,
+        seconds,
+        gyro_bias: gyro / samples as f64,
+        mean_accel: accel / samples as f64,
+    })
 }
 
 /// The mean gyro over the still starts of `recordings` (those that start
@@ -147,7 +184,7 @@ pub fn still_start(aligned: &AlignedSeries, rate_hz: u32, limit: usize) -> Optio
 /// yaw drift.
 pub fn gyro_bias_prior(recordings: &[&AlignedSeries], rate_hz: u32) -> Option<[f64; 3]> {
     let biases: Vec<Vector3<f64>> =
-        recordings.iter().filter_map(|a| still_start(a, rate_hz, a.len())).map(|s| s.gyro_bias).collect();
+        recordings.iter().filter_map(|a| still_start(*a, rate_hz, a.len())).map(|s| s.gyro_bias).collect();
     (!biases.is_empty()).then(|| (biases.iter().sum::<Vector3<f64>>() / biases.len() as f64).into())
 }
 
@@ -230,6 +267,8 @@ pub struct FusedRun {
     /// Whether the accelerometer bias started at the still period's mean.
     pub accel_bias_from_still: bool,
     pub gyro_bias_start: GyroBiasStart,
+    /// What `--init auto` measured to start from.
+    pub start_measured: Option<StartMeasurement>,
 }
 
 impl FusedRun {
@@ -267,8 +306,8 @@ pub struct VelocityMeasurement {
 /// The velocity measurement at an aligned sample, given the filter's attitudes so far.
 pub type VelocitySource<'a> = dyn FnMut(usize, &AttitudeHistory) -> Result<VelocityMeasurement> + 'a;
 
-fn imu_of(aligned: &AlignedSeries, i: usize) -> (Vector3<f64>, Vector3<f64>) {
-    let imu = &aligned.rows[i].imu;
+fn imu_of<S: ImuSeries + ?Sized>(series: &S, i: usize) -> (Vector3<f64>, Vector3<f64>) {
+    let imu = series.imu(i);
     (Vector3::from(imu.gyro), Vector3::from(imu.accel))
 }
 
@@ -317,66 +356,181 @@ fn rest_samples(first: usize, rate_hz: u32) -> usize {
 }
 
 /// Where the filter starts.
+#[derive(Debug, Clone)]
 struct Start {
     state: NominalState,
     covariance: Covariance,
     accel_bias_from_still: bool,
     gyro_bias: GyroBiasStart,
+    measured: Option<StartMeasurement>,
 }
 
-/// The starting state and covariance at aligned sample `first`.
-fn start(
-    aligned: &AlignedSeries,
+/// What `--init auto` measured to start from.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StartMeasurement {
+    /// Roll and pitch of the starting attitude [deg].
+    pub roll_deg: f64,
+    pub pitch_deg: f64,
+    /// The network's first speed [m/s].
+    pub speed_mps: f64,
+    /// The acceleration its velocities imply over the gravity window, which
+    /// the mean specific force is corrected by [m/s²].
+    pub implied_accel_mps2: f64,
+    /// Seconds of IMU the gravity direction was measured over.
+    pub window_s: f64,
+}
+
+/// The gyro bias to start from, its 1σ and where it came from: the still
+/// start's mean, else the training flights' prior, else zero.
+fn gyro_bias_start(still: Option<StillStart>, prior: Option<[f64; 3]>) -> (Vector3<f64>, f64, GyroBiasStart) {
+    // The spread of the still-start means between EuRoC's flights is about
+    // 0.003 rad/s, within one still period 0.001.
+    match (still, prior) {
+        (Some(s), _) => (s.gyro_bias, 0.002, GyroBiasStart::StillStart),
+        (None, Some(prior)) => (Vector3::from(prior), 0.005, GyroBiasStart::TrainingFlights),
+        (None, None) => (Vector3::zeros(), 0.05, GyroBiasStart::Unknown),
+    }
+}
+
+/// Samples `first..=last` of `series` gyro-integrated from `first` (less
+/// `gyro_bias`): the rotation from the body at each sample to the body at
+/// `first`.
+fn relative_rotations<S: ImuSeries + ?Sized>(
+    series: &S,
     first: usize,
+    last: usize,
+    gyro_bias: &Vector3<f64>,
+) -> Vec<UnitQuaternion<f64>> {
+    let mut rotations = vec![UnitQuaternion::identity()];
+    for i in first + 1..=last {
+        let dt = (series.imu(i).t_ns - series.imu(i - 1).t_ns) as f64 * 1e-9;
+        let rate = (imu_of(series, i - 1).0 + imu_of(series, i).0) * 0.5 - gyro_bias;
+        let previous = *rotations.last().expect("starts with the identity");
+        rotations.push(previous * UnitQuaternion::from_scaled_axis(rate * dt));
+    }
+    rotations
+}
+
+/// `--init auto`: the attitude whose "up" is the mean specific force of the
+/// first second less the acceleration the network's velocities imply over
+/// it, yaw 0; the velocity the network gives at its first sample. The
+/// network reads the attitude it is given, so the estimate is made twice.
+fn auto_start<S: ImuSeries + ?Sized>(
+    series: &S,
+    first: usize,
+    first_update: usize,
+    rate_hz: u32,
+    gyro_bias: &Vector3<f64>,
+    source: &mut VelocitySource,
+) -> Result<(UnitQuaternion<f64>, Vector3<f64>, StartMeasurement)> {
+    let second = ((REST_START_S * f64::from(rate_hz)).round() as usize).max(2);
+    let last = (first_update + second).min(series.sample_count() - 1);
+    ensure!(
+        last > first_update,
+        "--init auto needs {REST_START_S} s of IMU after the network's first velocity; the recording ends first"
+    );
+    let rotations = relative_rotations(series, first, last, gyro_bias);
+    let in_start_frame = |i: usize, v: Vector3<f64>| rotations[i - first] * v;
+    let samples = (last - first_update + 1) as f64;
+    let specific_force =
+        (first_update..=last).map(|i| in_start_frame(i, imu_of(series, i).1)).sum::<Vector3<f64>>() / samples;
+    let seconds = (series.imu(last).t_ns - series.imu(first_update).t_ns) as f64 * 1e-9;
+    let mut attitude = level_attitude(&specific_force)?;
+    let (mut velocity, mut accel) = (Vector3::zeros(), Vector3::zeros());
+    for _ in 0..2 {
+        let states: Vec<NominalState> = rotations
+            .iter()
+            .map(|r| NominalState {
+                attitude: attitude * r,
+                velocity: Vector3::zeros(),
+                position: Vector3::zeros(),
+                gyro_bias: *gyro_bias,
+                accel_bias: Vector3::zeros(),
+            })
+            .collect();
+        let history = AttitudeHistory { first, states: &states };
+        let at_first = in_start_frame(first_update, Vector3::from(source(first_update, &history)?.velocity));
+        let at_last = in_start_frame(last, Vector3::from(source(last, &history)?.velocity));
+        accel = (at_last - at_first) / seconds;
+        velocity = attitude * at_first;
+        attitude = level_attitude(&(specific_force - accel))?;
+    }
+    let (roll, pitch, _) = attitude.euler_angles();
+    let measured = StartMeasurement {
+        roll_deg: roll.to_degrees(),
+        pitch_deg: pitch.to_degrees(),
+        speed_mps: velocity.norm(),
+        implied_accel_mps2: accel.norm(),
+        window_s: seconds,
+    };
+    Ok((attitude, velocity, measured))
+}
+
+/// The starting state and covariance at sample `first`: from `known` (the
+/// truth's or the user's state), a still start, or the network's velocity.
+#[allow(clippy::too_many_arguments)]
+fn start<S: ImuSeries + ?Sized>(
+    series: &S,
+    first: usize,
+    first_update: usize,
     rate_hz: u32,
     settings: &FusionSettings,
     still: Option<StillStart>,
+    known: Option<KnownStart>,
+    velocity: Option<&mut VelocitySource>,
 ) -> Result<Start> {
     let init = settings.init;
     let gravity_in =
         |attitude: &UnitQuaternion<f64>| attitude.inverse() * Vector3::new(0.0, 0.0, GRAVITY_M_S2);
+    let (gyro_bias, gyro_sigma, gyro_source) = gyro_bias_start(still, settings.gyro_bias_prior);
     match init {
-        FilterInit::Truth => {
-            let truth = &aligned.rows[first].truth;
-            let attitude = truth.attitude();
+        FilterInit::Truth | FilterInit::Given => {
+            let known = known.with_context(|| format!("--init {init} needs the state to start from"))?;
+            let attitude = known.attitude;
             // The accelerometer bias is observable at rest only where the
             // attitude at rest is known: when the still period lasts up to
+            // the start.
             let accel_bias =
                 still.filter(|s| s.samples >= first).map(|s| s.mean_accel - gravity_in(&attitude));
-            // The spread of the still-start means between EuRoC's flights is
-            // about 0.003 rad/s, within one still period 0.001.
-            let (gyro_bias, gyro_sigma, source) = match (still, settings.gyro_bias_prior) {
-                (Some(s), _) => (s.gyro_bias, 0.002, GyroBiasStart::StillStart),
-                (None, Some(prior)) => (Vector3::from(prior), 0.005, GyroBiasStart::TrainingFlights),
-                (None, None) => (Vector3::zeros(), 0.05, GyroBiasStart::Unknown),
-            };
             let state = NominalState {
                 attitude,
-                velocity: true_velocity(aligned, first),
-                position: Vector3::from(truth.position),
+                velocity: known.velocity,
+                position: known.position,
                 gyro_bias,
                 accel_bias: accel_bias.unwrap_or_else(Vector3::zeros),
             };
             let accel_sigma = if accel_bias.is_some() { 0.02 } else { 0.2 };
+            // The truth is known to its own accuracy; a given start to a
+            // few degrees and a tenth of a metre per second, its yaw 0 exact.
+            let (attitude_sigma, velocity_sigma) = match init {
+                FilterInit::Truth => ([0.01; 3], 0.05),
+                _ => ([0.03, 0.03, 1e-3], 0.1),
+            };
             let p = diagonal([
-                (ATTITUDE, [0.01; 3]),
-                (VELOCITY, [0.05; 3]),
+                (ATTITUDE, attitude_sigma),
+                (VELOCITY, [velocity_sigma; 3]),
                 (POSITION, [0.01; 3]),
                 (GYRO_BIAS, [gyro_sigma; 3]),
                 (ACCEL_BIAS, [accel_sigma; 3]),
             ]);
-            Ok(Start { state, covariance: p, accel_bias_from_still: accel_bias.is_some(), gyro_bias: source })
+            Ok(Start {
+                state,
+                covariance: p,
+                accel_bias_from_still: accel_bias.is_some(),
+                gyro_bias: gyro_source,
+                measured: None,
+            })
         }
         FilterInit::Rest => {
             let needed = rest_samples(first, rate_hz);
             let Some(still) = still.filter(|s| s.samples >= needed) else {
                 let block = block_samples(rate_hz);
-                let measured =
-                    stillness(aligned, block, (needed.div_ceil(block)).min(aligned.len() / block).max(1));
+                let blocks = (needed.div_ceil(block)).min(series.sample_count() / block).max(1);
+                let measured = stillness(series, block, blocks);
                 bail!(
                     "--init rest needs the recording to start still for {:.2} s, but it moves: the spread of \
                      its {STILL_BLOCK_S} s gyro means is {:.4} rad/s (still: below {STILL_GYRO_SPREAD}) and of \
-                     its accelerometer means {:.3} m/s² (still: below {STILL_ACCEL_SPREAD})",
+                     its accelerometer means {:.3} m/s² (still: below {STILL_ACCEL_SPREAD}); use --init auto",
                     needed as f64 / f64::from(rate_hz),
                     measured.gyro_spread,
                     measured.accel_spread
@@ -403,31 +557,109 @@ fn start(
                 covariance: p,
                 accel_bias_from_still: false,
                 gyro_bias: GyroBiasStart::StillStart,
+                measured: None,
+            })
+        }
+        FilterInit::Auto => {
+            let source =
+                velocity.context("--init auto starts from a network's velocity: it needs a model")?;
+            let (attitude, velocity, measured) =
+                auto_start(series, first, first_update, rate_hz, &gyro_bias, source)?;
+            let state = NominalState {
+                attitude,
+                velocity,
+                position: Vector3::zeros(),
+                gyro_bias,
+                accel_bias: Vector3::zeros(),
+            };
+            // Roll and pitch to about 3 degrees (the network's acceleration
+            // error over a second, and the accelerometer's bias), yaw 0 by
+            // definition; the network's velocity to its own error.
+            let p = diagonal([
+                (ATTITUDE, [0.05, 0.05, 1e-3]),
+                (VELOCITY, [0.3; 3]),
+                (POSITION, [1e-3; 3]),
+                (GYRO_BIAS, [gyro_sigma; 3]),
+                (ACCEL_BIAS, [0.2; 3]),
+            ]);
+            Ok(Start {
+                state,
+                covariance: p,
+                accel_bias_from_still: false,
+                gyro_bias: gyro_source,
+                measured: Some(measured),
             })
         }
     }
 }
 
-/// Runs the filter from aligned sample `first` to the last one. With a
-/// `velocity` source it is updated every [`UPDATE_PERIOD_S`] from sample
-/// `first_update` on; without one it integrates the IMU alone.
-pub fn run(
-    aligned: &AlignedSeries,
+/// Runs the filter from sample `first` of `series` to the last one, from
+/// `known` (the truth's or the user's state, for `--init truth` and
+/// `--init given`) or the start `settings` say. With a `velocity` source it
+/// is updated every [`UPDATE_PERIOD_S`] from sample `first_update` on;
+/// without one it integrates the IMU alone.
+pub fn run<S: ImuSeries + ?Sized>(
+    series: &S,
     rate_hz: u32,
     first: usize,
     first_update: usize,
     settings: &FusionSettings,
+    known: Option<KnownStart>,
     mut velocity: Option<&mut VelocitySource>,
 ) -> Result<FusedRun> {
-    ensure!(first + 1 < aligned.len(), "the filter needs at least two samples after its start");
+    let start = start_of(series, rate_hz, first, first_update, settings, known, velocity.as_deref_mut())?;
+    run_from(series, rate_hz, first, first_update, settings, start, velocity)
+}
+
+/// Where a run with these arguments starts (see [`run`]), and the still
+/// start it found.
+pub fn start_of<S: ImuSeries + ?Sized>(
+    series: &S,
+    rate_hz: u32,
+    first: usize,
+    first_update: usize,
+    settings: &FusionSettings,
+    known: Option<KnownStart>,
+    velocity: Option<&mut VelocitySource>,
+) -> Result<RunStart> {
+    ensure!(first + 1 < series.sample_count(), "the filter needs at least two samples after its start");
     // Nothing after the start goes into the biases, except for a rest start,
     // which is told the first second is still.
     let limit = match settings.init {
-        FilterInit::Truth => first.max(1),
         FilterInit::Rest => rest_samples(first, rate_hz),
+        FilterInit::Truth | FilterInit::Auto | FilterInit::Given => first.max(1),
     };
-    let still = still_start(aligned, rate_hz, limit);
-    let start = start(aligned, first, rate_hz, settings, still)?;
+    let still = still_start(series, rate_hz, limit);
+    let start = start(series, first, first_update, rate_hz, settings, still, known, velocity)?;
+    Ok(RunStart { start, still })
+}
+
+/// A filter's start, found once so that runs with and without velocity
+/// updates (a model's filter and the IMU alone) start alike.
+#[derive(Debug, Clone)]
+pub struct RunStart {
+    start: Start,
+    still: Option<StillStart>,
+}
+
+impl RunStart {
+    /// What `--init auto` measured, if it started the run.
+    pub fn measured(&self) -> Option<StartMeasurement> {
+        self.start.measured
+    }
+}
+
+/// Runs the filter from `start` (see [`run`]).
+pub fn run_from<S: ImuSeries + ?Sized>(
+    series: &S,
+    rate_hz: u32,
+    first: usize,
+    first_update: usize,
+    settings: &FusionSettings,
+    start: RunStart,
+    mut velocity: Option<&mut VelocitySource>,
+) -> Result<FusedRun> {
+    let RunStart { start, still } = start;
     let mut filter = ErrorStateEkf::new(start.state, start.covariance, settings.noise.checked()?);
     let every = update_every(rate_hz);
     let mut states = vec![filter.state];
@@ -435,16 +667,16 @@ pub fn run(
     let mut updates = Vec::new();
     let mut nis_sum = 0.0;
     let mut variance_sum = Vector3::zeros();
-    for i in first + 1..aligned.len() {
-        let dt = (aligned.rows[i].imu.t_ns - aligned.rows[i - 1].imu.t_ns) as f64 * 1e-9;
+    for i in first + 1..series.sample_count() {
+        let dt = (series.imu(i).t_ns - series.imu(i - 1).t_ns) as f64 * 1e-9;
         ensure!(
             dt > 0.0,
-            "IMU timestamps must increase: aligned samples {} and {i} are at {} ns",
+            "IMU timestamps must increase: samples {} and {i} are at {} ns",
             i - 1,
-            aligned.rows[i].imu.t_ns
+            series.imu(i).t_ns
         );
-        let (g0, a0) = imu_of(aligned, i - 1);
-        let (g1, a1) = imu_of(aligned, i);
+        let (g0, a0) = imu_of(series, i - 1);
+        let (g1, a1) = imu_of(series, i);
         filter.propagate(&((g0 + g1) * 0.5), &((a0 + a1) * 0.5), dt);
         states.push(filter.state);
         if let Some(source) = velocity.as_mut() {
@@ -482,6 +714,7 @@ pub fn run(
         still,
         accel_bias_from_still: start.accel_bias_from_still,
         gyro_bias_start: start.gyro_bias,
+        start_measured: start.measured,
     })
 }
 
@@ -549,11 +782,13 @@ mod tests {
         assert!((Vector3::from(prior) - Vector3::from(bias)).norm() < 0.01, "{prior:?}");
         assert_eq!(gyro_bias_prior(&[&moving], 200), None);
         let mut settings = FusionSettings { gyro_bias_prior: Some(prior), ..settings(FilterInit::Truth) };
-        let fused = run(&moving, 200, 210, 211, &settings, None).unwrap();
+        let fused =
+            run(&moving, 200, 210, 211, &settings, Some(KnownStart::truth_at(&moving, 210)), None).unwrap();
         assert_eq!(fused.gyro_bias_start, GyroBiasStart::TrainingFlights);
         assert_eq!(fused.states[0].gyro_bias, Vector3::from(prior));
         settings.gyro_bias_prior = None;
-        let fused = run(&moving, 200, 210, 211, &settings, None).unwrap();
+        let fused =
+            run(&moving, 200, 210, 211, &settings, Some(KnownStart::truth_at(&moving, 210)), None).unwrap();
         assert_eq!(
             (fused.gyro_bias_start, fused.states[0].gyro_bias),
             (GyroBiasStart::Unknown, Vector3::zeros())
@@ -561,7 +796,9 @@ mod tests {
         // The recording's own still start wins over the prior.
         settings.gyro_bias_prior = Some([0.0; 3]);
         assert_eq!(
-            run(&a, 200, 210, 211, &settings, None).unwrap().gyro_bias_start,
+            run(&a, 200, 210, 211, &settings, Some(KnownStart::truth_at(&a, 210)), None)
+                .unwrap()
+                .gyro_bias_start,
             GyroBiasStart::StillStart
         );
     }
@@ -569,10 +806,11 @@ mod tests {
     #[test]
     fn a_rest_start_refuses_a_moving_recording_with_what_it_measured() {
         let settings = settings(FilterInit::Rest);
-        let err = run(&resting(1000, 0, [0.0; 3]), 200, 210, 211, &settings, None).unwrap_err().to_string();
+        let err =
+            run(&resting(1000, 0, [0.0; 3]), 200, 210, 211, &settings, None, None).unwrap_err().to_string();
         assert!(err.contains("--init rest") && err.contains("rad/s") && err.contains("m/s²"), "{err}");
         // Still long enough: roll and pitch level, velocity zero, the gyro bias measured.
-        let run = run(&resting(1000, 600, [0.01, 0.0, 0.0]), 200, 210, 211, &settings, None).unwrap();
+        let run = run(&resting(1000, 600, [0.01, 0.0, 0.0]), 200, 210, 211, &settings, None, None).unwrap();
         let start = run.states[0];
         assert!(start.attitude.angle() < 1e-9 && start.velocity == Vector3::zeros());
         assert!((start.gyro_bias.x - 0.01).abs() < 1e-3, "{start:?}");
@@ -590,7 +828,8 @@ mod tests {
             let variance = if asked.len() % 2 == 0 { 0.03 } else { 0.01 };
             Ok(VelocityMeasurement { velocity: [0.0; 3], variance: [variance; 3] })
         };
-        let run = run(&aligned, 200, 100, 105, &settings, Some(&mut source)).unwrap();
+        let truth = Some(KnownStart::truth_at(&aligned, 100));
+        let run = run(&aligned, 200, 100, 105, &settings, truth, Some(&mut source)).unwrap();
         assert_eq!(asked.first(), Some(&110));
         assert!(asked.windows(2).all(|w| w[1] - w[0] == 10));
         assert_eq!(run.updates, asked);
@@ -610,8 +849,51 @@ mod tests {
         let mut source = |_: usize, _: &AttitudeHistory| -> Result<VelocityMeasurement> {
             Ok(VelocityMeasurement { velocity: [0.0; 3], variance: [0.01, 0.0, 0.01] })
         };
+        let truth = Some(KnownStart::truth_at(&aligned, 100));
         let error =
-            run(&aligned, 200, 100, 105, &settings(FilterInit::Truth), Some(&mut source)).unwrap_err();
-        assert!(error.to_string().contains("aligned sample 110"), "{error}");
+            run(&aligned, 200, 100, 105, &settings(FilterInit::Truth), truth, Some(&mut source)).unwrap_err();
+        assert!(error.to_string().contains("sample 110"), "{error}");
+    }
+
+    /// An IMU tilted by `roll` about x and accelerating at `accel` along
+    /// world x, with no rotation: its specific force, as read in its frame.
+    fn tilted_and_accelerating(n: usize, roll: f64, accel: f64) -> crate::dataset::ImuOnly {
+        let attitude = UnitQuaternion::from_euler_angles(roll, 0.0, 0.0);
+        let force = attitude.inverse() * Vector3::new(accel, 0.0, GRAVITY_M_S2);
+        let samples = (0..n)
+            .map(|i| ImuSample { t_ns: (i as i64) * 5_000_000, gyro: [0.0; 3], accel: force.into() })
+            .collect();
+        crate::dataset::ImuOnly { samples }
+    }
+
+    #[test]
+    fn an_auto_start_takes_the_tilt_from_gravity_less_the_networks_acceleration() {
+        let (roll, accel) = (0.2_f64, 1.5);
+        let series = tilted_and_accelerating(600, roll, accel);
+        let attitude = UnitQuaternion::from_euler_angles(roll, 0.0, 0.0);
+        // A network that knows the true body velocity: v = accel * t along world x.
+        let mut source = |i: usize, _: &AttitudeHistory| -> Result<VelocityMeasurement> {
+            let world = Vector3::new(accel * i as f64 * 0.005, 0.0, 0.0);
+            Ok(VelocityMeasurement { velocity: (attitude.inverse() * world).into(), variance: [0.01; 3] })
+        };
+        let auto = run(&series, 200, 100, 100, &settings(FilterInit::Auto), None, Some(&mut source)).unwrap();
+        let start = auto.states[0];
+        let (r, p, y) = start.attitude.euler_angles();
+        assert!((r - roll).abs() < 1e-3 && p.abs() < 1e-3 && y.abs() < 1e-9, "{r} {p} {y}");
+        assert!((start.velocity - Vector3::new(accel * 0.5, 0.0, 0.0)).norm() < 1e-6, "{:?}", start.velocity);
+        let measured = auto.start_measured.unwrap();
+        assert!((measured.implied_accel_mps2 - accel).abs() < 1e-6 && (measured.window_s - 1.0).abs() < 1e-9);
+
+        // Without taking the acceleration out, the tilt would be off by atan(1.5 / 9.81) = 8.7°.
+        let mut still_network = |_: usize, _: &AttitudeHistory| -> Result<VelocityMeasurement> {
+            Ok(VelocityMeasurement { velocity: [0.0; 3], variance: [0.01; 3] })
+        };
+        let naive =
+            run(&series, 200, 100, 100, &settings(FilterInit::Auto), None, Some(&mut still_network)).unwrap();
+        let tilt_error = (naive.states[0].attitude.inverse() * attitude).angle().to_degrees();
+        assert!((tilt_error - (accel / GRAVITY_M_S2).atan().to_degrees()).abs() < 0.1, "{tilt_error}");
+        // Auto needs a network; a given start needs its state.
+        assert!(run(&series, 200, 100, 100, &settings(FilterInit::Auto), None, None).is_err());
+        assert!(run(&series, 200, 100, 100, &settings(FilterInit::Given), None, None).is_err());
     }
 }

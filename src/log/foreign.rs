@@ -180,10 +180,13 @@ fn choose<K: Clone>(
         },
         None => match candidates {
             [only] => Ok(only.clone()),
+            [] => bail!(
+                "{} has no {what} stream: no topic of the file is one (give it with {flag} TOPIC)",
+                path.display()
+            ),
             _ => bail!(
-                "{}: {} {what} topics, choose one with {flag}; candidates: {}",
+                "{}: several {what} topics, choose one with {flag}; candidates: {}",
                 path.display(),
-                if candidates.is_empty() { "no" } else { "several" },
                 listed()
             ),
         },
@@ -451,6 +454,29 @@ struct TruthRow {
 /// else those of the chosen topics; topics under `ignored` (kanodo's
 /// results) are never candidates.
 pub fn read_recording_from(path: &Path, asked: &InputTopics, ignored: &str) -> Result<LoggedRecording> {
+    read_any_recording(path, asked, ignored, TruthNeed::Required)
+}
+
+/// [`read_recording_from`] for a reader that needs only the IMU: a file
+/// with no ground-truth topic gives an empty `ground_truth`.
+pub fn read_imu_recording_from(path: &Path, asked: &InputTopics, ignored: &str) -> Result<LoggedRecording> {
+    read_any_recording(path, asked, ignored, TruthNeed::IfPresent)
+}
+
+/// Whether a reader needs the ground truth.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum TruthNeed {
+    Required,
+    /// Read where the file has one truth topic (or `--truth` names it).
+    IfPresent,
+}
+
+fn read_any_recording(
+    path: &Path,
+    asked: &InputTopics,
+    ignored: &str,
+    need: TruthNeed,
+) -> Result<LoggedRecording> {
     let own = McapFile::open(path)?.summary.channels.values().any(|c| c.topic == topics::IMU);
     let topics_asked = asked.imu.is_some() || asked.truth.is_some() || asked.truth_frame.is_some();
     if own && !topics_asked {
@@ -458,14 +484,19 @@ pub fn read_recording_from(path: &Path, asked: &InputTopics, ignored: &str) -> R
         asked.imu_to_body.unwrap_or(ImuToBody::IDENTITY).apply(&mut recording.imu);
         Ok(recording)
     } else {
-        read_foreign_recording(path, asked, ignored)
+        read_foreign_recording(path, asked, ignored, need)
     }
 }
 
 /// IMU samples and ground-truth poses of any MCAP, from the chosen topics,
 /// the IMU turned into the body frame. IMU stamps that go backwards, and
 /// truth without orientation, are errors naming the message.
-fn read_foreign_recording(path: &Path, asked: &InputTopics, ignored: &str) -> Result<LoggedRecording> {
+fn read_foreign_recording(
+    path: &Path,
+    asked: &InputTopics,
+    ignored: &str,
+    need: TruthNeed,
+) -> Result<LoggedRecording> {
     let mut file = McapFile::open(path)?;
     let display = path.display().to_string();
     let (mut imu_candidates, truth_candidates) = candidates(&file, ignored);
@@ -485,19 +516,26 @@ fn read_foreign_recording(path: &Path, asked: &InputTopics, ignored: &str) -> Re
         });
     }
     let imu_topic = choose(path, "IMU", "--imu", asked.imu.as_deref(), &imu_candidates)?;
-    let truth_topic = choose(path, "ground-truth", "--truth", asked.truth.as_deref(), &truth_candidates)?;
-    ensure!(
-        truth_topic.kind.has_orientation(),
-        "{display}: the ground truth on {truth_topic} has positions only; evaluate needs its orientation \
-         (the body-* features and targets rotate by it, dead reckoning starts from it)"
-    );
+    let without_truth = need == TruthNeed::IfPresent && asked.truth.is_none() && truth_candidates.is_empty();
+    let truth_topic = match without_truth {
+        true => None,
+        false => Some(choose(path, "ground-truth", "--truth", asked.truth.as_deref(), &truth_candidates)?),
+    };
+    if let Some(truth_topic) = &truth_topic {
+        ensure!(
+            truth_topic.kind.has_orientation(),
+            "{display}: the ground truth on {truth_topic} has positions only; kanodo needs its orientation \
+             (the body-* features and targets rotate by it, dead reckoning starts from it)"
+        );
+    }
     let fixed_topic = file.summary.channels.values().find(|c| c.topic == topics::TF_STATIC).and_then(|c| {
         match role_of(c) {
             Some(Role::Truth(kind)) if kind.has_orientation() => Some(kind),
             _ => None,
         }
     });
-    let mut wanted = vec![imu_topic.topic.as_str(), truth_topic.topic.as_str()];
+    let mut wanted = vec![imu_topic.topic.as_str()];
+    wanted.extend(truth_topic.as_ref().map(|t| t.topic.as_str()));
     if fixed_topic.is_some() && asked.imu_to_body.is_none() {
         wanted.push(topics::TF_STATIC);
     }
@@ -523,7 +561,7 @@ fn read_foreign_recording(path: &Path, asked: &InputTopics, ignored: &str) -> Re
             }
             imu_frame.get_or_insert(frame);
             imu.push(sample);
-        } else if channel.topic == truth_topic.topic {
+        } else if let Some(truth_topic) = truth_topic.as_ref().filter(|t| t.topic == channel.topic) {
             for t in transforms(truth_topic.kind, data, log_time).with_context(context)? {
                 if asked.truth_frame.is_some() && t.child != asked.truth_frame {
                     poses.entry(t.child).or_default();
@@ -552,15 +590,18 @@ fn read_foreign_recording(path: &Path, asked: &InputTopics, ignored: &str) -> Re
         }
         Ok(())
     })?;
-    let (body_frame, rows) = pick_frame(&display, &truth_topic, asked.truth_frame.as_deref(), poses)?;
+    let (body_frame, rows) = match &truth_topic {
+        Some(truth_topic) => pick_frame(&display, truth_topic, asked.truth_frame.as_deref(), poses)?,
+        None => (None, Vec::new()),
+    };
     if let Some(bad) = rows.iter().find(|r| {
         let norm = r.sample.orientation_wxyz.iter().map(|v| v * v).sum::<f64>().sqrt();
         !(norm > 1e-6 && norm.is_finite())
     }) {
         let [w, x, y, z] = bad.sample.orientation_wxyz;
         bail!(
-            "{display}: the ground truth on {} has no orientation: message {} (log time {} ns) has the quaternion ({x}, {y}, {z}, {w}); evaluate needs it (the body-* features and targets rotate by it, dead reckoning starts from it)",
-            truth_topic.topic,
+            "{display}: the ground truth on {} has no orientation: message {} (log time {} ns) has the quaternion ({x}, {y}, {z}, {w}); kanodo needs it (the body-* features and targets rotate by it, dead reckoning starts from it)",
+            truth_topic.as_ref().map_or("", |t| t.topic.as_str()),
             bad.message,
             bad.log_time
         );

@@ -36,11 +36,14 @@ mod sink;
 mod writer;
 
 pub use annotate::{annotate, Annotations};
-pub use foreign::{read_recording_from, Candidate, Encoding, ImuToBody, ImuType, InputTopics, PoseType};
+pub use foreign::{
+    read_imu_recording_from, read_recording_from, Candidate, Encoding, ImuToBody, ImuType, InputTopics,
+    PoseType,
+};
 pub use info::{info, ChannelInfo, FileInfo};
 pub use reader::{
-    kind_of_content, read_attachment, read_images, read_metadata, read_pose_attitudes, read_recording,
-    read_series, read_series_of, validate, LoggedFrame, LoggedRecording,
+    kind_of_content, read_attachment, read_images, read_messages, read_metadata, read_pose_attitudes,
+    read_recording, read_series, read_series_of, validate, LoggedFrame, LoggedRecording,
 };
 pub use writer::{LogWriter, WriteStats};
 

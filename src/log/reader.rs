@@ -433,6 +433,18 @@ pub fn read_series(path: &Path, topic: &str) -> Result<Series> {
     Ok(read_series_of(path, &[topic])?.remove(topic).unwrap_or_default())
 }
 
+/// Every message on `topic` as stored: its log time and its bytes, in file
+/// order (what a comparison of two files' channels byte for byte reads).
+pub fn read_messages(path: &Path, topic: &str) -> Result<Vec<(u64, Vec<u8>)>> {
+    let mut file = McapFile::open(path)?;
+    let mut out = Vec::new();
+    file.for_each_message(Some(&[topic]), |_, header, data, _| {
+        out.push((header.log_time, data.to_vec()));
+        Ok(())
+    })?;
+    Ok(out)
+}
+
 /// The orientation (x, y, z, w) of every `foxglove.PoseInFrame` on `topic`, with its log time.
 pub fn read_pose_attitudes(path: &Path, topic: &str) -> Result<Vec<(i64, [f64; 4])>> {
     let mut file = McapFile::open(path)?;

@@ -9,6 +9,7 @@ pub mod crosseval;
 pub mod demo;
 pub mod evaluate;
 pub mod export;
+pub mod odometry;
 pub mod prune;
 pub mod study_report;
 pub mod train;

@@ -134,6 +134,98 @@ pub fn truth_topic(truth: Truth) -> String {
     }
 }
 
+/// What `kanodo odometry` writes, each under `/kanodo/odometry/`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OdometryChannel {
+    /// The filter's pose (position and attitude) every update period.
+    Pose,
+    /// The same poses as a moving frame, world -> `kanodo_odometry`.
+    Tf,
+    /// The whole path as one message.
+    Trajectory,
+    /// The same path as a point cloud.
+    TrajectoryPoints,
+    /// The network's body velocity at each update [m/s].
+    NetworkVelocity,
+    /// Its 1σ per body axis [m/s] (models with a variance head).
+    NetworkVelocitySigma,
+    /// The filter's body velocity at each update [m/s].
+    FilterVelocity,
+    /// The position's 1σ per world axis \[m\].
+    PositionSigma,
+    /// The gyro bias estimate [rad/s].
+    GyroBias,
+    /// The accelerometer bias estimate [m/s²].
+    AccelBias,
+    /// Roll, pitch and yaw of the filter's attitude \[deg\].
+    RollPitchYaw,
+    /// The estimate placed on the truth at its first matched sample, for
+    /// viewing beside it (files with ground truth only): its poses...
+    AlignedPose,
+    /// ... and its path.
+    AlignedTrajectory,
+    /// The true path over the same samples.
+    TruthTrajectory,
+}
+
+impl OdometryChannel {
+    /// The estimate itself, which never depends on whether the file has ground truth.
+    pub const ESTIMATE: [OdometryChannel; 11] = [
+        OdometryChannel::Pose,
+        OdometryChannel::Tf,
+        OdometryChannel::Trajectory,
+        OdometryChannel::TrajectoryPoints,
+        OdometryChannel::NetworkVelocity,
+        OdometryChannel::NetworkVelocitySigma,
+        OdometryChannel::FilterVelocity,
+        OdometryChannel::PositionSigma,
+        OdometryChannel::GyroBias,
+        OdometryChannel::AccelBias,
+        OdometryChannel::RollPitchYaw,
+    ];
+    /// What only a file with ground truth gets.
+    pub const JUDGED: [OdometryChannel; 3] =
+        [OdometryChannel::AlignedPose, OdometryChannel::AlignedTrajectory, OdometryChannel::TruthTrajectory];
+}
+
+fn odometry_prefix() -> String {
+    format!("{TOPIC_ROOT}/odometry")
+}
+
+/// The topic of one of `kanodo odometry`'s channels.
+pub fn odometry_topic(channel: OdometryChannel) -> String {
+    let prefix = odometry_prefix();
+    match channel {
+        OdometryChannel::Pose => format!("{prefix}/pose"),
+        OdometryChannel::Tf => format!("{prefix}/tf"),
+        OdometryChannel::Trajectory => format!("{prefix}/trajectory"),
+        OdometryChannel::TrajectoryPoints => format!("{prefix}/trajectory{PATH_POINTS_SUFFIX}"),
+        OdometryChannel::NetworkVelocity => format!("{prefix}/network_velocity"),
+        OdometryChannel::NetworkVelocitySigma => format!("{prefix}/network_velocity_sigma"),
+        OdometryChannel::FilterVelocity => format!("{prefix}/velocity"),
+        OdometryChannel::PositionSigma => format!("{prefix}/position_sigma"),
+        OdometryChannel::GyroBias => format!("{prefix}/gyro_bias"),
+        OdometryChannel::AccelBias => format!("{prefix}/accel_bias"),
+        OdometryChannel::RollPitchYaw => format!("{prefix}/roll_pitch_yaw"),
+        OdometryChannel::AlignedPose => format!("{prefix}/aligned/pose"),
+        OdometryChannel::AlignedTrajectory => format!("{prefix}/aligned/trajectory"),
+        OdometryChannel::TruthTrajectory => format!("{prefix}/aligned/groundtruth"),
+    }
+}
+
+/// The child frame of the odometry's moving frame.
+pub fn odometry_frame() -> String {
+    odometry_prefix().trim_start_matches('/').replace('/', "_")
+}
+
+/// Every topic odometry replaces when it runs again: all of its own.
+pub fn odometry_prefixes() -> Vec<String> {
+    vec![format!("{}/", odometry_prefix())]
+}
+
+/// The metadata record and attachment (`.json`) holding the odometry summary.
+pub const ODOMETRY_NAME: &str = "kanodo.odometry";
+
 /// The summary table as a log message.
 pub fn summary_topic() -> String {
     format!("{TOPIC_ROOT}/summary")
@@ -163,7 +255,8 @@ pub enum Replaced<'a> {
 /// The topic prefixes `replaced` covers.
 pub fn replaced_prefixes(replaced: Replaced) -> Vec<String> {
     match replaced {
-        Replaced::Everything => vec![results_prefix()],
+        // Every result of evaluate's; odometry's stay, as they do not depend on windows.
+        Replaced::Everything => replaced_prefixes(Replaced::Shared(&ModelKind::ALL)),
         Replaced::Shared(models) => [truth_prefix(), format!("{TOPIC_ROOT}/baseline"), summary_topic()]
             .into_iter()
             .chain(models.iter().flat_map(|&kind| {
@@ -290,6 +383,9 @@ mod tests {
                 "/kanodo/kan_ekf/"
             ]
         );
-        assert_eq!(replaced_prefixes(Replaced::Everything), ["/kanodo/"]);
+        let everything = replaced_prefixes(Replaced::Everything);
+        assert_eq!(everything, replaced_prefixes(Replaced::Shared(&ModelKind::ALL)));
+        let pose = odometry_topic(OdometryChannel::Pose);
+        assert!(everything.iter().all(|p| !pose.starts_with(p.as_str())), "evaluate keeps odometry's {pose}");
     }
 }

@@ -17,6 +17,7 @@ mod edges;
 mod inputs;
 pub mod layout;
 mod names;
+pub mod odometry;
 mod reader;
 mod splines;
 mod summary;

@@ -553,6 +553,8 @@ impl Summary {
         let start = match f.init {
             FilterInit::Truth => "from the true state at the first test sample".to_string(),
             FilterInit::Rest => "from rest (roll and pitch from the accelerometer, yaw 0, velocity 0; the path is placed on the true position and heading at the start for the metrics only)".to_string(),
+            FilterInit::Auto => "from the network's first velocity and the first second's gravity direction (yaw 0; the path is placed on the true position and heading at the start for the metrics only)".to_string(),
+            FilterInit::Given => "from the given velocity, roll and pitch (yaw 0)".to_string(),
         };
         let still = match (f.gyro_bias_start, f.still_start_s) {
             (GyroBiasStart::StillStart, Some(s)) => format!(

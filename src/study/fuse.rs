@@ -13,7 +13,8 @@ use crate::fusion::{
     self,
     ekf::NominalState,
     run::{update_every, UPDATE_PERIOD_S},
-    AttitudeHistory, FilterInit, FusedRun, FusionSettings, ImuNoiseModel, VelocityMeasurement, VelocityNoise,
+    AttitudeHistory, FilterInit, FusedRun, FusionSettings, ImuNoiseModel, KnownStart, VelocityMeasurement,
+    VelocityNoise,
 };
 use crate::log;
 use crate::protocol::TrainOverrides;
@@ -37,7 +38,7 @@ pub struct FuseOptions {
 impl FuseOptions {
     /// The measurement noise for `model`: `--velocity-noise`, else the
     /// variance head's where the model has one, else its validation error.
-    fn velocity_noise(&self, kind: ModelKind, model: &TrainedModel) -> Result<VelocityNoise> {
+    pub(crate) fn velocity_noise(&self, kind: ModelKind, model: &TrainedModel) -> Result<VelocityNoise> {
         let has_head = model.report.val_sigma_scale.is_some();
         match self.velocity_noise {
             Some(VelocityNoise::Head) if !has_head => bail!(
@@ -53,7 +54,7 @@ impl FuseOptions {
 
 /// How the filter trusts one model's predictions.
 #[derive(Debug, Clone, Copy, PartialEq)]
-enum Trust {
+pub(crate) enum Trust {
     /// The same variance per axis for every prediction.
     Constant([f64; 3]),
     /// Each prediction's calibrated σ² from the variance head, times the
@@ -62,7 +63,31 @@ enum Trust {
 }
 
 impl Trust {
-    fn measurement(self, velocity: &Array2<f64>, sigma: Option<&Array2<f64>>) -> Result<VelocityMeasurement> {
+    /// How far the filter trusts `model` (of `kind`) with `velocity_noise`:
+    /// its validation error per axis, or its variance head's σ², each times
+    /// its errors' autocorrelation inflation.
+    pub(crate) fn of(kind: ModelKind, model: &TrainedModel, velocity_noise: VelocityNoise) -> Result<Trust> {
+        let report = &model.report;
+        let (Some(mse), Some(inflation)) = (report.val_velocity_mse, report.val_velocity_inflation) else {
+            bail!(
+                "the {kind} model records no velocity error on validation windows (saved by an older kanodo, \
+                 trained without validation, or not a body-velocity model): train it again with --target \
+                 body-velocity to fuse it"
+            );
+        };
+        Ok(match velocity_noise {
+            VelocityNoise::Validation => {
+                Trust::Constant(std::array::from_fn(|axis| mse[axis] * inflation[axis]))
+            }
+            VelocityNoise::Head => Trust::Head { inflation },
+        })
+    }
+
+    pub(crate) fn measurement(
+        self,
+        velocity: &Array2<f64>,
+        sigma: Option<&Array2<f64>>,
+    ) -> Result<VelocityMeasurement> {
         let variance = match self {
             Trust::Constant(variance) => variance,
             Trust::Head { inflation } => {
@@ -139,8 +164,13 @@ pub fn check(target: Target, fuse: &FuseOptions, whole_file: bool) -> Result<()>
         target.name()
     );
     ensure!(
+        fuse.init != FilterInit::Given,
+        "--init given is kanodo odometry's (--init velocity=VX,VY,VZ,roll=DEG,pitch=DEG)"
+    );
+    ensure!(
         fuse.init == FilterInit::Truth || whole_file,
-        "--init rest starts the filter at the recording's still start: use it with --split all"
+        "--init {} starts the filter at the recording's start: use it with --split all",
+        fuse.init
     );
     Ok(())
 }
@@ -148,8 +178,11 @@ pub fn check(target: Target, fuse: &FuseOptions, whole_file: bool) -> Result<()>
 /// The rotation about world z that turns the filter's heading at its start
 /// into the true one: identity for a start from the truth, the placement of
 /// a rest start's path (whose yaw 0 is arbitrary) for the metrics.
-fn heading_placement(run: &FusedRun, truth: UnitQuaternion<f64>) -> UnitQuaternion<f64> {
-    let q = (truth * run.states[0].attitude.inverse()).into_inner();
+pub(crate) fn heading_placement(
+    estimated: UnitQuaternion<f64>,
+    truth: UnitQuaternion<f64>,
+) -> UnitQuaternion<f64> {
+    let q = (truth * estimated.inverse()).into_inner();
     let twist = Quaternion::new(q.w, 0.0, 0.0, q.k);
     if twist.norm() < 1e-9 {
         // A tilt of exactly 180 degrees has no heading to take.
@@ -167,7 +200,7 @@ struct Placed {
 fn place(run: &FusedRun, data: &Dataset) -> Placed {
     let aligned = &data.aligned;
     let truth = &aligned.rows[run.first].truth;
-    let rotation = heading_placement(run, truth.attitude());
+    let rotation = heading_placement(run.states[0].attitude, truth.attitude());
     let (origin, start) = (Vector3::from(truth.position), run.states[0].position);
     Placed {
         positions: run.states.iter().map(|s| origin + rotation * (s.position - start)).collect(),
@@ -266,8 +299,9 @@ fn run_over(
     // Velocity rows start one sample after the first window's start.
     let first_update = windows.velocity_rows.as_ref().map_or(first + 1, |rows| rows.first_end);
     let rate = data.options.rate_hz;
+    let known = (settings.init == FilterInit::Truth).then(|| KnownStart::truth_at(&data.aligned, first));
     match model {
-        None => fusion::run(&data.aligned, rate, first, first_update, settings, None),
+        None => fusion::run(&data.aligned, rate, first, first_update, settings, known, None),
         Some((model, trust)) => {
             let options = &data.options;
             let mut source = |end: usize, history: &AttitudeHistory| -> Result<VelocityMeasurement> {
@@ -276,7 +310,7 @@ fn run_over(
                 let (velocity, sigma) = model.predict_with_sigma(features)?;
                 trust.measurement(&velocity, sigma.as_ref())
             };
-            fusion::run(&data.aligned, rate, first, first_update, settings, Some(&mut source))
+            fusion::run(&data.aligned, rate, first, first_update, settings, known, Some(&mut source))
         }
     }
 }
@@ -385,23 +419,10 @@ pub(crate) fn fuse_all(
         let mut seeds = Vec::new();
         let mut first_settings = None;
         for SeedModel { seed, model, .. } in runs.iter_mut().filter(|run| run.kind == kind) {
-            let report = &model.report;
-            let (Some(mse), Some(inflation)) = (report.val_velocity_mse, report.val_velocity_inflation)
-            else {
-                bail!(
-                    "the {kind} model records no velocity error on validation windows (saved by an older kanodo, \
-                     or trained without validation): train it again to fuse it"
-                );
-            };
             let velocity_noise = fuse.velocity_noise(kind, model)?;
-            let trust = match velocity_noise {
-                VelocityNoise::Validation => {
-                    Trust::Constant(std::array::from_fn(|axis| mse[axis] * inflation[axis]))
-                }
-                VelocityNoise::Head => Trust::Head { inflation },
-            };
+            let trust = Trust::of(kind, model, velocity_noise)?;
             let settings =
-                FusionSettings { init: fuse.init, noise, gyro_bias_prior: report.training_gyro_bias };
+                FusionSettings { init: fuse.init, noise, gyro_bias_prior: model.report.training_gyro_bias };
             let run = run_over(data, &data.test, &settings, Some((&mut *model, trust)))?;
             let result = assess_run(&run, prepared)?;
             if first_settings.is_none() {

@@ -18,6 +18,7 @@ pub(crate) mod ablation;
 pub mod baselines;
 pub mod fuse;
 pub mod models;
+pub mod odometry;
 pub mod pooled;
 pub(crate) mod prepare;
 pub mod prune;

@@ -74,6 +74,7 @@ pub fn train_model(
         training: options,
         report,
         baselines: Some(baselines.clone()),
+        provenance: None,
     };
     record_validation_errors(&mut trained, data.val)?;
     Ok(trained)

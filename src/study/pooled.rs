@@ -9,23 +9,13 @@ use super::prepare::{fit_baselines, windows_of};
 use crate::dataset::{self, AlignedSeries, DatasetOptions, Scalers, SplitPlan, SplitWindows};
 use crate::log;
 use crate::protocol::{Protocol, TrainOverrides};
+use crate::recording::RecordingId;
 use crate::results::training::{CrossValidation, FileWindows, FoldOutcome, FoldRun};
 use crate::results::ModelKind;
-use crate::train::{StoredBaselines, TrainedModel, TrainingSet};
+use crate::train::{Provenance, StoredBaselines, TrainedModel, TrainingSet};
 use anyhow::{bail, ensure, Context, Result};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
-
-/// The IMU rate of a recording as recorded [Hz]: the median sample spacing,
-/// rounded to a whole Hz.
-fn recorded_rate_hz(imu: &[crate::recording::ImuSample]) -> Option<u32> {
-    let mut gaps: Vec<i64> = imu.windows(2).map(|w| w[1].t_ns - w[0].t_ns).filter(|g| *g > 0).collect();
-    if gaps.is_empty() {
-        return None;
-    }
-    gaps.sort_unstable();
-    Some((1e9 / gaps[gaps.len() / 2] as f64).round() as u32)
-}
 
 /// One file's windows under `plan`, with its recorded rate checked against the first file's.
 fn file_parts(
@@ -33,9 +23,9 @@ fn file_parts(
     options: &DatasetOptions,
     plan: SplitPlan,
     rate: &mut Option<(PathBuf, u32)>,
-) -> Result<FileParts> {
+) -> Result<(FileParts, RecordingId)> {
     let logged = log::read_recording(path)?;
-    let recorded = recorded_rate_hz(&logged.imu)
+    let recorded = crate::dataset::recorded_rate_hz(&logged.imu)
         .with_context(|| format!("{}: fewer than two IMU samples", path.display()))?;
     match rate {
         Some((first, r)) if *r != recorded => bail!(
@@ -47,7 +37,11 @@ fn file_parts(
         None => *rate = Some((path.to_path_buf(), recorded)),
     }
     let data = windows_of(&logged, path, options, plan)?;
-    Ok((data.aligned, data.train, data.val))
+    let name = logged
+        .sequence
+        .clone()
+        .unwrap_or_else(|| path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default());
+    Ok(((data.aligned, data.train, data.val), RecordingId::of(&name, &logged.imu)))
 }
 
 /// One file's aligned series with its training and validation windows.
@@ -142,7 +136,7 @@ pub(crate) fn train_pooled(
     protocol.one_model("train")?;
     ensure!(!protocol.seeds.is_empty(), "no seed given");
     let dataset = &protocol.dataset;
-    let (files, parts) = training_files(inputs, val, dataset)?;
+    let (files, parts, provenance) = training_files(inputs, val, dataset)?;
     let (scalers, train, val) = pooled_parts(&parts, dataset)?;
     let data =
         TrainingSet { train: &train, val: &val, scalers: &scalers, window: dataset.window, base: None };
@@ -153,24 +147,30 @@ pub(crate) fn train_pooled(
     let gyro_bias = (!dataset.target.is_world_dp())
         .then(|| crate::fusion::run::gyro_bias_prior(&training_series, dataset.rate_hz))
         .flatten();
-    let models = train_seeds(protocol, quiet, data, &baselines, gyro_bias)?;
+    let mut models = train_seeds(protocol, quiet, data, &baselines, gyro_bias)?;
+    for (_, model) in &mut models {
+        model.provenance = Some(provenance.clone());
+    }
     Ok(PooledTraining { files, baselines, models })
 }
 
 /// The windows of the training files and of the held-out validation files
-/// (each training file's tail without any), with what each contributed.
+/// (each training file's tail without any), with what each contributed and
+/// the recordings by content.
 pub(crate) fn training_files(
     inputs: &[PathBuf],
     val: &[PathBuf],
     dataset: &DatasetOptions,
-) -> Result<(Vec<FileWindows>, Vec<FileParts>)> {
+) -> Result<(Vec<FileWindows>, Vec<FileParts>, Provenance)> {
     check_held_out(inputs, val)?;
     let train_plan = if val.is_empty() { SplitPlan::TrainWithTail } else { SplitPlan::TrainOnly };
     let mut rate = None;
     let mut files = Vec::new();
     let mut parts = Vec::new();
+    let (mut trained_on, mut validated_on) = (Vec::new(), Vec::new());
     for path in inputs {
-        let part = file_parts(path, dataset, train_plan, &mut rate)?;
+        let (part, id) = file_parts(path, dataset, train_plan, &mut rate)?;
+        trained_on.push(id);
         files.push(FileWindows {
             path: path.clone(),
             train_windows: part.1.len(),
@@ -180,11 +180,12 @@ pub(crate) fn training_files(
     }
     for path in val {
         // A validation-only file has no training windows (an empty split).
-        let part = file_parts(path, dataset, SplitPlan::ValOnly, &mut rate)?;
+        let (part, id) = file_parts(path, dataset, SplitPlan::ValOnly, &mut rate)?;
+        validated_on.push(id);
         files.push(FileWindows { path: path.clone(), train_windows: 0, val_windows: part.2.len() });
         parts.push(part);
     }
-    Ok((files, parts))
+    Ok((files, parts, Provenance::new(trained_on, validated_on)))
 }
 
 /// Every training and every validation window of `parts`, pooled.
@@ -221,7 +222,7 @@ pub(crate) fn cross_validate(
     let mut rate = None;
     let flights: Vec<FileParts> = inputs
         .iter()
-        .map(|path| file_parts(path, dataset, SplitPlan::TrainOnly, &mut rate))
+        .map(|path| file_parts(path, dataset, SplitPlan::TrainOnly, &mut rate).map(|(parts, _)| parts))
         .collect::<Result<_>>()?;
     let mut outcomes = Vec::new();
     for k in 0..folds {
@@ -337,6 +338,7 @@ pub fn bench_standard_training(data_dir: &Path) -> Result<Option<TrainingBench>>
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::dataset::recorded_rate_hz;
     use crate::recording::ImuSample;
 
     #[test]

@@ -74,7 +74,7 @@ pub fn prune(opts: &Pruning) -> Result<(TrainedModel, PruneOutcome)> {
     );
     let inputs_before = config.width[0];
     check_thresholds(opts, inputs_before)?;
-    let (_, parts) = training_files(&opts.inputs, &opts.val, &model.dataset)?;
+    let (_, parts, _) = training_files(&opts.inputs, &opts.val, &model.dataset)?;
     let (train_windows, val_windows) = pooled_windows(&parts)?;
     // The network as it runs (f32), and in f64 for its scores.
     let tensors = model.model.tensors();
@@ -112,6 +112,7 @@ pub fn prune(opts: &Pruning) -> Result<(TrainedModel, PruneOutcome)> {
         training,
         report: model.report.clone(),
         baselines: model.baselines.clone(),
+        provenance: model.provenance.clone(),
     };
     let val_mse_pruned = standardized_mse(&mut pruned, &val_windows)?;
     let base = match pruned.training.design {

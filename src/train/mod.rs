@@ -12,7 +12,7 @@
 
 mod model_file;
 
-pub use model_file::{ParameterCounts, StoredBaselines, TrainedModel, MODEL_FORMAT_VERSION};
+pub use model_file::{ParameterCounts, Provenance, StoredBaselines, TrainedModel, MODEL_FORMAT_VERSION};
 
 use crate::dataset::{Dataset, Scalers, SplitWindows};
 use crate::models::{mse_and_nll_loss, mse_loss, Architecture, Mode, Model, NamedTensor, Ridge};

@@ -6,10 +6,16 @@ use super::{predict_with_sigma, Design, TrainOptions, TrainReport};
 use crate::atomic;
 use crate::dataset::{DatasetOptions, Scaler, Scalers, SplitPrediction, SplitWindows, CHANNELS};
 use crate::models::{Architecture, Model, ModelKind, NamedTensor, Ridge};
+use crate::recording::RecordingId;
 use anyhow::{bail, ensure, Context, Result};
 use ndarray::{Array2, ArrayView2};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
+
+/// The model `kanodo odometry` runs without `--weights`.
+const EMBEDDED_MODEL: &str = include_str!("../../models/euroc-imu0.json");
+/// Where it lives in the repository, as errors name it.
+pub const EMBEDDED_MODEL_PATH: &str = "models/euroc-imu0.json";
 
 /// Bumped whenever the file layout changes incompatibly.
 pub const MODEL_FORMAT_VERSION: u32 = 1;
@@ -37,6 +43,37 @@ struct ModelFile {
     report: TrainReport,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     baselines: Option<StoredBaselines>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    provenance: Option<Provenance>,
+}
+
+/// Where a model came from: the recordings it was trained and validated
+/// on, by content, and the kanodo that trained it. `evaluate` and
+/// `odometry` read it to mark results on those recordings in-sample.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Provenance {
+    pub trained_on: Vec<RecordingId>,
+    /// Held-out flights; empty where validation was each training file's tail.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub validated_on: Vec<RecordingId>,
+    pub kanodo_version: String,
+}
+
+impl Provenance {
+    pub fn new(trained_on: Vec<RecordingId>, validated_on: Vec<RecordingId>) -> Provenance {
+        Provenance { trained_on, validated_on, kanodo_version: env!("CARGO_PKG_VERSION").to_string() }
+    }
+
+    /// The names of the recordings it learned from (trained or validated
+    /// on) that `recording` is, or is a part of.
+    pub fn in_sample(&self, recording: &RecordingId) -> Vec<String> {
+        self.trained_on
+            .iter()
+            .chain(&self.validated_on)
+            .filter(|id| id.overlaps(recording))
+            .map(|id| id.name.clone())
+            .collect()
+    }
 }
 
 /// The baselines fitted on the model's own training windows, so a zero-shot
@@ -57,6 +94,8 @@ pub struct TrainedModel {
     pub training: TrainOptions,
     pub report: TrainReport,
     pub baselines: Option<StoredBaselines>,
+    /// The recordings it learned from (absent in files of older kanodos).
+    pub provenance: Option<Provenance>,
 }
 
 impl TrainedModel {
@@ -124,6 +163,7 @@ impl TrainedModel {
             training: self.training.clone(),
             report: self.report.clone(),
             baselines: self.baselines.clone(),
+            provenance: self.provenance.clone(),
         };
         Ok(serde_json::to_string(&file)?)
     }
@@ -197,6 +237,7 @@ impl TrainedModel {
             training: file.training,
             report: file.report,
             baselines: file.baselines,
+            provenance: file.provenance,
         })
     }
 
@@ -215,6 +256,13 @@ impl TrainedModel {
             }
             _ => bail!("{} is not a kanodo model file (it is {kind})", path.display()),
         }
+    }
+
+    /// The model inside the binary: a body-velocity KAN trained on EuRoC's
+    /// training flights by `scripts/pretrain.sh` (`models/euroc-imu0.json`,
+    /// with its provenance).
+    pub fn embedded() -> Result<TrainedModel> {
+        Self::from_json(EMBEDDED_MODEL, EMBEDDED_MODEL_PATH)
     }
 
     /// Loads and checks that the file holds the expected kind of model.
@@ -298,6 +346,7 @@ mod tests {
         };
         let report = train(model.as_mut(), TrainingSet::of(&data).unwrap(), &training, &mut |_| ()).unwrap();
         let t = TrainedModel {
+            provenance: None,
             model,
             scalers: data.scalers.clone().unwrap(),
             dataset: data.options.clone(),
