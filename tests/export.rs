@@ -208,3 +208,33 @@ fn evo_agrees_with_kanodos_ate_and_rte_on_v1_01_easy() {
         assert!((evo_rte - rte).abs() <= 1e-6, "{name}: evo_rpe RMSE {evo_rte} vs rte_5s_m {rte}");
     }
 }
+
+/// evo_ape of odometry's exported estimate, placed on the truth, against
+/// the recording's own ground-truth file reproduces odometry's ATE: both
+/// associate each pose with the ground truth nearest in time (kanodo within
+/// half its period, evo within 10 ms), and the TUM file's 6 decimals round
+/// the rest.
+#[test]
+fn evo_agrees_with_odometrys_ate_on_v1_01_easy() {
+    let Some(venv) = evo_venv() else {
+        assert!(
+            std::env::var("CI").as_deref() != Ok("true"),
+            "CI must run the evo check: set EVO_VENV to a venv with evo (scripts/test.sh does)"
+        );
+        eprintln!("skipped: set EVO_VENV to a venv with evo (scripts/test.sh does)");
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let mcap = common::converted_fixture(dir.path(), "V1_01_easy");
+    ok(&["odometry", s(&mcap)]);
+    let tum = dir.path().join("tum");
+    ok(&["export", s(&mcap), "--tum", s(&tum)]);
+    let record = kanodo::log::read_metadata(&mcap, kanodo::results::layout::ODOMETRY_NAME).unwrap().unwrap();
+    let summary: Value = serde_json::from_str(&record["json"]).unwrap();
+    let rows = summary["judged"]["rows"].as_array().unwrap();
+    let ate = rows.iter().find(|r| r["name"] == "kan_ekf").unwrap()["ate_m"].as_f64().unwrap();
+    std::fs::copy(dir.path().join("V1_01_easy/groundtruth.tum"), tum.join("truth.tum")).unwrap();
+    let evo_ate = evo_rmse(&venv, &tum, "evo_ape", &["tum", "truth.tum", "odometry.aligned.tum"]);
+    println!("odometry ATE: evo {evo_ate:.4} m, kanodo {ate:.4} m");
+    assert!((evo_ate - ate).abs() <= 0.01 * ate, "evo_ape {evo_ate} vs odometry's ate_m {ate}");
+}

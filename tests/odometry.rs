@@ -79,6 +79,19 @@ fn a_training_flight_of_the_model_is_marked_in_sample() {
     let stderr = common::stderr(&out);
     assert!(stderr.contains("warning: the model was trained or validated on V1_02_medium"), "{stderr}");
     assert_eq!(summary(&mcap)["model"]["in_sample"], serde_json::json!(["V1_02_medium"]));
+    // evaluate with the same model file says so too, and marks the row.
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/euroc-imu0.json");
+    let out = kanodo(&["evaluate", s(&mcap), "--weights", model, "--split", "all", "--quiet"]);
+    assert!(out.status.success(), "{}", common::stderr(&out));
+    let stderr = common::stderr(&out);
+    assert!(stderr.contains("warning: the kan model was trained or validated on V1_02_medium"), "{stderr}");
+    assert!(String::from_utf8_lossy(&out.stdout).contains("IN-SAMPLE"));
+    let evaluated = common::summary_json(&mcap);
+    assert_eq!(evaluated["models"][0]["in_sample"], serde_json::json!(["V1_02_medium"]));
+    // A recording it never saw is not.
+    let unseen = common::converted_fixture(dir.path(), "V1_01_easy");
+    let out = kanodo(&["evaluate", s(&unseen), "--weights", model, "--split", "all", "--quiet"]);
+    assert!(out.status.success() && !common::stderr(&out).contains("in-sample"), "{}", common::stderr(&out));
 }
 
 #[test]

@@ -43,7 +43,7 @@ pub use foreign::{
 pub use info::{info, ChannelInfo, FileInfo};
 pub use reader::{
     kind_of_content, read_attachment, read_images, read_messages, read_metadata, read_pose_attitudes,
-    read_recording, read_series, read_series_of, validate, LoggedFrame, LoggedRecording,
+    read_poses, read_recording, read_series, read_series_of, validate, LoggedFrame, LoggedRecording,
 };
 pub use writer::{LogWriter, WriteStats};
 

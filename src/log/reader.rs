@@ -445,8 +445,9 @@ pub fn read_messages(path: &Path, topic: &str) -> Result<Vec<(u64, Vec<u8>)>> {
     Ok(out)
 }
 
-/// The orientation (x, y, z, w) of every `foxglove.PoseInFrame` on `topic`, with its log time.
-pub fn read_pose_attitudes(path: &Path, topic: &str) -> Result<Vec<(i64, [f64; 4])>> {
+/// Every `foxglove.PoseInFrame` on `topic`: its log time, position and
+/// orientation (x, y, z, w).
+pub fn read_poses(path: &Path, topic: &str) -> Result<Vec<(i64, [f64; 3], [f64; 4])>> {
     let mut file = McapFile::open(path)?;
     let display = path.display().to_string();
     let mut out = Vec::new();
@@ -455,10 +456,16 @@ pub fn read_pose_attitudes(path: &Path, topic: &str) -> Result<Vec<(i64, [f64; 4
             .with_context(|| format!("{display}: log time {} beyond i64", header.log_time))?;
         let context = || format!("{display}: decoding the pose on {} at {t_ns} ns", channel.topic);
         let message = PoseInFrame::decode(data).with_context(context)?;
-        out.push((t_ns, pose_parts(message.pose.as_ref()).with_context(context)?.1));
+        let (position, orientation) = pose_parts(message.pose.as_ref()).with_context(context)?;
+        out.push((t_ns, position, orientation));
         Ok(())
     })?;
     Ok(out)
+}
+
+/// The orientation (x, y, z, w) of every `foxglove.PoseInFrame` on `topic`, with its log time.
+pub fn read_pose_attitudes(path: &Path, topic: &str) -> Result<Vec<(i64, [f64; 4])>> {
+    Ok(read_poses(path, topic)?.into_iter().map(|(t, _, q)| (t, q)).collect())
 }
 
 /// [`read_series`] of several topics in one pass over the file, by topic (a

@@ -3,7 +3,9 @@
 
 use super::convert::{convert, ConvertOptions};
 use super::evaluate::{evaluate, EvalSplit, EvaluateOptions};
+use super::odometry::{odometry, OdometryCommand};
 use crate::fixtures;
+use crate::fusion::FilterInit;
 use crate::ingest::IngestOptions;
 use crate::protocol::Protocol;
 use crate::results::study_comparison;
@@ -23,7 +25,8 @@ pub struct DemoOptions {
     pub quiet: bool,
 }
 
-/// Runs convert, evaluate (every model) and summary; returns what to print.
+/// Runs convert, odometry with the embedded model, evaluate (every model)
+/// and summary; returns what to print.
 pub fn run_demo(opts: &DemoOptions) -> Result<String> {
     let started = Instant::now();
     crate::atomic::check_output(&opts.out, crate::atomic::OutputKind::Folder, &[])?;
@@ -42,6 +45,17 @@ pub fn run_demo(opts: &DemoOptions) -> Result<String> {
         selection: crate::ingest::Selection::default(),
         quiet: opts.quiet,
     })?;
+    // First what kanodo delivers: the embedded model's odometry from the IMU
+    // alone (it never saw V1_01_easy), the truth only judging it.
+    let odometry = odometry(&OdometryCommand {
+        input: mcap.clone(),
+        output: None,
+        weights: None,
+        init: FilterInit::Auto,
+        given: None,
+        imu_noise: None,
+        topics: Default::default(),
+    })?;
     let summary = evaluate(&EvaluateOptions {
         input: mcap.clone(),
         output: None,
@@ -58,6 +72,11 @@ pub fn run_demo(opts: &DemoOptions) -> Result<String> {
     let mut text = String::new();
     // Writing into a String cannot fail.
     let _ = writeln!(text, "{}\n", converted.line);
+    let _ = writeln!(text, "{}", odometry.table());
+    let _ = writeln!(
+        text,
+        "The study's setting: MLP and KAN trained on V1_01_easy's first 80%, predicting each 50 ms window's dp from raw IMU.\n"
+    );
     let _ = writeln!(text, "{}", summary.table());
     let _ = writeln!(text, "{}", study_comparison(&summary));
     let _ = writeln!(

@@ -8,6 +8,7 @@ use crate::dataset::SplitPlan;
 use crate::eval::{self, Assessment, Baseline};
 use crate::log;
 use crate::protocol::{model_file_path, Protocol};
+use crate::recording::RecordingId;
 use crate::results::{stored_summary, ModelKind, Predictor, ResultsWriter, Split, Summary};
 use crate::study::fuse::{self, FuseOptions};
 use crate::study::models::ModelSource;
@@ -162,9 +163,23 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
             summary.upsert_fused(row);
         }
     }
+    let recording_id = RecordingId::of(&prepared.sequence, &recording.imu);
     for &kind in models {
         let mut of_kind: Vec<&mut SeedModel> = runs.iter_mut().filter(|r| r.kind == kind).collect();
-        summary.upsert_model(assess_seeds(&mut writer, &prepared, &mut of_kind, opts)?);
+        let mut row = assess_seeds(&mut writer, &prepared, &mut of_kind, opts)?;
+        row.in_sample = of_kind
+            .first()
+            .and_then(|run| run.model.provenance.as_ref())
+            .map(|provenance| provenance.in_sample(&recording_id))
+            .unwrap_or_default();
+        if !row.in_sample.is_empty() && opts.loaded().is_some() {
+            eprintln!(
+                "kanodo: warning: the {kind} model was trained or validated on {} (the same IMU data as {}): its rows are in-sample",
+                row.in_sample.join(", "),
+                opts.input.display()
+            );
+        }
+        summary.upsert_model(row);
     }
     writer.summary(&summary)?;
     writer.write(&opts.input, output, replaced)?;

@@ -16,8 +16,9 @@ use crate::atomic;
 use crate::eval::write_tum;
 use crate::log;
 use crate::recording::GroundTruthSample;
-use crate::results::layout::{self, Quantity, Truth};
-use crate::results::{evaluated_summary, Predictor, Split, Summary};
+use crate::results::layout::{self, odometry_topic, OdometryChannel, Quantity, Truth};
+use crate::results::odometry::stored_odometry;
+use crate::results::{evaluated_summary, stored_summary, Predictor, Split, Summary};
 use anyhow::{bail, ensure, Context, Result};
 use nalgebra::{Quaternion, UnitQuaternion};
 use std::io::Write;
@@ -50,7 +51,13 @@ pub fn export(opts: &ExportOptions) -> Result<ExportOutput> {
     for dir in opts.tum_dir.iter().chain(&opts.csv_dir) {
         atomic::check_output(dir, atomic::OutputKind::Folder, &[])?;
     }
-    let summary = evaluated_summary(input)?;
+    let odometry = stored_odometry(input)?;
+    let summary = match (stored_summary(input)?, &odometry, &opts.tum_dir, &opts.csv_dir) {
+        (Some(summary), ..) => summary,
+        // A file odometry alone ran on: its estimate, as TUM, is all there is.
+        (None, Some(_), Some(dir), None) => return Ok(ExportOutput { files: export_odometry(input, dir)? }),
+        (None, ..) => evaluated_summary(input)?,
+    };
     let predictors = summary.predictors();
     for (i, p) in predictors.iter().enumerate() {
         ensure!(
@@ -63,11 +70,50 @@ pub fn export(opts: &ExportOptions) -> Result<ExportOutput> {
     let mut files = Vec::new();
     if let Some(dir) = &opts.tum_dir {
         files.extend(export_tum(input, &summary, &predictors, dir)?);
+        if odometry.is_some() {
+            files.extend(export_odometry(input, dir)?);
+        }
     }
     if let Some(dir) = &opts.csv_dir {
         files.extend(export_csv(input, &predictors, dir)?);
     }
     Ok(ExportOutput { files })
+}
+
+/// File stem of odometry's estimate, in its own frame.
+pub const ODOMETRY_NAME: &str = "odometry";
+
+/// `odometry.tum`: the estimate in its own frame (the start's, yaw 0), and
+/// where the file has ground truth `odometry.aligned.tum`, the estimate
+/// placed on the truth's start position and heading.
+fn export_odometry(input: &Path, dir: &Path) -> Result<Vec<PathBuf>> {
+    create_dir(dir)?;
+    let mut files = Vec::new();
+    let estimate = log::read_poses(input, &odometry_topic(OdometryChannel::Pose))?;
+    ensure!(!estimate.is_empty(), "{}: no odometry poses (run kanodo odometry on it again)", input.display());
+    let aligned = log::read_poses(input, &odometry_topic(OdometryChannel::AlignedPose))?;
+    let mut write = |name: String, note: &str, poses: &[(i64, [f64; 3], [f64; 4])]| -> Result<()> {
+        let path = dir.join(format!("{name}.tum"));
+        atomic::write_file(&path, |w| {
+            writeln!(w, "# kanodo export of {}: {note}\n# timestamp tx ty tz qx qy qz qw", input.display())?;
+            write_tum(w, poses)
+        })?;
+        files.push(path);
+        Ok(())
+    };
+    write(
+        ODOMETRY_NAME.to_string(),
+        "odometry from the IMU alone, in its own frame (the start's, yaw 0)",
+        &estimate,
+    )?;
+    if !aligned.is_empty() {
+        write(
+            format!("{ODOMETRY_NAME}.aligned"),
+            "the odometry placed on the truth's start position and heading",
+            &aligned,
+        )?;
+    }
+    Ok(files)
 }
 
 fn create_dir(dir: &Path) -> Result<()> {

@@ -5,7 +5,7 @@
 //! and the IMU alone in the same filter.
 
 use super::columns::Column;
-use super::document::add_document;
+use super::document::{add_document, read_versioned, Versioned};
 use super::layout::{self, odometry_topic, OdometryChannel, ODOMETRY_NAME};
 use super::names::{Fused, Predictor};
 use super::summary::FilterSummary;
@@ -181,6 +181,17 @@ impl OdometrySummary {
             ours.attitude.map_or(f64::NAN, |a| a.roll_pitch_rmse_deg)
         ))
     }
+}
+
+/// The odometry summary stored in a file, if `kanodo odometry` ran on it.
+pub fn stored_odometry(path: &Path) -> Result<Option<OdometrySummary>> {
+    let kind = Versioned {
+        name: ODOMETRY_NAME,
+        what: "odometry summary",
+        format: ODOMETRY_FORMAT,
+        written_by: "odometry",
+    };
+    read_versioned(path, &kind)
 }
 
 /// The estimate's channels, as [`OdometryChannel`] names them.

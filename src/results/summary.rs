@@ -189,6 +189,10 @@ pub struct ModelSummary {
     /// may have trained otherwise. Absent in summaries of kanodo before it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub settings: Option<Protocol>,
+    /// The recordings the model's file says it was trained or validated on
+    /// that this file is (or is part of): its results here are in-sample.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub in_sample: Vec<String>,
 }
 
 /// One seed's training and test metrics.
@@ -496,7 +500,10 @@ impl Summary {
             let how = match (model.kept_from_earlier_run, t.trained_here) {
                 (true, _) => "kept from an earlier evaluation of this file",
                 (false, true) => "trained here",
-                (false, false) => "loaded from a saved model",
+                (false, false) if model.in_sample.is_empty() => "loaded from a saved model",
+                (false, false) => {
+                    "loaded from a saved model trained or validated on this recording: IN-SAMPLE"
+                }
             };
             let _ = writeln!(
                 out,
@@ -795,6 +802,7 @@ mod tests {
         ModelSummary {
             name,
             kept_from_earlier_run: false,
+            in_sample: Vec::new(),
             params: ParamCounts {
                 trainable: 4_700,
                 pykan_equivalent: (name == ModelKind::Kan).then_some(8_444),

@@ -74,6 +74,7 @@ pub(crate) fn model_summary(first: &SeedModel, runs: Vec<SeedRun>) -> ModelSumma
     ModelSummary {
         name: first.kind,
         kept_from_earlier_run: false,
+        in_sample: Vec::new(),
         params: ParamCounts { trainable: counts.trainable, pykan_equivalent: counts.pykan_equivalent },
         training: runs[0].training.clone(),
         metrics: ModeMetrics::mean(&all),
