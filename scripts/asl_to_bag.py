@@ -22,7 +22,7 @@ Test data made by the ecosystem's writer, not by kanodo (tests/bag.rs,
 tests/foreign.rs):
 
   python3 scripts/asl_to_bag.py ASL_DIR out.bag [--seconds 2] [--imu-backwards 5] [--drop /imu0]
-  python3 scripts/asl_to_bag.py ASL_DIR out_dir --rosbag2 [--tum gt.tum] [--also-imu /imu_raw]
+  python3 scripts/asl_to_bag.py ASL_DIR out_dir --rosbag2 [--tum gt.tum] [--also-imu /imu_raw] [--imu-every 2]
       [--imu-turned] [--zero-quaternions] [--truth-points]
 
 Needs rosbags, numpy and Pillow (scripts/test.sh installs them into venv-viewer/).
@@ -163,6 +163,7 @@ def main():
     parser.add_argument("--tum", type=Path, help="with --rosbag2: the ground truth as a TUM file")
     parser.add_argument("--also-imu", metavar="TOPIC", help="with --rosbag2: the IMU on TOPIC as well")
     parser.add_argument("--seconds", type=float, help="only the first SECONDS after the first IMU sample")
+    parser.add_argument("--imu-every", type=int, default=1, metavar="N", help="only every N-th IMU sample (200/N Hz)")
     parser.add_argument("--imu-backwards", type=int, metavar="N", help="swap the stamps of IMU messages N and N+1")
     parser.add_argument("--drop", action="append", default=[], metavar="TOPIC", help="leave TOPIC out")
     parser.add_argument("--imu-turned", action="store_true", help="with --rosbag2: the IMU turned about z, /tf_static")
@@ -179,7 +180,7 @@ def main():
         STORE, ROS2 = get_typestore(Stores.ROS2_HUMBLE), True
         T = STORE.types
         truth = tum_rows(args.tum) if args.tum else csv_rows(mav0 / "state_groundtruth_estimate0")
-        streams = [(imu_topic, "sensor_msgs/msg/Imu", csv_rows(mav0 / "imu0"), imu)]
+        streams = [(imu_topic, "sensor_msgs/msg/Imu", list(csv_rows(mav0 / "imu0"))[:: args.imu_every], imu)]
         if args.also_imu:
             streams.append((args.also_imu, "sensor_msgs/msg/Imu", csv_rows(mav0 / "imu0"), imu))
         if args.truth_points:

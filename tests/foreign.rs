@@ -265,3 +265,50 @@ fn truth_without_orientation_and_backward_stamps_are_one_line_errors_that_write_
     );
     evaluate_fails_writing_nothing(&backwards, "IMU stamps go backwards: message 6 of /imu (log time ");
 }
+
+/// `kanodo odometry` on a ROS 2 recording, which has no imu0/sensor.yaml:
+/// with the noise model given, its estimate is the same as on kanodo's own
+/// conversion of the sequence, with or without the truth topic; the truth
+/// only judges it. An IMU at 100 Hz is refused, not misread.
+#[test]
+fn odometry_on_a_ros2_recording_with_or_without_truth_equals_the_conversions() {
+    let Some(venv) = rosbags_venv() else { return };
+    let reference = Reference::new();
+    let own = reference.path("own.mcap");
+    let noise = "1.6968e-04,2.0000e-3,1.9393e-05,3.0000e-3";
+    kanodo_ok(&["odometry", arg(&own), "--imu-noise", noise]);
+    let with = rosbag2(&venv, &reference.asl, &reference.path("ros2"), &["--tum", arg(&reference.tum)]);
+    let without = rosbag2(
+        &venv,
+        &reference.asl,
+        &reference.path("ros2_imu"),
+        &["--tum", arg(&reference.tum), "--drop", "/mocap/pose"],
+    );
+    let err = kanodo_fails(&["odometry", arg(&without)]);
+    assert!(err.contains("has no imu0/sensor.yaml noise value") && err.contains("--imu-noise"), "{err}");
+    kanodo_ok(&["odometry", arg(&with), "--imu-noise", noise]);
+    let blind = kanodo_ok(&["odometry", arg(&without), "--imu-noise", noise]);
+    assert!(blind.contains("no ground truth in the file"), "{blind}");
+    for channel in kanodo::results::layout::OdometryChannel::ESTIMATE {
+        let topic = kanodo::results::layout::odometry_topic(channel);
+        let ours = kanodo::log::read_messages(&own, &topic).unwrap();
+        assert!(!ours.is_empty(), "{topic}");
+        for file in [&with, &without] {
+            assert!(
+                kanodo::log::read_messages(file, &topic).unwrap() == ours,
+                "{topic} of {}",
+                file.display()
+            );
+        }
+    }
+    let slow = rosbag2(
+        &venv,
+        &reference.asl,
+        &reference.path("ros2_100hz"),
+        &["--tum", arg(&reference.tum), "--imu-every", "2"],
+    );
+    let before = fs::read(&slow).unwrap();
+    let err = kanodo_fails(&["odometry", arg(&slow), "--imu-noise", noise]);
+    assert!(err.contains("its IMU runs at 100 Hz, but the model reads windows of a 200 Hz IMU"), "{err}");
+    assert_eq!(fs::read(&slow).unwrap(), before);
+}
