@@ -129,9 +129,79 @@ pub struct BenchReport {
     /// The KAN-fused error-state EKF over a whole bundled sequence, against the 1 s goal.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub filter: Option<crate::study::fuse::FilterBench>,
+    /// `kanodo odometry`'s network and filter over the whole bundled
+    /// V1_01_easy with the embedded model, against the 0.3 s goal.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub odometry: Option<OdometryBench>,
     /// The epoch goals this run measured, met or missed (`BenchReport::speed_goals`).
     #[serde(default)]
     pub goals: Vec<GoalRow>,
+}
+
+/// Odometry's cost, the part that a live stream would pay per sample.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OdometryBench {
+    pub sequence: String,
+    /// IMU samples propagated and the seconds of recording they span.
+    pub samples: usize,
+    pub recording_seconds: f64,
+    /// Velocity updates, each one network evaluation and one EKF update.
+    pub updates: usize,
+    /// The fastest of [`ODOMETRY_RUNS`] runs (network, filter and the IMU
+    /// alone beside it; reading and writing the file excluded).
+    pub seconds: f64,
+    /// `seconds` per update: the latency a live 200 Hz stream pays every
+    /// 50 ms, its 9 propagations included \[ms\].
+    pub per_update_ms: f64,
+    /// Recording seconds per second of compute.
+    pub real_time_factor: f64,
+    /// `seconds` over the 0.3 s goal.
+    pub budget_ratio: f64,
+}
+
+/// The goal for odometry over V1_01_easy \[s\]: 500x real time.
+const ODOMETRY_BUDGET_S: f64 = 0.3;
+/// Timed runs of odometry; the fastest is reported.
+const ODOMETRY_RUNS: usize = 3;
+
+/// Times `kanodo odometry`'s estimate over the bundled V1_01_easy with the
+/// embedded model and an auto start, as the command runs it.
+pub fn bench_odometry() -> Result<OdometryBench> {
+    use crate::study::odometry::{estimate, OdometryOptions};
+    let dir = tempfile::tempdir().context("creating a folder for the odometry benchmark")?;
+    let sequence = crate::pipeline::demo::DEMO_SEQUENCE;
+    let folder = crate::fixtures::materialize(sequence, dir.path())?;
+    let (recording, _) = crate::ingest::open(&folder, &crate::ingest::IngestOptions::default())?;
+    let mut model = crate::train::TrainedModel::embedded()?;
+    let series = crate::dataset::imu_only(&recording.imu, &model.dataset)?;
+    let options = OdometryOptions {
+        init: crate::fusion::FilterInit::Auto,
+        given: None,
+        noise: crate::fusion::ekf::EUROC_NOISE,
+    };
+    let mut best = f64::INFINITY;
+    let mut last = None;
+    for _ in 0..ODOMETRY_RUNS {
+        let started = std::time::Instant::now();
+        let run = estimate(&series, &mut model, &options)?;
+        best = best.min(started.elapsed().as_secs_f64());
+        last = Some(run);
+    }
+    // ODOMETRY_RUNS is at least one.
+    let run = last.context("no odometry run")?.run;
+    let samples = series.samples.len() - run.first;
+    let recording_seconds =
+        (series.samples[series.samples.len() - 1].t_ns - series.samples[run.first].t_ns) as f64 * 1e-9;
+    Ok(OdometryBench {
+        sequence: sequence.to_string(),
+        samples,
+        recording_seconds,
+        updates: run.updates.len(),
+        seconds: best,
+        per_update_ms: 1e3 * best / run.updates.len().max(1) as f64,
+        real_time_factor: recording_seconds / best,
+        budget_ratio: best / ODOMETRY_BUDGET_S,
+    })
 }
 
 /// The batch size the epoch goals are stated at.
@@ -285,6 +355,13 @@ impl fmt::Display for BenchReport {
                 t.sequence, t.samples, t.updates, t.seconds, t.budget_ratio
             )?;
         }
+        if let Some(t) = &self.odometry {
+            writeln!(
+                f,
+                "odometry (embedded KAN + EKF) over all of {} ({} samples, {:.1} s, {} updates): {:.3} s, {:.3} ms per update, {:.0}x real time, {:.2}x the 0.3 s goal",
+                t.sequence, t.samples, t.recording_seconds, t.updates, t.seconds, t.per_update_ms, t.real_time_factor, t.budget_ratio
+            )?;
+        }
         if let Some(t) = &self.standard_split_training {
             writeln!(
                 f,
@@ -358,6 +435,7 @@ pub fn run_bench(options: &BenchOptions) -> Result<BenchReport> {
         None => None,
     };
     let filter = Some(crate::study::fuse::bench_filter()?);
+    let odometry = Some(bench_odometry()?);
     let mut report = BenchReport {
         models,
         reference,
@@ -365,6 +443,7 @@ pub fn run_bench(options: &BenchOptions) -> Result<BenchReport> {
         standard_split_training,
         arithmetic,
         filter,
+        odometry,
         goals: Vec::new(),
     };
     report.goals = report.speed_goals();
@@ -527,6 +606,12 @@ mod tests {
         let filter = report.filter.as_ref().unwrap();
         assert!(filter.samples > 28_000 && filter.updates > 2_800 && filter.seconds > 0.0, "{filter:?}");
         assert!(report.to_string().contains("EKF with the KAN over all of V1_01_easy"));
+        // Odometry over the same recording: one update every 10 of its 28,921 samples from its first velocity.
+        let odometry = report.odometry.as_ref().unwrap();
+        assert_eq!((odometry.samples, odometry.updates), (28_921, 2_892), "{odometry:?}");
+        assert!((odometry.per_update_ms - 1e3 * odometry.seconds / 2_892.0).abs() < 1e-9);
+        assert!((odometry.real_time_factor * odometry.seconds - odometry.recording_seconds).abs() < 1e-6);
+        assert!(report.to_string().contains("odometry (embedded KAN + EKF) over all of V1_01_easy"));
         let with_ref = BenchReport {
             reference: vec![BenchRow {
                 name: "kan".into(),
