@@ -46,6 +46,9 @@ fn foxglove_decoders_read_every_message_and_every_layout_path() {
     let dir = tempfile::tempdir().unwrap();
     let mcap = common::converted_synthetic(dir.path(), "foxglove.mcap", 4, 32, 24);
     kanodo_ok(&["evaluate", arg(&mcap), "--model", "all", "--max-epochs", "1", "--quiet"]);
+    // And odometry's channels, which the layout plots too (the synthetic
+    // sensor.yaml has no random walks: EuRoC's noise model is given).
+    kanodo_ok(&["odometry", arg(&mcap), "--imu-noise", "1.6968e-04,2.0e-3,1.9393e-05,3.0e-3"]);
     let layout = manifest_dir().join("viewers").join("foxglove-layout.json");
 
     let (out, report) = decode_check(&script, &mcap, &layout);

@@ -15,6 +15,10 @@ use common::kanodo_ok as kanodo;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+/// EuRoC's imu0/sensor.yaml noise model, which the synthetic recordings'
+/// sensor.yaml leaves out, for `odometry --imu-noise`.
+const EUROC_IMU_NOISE: &str = "1.6968e-04,2.0e-3,1.9393e-05,3.0e-3";
+
 fn rerun_venv() -> Option<PathBuf> {
     let venv = PathBuf::from(std::env::var_os("RERUN_VENV")?);
     venv.join("bin").join("rerun").is_file().then_some(venv)
@@ -48,9 +52,10 @@ fn converted_recording_reads_in_rerun_as_the_expected_archetypes() {
             format!("ok   /{camera}/image_raw on the image plane [{camera}_image_plane] of its Pinhole");
         assert!(report.contains(&placed), "{placed} not reported:\n{report}");
     }
-    // The channels evaluate adds: dp and drift series, poses, transforms,
-    // paths, point clouds and the summary log.
+    // The channels evaluate and odometry add: dp and drift series, poses,
+    // transforms, paths, point clouds and the summary logs.
     kanodo(&["evaluate", mcap.to_str().unwrap(), "--model", "all", "--max-epochs", "1", "--quiet"]);
+    kanodo(&["odometry", mcap.to_str().unwrap(), "--imu-noise", EUROC_IMU_NOISE]);
     viewer_check(
         &venv,
         &mcap,
@@ -70,6 +75,20 @@ fn converted_recording_reads_in_rerun_as_the_expected_archetypes() {
         .expect("python runs");
     assert!(out.status.success(), "rerun_view.py --save: {}", String::from_utf8_lossy(&out.stderr));
     assert!(std::fs::metadata(&rbl).unwrap().len() > 1000);
+
+    // A recording with an IMU and nothing else, after odometry.
+    let imu_only = odometry_without_truth(dir.path());
+    viewer_check(&venv, &imu_only, &["Scalars", "InstancePoses3D", "Transform3D", "Points3D", "TextLog"]);
+}
+
+/// A synthetic recording converted with its IMU (and calibration) alone,
+/// then given odometry.
+fn odometry_without_truth(dir: &Path) -> PathBuf {
+    let seq = common::synthetic_recording(dir, 0, 8, 8);
+    let mcap = dir.join("imu_only.mcap");
+    kanodo(&["convert", seq.to_str().unwrap(), mcap.to_str().unwrap(), "--streams", "imu", "--quiet"]);
+    kanodo(&["odometry", mcap.to_str().unwrap(), "--imu-noise", EUROC_IMU_NOISE]);
+    mcap
 }
 
 /// Every topic the shipped Foxglove layout refers to is one that convert or
@@ -88,12 +107,24 @@ fn foxglove_layout_names_only_topics_the_files_have() {
             "layout refers to {topic}, which the file lacks: {topics:?}"
         );
     }
+    // On a recording without ground truth the odometry's panels still fill:
+    // every estimate topic the layout names is in the file.
+    let imu_only = odometry_without_truth(dir.path());
+    let info = kanodo::log::info(&imu_only).unwrap();
+    let estimate: Vec<String> = kanodo::results::layout::odometry_topics(false, true);
+    let shown: Vec<&String> = referenced.iter().filter(|t| estimate.contains(t)).collect();
+    assert!(shown.len() >= 5, "the layout shows too little of the odometry: {shown:?}");
+    for topic in shown {
+        assert!(info.channels.iter().any(|c| &c.topic == topic), "{topic} missing without ground truth");
+    }
 }
 
-/// A synthetic recording converted and evaluated with every model (one epoch).
+/// A synthetic recording converted, evaluated with every model (one
+/// epoch), and given odometry.
 fn evaluated_recording(dir: &Path) -> PathBuf {
     let mcap = common::converted_synthetic(dir, "layout.mcap", 4, 32, 24);
     kanodo(&["evaluate", mcap.to_str().unwrap(), "--model", "all", "--max-epochs", "1", "--quiet"]);
+    kanodo(&["odometry", mcap.to_str().unwrap(), "--imu-noise", EUROC_IMU_NOISE]);
     mcap
 }
 
@@ -202,12 +233,14 @@ fn viewer_files_name_only_topics_of_the_results_layout() {
     let summary = kanodo::results::stored_summary(&mcap).unwrap().unwrap();
     let panel = kanodo::results::stored_splines(&mcap).unwrap();
     assert!(panel.is_some(), "the KAN's spline panel");
-    let layout = kanodo::results::layout::evaluated_topics(&summary, panel.as_ref()).unwrap();
+    let mut layout = kanodo::results::layout::evaluated_topics(&summary, panel.as_ref()).unwrap();
+    layout.extend(kanodo::results::layout::odometry_topics(true, true));
+    layout.sort();
     let info = kanodo::log::info(&mcap).unwrap();
     let mut written: Vec<String> =
         info.channels.iter().map(|c| c.topic.clone()).filter(|t| t.starts_with("/kanodo/")).collect();
     written.sort();
-    assert_eq!(written, layout, "evaluate wrote other result topics than the layout lists");
+    assert_eq!(written, layout, "evaluate and odometry wrote other result topics than the layout lists");
 
     let foxglove: Vec<String> =
         foxglove_layout_topics().into_iter().filter(|t| t.starts_with("/kanodo/")).collect();
@@ -219,7 +252,7 @@ fn viewer_files_name_only_topics_of_the_results_layout() {
         );
     }
     let patterns = rerun_patterns();
-    assert_eq!(patterns.len(), 5, "{patterns:?}");
+    assert_eq!(patterns.len(), 7, "{patterns:?}");
     for pattern in &patterns {
         assert!(
             layout.iter().any(|topic| pattern_matches(pattern, topic)),

@@ -6,8 +6,10 @@
 
 The layout: a 3D view with the ground-truth path, each model's and baseline's
 chained trajectory (point clouds, which Rerun draws without setup), the
-moving frames and both cameras' frusta with their images; time series of dp (true and predicted), chained and overlapping
-drift, and the IMU; both camera images. Rerun names the recording after the
+moving frames and both cameras' frusta with their images, and the odometry's
+path (kanodo odometry, also on a recording without ground truth); time series
+of dp (true and predicted), chained and overlapping drift, the odometry's body
+velocity (network and filter) and attitude, and the IMU; both camera images. Rerun names the recording after the
 file stem, so the blueprint is sent under that application id. With --save the
 blueprint is written to an .rbl file instead of spawning a viewer (a blueprint
 file applies to recordings of the same application id, i.e. the same stem).
@@ -33,6 +35,8 @@ TRUE_DP = "/kanodo/groundtruth/dp"
 MODEL_DP = "/kanodo/*/dp_pred"
 DRIFT_CHAINED = "/kanodo/**/drift/chained"
 DRIFT_OVERLAPPING = "/kanodo/**/drift/overlapping"
+ODOMETRY_VELOCITY = "/kanodo/odometry/*velocity"
+ODOMETRY_ATTITUDE = "/kanodo/odometry/roll_pitch_yaw"
 
 
 def pattern_regex(pattern: str) -> "re.Pattern[str]":
@@ -76,6 +80,10 @@ def blueprint(topics: list[str]) -> rrb.Blueprint:
         rrb.TimeSeriesView(
             name="drift, overlapping (the study's) [m]", contents=matching(topics, DRIFT_OVERLAPPING)
         ),
+        rrb.TimeSeriesView(
+            name="odometry: body velocity, network vs filter [m/s]", contents=matching(topics, ODOMETRY_VELOCITY)
+        ),
+        rrb.TimeSeriesView(name="odometry: roll, pitch, yaw [deg]", contents=matching(topics, ODOMETRY_ATTITUDE)),
         rrb.TimeSeriesView(name="IMU", contents=["+ /imu0/**"]),
     )
     cameras = rrb.Horizontal(

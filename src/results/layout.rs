@@ -162,10 +162,14 @@ pub enum OdometryChannel {
     /// The estimate placed on the truth at its first matched sample, for
     /// viewing beside it (files with ground truth only): its poses...
     AlignedPose,
-    /// ... and its path.
+    /// ... and its path, as one message and as points.
     AlignedTrajectory,
-    /// The true path over the same samples.
+    AlignedTrajectoryPoints,
+    /// The true path over the same samples, as one message and as points.
     TruthTrajectory,
+    TruthTrajectoryPoints,
+    /// The summary's table as a log message.
+    Log,
 }
 
 impl OdometryChannel {
@@ -184,8 +188,29 @@ impl OdometryChannel {
         OdometryChannel::RollPitchYaw,
     ];
     /// What only a file with ground truth gets.
-    pub const JUDGED: [OdometryChannel; 3] =
-        [OdometryChannel::AlignedPose, OdometryChannel::AlignedTrajectory, OdometryChannel::TruthTrajectory];
+    pub const JUDGED: [OdometryChannel; 5] = [
+        OdometryChannel::AlignedPose,
+        OdometryChannel::AlignedTrajectory,
+        OdometryChannel::AlignedTrajectoryPoints,
+        OdometryChannel::TruthTrajectory,
+        OdometryChannel::TruthTrajectoryPoints,
+    ];
+}
+
+/// Every topic `kanodo odometry` writes, sorted: the estimate's (the
+/// network's 1σ only for a model with a variance head), its log, and with
+/// ground truth the judged ones.
+pub fn odometry_topics(judged: bool, sigma: bool) -> Vec<String> {
+    let judged_channels: &[OdometryChannel] = if judged { &OdometryChannel::JUDGED } else { &[] };
+    let mut topics: Vec<String> = OdometryChannel::ESTIMATE
+        .iter()
+        .chain(judged_channels)
+        .chain(&[OdometryChannel::Log])
+        .filter(|&&c| sigma || c != OdometryChannel::NetworkVelocitySigma)
+        .map(|&c| odometry_topic(c))
+        .collect();
+    topics.sort();
+    topics
 }
 
 fn odometry_prefix() -> String {
@@ -209,7 +234,12 @@ pub fn odometry_topic(channel: OdometryChannel) -> String {
         OdometryChannel::RollPitchYaw => format!("{prefix}/roll_pitch_yaw"),
         OdometryChannel::AlignedPose => format!("{prefix}/aligned/pose"),
         OdometryChannel::AlignedTrajectory => format!("{prefix}/aligned/trajectory"),
+        OdometryChannel::AlignedTrajectoryPoints => {
+            format!("{prefix}/aligned/trajectory{PATH_POINTS_SUFFIX}")
+        }
         OdometryChannel::TruthTrajectory => format!("{prefix}/aligned/groundtruth"),
+        OdometryChannel::TruthTrajectoryPoints => format!("{prefix}/aligned/groundtruth{PATH_POINTS_SUFFIX}"),
+        OdometryChannel::Log => format!("{prefix}/log"),
     }
 }
 

@@ -262,6 +262,6 @@ pub fn write_odometry(
         ann.path(&topic(OdometryChannel::TruthTrajectory), world, a0, truth);
     }
     add_document(&mut ann, ODOMETRY_NAME, t0, summary)?;
-    ann.log_text(&format!("{}log", layout::odometry_prefixes()[0]), t0, "kanodo", &summary.table());
+    ann.log_text(&topic(OdometryChannel::Log), t0, "kanodo", &summary.table());
     log::annotate(input, output, &layout::odometry_prefixes(), &ann)
 }
