@@ -171,3 +171,31 @@ fn copy_tree(from: &Path, to: &Path) {
         }
     }
 }
+
+/// A model trained by evaluate records the recording it learned from, so
+/// scoring it there again is marked in-sample too.
+#[test]
+fn a_model_trained_by_evaluate_records_its_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let mcap = common::converted_synthetic(dir.path(), "synth.mcap", 2, 16, 8);
+    let model = dir.path().join("kan.json");
+    kanodo_ok(&[
+        "evaluate",
+        s(&mcap),
+        "--model",
+        "kan",
+        "--max-epochs",
+        "1",
+        "--model-out",
+        s(&model),
+        "--quiet",
+    ]);
+    let file: serde_json::Value = serde_json::from_str(&fs::read_to_string(&model).unwrap()).unwrap();
+    let provenance = &file["provenance"];
+    assert_eq!(provenance["trained_on"][0]["name"], "SYNTH_01_generated", "{provenance}");
+    assert_eq!(provenance["trained_on"][0]["imu_hash"].as_str().unwrap().len(), 16);
+    assert_eq!(provenance["kanodo_version"], env!("CARGO_PKG_VERSION"));
+    let out = kanodo(&["evaluate", s(&mcap), "--weights", s(&model), "--split", "all", "--quiet"]);
+    assert!(out.status.success(), "{}", common::stderr(&out));
+    assert!(common::stderr(&out).contains("the kan model was trained or validated on SYNTH_01_generated"));
+}

@@ -44,6 +44,7 @@ pub use info::{info, ChannelInfo, FileInfo};
 pub use reader::{
     kind_of_content, read_attachment, read_images, read_messages, read_metadata, read_pose_attitudes,
     read_poses, read_recording, read_series, read_series_of, validate, LoggedFrame, LoggedRecording,
+    StampedPose,
 };
 pub use writer::{LogWriter, WriteStats};
 

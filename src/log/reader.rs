@@ -445,9 +445,11 @@ pub fn read_messages(path: &Path, topic: &str) -> Result<Vec<(u64, Vec<u8>)>> {
     Ok(out)
 }
 
-/// Every `foxglove.PoseInFrame` on `topic`: its log time, position and
-/// orientation (x, y, z, w).
-pub fn read_poses(path: &Path, topic: &str) -> Result<Vec<(i64, [f64; 3], [f64; 4])>> {
+/// A pose at a time: log time \[ns\], position \[m\] and orientation (x, y, z, w).
+pub type StampedPose = (i64, [f64; 3], [f64; 4]);
+
+/// Every `foxglove.PoseInFrame` on `topic`.
+pub fn read_poses(path: &Path, topic: &str) -> Result<Vec<StampedPose>> {
     let mut file = McapFile::open(path)?;
     let display = path.display().to_string();
     let mut out = Vec::new();

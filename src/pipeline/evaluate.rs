@@ -18,6 +18,7 @@ use crate::study::splines::spline_panel;
 use crate::study::summary::{
     carry_over, refuse_silent_removal, summary_of, window_settings_of, BuiltWindows,
 };
+use crate::train::Provenance;
 use anyhow::{ensure, Context, Result};
 use std::path::{Path, PathBuf};
 
@@ -144,6 +145,12 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
     // Every seed's model, loaded or trained, before any baseline: a loaded
     // model brings the baselines fitted on its own training windows.
     let mut runs = obtain_all(&prepared, &opts.protocol, &opts.source, opts.quiet)?;
+    let recording_id = RecordingId::of(&prepared.sequence, &recording.imu);
+    for run in runs.iter_mut().filter(|run| run.trained_here) {
+        // Trained on this recording's first part and validated on the next.
+        let here = vec![recording_id.clone()];
+        run.model.provenance = Some(Provenance::new(here.clone(), here));
+    }
     if let Some(path) = opts.loaded() {
         // One --weights model (checked above); its first seed's baselines stand for all.
         prepared.adopt_baselines(&runs[0].model, path, plan)?;
@@ -163,7 +170,6 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
             summary.upsert_fused(row);
         }
     }
-    let recording_id = RecordingId::of(&prepared.sequence, &recording.imu);
     for &kind in models {
         let mut of_kind: Vec<&mut SeedModel> = runs.iter_mut().filter(|r| r.kind == kind).collect();
         let mut row = assess_seeds(&mut writer, &prepared, &mut of_kind, opts)?;

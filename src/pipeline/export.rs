@@ -92,7 +92,7 @@ fn export_odometry(input: &Path, dir: &Path) -> Result<Vec<PathBuf>> {
     let estimate = log::read_poses(input, &odometry_topic(OdometryChannel::Pose))?;
     ensure!(!estimate.is_empty(), "{}: no odometry poses (run kanodo odometry on it again)", input.display());
     let aligned = log::read_poses(input, &odometry_topic(OdometryChannel::AlignedPose))?;
-    let mut write = |name: String, note: &str, poses: &[(i64, [f64; 3], [f64; 4])]| -> Result<()> {
+    let mut write = |name: String, note: &str, poses: &[crate::log::StampedPose]| -> Result<()> {
         let path = dir.join(format!("{name}.tum"));
         atomic::write_file(&path, |w| {
             writeln!(w, "# kanodo export of {}: {note}\n# timestamp tx ty tz qx qy qz qw", input.display())?;
@@ -206,7 +206,7 @@ fn export_tum(input: &Path, summary: &Summary, predictors: &[Predictor], dir: &P
     let truth_positions: Vec<[f64; 3]> = truth.points.iter().map(|(_, p)| *p).collect();
     let mut write_trajectory =
         |name: &str, note: &str, positions: &[[f64; 3]], attitudes: &[[f64; 4]]| -> Result<()> {
-            let poses: Vec<(i64, [f64; 3], [f64; 4])> =
+            let poses: Vec<crate::log::StampedPose> =
                 times.iter().zip(positions).zip(attitudes).map(|((&t, &p), &q)| (t, p, q)).collect();
             let path = dir.join(format!("{name}.tum"));
             atomic::write_file(&path, |w| {

@@ -198,7 +198,7 @@ pub fn stored_odometry(path: &Path) -> Result<Option<OdometrySummary>> {
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct OdometryChannels {
     /// Time, position and attitude (x, y, z, w) of each pose, every update period.
-    pub poses: Vec<(i64, [f64; 3], [f64; 4])>,
+    pub poses: Vec<crate::log::StampedPose>,
     /// At each update: its time, the network's velocity and 1σ, the
     /// filter's body velocity, position 1σ, biases and roll/pitch/yaw.
     pub update_t_ns: Vec<i64>,
@@ -216,7 +216,7 @@ pub struct OdometryChannels {
 /// The estimate placed on the truth, and the truth at the same points.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct AlignedChannels {
-    pub poses: Vec<(i64, [f64; 3], [f64; 4])>,
+    pub poses: Vec<crate::log::StampedPose>,
     pub truth: Vec<[f64; 3]>,
 }
 
@@ -238,7 +238,7 @@ pub fn write_odometry(
     let t0 = channels.poses.first().map_or(0, |p| p.0);
     ann.poses(&topic(OdometryChannel::Pose), world, channels.poses.clone());
     ann.transforms(&topic(OdometryChannel::Tf), world, &layout::odometry_frame(), channels.poses.clone());
-    let path = |poses: &[(i64, [f64; 3], [f64; 4])]| poses.iter().map(|&(_, p, q)| (p, q)).collect();
+    let path = |poses: &[crate::log::StampedPose]| poses.iter().map(|&(_, p, q)| (p, q)).collect();
     ann.path(&topic(OdometryChannel::Trajectory), world, t0, path(&channels.poses));
     let times = &channels.update_t_ns;
     ann.scalars(&topic(OdometryChannel::NetworkVelocity), series(times, &channels.network_velocity));
