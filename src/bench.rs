@@ -147,7 +147,7 @@ pub struct OdometryBench {
     pub recording_seconds: f64,
     /// Velocity updates, each one network evaluation and one EKF update.
     pub updates: usize,
-    /// The fastest of [`ODOMETRY_RUNS`] runs (network, filter and the IMU
+    /// The fastest of `ODOMETRY_RUNS` runs (network, filter and the IMU
     /// alone beside it; reading and writing the file excluded).
     pub seconds: f64,
     /// `seconds` per update: the latency a live 200 Hz stream pays every

@@ -445,7 +445,7 @@ impl ImuSeries for ImuOnly {
     }
 }
 
-/// The IMU rate of a recording as recorded [Hz]: the median sample spacing,
+/// The IMU rate of a recording as recorded \[Hz\]: the median sample spacing,
 /// rounded to a whole Hz; `None` for fewer than two distinct stamps.
 pub fn recorded_rate_hz(imu: &[ImuSample]) -> Option<u32> {
     let mut gaps: Vec<i64> = imu.windows(2).map(|w| w[1].t_ns - w[0].t_ns).filter(|g| *g > 0).collect();

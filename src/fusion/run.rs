@@ -368,7 +368,7 @@ struct Start {
 /// What `--init auto` measured to start from.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct StartMeasurement {
-    /// Roll and pitch of the starting attitude [deg].
+    /// Roll and pitch of the starting attitude \[deg\].
     pub roll_deg: f64,
     pub pitch_deg: f64,
     /// The network's first speed [m/s].
