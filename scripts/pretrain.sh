@@ -1,15 +1,16 @@
 #!/usr/bin/env bash
 # The model inside kanodo's binary, models/euroc-imu0.json, which
 # `kanodo odometry` runs without --weights: a body-velocity KAN (body-history
-# features, 1 s of history, a variance head) trained on the EuRoC training
-# flights of the standard split that DATA_DIR holds. Its epoch and the variance
-# head's 1σ are selected on two held-out training flights, MH_05_difficult and
-# V2_03_difficult (one per room type with more than one training flight, as
-# scripts/standard_split.sh does), never on a test flight; MH_01_easy,
-# MH_03_medium, V1_02_medium and V2_01_easy are trained on. Seed 42, at most
-# 30 epochs, stopping after 5 without a validation gain. The model file records
-# every recording it learned from by content (provenance), so evaluate and
-# odometry mark results on them in-sample.
+# features, 1 s of history, a variance head) trained on all six EuRoC training
+# flights of the standard split, selected without holding any of them back:
+# six folds, each trained on five flights and early-stopped on the sixth
+# (`train --cross-validate 6`), choose the epoch count (the median of their
+# selected epochs), and the refit on every flight trains for it; the folds'
+# errors on their held-out flights give the filter's measurement noise and
+# calibrate the variance head's 1σ. No test flight is used. Seed 42, at most
+# 30 epochs, stopping after 5 without a validation gain. The model file
+# records every recording it learned from by content (provenance), so
+# evaluate and odometry mark results on them in-sample.
 #
 # usage: scripts/pretrain.sh [DATA_DIR] [OUT]
 #   DATA_DIR  EuRoC sequences as folders (default $EUROC_DIR, else ../shared/data/euroc)
@@ -20,8 +21,7 @@ cd "$(dirname "$0")/.."
 DATA=${1:-${EUROC_DIR:-../shared/data/euroc}}
 OUT=${2:-models/euroc-imu0.json}
 KANODO=${KANODO:-target/release/kanodo}
-TRAIN=(MH_01_easy MH_03_medium V1_02_medium V2_01_easy)
-VAL=(MH_05_difficult V2_03_difficult)
+TRAIN=(MH_01_easy MH_03_medium MH_05_difficult V1_02_medium V2_01_easy V2_03_difficult)
 [[ -x "$KANODO" ]] || cargo build --release --locked --quiet
 WORK=${WORK:-$(mktemp -d)}
 mkdir -p "$WORK"
@@ -34,8 +34,6 @@ converted() {
 }
 train=()
 for s in "${TRAIN[@]}"; do train+=("$(converted "$s")"); done
-val=()
-for s in "${VAL[@]}"; do val+=("$(converted "$s")"); done
 "$KANODO" --quiet train --model kan --features body-history --target body-velocity --history 1s \
   --variance-head --seed 42 --max-epochs 30 --patience 5 \
-  --val-sequences "$(IFS=,; echo "${val[*]}")" --model-out "$OUT" "${train[@]}"
+  --cross-validate "${#train[@]}" --model-out "$OUT" "${train[@]}"

@@ -25,8 +25,10 @@
 #      VAL (held-out validation flights, default "MH_05_difficult V2_03_difficult"; VAL="" validates
 #           on the last 20% of each training flight instead),
 #      VARIANCE (1: train a variance head, whose 1σ coverage the table shows, default 1),
-#      FOLDS (K: first print each model's held-out MSE over K folds of whole training flights,
-#             `kanodo train --cross-validate K`, for choosing settings; default none),
+#      FOLDS (K: select on K folds of whole training flights instead of held-out ones,
+#             `kanodo train --cross-validate K --model-out`: each fold early-stopped on the flights
+#             it leaves out, then each seed refit on every training flight for the median of its
+#             folds' epochs; VAL is then ignored and no (val) rows are printed; default none),
 #      OUT (work folder, default standard-split), KANODO (the binary).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -97,24 +99,30 @@ test_names=()
 for s in "${TEST[@]}"; do f=$(converted "$s"); [[ -n "$f" ]] && test_names+=("$s"); done
 (( ${#train_files[@]} > 0 )) || { echo "no training sequence of the standard split in $DATA" >&2; exit 1; }
 (( ${#test_names[@]} > 0 )) || { echo "no test sequence of the standard split in $DATA" >&2; exit 1; }
-echo "training on: ${train_files[*]}" >&2
 VALIDATION=()
-if (( ${#val_files[@]} > 0 )); then
+if [[ -n "$FOLDS" ]]; then
+  echo "training on every flight, selecting on $FOLDS folds of them: ${all_train_files[*]}" >&2
+else
+  echo "training on: ${train_files[*]}" >&2
+fi
+if [[ -z "$FOLDS" ]] && (( ${#val_files[@]} > 0 )); then
   echo "validating on (held out): ${val_files[*]}" >&2
   VALIDATION=(--val-sequences "$(IFS=,; echo "${val_files[*]}")")
 fi
 if [[ -n "$FOLDS" ]]; then
+  # Every training flight is trained on; the folds select.
+  val_names=()
   for m in $MODELS; do
     "$KANODO" --quiet train --model "$m" "${BODY[@]}" --seeds "$SEEDS" --max-epochs "$MAX_EPOCHS" --patience "$PATIENCE" \
-      --design "$DESIGN" "${HEAD[@]}" --cross-validate "$FOLDS" "${all_train_files[@]}"
+      --design "$DESIGN" "${HEAD[@]}" --cross-validate "$FOLDS" --model-out "$OUT/$m.json" "${all_train_files[@]}" >&2
+  done
+else
+  for m in $MODELS; do
+    "$KANODO" --quiet train --model "$m" "${BODY[@]}" --seeds "$SEEDS" --max-epochs "$MAX_EPOCHS" --patience "$PATIENCE" \
+      --design "$DESIGN" "${HEAD[@]}" "${VALIDATION[@]}" \
+      --model-out "$OUT/$m.json" "${train_files[@]}" >&2
   done
 fi
-
-for m in $MODELS; do
-  "$KANODO" --quiet train --model "$m" "${BODY[@]}" --seeds "$SEEDS" --max-epochs "$MAX_EPOCHS" --patience "$PATIENCE" \
-    --design "$DESIGN" "${HEAD[@]}" "${VALIDATION[@]}" \
-    --model-out "$OUT/$m.json" "${train_files[@]}" >&2
-done
 for s in "${test_names[@]}" "${val_names[@]}"; do
   cp "$OUT/$s.mcap" "$OUT/$s.tested.mcap"
   for m in $MODELS; do

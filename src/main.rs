@@ -247,10 +247,11 @@ struct TrainArgs {
     /// repeated) [default: the last 20% of each training file's windows].
     #[arg(long = "val-sequences", visible_alias = "val", value_delimiter = ',', value_name = "FILE")]
     val: Vec<PathBuf>,
-    /// Judge the settings on K folds of whole training flights instead of writing a model: each
-    /// fold is held out in turn, trained on the others (K = the number of files: leave one flight
-    /// out). Prints each fold's held-out MSE beside the ridge's.
-    #[arg(long, value_name = "K", conflicts_with_all = ["model_out", "val"], value_parser = at_least(2))]
+    /// Select on K folds of whole training flights: each fold is held out in turn, trained on the
+    /// others and early-stopped on it (K = the number of files: leave one flight out). Prints each
+    /// fold's held-out MSE beside the ridge's; with --model-out, then trains on every flight for
+    /// the median of the folds' selected epochs, so selection costs no training flight.
+    #[arg(long, value_name = "K", conflicts_with = "val", value_parser = at_least(2))]
     cross_validate: Option<usize>,
     #[command(flatten)]
     wait: WaitArgs,
@@ -614,8 +615,8 @@ fn run_train(args: TrainArgs, matches: &clap::ArgMatches, quiet: bool) -> anyhow
         inputs: args.files,
         val: args.val,
         protocol: args.protocol.requested(matches).protocol,
-        // Absent only with --cross-validate, which writes no model (clap enforces it).
-        out: args.model_out.unwrap_or_default(),
+        // Absent only with --cross-validate (clap enforces it).
+        out: args.model_out,
         quiet,
     };
     match args.cross_validate {

@@ -50,10 +50,11 @@ impl EpochBar {
     pub fn show(&self, p: &EpochProgress) {
         self.bar.set_length(p.max_epochs as u64);
         self.bar.set_position(p.epoch as u64);
-        self.bar.set_message(format!(
-            "train {:.4} val {:.4} (best {:.4} @ {}) lr {:.1e}",
-            p.train_mse, p.val_mse, p.best_val_mse, p.best_epoch, p.learning_rate
-        ));
+        let validation = match p.val_mse {
+            Some(val) => format!("val {val:.4} (best {:.4} @ {})", p.best_val_mse, p.best_epoch),
+            None => "refit, no validation".to_string(),
+        };
+        self.bar.set_message(format!("train {:.4} {validation} lr {:.1e}", p.train_mse, p.learning_rate));
     }
 }
 

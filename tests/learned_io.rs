@@ -406,6 +406,77 @@ fn cross_validation_holds_out_whole_flights_and_a_validation_flight_is_never_a_t
 }
 
 #[test]
+fn folds_with_a_model_file_refit_on_every_flight_for_the_median_of_their_epochs() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (converted(dir.path(), "V1_02_medium"), converted(dir.path(), "V1_01_easy"));
+    let out = dir.path().join("refit.json");
+    let mut args =
+        vec!["train", "--model", "kan", "--cross-validate", "2", "--seeds", "1,2", "--model-out", s(&out)];
+    args.extend(BODY);
+    args.extend([
+        "--variance-head",
+        "--max-epochs",
+        "4",
+        "--patience",
+        "1",
+        "--batch-size",
+        "256",
+        "--quiet",
+    ]);
+    args.extend([s(&a), s(&b)]);
+    let table = ok(&args);
+    let schema = common::schema_validator("model.schema.json");
+    for (k, seed) in [1, 2].into_iter().enumerate() {
+        let path = dir.path().join(format!("refit.seed{seed}.json"));
+        let model = json(&path);
+        assert_eq!(common::schema_violations(&schema, &model), Vec::<String>::new());
+        let report = &model["report"];
+        let selection = &report["selection"];
+        assert_eq!(selection["rule"], "refit_median_epoch");
+        let folds = selection["folds"].as_array().unwrap();
+        assert_eq!(folds[0]["held_out"], serde_json::json!(["V1_02_medium"]));
+        assert_eq!(folds[1]["held_out"], serde_json::json!(["V1_01_easy"]));
+        // The fold epochs are the ones the folds' table shows for this seed.
+        let epochs: Vec<u64> = folds.iter().map(|f| f["best_epoch"].as_u64().unwrap()).collect();
+        for (fold, &epoch) in epochs.iter().enumerate() {
+            let line = table.lines().find(|l| l.starts_with(&format!("fold {}:", fold + 1))).unwrap();
+            let shown = line.rsplit("selected epochs ").next().unwrap().split(',').nth(k).unwrap();
+            assert_eq!(shown.parse::<u64>().unwrap(), epoch, "{table}");
+        }
+        // Two folds: the mean of the two epochs, half rounded up.
+        let median = (epochs[0] + epochs[1]).div_ceil(2);
+        assert_eq!(report["epochs_run"].as_u64(), Some(median), "{report}");
+        assert_eq!(report["best_epoch"].as_u64(), Some(median));
+        assert_eq!(report["history"].as_array().unwrap().len() as u64, median);
+        assert!(report["history"][0].get("val_mse").is_none(), "a refit has no validation windows");
+        let fold_mse: Vec<f64> = folds.iter().map(|f| f["val_mse"].as_f64().unwrap()).collect();
+        common::assert_near(
+            report["best_val_mse"].as_f64().unwrap(),
+            (fold_mse[0] + fold_mse[1]) / 2.0,
+            1e-12,
+            "folds' mean",
+        );
+        assert!(
+            report["val_sigma_scale"].is_array() && report["val_velocity_inflation"].is_array(),
+            "{report}"
+        );
+        let needle = format!("kan seed {seed}: refit on every flight for {median} epochs");
+        assert!(table.contains(&needle) && table.contains(&path.display().to_string()), "{table}");
+        // Trained on every window of both flights, validated on none.
+        let both = expected_scalers(&[&a, &b], SplitPlan::TrainOnly);
+        assert_close(&numbers(&model["feature_scaler"]["mean"]), &both.feature.mean, "refit feature mean");
+        let trained_on: Vec<&str> = model["provenance"]["trained_on"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| r["name"].as_str().unwrap())
+            .collect();
+        assert_eq!(trained_on, ["V1_02_medium", "V1_01_easy"]);
+        assert!(model["provenance"].get("validated_on").is_none());
+    }
+}
+
+#[test]
 fn a_variance_head_gives_each_velocity_a_calibrated_sigma_channel_and_a_coverage_figure() {
     let dir = tempfile::tempdir().unwrap();
     let (a, b) = (converted(dir.path(), "V1_02_medium"), converted(dir.path(), "V1_01_easy"));

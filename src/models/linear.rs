@@ -38,30 +38,15 @@ impl Ridge {
         y_val: ArrayView2<f64>,
     ) -> Result<Ridge> {
         let (n, inputs) = x_train.dim();
-        let outputs = y_train.ncols();
         ensure!(n >= 2 && y_train.nrows() == n, "ridge needs at least 2 training rows with targets");
         ensure!(
             x_val.nrows() >= 1 && x_val.ncols() == inputs,
             "ridge needs validation rows of {inputs} features"
         );
-        let augmented = with_intercept(x_train);
-        let gram = augmented.t().dot(&augmented);
-        let cross = augmented.t().dot(&y_train);
-        let d = inputs + 1;
-        let rhs = DMatrix::from_fn(d, outputs, |r, c| cross[[r, c]]);
+        let system = NormalEquations::of(x_train, y_train);
         let mut best: Option<Ridge> = None;
         for multiple in RIDGE_PENALTIES {
-            let lambda = multiple * n as f64;
-            let mut a = DMatrix::from_fn(d, d, |r, c| gram[[r, c]]);
-            for i in 0..inputs {
-                a[(i, i)] += lambda;
-            }
-            let solution =
-                a.cholesky().context("ridge normal equations are not positive definite")?.solve(&rhs);
-            let weights =
-                (0..d).flat_map(|r| (0..outputs).map(move |c| (r, c))).map(|(r, c)| solution[(r, c)]);
-            let mut candidate =
-                Ridge { lambda, inputs, outputs, weights: weights.collect(), val_mse: f64::INFINITY };
+            let mut candidate = system.solve(multiple * n as f64)?;
             let pred = candidate.predict(x_val)?;
             candidate.val_mse = (&pred - &y_val).mapv(|v| v * v).mean().unwrap_or(f64::INFINITY);
             if best.as_ref().is_none_or(|b| candidate.val_mse < b.val_mse) {
@@ -70,6 +55,26 @@ impl Ridge {
         }
         // RIDGE_PENALTIES is non-empty, so the loop set `best`.
         Ok(best.expect("at least one penalty was tried"))
+    }
+
+    /// Fits on standardized training rows with a penalty chosen elsewhere
+    /// (a refit for the penalty that folds of flights chose), `val_mse`
+    /// being the validation MSE that chose it.
+    pub fn fit_with_penalty(
+        x_train: ArrayView2<f64>,
+        y_train: ArrayView2<f64>,
+        lambda: f64,
+        val_mse: f64,
+    ) -> Result<Ridge> {
+        ensure!(
+            x_train.nrows() >= 2 && y_train.nrows() == x_train.nrows(),
+            "ridge needs at least 2 training rows with targets"
+        );
+        ensure!(
+            lambda.is_finite() && lambda >= 0.0,
+            "a ridge penalty must be finite and not negative, got {lambda}"
+        );
+        Ok(Ridge { val_mse, ..NormalEquations::of(x_train, y_train).solve(lambda)? })
     }
 
     /// Standardized predictions for standardized rows.
@@ -82,6 +87,40 @@ impl Ridge {
         );
         let w = Array2::from_shape_vec((self.inputs + 1, self.outputs), self.weights.clone())?;
         Ok(with_intercept(x).dot(&w))
+    }
+}
+
+/// The normal equations of a least-squares fit with an unpenalized intercept.
+struct NormalEquations {
+    gram: Array2<f64>,
+    cross: Array2<f64>,
+    inputs: usize,
+    outputs: usize,
+}
+
+impl NormalEquations {
+    fn of(x: ArrayView2<f64>, y: ArrayView2<f64>) -> NormalEquations {
+        let augmented = with_intercept(x);
+        NormalEquations {
+            gram: augmented.t().dot(&augmented),
+            cross: augmented.t().dot(&y),
+            inputs: x.ncols(),
+            outputs: y.ncols(),
+        }
+    }
+
+    /// The weights for penalty `lambda` on every weight but the intercept's.
+    fn solve(&self, lambda: f64) -> Result<Ridge> {
+        let (inputs, outputs) = (self.inputs, self.outputs);
+        let d = inputs + 1;
+        let rhs = DMatrix::from_fn(d, outputs, |r, c| self.cross[[r, c]]);
+        let mut a = DMatrix::from_fn(d, d, |r, c| self.gram[[r, c]]);
+        for i in 0..inputs {
+            a[(i, i)] += lambda;
+        }
+        let solution = a.cholesky().context("ridge normal equations are not positive definite")?.solve(&rhs);
+        let weights = (0..d).flat_map(|r| (0..outputs).map(move |c| (r, c))).map(|(r, c)| solution[(r, c)]);
+        Ok(Ridge { lambda, inputs, outputs, weights: weights.collect(), val_mse: f64::INFINITY })
     }
 }
 
@@ -102,6 +141,20 @@ fn least_squares(x: &DMatrix<f64>, y: &DVector<f64>) -> DVector<f64> {
 mod tests {
     use super::*;
     use ndarray::array;
+
+    #[test]
+    fn a_given_penalty_gives_the_weights_fit_chose_for_it() {
+        let x = Array2::from_shape_fn((120, 3), |(r, c)| ((r * (c + 5)) % 13) as f64 / 6.0 - 1.0);
+        let y =
+            Array2::from_shape_fn((120, 2), |(r, c)| x[[r, c]] * 1.5 - x[[r, 2]] + 0.1 * ((r % 7) as f64));
+        let chosen = Ridge::fit(x.view(), y.view(), x.view(), y.view()).unwrap();
+        let again = Ridge::fit_with_penalty(x.view(), y.view(), chosen.lambda, chosen.val_mse).unwrap();
+        assert_eq!(again, chosen);
+        // Another penalty gives other weights: the penalty is really applied.
+        let other = Ridge::fit_with_penalty(x.view(), y.view(), chosen.lambda * 1e3 + 10.0, 0.0).unwrap();
+        assert!(other.weights.iter().zip(&chosen.weights).any(|(a, b)| (a - b).abs() > 1e-3));
+        assert!(Ridge::fit_with_penalty(x.view(), y.view(), f64::NAN, 0.0).is_err());
+    }
 
     #[test]
     fn recovers_an_exact_linear_map_with_intercept() {

@@ -63,11 +63,29 @@ impl TrainOutcome {
 }
 
 /// What `train --cross-validate K` measured: for each fold of whole flights,
-/// the models trained on the other flights, judged on the held-out ones.
+/// the models trained on the other flights, judged on the held-out ones;
+/// and with `--model-out`, each seed's refit on every flight.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct CrossValidation {
     pub model: ModelKind,
     pub folds: Vec<FoldOutcome>,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub refits: Vec<RefitOutcome>,
+}
+
+/// One seed's model trained on every flight for the epochs its folds chose.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct RefitOutcome {
+    pub seed: u64,
+    pub path: PathBuf,
+    /// The median of `fold_epochs`.
+    pub epochs: usize,
+    /// The epoch each fold's early stopping kept, in fold order.
+    pub fold_epochs: Vec<usize>,
+    /// The folds' mean held-out MSE (standardized): what the refit is
+    /// expected to score on a flight it has not seen.
+    pub held_out_mse: f64,
+    pub seconds: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -135,6 +153,20 @@ impl CrossValidation {
             self.folds.len(),
             self.model
         );
+        for r in &self.refits {
+            let epochs: Vec<String> = r.fold_epochs.iter().map(usize::to_string).collect();
+            let _ = writeln!(
+                out,
+                "{} seed {}: refit on every flight for {} epochs (the median of the folds' {}), held-out MSE {:.4} over the folds, {:.1} s -> {}",
+                self.model,
+                r.seed,
+                r.epochs,
+                epochs.join(","),
+                r.held_out_mse,
+                r.seconds,
+                r.path.display()
+            );
+        }
         out
     }
 }

@@ -11,11 +11,13 @@
 //! - `splines`: a KAN's first-layer edge functions, for the spline panel;
 //! - `fuse`: the error-state EKF fed each model's velocity (`--fuse ekf`);
 //! - `ablation`: one cell of `ablate`'s grid;
-//! - `pooled`: one model trained on many recordings (`train`), and folds of flights;
+//! - `pooled`: one model trained on many recordings (`train`);
+//! - `folds`: K folds of whole flights (`train --cross-validate`), and the refit they choose;
 //! - `prune`: a KAN cut to its most important inputs and retrained.
 
 pub(crate) mod ablation;
 pub mod baselines;
+pub(crate) mod folds;
 pub mod fuse;
 pub mod models;
 pub mod odometry;

@@ -1,8 +1,7 @@
 //! One model's training on the windows of many recordings: each file's
 //! windows (its recorded rate checked against the others'), pooled with one
 //! scaler fitted on the training windows only, validated on each file's tail
-//! or on held-out flights, once per seed; and K folds of whole flights for
-//! `train --cross-validate`.
+//! or on held-out flights, once per seed.
 
 use super::models::train_model;
 use super::prepare::{fit_baselines, windows_of};
@@ -10,7 +9,7 @@ use crate::dataset::{self, AlignedSeries, DatasetOptions, Scalers, SplitPlan, Sp
 use crate::log;
 use crate::protocol::{Protocol, TrainOverrides};
 use crate::recording::RecordingId;
-use crate::results::training::{CrossValidation, FileWindows, FoldOutcome, FoldRun};
+use crate::results::training::FileWindows;
 use crate::results::ModelKind;
 use crate::train::{Provenance, StoredBaselines, TrainedModel, TrainingSet};
 use anyhow::{bail, ensure, Context, Result};
@@ -18,7 +17,7 @@ use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
 /// One file's windows under `plan`, with its recorded rate checked against the first file's.
-fn file_parts(
+pub(crate) fn file_parts(
     path: &Path,
     options: &DatasetOptions,
     plan: SplitPlan,
@@ -50,7 +49,7 @@ pub(crate) type FileParts = (AlignedSeries, SplitWindows, SplitWindows);
 /// The training windows (with the series they come from) and the
 /// validation windows pooled, with the scalers fitted on the training
 /// windows only.
-fn pooled(
+pub(crate) fn pooled(
     train: &[(&AlignedSeries, &SplitWindows)],
     val: &[&SplitWindows],
     options: &DatasetOptions,
@@ -139,7 +138,7 @@ pub(crate) fn train_pooled(
     let (files, parts, provenance) = training_files(inputs, val, dataset)?;
     let (scalers, train, val) = pooled_parts(&parts, dataset)?;
     let data =
-        TrainingSet { train: &train, val: &val, scalers: &scalers, window: dataset.window, base: None };
+        TrainingSet { train: &train, val: Some(&val), scalers: &scalers, window: dataset.window, base: None };
     let baselines = fit_baselines(data)?;
     // The training flights' still starts, for a filter fusing the model.
     let training_series: Vec<&AlignedSeries> =
@@ -193,74 +192,6 @@ pub(crate) fn pooled_windows(parts: &[FileParts]) -> Result<(SplitWindows, Split
     let train: Vec<&SplitWindows> = parts.iter().map(|p| &p.1).filter(|w| !w.is_empty()).collect();
     let val: Vec<&SplitWindows> = parts.iter().map(|p| &p.2).collect();
     Ok((SplitWindows::concatenate(&train)?, SplitWindows::concatenate(&val)?))
-}
-
-/// The flights of fold `k` of `folds`: every `folds`-th file from the `k`-th,
-/// so folds differ by at most one flight and keep the order given.
-fn fold_members(files: usize, folds: usize, k: usize) -> Vec<usize> {
-    (k..files).step_by(folds).collect()
-}
-
-/// K folds of whole flights (`inputs` in order, see [`fold_members`]): for
-/// each, every seed trained on the other flights, selected and judged on the
-/// held-out ones.
-pub(crate) fn cross_validate(
-    inputs: &[PathBuf],
-    protocol: &Protocol,
-    folds: usize,
-    quiet: bool,
-) -> Result<CrossValidation> {
-    ensure!(
-        folds >= 2 && folds <= inputs.len(),
-        "--cross-validate {folds}: needs 2 to {} folds, one flight at least in each ({} training files given)",
-        inputs.len(),
-        inputs.len()
-    );
-    let kind = protocol.one_model("train")?;
-    let dataset = &protocol.dataset;
-    ensure!(!protocol.seeds.is_empty(), "no seed given");
-    let mut rate = None;
-    let flights: Vec<FileParts> = inputs
-        .iter()
-        .map(|path| file_parts(path, dataset, SplitPlan::TrainOnly, &mut rate).map(|(parts, _)| parts))
-        .collect::<Result<_>>()?;
-    let mut outcomes = Vec::new();
-    for k in 0..folds {
-        let held_out = fold_members(flights.len(), folds, k);
-        let train: Vec<(&AlignedSeries, &SplitWindows)> = (0..flights.len())
-            .filter(|i| !held_out.contains(i))
-            .map(|i| (&flights[i].0, &flights[i].1))
-            .collect();
-        let val: Vec<&SplitWindows> = held_out.iter().map(|&i| &flights[i].1).collect();
-        let (scalers, train_windows, val_windows) = pooled(&train, &val, dataset)?;
-        let data = TrainingSet {
-            train: &train_windows,
-            val: &val_windows,
-            scalers: &scalers,
-            window: dataset.window,
-            base: None,
-        };
-        let baselines = fit_baselines(data)?;
-        let models = train_seeds(protocol, quiet, data, &baselines, None)?;
-        let y_val = scalers.target.transform(val_windows.target.view());
-        outcomes.push(FoldOutcome {
-            held_out: held_out.iter().map(|&i| inputs[i].clone()).collect(),
-            train_windows: train_windows.len(),
-            val_windows: val_windows.len(),
-            runs: models
-                .iter()
-                .map(|(seed, m)| FoldRun {
-                    seed: *seed,
-                    epochs: m.report.epochs_run,
-                    best_epoch: m.report.best_epoch,
-                    val_mse: m.report.best_val_mse,
-                })
-                .collect(),
-            linear_val_mse: baselines.linear.val_mse,
-            mean_val_mse: y_val.mapv(|v| v * v).mean().unwrap_or(f64::NAN),
-        });
-    }
-    Ok(CrossValidation { model: kind, folds: outcomes })
 }
 
 /// The standard EuRoC split's training sequences (Brossard et al. 2020).
@@ -320,7 +251,7 @@ pub fn bench_standard_training(data_dir: &Path) -> Result<Option<TrainingBench>>
     let started = std::time::Instant::now();
     let (scalers, train, val) = pooled_parts(&parts, &options)?;
     let data =
-        TrainingSet { train: &train, val: &val, scalers: &scalers, window: options.window, base: None };
+        TrainingSet { train: &train, val: Some(&val), scalers: &scalers, window: options.window, base: None };
     let baselines = fit_baselines(data)?;
     // `scripts/standard_split.sh`'s defaults.
     let overrides = TrainOverrides { max_epochs: Some(STANDARD_MAX_EPOCHS), ..TrainOverrides::default() };
@@ -356,18 +287,6 @@ mod tests {
         assert_eq!(recorded_rate_hz(&imu(&[5_000_000, 5_000_000, 10_000_000, 5_000_000])), Some(200));
         assert_eq!(recorded_rate_hz(&imu(&[10_000_000; 4])), Some(100));
         assert_eq!(recorded_rate_hz(&imu(&[])), None);
-    }
-
-    #[test]
-    fn folds_of_flights_are_disjoint_and_cover_every_flight() {
-        for (files, folds) in [(5, 5), (5, 2), (6, 3), (2, 2)] {
-            let members: Vec<Vec<usize>> = (0..folds).map(|k| fold_members(files, folds, k)).collect();
-            let mut all: Vec<usize> = members.concat();
-            all.sort_unstable();
-            assert_eq!(all, (0..files).collect::<Vec<_>>(), "{files} files in {folds} folds");
-            assert!(members.iter().all(|m| !m.is_empty()));
-        }
-        assert_eq!(fold_members(5, 2, 0), [0, 2, 4]);
     }
 
     #[test]

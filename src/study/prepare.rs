@@ -100,7 +100,8 @@ pub fn fit_baselines(data: TrainingSet<'_>) -> Result<StoredBaselines> {
         (data.scalers.feature.transform(w.features.view()), data.scalers.target.transform(w.target.view()))
     };
     let (x_train, y_train) = scale(data.train);
-    let (x_val, y_val) = scale(data.val);
+    let val = data.val.context("the ridge baseline chooses its penalty on validation windows")?;
+    let (x_val, y_val) = scale(val);
     let linear = Ridge::fit(x_train.view(), y_train.view(), x_val.view(), y_val.view())
         .context("fitting the linear baseline")?;
     let training_mean_dp = eval::mean_displacement(&eval::rows_from_array(data.train.dp.view())?)?;

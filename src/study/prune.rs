@@ -121,7 +121,7 @@ pub fn prune(opts: &Pruning) -> Result<(TrainedModel, PruneOutcome)> {
     };
     let data = TrainingSet {
         train: &train_windows,
-        val: &val_windows,
+        val: Some(&val_windows),
         scalers: &model.scalers,
         window: model.dataset.window,
         base,
@@ -140,7 +140,7 @@ pub fn prune(opts: &Pruning) -> Result<(TrainedModel, PruneOutcome)> {
     }
     report.training_gyro_bias = model.report.training_gyro_bias;
     pruned.report = report;
-    record_validation_errors(&mut pruned, &val_windows)?;
+    record_validation_errors(&mut pruned, Some(&val_windows))?;
 
     let labels = input_labels(model.dataset.features, model.dataset.window);
     let kept = keep

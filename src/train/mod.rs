@@ -161,8 +161,10 @@ pub struct EpochProgress {
     pub epoch: usize,
     pub max_epochs: usize,
     pub train_mse: f64,
-    pub val_mse: f64,
-    /// Best validation MSE so far and the epoch that reached it.
+    /// Absent in a refit, which has no validation windows.
+    pub val_mse: Option<f64>,
+    /// Best validation MSE so far and the epoch that reached it (in a
+    /// refit, infinite and the epoch just finished).
     pub best_val_mse: f64,
     pub best_epoch: usize,
     /// Learning rate for the next epoch (after the plateau step).
@@ -182,7 +184,9 @@ pub struct EpochRecord {
     pub epoch: usize,
     /// Mean training MSE over the epoch's batches (standardized units).
     pub train_mse: f64,
-    pub val_mse: f64,
+    /// Absent in a refit, which has no validation windows.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub val_mse: Option<f64>,
     /// Learning rate used during this epoch.
     pub learning_rate: f64,
 }
@@ -219,6 +223,37 @@ pub struct TrainReport {
     /// scaled on held-out flights, the σ means what it says there).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub val_sigma_scale: Option<[f64; 3]>,
+    /// For a refit on every flight (`train --cross-validate K --model-out`):
+    /// what each fold chose and the rule that made the epoch count of it.
+    /// The validation figures above then come from the folds' held-out
+    /// flights, `best_val_mse` being their mean.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub selection: Option<FoldSelection>,
+}
+
+/// How K folds of whole flights chose a model trained on every flight.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FoldSelection {
+    pub rule: SelectionRule,
+    pub folds: Vec<FoldChoice>,
+}
+
+/// The rule that turns the folds' choices into the model, fixed before
+/// anything is measured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SelectionRule {
+    /// Train on every flight for the median of the folds' selected epochs.
+    RefitMedianEpoch,
+}
+
+/// One fold's choice: the flights it held out, the epoch its early
+/// stopping kept and its held-out MSE there (standardized).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FoldChoice {
+    pub held_out: Vec<String>,
+    pub best_epoch: usize,
+    pub val_mse: f64,
 }
 
 /// Adam with PyTorch's update (bias corrections folded into step and denominator).
@@ -291,7 +326,10 @@ impl Plateau {
 #[derive(Clone, Copy)]
 pub struct TrainingSet<'a> {
     pub train: &'a SplitWindows,
-    pub val: &'a SplitWindows,
+    /// The windows that select the epoch and drive the learning-rate
+    /// plateau; `None` for a refit, which trains exactly `max_epochs` and
+    /// keeps the last weights (the epoch count chosen elsewhere, by folds).
+    pub val: Option<&'a SplitWindows>,
     pub scalers: &'a Scalers,
     /// Samples per window, for error messages.
     pub window: usize,
@@ -306,7 +344,7 @@ impl<'a> TrainingSet<'a> {
         let scalers = data.scalers.as_ref().context("this recording has no training windows")?;
         Ok(TrainingSet {
             train: &data.train,
-            val: &data.val,
+            val: Some(&data.val),
             scalers,
             window: data.options.window,
             base: None,
@@ -315,7 +353,8 @@ impl<'a> TrainingSet<'a> {
 }
 
 /// Trains `model` on `data.train`, selects on `data.val`, and leaves the
-/// best weights in the model; `on_epoch` hears after every epoch.
+/// best weights in the model (without validation windows, the last
+/// epoch's); `on_epoch` hears after every epoch.
 pub fn train(
     model: &mut dyn Model<f32>,
     data: TrainingSet<'_>,
@@ -344,9 +383,16 @@ pub fn train(
         data.window
     );
     let (x_train, y_train) = network_inputs_and_targets(data.train, data.scalers, data.base)?;
-    let (x_val, y_val) = network_inputs_and_targets(data.val, data.scalers, data.base)?;
-    let (x_train, x_val) = (network_columns(x_train, columns), network_columns(x_val, columns));
-    ensure!(x_train.nrows() >= 2 && x_val.nrows() >= 1, "need at least 2 training and 1 validation windows");
+    let x_train = network_columns(x_train, columns);
+    let validation = match data.val {
+        Some(val) => {
+            let (x_val, y_val) = network_inputs_and_targets(val, data.scalers, data.base)?;
+            ensure!(!val.is_empty(), "need at least 1 validation window");
+            Some((network_columns(x_val, columns), y_val))
+        }
+        None => None,
+    };
+    ensure!(x_train.nrows() >= 2, "need at least 2 training windows");
 
     if let Some(lambda) = options.sparsity {
         model.set_sparsity(lambda)?;
@@ -371,14 +417,20 @@ pub fn train(
         order.shuffle(&mut rng);
         let train_mse =
             run_epoch(model, &mut adam, x_train.view(), y_train.view(), &order, options, learning_rate);
-        let val_mse = evaluate_mse(model, x_val.view(), y_val.view());
+        let val_mse = validation.as_ref().map(|(x, y)| evaluate_mse(model, x.view(), y.view()));
         history.push(EpochRecord { epoch, train_mse, val_mse, learning_rate });
-        if val_mse < best_val - options.early_stop_min_delta {
-            best_val = val_mse;
-            best_epoch = epoch;
-            best_state = model.tensors();
+        match val_mse {
+            Some(val) => {
+                if val < best_val - options.early_stop_min_delta {
+                    best_val = val;
+                    best_epoch = epoch;
+                    best_state = model.tensors();
+                }
+                plateau.step(val, &mut learning_rate, options);
+            }
+            // A refit keeps its last weights, taken once the loop ends.
+            None => best_epoch = epoch,
         }
-        plateau.step(val_mse, &mut learning_rate, options);
         on_epoch(&EpochProgress {
             epoch,
             max_epochs: options.max_epochs,
@@ -393,7 +445,9 @@ pub fn train(
             break;
         }
     }
-    model.load_tensors(&best_state)?;
+    if validation.is_some() {
+        model.load_tensors(&best_state)?;
+    }
     Ok(TrainReport {
         epochs_run: history.len(),
         best_epoch,
@@ -405,6 +459,7 @@ pub fn train(
         val_velocity_inflation: None,
         training_gyro_bias: None,
         val_sigma_scale: None,
+        selection: None,
     })
 }
 
@@ -569,6 +624,11 @@ pub(crate) mod tests {
     /// A recording whose displacement is a smooth function of the IMU, so a
     /// model can learn it: position integrates gyro x.
     pub(crate) fn learnable_dataset(n: usize, window: usize) -> Dataset {
+        learnable_dataset_with(n, &DatasetOptions { window, ..DatasetOptions::default() })
+    }
+
+    /// [`learnable_dataset`] with its windows built as `options` say.
+    pub(crate) fn learnable_dataset_with(n: usize, options: &DatasetOptions) -> Dataset {
         let mut p = 0.0;
         let mut imu = Vec::new();
         let mut gt = Vec::new();
@@ -590,7 +650,7 @@ pub(crate) mod tests {
             });
             p += 0.005 * w;
         }
-        build(&imu, &gt, &DatasetOptions { window, ..DatasetOptions::default() }).unwrap()
+        build(&imu, &gt, options).unwrap()
     }
 
     fn small_mlp() -> Mlp<f32> {
@@ -690,6 +750,27 @@ pub(crate) mod tests {
             assert_eq!(one, run(1, kan), "same thread count, kan={kan}");
             assert_eq!(one, run(2, kan), "1 vs 2 threads, kan={kan}");
         }
+    }
+
+    #[test]
+    fn a_refit_trains_exactly_its_epochs_and_keeps_the_last_weights() {
+        let data = learnable_dataset(1200, 4);
+        let run = |validated: bool| {
+            let mut model: Box<dyn Model<f32>> = Box::new(small_kan());
+            // Every epoch counts as a gain, so selection keeps the last epoch too.
+            let opts =
+                TrainOptions { early_stop_min_delta: f64::NEG_INFINITY, ..quick_options(model.as_ref(), 4) };
+            let set = TrainingSet::of(&data).unwrap();
+            let set = if validated { set } else { TrainingSet { val: None, ..set } };
+            let report = train(model.as_mut(), set, &opts, &mut |_| ()).unwrap();
+            (model.tensors(), report)
+        };
+        let (selected, validated) = run(true);
+        let (refit, report) = run(false);
+        assert_eq!(validated.best_epoch, 4);
+        assert_eq!(refit, selected, "the same epochs, without validation");
+        assert_eq!((report.epochs_run, report.best_epoch, report.stop_reason), (4, 4, StopReason::MaxEpochs));
+        assert!(report.history.iter().all(|e| e.val_mse.is_none()));
     }
 
     #[test]

@@ -125,12 +125,20 @@ impl TrainedModel {
         &mut self,
         features: ArrayView2<f64>,
     ) -> Result<(Array2<f64>, Option<Array2<f64>>)> {
+        let (targets, sigma) = self.predict_with_head_sigma(features)?;
+        Ok((targets, sigma.map(|s| calibrated(s, self.report.val_sigma_scale))))
+    }
+
+    /// [`Self::predict_with_sigma`] with the variance head's own 1σ, before
+    /// calibration: what a calibration on held-out windows scales.
+    pub fn predict_with_head_sigma(
+        &mut self,
+        features: ArrayView2<f64>,
+    ) -> Result<(Array2<f64>, Option<Array2<f64>>)> {
         self.check_feature_count(features.ncols())?;
         let base = linear_base(&self.training, &self.baselines)?;
         let columns = self.training.input_columns.as_deref();
-        let (targets, sigma) =
-            predict_with_sigma(self.model.as_mut(), features, &self.scalers, base, columns)?;
-        Ok((targets, sigma.map(|s| calibrated(s, self.report.val_sigma_scale))))
+        predict_with_sigma(self.model.as_mut(), features, &self.scalers, base, columns)
     }
 
     /// The physical targets this model predicts for raw feature rows.
