@@ -269,6 +269,11 @@ struct Adam {
 impl Adam {
     fn new(model: &mut dyn Model<f32>, options: &TrainOptions) -> Adam {
         let sizes: Vec<usize> = model.parameters().iter().map(|p| p.value.len()).collect();
+        Adam::for_sizes(&sizes, options)
+    }
+
+    /// An optimizer for tensors of these sizes, in this order.
+    fn for_sizes(sizes: &[usize], options: &TrainOptions) -> Adam {
         Adam {
             first: sizes.iter().map(|&n| vec![0.0; n]).collect(),
             second: sizes.iter().map(|&n| vec![0.0; n]).collect(),
@@ -280,15 +285,24 @@ impl Adam {
     }
 
     fn step(&mut self, model: &mut dyn Model<f32>, learning_rate: f64) {
+        self.step_tensors(model.parameters().into_iter().map(|p| (p.value, p.grad)), learning_rate);
+    }
+
+    /// One update of each (values, gradients) pair, in the order `new` saw them.
+    fn step_tensors<'a>(
+        &mut self,
+        tensors: impl Iterator<Item = (&'a mut [f32], &'a [f32])>,
+        learning_rate: f64,
+    ) {
         self.steps += 1;
         let correction1 = 1.0 - self.beta1.powi(self.steps);
         let correction2_sqrt = (1.0 - self.beta2.powi(self.steps)).sqrt();
         let step_size = (learning_rate / correction1) as f32;
         let (b1, b2) = (self.beta1 as f32, self.beta2 as f32);
         let (inv_c2, eps) = ((1.0 / correction2_sqrt) as f32, self.eps as f32);
-        for (k, p) in model.parameters().into_iter().enumerate() {
+        for (k, (values, grads)) in tensors.enumerate() {
             let (m, v) = (&mut self.first[k], &mut self.second[k]);
-            for (((w, &g), m), v) in p.value.iter_mut().zip(p.grad).zip(m.iter_mut()).zip(v.iter_mut()) {
+            for (((w, &g), m), v) in values.iter_mut().zip(grads).zip(m.iter_mut()).zip(v.iter_mut()) {
                 *m = b1 * *m + (1.0 - b1) * g;
                 *v = b2 * *v + (1.0 - b2) * g * g;
                 *w -= step_size * *m / (v.sqrt() * inv_c2 + eps);
@@ -832,24 +846,39 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn adam_matches_pytorch_first_steps() {
-        // One parameter, constant gradient 0.5: PyTorch's first Adam step
-        // moves it by exactly lr (m_hat / sqrt(v_hat) = 1).
-        let mut kan =
-            Kan::<f32>::new(KanConfig { width: vec![1, 1], grid: 1, ..KanConfig::default() }, 1).unwrap();
-        let opts = TrainOptions::for_architecture(&kan.architecture());
-        let mut adam = Adam::new(&mut kan, &opts);
-        let before: Vec<f32> = kan.parameters().iter().flat_map(|p| p.value.to_vec()).collect();
-        let x = Array2::from_elem((2, 1), 0.3f32);
-        kan.forward(x.view(), Mode::Train);
-        kan.zero_grad();
-        kan.backward(Array2::from_elem((2, 1), 0.25f32).view(), false);
-        let grads: Vec<f32> = kan.parameters().iter().flat_map(|p| p.grad.to_vec()).collect();
-        adam.step(&mut kan, 1e-3);
-        let after: Vec<f32> = kan.parameters().iter().flat_map(|p| p.value.to_vec()).collect();
-        for ((b, a), g) in before.iter().zip(&after).zip(&grads) {
-            let expected = if *g == 0.0 { 0.0 } else { 1e-3 * g.signum() * (g.abs() / (g.abs() + 1e-8)) };
-            assert!(((b - a) - expected).abs() < 1e-7, "step {} vs {expected}", b - a);
+    fn adam_follows_pytorch_over_twenty_steps() {
+        // fixtures/reference/adam.json, from scripts/reference/make_adam.py:
+        // torch.optim.Adam on two tensors, gradients of every size and sign.
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/fixtures/reference/adam.json");
+        let fixture: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+        let floats = |v: &serde_json::Value| -> Vec<Vec<f32>> {
+            v.as_array()
+                .unwrap()
+                .iter()
+                .map(|t| t.as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect())
+                .collect()
+        };
+        let betas = &fixture["betas"];
+        let options = TrainOptions {
+            adam_beta1: betas[0].as_f64().unwrap(),
+            adam_beta2: betas[1].as_f64().unwrap(),
+            adam_eps: fixture["eps"].as_f64().unwrap(),
+            ..TrainOptions::for_architecture(&Architecture::Mlp(MlpConfig::default()))
+        };
+        assert_eq!((options.adam_beta1, options.adam_beta2), (0.9, 0.999), "the study's betas");
+        let mut values = floats(&fixture["initial"]);
+        let mut adam = Adam::for_sizes(&values.iter().map(Vec::len).collect::<Vec<_>>(), &options);
+        let learning_rate = fixture["learning_rate"].as_f64().unwrap();
+        for (step, record) in fixture["steps"].as_array().unwrap().iter().enumerate() {
+            let grads = floats(&record["grads"]);
+            adam.step_tensors(
+                values.iter_mut().map(Vec::as_mut_slice).zip(grads.iter().map(Vec::as_slice)),
+                learning_rate,
+            );
+            for (ours, theirs) in values.iter().flatten().zip(floats(&record["after"]).iter().flatten()) {
+                assert!((ours - theirs).abs() <= 2e-6, "step {}: {ours} vs PyTorch's {theirs}", step + 1);
+            }
         }
     }
 }
