@@ -72,8 +72,26 @@ fn metric(row: &Value, name: &str) -> f64 {
     row["metrics"]["chained"][name].as_f64().unwrap()
 }
 
+/// Checks that the fused `row` beats never moving by 5% on RTE(5 s) and on
+/// the velocity RMSE, as the summary claims: a filter that stood still would
+/// keep zero motion's figures, and one that ran away would lose to them.
+/// Returns both RTE(5 s).
+fn beats_zero_motion(summary: &Value, row: &Value) -> (f64, f64) {
+    let zero = summary["baselines"].as_array().unwrap().iter().find(|b| b["name"] == "zero").unwrap();
+    let (ours, still) = (metric(row, "rte_5s_m"), metric(zero, "rte_5s_m"));
+    assert!(ours < 0.95 * still, "{} RTE(5 s) {ours} against zero motion's {still}", row["name"]);
+    let speed = |row: &Value| row["metrics"]["velocity_rmse_mps"].as_f64().unwrap();
+    let (ours_v, still_v) = (speed(row), speed(zero));
+    assert!(
+        ours_v < 0.95 * still_v,
+        "{} velocity RMSE {ours_v} against zero motion's {still_v}",
+        row["name"]
+    );
+    (ours, still)
+}
+
 #[test]
-fn the_filter_rows_beat_the_imu_alone_and_hold_their_settings() {
+fn the_filter_rows_beat_the_imu_alone_and_zero_motion_and_hold_their_settings() {
     let (file, summary) = fused("truth", &[]);
     let kan = row(&summary, "kan_ekf");
     let imu = row(&summary, "imu_ekf");
@@ -83,6 +101,7 @@ fn the_filter_rows_beat_the_imu_alone_and_hold_their_settings() {
     assert!(metric(imu, "ate_m") > 100.0, "{imu}");
     assert!(metric(kan, "ate_m") < 15.0 && metric(kan, "ate_m") < metric(imu, "ate_m") / 10.0, "{kan}");
     assert!(metric(kan, "rte_5s_m") < metric(imu, "rte_5s_m"), "{kan}");
+    let (ours, still) = beats_zero_motion(&summary, kan);
     // Roll and pitch stay within a few degrees (V1_01_easy's recalibrated
     // ground truth itself sits about 3 degrees off the accelerometer's gravity).
     assert!(kan["attitude"]["roll_pitch_rmse_deg"].as_f64().unwrap() < 4.0, "{kan}");
@@ -115,7 +134,8 @@ fn the_filter_rows_beat_the_imu_alone_and_hold_their_settings() {
     let table = ok(&["summary", s(&file)]);
     assert!(
         table.contains("fused with the IMU (error-state EKF")
-            && table.contains("kan_ekf: beats imu_ekf on ATE"),
+            && table.contains("kan_ekf: beats imu_ekf on ATE")
+            && table.contains(&format!("beats zero on RTE(5 s) ({ours:.3} vs {still:.3})")),
         "{table}"
     );
     let info = ok(&["info", s(&file)]);
@@ -196,7 +216,8 @@ fn a_rest_start_needs_no_truth_and_says_so() {
     let kan = row(&summary, "kan_ekf");
     assert_eq!(kan["filter"]["init"], "rest");
     assert_eq!(kan["filter"]["accel_bias_from_still"], false);
-    assert!(metric(kan, "ate_m") < metric(row(&summary, "imu_ekf"), "ate_m"), "{kan}");
+    assert!(metric(kan, "ate_m") < metric(row(&summary, "imu_ekf"), "ate_m") / 10.0, "{kan}");
+    beats_zero_motion(&summary, kan);
 }
 
 /// The one error line of a failing run, after checking it wrote nothing.
