@@ -12,8 +12,9 @@ use common::{
 use kanodo::log::{read_recording, validate, LogWriter};
 use serde_json::Value;
 use std::fs;
+use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::time::Instant;
+use std::time::Duration;
 
 fn metric(entry: &Value, mode: &str, name: &str) -> f64 {
     entry["metrics"][mode][name].as_f64().unwrap_or_else(|| panic!("{mode}.{name} in {entry}"))
@@ -163,6 +164,35 @@ fn missing_ground_truth_too_few_samples_and_truncated_files_are_clear_errors() {
 /// Kills evaluate at several points of its run, including while it writes
 /// the new file; every time the file must be the old one, whole, or the new
 /// one, whole.
+/// The temporary files beside `mcap` (`.NAME.kanodo-XXXXXX.partial`).
+fn partials_of(mcap: &Path) -> Vec<PathBuf> {
+    let prefix = format!(".{}.kanodo-", mcap.file_name().unwrap().to_string_lossy());
+    fs::read_dir(mcap.parent().unwrap())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| {
+            let name = p.file_name().unwrap().to_string_lossy();
+            name.starts_with(&prefix) && name.ends_with(".partial")
+        })
+        .collect()
+}
+
+/// Starts `kanodo ARGS` and returns it once it is writing `mcap`'s new
+/// version: its temporary file holds at least `bytes`.
+fn spawn_until_writing(args: &[&str], mcap: &Path, bytes: u64) -> std::process::Child {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).spawn().unwrap();
+    loop {
+        let written = partials_of(mcap).iter().filter_map(|p| fs::metadata(p).ok()).map(|m| m.len()).max();
+        if written.is_some_and(|n| n >= bytes) {
+            return child;
+        }
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("the run ended ({status}) before it had written {bytes} bytes of its new file");
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
 #[test]
 fn killed_mid_write_leaves_a_valid_file() {
     let dir = tempfile::tempdir().unwrap();
@@ -171,49 +201,34 @@ fn killed_mid_write_leaves_a_valid_file() {
     let original = fs::read(&mcap).unwrap();
     let args = ["evaluate", s(&mcap), "--model", "kan", "--max-epochs", "1", "--quiet"];
 
-    let copy = dir.path().join("copy.mcap");
-    fs::write(&copy, &original).unwrap();
-    let started = Instant::now();
-    ok(&["evaluate", s(&copy), "--model", "kan", "--max-epochs", "1", "--quiet"]);
-    let full = started.elapsed();
-
-    for fraction in [0.5, 0.7, 0.8, 0.9, 0.95] {
+    // Killed while its new version is half written: the file is the old one,
+    // byte for byte, and the temporary file is what the kill left.
+    for share in [0.1, 0.5] {
         fs::write(&mcap, &original).unwrap();
-        let mut child = Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).spawn().unwrap();
-        std::thread::sleep(full.mul_f64(fraction));
-        // The run may already have finished; then kill is a no-op error.
-        let _ = child.kill();
-        child.wait().unwrap();
-        validate(&mcap).unwrap_or_else(|e| panic!("killed at {fraction}: {e:#}"));
-        let now = fs::read(&mcap).unwrap();
-        if now != original {
-            assert!(kanodo::log::read_metadata(&mcap, "kanodo.summary").unwrap().is_some());
-        }
+        let mut child = spawn_until_writing(&args, &mcap, (original.len() as f64 * share) as u64);
+        child.kill().unwrap();
+        let status = child.wait().unwrap();
+        assert!(!status.success(), "killed at {share} of the write, yet {status}");
+        assert_eq!(fs::read(&mcap).unwrap(), original, "killed at {share} of the write");
+        validate(&mcap).unwrap();
+        assert_eq!(partials_of(&mcap).len(), 1, "the kill landed during the write");
     }
-
-    // Ctrl-C is an error, not a kill: the temporary file is removed too.
-    let partials = || {
-        fs::read_dir(dir.path())
-            .unwrap()
-            .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().ends_with(".partial"))
-            .count()
-    };
     // The next run on the file removes what the killed runs left, once it holds the lock.
-    fs::write(&mcap, &original).unwrap();
     ok(&args);
-    assert_eq!(partials(), 0, "the killed runs' temporary files outlived the next run");
-    for fraction in [0.3, 0.8] {
+    assert!(partials_of(&mcap).is_empty(), "the killed runs' temporary files outlived the next run");
+    assert!(kanodo::log::read_metadata(&mcap, "kanodo.summary").unwrap().is_some());
+
+    // Ctrl-C during the write is an error, not a kill: the file is unchanged
+    // and the temporary file is removed.
+    for share in [0.1, 0.5] {
         fs::write(&mcap, &original).unwrap();
-        let mut child = Command::new(env!("CARGO_BIN_EXE_kanodo")).args(args).spawn().unwrap();
-        std::thread::sleep(full.mul_f64(fraction));
+        let mut child = spawn_until_writing(&args, &mcap, (original.len() as f64 * share) as u64);
         // SAFETY: sends SIGINT to our own child, whose pid we hold.
         unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) };
         let status = child.wait().unwrap();
-        validate(&mcap).unwrap();
-        if !status.success() {
-            assert_eq!(fs::read(&mcap).unwrap(), original, "interrupted run changed the file");
-        }
-        assert_eq!(partials(), 0, "Ctrl-C left a temporary file");
+        assert_eq!(status.code(), Some(1), "Ctrl-C at {share} of the write: {status}");
+        assert_eq!(fs::read(&mcap).unwrap(), original, "interrupted run changed the file");
+        assert!(partials_of(&mcap).is_empty(), "Ctrl-C left a temporary file");
     }
 }
 
