@@ -212,6 +212,26 @@ fn a_linear_residual_model_file_records_its_design_and_is_applied_zero_shot() {
     let residual = velocity_rmse(&model, &dir.path().join("residual.mcap"));
     let without_ridge = velocity_rmse(&direct_model, &dir.path().join("direct.mcap"));
     assert!(residual.is_finite() && (residual - without_ridge).abs() > 1e-3, "{residual} vs {without_ridge}");
+    // And exactly by the ridge: the residual file's prediction is the same
+    // network's plus the stored ridge's, both in standardized units.
+    let r = read_recording(&b).unwrap();
+    let windows = build_split(&r.imu, &r.ground_truth, &body_options(), SplitPlan::TestOnly).unwrap().test;
+    let mut with_ridge = kanodo::train::TrainedModel::load(&model).unwrap();
+    let mut alone = kanodo::train::TrainedModel::load(&direct_model).unwrap();
+    let (ours, net) = (
+        with_ridge.predict_targets(windows.features.view()).unwrap(),
+        alone.predict_targets(windows.features.view()).unwrap(),
+    );
+    let x = with_ridge.scalers.feature.transform(windows.features.view());
+    let ridge = with_ridge.baselines.as_ref().unwrap().linear.predict(x.view()).unwrap();
+    let std = &with_ridge.scalers.target.std;
+    for ((row, column), value) in ours.indexed_iter() {
+        let want = net[[row, column]] + ridge[[row, column]] * std[column];
+        assert!(
+            (value - want).abs() <= 1e-9 * want.abs().max(1.0),
+            "window {row} axis {column}: {value} vs {want}"
+        );
+    }
 }
 
 #[test]
@@ -494,6 +514,21 @@ fn a_variance_head_gives_each_velocity_a_calibrated_sigma_channel_and_a_coverage
     assert!(file["training"]["variance_nll_weight"].as_f64().unwrap() > 0.0);
     let scale = numbers(&file["report"]["val_sigma_scale"]);
     assert!(scale.len() == 3 && scale.iter().all(|k| k.is_finite() && *k > 0.0), "{scale:?}");
+    // Calibrated: on the validation windows that scaled it (the last 20% of
+    // the training file's), 68.27% of the errors fall within the 1σ, to one
+    // window (the scale is their empirical quantile).
+    let mut trained = kanodo::train::TrainedModel::load(&model).unwrap();
+    let r = read_recording(&a).unwrap();
+    let val = build_split(&r.imu, &r.ground_truth, &body_options(), SplitPlan::TrainWithTail).unwrap().val;
+    let (predicted, sigma) = trained.predict_with_sigma(val.features.view()).unwrap();
+    let sigma = sigma.expect("a variance head predicts a 1σ");
+    for axis in 0..3 {
+        let inside = (0..val.len())
+            .filter(|&w| (predicted[[w, axis]] - val.target[[w, axis]]).abs() <= sigma[[w, axis]])
+            .count();
+        let share = inside as f64 / val.len() as f64;
+        assert!((share - 0.6827).abs() <= 1.5 / val.len() as f64, "axis {axis}: {share} within 1σ");
+    }
 
     let summary = evaluated_with(&model, &b);
     let kan = kan_row(&summary);
@@ -557,6 +592,18 @@ fn prune_keeps_the_highest_scored_inputs_retrains_and_the_pruned_file_evaluates(
         "1",
     ]);
     assert!(table.contains("kept 8 of 123 inputs"), "{table}");
+    // The eight kept are the highest scored: each scores at least the best dropped one.
+    let dropped: f64 = table.split("the highest dropped scores ").nth(1).unwrap()[..6].parse().unwrap();
+    let kept_scores: Vec<f64> = table
+        .lines()
+        .filter(|l| l.contains(" column "))
+        .map(|l| l.rsplit("score ").next().unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(kept_scores.len(), 8, "{table}");
+    assert!(
+        kept_scores.iter().all(|&k| k >= dropped),
+        "kept {kept_scores:?} against a dropped {dropped}:\n{table}"
+    );
     let file = json(&pruned);
     assert_eq!(file["architecture"]["width"][0], 8);
     let columns = numbers(&file["training"]["input_columns"]);

@@ -182,6 +182,9 @@ pub struct KeptInput {
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct PruneOutcome {
     pub kept: Vec<KeptInput>,
+    /// The score of the best input dropped (none when every input is kept):
+    /// every kept input scores at least this.
+    pub highest_dropped_score: Option<f64>,
     pub inputs_before: usize,
     /// Edges of every layer before pruning, and those kept.
     pub edges_before: usize,
@@ -202,9 +205,13 @@ impl PruneOutcome {
     pub fn table(&self, out_path: &std::path::Path) -> String {
         let mut out = String::new();
         // Writing into a String cannot fail.
+        let dropped = self
+            .highest_dropped_score
+            .map(|s| format!("; the highest dropped scores {s:.4}"))
+            .unwrap_or_default();
         let _ = writeln!(
             out,
-            "kept {} of {} inputs (pykan attribution score):",
+            "kept {} of {} inputs (pykan attribution score{dropped}):",
             self.kept.len(),
             self.inputs_before
         );

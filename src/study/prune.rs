@@ -151,8 +151,11 @@ pub fn prune(opts: &Pruning) -> Result<(TrainedModel, PruneOutcome)> {
             score: scores[k],
         })
         .collect();
+    let highest_dropped_score =
+        (0..scores.len()).filter(|i| !keep.contains(i)).map(|i| scores[i]).max_by(f64::total_cmp);
     let outcome = PruneOutcome {
         kept,
+        highest_dropped_score,
         inputs_before,
         edges_before,
         edges_kept,
