@@ -1312,24 +1312,40 @@ mod tests {
         assert!(run(1) == run(2), "results depend on the thread count");
     }
 
+    #[cfg(target_arch = "x86_64")]
     #[test]
     fn the_avx2_builds_of_both_passes_give_the_portable_bits() {
-        // A training-sized batch: the serial path, which runs the AVX2 build
-        // where the CPU has it.
+        if !std::is_x86_feature_detected!("avx2") {
+            // Without AVX2 the dispatch runs the portable build, which would
+            // only be compared with itself.
+            assert!(
+                std::env::var("CI").as_deref() != Ok("true"),
+                "CI=true: this CPU has no AVX2, so the AVX2 build of the KAN's passes cannot be checked"
+            );
+            eprintln!("skipped: this CPU has no AVX2; the AVX2 build of the KAN's passes was not compared");
+            return;
+        }
+        // A training-sized batch: the serial path.
         let x = inputs(64, 60, 1.5).mapv(|v| v as f32);
         let mut fast = Kan::<f32>::new(KanConfig::default(), 3).unwrap();
         let mut portable = fast.clone();
-        let through = |kan: &mut Kan<f32>, dispatch: bool| {
+        let through = |kan: &mut Kan<f32>, avx2: bool| {
             let mut y = x.clone();
             for layer in &mut kan.layers {
-                y = if dispatch { layer.forward(y.view()) } else { layer.forward_portable(y.view()) };
+                // SAFETY: the CPU supports AVX2, checked above.
+                y = if avx2 {
+                    unsafe { layer.forward_avx2(y.view()) }
+                } else {
+                    layer.forward_portable(y.view())
+                };
             }
             // The backward pass the same way: each build on the features of
             // the forward under test.
             let mut grad = y.clone();
             for layer in kan.layers.iter_mut().rev() {
-                grad = if dispatch {
-                    layer.backward(grad.view(), true, 0.0).unwrap()
+                grad = if avx2 {
+                    // SAFETY: as above.
+                    unsafe { layer.backward_avx2(grad.view(), true, 0.0) }.unwrap()
                 } else {
                     layer.backward_portable(grad.view(), true, 0.0).unwrap()
                 };
