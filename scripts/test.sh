@@ -1,17 +1,20 @@
 #!/usr/bin/env bash
-# The whole test suite, as CI runs it (.ci/run calls this file).
-# Installs what the tests need beyond the Rust toolchain, into venv-viewer/
-# (made once, reused): the Rerun CLI from the rerun-sdk wheel and the Python
-# mcap reader, for the viewer-compatibility test (tests/viewers.rs), evo,
-# for the trajectory-metric agreement test (tests/export.rs), and rosbags,
-# for the bag tests (tests/bag.rs, tests/foreign.rs, tests/properties.rs), and
-# foxglove-sdk, for the Foxglove recordings of tests/foreign.rs. Set
-# KANODO_SKIP_RERUN=1 to run without them (those tests then say they were
-# skipped; under CI=true the evo test fails instead). Also installs, with
-# `npm ci` from the committed lock file, the Node packages of Foxglove's own
-# decoders into tests/foxglove/node_modules (once per lock file), for
-# tests/foxglove_decode.rs; without node that test fails under CI=true.
-# And a real single-node Slurm (slurm-wlm, munge) for tests/slurm.rs, below.
+# The whole test suite; .ci/run calls it with CI=true. In order it:
+# 1. makes venv-viewer/ once (reused while the pinned versions below stand):
+#    rerun-sdk and mcap (tests/viewers.rs), evo (tests/export.rs), rosbags
+#    and Pillow (tests/bag.rs, foreign.rs, properties.rs, odometry.rs) and
+#    foxglove-sdk (tests/foreign.rs); KANODO_SKIP_RERUN=1 leaves it out;
+# 2. installs Foxglove's own decoders with `npm ci` from the committed lock
+#    file into tests/foxglove/node_modules, where npm exists
+#    (tests/foxglove_decode.rs);
+# 3. installs Debian's slurm-wlm and munge where they are missing
+#    (tests/slurm.rs starts and stops its own single-node cluster);
+#    KANODO_SKIP_SLURM=1 leaves it out, outside CI only;
+# 4. checks formatting, clippy and rustdoc with warnings denied, then runs
+#    `cargo test --release`.
+# A test whose tool or data is missing (these, `unshare` for the full-disk
+# test, ../shared/data/euroc for retraining the embedded model) says
+# SKIPPED in one line and passes; with CI=true it fails instead.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if [[ "${KANODO_SKIP_RERUN:-0}" != 1 ]]; then

@@ -169,12 +169,7 @@ fn five_second_delta(summary: &Value) -> usize {
 #[test]
 fn evo_agrees_with_kanodos_ate_and_rte_on_v1_01_easy() {
     let Some(venv) = evo_venv() else {
-        assert!(
-            std::env::var("CI").as_deref() != Ok("true"),
-            "CI must run the evo check: set EVO_VENV to a venv with evo (scripts/test.sh does)"
-        );
-        eprintln!("skipped: set EVO_VENV to a venv with evo (scripts/test.sh does)");
-        return;
+        return common::skipped("EVO_VENV is not set to a venv with evo (scripts/test.sh makes one)");
     };
     let dir = tempfile::tempdir().unwrap();
     let mcap = common::converted_fixture(dir.path(), "V1_01_easy");
@@ -217,12 +212,7 @@ fn evo_agrees_with_kanodos_ate_and_rte_on_v1_01_easy() {
 #[test]
 fn evo_agrees_with_odometrys_ate_on_v1_01_easy() {
     let Some(venv) = evo_venv() else {
-        assert!(
-            std::env::var("CI").as_deref() != Ok("true"),
-            "CI must run the evo check: set EVO_VENV to a venv with evo (scripts/test.sh does)"
-        );
-        eprintln!("skipped: set EVO_VENV to a venv with evo (scripts/test.sh does)");
-        return;
+        return common::skipped("EVO_VENV is not set to a venv with evo (scripts/test.sh makes one)");
     };
     let dir = tempfile::tempdir().unwrap();
     let mcap = common::converted_fixture(dir.path(), "V1_01_easy");

@@ -36,12 +36,9 @@ fn decode_check(script: &Path, mcap: &Path, layout: &Path) -> (Output, String) {
 #[test]
 fn foxglove_decoders_read_every_message_and_every_layout_path() {
     let Some(script) = decode_check_script() else {
-        assert!(
-            std::env::var("CI").as_deref() != Ok("true"),
-            "CI must run the Foxglove decode check: install node and run `npm ci --prefix tests/foxglove` (scripts/test.sh does)"
+        return common::skipped(
+            "it needs node and `npm ci --prefix tests/foxglove` (scripts/test.sh does both)",
         );
-        eprintln!("skipped: needs node and `npm ci --prefix tests/foxglove` (scripts/test.sh does both)");
-        return;
     };
     let dir = tempfile::tempdir().unwrap();
     let mcap = common::converted_synthetic(dir.path(), "foxglove.mcap", 4, 32, 24);

@@ -118,8 +118,7 @@ fn a_full_disk_in_the_middle_of_convert_and_evaluate_leaves_the_old_file_as_it_w
         seq = s(&seq),
     );
     let Some(out) = in_mount_namespace(&script) else {
-        eprintln!("skipped: this system allows no mount namespace (unshare -rm) for a small tmpfs");
-        return;
+        return common::skipped("this system allows no mount namespace (unshare -rm) for a small tmpfs");
     };
     let text = String::from_utf8_lossy(&out.stdout);
     let err = String::from_utf8_lossy(&out.stderr);

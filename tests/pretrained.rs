@@ -20,16 +20,10 @@ fn without_timings(mut value: serde_json::Value) -> serde_json::Value {
 fn the_embedded_model_is_what_the_pretraining_script_trains() {
     let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/euroc");
     if !data.join("MH_01_easy/mav0").is_dir() {
-        assert!(
-            std::env::var("CI").as_deref() != Ok("true"),
-            "CI=true: {} is missing, so the embedded model cannot be checked against its training",
+        return common::skipped(&format!(
+            "{} is missing, so the embedded model was not retrained and compared (run the tests beside ../shared)",
             data.display()
-        );
-        eprintln!(
-            "SKIPPED: {} is missing; the embedded model was not regenerated (run the tests beside ../shared to check it)",
-            data.display()
-        );
-        return;
+        ));
     }
     let work = tempfile::tempdir().unwrap();
     let out = work.path().join("euroc-imu0.json");

@@ -6,7 +6,7 @@
 //!
 //! Needs RERUN_VENV pointing at a virtual environment with `rerun-sdk` and
 //! `mcap` (scripts/test.sh makes one); without it the test says so and passes,
-//! so `cargo test` works offline, while CI always runs it.
+//! so `cargo test` works offline, while under CI=true it fails.
 
 mod common;
 
@@ -40,8 +40,9 @@ fn viewer_check(venv: &Path, mcap: &Path, archetypes: &[&str]) -> String {
 #[test]
 fn converted_recording_reads_in_rerun_as_the_expected_archetypes() {
     let Some(venv) = rerun_venv() else {
-        eprintln!("skipped: set RERUN_VENV to a venv with rerun-sdk and mcap (scripts/test.sh does)");
-        return;
+        return common::skipped(
+            "RERUN_VENV is not set to a venv with rerun-sdk and mcap (scripts/test.sh makes one)",
+        );
     };
     let dir = tempfile::tempdir().unwrap();
     let mcap = common::converted_synthetic(dir.path(), "viewer.mcap", 4, 32, 24);
@@ -211,11 +212,7 @@ fn the_pattern_semantics_are_those_of_the_blueprint_script() {
     );
     let out = match Command::new("python3").arg("-c").arg(&program).arg(&script).output() {
         Ok(out) => out,
-        Err(err) if std::env::var("CI").as_deref() != Ok("true") => {
-            eprintln!("skipped the comparison with rerun_view.py: no python3 ({err})");
-            return;
-        }
-        Err(err) => panic!("python3: {err}"),
+        Err(err) => return common::skipped(&format!("no python3 to run rerun_view.py's patterns ({err})")),
     };
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let python: Vec<bool> = String::from_utf8_lossy(&out.stdout).lines().map(|l| l == "True").collect();

@@ -397,22 +397,22 @@ pub fn schema_violations(validator: &jsonschema::Validator, value: &serde_json::
     validator.iter_errors(value).map(|e| format!("{}: {e}", e.instance_path())).collect()
 }
 
+/// Says in one line that a test cannot run here because `missing`, and
+/// lets it pass; under CI=true (which .ci/run sets) it fails instead, so CI
+/// never passes a test it did not run.
+pub fn skipped(missing: &str) {
+    assert!(std::env::var("CI").as_deref() != Ok("true"), "CI=true, but this test cannot run: {missing}");
+    eprintln!("SKIPPED: {missing}");
+}
+
 /// The venv with `rosbags` (and numpy, Pillow) that scripts/test.sh makes,
-/// from `ROSBAGS_VENV`; `None` (the test says it skipped) when unset, a
-/// failure under CI=true, which must run the bag tests.
+/// from `ROSBAGS_VENV`; `None` when unset (see [`skipped`]).
 pub fn rosbags_venv() -> Option<PathBuf> {
-    match std::env::var_os("ROSBAGS_VENV") {
-        Some(venv) => Some(PathBuf::from(venv)),
-        None if std::env::var("CI").is_ok_and(|ci| ci == "true") => {
-            panic!(
-                "CI must run the bag tests: set ROSBAGS_VENV to a venv with rosbags (scripts/test.sh does)"
-            )
-        }
-        None => {
-            eprintln!("skipped: set ROSBAGS_VENV to a venv with rosbags (scripts/test.sh does)");
-            None
-        }
+    let venv = std::env::var_os("ROSBAGS_VENV").map(PathBuf::from);
+    if venv.is_none() {
+        skipped("ROSBAGS_VENV is not set to a venv with rosbags (scripts/test.sh makes one)");
     }
+    venv
 }
 
 /// The bundled V1_02_medium in `dir` with every stream a EuRoC bag can
