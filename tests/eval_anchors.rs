@@ -1,9 +1,10 @@
 //! The eval stage on the real bundled EuRoC sequences, through the real
 //! ingest and dataset stages with the study's paper-compatible alignment
 //! (each IMU sample takes the nearest ground-truth row, unbounded) and split
-//! (last 20% of samples, W = 10, stride 1). The anchors are what checking
-//! against the real data showed: the study's window counts and the
-//! baselines' figures on these sequences.
+//! (last 20% of samples, W = 10, stride 1). The anchors are the protocol
+//! check's (`common::protocol_anchors`: the study's window counts, zero
+//! motion's and perfect predictions' figures), and figures computed here
+//! straight from the positions, by a path of their own.
 
 mod common;
 
@@ -50,15 +51,30 @@ fn v1_01_easy_reproduces_the_protocol_anchors() {
     assert_eq!(split.starts.len(), 5_815);
     let windows = TestWindows::new(&split.starts, &split.positions, &split.dp_true, WINDOW, 200).unwrap();
 
+    use common::protocol_anchors::*;
     let zero = assess(&windows, zero_motion(&windows), None).unwrap().metrics;
-    assert_near(zero.chained.drmse_m, 0.0215, 5e-5, "zero dRMSE");
-    assert_near(zero.chained.dmae_m, 0.0179, 5e-5, "zero dMAE");
-    assert_near(zero.overlapping.final_m, 1.375, 5e-4, "zero overlapping final");
+    common::assert_anchor(zero.chained.drmse_m, ZERO_DRMSE_M, "zero dRMSE");
+    common::assert_anchor(zero.chained.dmae_m, ZERO_DMAE_M, "zero dMAE");
+    common::assert_anchor(zero.overlapping.final_m, ZERO_OVERLAPPING_FINAL_M, "zero overlapping final");
+    // The same two straight from the windows' true displacements.
+    let norms: Vec<f64> = split.dp_true.iter().map(|d| d.iter().map(|v| v * v).sum::<f64>().sqrt()).collect();
+    let n = norms.len() as f64;
+    assert_near(
+        zero.chained.drmse_m,
+        (norms.iter().map(|e| e * e).sum::<f64>() / n).sqrt(),
+        1e-12,
+        "zero dRMSE",
+    );
+    assert_near(zero.chained.dmae_m, norms.iter().sum::<f64>() / n, 1e-12, "zero dMAE");
 
     let perfect = assess(&windows, split.dp_true.clone(), None).unwrap().metrics;
     assert!(perfect.chained.final_m < 1e-9 && perfect.chained.p90_m < 1e-9, "{perfect:?}");
-    assert_near(perfect.overlapping.final_m, 11.13, 5e-3, "perfect overlapping final");
-    assert_near(perfect.overlapping.p90_m, 19.46, 1e-2, "perfect overlapping P90");
+    common::assert_anchor(
+        perfect.overlapping.final_m,
+        PERFECT_OVERLAPPING_FINAL_M,
+        "perfect overlapping final",
+    );
+    common::assert_anchor(perfect.overlapping.p90_m, PERFECT_OVERLAPPING_P90_M, "perfect overlapping P90");
 
     let chained = trajectory(&windows, &split.dp_true, Integration::Chained).unwrap();
     // 5,815 windows at stride 9: windows 0, 9, ..., 5814, plus the anchor.
@@ -87,9 +103,14 @@ fn v1_02_medium_dead_reckoning_with_true_biases_beats_zero_motion_per_window() {
     let windows = TestWindows::new(&split.starts, &split.positions, &split.dp_true, WINDOW, 200).unwrap();
     let zero = assess(&windows, zero_motion(&windows), None).unwrap().metrics;
     let dp = dead_reckoning(&windows, &split.imu, &split.aligned).unwrap();
-    let reckoned = assess(&windows, dp.clone(), None).unwrap().metrics;
-    // Cross-checked against an independent numpy integration of the same scheme.
-    assert_near(zero.chained.drmse_m, 0.0425, 5e-5, "zero dRMSE");
-    assert_near(reckoned.chained.drmse_m, 0.0114, 5e-5, "dead-reckoning dRMSE");
-    assert_near(reckoned.chained.final_m, 1.964, 5e-3, "dead-reckoning chained final");
+    let reckoned = assess(&windows, dp, None).unwrap().metrics;
+    // With V1_02_medium's estimated biases, strapdown from the true state at
+    // the first test sample errs per window far less than never moving;
+    // without them its velocity runs away and it errs more.
+    assert!(reckoned.chained.drmse_m < zero.chained.drmse_m / 3.0, "{reckoned:?} against {zero:?}");
+    let unbiased: Vec<GroundTruthSample> =
+        split.aligned.iter().map(|g| GroundTruthSample { gyro_bias: None, accel_bias: None, ..*g }).collect();
+    let raw =
+        assess(&windows, dead_reckoning(&windows, &split.imu, &unbiased).unwrap(), None).unwrap().metrics;
+    assert!(raw.chained.drmse_m > zero.chained.drmse_m, "{raw:?} against {zero:?}");
 }

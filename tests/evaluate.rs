@@ -5,9 +5,7 @@
 
 mod common;
 
-use common::{
-    arg as s, assert_near, converted_fixture, kanodo_fails as fails, kanodo_ok as ok, summary_json,
-};
+use common::{arg as s, converted_fixture, kanodo_fails as fails, kanodo_ok as ok, summary_json};
 
 use kanodo::log::{read_recording, validate, LogWriter};
 use serde_json::Value;
@@ -40,9 +38,14 @@ fn paper_protocol_on_real_v1_01_easy_meets_the_sanity_anchors() {
     assert_eq!(summary["splits"]["val_windows"], 4_658);
     assert_eq!(summary["splits"]["test_windows"], 5_815);
     let zero = named(&summary["baselines"], "zero");
-    assert_near(metric(zero, "chained", "drmse_m"), 0.0215, 5e-5, "zero dRMSE");
-    assert_near(metric(zero, "chained", "dmae_m"), 0.0179, 5e-5, "zero dMAE");
-    assert_near(metric(zero, "overlapping", "final_m"), 1.375, 5e-4, "zero overlapping final");
+    use common::protocol_anchors::*;
+    common::assert_anchor(metric(zero, "chained", "drmse_m"), ZERO_DRMSE_M, "zero dRMSE");
+    common::assert_anchor(metric(zero, "chained", "dmae_m"), ZERO_DMAE_M, "zero dMAE");
+    common::assert_anchor(
+        metric(zero, "overlapping", "final_m"),
+        ZERO_OVERLAPPING_FINAL_M,
+        "zero overlapping final",
+    );
     named(&summary["baselines"], "mean");
     named(&summary["baselines"], "dead_reckoning");
     let mlp = named(&summary["models"], "mlp");

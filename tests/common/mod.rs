@@ -397,6 +397,28 @@ pub fn schema_violations(validator: &jsonschema::Validator, value: &serde_json::
     validator.iter_errors(value).map(|e| format!("{}: {e}", e.instance_path())).collect()
 }
 
+/// The figures the check of the study against the real data found on
+/// V1_01_easy's test split (paper alignment, W = 10), as kanodo's
+/// specification of the study's protocol states them, not as kanodo
+/// computes them (docs/STUDY.md discusses them). Each is (value, half a unit
+/// of its last digit), the precision it was stated to.
+pub mod protocol_anchors {
+    /// Zero motion's dRMSE and dMAE [m].
+    pub const ZERO_DRMSE_M: (f64, f64) = (0.0215, 5e-5);
+    pub const ZERO_DMAE_M: (f64, f64) = (0.0179, 5e-5);
+    /// Zero motion's final drift under the study's overlapping sum [m].
+    pub const ZERO_OVERLAPPING_FINAL_M: (f64, f64) = (1.38, 5e-3);
+    /// Perfect predictions' final and P90 drift under the overlapping sum [m].
+    pub const PERFECT_OVERLAPPING_FINAL_M: (f64, f64) = (11.1, 5e-2);
+    pub const PERFECT_OVERLAPPING_P90_M: (f64, f64) = (19.5, 5e-2);
+}
+
+/// `actual` is `anchor`'s value to its stated precision.
+pub fn assert_anchor(actual: f64, anchor: (f64, f64), what: &str) {
+    // The tolerance is inclusive of the rounding edge (1.375 states as 1.38).
+    assert_near(actual, anchor.0, anchor.1 * (1.0 + 1e-9), what);
+}
+
 /// Says in one line that a test cannot run here because `missing`, and
 /// lets it pass; under CI=true (which .ci/run sets) it fails instead, so CI
 /// never passes a test it did not run.
