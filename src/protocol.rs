@@ -101,7 +101,7 @@ impl Protocol {
     pub fn one_model(&self, command: &str) -> Result<ModelKind> {
         match self.models[..] {
             [kind] => Ok(kind),
-            _ => bail!("{command} writes one model: add --model mlp or --model kan"),
+            _ => bail!("{command} writes one model: {}", ModelKind::pick_one()),
         }
     }
 

@@ -511,6 +511,24 @@ fn predictor_names_are_spelled_once() {
         let spelled = modules_spelling(|s| s == predictor);
         assert_eq!(spelled.len(), 1, "{predictor:?} is spelled in {:?}", spelled.keys().collect::<Vec<_>>());
     }
+    // A fused row's name is built from its model's (`ModelKind::fused_name`).
+    for fused in kanodo::results::Fused::ALL {
+        let spelled = modules_spelling(|s| s == fused.name());
+        let expected = usize::from(fused.model().is_none());
+        assert_eq!(spelled.len(), expected, "{fused} is spelled in {:?}", spelled.keys().collect::<Vec<_>>());
+    }
+    // Nor inside a longer literal ("kan_ekf", "--model kan"), where an exact
+    // match would not see it: a model's name as a word of any literal is
+    // its definition's alone. The results layout's attachment names are
+    // exempt: they are a file format's, and stay as written whatever the
+    // model comes to be called.
+    for model in models {
+        let within = modules_spelling(|s| {
+            s != model && s.split(|c: char| !c.is_ascii_alphanumeric()).any(|w| w == model)
+        });
+        let elsewhere: Vec<_> = within.iter().filter(|(module, _)| *module != "results::layout").collect();
+        assert!(elsewhere.is_empty(), "{model:?} spelled inside literals: {elsewhere:?}");
+    }
 }
 
 /// The stages in docs/ARCHITECTURE.md's data-flow order ("How the code is laid out"),

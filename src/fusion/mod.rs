@@ -24,13 +24,21 @@ pub enum Fused {
 }
 
 impl Fused {
-    pub const ALL: [Fused; 3] = [Fused::Model(ModelKind::Mlp), Fused::Model(ModelKind::Kan), Fused::ImuOnly];
+    /// Every model fused, in `ModelKind::ALL`'s order, then the IMU alone.
+    pub const ALL: [Fused; ModelKind::ALL.len() + 1] = {
+        let mut all = [Fused::ImuOnly; ModelKind::ALL.len() + 1];
+        let mut k = 0;
+        while k < ModelKind::ALL.len() {
+            all[k] = Fused::Model(ModelKind::ALL[k]);
+            k += 1;
+        }
+        all
+    };
 
     /// The name in summaries, tables, exported file names and topics.
     pub fn name(self) -> &'static str {
         match self {
-            Fused::Model(ModelKind::Mlp) => "mlp_ekf",
-            Fused::Model(ModelKind::Kan) => "kan_ekf",
+            Fused::Model(kind) => kind.fused_name(),
             Fused::ImuOnly => "imu_ekf",
         }
     }

@@ -1,23 +1,40 @@
 //! The models kanodo trains, by kind: the one place their names are spelled.
 
-/// The models kanodo trains.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub enum ModelKind {
-    Mlp,
-    Kan,
+/// Declares [`ModelKind`] from one list of (variant, name), so that every
+/// name derived from a model's (its row fused with the IMU, say) is built
+/// from that one spelling.
+macro_rules! model_kinds {
+    ($($variant:ident => $name:literal),+ $(,)?) => {
+        /// The models kanodo trains.
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+        pub enum ModelKind {
+            $($variant),+
+        }
+
+        impl ModelKind {
+            /// Every model, in the order `--model all` trains them.
+            pub const ALL: [ModelKind; [$(ModelKind::$variant),+].len()] = [$(ModelKind::$variant),+];
+
+            /// The name on the command line, in summaries, topics and file names.
+            pub fn name(self) -> &'static str {
+                match self {
+                    $(ModelKind::$variant => $name),+
+                }
+            }
+
+            /// The name of its velocity fused with the IMU by the EKF (`<name>_ekf`).
+            pub fn fused_name(self) -> &'static str {
+                match self {
+                    $(ModelKind::$variant => concat!($name, "_ekf")),+
+                }
+            }
+        }
+    };
 }
 
-impl ModelKind {
-    /// Every model, in the order `--model all` trains them.
-    pub const ALL: [ModelKind; 2] = [ModelKind::Mlp, ModelKind::Kan];
-
-    /// The name on the command line, in summaries, topics and file names.
-    pub fn name(self) -> &'static str {
-        match self {
-            ModelKind::Mlp => "mlp",
-            ModelKind::Kan => "kan",
-        }
-    }
+model_kinds! {
+    Mlp => "mlp",
+    Kan => "kan",
 }
 
 impl ModelKind {

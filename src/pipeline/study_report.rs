@@ -249,7 +249,8 @@ fn ablation_section(md: &mut String, input: &Path, out_dir: &Path) -> Result<Vec
 fn splines_section(md: &mut String, input: &Path, out_dir: &Path) -> Result<Vec<PathBuf>> {
     let mut figures = Vec::new();
     if let Some(panel) = stored_splines(input)? {
-        let files = plots::spline_panel(&panel, &out_dir.join("kan_splines"))?;
+        let files =
+            plots::spline_panel(&panel, &out_dir.join(format!("{}_splines", crate::models::ModelKind::Kan)))?;
         let _ = writeln!(md, "## KAN first-layer splines\n");
         let _ = writeln!(md, "Importance = mean |phi(x)| over training windows, summed over a node's edges, averaged per channel:\n");
         let _ = writeln!(md, "| channel | importance |\n| --- | --- |");

@@ -54,7 +54,8 @@ pub fn train_model(
     );
     ensure!(
         overrides.sparsity.is_none() || kind == ModelKind::Kan,
-        "--sparsity regularises a KAN's edges: use it with --model kan, not {kind}"
+        "--sparsity regularises a KAN's edges: use it with --model {}, not {kind}",
+        ModelKind::Kan
     );
     let study = Architecture::study(kind, data.train.features.ncols());
     let options = overrides.apply(TrainOptions { seed, ..TrainOptions::for_architecture(&study) });

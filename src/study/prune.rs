@@ -126,7 +126,7 @@ pub fn prune(opts: &Pruning) -> Result<(TrainedModel, PruneOutcome)> {
         window: model.dataset.window,
         base,
     };
-    let bar = crate::progress::EpochBar::new("pruned kan", opts.quiet);
+    let bar = crate::progress::EpochBar::new(&format!("pruned {}", ModelKind::Kan), opts.quiet);
     let options = pruned.training.clone();
     let untrained = pruned.model.tensors();
     let mut report = train::train(pruned.model.as_mut(), data, &options, &mut |p| bar.show(p))?;
