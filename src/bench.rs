@@ -11,8 +11,15 @@
 //! memory: `convert` (with its throughput) and `evaluate` end to end. A
 //! command added to the pipeline gets a [`TimedCommand`] variant.
 
+use crate::dataset::{self, DatasetOptions, SplitPlan, Target};
+use crate::fusion::{FilterInit, FusionSettings};
 use crate::models::{Architecture, KanConfig, MlpConfig, ModelKind};
-use crate::train::{time_epochs, TrainOptions};
+use crate::protocol::TrainOverrides;
+use crate::study::fuse::{run_over, Trust};
+use crate::study::models::train_model;
+use crate::study::pooled::pooled_parts;
+use crate::study::prepare::fit_baselines;
+use crate::train::{time_epochs, TrainOptions, TrainingSet, STUDY_SEED};
 use anyhow::{bail, Context, Result};
 use ndarray::Array2;
 use rand::{Rng, SeedableRng};
@@ -123,12 +130,12 @@ pub struct BenchReport {
     /// Training the KAN on the standard split's training sequences, against
     /// the 60 s goal; absent without EuRoC data.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub standard_split_training: Option<crate::study::pooled::TrainingBench>,
+    pub standard_split_training: Option<TrainingBench>,
     /// The KAN epoch against the machine's matrix-product rate.
     pub arithmetic: ArithmeticRate,
     /// The KAN-fused error-state EKF over a whole bundled sequence, against the 1 s goal.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub filter: Option<crate::study::fuse::FilterBench>,
+    pub filter: Option<FilterBench>,
     /// `kanodo odometry`'s network and filter over the whole bundled
     /// V1_01_easy with the embedded model, against the 0.3 s goal.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -431,10 +438,10 @@ pub fn run_bench(options: &BenchOptions) -> Result<BenchReport> {
         None => Vec::new(),
     };
     let standard_split_training = match &options.euroc_dir {
-        Some(dir) => crate::study::pooled::bench_standard_training(dir)?,
+        Some(dir) => bench_standard_training(dir)?,
         None => None,
     };
-    let filter = Some(crate::study::fuse::bench_filter()?);
+    let filter = Some(bench_filter()?);
     let odometry = Some(bench_odometry()?);
     let mut report = BenchReport {
         models,
@@ -578,9 +585,145 @@ fn run_reference(python: &Path, options: &BenchOptions) -> Result<Vec<BenchRow>>
         .with_context(|| format!("reference benchmark printed unexpected output: {stdout}"))
 }
 
+// The stage benchmarks: training on the standard split and the filter over
+// a whole recording, set up here from the stages' own functions.
+
+/// The standard EuRoC split's training sequences (Brossard et al. 2020).
+pub const STANDARD_TRAIN_SEQUENCES: [&str; 6] =
+    ["MH_01_easy", "MH_03_medium", "MH_05_difficult", "V1_02_medium", "V2_01_easy", "V2_03_difficult"];
+/// Epochs `scripts/standard_split.sh` trains for by default.
+pub const STANDARD_MAX_EPOCHS: usize = 30;
+/// The goal for training the KAN on every training sequence, in s.
+pub const TRAINING_BUDGET_S: f64 = 60.0;
+
+/// What `kanodo bench` reports for training the KAN on the standard split.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrainingBench {
+    pub sequences: Vec<String>,
+    pub train_windows: usize,
+    pub epochs: usize,
+    /// Wall time of the training (scalers, linear baseline, epochs) in s.
+    pub seconds: f64,
+    /// `seconds / TRAINING_BUDGET_S`: below 1 meets the goal.
+    pub budget_ratio: f64,
+}
+
+/// Trains the KAN (body-history, body-velocity, `STANDARD_MAX_EPOCHS`) on the
+/// standard split's training sequences found as EuRoC folders in
+/// `data_dir`; `None` when none is there.
+pub fn bench_standard_training(data_dir: &Path) -> Result<Option<TrainingBench>> {
+    let options = DatasetOptions {
+        features: crate::dataset::FeatureSet::BodyHistory,
+        target: crate::dataset::Target::BodyVelocity,
+        ..DatasetOptions::default()
+    };
+    let mut sequences = Vec::new();
+    let mut parts = Vec::new();
+    for name in STANDARD_TRAIN_SEQUENCES {
+        let folder = data_dir.join(name);
+        if !folder.join("mav0").is_dir() {
+            continue;
+        }
+        let tum = folder.join("groundtruth.tum");
+        let ingest = crate::ingest::IngestOptions {
+            ground_truth: tum.is_file().then_some(tum),
+            skip_bad_rows: false,
+            calibration: None,
+        };
+        let (recording, _) = crate::ingest::open(&folder, &ingest)?;
+        let data =
+            dataset::build_split(&recording.imu, &recording.ground_truth, &options, SplitPlan::TrainWithTail)
+                .with_context(|| format!("building windows from {}", folder.display()))?;
+        sequences.push(name.to_string());
+        parts.push((data.aligned, data.train, data.val));
+    }
+    if parts.is_empty() {
+        return Ok(None);
+    }
+    let started = std::time::Instant::now();
+    let (scalers, train, val) = pooled_parts(&parts, &options)?;
+    let data =
+        TrainingSet { train: &train, val: Some(&val), scalers: &scalers, window: options.window, base: None };
+    let baselines = fit_baselines(data)?;
+    // `scripts/standard_split.sh`'s defaults.
+    let overrides = TrainOverrides { max_epochs: Some(STANDARD_MAX_EPOCHS), ..TrainOverrides::default() };
+    let model = train_model(ModelKind::Kan, data, &options, overrides, &baselines, STUDY_SEED, true)?;
+    let seconds = started.elapsed().as_secs_f64();
+    Ok(Some(TrainingBench {
+        sequences,
+        train_windows: train.len(),
+        epochs: model.report.epochs_run,
+        seconds,
+        budget_ratio: seconds / TRAINING_BUDGET_S,
+    }))
+}
+
+/// The filter on a whole recording, timed: `kanodo bench`'s figure.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct FilterBench {
+    pub sequence: String,
+    /// IMU samples propagated.
+    pub samples: usize,
+    /// Velocity updates, each one network evaluation.
+    pub updates: usize,
+    pub seconds: f64,
+    /// `seconds` over the 1 s goal.
+    pub budget_ratio: f64,
+}
+
+/// The goal for the filter over a whole sequence \[s\].
+const FILTER_BUDGET_S: f64 = 1.0;
+/// The bundled sequence the filter is timed on.
+const FILTER_BENCH_SEQUENCE: &str = "V1_01_easy";
+
+/// Times the KAN-fused filter over all of the bundled V1_01_easy. The KAN is
+/// trained for one epoch on the same file first: its weights do not change
+/// the cost, which is the propagation, the updates and one network
+/// evaluation per update.
+pub fn bench_filter() -> Result<FilterBench> {
+    let dir = tempfile::tempdir().context("creating a folder for the filter benchmark")?;
+    let folder = crate::fixtures::materialize(FILTER_BENCH_SEQUENCE, dir.path())?;
+    let tum = folder.join("groundtruth.tum");
+    let ingest = crate::ingest::IngestOptions { ground_truth: Some(tum), ..Default::default() };
+    let (recording, _) = crate::ingest::open(&folder, &ingest)?;
+    let options = DatasetOptions {
+        features: crate::dataset::FeatureSet::BodyHistory,
+        target: Target::BodyVelocity,
+        ..DatasetOptions::default()
+    };
+    let data =
+        dataset::build_split(&recording.imu, &recording.ground_truth, &options, SplitPlan::TrainWithTail)?;
+    let training = TrainingSet::of(&data)?;
+    let baselines = fit_baselines(training)?;
+    let overrides = TrainOverrides { max_epochs: Some(1), ..TrainOverrides::default() };
+    let mut model = train_model(ModelKind::Kan, training, &options, overrides, &baselines, STUDY_SEED, true)?;
+    let mse = model.report.val_velocity_mse.context("a velocity model records its validation error")?;
+    let settings = FusionSettings {
+        init: FilterInit::Truth,
+        noise: crate::fusion::ekf::EUROC_NOISE,
+        gyro_bias_prior: None,
+    };
+    let started = std::time::Instant::now();
+    let run = run_over(&data, &data.train, &settings, Some((&mut model, Trust::Constant(mse))))?;
+    let seconds = started.elapsed().as_secs_f64();
+    Ok(FilterBench {
+        sequence: FILTER_BENCH_SEQUENCE.to_string(),
+        samples: run.states.len(),
+        updates: run.updates.len(),
+        seconds,
+        budget_ratio: seconds / FILTER_BUDGET_S,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_training_bench_needs_euroc_folders() {
+        let dir = tempfile::tempdir().unwrap();
+        assert_eq!(bench_standard_training(dir.path()).unwrap(), None);
+    }
 
     #[test]
     fn bench_times_both_models_and_serialises_as_documented() {

@@ -9,7 +9,8 @@
 //! plain values) -> `results` (the typed layout: annotations
 //! through `log::annotate`, and the summary) -> `study` (a recording's
 //! windows, baselines, seeds and summary assembled, before anything is
-//! written). `pipeline` wires them together for each command: locks,
+//! written; it reads the many recordings and model files of training
+//! commands itself, one at a time). `pipeline` wires them together for each command: locks,
 //! reading, the stage, writing; `main.rs` only parses flags.
 
 // The stages, in data-flow order.

@@ -4,10 +4,9 @@
 //! becomes a predictor of its own: its dp per test window comes from its
 //! path, so every metric and channel of the other predictors applies.
 
-use super::models::train_model;
-use super::prepare::{fit_baselines, Prediction, Prepared};
+use super::prepare::{Prediction, Prepared};
 use super::seeds::SeedModel;
-use crate::dataset::{self, features_ending_at, Dataset, DatasetOptions, SplitPlan, SplitWindows, Target};
+use crate::dataset::{features_ending_at, Dataset, SplitWindows, Target};
 use crate::eval::{attitude_error_deg, attitude_metrics, Assessment, AttitudeMetrics};
 use crate::fusion::{
     self,
@@ -17,9 +16,8 @@ use crate::fusion::{
     VelocityNoise,
 };
 use crate::log;
-use crate::protocol::TrainOverrides;
 use crate::results::{FilterChannels, FilterSummary, Fused, FusedSeedRun, FusedSummary, ModelKind};
-use crate::train::{TrainedModel, TrainingSet};
+use crate::train::TrainedModel;
 use anyhow::{bail, ensure, Context, Result};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use ndarray::{Array2, ArrayView2};
@@ -289,7 +287,7 @@ fn assess_run(run: &FusedRun, prepared: &Prepared) -> Result<FilterResult> {
 /// The filter's run from the first of `windows` to the end of the
 /// recording, updated with `model`'s velocity (or not at all), the network
 /// fed the filter's own attitude.
-fn run_over(
+pub(crate) fn run_over(
     data: &Dataset,
     windows: &SplitWindows,
     settings: &FusionSettings,
@@ -313,63 +311,6 @@ fn run_over(
             fusion::run(&data.aligned, rate, first, first_update, settings, known, Some(&mut source))
         }
     }
-}
-
-/// The filter on a whole recording, timed: `kanodo bench`'s figure.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct FilterBench {
-    pub sequence: String,
-    /// IMU samples propagated.
-    pub samples: usize,
-    /// Velocity updates, each one network evaluation.
-    pub updates: usize,
-    pub seconds: f64,
-    /// `seconds` over the 1 s goal.
-    pub budget_ratio: f64,
-}
-
-/// The goal for the filter over a whole sequence \[s\].
-const FILTER_BUDGET_S: f64 = 1.0;
-/// The bundled sequence the filter is timed on.
-const FILTER_BENCH_SEQUENCE: &str = "V1_01_easy";
-
-/// Times the KAN-fused filter over all of the bundled V1_01_easy. The KAN is
-/// trained for one epoch on the same file first: its weights do not change
-/// the cost, which is the propagation, the updates and one network
-/// evaluation per update.
-pub fn bench_filter() -> Result<FilterBench> {
-    let dir = tempfile::tempdir().context("creating a folder for the filter benchmark")?;
-    let folder = crate::fixtures::materialize(FILTER_BENCH_SEQUENCE, dir.path())?;
-    let tum = folder.join("groundtruth.tum");
-    let ingest = crate::ingest::IngestOptions { ground_truth: Some(tum), ..Default::default() };
-    let (recording, _) = crate::ingest::open(&folder, &ingest)?;
-    let options = DatasetOptions {
-        features: crate::dataset::FeatureSet::BodyHistory,
-        target: Target::BodyVelocity,
-        ..DatasetOptions::default()
-    };
-    let data =
-        dataset::build_split(&recording.imu, &recording.ground_truth, &options, SplitPlan::TrainWithTail)?;
-    let training = TrainingSet::of(&data)?;
-    let baselines = fit_baselines(training)?;
-    let overrides = TrainOverrides { max_epochs: Some(1), ..TrainOverrides::default() };
-    let mut model = train_model(ModelKind::Kan, training, &options, overrides, &baselines, 42, true)?;
-    let mse = model.report.val_velocity_mse.context("a velocity model records its validation error")?;
-    let settings = FusionSettings {
-        init: FilterInit::Truth,
-        noise: crate::fusion::ekf::EUROC_NOISE,
-        gyro_bias_prior: None,
-    };
-    let started = std::time::Instant::now();
-    let run = run_over(&data, &data.train, &settings, Some((&mut model, Trust::Constant(mse))))?;
-    let seconds = started.elapsed().as_secs_f64();
-    Ok(FilterBench {
-        sequence: FILTER_BENCH_SEQUENCE.to_string(),
-        samples: run.states.len(),
-        updates: run.updates.len(),
-        seconds,
-        budget_ratio: seconds / FILTER_BUDGET_S,
-    })
 }
 
 fn filter_summary(

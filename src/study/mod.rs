@@ -1,7 +1,11 @@
 //! The study's stage between the metrics (`eval`) and the results
 //! documents (`results`): everything a command computes from recordings and
 //! models before anything is written, so the commands in `pipeline` only
-//! take locks, read, call this and write.
+//! take locks, call this and write. It writes nothing. It reads the
+//! recordings and model files of commands that take many of them (the
+//! training files of `train` and `prune`, a model file per seed, a fused
+//! file's filter metadata), one at a time as it needs them, rather than
+//! have the wiring hold every flight in memory at once.
 //!
 //! - `prepare`: one recording's windows, with what the metrics need;
 //! - `baselines`: zero motion, the training mean, dead reckoning, ridge;

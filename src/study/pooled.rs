@@ -5,12 +5,11 @@
 
 use super::models::train_model;
 use super::prepare::{fit_baselines, windows_of};
-use crate::dataset::{self, AlignedSeries, DatasetOptions, Scalers, SplitPlan, SplitWindows};
+use crate::dataset::{AlignedSeries, DatasetOptions, Scalers, SplitPlan, SplitWindows};
 use crate::log;
-use crate::protocol::{Protocol, TrainOverrides};
+use crate::protocol::Protocol;
 use crate::recording::RecordingId;
 use crate::results::training::FileWindows;
-use crate::results::ModelKind;
 use crate::train::{Provenance, StoredBaselines, TrainedModel, TrainingSet};
 use anyhow::{bail, ensure, Context, Result};
 use rayon::prelude::*;
@@ -63,7 +62,7 @@ pub(crate) fn pooled(
 }
 
 /// `pooled` over files split each into training and validation windows.
-fn pooled_parts(
+pub(crate) fn pooled_parts(
     parts: &[FileParts],
     options: &DatasetOptions,
 ) -> Result<(Scalers, SplitWindows, SplitWindows)> {
@@ -194,78 +193,6 @@ pub(crate) fn pooled_windows(parts: &[FileParts]) -> Result<(SplitWindows, Split
     Ok((SplitWindows::concatenate(&train)?, SplitWindows::concatenate(&val)?))
 }
 
-/// The standard EuRoC split's training sequences (Brossard et al. 2020).
-pub const STANDARD_TRAIN_SEQUENCES: [&str; 6] =
-    ["MH_01_easy", "MH_03_medium", "MH_05_difficult", "V1_02_medium", "V2_01_easy", "V2_03_difficult"];
-/// Epochs `scripts/standard_split.sh` trains for by default.
-pub const STANDARD_MAX_EPOCHS: usize = 30;
-/// The seed `kanodo bench` trains the KAN with.
-const STANDARD_SEED: u64 = 42;
-/// The goal for training the KAN on every training sequence, in s.
-pub const TRAINING_BUDGET_S: f64 = 60.0;
-
-/// What `kanodo bench` reports for training the KAN on the standard split.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct TrainingBench {
-    pub sequences: Vec<String>,
-    pub train_windows: usize,
-    pub epochs: usize,
-    /// Wall time of the training (scalers, linear baseline, epochs) in s.
-    pub seconds: f64,
-    /// `seconds / TRAINING_BUDGET_S`: below 1 meets the goal.
-    pub budget_ratio: f64,
-}
-
-/// Trains the KAN (body-history, body-velocity, `STANDARD_MAX_EPOCHS`) on the
-/// standard split's training sequences found as EuRoC folders in
-/// `data_dir`; `None` when none is there.
-pub fn bench_standard_training(data_dir: &Path) -> Result<Option<TrainingBench>> {
-    let options = DatasetOptions {
-        features: crate::dataset::FeatureSet::BodyHistory,
-        target: crate::dataset::Target::BodyVelocity,
-        ..DatasetOptions::default()
-    };
-    let mut sequences = Vec::new();
-    let mut parts = Vec::new();
-    for name in STANDARD_TRAIN_SEQUENCES {
-        let folder = data_dir.join(name);
-        if !folder.join("mav0").is_dir() {
-            continue;
-        }
-        let tum = folder.join("groundtruth.tum");
-        let ingest = crate::ingest::IngestOptions {
-            ground_truth: tum.is_file().then_some(tum),
-            skip_bad_rows: false,
-            calibration: None,
-        };
-        let (recording, _) = crate::ingest::open(&folder, &ingest)?;
-        let data =
-            dataset::build_split(&recording.imu, &recording.ground_truth, &options, SplitPlan::TrainWithTail)
-                .with_context(|| format!("building windows from {}", folder.display()))?;
-        sequences.push(name.to_string());
-        parts.push((data.aligned, data.train, data.val));
-    }
-    if parts.is_empty() {
-        return Ok(None);
-    }
-    let started = std::time::Instant::now();
-    let (scalers, train, val) = pooled_parts(&parts, &options)?;
-    let data =
-        TrainingSet { train: &train, val: Some(&val), scalers: &scalers, window: options.window, base: None };
-    let baselines = fit_baselines(data)?;
-    // `scripts/standard_split.sh`'s defaults.
-    let overrides = TrainOverrides { max_epochs: Some(STANDARD_MAX_EPOCHS), ..TrainOverrides::default() };
-    let model = train_model(ModelKind::Kan, data, &options, overrides, &baselines, STANDARD_SEED, true)?;
-    let seconds = started.elapsed().as_secs_f64();
-    Ok(Some(TrainingBench {
-        sequences,
-        train_windows: train.len(),
-        epochs: model.report.epochs_run,
-        seconds,
-        budget_ratio: seconds / TRAINING_BUDGET_S,
-    }))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -299,11 +226,5 @@ mod tests {
         let respelled = dir.path().join(".").join("a.mcap");
         let err = check_held_out(&[a.clone(), b], &[respelled]).unwrap_err().to_string();
         assert!(err.contains("also a training file") && err.contains("a.mcap"), "{err}");
-    }
-
-    #[test]
-    fn the_training_bench_needs_euroc_folders() {
-        let dir = tempfile::tempdir().unwrap();
-        assert_eq!(bench_standard_training(dir.path()).unwrap(), None);
     }
 }
