@@ -442,11 +442,6 @@ impl EvaluateArgs {
             Some(path) => requested.from_model_file("evaluate", path)?,
             None => requested.protocol.clone(),
         };
-        anyhow::ensure!(
-            self.velocity_noise != Some(VelocityNoise::Head) || protocol.training.variance_head,
-            "--velocity-noise head needs a model with a variance head: add --variance-head{}",
-            if self.weights.is_some() { " when training the model given to --weights" } else { "" }
-        );
         Ok(EvaluateOptions {
             protocol,
             split: match self.split {

@@ -255,7 +255,7 @@ fn what_the_filter_cannot_do_is_refused_in_one_line() {
     let mut args = vec!["evaluate", s(&file), "--weights", s(&setup.model), "--split", "all"];
     args.extend(["--fuse", "ekf", "--velocity-noise", "head"]);
     let err = refused(&file, &args);
-    assert!(err.contains("--velocity-noise head") && err.contains("--variance-head"), "{err}");
+    assert!(err.contains("--velocity-noise head") && err.contains("the model given to --weights"), "{err}");
 }
 
 #[test]

@@ -6,6 +6,7 @@
 use crate::atomic::{check_output, OutputKind};
 use crate::dataset::SplitPlan;
 use crate::eval::{self, Assessment, Baseline};
+use crate::fusion::VelocityNoise;
 use crate::log;
 use crate::protocol::{model_file_path, Protocol};
 use crate::recording::RecordingId;
@@ -125,6 +126,14 @@ pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
     let noise = match &opts.fuse {
         Some(fuse) => {
             fuse::check(opts.protocol.dataset.target, fuse, plan == SplitPlan::TestOnly)?;
+            ensure!(
+                fuse.velocity_noise != Some(VelocityNoise::Head) || opts.protocol.training.variance_head,
+                "--velocity-noise head needs a model with a variance head: add --variance-head{}",
+                match opts.source {
+                    ModelSource::Load(_) => " when training the model given to --weights",
+                    ModelSource::Train => "",
+                }
+            );
             Some(fuse::imu_noise(&opts.input, fuse.imu_noise)?)
         }
         None => None,
