@@ -133,73 +133,84 @@ fn names<T: std::fmt::Display>(values: &[T]) -> String {
     values.iter().map(T::to_string).collect::<Vec<_>>().join(",")
 }
 
-/// One setting of a [`Protocol`], as the command line names it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
-pub enum Setting {
-    Model,
-    Alignment,
-    Window,
-    Rate,
-    Features,
-    Target,
-    History,
-    BatchSize,
-    MaxEpochs,
-    Patience,
-    Design,
-    VarianceHead,
-    Sparsity,
-    Seeds,
+/// Declares [`Setting`] from one table: each setting, whether it says how
+/// training goes (`training`) or what the windows and models are (`data`),
+/// and the fields of [`ProtocolArgs`] that set it (clap's ids are the field
+/// names; a test checks each is one). `ALL`, `TRAINING` and the ids all
+/// come from the table, so a new setting is one row, and a setting cannot
+/// drop out of the lists the `--weights` contradiction check reads.
+macro_rules! settings {
+    ($($variant:ident: $group:ident [$($id:literal),+]),+ $(,)?) => {
+        /// One setting of a [`Protocol`], as the command line names it.
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+        pub enum Setting {
+            $($variant),+
+        }
+
+        impl Setting {
+            pub const ALL: [Setting; [$(Setting::$variant),+].len()] = [$(Setting::$variant),+];
+
+            /// How training goes, as opposed to what the windows and models are.
+            pub const TRAINING: [Setting; Setting::count_training()] = {
+                let mut training = [Setting::ALL[0]; Setting::count_training()];
+                let (mut k, mut n) = (0, 0);
+                while k < Setting::ALL.len() {
+                    if Setting::ALL[k].is_training() {
+                        training[n] = Setting::ALL[k];
+                        n += 1;
+                    }
+                    k += 1;
+                }
+                training
+            };
+
+            const fn is_training(self) -> bool {
+                match self {
+                    $(Setting::$variant => settings!(@training $group)),+
+                }
+            }
+
+            const fn count_training() -> usize {
+                let (mut k, mut n) = (0, 0);
+                while k < Setting::ALL.len() {
+                    if Setting::ALL[k].is_training() {
+                        n += 1;
+                    }
+                    k += 1;
+                }
+                n
+            }
+
+            /// The ids of [`ProtocolArgs`]' fields that set it.
+            fn arg_ids(self) -> &'static [&'static str] {
+                match self {
+                    $(Setting::$variant => &[$($id),+]),+
+                }
+            }
+        }
+    };
+    (@training training) => { true };
+    (@training data) => { false };
+}
+
+settings! {
+    Model: data ["model"],
+    Alignment: data ["alignment"],
+    Window: data ["window"],
+    Rate: data ["rate"],
+    Features: data ["features"],
+    Target: data ["target"],
+    History: data ["history"],
+    BatchSize: training ["batch_size"],
+    MaxEpochs: training ["max_epochs"],
+    Patience: training ["patience"],
+    Design: training ["design"],
+    VarianceHead: training ["variance_head"],
+    Sparsity: training ["sparsity"],
+    Seeds: data ["seed", "seeds"],
 }
 
 impl Setting {
-    pub const ALL: [Setting; 14] = [
-        Setting::Model,
-        Setting::Alignment,
-        Setting::Window,
-        Setting::Rate,
-        Setting::Features,
-        Setting::Target,
-        Setting::History,
-        Setting::BatchSize,
-        Setting::MaxEpochs,
-        Setting::Patience,
-        Setting::Design,
-        Setting::VarianceHead,
-        Setting::Sparsity,
-        Setting::Seeds,
-    ];
-
-    /// How training goes, as opposed to what the windows and models are.
-    pub const TRAINING: [Setting; 6] = [
-        Setting::BatchSize,
-        Setting::MaxEpochs,
-        Setting::Patience,
-        Setting::Design,
-        Setting::VarianceHead,
-        Setting::Sparsity,
-    ];
-
-    /// The ids of [`ProtocolArgs`]' fields that set it (clap's ids are the field names).
-    fn arg_ids(self) -> &'static [&'static str] {
-        match self {
-            Setting::Model => &["model"],
-            Setting::Alignment => &["alignment"],
-            Setting::Window => &["window"],
-            Setting::Rate => &["rate"],
-            Setting::Features => &["features"],
-            Setting::Target => &["target"],
-            Setting::History => &["history"],
-            Setting::BatchSize => &["batch_size"],
-            Setting::MaxEpochs => &["max_epochs"],
-            Setting::Patience => &["patience"],
-            Setting::Design => &["design"],
-            Setting::VarianceHead => &["variance_head"],
-            Setting::Sparsity => &["sparsity"],
-            Setting::Seeds => &["seed", "seeds"],
-        }
-    }
-
     /// The flag, as errors name it: clap's long name of the setting's last
     /// field (`batch_size` is `--batch-size`, `seeds` is `--seeds`).
     pub fn flag(self) -> String {
@@ -523,6 +534,23 @@ mod tests {
         for setting in Setting::ALL {
             assert!(longs.contains(&setting.flag()), "{setting:?}: {} among {longs:?}", setting.flag());
         }
+        // Every field of the protocol's arguments is some setting's, once.
+        let mut ids: Vec<&str> = Setting::ALL.iter().flat_map(|s| s.arg_ids().iter().copied()).collect();
+        ids.sort_unstable();
+        let mut fields: Vec<&str> = command.get_arguments().map(|a| a.get_id().as_str()).collect();
+        fields.sort_unstable();
+        assert_eq!(ids, fields, "the settings table against ProtocolArgs' fields");
+        assert_eq!(
+            Setting::TRAINING,
+            [
+                Setting::BatchSize,
+                Setting::MaxEpochs,
+                Setting::Patience,
+                Setting::Design,
+                Setting::VarianceHead,
+                Setting::Sparsity
+            ]
+        );
         assert_eq!(Setting::Alignment.flag(), "--alignment");
         assert_eq!(Setting::BatchSize.flag(), "--batch-size");
     }
