@@ -7,9 +7,10 @@
 //! `evaluate --weights` takes it.
 //!
 //! A new setting is a field of [`Protocol`] (or of the [`DatasetOptions`] or
-//! [`TrainOverrides`] it holds), a flag of [`ProtocolArgs`] and a variant of
-//! [`Setting`]; the compiler then names every match that has to say what
-//! the setting is called, what its value is and how a model file records it.
+//! [`TrainOverrides`] it holds), a flag of [`ProtocolArgs`] and a row of the
+//! `settings!` table; the compiler then names every match that has to say
+//! what the setting is called, what its value is and how a model file
+//! records it, and a test checks the table against the flags.
 
 use crate::dataset::{Alignment, DatasetOptions, FeatureSet, Target, SUPPORTED_RATES_HZ};
 use crate::models::ModelKind;
