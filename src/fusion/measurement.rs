@@ -78,6 +78,11 @@ mod tests {
         let expected = 1.0 + 2.0 * r / (1.0 - r);
         let factor = correlation_inflation(&ar1, &starts, 10);
         assert!((factor / expected - 1.0).abs() < 0.15, "{factor} vs {expected}");
+        // A constant bias in the errors changes nothing: the correlation is of
+        // the errors about their mean.
+        let biased: Vec<f64> = ar1.iter().map(|e| e + 5.0).collect();
+        let shifted = correlation_inflation(&biased, &starts, 10);
+        assert!((shifted / factor - 1.0).abs() < 1e-9, "{shifted} vs {factor}");
     }
 
     #[test]
@@ -90,5 +95,13 @@ mod tests {
         // Lags 10..90 stay inside one recording: rho = 1 for each of 9 lags.
         assert!((correlation_inflation(&errors, &starts, 10) - 19.0).abs() < 1e-9);
         assert_eq!(correlation_inflation(&[1.0], &[0], 10), 1.0);
+    }
+
+    #[test]
+    fn no_update_period_is_no_inflation() {
+        // A lag of 0 samples (an update every sample or faster) pairs each
+        // error with itself: without the guard every "lag" would add 1.
+        let errors = [0.3, -0.1, 0.7, 0.2];
+        assert_eq!(correlation_inflation(&errors, &[0, 1, 2, 3], 0), 1.0);
     }
 }
