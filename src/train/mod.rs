@@ -713,6 +713,27 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn a_trained_models_f32_predictions_are_its_weights_in_f64() {
+        // Training and prediction run in f32; the same weights in f64 say
+        // what rounding costs: the predictions agree to 1e-5 of their range.
+        let data = learnable_dataset(900, 4);
+        let scalers = data.scalers.as_ref().unwrap();
+        let x = scalers.feature.transform(data.val.features.view());
+        for mut model in [Box::new(small_mlp()) as Box<dyn Model<f32>>, Box::new(small_kan())] {
+            let opts = TrainOptions { learning_rate: 1e-2, ..quick_options(model.as_ref(), 3) };
+            train(model.as_mut(), TrainingSet::of(&data).unwrap(), &opts, &mut |_| ()).unwrap();
+            let mut wide = model.architecture().build::<f64>(0).unwrap();
+            wide.load_tensors(&model.tensors()).unwrap();
+            let narrow = predict_standardized(model.as_mut(), x.mapv(|v| v as f32).view());
+            let exact = wide.forward(x.view(), Mode::Eval);
+            let range = exact.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let worst = narrow.iter().zip(&exact).fold(0.0f64, |m, (a, b)| m.max((f64::from(*a) - b).abs()));
+            let name = model.architecture().name();
+            assert!(range > 0.1 && worst <= 1e-5 * range, "{name}: f32 off by {worst} of {range}");
+        }
+    }
+
+    #[test]
     fn a_residual_network_is_selected_on_the_ridge_plus_its_output() {
         let data = learnable_dataset(1500, 4);
         let scalers = data.scalers.as_ref().unwrap();
