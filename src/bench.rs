@@ -185,6 +185,8 @@ pub fn bench_odometry() -> Result<OdometryBench> {
         init: crate::fusion::FilterInit::Auto,
         given: None,
         noise: crate::fusion::ekf::EUROC_NOISE,
+        gyro: None,
+        hold_gyro_bias: crate::fusion::run::DEFAULT_HELD_GYRO_BIAS,
     };
     let mut best = f64::INFINITY;
     let mut last = None;
@@ -702,9 +704,11 @@ pub fn bench_filter() -> Result<FilterBench> {
         init: FilterInit::Truth,
         noise: crate::fusion::ekf::EUROC_NOISE,
         gyro_bias_prior: None,
+        gyro_calibration: None,
+        hold_gyro_bias: crate::fusion::run::DEFAULT_HELD_GYRO_BIAS,
     };
     let started = std::time::Instant::now();
-    let run = run_over(&data, &data.train, &settings, Some((&mut model, Trust::Constant(mse))))?;
+    let (run, _) = run_over(&data, &data.train, &settings, Some((&mut model, Trust::Constant(mse))), None)?;
     let seconds = started.elapsed().as_secs_f64();
     Ok(FilterBench {
         sequence: FILTER_BENCH_SEQUENCE.to_string(),

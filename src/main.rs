@@ -4,7 +4,7 @@
 use anyhow::Context as _;
 use clap::{CommandFactory as _, FromArgMatches as _, Parser, Subcommand};
 use kanodo::bench::{run_bench, BenchOptions};
-use kanodo::fusion::{FilterInit, ImuNoiseModel, VelocityNoise};
+use kanodo::fusion::{FilterInit, GyroInput, HeldGyroBias, ImuNoiseModel, VelocityNoise};
 use kanodo::ingest::{IngestOptions, Selection, Stream, StreamChoice, TimeBound};
 use kanodo::pipeline::ablate::{ablate, ablate_shard, merge, AblateOptions, Shard};
 use kanodo::pipeline::convert::{convert, ConvertOptions};
@@ -365,6 +365,16 @@ struct EvaluateArgs {
     /// (times the same). [default: head where the model has a variance head, else validation]
     #[arg(long, value_enum, requires = "fuse")]
     velocity_noise: Option<VelocityNoise>,
+    /// The gyro the filter integrates: raw, or corrected by the model's calibration (a 3x3
+    /// scale-and-misalignment matrix and a bias fitted on its training flights' ground-truth
+    /// attitude). [default: calibrated where the model has a calibration, else raw]
+    #[arg(long, value_enum, requires = "fuse")]
+    gyro: Option<GyroInput>,
+    /// The gyro-bias axes (body x, y, z) the velocity updates leave at the start's value: none
+    /// (the standard filter), z, or xyz; a held axis keeps its uncertainty in the filter.
+    /// [default: xyz, the choice of folds of the training flights (docs/FILTER.md)]
+    #[arg(long, value_enum, value_name = "AXES", requires = "fuse")]
+    hold_gyro_bias: Option<HeldGyroBias>,
     /// Remove the file's results of models not evaluated now when they were made on other
     /// windows (another --window, --rate, ...), which evaluate otherwise refuses to do.
     #[arg(long)]
@@ -401,6 +411,14 @@ struct OdometryArgs {
     /// accelerometer noise densities, then their random walks (Kalibr's units).
     #[arg(long, value_name = "G,A,GW,AW", value_parser = fuse::parse_imu_noise)]
     imu_noise: Option<ImuNoiseModel>,
+    /// The gyro the filter integrates: raw, or corrected by the model's calibration.
+    /// [default: calibrated where the model has a calibration, else raw]
+    #[arg(long, value_enum)]
+    gyro: Option<GyroInput>,
+    /// The gyro-bias axes (body x, y, z) the velocity updates leave at the start's value: none,
+    /// z, or xyz.
+    #[arg(long, value_enum, value_name = "AXES", default_value_t = kanodo::fusion::run::DEFAULT_HELD_GYRO_BIAS)]
+    hold_gyro_bias: HeldGyroBias,
     /// The IMU topic, when the file has several or is not kanodo's.
     #[arg(long, value_name = "TOPIC")]
     imu: Option<String>,
@@ -459,6 +477,8 @@ impl EvaluateArgs {
                 init: self.init.unwrap_or(FilterInit::Truth),
                 imu_noise: self.imu_noise,
                 velocity_noise: self.velocity_noise,
+                gyro: self.gyro,
+                hold_gyro_bias: self.hold_gyro_bias.unwrap_or(kanodo::fusion::run::DEFAULT_HELD_GYRO_BIAS),
             }),
             topics: kanodo::log::InputTopics {
                 imu: self.imu,
@@ -540,6 +560,8 @@ fn run(cli: Cli, matches: &clap::ArgMatches) -> anyhow::Result<()> {
                 init: args.init.init,
                 given: args.init.given,
                 imu_noise: args.imu_noise,
+                gyro: args.gyro,
+                hold_gyro_bias: args.hold_gyro_bias,
                 topics: kanodo::log::InputTopics {
                     imu: args.imu,
                     truth: args.truth,

@@ -17,6 +17,11 @@ pub struct AttitudeMetrics {
     pub yaw_rmse_deg: f64,
     /// Least-squares slope of the (unwrapped) heading error over time \[deg/min\].
     pub yaw_drift_deg_per_min: f64,
+    /// RMS of the whole rotation error's angle (evo's APE on rotation angle,
+    /// unaligned), the figure TinyGC-Net reports \[deg\]; absent in
+    /// files of older kanodos.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub orientation_rmse_deg: Option<f64>,
 }
 
 impl AttitudeMetrics {
@@ -28,8 +33,21 @@ impl AttitudeMetrics {
             roll_pitch_rmse_deg: avg(|m| m.roll_pitch_rmse_deg),
             yaw_rmse_deg: avg(|m| m.yaw_rmse_deg),
             yaw_drift_deg_per_min: avg(|m| m.yaw_drift_deg_per_min),
+            orientation_rmse_deg: runs
+                .iter()
+                .map(|m| m.orientation_rmse_deg)
+                .sum::<Option<f64>>()
+                .map(|total| total / n),
         }
     }
+}
+
+/// RMS over samples of the angle of `estimatedᵢ · truthᵢ⁻¹` \[deg\] (both
+/// IMU to world, paired by index).
+pub fn orientation_rmse_deg(estimated: &[UnitQuaternion<f64>], truth: &[UnitQuaternion<f64>]) -> f64 {
+    let n = estimated.len().min(truth.len()).max(1) as f64;
+    let sum: f64 = estimated.iter().zip(truth).map(|(e, t)| e.angle_to(t).to_degrees().powi(2)).sum();
+    (sum / n).sqrt()
 }
 
 /// The tilt and heading errors \[deg\] of `estimated` against `truth` (both
@@ -81,6 +99,7 @@ pub fn attitude_metrics(t_ns: &[i64], errors: &[[f64; 2]]) -> Result<AttitudeMet
         roll_pitch_rmse_deg: rms(|e| e[0]),
         yaw_rmse_deg: rms(|e| e[1]),
         yaw_drift_deg_per_min: drift.slope,
+        orientation_rmse_deg: None,
     })
 }
 
@@ -120,5 +139,19 @@ mod tests {
         assert!((m.roll_pitch_rmse_deg - 1.0).abs() < 1e-12);
         assert!((m.yaw_drift_deg_per_min - 100.0).abs() < 1e-9, "{m:?}");
         assert!(attitude_metrics(&t_ns[..1], &errors[..1]).is_err());
+    }
+
+    #[test]
+    fn the_orientation_error_is_the_whole_rotations_angle() {
+        let truth = [UnitQuaternion::from_euler_angles(0.1, -0.2, 0.7); 2];
+        // 3 degrees about an arbitrary axis, then 4 about another: RMS 3.5355.
+        let turn = |deg: f64, axis: Vector3<f64>| {
+            UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(axis), deg.to_radians())
+        };
+        let estimated =
+            [turn(3.0, Vector3::new(1.0, 2.0, -0.5)) * truth[0], truth[1] * turn(4.0, Vector3::x())];
+        let rms = orientation_rmse_deg(&estimated, &truth);
+        assert!((rms - (12.5f64).sqrt()).abs() < 1e-9, "{rms}");
+        assert_eq!(orientation_rmse_deg(&truth, &truth), 0.0);
     }
 }

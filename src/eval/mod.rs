@@ -22,7 +22,7 @@ mod odometry;
 mod responses;
 mod tum;
 
-pub use attitude::{attitude_error_deg, attitude_metrics, AttitudeMetrics};
+pub use attitude::{attitude_error_deg, attitude_metrics, orientation_rmse_deg, AttitudeMetrics};
 pub use baselines::{dead_reckoning, mean_displacement, zero_motion, Baseline};
 pub use calibration::{one_sigma_scale, share_within_sigma, ONE_SIGMA_SHARE};
 pub use odometry::{absolute_trajectory_error, relative_trajectory_error, steps_spanning};

@@ -248,6 +248,11 @@ pub struct ErrorStateEkf {
     pub state: NominalState,
     pub covariance: Covariance,
     noise: ImuNoiseModel,
+    /// The gyro-bias axes (body x, y, z) that velocity updates leave alone:
+    /// Schmidt's "consider" states, whose uncertainty the filter still
+    /// carries (so the gain of every other state accounts for it) but whose
+    /// value only the still start and the prior set.
+    held_gyro_bias: [bool; 3],
 }
 
 /// What one velocity update saw.
@@ -261,7 +266,12 @@ pub struct VelocityInnovation {
 
 impl ErrorStateEkf {
     pub fn new(state: NominalState, covariance: Covariance, noise: ImuNoiseModel) -> Self {
-        Self { state, covariance, noise }
+        Self { state, covariance, noise, held_gyro_bias: [false; 3] }
+    }
+
+    /// The same filter with the gyro-bias axes `held` left alone by updates.
+    pub fn holding_gyro_bias(self, held: [bool; 3]) -> Self {
+        Self { held_gyro_bias: held, ..self }
     }
 
     /// One IMU interval of `dt` s with the interval's mean readings.
@@ -274,7 +284,8 @@ impl ErrorStateEkf {
 
     /// Fuses one body-frame velocity `measured` [m/s] with per-axis variance
     /// `variance` [(m/s)²]; an innovation covariance that cannot be inverted
-    /// leaves the filter as it was and is an error.
+    /// leaves the filter as it was and is an error. The Joseph form keeps the
+    /// covariance right for any gain, the held axes' zeroed one included.
     pub fn update_body_velocity(
         &mut self,
         measured: &Vector3<f64>,
@@ -286,7 +297,10 @@ impl ErrorStateEkf {
         let inverse = innovation_cov
             .try_inverse()
             .ok_or_else(|| anyhow::anyhow!("the velocity update's innovation covariance is singular"))?;
-        let gain = self.covariance * h.transpose() * inverse;
+        let mut gain = self.covariance * h.transpose() * inverse;
+        for axis in (0..3).filter(|&axis| self.held_gyro_bias[axis]) {
+            gain.row_mut(GYRO_BIAS + axis).fill(0.0);
+        }
         let residual = measured - self.state.body_velocity();
         let dx = gain * residual;
         let keep = Covariance::identity() - gain * h;
@@ -406,6 +420,41 @@ pub(crate) mod tests {
         assert_eq!(p, p.transpose());
         let smallest = p.symmetric_eigenvalues().min();
         assert!(smallest > 0.0, "smallest eigenvalue {smallest}");
+    }
+
+    #[test]
+    fn held_gyro_bias_axes_stay_put_while_the_others_are_updated() {
+        let (gyro, accel) = (Vector3::new(0.4, -0.6, 0.5), Vector3::new(0.3, 0.2, 9.8));
+        let run = |held: [bool; 3]| {
+            let mut filter = ErrorStateEkf::new(some_state(), Covariance::identity() * 1e-2, EUROC_NOISE)
+                .holding_gyro_bias(held);
+            for k in 0..400 {
+                filter.propagate(&gyro, &accel, 0.005);
+                if k % 10 == 0 {
+                    filter
+                        .update_body_velocity(&Vector3::new(0.5, 0.1, -0.1), &Vector3::repeat(1e-3))
+                        .unwrap();
+                }
+            }
+            filter
+        };
+        let start = some_state().gyro_bias;
+        let free = run([false; 3]);
+        let held_z = run([false, false, true]);
+        // Updated, every axis moves; held, z keeps its start exactly.
+        for axis in 0..3 {
+            assert!((free.state.gyro_bias[axis] - start[axis]).abs() > 1e-4, "{}", free.state.gyro_bias);
+        }
+        assert_eq!(held_z.state.gyro_bias[2], start[2]);
+        assert!((held_z.state.gyro_bias[0] - start[0]).abs() > 1e-4);
+        // Its uncertainty is carried, not shrunk by what it was not told.
+        assert!(
+            held_z.covariance[(GYRO_BIAS + 2, GYRO_BIAS + 2)]
+                > free.covariance[(GYRO_BIAS + 2, GYRO_BIAS + 2)]
+        );
+        let p = held_z.covariance;
+        assert_eq!(p, p.transpose());
+        assert!(p.symmetric_eigenvalues().min() > 0.0);
     }
 
     #[test]

@@ -9,8 +9,8 @@ pub mod run;
 
 pub use ekf::ImuNoiseModel;
 pub use run::{
-    run, AttitudeHistory, FilterInit, FusedRun, FusionSettings, GyroBiasStart, KnownStart, StartMeasurement,
-    StillStart, VelocityMeasurement, VelocityNoise,
+    run, AttitudeHistory, FilterInit, FusedRun, FusionSettings, GyroBiasStart, GyroInput, HeldGyroBias,
+    KnownStart, StartMeasurement, StillStart, VelocityMeasurement, VelocityNoise,
 };
 
 use crate::models::ModelKind;

@@ -11,8 +11,9 @@ use super::ekf::{
     Covariance, ErrorStateEkf, ImuNoiseModel, NominalState, ACCEL_BIAS, ATTITUDE, GYRO_BIAS, POSITION,
     VELOCITY,
 };
-use crate::dataset::{AlignedSeries, ImuSeries};
+use crate::dataset::{AlignedSeries, ImuOnly, ImuSeries};
 use crate::recording::GRAVITY_M_S2;
+use crate::train::gyro::GyroCalibration;
 use anyhow::{bail, ensure, Context, Result};
 use nalgebra::{UnitQuaternion, Vector3};
 
@@ -237,14 +238,101 @@ impl VelocityNoise {
 
 crate::named::spelled_by_name!(VelocityNoise, "velocity noise");
 
+/// Which gyro rate the filter integrates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GyroInput {
+    /// The gyro as recorded.
+    Raw,
+    /// The model's learned calibration of it (see [`crate::train::gyro`]).
+    Calibrated,
+}
+
+impl GyroInput {
+    pub const ALL: [GyroInput; 2] = [GyroInput::Raw, GyroInput::Calibrated];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            GyroInput::Raw => "raw",
+            GyroInput::Calibrated => "calibrated",
+        }
+    }
+}
+
+crate::named::spelled_by_name!(GyroInput, "gyro input");
+
+/// Which body axes of the gyro bias the velocity updates leave alone. A
+/// body velocity tells little about the gyro bias, about z least (its error
+/// only turns the path), and the network's correlated errors pull an
+/// updated bias away from the still start's; a held axis keeps the start's
+/// value and its uncertainty (see `ErrorStateEkf::holding_gyro_bias`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HeldGyroBias {
+    /// Updates correct every axis (the standard filter).
+    Nothing,
+    /// Updates leave z alone.
+    Z,
+    /// Updates leave all three alone.
+    Xyz,
+}
+
+impl HeldGyroBias {
+    pub const ALL: [HeldGyroBias; 3] = [HeldGyroBias::Nothing, HeldGyroBias::Z, HeldGyroBias::Xyz];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            HeldGyroBias::Nothing => "none",
+            HeldGyroBias::Z => "z",
+            HeldGyroBias::Xyz => "xyz",
+        }
+    }
+
+    fn axes(self) -> [bool; 3] {
+        match self {
+            HeldGyroBias::Nothing => [false; 3],
+            HeldGyroBias::Z => [false, false, true],
+            HeldGyroBias::Xyz => [true; 3],
+        }
+    }
+}
+
+crate::named::spelled_by_name!(HeldGyroBias, "held gyro bias");
+
+/// `--hold-gyro-bias` where it is not given, chosen on folds of the
+/// training flights (docs/FILTER.md).
+pub const DEFAULT_HELD_GYRO_BIAS: HeldGyroBias = HeldGyroBias::Xyz;
+
 /// What the filter ran with, for the summary.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FusionSettings {
     pub init: FilterInit,
     pub noise: ImuNoiseModel,
     /// The gyro bias to start from where the recording does not start
-    /// still (see [`gyro_bias_prior`]).
+    /// still (see [`gyro_bias_prior`]), on the rate the filter integrates.
     pub gyro_bias_prior: Option<[f64; 3]>,
+    /// The calibration applied to the raw gyro before the filter sees it;
+    /// `None`: the raw gyro.
+    pub gyro_calibration: Option<GyroCalibration>,
+    pub hold_gyro_bias: HeldGyroBias,
+}
+
+impl FusionSettings {
+    pub fn gyro_input(&self) -> GyroInput {
+        match self.gyro_calibration {
+            Some(_) => GyroInput::Calibrated,
+            None => GyroInput::Raw,
+        }
+    }
+}
+
+/// `series` with its gyro corrected by `calibration`.
+fn calibrated<S: ImuSeries + ?Sized>(series: &S, calibration: &GyroCalibration) -> ImuOnly {
+    let samples = (0..series.sample_count())
+        .map(|i| {
+            let raw = series.imu(i);
+            crate::recording::ImuSample { gyro: calibration.apply(&raw.gyro), ..*raw }
+        })
+        .collect();
+    ImuOnly { samples }
 }
 
 /// The filter's output over aligned samples `first..`.
@@ -622,6 +710,11 @@ pub fn start_of<S: ImuSeries + ?Sized>(
     known: Option<KnownStart>,
     velocity: Option<&mut VelocitySource>,
 ) -> Result<RunStart> {
+    if let Some(calibration) = &settings.gyro_calibration {
+        let series = calibrated(series, calibration);
+        let raw_rate = FusionSettings { gyro_calibration: None, ..*settings };
+        return start_of(&series, rate_hz, first, first_update, &raw_rate, known, velocity);
+    }
     ensure!(first + 1 < series.sample_count(), "the filter needs at least two samples after its start");
     // Nothing after the start goes into the biases, except for a rest start,
     // which is told the first second is still.
@@ -659,8 +752,14 @@ pub fn run_from<S: ImuSeries + ?Sized>(
     start: RunStart,
     mut velocity: Option<&mut VelocitySource>,
 ) -> Result<FusedRun> {
+    if let Some(calibration) = &settings.gyro_calibration {
+        let series = calibrated(series, calibration);
+        let raw_rate = FusionSettings { gyro_calibration: None, ..*settings };
+        return run_from(&series, rate_hz, first, first_update, &raw_rate, start, velocity);
+    }
     let RunStart { start, still } = start;
-    let mut filter = ErrorStateEkf::new(start.state, start.covariance, settings.noise.checked()?);
+    let mut filter = ErrorStateEkf::new(start.state, start.covariance, settings.noise.checked()?)
+        .holding_gyro_bias(settings.hold_gyro_bias.axes());
     let every = update_every(rate_hz);
     let mut states = vec![filter.state];
     let mut position_sigma = vec![filter.position_sigma()];
@@ -770,7 +869,13 @@ mod tests {
 
     /// EuRoC's noise, a 0.1 m/s velocity and no gyro bias prior.
     fn settings(init: FilterInit) -> FusionSettings {
-        FusionSettings { init, noise: crate::fusion::ekf::tests::EUROC_NOISE, gyro_bias_prior: None }
+        FusionSettings {
+            init,
+            noise: crate::fusion::ekf::tests::EUROC_NOISE,
+            gyro_bias_prior: None,
+            gyro_calibration: None,
+            hold_gyro_bias: HeldGyroBias::Nothing,
+        }
     }
 
     #[test]

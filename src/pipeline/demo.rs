@@ -54,6 +54,8 @@ pub fn run_demo(opts: &DemoOptions) -> Result<String> {
         init: FilterInit::Auto,
         given: None,
         imu_noise: None,
+        gyro: None,
+        hold_gyro_bias: crate::fusion::run::DEFAULT_HELD_GYRO_BIAS,
         topics: Default::default(),
     })?;
     let summary = evaluate(&EvaluateOptions {

@@ -4,7 +4,7 @@
 
 use crate::atomic::{check_output, lock_destination, OutputKind};
 use crate::dataset::{self, NATIVE_IMU_RATE_HZ};
-use crate::fusion::{FilterInit, ImuNoiseModel, KnownStart};
+use crate::fusion::{FilterInit, GyroInput, HeldGyroBias, ImuNoiseModel, KnownStart};
 use crate::log::{self, InputTopics};
 use crate::recording::RecordingId;
 use crate::results::layout::results_prefix;
@@ -26,6 +26,10 @@ pub struct OdometryCommand {
     pub given: Option<KnownStart>,
     /// `--imu-noise`, in place of the file's `imu0/sensor.yaml`.
     pub imu_noise: Option<ImuNoiseModel>,
+    /// `--gyro`; `None`: the model's calibration where it has one.
+    pub gyro: Option<GyroInput>,
+    /// `--hold-gyro-bias`.
+    pub hold_gyro_bias: HeldGyroBias,
     /// The IMU topic and IMU-to-body transform of a file kanodo did not write.
     pub topics: InputTopics,
 }
@@ -62,7 +66,13 @@ pub fn odometry(opts: &OdometryCommand) -> Result<OdometrySummary> {
     }
     let series = dataset::imu_only(&recording.imu, &model.dataset)?;
     let rate_hz = model.dataset.rate_hz;
-    let run_options = OdometryOptions { init: opts.init, given: opts.given, noise };
+    let run_options = OdometryOptions {
+        init: opts.init,
+        given: opts.given,
+        noise,
+        gyro: opts.gyro,
+        hold_gyro_bias: opts.hold_gyro_bias,
+    };
     let estimated =
         estimate(&series, &mut model, &run_options).with_context(|| format!("odometry of {display}"))?;
     let kind = model.model.architecture().kind();

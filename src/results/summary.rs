@@ -6,7 +6,7 @@ use super::columns::Column;
 use super::names::{Fused, ModelKind, Predictor};
 use crate::dataset::{Alignment, FeatureSet, Target};
 use crate::eval::{AttitudeMetrics, Baseline, Integration, ModeMetrics};
-use crate::fusion::{FilterInit, GyroBiasStart, ImuNoiseModel, VelocityNoise};
+use crate::fusion::{FilterInit, GyroBiasStart, GyroInput, HeldGyroBias, ImuNoiseModel, VelocityNoise};
 use crate::protocol::Protocol;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
@@ -109,6 +109,21 @@ pub struct FilterSummary {
     pub gyro_bias_start: GyroBiasStart,
     /// Whether the accelerometer bias did (possible only where the attitude at rest is known).
     pub accel_bias_from_still: bool,
+    /// The gyro rate the filter integrated (raw in files of older kanodos).
+    #[serde(default = "raw_gyro")]
+    pub gyro: GyroInput,
+    /// The gyro-bias axes the velocity updates left alone (none in files
+    /// of older kanodos).
+    #[serde(default = "nothing_held")]
+    pub hold_gyro_bias: HeldGyroBias,
+}
+
+fn nothing_held() -> HeldGyroBias {
+    HeldGyroBias::Nothing
+}
+
+fn raw_gyro() -> GyroInput {
+    GyroInput::Raw
 }
 
 /// One filter's row: its test metrics, attitude errors and, per seed, both.
@@ -568,11 +583,27 @@ impl Summary {
                 "gyro bias{} from the {s:.2} s still start",
                 if f.accel_bias_from_still { " and accelerometer bias" } else { "" }
             ),
-            (GyroBiasStart::TrainingFlights, _) => {
-                "gyro bias from the still starts of the model's training flights (this one does not start still)"
-                    .to_string()
-            }
+            (GyroBiasStart::TrainingFlights, _) => match f.gyro {
+                GyroInput::Raw => {
+                    "gyro bias from the still starts of the model's training flights (this one \
+                                   does not start still)"
+                        .to_string()
+                }
+                GyroInput::Calibrated => {
+                    "gyro bias from the calibration's (this one does not start still)".to_string()
+                }
+            },
             _ => "biases start at 0 (the recording does not start still)".to_string(),
+        };
+        let still = match f.hold_gyro_bias {
+            HeldGyroBias::Nothing => still,
+            held => format!("{still}, held by the velocity updates on axes {held}"),
+        };
+        let still = match f.gyro {
+            GyroInput::Raw => still,
+            GyroInput::Calibrated => {
+                format!("the gyro corrected by the model's calibration (scale, misalignment, bias); {still}")
+            }
         };
         let _ = writeln!(
             out,

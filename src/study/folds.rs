@@ -12,7 +12,7 @@
 //! the model file records each fold's choice.
 
 use super::models::{train_model, HeldOutErrors};
-use super::pooled::{file_parts, pooled, FileParts, PooledTraining};
+use super::pooled::{file_parts, pooled, FileParts, FilterPriors, PooledTraining};
 use super::prepare::fit_baselines;
 use crate::dataset::{AlignedSeries, Scalers, SplitPlan, SplitWindows};
 use crate::models::Ridge;
@@ -212,9 +212,8 @@ fn refit_on_every_flight(
         TrainingSet { train: &windows, val: None, scalers: &scalers, window: dataset.window, base: None };
     let baselines = refit_baselines(data, &folds)?;
     let series: Vec<&AlignedSeries> = flights.iter().map(|f| &f.0).collect();
-    let gyro_bias = (!dataset.target.is_world_dp())
-        .then(|| crate::fusion::run::gyro_bias_prior(&series, dataset.rate_hz))
-        .flatten();
+    let names: Vec<String> = ids.iter().map(|id| id.name.clone()).collect();
+    let priors = FilterPriors::of(&series, &names, dataset)?;
     let provenance = Provenance::new(ids.to_vec(), Vec::new());
     let names = |held_out: &[usize]| held_out.iter().map(|&i| ids[i].name.clone()).collect::<Vec<_>>();
     let mut models = protocol
@@ -236,7 +235,7 @@ fn refit_on_every_flight(
             let mut model = train_model(kind, data, dataset, overrides, &baselines, seed, quiet || k > 0)?;
             let report = &mut model.report;
             report.best_val_mse = choices.iter().map(|c| c.val_mse).sum::<f64>() / choices.len() as f64;
-            report.training_gyro_bias = gyro_bias;
+            priors.record(report);
             let errors: Vec<&HeldOutErrors> =
                 folds.iter().filter_map(|f| f.seeds[k].errors.as_ref()).collect();
             if !errors.is_empty() {

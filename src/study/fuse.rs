@@ -7,13 +7,12 @@
 use super::prepare::{Prediction, Prepared};
 use super::seeds::SeedModel;
 use crate::dataset::{features_ending_at, Dataset, SplitWindows, Target};
-use crate::eval::{attitude_error_deg, attitude_metrics, Assessment, AttitudeMetrics};
+use crate::eval::{attitude_error_deg, attitude_metrics, orientation_rmse_deg, Assessment, AttitudeMetrics};
 use crate::fusion::{
-    self,
     ekf::NominalState,
-    run::{update_every, UPDATE_PERIOD_S},
-    AttitudeHistory, FilterInit, FusedRun, FusionSettings, ImuNoiseModel, KnownStart, VelocityMeasurement,
-    VelocityNoise,
+    run::{run_from, start_of, update_every, RunStart, VelocitySource, UPDATE_PERIOD_S},
+    AttitudeHistory, FilterInit, FusedRun, FusionSettings, GyroInput, HeldGyroBias, ImuNoiseModel,
+    KnownStart, VelocityMeasurement, VelocityNoise,
 };
 use crate::log;
 use crate::results::{FilterChannels, FilterSummary, Fused, FusedSeedRun, FusedSummary, ModelKind};
@@ -31,6 +30,10 @@ pub struct FuseOptions {
     pub imu_noise: Option<ImuNoiseModel>,
     /// `--velocity-noise`; `None`: the variance head's where the model has one.
     pub velocity_noise: Option<VelocityNoise>,
+    /// `--gyro`; `None`: the model's calibration where it has one.
+    pub gyro: Option<GyroInput>,
+    /// `--hold-gyro-bias`.
+    pub hold_gyro_bias: HeldGyroBias,
 }
 
 impl FuseOptions {
@@ -47,6 +50,33 @@ impl FuseOptions {
             None if has_head => Ok(VelocityNoise::Head),
             None => Ok(VelocityNoise::Validation),
         }
+    }
+
+    /// The filter's settings with `model`: `--gyro`, else the model's gyro
+    /// calibration where it has one; its bias prior on that rate (the
+    /// calibration's own bias is the training flights' mean, so what is
+    /// left of it starts at zero).
+    pub(crate) fn settings(&self, noise: ImuNoiseModel, model: &TrainedModel) -> Result<FusionSettings> {
+        let fitted = model.report.gyro_calibration.as_ref().map(|fit| fit.calibration);
+        let gyro_calibration = match (self.gyro, fitted) {
+            (Some(GyroInput::Calibrated), None) => bail!(
+                "--gyro calibrated: the model has no gyro calibration (train it again with this kanodo, or \
+                 leave --gyro out)"
+            ),
+            (Some(GyroInput::Raw), _) => None,
+            (Some(GyroInput::Calibrated) | None, fitted) => fitted,
+        };
+        let gyro_bias_prior = match gyro_calibration {
+            Some(_) => Some([0.0; 3]),
+            None => model.report.training_gyro_bias,
+        };
+        Ok(FusionSettings {
+            init: self.init,
+            noise,
+            gyro_bias_prior,
+            gyro_calibration,
+            hold_gyro_bias: self.hold_gyro_bias,
+        })
     }
 }
 
@@ -257,7 +287,12 @@ fn assess_run(run: &FusedRun, prepared: &Prepared) -> Result<FilterResult> {
         .map(|&i| attitude_error_deg(&placed.attitudes[i - run.first], &aligned.rows[i].truth.attitude()))
         .collect();
     let t_ns: Vec<i64> = samples.iter().map(|&i| aligned.rows[i].imu.t_ns).collect();
-    let attitude = attitude_metrics(&t_ns, &errors)?;
+    let truths: Vec<UnitQuaternion<f64>> =
+        samples.iter().map(|&i| aligned.rows[i].truth.attitude()).collect();
+    let attitude = AttitudeMetrics {
+        orientation_rmse_deg: Some(orientation_rmse_deg(&placed.attitudes, &truths)),
+        ..attitude_metrics(&t_ns, &errors)?
+    };
     // The channels at each update, or for the IMU alone at the same rate.
     let every = update_every(data.options.rate_hz);
     let updates: Vec<usize> = if run.updates.is_empty() {
@@ -286,31 +321,52 @@ fn assess_run(run: &FusedRun, prepared: &Prepared) -> Result<FilterResult> {
 
 /// The filter's run from the first of `windows` to the end of the
 /// recording, updated with `model`'s velocity (or not at all), the network
-/// fed the filter's own attitude.
+/// fed the filter's own attitude; from `start` where given (another run's,
+/// so that the IMU alone starts as a model's filter did, `--init auto`
+/// included), else from the start `settings` say. Returns the run and its start.
 pub(crate) fn run_over(
     data: &Dataset,
     windows: &SplitWindows,
     settings: &FusionSettings,
     model: Option<(&mut TrainedModel, Trust)>,
-) -> Result<FusedRun> {
+    start: Option<RunStart>,
+) -> Result<(FusedRun, RunStart)> {
     let first = *windows.start.first().context("no windows to run the filter over")?;
     // Velocity rows start one sample after the first window's start.
     let first_update = windows.velocity_rows.as_ref().map_or(first + 1, |rows| rows.first_end);
     let rate = data.options.rate_hz;
     let known = (settings.init == FilterInit::Truth).then(|| KnownStart::truth_at(&data.aligned, first));
-    match model {
-        None => fusion::run(&data.aligned, rate, first, first_update, settings, known, None),
-        Some((model, trust)) => {
-            let options = &data.options;
-            let mut source = |end: usize, history: &AttitudeHistory| -> Result<VelocityMeasurement> {
-                let row = features_ending_at(&data.aligned, end, options, &|i| history.at(i))?;
-                let features = ArrayView2::from_shape((1, row.len()), &row)?;
-                let (velocity, sigma) = model.predict_with_sigma(features)?;
-                trust.measurement(&velocity, sigma.as_ref())
-            };
-            fusion::run(&data.aligned, rate, first, first_update, settings, known, Some(&mut source))
+    let options = &data.options;
+    let mut source = model.map(|(model, trust)| {
+        move |end: usize, history: &AttitudeHistory| -> Result<VelocityMeasurement> {
+            let row = features_ending_at(&data.aligned, end, options, &|i| history.at(i))?;
+            let features = ArrayView2::from_shape((1, row.len()), &row)?;
+            let (velocity, sigma) = model.predict_with_sigma(features)?;
+            trust.measurement(&velocity, sigma.as_ref())
         }
-    }
+    });
+    let start = match start {
+        Some(start) => start,
+        None => start_of(
+            &data.aligned,
+            rate,
+            first,
+            first_update,
+            settings,
+            known,
+            source.as_mut().map(|s| s as &mut VelocitySource),
+        )?,
+    };
+    let run = run_from(
+        &data.aligned,
+        rate,
+        first,
+        first_update,
+        settings,
+        start.clone(),
+        source.as_mut().map(|s| s as &mut VelocitySource),
+    )?;
+    Ok((run, start))
 }
 
 fn filter_summary(
@@ -328,6 +384,8 @@ fn filter_summary(
         still_start_s: run.still.map(|s| s.seconds),
         gyro_bias_start: run.gyro_bias_start,
         accel_bias_from_still: run.accel_bias_from_still,
+        gyro: settings.gyro_input(),
+        hold_gyro_bias: settings.hold_gyro_bias,
     }
 }
 
@@ -349,6 +407,8 @@ pub(crate) fn fuse_all(
     let data = &prepared.data;
     let mut rows = Vec::new();
     let mut annotated = Vec::new();
+    // The first model's start, which the IMU alone starts from.
+    let mut first_start = None;
     let kinds: Vec<ModelKind> = runs.iter().fold(Vec::new(), |mut kinds, run| {
         if !kinds.contains(&run.kind) {
             kinds.push(run.kind);
@@ -362,9 +422,9 @@ pub(crate) fn fuse_all(
         for SeedModel { seed, model, .. } in runs.iter_mut().filter(|run| run.kind == kind) {
             let velocity_noise = fuse.velocity_noise(kind, model)?;
             let trust = Trust::of(kind, model, velocity_noise)?;
-            let settings =
-                FusionSettings { init: fuse.init, noise, gyro_bias_prior: model.report.training_gyro_bias };
-            let run = run_over(data, &data.test, &settings, Some((&mut *model, trust)))?;
+            let settings = fuse.settings(noise, model)?;
+            let (run, start) = run_over(data, &data.test, &settings, Some((&mut *model, trust)), None)?;
+            first_start.get_or_insert(start);
             let result = assess_run(&run, prepared)?;
             if first_settings.is_none() {
                 first_settings = Some(filter_summary(&settings, &run, fused, Some(velocity_noise)));
@@ -381,10 +441,18 @@ pub(crate) fn fuse_all(
         let filter = first_settings.context("no run of a listed model")?;
         rows.push(summary_row(fused, filter, seeds));
     }
-    // The IMU alone starts from the same gyro bias as the first model's filter.
-    let prior = runs.first().and_then(|run| run.model.report.training_gyro_bias);
-    let settings = FusionSettings { init: fuse.init, noise, gyro_bias_prior: prior };
-    let run = run_over(data, &data.test, &settings, None)?;
+    // The IMU alone integrates the same gyro as the first model's filter.
+    let settings = match runs.first() {
+        Some(run) => fuse.settings(noise, &run.model)?,
+        None => FusionSettings {
+            init: fuse.init,
+            noise,
+            gyro_bias_prior: None,
+            gyro_calibration: None,
+            hold_gyro_bias: fuse.hold_gyro_bias,
+        },
+    };
+    let (run, _) = run_over(data, &data.test, &settings, None, first_start)?;
     let result = assess_run(&run, prepared)?;
     let filter = filter_summary(&settings, &run, Fused::ImuOnly, None);
     annotated.push((Fused::ImuOnly, result.assessment.clone(), result.channels));

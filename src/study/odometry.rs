@@ -10,13 +10,14 @@
 use super::fuse::{heading_placement, FuseOptions, Trust};
 use crate::dataset::{features_ending_at, ImuOnly, ImuSeries};
 use crate::eval::{
-    absolute_trajectory_error, attitude_error_deg, attitude_metrics, relative_trajectory_error,
-    steps_spanning, Integration, Trajectory,
+    absolute_trajectory_error, attitude_error_deg, attitude_metrics, orientation_rmse_deg,
+    relative_trajectory_error, steps_spanning, AttitudeMetrics, Integration, Trajectory,
 };
 use crate::fusion::ekf::NominalState;
 use crate::fusion::run::{run_from, start_of, update_every, UPDATE_PERIOD_S};
 use crate::fusion::{
-    AttitudeHistory, FilterInit, FusedRun, FusionSettings, ImuNoiseModel, KnownStart, VelocityMeasurement,
+    AttitudeHistory, FilterInit, FusedRun, GyroInput, HeldGyroBias, ImuNoiseModel, KnownStart,
+    VelocityMeasurement,
 };
 use crate::recording::GroundTruthSample;
 use crate::results::odometry::{AlignedChannels, Judgement, OdometryChannels, OdometryRow};
@@ -34,6 +35,9 @@ pub struct OdometryOptions {
     /// The state of `--init velocity=...`.
     pub given: Option<KnownStart>,
     pub noise: ImuNoiseModel,
+    /// `--gyro`; `None`: the model's calibration where it has one.
+    pub gyro: Option<GyroInput>,
+    pub hold_gyro_bias: HeldGyroBias,
 }
 
 /// The estimate over the whole recording, and the IMU alone in the same
@@ -68,14 +72,16 @@ pub fn estimate(series: &ImuOnly, model: &mut TrainedModel, opts: &OdometryOptio
         series.sample_count(),
         first + 1
     );
-    let velocity_noise =
-        FuseOptions { init: opts.init, imu_noise: None, velocity_noise: None }.velocity_noise(kind, model)?;
-    let trust = Trust::of(kind, model, velocity_noise)?;
-    let settings = FusionSettings {
+    let fuse = FuseOptions {
         init: opts.init,
-        noise: opts.noise,
-        gyro_bias_prior: model.report.training_gyro_bias,
+        imu_noise: None,
+        velocity_noise: None,
+        gyro: opts.gyro,
+        hold_gyro_bias: opts.hold_gyro_bias,
     };
+    let velocity_noise = fuse.velocity_noise(kind, model)?;
+    let trust = Trust::of(kind, model, velocity_noise)?;
+    let settings = fuse.settings(opts.noise, model)?;
     let mut network = Vec::new();
     let mut source = |end: usize, history: &AttitudeHistory| -> Result<VelocityMeasurement> {
         let row = features_ending_at(series, end, &options, &|i| history.at(i))?;
@@ -99,6 +105,8 @@ pub fn estimate(series: &ImuOnly, model: &mut TrainedModel, opts: &OdometryOptio
         still_start_s: run.still.map(|s| s.seconds),
         gyro_bias_start: run.gyro_bias_start,
         accel_bias_from_still: run.accel_bias_from_still,
+        gyro: settings.gyro_input(),
+        hold_gyro_bias: settings.hold_gyro_bias,
     };
     Ok(Estimate { run, imu_only, network, filter })
 }
@@ -255,7 +263,11 @@ pub fn judge(
         let (trajectory, attitudes) = placed(run, &points);
         let errors: Vec<[f64; 2]> =
             attitudes.iter().zip(&points).map(|(q, (_, g))| attitude_error_deg(q, &g.attitude())).collect();
-        let attitude = attitude_metrics(&t_ns, &errors).context("judging the attitude")?;
+        let truths: Vec<UnitQuaternion<f64>> = points.iter().map(|(_, g)| g.attitude()).collect();
+        let attitude = AttitudeMetrics {
+            orientation_rmse_deg: Some(orientation_rmse_deg(&attitudes, &truths)),
+            ..attitude_metrics(&t_ns, &errors).context("judging the attitude")?
+        };
         rows.push(row(name, &trajectory, step_s, Some(attitude)));
         if aligned.is_none() {
             let poses = t_ns

@@ -10,7 +10,8 @@ use crate::log;
 use crate::protocol::Protocol;
 use crate::recording::RecordingId;
 use crate::results::training::FileWindows;
-use crate::train::{Provenance, StoredBaselines, TrainedModel, TrainingSet};
+use crate::train::gyro::GyroFit;
+use crate::train::{Provenance, StoredBaselines, TrainReport, TrainedModel, TrainingSet};
 use anyhow::{bail, ensure, Context, Result};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
@@ -97,7 +98,7 @@ fn train_seeds(
     quiet: bool,
     data: TrainingSet<'_>,
     baselines: &StoredBaselines,
-    gyro_bias: Option<[f64; 3]>,
+    priors: &FilterPriors,
 ) -> Result<Vec<(u64, TrainedModel)>> {
     let kind = protocol.one_model("train")?;
     protocol
@@ -108,10 +109,42 @@ fn train_seeds(
             let quiet = quiet || k > 0;
             let mut model =
                 train_model(kind, data, &protocol.dataset, protocol.training, baselines, seed, quiet)?;
-            model.report.training_gyro_bias = gyro_bias;
+            priors.record(&mut model.report);
             Ok((seed, model))
         })
         .collect()
+}
+
+/// What a filter fusing a velocity model learns from its training flights:
+/// the mean gyro of their still starts and the gyro calibration fitted on
+/// their ground truth (none for a model of world displacements).
+pub(crate) struct FilterPriors {
+    gyro_bias: Option<[f64; 3]>,
+    gyro_calibration: Option<GyroFit>,
+}
+
+impl FilterPriors {
+    pub(crate) fn of(
+        flights: &[&AlignedSeries],
+        names: &[String],
+        dataset: &DatasetOptions,
+    ) -> Result<FilterPriors> {
+        if dataset.target.is_world_dp() {
+            return Ok(FilterPriors { gyro_bias: None, gyro_calibration: None });
+        }
+        Ok(FilterPriors {
+            gyro_bias: crate::fusion::run::gyro_bias_prior(flights, dataset.rate_hz),
+            gyro_calibration: Some(
+                crate::train::gyro::fit(flights, names, dataset.rate_hz)
+                    .context("fitting the gyro calibration on the training flights")?,
+            ),
+        })
+    }
+
+    pub(crate) fn record(&self, report: &mut TrainReport) {
+        report.training_gyro_bias = self.gyro_bias;
+        report.gyro_calibration = self.gyro_calibration.clone();
+    }
 }
 
 /// What one pooled training gave: each file's windows, the baselines fitted
@@ -139,13 +172,11 @@ pub(crate) fn train_pooled(
     let data =
         TrainingSet { train: &train, val: Some(&val), scalers: &scalers, window: dataset.window, base: None };
     let baselines = fit_baselines(data)?;
-    // The training flights' still starts, for a filter fusing the model.
     let training_series: Vec<&AlignedSeries> =
         parts.iter().filter(|p| !p.1.is_empty()).map(|p| &p.0).collect();
-    let gyro_bias = (!dataset.target.is_world_dp())
-        .then(|| crate::fusion::run::gyro_bias_prior(&training_series, dataset.rate_hz))
-        .flatten();
-    let mut models = train_seeds(protocol, quiet, data, &baselines, gyro_bias)?;
+    let names: Vec<String> = provenance.trained_on.iter().map(|id| id.name.clone()).collect();
+    let priors = FilterPriors::of(&training_series, &names, dataset)?;
+    let mut models = train_seeds(protocol, quiet, data, &baselines, &priors)?;
     for (_, model) in &mut models {
         model.provenance = Some(provenance.clone());
     }

@@ -10,6 +10,7 @@
 //! What training produces, a [`TrainedModel`], lives here too, with the one
 //! module that reads and writes its file (`model_file`).
 
+pub mod gyro;
 mod model_file;
 
 pub use model_file::{ParameterCounts, Provenance, StoredBaselines, TrainedModel, MODEL_FORMAT_VERSION};
@@ -229,6 +230,11 @@ pub struct TrainReport {
     /// flights, `best_val_mse` being their mean.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub selection: Option<FoldSelection>,
+    /// For velocity targets trained by `kanodo train`: the gyro
+    /// calibration fitted on the training flights' ground truth, which a
+    /// filter fusing this model integrates (see [`gyro`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gyro_calibration: Option<gyro::GyroFit>,
 }
 
 /// How K folds of whole flights chose a model trained on every flight.
@@ -474,6 +480,7 @@ pub fn train(
         training_gyro_bias: None,
         val_sigma_scale: None,
         selection: None,
+        gyro_calibration: None,
     })
 }
 
