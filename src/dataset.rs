@@ -74,11 +74,16 @@ pub const DEFAULT_HISTORY_MS: u32 = 1000;
 /// "Compressing the history".
 pub const HISTORY_BLOCKS: usize = 10;
 
-fn default_history_ms() -> u32 {
+/// The study's window: W = 10 samples, 50 ms at 200 Hz.
+pub const STUDY_WINDOW: usize = 10;
+
+/// Serde's default of a stored history (the files of every options struct
+/// that records one).
+pub(crate) fn default_history_ms() -> u32 {
     DEFAULT_HISTORY_MS
 }
 
-fn is_default_history_ms(ms: &u32) -> bool {
+pub(crate) fn is_default_history_ms(ms: &u32) -> bool {
     *ms == DEFAULT_HISTORY_MS
 }
 
@@ -290,7 +295,7 @@ impl Default for DatasetOptions {
     fn default() -> Self {
         DatasetOptions {
             alignment: Alignment::Sound,
-            window: 10,
+            window: STUDY_WINDOW,
             stride: 1,
             rate_hz: NATIVE_IMU_RATE_HZ,
             features: FeatureSet::Raw,

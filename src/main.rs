@@ -16,7 +16,7 @@ use kanodo::pipeline::odometry::{odometry, OdometryCommand};
 use kanodo::pipeline::prune::{prune, PruneOptions};
 use kanodo::pipeline::study_report::{report, ReportOptions};
 use kanodo::pipeline::train::{cross_validate, train_command, TrainCommandOptions};
-use kanodo::protocol::{at_least, ProtocolArgs, Requested, Setting};
+use kanodo::protocol::{at_least, ProtocolArgs, Requested};
 use kanodo::results::evaluated_summary;
 use kanodo::study::fuse::{self, FuseOptions};
 use kanodo::study::models::ModelSource;
@@ -646,13 +646,7 @@ fn run_train(args: TrainArgs, matches: &clap::ArgMatches, quiet: bool) -> anyhow
 /// `kanodo ablate`: the whole grid, one shard of it, or the merge of the shards.
 fn run_ablate(args: AblateArgs, matches: &clap::ArgMatches, quiet: bool) -> anyhow::Result<()> {
     let requested = args.protocol.requested(matches);
-    requested.refuse("ablate", &[Setting::Rate], "is not used: the grid's rates are --rates")?;
-    requested.refuse(
-        "ablate",
-        &[Setting::VarianceHead, Setting::Sparsity],
-        "is not used: ablation cells train without it (use train or evaluate)",
-    )?;
-    requested.refuse("ablate", &[Setting::Window], "is not used: the grid's windows are --windows")?;
+    kanodo::pipeline::ablate::refuse_unused_settings(&requested, args.merge.is_some())?;
     let opts = AblateOptions {
         input: args.file.clone(),
         rates: args.rates,
@@ -662,11 +656,7 @@ fn run_ablate(args: AblateArgs, matches: &clap::ArgMatches, quiet: bool) -> anyh
         quiet,
     };
     let ablation = match (&args.merge, args.shard) {
-        (Some(dir), _) => {
-            let why = "is not used with --merge: the grid's settings are the shards'";
-            requested.refuse("ablate", &Setting::ALL, why)?;
-            merge(dir, &args.file)?
-        }
+        (Some(dir), _) => merge(dir, &args.file)?,
         (None, Some(shard)) => ablate_shard(&opts, shard)?,
         (None, None) => ablate(&opts)?,
     };

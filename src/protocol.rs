@@ -318,7 +318,7 @@ pub struct ProtocolArgs {
     #[arg(long, value_enum, value_name = "ALIGNMENT", default_value_t = Alignment::Sound, alias = "protocol")]
     pub alignment: Alignment,
     /// Samples per window (W).
-    #[arg(long, value_name = "W", default_value_t = 10, value_parser = at_least(2))]
+    #[arg(long, value_name = "W", default_value_t = crate::dataset::STUDY_WINDOW, value_parser = at_least(2))]
     pub window: usize,
     /// IMU sampling rate after decimation, in Hz: 25, 50, 100 or 200.
     #[arg(long, value_name = "HZ", value_parser = parse_rate, default_value_t = crate::dataset::NATIVE_IMU_RATE_HZ)]
@@ -492,6 +492,11 @@ pub fn seeded_path(path: &Path, seed: u64, seeds: usize) -> PathBuf {
 mod tests {
     use super::*;
     use crate::models::Architecture;
+
+    #[test]
+    fn the_history_flags_default_is_the_datasets() {
+        assert_eq!(parse_history(HISTORY_DEFAULT), Ok(crate::dataset::DEFAULT_HISTORY_MS));
+    }
 
     #[test]
     fn overrides_change_only_what_they_name() {

@@ -15,7 +15,7 @@ use crate::atomic;
 use crate::eval::Baseline;
 use crate::log;
 use crate::plots::{self, Heatmap};
-use crate::protocol::Protocol;
+use crate::protocol::{Protocol, Requested, Setting};
 use crate::results::ablation::{
     Ablation, AblationCell, AblationSettings, CellKey, Grid, StoredCell, ABLATION_FORMAT, CELL_FORMAT,
     GRID_DOCUMENT,
@@ -261,6 +261,23 @@ fn run_cells(
 
 /// Runs (or resumes) the whole grid, then writes the result JSON and heat
 /// maps into the results folder and the ablation into the MCAP.
+/// Refuses the settings `ablate` does not use that were given on its
+/// command line: the grid's own rates and windows, what its cells never
+/// train with, and with `merging`, every setting (the shards' are the grid's).
+pub fn refuse_unused_settings(requested: &Requested, merging: bool) -> Result<()> {
+    if merging {
+        let why = "is not used with --merge: the grid's settings are the shards'";
+        return requested.refuse("ablate", &Setting::ALL, why);
+    }
+    requested.refuse("ablate", &[Setting::Rate], "is not used: the grid's rates are --rates")?;
+    requested.refuse(
+        "ablate",
+        &[Setting::VarianceHead, Setting::Sparsity],
+        "is not used: ablation cells train without it (use train or evaluate)",
+    )?;
+    requested.refuse("ablate", &[Setting::Window], "is not used: the grid's windows are --windows")
+}
+
 pub fn ablate(opts: &AblateOptions) -> Result<Ablation> {
     let dir = opts.checked_out_dir()?;
     // Held from reading the recording until the result is renamed into it.
@@ -354,6 +371,26 @@ mod tests {
     use super::*;
     use crate::eval::{Metrics, ModeMetrics};
     use crate::results::{BaselineSummary, ModelKind};
+
+    #[test]
+    fn ablate_refuses_the_settings_it_does_not_use_and_merge_refuses_all() {
+        let given = |settings: &[Setting]| Requested {
+            protocol: Protocol::default(),
+            given: settings.iter().copied().collect(),
+        };
+        assert!(refuse_unused_settings(&given(&[Setting::Seeds, Setting::MaxEpochs]), false).is_ok());
+        for (setting, flag) in [
+            (Setting::Rate, "--rate"),
+            (Setting::Window, "--window"),
+            (Setting::VarianceHead, "--variance-head"),
+        ] {
+            let err = refuse_unused_settings(&given(&[setting]), false).unwrap_err().to_string();
+            assert!(err.starts_with(&format!("ablate: {flag} is not used")), "{err}");
+        }
+        let err = refuse_unused_settings(&given(&[Setting::Seeds]), true).unwrap_err().to_string();
+        assert!(err.contains("--seeds is not used with --merge"), "{err}");
+        assert!(refuse_unused_settings(&given(&[]), true).is_ok());
+    }
 
     fn cell(rate: u32, window: usize, model: ModelKind, drmse: f64, zero: f64) -> AblationCell {
         let m = |d| Metrics {

@@ -147,7 +147,7 @@ pub fn convert(opts: &ConvertOptions) -> Result<ConvertSummary> {
         line.push_str(&format!("; missing: {}", recording.missing_streams.join(", ")));
     }
     for c in &recording.cleanup {
-        if c.reordered + c.duplicates_dropped + c.bad_rows_skipped > 0 {
+        if !c.is_clean() {
             line.push_str(&format!(
                 "; {}: {} reordered, {} duplicate stamps dropped, {} bad rows skipped",
                 c.stream, c.reordered, c.duplicates_dropped, c.bad_rows_skipped

@@ -10,7 +10,7 @@ use super::document::{format_of, read_versioned, Versioned};
 use super::layout::ABLATION_NAME;
 use super::names::ModelKind;
 use super::summary::BaselineSummary;
-use crate::dataset::{Alignment, DatasetOptions, FeatureSet, Target, DEFAULT_HISTORY_MS};
+use crate::dataset::{Alignment, DatasetOptions, FeatureSet, Target};
 use crate::eval::{Baseline, Integration, ModeMetrics};
 use crate::protocol::{Protocol, TrainOverrides};
 use crate::train::Design;
@@ -38,7 +38,10 @@ pub struct AblationSettings {
     #[serde(default, skip_serializing_if = "Target::is_world_dp")]
     pub target: Target,
     /// The `body-history` horizon in ms.
-    #[serde(default = "default_history_ms", skip_serializing_if = "is_default_history_ms")]
+    #[serde(
+        default = "crate::dataset::default_history_ms",
+        skip_serializing_if = "crate::dataset::is_default_history_ms"
+    )]
     pub history_ms: u32,
     pub batch_size: Option<usize>,
     pub max_epochs: Option<usize>,
@@ -51,14 +54,6 @@ pub struct AblationSettings {
     /// Every seed when there are several: a cell's metrics are their mean.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub seeds: Vec<u64>,
-}
-
-fn default_history_ms() -> u32 {
-    DEFAULT_HISTORY_MS
-}
-
-fn is_default_history_ms(ms: &u32) -> bool {
-    *ms == DEFAULT_HISTORY_MS
 }
 
 impl AblationSettings {
