@@ -8,12 +8,14 @@
 # started from the true state, no ground truth after it), beside the IMU alone
 # in the same filter (imu_ekf); FUSE=0 leaves the filter out.
 #
-# Validation holds out whole training flights, never trained on: by default one
-# flight per room type that has more than one training flight (MH_05_difficult
-# for the machine hall, V2_03_difficult for Vicon room 2; V1_02_medium, the only
-# Vicon room 1 flight, is kept for training). They select each seed's epoch and
-# calibrate the variance head's 1σ, and are evaluated like the test flights, so
-# the table shows every predictor's validation figure beside its test rows.
+# Selection keeps every training flight: by default one fold per training
+# flight present, each early-stopped on the flight it leaves out, then each
+# seed refit on every training flight for the median of its folds' selected
+# epochs (the rule `refit_median_epoch`, fixed before measuring), the folds'
+# held-out errors its noise model and 1σ calibration. With FOLDS="" it holds
+# out whole flights instead, never trained on (VAL: one flight per room type
+# that has more than one training flight), which select each seed's epoch and
+# calibrate the 1σ and are evaluated like the test flights, as (val) rows.
 #
 # usage: scripts/standard_split.sh [DATA_DIR]
 #   DATA_DIR  EuRoC sequences as folders (default $EUROC_DIR, else ../shared/data/euroc);
@@ -25,10 +27,9 @@
 #      VAL (held-out validation flights, default "MH_05_difficult V2_03_difficult"; VAL="" validates
 #           on the last 20% of each training flight instead),
 #      VARIANCE (1: train a variance head, whose 1σ coverage the table shows, default 1),
-#      FOLDS (K: select on K folds of whole training flights instead of held-out ones,
-#             `kanodo train --cross-validate K --model-out`: each fold early-stopped on the flights
-#             it leaves out, then each seed refit on every training flight for the median of its
-#             folds' epochs; VAL is then ignored and no (val) rows are printed; default none),
+#      FOLDS (K: select on K folds of whole training flights, `kanodo train --cross-validate K
+#             --model-out`; VAL is then ignored and no (val) rows are printed; default: one fold per
+#             training flight present, where there are at least two; FOLDS="" selects on VAL),
 #      OUT (work folder, default standard-split), KANODO (the binary).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -42,7 +43,7 @@ DESIGN=${DESIGN:-direct}
 FUSE=${FUSE:-1}
 VAL=${VAL-MH_05_difficult V2_03_difficult}
 VARIANCE=${VARIANCE:-1}
-FOLDS=${FOLDS:-}
+FOLDS=${FOLDS-every}
 KANODO=${KANODO:-target/release/kanodo}
 TRAIN=(MH_01_easy MH_03_medium MH_05_difficult V1_02_medium V2_01_easy V2_03_difficult)
 TEST=(MH_02_easy MH_04_difficult V1_01_easy V1_03_difficult V2_02_medium)
@@ -95,6 +96,9 @@ for s in "${TRAIN[@]}"; do
   all_train_files+=("$f")
   if is_val "$s"; then val_files+=("$f"); val_names+=("$s"); else train_files+=("$f"); fi
 done
+if [[ "$FOLDS" == every ]]; then
+  if (( ${#all_train_files[@]} >= 2 )); then FOLDS=${#all_train_files[@]}; else FOLDS=""; fi
+fi
 test_names=()
 for s in "${TEST[@]}"; do f=$(converted "$s"); [[ -n "$f" ]] && test_names+=("$s"); done
 (( ${#train_files[@]} > 0 )) || { echo "no training sequence of the standard split in $DATA" >&2; exit 1; }
