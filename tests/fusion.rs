@@ -132,10 +132,10 @@ fn the_filter_rows_beat_the_imu_alone_and_zero_motion_and_hold_their_settings() 
     assert!(imu["filter"].get("velocity_variance").is_none(), "{imu}");
     assert!(imu["filter"].get("velocity_noise").is_none(), "{imu}");
     // Both files conform to their published schemas.
-    let summary_schema = common::schema_validator("summary.schema.json");
-    assert_eq!(common::schema_violations(&summary_schema, &summary), Vec::<String>::new());
-    let model_schema = common::schema_validator("model.schema.json");
-    assert_eq!(common::schema_violations(&model_schema, &model), Vec::<String>::new());
+    let summary_schema = common::schema_check::validator("summary.schema.json");
+    assert_eq!(common::schema_check::violations(&summary_schema, &summary), Vec::<String>::new());
+    let model_schema = common::schema_check::validator("model.schema.json");
+    assert_eq!(common::schema_check::violations(&model_schema, &model), Vec::<String>::new());
     // The table says it, and every filter topic the layout lists is in the file.
     let table = ok(&["summary", s(&file)]);
     assert!(
@@ -206,8 +206,8 @@ fn a_variance_heads_sigma_is_the_measurement_noise_unless_told_otherwise() {
     let by_head = variance(&head);
     assert!(by_head.iter().zip(&constant).all(|(h, c)| h > &0.0 && (h - c).abs() > 1e-6 * c), "{by_head:?}");
     assert!(metric(row(&head, "kan_ekf"), "ate_m") < metric(row(&head, "imu_ekf"), "ate_m") / 10.0);
-    let summary_schema = common::schema_validator("summary.schema.json");
-    assert_eq!(common::schema_violations(&summary_schema, &head), Vec::<String>::new());
+    let summary_schema = common::schema_check::validator("summary.schema.json");
+    assert_eq!(common::schema_check::violations(&summary_schema, &head), Vec::<String>::new());
     // Told otherwise, the validation constant.
     let (_, told) = fused_with(&model, "head-validation", &["--velocity-noise", "validation"]);
     assert_eq!(row(&told, "kan_ekf")["filter"]["velocity_noise"], "validation");
@@ -247,8 +247,8 @@ fn the_filter_integrates_the_models_gyro_calibration_unless_told_otherwise() {
     let (_, updated) = fused("gyro-updated", &["--hold-gyro-bias", "none"]);
     assert_eq!(row(&updated, "kan_ekf")["filter"]["hold_gyro_bias"], "none");
     assert_ne!(metric(row(&updated, "kan_ekf"), "ate_m"), metric(row(&calibrated, "kan_ekf"), "ate_m"));
-    let summary_schema = common::schema_validator("summary.schema.json");
-    assert_eq!(common::schema_violations(&summary_schema, &calibrated), Vec::<String>::new());
+    let summary_schema = common::schema_check::validator("summary.schema.json");
+    assert_eq!(common::schema_check::violations(&summary_schema, &calibrated), Vec::<String>::new());
     let said = ok(&["summary", s(&setup.dir.join("gyro-calibrated.mcap"))]);
     assert!(said.contains("held by the velocity updates on axes xyz"), "{said}");
     // A model file without a calibration (from an older kanodo) runs raw,

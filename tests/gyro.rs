@@ -86,17 +86,7 @@ fn every_euroc_flight_against_a_calibration_fitted_on_others() {
         return common::skipped(&format!("{} is missing, so the gyro table was not made", data.display()));
     }
     let dir = tempfile::tempdir().unwrap();
-    let convert = |name: &str| {
-        let mcap = dir.path().join(format!("{name}.mcap"));
-        let tum = data.join(name).join("groundtruth.tum");
-        let (seq, out) = (data.join(name), mcap.clone());
-        let mut args = vec!["convert", common::arg(&seq), common::arg(&out), "--quiet"];
-        if tum.exists() {
-            args.extend(["--groundtruth", common::arg(&tum)]);
-        }
-        common::kanodo_ok(&args);
-        aligned(&mcap)
-    };
+    let convert = |name: &str| aligned(&common::converted_sequence(&data.join(name), dir.path()));
     let training =
         ["MH_01_easy", "MH_03_medium", "MH_05_difficult", "V1_02_medium", "V2_01_easy", "V2_03_difficult"];
     let flights: Vec<AlignedSeries> = training.iter().map(|n| convert(n)).collect();

@@ -445,11 +445,11 @@ fn folds_with_a_model_file_refit_on_every_flight_for_the_median_of_their_epochs(
     ]);
     args.extend([s(&a), s(&b)]);
     let table = ok(&args);
-    let schema = common::schema_validator("model.schema.json");
+    let schema = common::schema_check::validator("model.schema.json");
     for (k, seed) in [1, 2].into_iter().enumerate() {
         let path = dir.path().join(format!("refit.seed{seed}.json"));
         let model = json(&path);
-        assert_eq!(common::schema_violations(&schema, &model), Vec::<String>::new());
+        assert_eq!(common::schema_check::violations(&schema, &model), Vec::<String>::new());
         let report = &model["report"];
         let selection = &report["selection"];
         assert_eq!(selection["rule"], "refit_median_epoch");

@@ -8,7 +8,7 @@ use common::{arg as s, kanodo_ok as kanodo};
 
 use serde_json::Value;
 
-use common::{schema_validator as validator, schema_violations as violations};
+use common::schema_check::{validator, violations};
 
 #[test]
 fn saved_models_and_summaries_of_a_real_run_conform() {

@@ -25,10 +25,7 @@ const GRID: [&str; 6] = ["--rates", "50", "--windows", "5,10", "--max-epochs", "
 /// the tables comes from the file).
 fn recording_in(dir: &Path) -> PathBuf {
     fs::create_dir_all(dir).unwrap();
-    let seq = kanodo::fixtures::materialize("V1_01_easy", dir).unwrap();
-    let mcap = dir.join("V1_01_easy.mcap");
-    ok(&["convert", s(&seq), s(&mcap), "--groundtruth", s(&seq.join("groundtruth.tum")), "--quiet"]);
-    mcap
+    common::converted_fixture(dir, "V1_01_easy")
 }
 
 /// The ablation with every cell's measured training time set to zero: the

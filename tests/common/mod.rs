@@ -77,13 +77,21 @@ pub fn converted_synthetic(
     mcap
 }
 
-/// A bundled real sequence converted to MCAP into `dir`, with its TUM ground
-/// truth where it has one (V1_01_easy's ground truth is TUM only).
+/// A bundled real sequence converted to MCAP into `dir` (see
+/// [`converted_sequence`]).
 pub fn converted_fixture(dir: &Path, sequence: &str) -> PathBuf {
     let seq = kanodo::fixtures::materialize(sequence, dir).unwrap();
-    let mcap = dir.join(format!("{sequence}.mcap"));
+    converted_sequence(&seq, dir)
+}
+
+/// An extracted EuRoC sequence folder converted to `dir/<folder name>.mcap`,
+/// with the folder's TUM ground truth where it has one (V1_01_easy's ground
+/// truth is TUM only).
+pub fn converted_sequence(seq: &Path, dir: &Path) -> PathBuf {
+    let name = seq.file_name().expect("a sequence folder has a name").to_string_lossy();
+    let mcap = dir.join(format!("{name}.mcap"));
     let tum = seq.join("groundtruth.tum");
-    let mut args = vec!["convert", arg(&seq), arg(&mcap), "--quiet"];
+    let mut args = vec!["convert", arg(seq), arg(&mcap), "--quiet"];
     if tum.exists() {
         args.extend(["--groundtruth", arg(&tum)]);
     }
@@ -383,19 +391,9 @@ pub fn synthetic_zip(work: &Path, frames_per_camera: usize) -> PathBuf {
     zip
 }
 
-/// A validator for one of the published schemas (`schemas/<name>`), itself
-/// checked against the JSON Schema meta-schema.
-pub fn schema_validator(name: &str) -> jsonschema::Validator {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas").join(name);
-    let schema: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-    jsonschema::meta::validate(&schema).unwrap_or_else(|e| panic!("{name} is not a valid JSON Schema: {e}"));
-    jsonschema::draft202012::new(&schema).unwrap()
-}
-
-/// Every way `value` breaks `validator`'s schema, with where.
-pub fn schema_violations(validator: &jsonschema::Validator, value: &serde_json::Value) -> Vec<String> {
-    validator.iter_errors(value).map(|e| format!("{}: {e}", e.instance_path())).collect()
-}
+/// The published schemas' validator, the same file the unit tests use.
+#[path = "../../src/schema_check.rs"]
+pub mod schema_check;
 
 /// The figures the check of the study against the real data found on
 /// V1_01_easy's test split (paper alignment, W = 10), as kanodo's
