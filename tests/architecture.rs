@@ -531,39 +531,66 @@ fn predictor_names_are_spelled_once() {
     }
 }
 
-/// The stages in docs/ARCHITECTURE.md's data-flow order ("How the code is laid out"),
-/// each with the ones before it it may read: a stage never imports a later
-/// one, and none imports `pipeline`, which wires them per command.
-const STAGES: [&str; 12] = [
+/// Every top-level module of the library, ranked: the support modules that
+/// any stage may use (interrupts, atomic writes, the bundled fixtures, the
+/// name macros), then the stages in docs/ARCHITECTURE.md's data-flow order
+/// ("How the code is laid out", with `progress`, the training bar, after
+/// `train`), then `pipeline`, which wires them per command, and `bench`,
+/// which times the pipeline. A module never imports one ranked after it.
+const LAYERS: [&str; 19] = [
+    "interrupt",
+    "atomic",
+    "fixtures",
+    "named",
     "recording",
     "ingest",
     "log",
     "dataset",
     "models",
     "train",
+    "progress",
     "protocol",
     "fusion",
     "eval",
     "results",
     "study",
     "plots",
+    "pipeline",
+    "bench",
 ];
 
-/// Imports that go against the data flow: a stage importing `pipeline` or a
-/// later stage, and `ingest` importing any of `log` (the writer reads what
-/// ingest produces, never the other way).
+/// Imports that go against the data flow: a module importing a later one,
+/// and `ingest` importing any of `log` (the writer reads what ingest
+/// produces, never the other way). A module missing from [`LAYERS`] is
+/// reported too, so the ranking cannot leave one out.
 fn against_the_flow(imports: &[Import]) -> Vec<String> {
-    let rank = |module: &ModulePath| module.first().and_then(|top| STAGES.iter().position(|s| s == top));
+    let rank = |module: &ModulePath| module.first().and_then(|top| LAYERS.iter().position(|s| s == top));
     imports
         .iter()
         .filter(|i| i.from.first() != i.to.first())
-        .filter(|i| match (rank(&i.from), rank(&i.to)) {
-            (Some(_), None) => i.to.first().is_some_and(|top| top == "pipeline"),
-            (Some(from), Some(to)) => to > from || (STAGES[from] == "ingest" && STAGES[to] == "log"),
-            (None, _) => false,
+        .filter_map(|i| match (rank(&i.from), rank(&i.to)) {
+            (Some(from), Some(to)) if to > from || (LAYERS[from] == "ingest" && LAYERS[to] == "log") => {
+                Some(format!("{} uses {}", name(&i.from), i.via))
+            }
+            (Some(_), Some(_)) => None,
+            _ => Some(format!("{} uses {}, and one of them is not ranked in LAYERS", name(&i.from), i.via)),
         })
-        .map(|i| format!("{} uses {}", name(&i.from), i.via))
         .collect()
+}
+
+#[test]
+fn every_module_is_ranked() {
+    let unranked: Vec<String> = modules(&src())
+        .keys()
+        .filter_map(|m| m.first())
+        .filter(|top| {
+            !LAYERS.contains(&top.as_str()) && top.as_str() != "lib" && top.as_str() != "schema_check"
+        })
+        .cloned()
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    assert!(unranked.is_empty(), "modules missing from LAYERS: {unranked:?}");
 }
 
 #[test]
@@ -588,6 +615,8 @@ fn the_layer_check_finds_a_stage_reading_a_later_one() {
         fake(&["study", "seeds"], &["pipeline", "evaluate"]),
         fake(&["results", "summary"], &["study", "summary"]),
         fake(&["study", "prepare"], &["results"]),
+        fake(&["unranked"], &["dataset"]),
     ]);
-    assert_eq!(found.len(), 5, "{found:?}");
+    assert_eq!(found.len(), 6, "{found:?}");
+    assert!(found.last().unwrap().contains("not ranked"), "{found:?}");
 }
