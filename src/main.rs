@@ -100,6 +100,7 @@ enum Command {
     },
     /// Train (or load) models on a converted recording, predict dp, measure drift beside the
     /// baselines, and write everything back into the MCAP.
+    #[command(mut_arg("augment", |a| a.hide(true)))]
     Evaluate(EvaluateArgs),
     /// A trajectory from the IMU alone: the model (the one inside kanodo, or --weights) fused with
     /// the IMU by the error-state EKF over the whole recording, written into the MCAP; where the
@@ -114,10 +115,12 @@ enum Command {
         mut_arg("rate", |a| a.hide(true)),
         mut_arg("window", |a| a.hide(true)),
         mut_arg("variance_head", |a| a.hide(true)),
-        mut_arg("sparsity", |a| a.hide(true))
+        mut_arg("sparsity", |a| a.hide(true)),
+        mut_arg("augment", |a| a.hide(true))
     )]
     Ablate(AblateArgs),
     /// Train on one recording and evaluate zero-shot on others with its scalers.
+    #[command(mut_arg("augment", |a| a.hide(true)))]
     Crosseval(CrossEvalArgs),
     /// Keep a trained KAN's most important inputs (pykan's attribution scores on its training
     /// windows), drop the others' edges, and retrain it briefly on the same files.
@@ -155,7 +158,7 @@ enum Command {
         json: bool,
     },
     /// The whole pipeline on the bundled real V1_01_easy: convert, evaluate mlp and kan, summary.
-    #[command(after_help = ENVIRONMENT)]
+    #[command(after_help = ENVIRONMENT, mut_arg("augment", |a| a.hide(true)))]
     Demo {
         /// Folder for the unpacked recording, the MCAP and the models.
         #[arg(long, value_name = "DIR", default_value = "demo-out")]

@@ -34,6 +34,10 @@ pub struct TrainOverrides {
     pub variance_head: bool,
     /// λ of the KAN's sparsity penalty (`--sparsity`).
     pub sparsity: Option<f64>,
+    /// Noisy copies of each training flight's windows (`--augment`, see
+    /// `study::augment`); 0: none.
+    #[serde(default, skip_serializing_if = "train::is_zero")]
+    pub augment: u32,
 }
 
 impl TrainOverrides {
@@ -42,6 +46,7 @@ impl TrainOverrides {
         options.design = self.design;
         options.variance_nll_weight = self.variance_head.then_some(train::VARIANCE_NLL_WEIGHT);
         options.sparsity = self.sparsity;
+        options.augment_copies = self.augment;
         if let Some(b) = self.batch_size {
             options.batch_size = b;
         }
@@ -92,10 +97,20 @@ impl Protocol {
                 design: t.design,
                 variance_head: t.variance_nll_weight.is_some(),
                 sparsity: t.sparsity,
+                augment: t.augment_copies,
             },
             seeds: vec![t.seed],
             models: vec![model.model.architecture().kind()],
         }
+    }
+
+    /// Refuses `--augment` for `command`, which trains on one recording's
+    /// split (or not at all): only `train` adds noisy copies of its flights.
+    pub fn refuse_augmentation(&self, command: &str) -> Result<()> {
+        if self.training.augment > 0 {
+            bail!("{command}: --augment is not used: only kanodo train adds noisy copies of its training flights");
+        }
+        Ok(())
     }
 
     /// The one model of a command that writes one.
@@ -125,6 +140,7 @@ impl Protocol {
             Setting::Design => self.training.design.to_string(),
             Setting::VarianceHead => self.training.variance_head.to_string(),
             Setting::Sparsity => self.training.sparsity.unwrap_or(0.0).to_string(),
+            Setting::Augment => self.training.augment.to_string(),
             Setting::Seeds => names(&self.seeds),
         }
     }
@@ -208,6 +224,7 @@ settings! {
     Design: training ["design"],
     VarianceHead: training ["variance_head"],
     Sparsity: training ["sparsity"],
+    Augment: training ["augment"],
     Seeds: data ["seed", "seeds"],
 }
 
@@ -355,6 +372,12 @@ pub struct ProtocolArgs {
     /// twice its row and column entropies, as MultKAN.fit's lamb), e.g. 0.001; KAN only.
     #[arg(long, value_name = "λ", value_parser = parse_sparsity)]
     pub sparsity: Option<f64>,
+    /// Noisy copies of each training flight added to its training windows (train only): each
+    /// with constant gyro and accelerometer bias offsets drawn within imu0/sensor.yaml's bias
+    /// random walk over the flight's length, and white noise at its noise densities (TLIO's and
+    /// AirIO's augmentation). Validation windows stay clean.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub augment: u32,
     /// Seed of the weights and the batch order.
     #[arg(long, value_name = "N", default_value_t = train::STUDY_SEED)]
     pub seed: u64,
@@ -396,6 +419,7 @@ impl ProtocolArgs {
                 design: self.design,
                 variance_head: self.variance_head,
                 sparsity: self.sparsity,
+                augment: self.augment,
             },
             seeds: self.seeds.clone().unwrap_or_else(|| vec![self.seed]),
             models: match self.model {
@@ -510,6 +534,7 @@ mod tests {
             design: Design::LinearResidual,
             variance_head: true,
             sparsity: Some(0.01),
+            augment: 2,
         };
         let changed = some.apply(study.clone());
         assert_eq!(
@@ -524,6 +549,7 @@ mod tests {
                 design: Design::LinearResidual,
                 variance_nll_weight: Some(train::VARIANCE_NLL_WEIGHT),
                 sparsity: Some(0.01),
+                augment_copies: 2,
                 ..study
             },
             changed
@@ -554,7 +580,8 @@ mod tests {
                 Setting::Patience,
                 Setting::Design,
                 Setting::VarianceHead,
-                Setting::Sparsity
+                Setting::Sparsity,
+                Setting::Augment
             ]
         );
         assert_eq!(Setting::Alignment.flag(), "--alignment");

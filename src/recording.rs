@@ -4,6 +4,7 @@
 //! reads them back, `dataset` turns them into windows. Timestamps stay
 //! integer nanoseconds end to end (never f32, never seconds as f64 in storage).
 
+use anyhow::{ensure, Result};
 use nalgebra::{Quaternion, UnitQuaternion};
 use std::fs::File;
 use std::sync::Arc;
@@ -176,6 +177,38 @@ impl ImuNoise {
         let dt = 1.0 / self.rate_hz;
         let sigma_d = density / dt.sqrt();
         sigma_d * sigma_d
+    }
+}
+
+/// The IMU's noise model: Kalibr's continuous-time white-noise densities
+/// and bias random walks (`imu0/sensor.yaml`).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ImuNoiseModel {
+    /// `gyroscope_noise_density` [rad/s/√Hz].
+    pub gyro_noise_density: f64,
+    /// `accelerometer_noise_density` [m/s²/√Hz].
+    pub accel_noise_density: f64,
+    /// `gyroscope_random_walk` [rad/s²/√Hz].
+    pub gyro_random_walk: f64,
+    /// `accelerometer_random_walk` [m/s³/√Hz].
+    pub accel_random_walk: f64,
+}
+
+impl ImuNoiseModel {
+    /// Refuses a density that is not a finite number above zero.
+    pub fn checked(self) -> Result<Self> {
+        for (name, value) in [
+            ("gyroscope noise density", self.gyro_noise_density),
+            ("accelerometer noise density", self.accel_noise_density),
+            ("gyroscope random walk", self.gyro_random_walk),
+            ("accelerometer random walk", self.accel_random_walk),
+        ] {
+            ensure!(
+                value.is_finite() && value > 0.0,
+                "the IMU's {name} must be a number above 0, got {value}"
+            );
+        }
+        Ok(self)
     }
 }
 

@@ -286,7 +286,13 @@ fn every_default_that_help_lists_is_accepted() {
     assert!(tried > 40, "only {tried} defaults found: the help format changed?");
     // And a flag a command refuses is not listed.
     let help = kanodo_ok(&["ablate", "--help"]);
-    for refused in ["--variance-head", "--sparsity", "--rate ", "--window "] {
+    for refused in ["--variance-head", "--sparsity", "--rate ", "--window ", "--augment"] {
         assert!(!help.contains(refused), "ablate --help lists {refused}");
     }
+    // Only train lists --augment, which the commands that train on one
+    // recording's split refuse.
+    for command in ["evaluate", "crosseval"] {
+        assert!(!kanodo_ok(&[command, "--help"]).contains("--augment"), "{command} --help lists --augment");
+    }
+    assert!(kanodo_ok(&["train", "--help"]).contains("--augment"));
 }

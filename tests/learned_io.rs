@@ -709,3 +709,42 @@ fn prune_keeps_the_highest_scored_inputs_retrains_and_the_pruned_file_evaluates(
     assert!(err.contains("format version"), "{err}");
     assert!(!out.exists());
 }
+
+#[test]
+fn augmentation_adds_noisy_copies_of_the_training_windows_only_and_only_in_train() {
+    let dir = tempfile::tempdir().unwrap();
+    let flight = converted(dir.path(), "V1_02_medium");
+    let windows = |augment: &str| -> (usize, usize, Value) {
+        let model = dir.path().join(format!("kan-augment{augment}.json"));
+        let mut args = vec!["--quiet", "train", "--model", "kan", "--max-epochs", "1", "--augment", augment];
+        args.extend(["--model-out", s(&model), s(&flight)]);
+        args.extend(BODY);
+        let table = ok(&args);
+        let row =
+            table.lines().find(|l| l.contains("V1_02_medium.mcap")).unwrap_or_else(|| panic!("{table}"));
+        let count = |after: &str| -> usize {
+            let words: Vec<&str> = row.split_whitespace().collect();
+            let at = words.iter().position(|w| *w == after).unwrap();
+            words[at + 1].parse().unwrap()
+        };
+        let file: Value = serde_json::from_str(&fs::read_to_string(&model).unwrap()).unwrap();
+        (count("train"), count("val"), file)
+    };
+    let (train, val, plain) = windows("0");
+    let (train2, val2, augmented) = windows("2");
+    // Two copies triple the training windows; the validation tail stays clean.
+    assert_eq!((train2, val2), (3 * train, val));
+    assert!(plain["training"].get("augment_copies").is_none(), "absent at 0");
+    assert_eq!(augmented["training"]["augment_copies"], 2);
+    let schema = common::schema_check::validator("model.schema.json");
+    assert_eq!(common::schema_check::violations(&schema, &augmented), Vec::<String>::new());
+    // The copies change what is learned.
+    assert_ne!(plain["report"]["best_val_mse"], augmented["report"]["best_val_mse"]);
+    // Commands that train on one recording's split refuse it in one line.
+    let mut args = vec!["evaluate", s(&flight), "--model", "kan", "--augment", "1"];
+    args.extend(BODY);
+    let err = fails(&args);
+    assert!(err.contains("evaluate: --augment is not used"), "{err}");
+    let err = fails(&["ablate", s(&flight), "--augment", "1"]);
+    assert!(err.contains("ablate: --augment is not used"), "{err}");
+}

@@ -42,7 +42,7 @@
 //! Jacobian `G = I - [δθ / 2]×` to the attitude block (Solà, eq. 287).
 
 use crate::recording::GRAVITY_M_S2;
-use anyhow::{ensure, Result};
+use anyhow::Result;
 use nalgebra::{Matrix3, SMatrix, SVector, UnitQuaternion, Vector3};
 
 /// The error-state covariance.
@@ -57,37 +57,7 @@ pub const POSITION: usize = 6;
 pub const GYRO_BIAS: usize = 9;
 pub const ACCEL_BIAS: usize = 12;
 
-/// The IMU's noise model: Kalibr's continuous-time white-noise densities
-/// and bias random walks (`imu0/sensor.yaml`).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct ImuNoiseModel {
-    /// `gyroscope_noise_density` [rad/s/√Hz].
-    pub gyro_noise_density: f64,
-    /// `accelerometer_noise_density` [m/s²/√Hz].
-    pub accel_noise_density: f64,
-    /// `gyroscope_random_walk` [rad/s²/√Hz].
-    pub gyro_random_walk: f64,
-    /// `accelerometer_random_walk` [m/s³/√Hz].
-    pub accel_random_walk: f64,
-}
-
-impl ImuNoiseModel {
-    /// Refuses a density that is not a finite number above zero.
-    pub fn checked(self) -> Result<Self> {
-        for (name, value) in [
-            ("gyroscope noise density", self.gyro_noise_density),
-            ("accelerometer noise density", self.accel_noise_density),
-            ("gyroscope random walk", self.gyro_random_walk),
-            ("accelerometer random walk", self.accel_random_walk),
-        ] {
-            ensure!(
-                value.is_finite() && value > 0.0,
-                "the IMU's {name} must be a number above 0, got {value}"
-            );
-        }
-        Ok(self)
-    }
-}
+pub use crate::recording::ImuNoiseModel;
 
 /// EuRoC's `imu0/sensor.yaml` (its ADIS16448, the same in every sequence):
 /// what the tests simulate and the benchmark runs with.

@@ -272,7 +272,7 @@ pub fn refuse_unused_settings(requested: &Requested, merging: bool) -> Result<()
     requested.refuse("ablate", &[Setting::Rate], "is not used: the grid's rates are --rates")?;
     requested.refuse(
         "ablate",
-        &[Setting::VarianceHead, Setting::Sparsity],
+        &[Setting::VarianceHead, Setting::Sparsity, Setting::Augment],
         "is not used: ablation cells train without it (use train or evaluate)",
     )?;
     requested.refuse("ablate", &[Setting::Window], "is not used: the grid's windows are --windows")

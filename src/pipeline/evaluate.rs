@@ -117,6 +117,9 @@ impl EvaluateOptions {
 }
 
 pub fn evaluate(opts: &EvaluateOptions) -> Result<Summary> {
+    if opts.source == ModelSource::Train {
+        opts.protocol.refuse_augmentation("evaluate")?;
+    }
     let plan = opts.plan()?;
     opts.check_outputs()?;
     let output = opts.output.as_deref().unwrap_or(&opts.input);

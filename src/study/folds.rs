@@ -52,6 +52,23 @@ fn median_penalty(ridges: &[&Ridge], rows: &[usize]) -> f64 {
     (multiples[(n - 1) / 2] + multiples[n / 2]) / 2.0
 }
 
+/// One flight of the folds: its windows, clean (what a fold that holds it
+/// out validates on) and with its noisy copies (what a fold trains on).
+struct Flight {
+    parts: FileParts,
+    training: SplitWindows,
+}
+
+impl Flight {
+    fn new(parts: FileParts, copies: Option<SplitWindows>) -> Result<Flight> {
+        let training = match &copies {
+            Some(copies) => SplitWindows::concatenate(&[&parts.1, copies])?,
+            None => parts.1.clone(),
+        };
+        Ok(Flight { parts, training })
+    }
+}
+
 /// What one fold gave one seed.
 struct FoldSeed {
     seed: u64,
@@ -99,12 +116,15 @@ pub(crate) fn cross_validate(
     let kind = protocol.one_model("train")?;
     ensure!(!protocol.seeds.is_empty(), "no seed given");
     let mut rate = None;
-    let (flights, ids): (Vec<FileParts>, Vec<RecordingId>) = inputs
-        .iter()
-        .map(|path| file_parts(path, &protocol.dataset, SplitPlan::TrainOnly, &mut rate))
-        .collect::<Result<Vec<_>>>()?
-        .into_iter()
-        .unzip();
+    let augment = protocol.training.augment;
+    let mut flights = Vec::new();
+    let mut ids = Vec::new();
+    for path in inputs {
+        let (clean, copies, id) =
+            file_parts(path, &protocol.dataset, SplitPlan::TrainOnly, augment, &mut rate)?;
+        flights.push(Flight::new(clean, copies)?);
+        ids.push(id);
+    }
     let trained: Vec<Fold> = (0..folds)
         .into_par_iter()
         .map(|k| train_fold(&flights, fold_members(flights.len(), folds, k), protocol, quiet || k > 0))
@@ -142,13 +162,13 @@ pub(crate) fn cross_validate(
 }
 
 /// Trains every seed on the flights outside `held_out`, selected on those in it.
-fn train_fold(flights: &[FileParts], held_out: Vec<usize>, protocol: &Protocol, quiet: bool) -> Result<Fold> {
+fn train_fold(flights: &[Flight], held_out: Vec<usize>, protocol: &Protocol, quiet: bool) -> Result<Fold> {
     let dataset = &protocol.dataset;
     let train: Vec<(&AlignedSeries, &SplitWindows)> = (0..flights.len())
         .filter(|i| !held_out.contains(i))
-        .map(|i| (&flights[i].0, &flights[i].1))
+        .map(|i| (&flights[i].parts.0, &flights[i].training))
         .collect();
-    let val: Vec<&SplitWindows> = held_out.iter().map(|&i| &flights[i].1).collect();
+    let val: Vec<&SplitWindows> = held_out.iter().map(|&i| &flights[i].parts.1).collect();
     let (scalers, train_windows, val_windows) = pooled(&train, &val, dataset)?;
     let data = TrainingSet {
         train: &train_windows,
@@ -197,7 +217,7 @@ fn train_fold(flights: &[FileParts], held_out: Vec<usize>, protocol: &Protocol, 
 /// figures (see the module doc).
 fn refit_on_every_flight(
     inputs: &[PathBuf],
-    flights: &[FileParts],
+    flights: &[Flight],
     ids: &[RecordingId],
     folds: Vec<Fold>,
     protocol: &Protocol,
@@ -205,13 +225,14 @@ fn refit_on_every_flight(
 ) -> Result<PooledTraining> {
     let kind = protocol.one_model("train")?;
     let dataset = &protocol.dataset;
-    let every: Vec<(&AlignedSeries, &SplitWindows)> = flights.iter().map(|f| (&f.0, &f.1)).collect();
+    let every: Vec<(&AlignedSeries, &SplitWindows)> =
+        flights.iter().map(|f| (&f.parts.0, &f.training)).collect();
     let scalers = Scalers::fit(&every, dataset)?;
     let windows = SplitWindows::concatenate(&every.iter().map(|f| f.1).collect::<Vec<_>>())?;
     let data =
         TrainingSet { train: &windows, val: None, scalers: &scalers, window: dataset.window, base: None };
     let baselines = refit_baselines(data, &folds)?;
-    let series: Vec<&AlignedSeries> = flights.iter().map(|f| &f.0).collect();
+    let series: Vec<&AlignedSeries> = flights.iter().map(|f| &f.parts.0).collect();
     let names: Vec<String> = ids.iter().map(|id| id.name.clone()).collect();
     let priors = FilterPriors::of(&series, &names, dataset)?;
     let provenance = Provenance::new(ids.to_vec(), Vec::new());
@@ -250,7 +271,7 @@ fn refit_on_every_flight(
     let files = inputs
         .iter()
         .zip(flights)
-        .map(|(path, f)| FileWindows { path: path.clone(), train_windows: f.1.len(), val_windows: 0 })
+        .map(|(path, f)| FileWindows { path: path.clone(), train_windows: f.training.len(), val_windows: 0 })
         .collect();
     Ok(PooledTraining { files, baselines, models })
 }

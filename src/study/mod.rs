@@ -16,10 +16,12 @@
 //! - `fuse`: the error-state EKF fed each model's velocity (`--fuse ekf`);
 //! - `ablation`: one cell of `ablate`'s grid;
 //! - `pooled`: one model trained on many recordings (`train`);
+//! - `augment`: noisy copies of the training flights (`train --augment`);
 //! - `folds`: K folds of whole flights (`train --cross-validate`), and the refit they choose;
 //! - `prune`: a KAN cut to its most important inputs and retrained.
 
 pub(crate) mod ablation;
+pub(crate) mod augment;
 pub mod baselines;
 pub(crate) mod folds;
 pub mod fuse;

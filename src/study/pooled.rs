@@ -16,13 +16,16 @@ use anyhow::{bail, ensure, Context, Result};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
-/// One file's windows under `plan`, with its recorded rate checked against the first file's.
+/// One file's windows under `plan`, with its recorded rate checked against
+/// the first file's, and the training windows of its `augment` noisy copies
+/// (see `study::augment`; none for 0).
 pub(crate) fn file_parts(
     path: &Path,
     options: &DatasetOptions,
     plan: SplitPlan,
+    augment: u32,
     rate: &mut Option<(PathBuf, u32)>,
-) -> Result<(FileParts, RecordingId)> {
+) -> Result<(FileParts, Option<SplitWindows>, RecordingId)> {
     let logged = log::read_recording(path)?;
     let recorded = crate::dataset::recorded_rate_hz(&logged.imu)
         .with_context(|| format!("{}: fewer than two IMU samples", path.display()))?;
@@ -36,11 +39,12 @@ pub(crate) fn file_parts(
         None => *rate = Some((path.to_path_buf(), recorded)),
     }
     let data = windows_of(&logged, path, options, plan)?;
+    let augmented = super::augment::augmented_training(&logged, path, options, plan, augment)?;
     let name = logged
         .sequence
         .clone()
         .unwrap_or_else(|| path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default());
-    Ok(((data.aligned, data.train, data.val), RecordingId::of(&name, &logged.imu)))
+    Ok(((data.aligned, data.train, data.val), augmented, RecordingId::of(&name, &logged.imu)))
 }
 
 /// One file's aligned series with its training and validation windows.
@@ -167,7 +171,7 @@ pub(crate) fn train_pooled(
     protocol.one_model("train")?;
     ensure!(!protocol.seeds.is_empty(), "no seed given");
     let dataset = &protocol.dataset;
-    let (files, parts, provenance) = training_files(inputs, val, dataset)?;
+    let (files, parts, provenance) = training_files(inputs, val, dataset, protocol.training.augment)?;
     let (scalers, train, val) = pooled_parts(&parts, dataset)?;
     let data =
         TrainingSet { train: &train, val: Some(&val), scalers: &scalers, window: dataset.window, base: None };
@@ -190,6 +194,7 @@ pub(crate) fn training_files(
     inputs: &[PathBuf],
     val: &[PathBuf],
     dataset: &DatasetOptions,
+    augment: u32,
 ) -> Result<(Vec<FileWindows>, Vec<FileParts>, Provenance)> {
     check_held_out(inputs, val)?;
     let train_plan = if val.is_empty() { SplitPlan::TrainWithTail } else { SplitPlan::TrainOnly };
@@ -198,7 +203,10 @@ pub(crate) fn training_files(
     let mut parts = Vec::new();
     let (mut trained_on, mut validated_on) = (Vec::new(), Vec::new());
     for path in inputs {
-        let (part, id) = file_parts(path, dataset, train_plan, &mut rate)?;
+        let (mut part, augmented, id) = file_parts(path, dataset, train_plan, augment, &mut rate)?;
+        if let Some(copies) = augmented {
+            part.1 = SplitWindows::concatenate(&[&part.1, &copies])?;
+        }
         trained_on.push(id);
         files.push(FileWindows {
             path: path.clone(),
@@ -209,7 +217,7 @@ pub(crate) fn training_files(
     }
     for path in val {
         // A validation-only file has no training windows (an empty split).
-        let (part, id) = file_parts(path, dataset, SplitPlan::ValOnly, &mut rate)?;
+        let (part, _, id) = file_parts(path, dataset, SplitPlan::ValOnly, 0, &mut rate)?;
         validated_on.push(id);
         files.push(FileWindows { path: path.clone(), train_windows: 0, val_windows: part.2.len() });
         parts.push(part);

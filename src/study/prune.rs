@@ -74,7 +74,7 @@ pub fn prune(opts: &Pruning) -> Result<(TrainedModel, PruneOutcome)> {
     );
     let inputs_before = config.width[0];
     check_thresholds(opts, inputs_before)?;
-    let (_, parts, _) = training_files(&opts.inputs, &opts.val, &model.dataset)?;
+    let (_, parts, _) = training_files(&opts.inputs, &opts.val, &model.dataset, 0)?;
     let (train_windows, val_windows) = pooled_windows(&parts)?;
     // The network as it runs (f32), and in f64 for its scores.
     let tensors = model.model.tensors();

@@ -64,6 +64,15 @@ pub struct TrainOptions {
     /// standardized features it takes, in its input order; absent: all.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub input_columns: Option<Vec<usize>>,
+    /// Noisy copies of each training flight its windows held beside the
+    /// clean ones (`--augment`); absent: none.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub augment_copies: u32,
+}
+
+/// Serde's test for a count left out of files at zero.
+pub(crate) fn is_zero(count: &u32) -> bool {
+    *count == 0
 }
 
 /// The columns `columns` of `x` (all of it for none).
@@ -150,6 +159,7 @@ impl TrainOptions {
             variance_nll_weight: None,
             sparsity: None,
             input_columns: None,
+            augment_copies: 0,
         }
     }
 }
