@@ -620,3 +620,31 @@ fn the_layer_check_finds_a_stage_reading_a_later_one() {
     assert_eq!(found.len(), 6, "{found:?}");
     assert!(found.last().unwrap().contains("not ranked"), "{found:?}");
 }
+
+/// The modules outside `models` whose code names a model kind's own items
+/// (`ModelKind::Mlp`, `Architecture::Mlp`, `Mlp::new`, `MlpConfig`, ...): the
+/// places a new model kind has to be taught, besides its own file in
+/// `src/models/` and its row of `model_kinds!`. docs/ARCHITECTURE.md lists
+/// them; a new place fails here until it is listed there too.
+#[test]
+fn a_new_model_kind_touches_the_places_the_docs_list() {
+    let naming_a_kind = |code: &str| {
+        code.split(|c: char| !c.is_ascii_alphanumeric() && c != '_')
+            .any(|word| matches!(word, "Mlp" | "Kan" | "MlpConfig" | "KanConfig"))
+    };
+    let places: Vec<String> = sources(&src())
+        .into_iter()
+        .filter(|(module, _)| module.first().is_some_and(|top| top != "models"))
+        .filter(|(_, source)| naming_a_kind(&source.code))
+        .map(|(module, _)| name(&module))
+        .collect();
+    let docs =
+        fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/ARCHITECTURE.md")).unwrap();
+    let listed = docs
+        .lines()
+        .find_map(|l| l.strip_prefix("A new model kind is taught in: "))
+        .expect("docs/ARCHITECTURE.md lists where a new model kind is taught");
+    let listed: Vec<String> =
+        listed.trim_end_matches('.').split(", ").map(|m| m.trim_matches('`').to_string()).collect();
+    assert_eq!(places, listed, "the modules naming a model kind against docs/ARCHITECTURE.md's list");
+}
