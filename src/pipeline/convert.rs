@@ -1,12 +1,13 @@
 //! `kanodo convert`: a EuRoC recording (zip, folder or ROS 1 bag) into an indexed MCAP.
 
 use crate::atomic::{check_output, AtomicOutput, OutputKind};
-use crate::ingest::{self, Frame, IngestOptions, Selection, StreamChoice};
+use crate::ingest::{self, Frame, IngestOptions, Recording, Selection, Source, StreamChoice};
 use crate::interrupt;
-use crate::log::LogWriter;
+use crate::log::{LogWriter, WriteStats};
 use crate::progress;
 use crate::recording::FrameRef;
 use anyhow::{Context, Result};
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -35,16 +36,22 @@ pub fn convert(opts: &ConvertOptions) -> Result<ConvertSummary> {
     let (recording, mut source) = ingest::open_selected(&opts.input, &opts.ingest, &opts.selection)?;
     let output = AtomicOutput::new(&opts.output)?;
     let mut writer = LogWriter::create(output.temp_path())?;
+    write_streams(&mut writer, &recording, &recording_info(opts, &recording))?;
+    interrupt::check()?;
+    let image_bytes = write_frames(&mut writer, &recording, &mut source, opts.quiet)?;
+    interrupt::check()?;
+    let stats = writer.finish().with_context(|| format!("finishing {}", opts.output.display()))?;
+    output.commit()?;
+    Ok(ConvertSummary {
+        line: summary_line(opts, &recording, &stats, image_bytes, started.elapsed().as_secs_f64()),
+    })
+}
 
-    // Streams are written one after another, each closing its chunk, so
-    // evaluate can later read IMU and ground truth without touching image chunks.
-    // The static frame tree and the camera calibrations hold for the whole
-    // recording: both viewers keep the latest message of a topic (Rerun's
-    // latest-at, Foxglove's seek backfill), so one at the first sample serves
-    // every frame.
-    // The selection leaves at least one sample (ingest checks).
-    let (t0, _) = recording.time_span().context("the recording holds no samples")?;
-    let mut info = std::collections::BTreeMap::new();
+/// The `recording` metadata record: where the data came from, what was
+/// selected, and what `kanodo info` should say the file lacks (a bag has no
+/// ground truth or sensor.yaml files of its own).
+fn recording_info(opts: &ConvertOptions, recording: &Recording) -> BTreeMap<String, String> {
+    let mut info = BTreeMap::new();
     info.insert("source".to_string(), opts.input.display().to_string());
     if let Some(gt) = &opts.ingest.ground_truth {
         info.insert("ground_truth".to_string(), gt.display().to_string());
@@ -61,8 +68,6 @@ pub fn convert(opts: &ConvertOptions) -> Result<ConvertSummary> {
     if let Some(calibration) = &opts.ingest.calibration {
         info.insert("calibration".to_string(), calibration.display().to_string());
     }
-    // What `kanodo info` should say the file lacks: a bag has no ground
-    // truth or sensor.yaml files of its own.
     let mut missing = recording.missing_streams.clone();
     if recording.sensors.is_empty() {
         missing.push("calibration (sensor.yaml)".to_string());
@@ -70,7 +75,23 @@ pub fn convert(opts: &ConvertOptions) -> Result<ConvertSummary> {
     if !missing.is_empty() {
         info.insert("missing".to_string(), missing.join(", "));
     }
-    writer.write_recording_info(&recording.sequence, &info)?;
+    info
+}
+
+/// Everything but the camera frames. Streams are written one after
+/// another, each closing its chunk, so evaluate can later read IMU and
+/// ground truth without touching image chunks. The static frame tree and
+/// the camera calibrations hold for the whole recording: both viewers keep
+/// the latest message of a topic (Rerun's latest-at, Foxglove's seek
+/// backfill), so one at the first sample serves every frame.
+fn write_streams(
+    writer: &mut LogWriter,
+    recording: &Recording,
+    info: &BTreeMap<String, String>,
+) -> Result<()> {
+    // The selection leaves at least one sample (ingest checks).
+    let (t0, _) = recording.time_span().context("the recording holds no samples")?;
+    writer.write_recording_info(&recording.sequence, info)?;
     writer.write_sensor_configs(&recording.sensors, t0)?;
     for camera in &recording.camera_models {
         writer.write_camera_calibration(camera, t0)?;
@@ -94,11 +115,18 @@ pub fn convert(opts: &ConvertOptions) -> Result<ConvertSummary> {
     for s in &recording.leica {
         writer.write_leica(s)?;
     }
-    writer.end_stream()?;
-    interrupt::check()?;
+    writer.end_stream()
+}
 
+/// Every camera's frames, one stream per camera; the bytes of their images.
+fn write_frames(
+    writer: &mut LogWriter,
+    recording: &Recording,
+    source: &mut Source,
+    quiet: bool,
+) -> Result<u64> {
     let total_frames: usize = recording.cameras.iter().map(|c| c.frames.len()).sum();
-    let bar = progress::bar(total_frames as u64, "frames", opts.quiet);
+    let bar = progress::bar(total_frames as u64, "frames", quiet);
     bar.set_message("images");
     let mut image_bytes: u64 = 0;
     for camera in &recording.cameras {
@@ -125,21 +153,23 @@ pub fn convert(opts: &ConvertOptions) -> Result<ConvertSummary> {
         writer.end_stream()?;
     }
     bar.finish_and_clear();
-    interrupt::check()?;
+    Ok(image_bytes)
+}
 
-    let stats = writer.finish().with_context(|| format!("finishing {}", opts.output.display()))?;
-    output.commit()?;
-
+/// The line convert prints: the topics and counts written, the bytes and
+/// time, and what was selected, missing or repaired.
+fn summary_line(
+    opts: &ConvertOptions,
+    recording: &Recording,
+    stats: &WriteStats,
+    image_bytes: u64,
+    seconds: f64,
+) -> String {
     let mut line = format!("wrote {}: ", opts.output.display());
     let counts: Vec<String> =
         stats.messages_per_topic.iter().map(|(topic, n)| format!("{topic} {n}")).collect();
     line.push_str(&counts.join(", "));
-    line.push_str(&format!(
-        "; {} bytes ({} of images) in {:.2} s",
-        stats.bytes,
-        image_bytes,
-        started.elapsed().as_secs_f64()
-    ));
+    line.push_str(&format!("; {} bytes ({} of images) in {:.2} s", stats.bytes, image_bytes, seconds));
     if opts.selection.streams != StreamChoice::Every {
         line.push_str(&format!("; streams: {}", opts.selection.streams));
     }
@@ -154,5 +184,5 @@ pub fn convert(opts: &ConvertOptions) -> Result<ConvertSummary> {
             ));
         }
     }
-    Ok(ConvertSummary { line })
+    line
 }
