@@ -155,9 +155,15 @@ fn read_xyz(input: &Path, topics: Vec<String>) -> Result<Vec<Xyz>> {
         .collect()
 }
 
-fn export_tum(input: &Path, summary: &Summary, predictors: &[Predictor], dir: &Path) -> Result<Vec<PathBuf>> {
-    create_dir(dir)?;
-    ensure!(!predictors.is_empty(), "{}: the summary lists no model or baseline", input.display());
+/// The true chain and every predictor's, read from the file and checked to
+/// share their points' times, which increase.
+struct Chains {
+    truth: Xyz,
+    estimates: Vec<Xyz>,
+    times: Vec<i64>,
+}
+
+fn chains(input: &Path, predictors: &[Predictor]) -> Result<Chains> {
     // The true chain (one path message at the first point's time), then every predictor's.
     let topics = std::iter::once(layout::truth_topic(Truth::Trajectory))
         .chain(predictors.iter().map(|&p| layout::topic(p, Quantity::Pose)))
@@ -166,7 +172,7 @@ fn export_tum(input: &Path, summary: &Summary, predictors: &[Predictor], dir: &P
     let estimates = series.split_off(1);
     let truth = series.pop().context("read_xyz returns one series per topic")?;
     // Every predictor's chain has the same points; the first gives the times.
-    let first = &estimates[0];
+    let first = estimates.first().context("one series per predictor, and there is one")?;
     let times: Vec<i64> = first.points.iter().map(|(t, _)| *t).collect();
     // TUM readers (evo) expect increasing stamps; evaluate writes them so.
     if let Some(i) = times.windows(2).position(|pair| pair[1] <= pair[0]) {
@@ -191,6 +197,13 @@ fn export_tum(input: &Path, summary: &Summary, predictors: &[Predictor], dir: &P
         first.topic,
         times.len()
     );
+    Ok(Chains { truth, estimates, times })
+}
+
+fn export_tum(input: &Path, summary: &Summary, predictors: &[Predictor], dir: &Path) -> Result<Vec<PathBuf>> {
+    create_dir(dir)?;
+    ensure!(!predictors.is_empty(), "{}: the summary lists no model or baseline", input.display());
+    let Chains { truth, estimates, times } = chains(input, predictors)?;
     let attitudes = attitudes_at(&log::read_recording(input)?.ground_truth, &times)
         .with_context(|| format!("{}: the ground-truth attitude", input.display()))?;
     let about = format!(
