@@ -115,6 +115,28 @@ fn tum_and_csv_files_hold_every_predictor_in_the_documented_format() {
 }
 
 #[test]
+fn a_whole_file_evaluation_exports_its_test_windows_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let mcap = common::converted_synthetic(dir.path(), "synthetic.mcap", 40, 8, 8);
+    let model = dir.path().join("kan.json");
+    ok(&["evaluate", s(&mcap), "--model", "kan", "--max-epochs", "1", "--model-out", s(&model), "--quiet"]);
+    let whole = dir.path().join("whole.mcap");
+    std::fs::copy(&mcap, &whole).unwrap();
+    ok(&["evaluate", s(&whole), "--weights", s(&model), "--split", "all", "--model", "kan", "--quiet"]);
+    let csv = dir.path().join("csv");
+    let said = ok(&["export", s(&whole), "--csv", s(&csv)]);
+    assert!(said.contains("test.csv") && !said.contains("train.csv"), "{said}");
+    let names: Vec<String> = std::fs::read_dir(&csv)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, ["test.csv"]);
+    let summary = summary_json(&whole);
+    let rows = std::fs::read_to_string(csv.join("test.csv")).unwrap().lines().count() - 1;
+    assert_eq!(rows as u64, summary["splits"]["test_windows"].as_u64().unwrap());
+}
+
+#[test]
 fn exporting_a_file_without_an_evaluation_is_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();
     let mcap = common::converted_synthetic(dir.path(), "plain.mcap", 0, 8, 8);

@@ -18,7 +18,7 @@ use crate::log;
 use crate::recording::GroundTruthSample;
 use crate::results::layout::{self, odometry_topic, OdometryChannel, Quantity, Truth};
 use crate::results::odometry::stored_odometry;
-use crate::results::{evaluated_summary, stored_summary, Predictor, Split, Summary};
+use crate::results::{evaluated_summary, stored_summary, Predictor, Summary};
 use anyhow::{bail, ensure, Context, Result};
 use nalgebra::{Quaternion, UnitQuaternion};
 use std::io::Write;
@@ -75,7 +75,7 @@ pub fn export(opts: &ExportOptions) -> Result<ExportOutput> {
         }
     }
     if let Some(dir) = &opts.csv_dir {
-        files.extend(export_csv(input, &predictors, dir)?);
+        files.extend(export_csv(input, &summary, &predictors, dir)?);
     }
     Ok(ExportOutput { files })
 }
@@ -313,10 +313,11 @@ fn attitudes_at(ground_truth: &[GroundTruthSample], times: &[i64]) -> Result<Vec
         .collect())
 }
 
-fn export_csv(input: &Path, predictors: &[Predictor], dir: &Path) -> Result<Vec<PathBuf>> {
+fn export_csv(input: &Path, summary: &Summary, predictors: &[Predictor], dir: &Path) -> Result<Vec<PathBuf>> {
     create_dir(dir)?;
     let mut files = Vec::new();
-    for split in Split::ALL {
+    // A whole-file evaluation (`--split all`) has test windows only.
+    for split in layout::splits_of(summary) {
         let mut names = vec![GROUND_TRUTH_NAME];
         let mut topics = vec![layout::truth_topic(Truth::Dp(split))];
         for &p in predictors.iter().filter(|p| p.dp_splits().contains(&split)) {

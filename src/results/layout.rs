@@ -313,7 +313,7 @@ pub fn replaced_records(replaced: Replaced) -> Vec<String> {
 }
 
 /// The splits whose windows `summary` says exist.
-fn splits_of(summary: &Summary) -> Vec<Split> {
+pub fn splits_of(summary: &Summary) -> Vec<Split> {
     let s = &summary.splits;
     Split::ALL
         .into_iter()
