@@ -91,7 +91,7 @@ struct Window {
     truth: UnitQuaternion<f64>,
 }
 
-fn windows_of(series: &AlignedSeries, length: usize) -> Vec<Window> {
+fn fit_windows(series: &AlignedSeries, length: usize) -> Vec<Window> {
     let rows = &series.rows;
     let mut out = Vec::new();
     let mut start = 0;
@@ -123,13 +123,13 @@ fn residual(window: &Window, calibration: &GyroCalibration) -> Vector3<f64> {
     (integrated(window, calibration).inverse() * window.truth).scaled_axis()
 }
 
-fn rms_deg(windows: &[Window], calibration: &GyroCalibration) -> f64 {
-    let sum: f64 = windows.iter().map(|w| residual(w, calibration).norm_squared()).sum();
-    (sum / windows.len() as f64).sqrt().to_degrees()
-}
-
+/// The sum of the windows' squared residuals: what the fit minimises.
 fn cost(windows: &[Window], calibration: &GyroCalibration) -> f64 {
     windows.iter().map(|w| residual(w, calibration).norm_squared()).sum()
+}
+
+fn rms_deg(windows: &[Window], calibration: &GyroCalibration) -> f64 {
+    (cost(windows, calibration) / windows.len() as f64).sqrt().to_degrees()
 }
 
 /// The 12 parameters' indices in `to_vector` order: `C` row-major, then `b`.
@@ -141,7 +141,7 @@ const BIAS_ONLY: [usize; 3] = [9, 10, 11];
 /// named `names` for the record.
 pub fn fit(flights: &[&AlignedSeries], names: &[String], rate_hz: u32) -> Result<GyroFit> {
     let length = ((FIT_WINDOW_S * f64::from(rate_hz)).round() as usize).max(1);
-    let windows: Vec<Window> = flights.iter().flat_map(|f| windows_of(f, length)).collect();
+    let windows: Vec<Window> = flights.iter().flat_map(|f| fit_windows(f, length)).collect();
     // 12 parameters want many more windows than that, spread over rotations
     // about every axis; 30 s of flight gives 30.
     ensure!(
