@@ -1,7 +1,8 @@
 //! Fusion stage: odometry without ground truth after the first state. An
 //! error-state EKF ([`ekf`]) propagates on the IMU and takes each learned
-//! body-frame velocity as a measurement; [`run()`] drives it over a recording,
-//! feeding the network the filter's own attitude.
+//! body-frame velocity as a measurement; [`run`] drives it over a recording
+//! ([`run::start_of`], then [`run::run_from`]), feeding the network the
+//! filter's own attitude.
 
 pub mod ekf;
 pub mod measurement;
@@ -9,7 +10,7 @@ pub mod run;
 
 pub use ekf::ImuNoiseModel;
 pub use run::{
-    run, AttitudeHistory, FilterInit, FusedRun, FusionSettings, GyroBiasStart, GyroInput, HeldGyroBias,
+    AttitudeHistory, FilterInit, FusedRun, FusionSettings, GyroBiasStart, GyroInput, HeldGyroBias,
     KnownStart, StartMeasurement, StillStart, VelocityMeasurement, VelocityNoise,
 };
 

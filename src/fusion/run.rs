@@ -681,26 +681,9 @@ fn start<S: ImuSeries + ?Sized>(
     }
 }
 
-/// Runs the filter from sample `first` of `series` to the last one, from
+/// Where a run of the filter from sample `first` of `series` starts: from
 /// `known` (the truth's or the user's state, for `--init truth` and
-/// `--init given`) or the start `settings` say. With a `velocity` source it
-/// is updated every [`UPDATE_PERIOD_S`] from sample `first_update` on;
-/// without one it integrates the IMU alone.
-pub fn run<S: ImuSeries + ?Sized>(
-    series: &S,
-    rate_hz: u32,
-    first: usize,
-    first_update: usize,
-    settings: &FusionSettings,
-    known: Option<KnownStart>,
-    mut velocity: Option<&mut VelocitySource>,
-) -> Result<FusedRun> {
-    let start = start_of(series, rate_hz, first, first_update, settings, known, velocity.as_deref_mut())?;
-    run_from(series, rate_hz, first, first_update, settings, start, velocity)
-}
-
-/// Where a run with these arguments starts (see [`run`]), and the still
-/// start it found.
+/// `--init given`) or as `settings` say, and the still start it found.
 pub fn start_of<S: ImuSeries + ?Sized>(
     series: &S,
     rate_hz: u32,
@@ -742,7 +725,10 @@ impl RunStart {
     }
 }
 
-/// Runs the filter from `start` (see [`run`]).
+/// Runs the filter from `start` (see [`start_of`]) to the last sample of
+/// `series`. With a `velocity` source it is updated every
+/// [`UPDATE_PERIOD_S`] from sample `first_update` on; without one it
+/// integrates the IMU alone.
 pub fn run_from<S: ImuSeries + ?Sized>(
     series: &S,
     rate_hz: u32,
@@ -865,6 +851,20 @@ mod tests {
         assert_eq!(still_start(&aligned, 200, 200).unwrap().samples, 200);
         // Too short to trust.
         assert!(still_start(&resting(2000, 60, bias), 200, 1000).is_none());
+    }
+
+    /// A start found and run in one call.
+    fn run<S: ImuSeries + ?Sized>(
+        series: &S,
+        rate_hz: u32,
+        first: usize,
+        first_update: usize,
+        settings: &FusionSettings,
+        known: Option<KnownStart>,
+        mut velocity: Option<&mut VelocitySource>,
+    ) -> Result<FusedRun> {
+        let start = start_of(series, rate_hz, first, first_update, settings, known, velocity.as_deref_mut())?;
+        run_from(series, rate_hz, first, first_update, settings, start, velocity)
     }
 
     /// EuRoC's noise, a 0.1 m/s velocity and no gyro bias prior.
