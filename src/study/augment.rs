@@ -8,8 +8,7 @@
 //! body-history inputs are yaw-invariant already. Validation windows are
 //! never augmented.
 
-use super::prepare::windows_of;
-use crate::dataset::{DatasetOptions, SplitPlan, SplitWindows};
+use crate::dataset::{self, DatasetOptions, SplitPlan, SplitWindows};
 use crate::log::LoggedRecording;
 use crate::recording::{ImuNoiseModel, ImuSample, RecordingId};
 use anyhow::{Context, Result};
@@ -56,13 +55,15 @@ pub(crate) fn noisy_copy(
 }
 
 /// The training windows of `copies` noisy copies of `logged` (read from
-/// `path`), split by `plan` as its clean windows are; `None` for no copies
-/// or a plan without training windows. The noise model is the file's
-/// `imu0/sensor.yaml`; each copy's draws are seeded by the recording's IMU
-/// and the copy's number, so every command that augments a flight sees the
-/// same copies.
+/// `path` as recording `id`, its IMU recorded at `rate_hz`), split by `plan`
+/// as its clean windows are; `None` for no copies or a plan without training
+/// windows. The noise model is the file's `imu0/sensor.yaml`; each copy's
+/// draws are seeded by the recording's IMU hash and the copy's number, so
+/// every command that augments a flight sees the same copies.
 pub(crate) fn augmented_training(
     logged: &LoggedRecording,
+    id: &RecordingId,
+    rate_hz: u32,
     path: &Path,
     options: &DatasetOptions,
     plan: SplitPlan,
@@ -73,16 +74,16 @@ pub(crate) fn augmented_training(
     }
     let noise =
         super::fuse::imu_noise(path, None).context("--augment draws its noise from the IMU's noise model")?;
-    let rate_hz = crate::dataset::recorded_rate_hz(&logged.imu)
-        .with_context(|| format!("{}: fewer than two IMU samples", path.display()))?;
-    let hash = RecordingId::of("", &logged.imu).imu_hash;
     // The hash is 16 hex digits by construction.
-    let base = u64::from_str_radix(&hash, 16).unwrap_or_default();
+    let base = u64::from_str_radix(&id.imu_hash, 16).unwrap_or_default();
     let windows = (1..=copies)
         .map(|copy| {
             let imu = noisy_copy(&logged.imu, &noise, rate_hz, base ^ u64::from(copy));
-            let copied = LoggedRecording { imu, ..logged.clone() };
-            Ok(windows_of(&copied, path, options, plan)?.train)
+            let split =
+                dataset::build_split(&imu, &logged.ground_truth, options, plan).with_context(|| {
+                    format!("building the windows of noisy copy {copy} of {}", path.display())
+                })?;
+            Ok(split.train)
         })
         .collect::<Result<Vec<_>>>()?;
     Ok(Some(SplitWindows::concatenate(&windows.iter().collect::<Vec<_>>())?))

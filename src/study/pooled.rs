@@ -39,12 +39,13 @@ pub(crate) fn file_parts(
         None => *rate = Some((path.to_path_buf(), recorded)),
     }
     let data = windows_of(&logged, path, options, plan)?;
-    let augmented = super::augment::augmented_training(&logged, path, options, plan, augment)?;
     let name = logged
         .sequence
         .clone()
         .unwrap_or_else(|| path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default());
-    Ok(((data.aligned, data.train, data.val), augmented, RecordingId::of(&name, &logged.imu)))
+    let id = RecordingId::of(&name, &logged.imu);
+    let augmented = super::augment::augmented_training(&logged, &id, recorded, path, options, plan, augment)?;
+    Ok(((data.aligned, data.train, data.val), augmented, id))
 }
 
 /// One file's aligned series with its training and validation windows.
