@@ -402,8 +402,9 @@ fn nearest_existing_ancestor(path: &Path) -> Result<PathBuf> {
 }
 
 /// Removes the temporary files that runs killed while writing `destination`
-/// left beside it (`.<name>.kanodo-XXXXXX.partial`); called with the lock
-/// held, so their writers are gone. Says on stderr how much it removed.
+/// left beside it (`.<name>.kanodo-`, a random suffix, then `.partial`);
+/// called with the lock held, so their writers are gone. Says on stderr how
+/// much it removed.
 fn remove_leftover_temporaries(destination: &Path) {
     let (Some(name), Ok(dir)) = (destination.file_name(), folder_of(destination)) else { return };
     let prefix = format!(".{}.kanodo-", name.to_string_lossy());
