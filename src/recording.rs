@@ -4,7 +4,7 @@
 //! reads them back, `dataset` turns them into windows. Timestamps stay
 //! integer nanoseconds end to end (never f32, never seconds as f64 in storage).
 
-use anyhow::{ensure, Result};
+use anyhow::{bail, ensure, Context, Result};
 use nalgebra::{Quaternion, UnitQuaternion};
 use std::fs::File;
 use std::sync::Arc;
@@ -149,37 +149,6 @@ pub enum LensDistortion {
     Equidistant([f64; 4]),
 }
 
-/// The IMU's white-noise densities from `imu0/sensor.yaml`, continuous
-/// time, with the rate that turns them into per-sample noise.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ImuNoise {
-    /// sigma_c of the gyroscope [rad/s/sqrt(Hz)].
-    pub gyroscope_noise_density: f64,
-    /// sigma_c of the accelerometer [m/s^2/sqrt(Hz)].
-    pub accelerometer_noise_density: f64,
-    /// Sample rate in Hz; dt = 1 / rate.
-    pub rate_hz: f64,
-}
-
-impl ImuNoise {
-    /// Variance of one gyroscope sample [(rad/s)^2]: sigma_d^2 with the
-    /// discrete-time sigma_d = sigma_c / sqrt(dt) of Kalibr's noise model.
-    pub fn gyroscope_variance(&self) -> f64 {
-        self.discrete_variance(self.gyroscope_noise_density)
-    }
-
-    /// Variance of one accelerometer sample [(m/s^2)^2], as above.
-    pub fn accelerometer_variance(&self) -> f64 {
-        self.discrete_variance(self.accelerometer_noise_density)
-    }
-
-    fn discrete_variance(&self, density: f64) -> f64 {
-        let dt = 1.0 / self.rate_hz;
-        let sigma_d = density / dt.sqrt();
-        sigma_d * sigma_d
-    }
-}
-
 /// The IMU's noise model: Kalibr's continuous-time white-noise densities
 /// and bias random walks (`imu0/sensor.yaml`).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -194,7 +163,37 @@ pub struct ImuNoiseModel {
     pub accel_random_walk: f64,
 }
 
+/// The `sensor.yaml` fields of the noise model, in `--imu-noise`'s order.
+pub const IMU_NOISE_FIELDS: [&str; 4] = [
+    "gyroscope_noise_density",
+    "accelerometer_noise_density",
+    "gyroscope_random_walk",
+    "accelerometer_random_walk",
+];
+
 impl ImuNoiseModel {
+    /// The noise model in an IMU's `sensor.yaml` fields, as ingest flattens
+    /// them and convert stores them (the `sensor/imu0` metadata record): the
+    /// one reader of both. `None` when none of [`IMU_NOISE_FIELDS`] is there;
+    /// an error naming `origin` and the field when only some are, or one is
+    /// not a number above zero.
+    pub fn from_sensor_fields<'a>(
+        field: impl Fn(&str) -> Option<&'a str>,
+        origin: &str,
+    ) -> Result<Option<Self>> {
+        if IMU_NOISE_FIELDS.iter().all(|name| field(name).is_none()) {
+            return Ok(None);
+        }
+        let [gyro, accel, gyro_walk, accel_walk] = IMU_NOISE_FIELDS;
+        let value = |name: &str| positive_sensor_field(field(name), name, origin);
+        Ok(Some(ImuNoiseModel {
+            gyro_noise_density: value(gyro)?,
+            accel_noise_density: value(accel)?,
+            gyro_random_walk: value(gyro_walk)?,
+            accel_random_walk: value(accel_walk)?,
+        }))
+    }
+
     /// Refuses a density that is not a finite number above zero.
     pub fn checked(self) -> Result<Self> {
         for (name, value) in [
@@ -209,6 +208,43 @@ impl ImuNoiseModel {
             );
         }
         Ok(self)
+    }
+}
+
+/// A sensor file's field `name` as a number above zero; `origin` names the
+/// file (or metadata record) in errors.
+pub fn positive_sensor_field(text: Option<&str>, name: &str, origin: &str) -> Result<f64> {
+    let text = text.with_context(|| format!("{origin}: field `{name}` is missing"))?;
+    match text.trim().parse::<f64>() {
+        Ok(number) if number.is_finite() && number > 0.0 => Ok(number),
+        _ => bail!("{origin}: field `{name}` is `{}`, not a positive number", text.escape_debug()),
+    }
+}
+
+/// The IMU's noise model with the sample rate (`sensor.yaml`'s `rate_hz`)
+/// that turns its densities into per-sample variances.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SampledImuNoise {
+    pub noise: ImuNoiseModel,
+    pub rate_hz: f64,
+}
+
+impl SampledImuNoise {
+    /// Variance of one gyroscope sample [(rad/s)²]: σ_d² with Kalibr's
+    /// discrete-time σ_d = σ_c / √dt.
+    pub fn gyro_variance(&self) -> f64 {
+        self.discrete_variance(self.noise.gyro_noise_density)
+    }
+
+    /// Variance of one accelerometer sample [(m/s²)²], as above.
+    pub fn accel_variance(&self) -> f64 {
+        self.discrete_variance(self.noise.accel_noise_density)
+    }
+
+    fn discrete_variance(&self, density: f64) -> f64 {
+        let dt = 1.0 / self.rate_hz;
+        let sigma_d = density / dt.sqrt();
+        sigma_d * sigma_d
     }
 }
 

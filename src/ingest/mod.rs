@@ -29,8 +29,8 @@ pub use selection::{Selection, Stream, StreamChoice, TimeBound};
 pub use source::{Frame, Source};
 
 use crate::recording::{
-    CameraStream, FrameLocation, FrameRef, GroundTruthSample, ImuNoise, ImuSample, PinholeCamera, PoseSample,
-    PositionSample, SensorConfig,
+    CameraStream, FrameLocation, FrameRef, GroundTruthSample, ImuSample, PinholeCamera, PoseSample,
+    PositionSample, SampledImuNoise, SensorConfig,
 };
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
@@ -89,8 +89,8 @@ pub struct Recording {
     pub sensors: Vec<SensorConfig>,
     /// The pinhole model of each camera whose sensor.yaml has intrinsics.
     pub camera_models: Vec<PinholeCamera>,
-    /// The noise densities from `imu0/sensor.yaml`, when it has them.
-    pub imu_noise: Option<ImuNoise>,
+    /// The noise model and rate from `imu0/sensor.yaml`, when it has them.
+    pub imu_noise: Option<SampledImuNoise>,
     /// Optional streams this recording lacks (folder names), in [`Stream::ALL`] order.
     pub missing_streams: Vec<String>,
     /// One entry per stream read, in the order they were read.
@@ -296,7 +296,7 @@ impl ReadStreams {
 struct Calibration {
     sensors: Vec<SensorConfig>,
     camera_models: Vec<PinholeCamera>,
-    imu_noise: Option<ImuNoise>,
+    imu_noise: Option<SampledImuNoise>,
 }
 
 fn read_calibration(source: &mut Source) -> Result<Calibration> {

@@ -2,7 +2,9 @@
 //! the extrinsics `T_BS` pulled out for the frame tree, and a camera's
 //! pinhole model and the IMU's noise densities for the calibration messages.
 
-use crate::recording::{ImuNoise, LensDistortion, PinholeCamera, SensorConfig};
+use crate::recording::{
+    positive_sensor_field, ImuNoiseModel, LensDistortion, PinholeCamera, SampledImuNoise, SensorConfig,
+};
 use anyhow::{bail, Result};
 use serde_yaml::Value;
 
@@ -61,16 +63,6 @@ fn numbers<const N: usize>(mapping: &serde_yaml::Mapping, key: &str, label: &str
     Ok(out)
 }
 
-fn positive_number(mapping: &serde_yaml::Mapping, key: &str, label: &str) -> Result<f64> {
-    match mapping.get(key) {
-        Some(value) => match value.as_f64() {
-            Some(number) if number.is_finite() && number > 0.0 => Ok(number),
-            _ => bail!("{label}: field `{key}` is `{}`, not a positive number", shown(value)),
-        },
-        None => bail!("{label}: field `{key}` is missing"),
-    }
-}
-
 impl ParsedSensor {
     /// A camera's pinhole model, when its file has `intrinsics`: `resolution`,
     /// `intrinsics` (fu, fv, cu, cv), `distortion_model` and
@@ -113,19 +105,19 @@ impl ParsedSensor {
         }))
     }
 
-    /// The IMU's noise densities, when its file has `gyroscope_noise_density`
-    /// or `accelerometer_noise_density` (then both and `rate_hz` are required).
-    pub(crate) fn imu_noise(&self) -> Result<Option<ImuNoise>> {
-        let (mapping, label) = (&self.mapping, self.label.as_str());
-        let (gyro, accel) = ("gyroscope_noise_density", "accelerometer_noise_density");
-        if !mapping.contains_key(gyro) && !mapping.contains_key(accel) {
+    /// The IMU's noise model and rate, when its file names any of
+    /// [`crate::recording::IMU_NOISE_FIELDS`] (then all four and `rate_hz` are required): read
+    /// from the flattened fields, the strings the file's metadata keeps.
+    pub(crate) fn imu_noise(&self) -> Result<Option<SampledImuNoise>> {
+        let label = self.label.as_str();
+        let field = |name: &str| {
+            self.config.fields.iter().find(|(key, _)| key == name).map(|(_, value)| value.as_str())
+        };
+        let Some(noise) = ImuNoiseModel::from_sensor_fields(field, label)? else {
             return Ok(None);
-        }
-        Ok(Some(ImuNoise {
-            gyroscope_noise_density: positive_number(mapping, gyro, label)?,
-            accelerometer_noise_density: positive_number(mapping, accel, label)?,
-            rate_hz: positive_number(mapping, "rate_hz", label)?,
-        }))
+        };
+        let rate_hz = positive_sensor_field(field("rate_hz"), "rate_hz", label)?;
+        Ok(Some(SampledImuNoise { noise, rate_hz }))
     }
 }
 
@@ -264,17 +256,32 @@ mod tests {
         }
     }
 
+    const IMU: &str = "sensor_type: imu\nrate_hz: 200\ngyroscope_noise_density: 1.6968e-04\n\
+        accelerometer_noise_density: 2.0000e-3\ngyroscope_random_walk: 1.9393e-05\naccelerometer_random_walk: 3.0e-3\n";
+
     #[test]
-    fn imu_noise_densities_need_the_rate() {
-        let text = "sensor_type: imu\nrate_hz: 200\ngyroscope_noise_density: 1.6968e-04\naccelerometer_noise_density: 2.0000e-3\n";
-        let parsed = parse_sensor_config("imu0", "imu0/sensor.yaml", text.to_string()).unwrap();
-        let noise = parsed.imu_noise().unwrap().unwrap();
-        assert_eq!(noise.gyroscope_noise_density, 1.6968e-4);
-        assert_eq!(noise.rate_hz, 200.0);
+    fn imu_noise_needs_all_four_values_and_the_rate() {
+        let parsed = parse_sensor_config("imu0", "imu0/sensor.yaml", IMU.to_string()).unwrap();
+        let sampled = parsed.imu_noise().unwrap().unwrap();
+        assert_eq!(sampled.noise.gyro_noise_density, 1.6968e-4);
+        assert_eq!(sampled.noise.accel_random_walk, 3.0e-3);
+        assert_eq!(sampled.rate_hz, 200.0);
+        // σ_d² = σ_c² · rate: 2e-3² · 200.
+        assert!((sampled.accel_variance() - 8e-4).abs() < 1e-15, "{}", sampled.accel_variance());
+        for (removed, field) in
+            [("rate_hz: 200\n", "rate_hz"), ("gyroscope_random_walk: 1.9393e-05\n", "gyroscope_random_walk")]
+        {
+            let parsed = parse_sensor_config("imu0", "imu0/sensor.yaml", IMU.replace(removed, "")).unwrap();
+            let err = parsed.imu_noise().unwrap_err().to_string();
+            assert_eq!(err, format!("imu0/sensor.yaml: field `{field}` is missing"));
+        }
         let parsed =
-            parse_sensor_config("imu0", "imu0/sensor.yaml", text.replace("rate_hz: 200\n", "")).unwrap();
+            parse_sensor_config("imu0", "imu0/sensor.yaml", IMU.replace("3.0e-3", "-3.0e-3")).unwrap();
         let err = parsed.imu_noise().unwrap_err().to_string();
-        assert_eq!(err, "imu0/sensor.yaml: field `rate_hz` is missing");
+        assert_eq!(
+            err,
+            "imu0/sensor.yaml: field `accelerometer_random_walk` is `-0.003`, not a positive number"
+        );
         assert_eq!(parse_sensor_config("cam0", "x", CAMERA.into()).unwrap().imu_noise().unwrap(), None);
     }
 
@@ -282,8 +289,8 @@ mod tests {
     fn a_value_spanning_lines_gives_a_one_line_error() {
         // Found by tests/properties.rs.
         // A double-quoted YAML scalar may hold a line break (`\n` escape).
-        let text = "rate_hz: 200\ngyroscope_noise_density: \"1.6968e-04\\n2.0e-3\"\naccelerometer_noise_density: 2.0e-3\n";
-        let parsed = parse_sensor_config("imu0", "imu0/sensor.yaml", text.to_string()).unwrap();
+        let text = IMU.replace("1.6968e-04", "\"1.6968e-04\\n2.0e-3\"");
+        let parsed = parse_sensor_config("imu0", "imu0/sensor.yaml", text).unwrap();
         let err = parsed.imu_noise().unwrap_err().to_string();
         assert!(!err.contains('\n'), "{err}");
         assert!(err.contains("field `gyroscope_noise_density`"), "{err}");

@@ -11,7 +11,7 @@ use super::{
 };
 use crate::recording::FileSpan;
 use crate::recording::{
-    GroundTruthSample, ImuNoise, ImuSample, LensDistortion, PinholeCamera, PoseSample, PositionSample,
+    GroundTruthSample, ImuSample, LensDistortion, PinholeCamera, PoseSample, PositionSample, SampledImuNoise,
     SensorConfig,
 };
 use anyhow::{bail, Context, Result};
@@ -71,9 +71,9 @@ impl LogWriter {
     /// Gives every later `/imu0` message the per-sample noise of `noise` as
     /// diagonal angular-velocity and linear-acceleration covariances (zero,
     /// ROS's "unknown", until then).
-    pub fn set_imu_noise(&mut self, noise: &ImuNoise) {
-        self.imu_message.angular_velocity_covariance = diagonal(noise.gyroscope_variance());
-        self.imu_message.linear_acceleration_covariance = diagonal(noise.accelerometer_variance());
+    pub fn set_imu_noise(&mut self, noise: &SampledImuNoise) {
+        self.imu_message.angular_velocity_covariance = diagonal(noise.gyro_variance());
+        self.imu_message.linear_acceleration_covariance = diagonal(noise.accel_variance());
     }
 
     /// `/imu0` as `sensor_msgs/msg/Imu`, frame `imu0`, stamp = log time.

@@ -15,6 +15,7 @@ use crate::fusion::{
     KnownStart, VelocityMeasurement, VelocityNoise,
 };
 use crate::log;
+use crate::recording::IMU_NOISE_FIELDS;
 use crate::results::{FilterChannels, FilterSummary, Fused, FusedSeedRun, FusedSummary, ModelKind};
 use crate::train::TrainedModel;
 use anyhow::{bail, ensure, Context, Result};
@@ -127,14 +128,6 @@ impl Trust {
     }
 }
 
-/// The `sensor.yaml` fields of the noise model, in `--imu-noise`'s order.
-const NOISE_FIELDS: [&str; 4] = [
-    "gyroscope_noise_density",
-    "accelerometer_noise_density",
-    "gyroscope_random_walk",
-    "accelerometer_random_walk",
-];
-
 /// Parses `--imu-noise G,A,GW,AW` (the four `sensor.yaml` values).
 pub fn parse_imu_noise(text: &str) -> Result<ImuNoiseModel> {
     let values: Vec<f64> = text
@@ -142,7 +135,7 @@ pub fn parse_imu_noise(text: &str) -> Result<ImuNoiseModel> {
         .map(|v| v.trim().parse::<f64>().with_context(|| format!("--imu-noise: {v:?} is not a number")))
         .collect::<Result<_>>()?;
     let [gyro, accel, gyro_walk, accel_walk] = values[..] else {
-        bail!("--imu-noise takes four numbers, {}; got {}", NOISE_FIELDS.join(","), values.len());
+        bail!("--imu-noise takes four numbers, {}; got {}", IMU_NOISE_FIELDS.join(","), values.len());
     };
     ImuNoiseModel {
         gyro_noise_density: gyro,
@@ -161,27 +154,16 @@ pub fn imu_noise(path: &Path, given: Option<ImuNoiseModel>) -> Result<ImuNoiseMo
     }
     let record = format!("{}imu0", log::SENSOR_METADATA_PREFIX);
     let fields = log::read_metadata(path, &record)?.unwrap_or_default();
-    let value = |field: &str| -> Result<f64> {
-        let text = fields.get(field).with_context(|| {
-            format!(
-                "{} has no imu0/sensor.yaml noise value `{field}` (metadata record {record}); give the four values \
-                 with --imu-noise {}",
-                path.display(),
-                NOISE_FIELDS.join(",")
-            )
-        })?;
-        text.trim().parse::<f64>().with_context(|| {
-            format!("{}: {record} field `{field}` is {text:?}, not a number", path.display())
-        })
-    };
-    ImuNoiseModel {
-        gyro_noise_density: value(NOISE_FIELDS[0])?,
-        accel_noise_density: value(NOISE_FIELDS[1])?,
-        gyro_random_walk: value(NOISE_FIELDS[2])?,
-        accel_random_walk: value(NOISE_FIELDS[3])?,
-    }
-    .checked()
-    .with_context(|| format!("{}: {record}", path.display()))
+    let origin = format!("{}: metadata record {record}", path.display());
+    let noise = ImuNoiseModel::from_sensor_fields(|name| fields.get(name).map(String::as_str), &origin)?;
+    let noise = noise.with_context(|| {
+        format!(
+            "{} has no imu0/sensor.yaml noise values (metadata record {record}); give the four with --imu-noise {}",
+            path.display(),
+            IMU_NOISE_FIELDS.join(",")
+        )
+    })?;
+    noise.checked().with_context(|| origin.clone())
 }
 
 /// Refuses what `--fuse` cannot do, before anything is trained or read.

@@ -351,7 +351,7 @@ fn write_sensor_yamls(mav0: &Path, width: u32, height: u32) {
         (
             "imu0",
             format!(
-                "sensor_type: imu\ncomment: synthetic IMU\n{}rate_hz: 200\ngyroscope_noise_density: 1.6968e-04\naccelerometer_noise_density: 2.0000e-3\n",
+                "sensor_type: imu\ncomment: synthetic IMU\n{}rate_hz: 200\ngyroscope_noise_density: 1.6968e-04\naccelerometer_noise_density: 2.0000e-3\ngyroscope_random_walk: 1.9393e-05\naccelerometer_random_walk: 3.0000e-3\n",
                 t_bs([0.0; 3])
             ),
         ),
