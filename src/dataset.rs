@@ -20,28 +20,36 @@ pub const CHANNELS: usize = 6;
 const ACCEL_CHANNEL: usize = 3;
 
 /// How IMU samples are matched to ground truth.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "lowercase")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Alignment {
-    /// Ground truth matched within half its period; unmatched IMU samples dropped.
     #[default]
     Sound,
-    /// The study's unbounded nearest match (reproduces its window counts).
-    ///
     /// Nearest ground-truth row however far away, as the study does; this is
     /// what gives its 29,120 samples on V1_01_easy.
     Paper,
 }
 
 impl Alignment {
-    /// The name used on the command line (`--protocol`) and in summaries.
+    pub const ALL: [Alignment; 2] = [Alignment::Sound, Alignment::Paper];
+
+    /// The name used on the command line (`--alignment`), in summaries and model files.
     pub fn name(&self) -> &'static str {
         match self {
             Alignment::Sound => "sound",
             Alignment::Paper => "paper",
         }
     }
+
+    /// What `--help` says of it.
+    pub fn description(&self) -> &'static str {
+        match self {
+            Alignment::Sound => "Ground truth matched within half its period; unmatched IMU samples dropped",
+            Alignment::Paper => "The study's unbounded nearest match (reproduces its window counts)",
+        }
+    }
 }
+
+crate::named::spelled_by_name!(Alignment, "alignment", described);
 
 /// Windowing settings; these travel into the model file so a model is always
 /// applied to windows built the way it was trained on.
@@ -91,24 +99,16 @@ pub(crate) fn is_default_history_ms(ms: &u32) -> bool {
 /// which tells them nothing about attitude, so they cannot know which way
 /// gravity or the world's axes point; the other sets add what the
 /// ground-truth orientation knows, as learned inertial odometry usually does.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "kebab-case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum FeatureSet {
-    /// The raw IMU window: 6 channels per sample in the IMU frame (the study).
     #[default]
     Raw,
-    /// The raw window plus the up direction in the IMU frame at the window start.
-    ///
     /// AirIO's attitude encoding: 6W + 3 features.
     Attitude,
-    /// Each sample rotated into the gravity-aligned world frame.
-    ///
     /// Each sample's gyro and accel rotated by its ground-truth orientation
     /// (RoNIN's heading-agnostic frame, with the world's yaw kept because the
     /// targets are world-frame dp).
     GravityAligned,
-    /// The raw window, block means of the body-frame IMU over --history, and up in the body frame.
-    ///
     /// The raw window, then `HISTORY_BLOCKS` block means of the body-frame
     /// IMU over the `history_ms` ending at the window's last sample (oldest
     /// first), then "up" in the IMU frame at the last sample from the
@@ -117,6 +117,9 @@ pub enum FeatureSet {
 }
 
 impl FeatureSet {
+    pub const ALL: [FeatureSet; 4] =
+        [FeatureSet::Raw, FeatureSet::Attitude, FeatureSet::GravityAligned, FeatureSet::BodyHistory];
+
     pub fn is_raw(&self) -> bool {
         *self == FeatureSet::Raw
     }
@@ -160,7 +163,23 @@ impl FeatureSet {
             FeatureSet::BodyHistory => "body-history",
         }
     }
+
+    /// What `--help` says of it.
+    pub fn description(&self) -> &'static str {
+        match self {
+            FeatureSet::Raw => "The raw IMU window: 6 channels per sample in the IMU frame (the study)",
+            FeatureSet::Attitude => {
+                "The raw window plus the up direction in the IMU frame at the window start"
+            }
+            FeatureSet::GravityAligned => "Each sample rotated into the gravity-aligned world frame",
+            FeatureSet::BodyHistory => {
+                "The raw window, block means of the body-frame IMU over --history, and up in the body frame"
+            }
+        }
+    }
 }
+
+crate::named::spelled_by_name!(FeatureSet, "feature set", described);
 
 /// One run of columns in a window's feature row.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -239,14 +258,10 @@ impl FeatureLayout {
 }
 
 /// What a model predicts for a window.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "kebab-case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Target {
-    /// World-frame displacement over the window, p(s+W-1) - p(s) (the study).
     #[default]
     WorldDp,
-    /// Body-frame velocity at the window's last sample, rotated and integrated into dp.
-    ///
     /// Velocity in the IMU frame at the window's last sample e (AirIO's
     /// target): R(e)^T (p(e) - p(e-1)) / (t(e) - t(e-1)), R the ground-truth
     /// attitude (IMU to world; EuRoC's body frame is the IMU frame, T_BS =
@@ -258,6 +273,8 @@ pub enum Target {
 }
 
 impl Target {
+    pub const ALL: [Target; 2] = [Target::WorldDp, Target::BodyVelocity];
+
     pub fn is_world_dp(&self) -> bool {
         *self == Target::WorldDp
     }
@@ -268,11 +285,19 @@ impl Target {
             Target::BodyVelocity => "body-velocity",
         }
     }
+
+    /// What `--help` says of it.
+    pub fn description(&self) -> &'static str {
+        match self {
+            Target::WorldDp => "World-frame displacement over the window, p(s+W-1) - p(s) (the study)",
+            Target::BodyVelocity => {
+                "Body-frame velocity at the window's last sample, rotated and integrated into dp"
+            }
+        }
+    }
 }
 
-crate::named::displayed_by_name!(Alignment);
-crate::named::displayed_by_name!(FeatureSet);
-crate::named::displayed_by_name!(Target);
+crate::named::spelled_by_name!(Target, "target", described);
 
 /// Which windows of a recording go where.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

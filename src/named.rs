@@ -4,10 +4,21 @@
 
 /// Implements `Display`, `FromStr` (whose error lists the known names),
 /// serde (as the name) and clap's values for `$type`, from its `ALL` and
-/// `name()`; `$what`
-/// says what the names name in errors ("model", "baseline").
+/// `name()`; `$what` says what the names name in errors ("model",
+/// "baseline"). With `described`, `--help` shows each value's
+/// `description()`; `formerly [old => value]` reads names that files written
+/// before a value was renamed still hold (they are never written).
 macro_rules! spelled_by_name {
     ($type:ty, $what:literal) => {
+        $crate::named::spelled_by_name!(@impl $type, $what, |_: &$type| None::<&'static str>, []);
+    };
+    ($type:ty, $what:literal, described) => {
+        $crate::named::spelled_by_name!(@impl $type, $what, |v: &$type| Some(v.description()), []);
+    };
+    ($type:ty, $what:literal, described, formerly [$($old:literal => $value:expr),+]) => {
+        $crate::named::spelled_by_name!(@impl $type, $what, |v: &$type| Some(v.description()), [$($old => $value),+]);
+    };
+    (@impl $type:ty, $what:literal, $help:expr, [$($old:literal => $value:expr),*]) => {
         impl std::fmt::Display for $type {
             fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
                 f.write_str(self.name())
@@ -18,10 +29,14 @@ macro_rules! spelled_by_name {
             type Err = anyhow::Error;
 
             fn from_str(name: &str) -> anyhow::Result<Self> {
-                <$type>::ALL.into_iter().find(|v| v.name() == name).ok_or_else(|| {
-                    let known: Vec<&str> = <$type>::ALL.iter().map(|v| v.name()).collect();
-                    anyhow::anyhow!("unknown {} {name:?} (known: {})", $what, known.join(", "))
-                })
+                if let Some(value) = <$type>::ALL.into_iter().find(|v| v.name() == name) {
+                    return Ok(value);
+                }
+                $(if name == $old {
+                    return Ok($value);
+                })*
+                let known: Vec<&str> = <$type>::ALL.iter().map(|v| v.name()).collect();
+                anyhow::bail!("unknown {} {name:?} (known: {})", $what, known.join(", "))
             }
         }
 
@@ -44,28 +59,17 @@ macro_rules! spelled_by_name {
             }
 
             fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
-                Some(clap::builder::PossibleValue::new(self.name()))
+                let value = clap::builder::PossibleValue::new(self.name());
+                Some(match ($help)(self) {
+                    Some(help) => value.help(help),
+                    None => value,
+                })
             }
         }
     };
 }
 
 pub(crate) use spelled_by_name;
-
-/// `Display` for a command-line enum from its `name()`, which a test checks
-/// against clap's name for every value (serde keeps its own derive, for the
-/// files already written).
-macro_rules! displayed_by_name {
-    ($type:ty) => {
-        impl std::fmt::Display for $type {
-            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-                f.write_str(self.name())
-            }
-        }
-    };
-}
-
-pub(crate) use displayed_by_name;
 
 #[cfg(test)]
 mod tests {
@@ -97,6 +101,29 @@ mod tests {
         round_trips(&crate::fusion::Fused::ALL, |f| f.name());
         round_trips(&crate::fusion::FilterInit::ALL, |i| i.name());
         round_trips(&crate::fusion::GyroBiasStart::ALL, |g| g.name());
+        round_trips(&crate::dataset::Alignment::ALL, |a| a.name());
+        round_trips(&crate::dataset::FeatureSet::ALL, |f| f.name());
+        round_trips(&crate::dataset::Target::ALL, |t| t.name());
+        round_trips(&crate::train::Design::ALL, |d| d.name());
+    }
+
+    #[test]
+    fn a_former_name_is_read_and_never_written() {
+        use crate::train::Design;
+        assert_eq!(serde_json::from_str::<Design>("\"linear_residual\"").unwrap(), Design::LinearResidual);
+        assert_eq!(serde_json::to_string(&Design::LinearResidual).unwrap(), "\"linear-residual\"");
+    }
+
+    #[test]
+    fn described_values_carry_their_help() {
+        use clap::ValueEnum;
+        let help =
+            |v: crate::dataset::FeatureSet| v.to_possible_value().unwrap().get_help().map(|h| h.to_string());
+        assert_eq!(
+            help(crate::dataset::FeatureSet::Raw).as_deref(),
+            Some(crate::dataset::FeatureSet::Raw.description())
+        );
+        assert_eq!(ModelKind::Kan.to_possible_value().unwrap().get_help(), None);
     }
 
     /// A command-line enum prints as clap parses it.

@@ -183,7 +183,7 @@ fn a_linear_residual_model_file_records_its_design_and_is_applied_zero_shot() {
     args.extend(["--max-epochs", "1", "--batch-size", "256", "--quiet"]);
     ok(&args);
     let file = json(&model);
-    assert_eq!(file["training"]["design"], "linear_residual");
+    assert_eq!(file["training"]["design"], "linear-residual");
     assert!(file["baselines"]["linear"].is_object());
     // The same weights read as a direct network: evaluate must tell them apart.
     let mut direct = file.clone();

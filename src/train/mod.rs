@@ -90,14 +90,10 @@ pub fn network_columns<T: Clone>(x: Array2<T>, columns: Option<&[usize]>) -> Arr
 pub const VARIANCE_NLL_WEIGHT: f64 = 0.1;
 
 /// How the network's output becomes the prediction.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub enum Design {
-    /// The network predicts the (standardized) target itself: the study.
     #[default]
     Direct,
-    /// The network predicts the residual of the ridge baseline stored in the model file.
-    ///
     /// target = ridge(x) + net(x), standardized: the net starts
     /// from the linear fit and only has to learn what is nonlinear, the
     /// usual residual-on-a-physical-or-linear-prior design (e.g. TLIO/AirIMU
@@ -106,20 +102,33 @@ pub enum Design {
 }
 
 impl Design {
+    pub const ALL: [Design; 2] = [Design::Direct, Design::LinearResidual];
+
     pub fn is_direct(&self) -> bool {
         *self == Design::Direct
     }
 
-    /// The name on the command line (model files keep serde's snake case).
+    /// The name on the command line and in model files.
     pub fn name(&self) -> &'static str {
         match self {
             Design::Direct => "direct",
             Design::LinearResidual => "linear-residual",
         }
     }
+
+    /// What `--help` says of it.
+    pub fn description(&self) -> &'static str {
+        match self {
+            Design::Direct => "The network predicts the (standardized) target itself: the study",
+            Design::LinearResidual => {
+                "The network predicts the residual of the ridge baseline stored in the model file"
+            }
+        }
+    }
 }
 
-crate::named::displayed_by_name!(Design);
+// Older model files say `linear_residual`; they still load.
+crate::named::spelled_by_name!(Design, "design", described, formerly ["linear_residual" => Design::LinearResidual]);
 
 /// The study's batch size (it does not give one): a common choice for ~19k
 /// windows that keeps ~290 updates per epoch.

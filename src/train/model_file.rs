@@ -229,7 +229,7 @@ impl TrainedModel {
         );
         ensure!(
             file.training.design.is_direct() || file.baselines.is_some(),
-            "{origin}: a linear_residual model file must store its linear baseline (baselines.linear)"
+            "{origin}: a linear-residual model file must store its linear baseline (baselines.linear)"
         );
         if let Some(b) = &file.baselines {
             ensure!(
@@ -489,7 +489,7 @@ mod tests {
         }
         let json = t.to_json().unwrap();
         let value: serde_json::Value = serde_json::from_str(&json).unwrap();
-        assert_eq!(value["training"]["design"], "linear_residual");
+        assert_eq!(value["training"]["design"], "linear-residual");
         crate::schema_check::validate(&value, "model.schema.json").unwrap();
         let mut back = TrainedModel::from_json(&json, "m.json").unwrap();
         assert_eq!(back.predict_dp(&data.test).unwrap(), residual);
