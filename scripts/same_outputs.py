@@ -10,8 +10,9 @@ ablation, a report, and a fused evaluation (train a body-velocity KAN, then
 bundled V1_01_easy. Every file they write and everything they print is then
 compared:
 
-- JSON (files and MCAP attachments): equal after every field whose name
-  holds "seconds" is set to null (training and evaluation times);
+- JSON (files, MCAP messages, attachments and metadata): the same keys in
+  the same order and the same values, after every field whose name holds
+  "seconds" is set to null (training and evaluation times);
 - MCAP files: every message (topic, log and publish time, bytes), every
   attachment and every metadata record;
 - everything else (figures, report.md, TUM and CSV files, printed tables):
@@ -57,18 +58,16 @@ def run(binary, folder):
     return printed
 
 
-def without_timings(value):
-    if isinstance(value, dict):
-        return {k: (None if "seconds" in k else without_timings(v)) for k, v in value.items()}
-    if isinstance(value, list):
-        return [without_timings(v) for v in value]
-    return value
+def object_without_timings(pairs):
+    """A JSON object as its (key, value) pairs in order, timings nulled: key
+    order counts, as it does in the bytes."""
+    return ("object", [(k, None if "seconds" in k else v) for k, v in pairs])
 
 
 def json_masked(data):
     """JSON without its timings where `data` is JSON, else `data` itself."""
     try:
-        return without_timings(json.loads(data))
+        return json.loads(data, object_pairs_hook=object_without_timings)
     except (ValueError, UnicodeDecodeError):
         return data
 
@@ -122,7 +121,7 @@ def mcap_contents(path):
             for _, channel, message in reader.iter_messages(log_time_order=False)
         ]
         attachments = {a.name: masked(a.data) for a in reader.iter_attachments()}
-        metadata = {m.name: {k: json_masked(v) for k, v in m.metadata.items()} for m in reader.iter_metadata()}
+        metadata = {m.name: [(k, json_masked(v)) for k, v in m.metadata.items()] for m in reader.iter_metadata()}
     return messages, attachments, metadata
 
 

@@ -210,8 +210,8 @@ fn export_tum(input: &Path, summary: &Summary, predictors: &[Predictor], dir: &P
         "# kanodo export of {} ({}): chained trajectory over the test split, W = {} at {} Hz",
         input.display(),
         summary.sequence,
-        summary.window,
-        summary.rate_hz
+        summary.windowing.window,
+        summary.windowing.rate_hz
     );
     let columns = "# timestamp tx ty tz qx qy qz qw";
 

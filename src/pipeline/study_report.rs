@@ -90,9 +90,9 @@ pub fn report(opts: &ReportOptions) -> Result<ReportOutput> {
         md,
         "From `{}`: alignment {}, W = {} at {} Hz, windows train {} / val {} / test {}.\n",
         input.display(),
-        summary.alignment,
-        summary.window,
-        summary.rate_hz,
+        summary.windowing.alignment,
+        summary.windowing.window,
+        summary.windowing.rate_hz,
         summary.splits.train_windows,
         summary.splits.val_windows,
         summary.splits.test_windows

@@ -21,7 +21,7 @@ impl CrossEval {
         let _ = writeln!(
             out,
             "trained on {} (alignment {}, W={} at {} Hz); the first block is its own test split, the rest zero-shot",
-            self.train.sequence, self.train.alignment, self.train.window, self.train.rate_hz
+            self.train.sequence, self.train.windowing.alignment, self.train.windowing.window, self.train.windowing.rate_hz
         );
         let _ = writeln!(
             out,

@@ -32,6 +32,7 @@ pub use reader::{evaluated_summary, stored_splines, stored_summary};
 pub use splines::{SplineInput, SplinePanel};
 pub use summary::{
     study_comparison, BaselineSummary, FilterSummary, FusedSeedRun, FusedSummary, MetricPick, ModelSummary,
-    ParamCounts, SeedRun, Splits, Spread, Summary, TrainingSummary, WindowSettings, SUMMARY_FORMAT,
+    ParamCounts, SeedRun, Splits, Spread, Summary, TrainingSummary, WindowSettings, Windowing,
+    SUMMARY_FORMAT,
 };
 pub use writer::{FilterChannels, ResultsWriter, Timeline};

@@ -4,7 +4,7 @@
 
 use super::columns::Column;
 use super::names::{Fused, ModelKind, Predictor};
-use crate::dataset::{Alignment, FeatureSet, Target};
+use crate::dataset::{Alignment, DatasetOptions, FeatureSet, Target};
 use crate::eval::{AttitudeMetrics, Baseline, Integration, ModeMetrics};
 use crate::fusion::{FilterInit, GyroBiasStart, GyroInput, HeldGyroBias, ImuNoiseModel, VelocityNoise};
 use crate::protocol::Protocol;
@@ -18,6 +18,26 @@ pub const SUMMARY_FORMAT: u32 = 1;
 pub struct Summary {
     pub format: u32,
     pub sequence: String,
+    /// The windows' settings, stored as fields of the summary itself.
+    #[serde(flatten)]
+    pub windowing: Windowing,
+    /// True when features or targets read the ground-truth attitude (as
+    /// AirIO's network-only figures do): these are not full odometry.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub ground_truth_attitude: bool,
+    pub splits: Splits,
+    pub models: Vec<ModelSummary>,
+    pub baselines: Vec<BaselineSummary>,
+    /// The error-state EKF's rows (`--fuse ekf`): the IMU fused with each
+    /// model's velocity, and with nothing (`imu_ekf`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub fused: Vec<FusedSummary>,
+}
+
+/// The dataset settings a summary records: those that shape its windows
+/// (the stride does not, for test windows never overlap).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Windowing {
     /// How IMU samples were matched to ground truth (`protocol` in
     /// summaries written before the field was named for what it holds).
     #[serde(alias = "protocol")]
@@ -33,30 +53,26 @@ pub struct Summary {
     /// The `body-history` horizon in ms, for that feature set only.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub history_ms: Option<u32>,
-    /// True when features or targets read the ground-truth attitude (as
-    /// AirIO's network-only figures do): these are not full odometry.
-    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
-    pub ground_truth_attitude: bool,
-    pub splits: Splits,
-    pub models: Vec<ModelSummary>,
-    pub baselines: Vec<BaselineSummary>,
-    /// The error-state EKF's rows (`--fuse ekf`): the IMU fused with each
-    /// model's velocity, and with nothing (`imu_ekf`).
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub fused: Vec<FusedSummary>,
+}
+
+impl Windowing {
+    pub fn of(options: &DatasetOptions) -> Windowing {
+        Windowing {
+            alignment: options.alignment,
+            window: options.window,
+            rate_hz: options.rate_hz,
+            features: options.features,
+            target: options.target,
+            history_ms: options.features.has_history().then_some(options.history_ms),
+        }
+    }
 }
 
 /// What a summary's windows were built with, known before the recording
 /// is read: results of other settings cannot stand in one table.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct WindowSettings {
-    pub alignment: Alignment,
-    pub window: usize,
-    pub rate_hz: u32,
-    pub features: FeatureSet,
-    pub target: Target,
-    /// The `body-history` horizon in ms, for that feature set only.
-    pub history_ms: Option<u32>,
+    pub windowing: Windowing,
     /// Every window a test window (`--split all`), none trained on.
     pub whole_file: bool,
 }
@@ -67,13 +83,14 @@ impl WindowSettings {
     pub fn differences(&self, earlier: &WindowSettings) -> Vec<String> {
         let split = |whole: bool| if whole { "all" } else { "test" };
         let history = |h: Option<u32>| h.map_or("-".to_string(), |ms| format!("{ms}ms"));
+        let (now, before) = (&self.windowing, &earlier.windowing);
         let pairs = [
-            ("--alignment", self.alignment.to_string(), earlier.alignment.to_string()),
-            ("--window", self.window.to_string(), earlier.window.to_string()),
-            ("--rate", self.rate_hz.to_string(), earlier.rate_hz.to_string()),
-            ("--features", self.features.to_string(), earlier.features.to_string()),
-            ("--target", self.target.to_string(), earlier.target.to_string()),
-            ("--history", history(self.history_ms), history(earlier.history_ms)),
+            ("--alignment", now.alignment.to_string(), before.alignment.to_string()),
+            ("--window", now.window.to_string(), before.window.to_string()),
+            ("--rate", now.rate_hz.to_string(), before.rate_hz.to_string()),
+            ("--features", now.features.to_string(), before.features.to_string()),
+            ("--target", now.target.to_string(), before.target.to_string()),
+            ("--history", history(now.history_ms), history(before.history_ms)),
             ("--split", split(self.whole_file).to_string(), split(earlier.whole_file).to_string()),
         ];
         pairs
@@ -350,12 +367,7 @@ impl Summary {
     /// The settings its windows were built with.
     pub fn window_settings(&self) -> WindowSettings {
         WindowSettings {
-            alignment: self.alignment,
-            window: self.window,
-            rate_hz: self.rate_hz,
-            features: self.features,
-            target: self.target,
-            history_ms: self.history_ms,
+            windowing: self.windowing,
             whole_file: self.splits.train_windows == 0 && self.splits.val_windows == 0,
         }
     }
@@ -393,10 +405,10 @@ impl Summary {
             out,
             "{}  alignment {}  W={} at {} Hz  features {}  windows train {} / val {} / test {}",
             self.sequence,
-            self.alignment,
-            self.window,
-            self.rate_hz,
-            serde_json::to_value(self.features)
+            self.windowing.alignment,
+            self.windowing.window,
+            self.windowing.rate_hz,
+            serde_json::to_value(self.windowing.features)
                 .ok()
                 .and_then(|v| v.as_str().map(str::to_string))
                 .unwrap_or_default(),
@@ -404,9 +416,9 @@ impl Summary {
             self.splits.val_windows,
             self.splits.test_windows
         );
-        if self.target != Target::WorldDp || self.history_ms.is_some() {
-            let history = self.history_ms.map(|h| format!(", history {h} ms")).unwrap_or_default();
-            let _ = writeln!(out, "target {}{history}", self.target.name());
+        if self.windowing.target != Target::WorldDp || self.windowing.history_ms.is_some() {
+            let history = self.windowing.history_ms.map(|h| format!(", history {h} ms")).unwrap_or_default();
+            let _ = writeln!(out, "target {}{history}", self.windowing.target.name());
         }
         if self.ground_truth_attitude {
             let _ = writeln!(
@@ -752,7 +764,7 @@ pub fn study_comparison(summary: &Summary) -> String {
     let _ = writeln!(
         out,
         "Beside the study's Table 2 (overlapping integration, as the study does it; {} protocol):",
-        summary.alignment
+        summary.windowing.alignment
     );
     let _ = writeln!(
         out,
@@ -855,12 +867,14 @@ mod tests {
         Summary {
             format: SUMMARY_FORMAT,
             sequence: "V1_01_easy".into(),
-            alignment: Alignment::Paper,
-            window: 10,
-            rate_hz: 200,
-            features: FeatureSet::Raw,
-            target: Target::WorldDp,
-            history_ms: None,
+            windowing: Windowing {
+                alignment: Alignment::Paper,
+                window: 10,
+                rate_hz: 200,
+                features: FeatureSet::Raw,
+                target: Target::WorldDp,
+                history_ms: None,
+            },
             ground_truth_attitude: false,
             splits: Splits { train_windows: 18_629, val_windows: 4_658, test_windows: 5_815 },
             models: vec![model(ModelKind::Mlp, 0.023, 0.021, 5), model(ModelKind::Kan, 0.020, 0.017, 7)],
@@ -880,7 +894,7 @@ mod tests {
         assert_eq!(s.models.iter().map(|m| m.name).collect::<Vec<_>>(), [ModelKind::Mlp, ModelKind::Kan]);
         assert_eq!(s.models[0].training.epochs, 99);
         let mut other = summary();
-        other.alignment = Alignment::Sound;
+        other.windowing.alignment = Alignment::Sound;
         assert!(s.same_protocol(&summary()) && !s.same_protocol(&other));
     }
 
@@ -894,6 +908,20 @@ mod tests {
         assert!(s.table().contains("kan beats zero motion on only one"), "{}", s.table());
         assert!(table.contains("pykan counts 8444"), "{table}");
         assert!(table.contains("18629") && table.contains("0.0215"), "{table}");
+    }
+
+    /// The windowing is stored as the summary's own fields, in their
+    /// order, and a summary that names the alignment `protocol` still reads.
+    #[test]
+    fn windowing_fields_stay_top_level_and_the_old_name_reads() {
+        let json = serde_json::to_string(&summary()).unwrap();
+        let at = |key: &str| json.find(&format!("\"{key}\":")).unwrap_or_else(|| panic!("{key}"));
+        let order = ["sequence", "alignment", "window", "rate_hz", "features", "splits"].map(at);
+        assert!(order.windows(2).all(|pair| pair[0] < pair[1]), "{json}");
+        let older = json.replace("\"alignment\":", "\"protocol\":");
+        let read: Summary = serde_json::from_str(&older).unwrap();
+        assert_eq!(read.windowing.alignment, Alignment::Paper);
+        assert_eq!(read, summary());
     }
 
     #[test]

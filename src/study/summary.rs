@@ -7,7 +7,7 @@ use super::prepare::Prepared;
 use crate::dataset::{DatasetOptions, SplitPlan};
 use crate::eval::{Assessment, Baseline};
 use crate::results::layout::Replaced;
-use crate::results::{ModelKind, Splits, Summary, WindowSettings, SUMMARY_FORMAT};
+use crate::results::{ModelKind, Splits, Summary, WindowSettings, Windowing, SUMMARY_FORMAT};
 use anyhow::{bail, Result};
 use std::path::Path;
 
@@ -18,12 +18,7 @@ pub(crate) fn summary_of(prepared: &Prepared, baselines: &[(Baseline, Assessment
     Summary {
         format: SUMMARY_FORMAT,
         sequence: prepared.sequence.clone(),
-        alignment: options.alignment,
-        window: options.window,
-        rate_hz: options.rate_hz,
-        features: options.features,
-        target: options.target,
-        history_ms: options.features.has_history().then_some(options.history_ms),
+        windowing: Windowing::of(options),
         ground_truth_attitude: options.features.needs_attitude() || !options.target.is_world_dp(),
         splits: prepared.splits(),
         models: Vec::new(),
@@ -35,15 +30,7 @@ pub(crate) fn summary_of(prepared: &Prepared, baselines: &[(Baseline, Assessment
 /// The window settings a run with `options` and `plan` gives its
 /// summary (as [`summary_of`] records them), before the recording is read.
 pub(crate) fn window_settings_of(options: &DatasetOptions, plan: SplitPlan) -> WindowSettings {
-    WindowSettings {
-        alignment: options.alignment,
-        window: options.window,
-        rate_hz: options.rate_hz,
-        features: options.features,
-        target: options.target,
-        history_ms: options.features.has_history().then_some(options.history_ms),
-        whole_file: plan == SplitPlan::TestOnly,
-    }
+    WindowSettings { windowing: Windowing::of(options), whole_file: plan == SplitPlan::TestOnly }
 }
 
 /// The models whose results in `earlier` an evaluation of `models` would
