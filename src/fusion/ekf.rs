@@ -83,9 +83,9 @@ pub fn right_jacobian(phi: &Vector3<f64>) -> Matrix3<f64> {
     let angle = phi.norm();
     let k = skew(phi);
     if angle < 1e-6 {
-        // Taylor terms: 1/2 - θ²/24 and 1/6 - θ²/120.
-        return Matrix3::identity() - k * (0.5 - angle * angle / 24.0)
-            + k * k * (1.0 / 6.0 - angle * angle / 120.0);
+        // The series' leading terms: their θ² corrections (θ²/24 of 1/2,
+        // θ²/120 of 1/6) move no entry by more than 1e-13 of itself here.
+        return Matrix3::identity() - k * 0.5 + k * k * (1.0 / 6.0);
     }
     let a2 = angle * angle;
     Matrix3::identity() - k * ((1.0 - angle.cos()) / a2) + k * k * ((angle - angle.sin()) / (a2 * angle))
@@ -365,6 +365,26 @@ pub(crate) mod tests {
             let linear = right_jacobian(&phi) * delta;
             assert!((exact - linear).norm() < 1e-11, "{phi}: {exact} vs {linear}");
         }
+    }
+
+    /// Below 1e-6 rad the series replaces the closed form, whose 1 - cos θ
+    /// cancels; checked against the stable 2 sin²(θ/2) / θ² for the k term,
+    /// and the k² term on its own.
+    #[test]
+    fn the_right_jacobian_of_a_tiny_angle_has_the_series_terms() {
+        let phi = Vector3::new(4e-7, -6e-7, 2e-7);
+        let (angle, k) = (phi.norm(), skew(&phi));
+        let jacobian = right_jacobian(&phi);
+        let first = 2.0 * (angle / 2.0).sin().powi(2) / (angle * angle);
+        let k_term = Matrix3::identity() - jacobian.transpose();
+        let k_term = (k_term - (Matrix3::identity() - jacobian)) * 0.5;
+        assert!((k_term + k * first).abs().max() < 1e-9 * (k * first).abs().max(), "{k_term}");
+        let square_term = jacobian - Matrix3::identity() + k * first;
+        let expected = k * k / 6.0;
+        assert!(
+            (square_term - expected).abs().max() < 1e-2 * expected.abs().max(),
+            "{square_term} vs {expected}"
+        );
     }
 
     #[test]
