@@ -568,117 +568,149 @@ fn start<S: ImuSeries + ?Sized>(
     velocity: Option<&mut VelocitySource>,
 ) -> Result<Start> {
     let init = settings.init;
-    let gravity_in =
-        |attitude: &UnitQuaternion<f64>| attitude.inverse() * Vector3::new(0.0, 0.0, GRAVITY_M_S2);
-    let (gyro_bias, gyro_sigma, gyro_source) = gyro_bias_start(still, settings.gyro_bias_prior);
+    let gyro = gyro_bias_start(still, settings.gyro_bias_prior);
     match init {
         FilterInit::Truth | FilterInit::Given => {
             let known = known.with_context(|| format!("--init {init} needs the state to start from"))?;
-            let attitude = known.attitude;
-            // The accelerometer bias is observable at rest only where the
-            // attitude at rest is known: when the still period lasts up to
-            // the start.
-            let accel_bias =
-                still.filter(|s| s.samples >= first).map(|s| s.mean_accel - gravity_in(&attitude));
-            let state = NominalState {
-                attitude,
-                velocity: known.velocity,
-                position: known.position,
-                gyro_bias,
-                accel_bias: accel_bias.unwrap_or_else(Vector3::zeros),
-            };
-            let accel_sigma = if accel_bias.is_some() { 0.02 } else { 0.2 };
-            // The truth is known to its own accuracy; a given start to a
-            // few degrees and a tenth of a metre per second, its yaw 0 exact.
-            let (attitude_sigma, velocity_sigma) = match init {
-                FilterInit::Truth => ([0.01; 3], 0.05),
-                _ => ([0.03, 0.03, 1e-3], 0.1),
-            };
-            let p = diagonal([
-                (ATTITUDE, attitude_sigma),
-                (VELOCITY, [velocity_sigma; 3]),
-                (POSITION, [0.01; 3]),
-                (GYRO_BIAS, [gyro_sigma; 3]),
-                (ACCEL_BIAS, [accel_sigma; 3]),
-            ]);
-            Ok(Start {
-                state,
-                covariance: p,
-                accel_bias_from_still: accel_bias.is_some(),
-                gyro_bias: gyro_source,
-                measured: None,
-            })
+            Ok(known_start(init, known, first, still, gyro))
         }
-        FilterInit::Rest => {
-            let needed = rest_samples(first, rate_hz);
-            let Some(still) = still.filter(|s| s.samples >= needed) else {
-                let block = block_samples(rate_hz);
-                let blocks = (needed.div_ceil(block)).min(series.sample_count() / block).max(1);
-                let measured = stillness(series, block, blocks);
-                bail!(
-                    "--init rest needs the recording to start still for {:.2} s, but it moves: the spread of \
-                     its {STILL_BLOCK_S} s gyro means is {:.4} rad/s (still: below {STILL_GYRO_SPREAD}) and of \
-                     its accelerometer means {:.3} m/s² (still: below {STILL_ACCEL_SPREAD}); use --init auto",
-                    needed as f64 / f64::from(rate_hz),
-                    measured.gyro_spread,
-                    measured.accel_spread
-                );
-            };
-            let state = NominalState {
-                attitude: level_attitude(&still.mean_accel)?,
-                velocity: Vector3::zeros(),
-                position: Vector3::zeros(),
-                gyro_bias: still.gyro_bias,
-                accel_bias: Vector3::zeros(),
-            };
-            // Yaw 0 defines the filter's world frame, so it is known exactly;
-            // roll and pitch from the accelerometer carry its bias.
-            let p = diagonal([
-                (ATTITUDE, [0.02, 0.02, 1e-3]),
-                (VELOCITY, [0.01; 3]),
-                (POSITION, [1e-3; 3]),
-                (GYRO_BIAS, [0.002; 3]),
-                (ACCEL_BIAS, [0.2; 3]),
-            ]);
-            Ok(Start {
-                state,
-                covariance: p,
-                accel_bias_from_still: false,
-                gyro_bias: GyroBiasStart::StillStart,
-                measured: None,
-            })
-        }
+        FilterInit::Rest => rest_start(series, first, rate_hz, still),
         FilterInit::Auto => {
             let source =
                 velocity.context("--init auto starts from a network's velocity: it needs a model")?;
-            let (attitude, velocity, measured) =
-                auto_start(series, first, first_update, rate_hz, &gyro_bias, source)?;
-            let state = NominalState {
-                attitude,
-                velocity,
-                position: Vector3::zeros(),
-                gyro_bias,
-                accel_bias: Vector3::zeros(),
-            };
-            // Roll and pitch to about 3 degrees (the network's acceleration
-            // error over a second, and the accelerometer's bias), yaw 0 by
-            // definition; the network's velocity to its own error.
-            let p = diagonal([
-                (ATTITUDE, [0.05, 0.05, 1e-3]),
-                (VELOCITY, [0.3; 3]),
-                (POSITION, [1e-3; 3]),
-                (GYRO_BIAS, [gyro_sigma; 3]),
-                (ACCEL_BIAS, [0.2; 3]),
-            ]);
-            Ok(Start {
-                state,
-                covariance: p,
-                accel_bias_from_still: false,
-                gyro_bias: gyro_source,
-                measured: Some(measured),
-            })
+            network_start(series, first, first_update, rate_hz, gyro, source)
         }
     }
+}
+
+/// `--init truth` or `given`: the `known` state, with the gyro bias `gyro`
+/// (value, 1σ, source) and the accelerometer's bias from a still period that
+/// lasts up to the start, where there is one.
+fn known_start(
+    init: FilterInit,
+    known: KnownStart,
+    first: usize,
+    still: Option<StillStart>,
+    (gyro_bias, gyro_sigma, gyro_source): (Vector3<f64>, f64, GyroBiasStart),
+) -> Start {
+    let attitude = known.attitude;
+    // The accelerometer bias is observable at rest only where the attitude
+    // at rest is known: when the still period lasts up to the start.
+    let gravity_in = attitude.inverse() * Vector3::new(0.0, 0.0, GRAVITY_M_S2);
+    let accel_bias = still.filter(|s| s.samples >= first).map(|s| s.mean_accel - gravity_in);
+    let state = NominalState {
+        attitude,
+        velocity: known.velocity,
+        position: known.position,
+        gyro_bias,
+        accel_bias: accel_bias.unwrap_or_else(Vector3::zeros),
+    };
+    let accel_sigma = if accel_bias.is_some() { 0.02 } else { 0.2 };
+    // The truth is known to its own accuracy; a given start to a few
+    // degrees and a tenth of a metre per second, its yaw 0 exact.
+    let (attitude_sigma, velocity_sigma) = match init {
+        FilterInit::Truth => ([0.01; 3], 0.05),
+        _ => ([0.03, 0.03, 1e-3], 0.1),
+    };
+    let covariance = diagonal([
+        (ATTITUDE, attitude_sigma),
+        (VELOCITY, [velocity_sigma; 3]),
+        (POSITION, [0.01; 3]),
+        (GYRO_BIAS, [gyro_sigma; 3]),
+        (ACCEL_BIAS, [accel_sigma; 3]),
+    ]);
+    Start {
+        state,
+        covariance,
+        accel_bias_from_still: accel_bias.is_some(),
+        gyro_bias: gyro_source,
+        measured: None,
+    }
+}
+
+/// `--init rest`: level and still, from a recording whose first second is
+/// still, or an error saying how much it moves.
+fn rest_start<S: ImuSeries + ?Sized>(
+    series: &S,
+    first: usize,
+    rate_hz: u32,
+    still: Option<StillStart>,
+) -> Result<Start> {
+    let needed = rest_samples(first, rate_hz);
+    let Some(still) = still.filter(|s| s.samples >= needed) else {
+        let block = block_samples(rate_hz);
+        let blocks = (needed.div_ceil(block)).min(series.sample_count() / block).max(1);
+        let measured = stillness(series, block, blocks);
+        bail!(
+            "--init rest needs the recording to start still for {:.2} s, but it moves: the spread of \
+             its {STILL_BLOCK_S} s gyro means is {:.4} rad/s (still: below {STILL_GYRO_SPREAD}) and of \
+             its accelerometer means {:.3} m/s² (still: below {STILL_ACCEL_SPREAD}); use --init auto",
+            needed as f64 / f64::from(rate_hz),
+            measured.gyro_spread,
+            measured.accel_spread
+        );
+    };
+    let state = NominalState {
+        attitude: level_attitude(&still.mean_accel)?,
+        velocity: Vector3::zeros(),
+        position: Vector3::zeros(),
+        gyro_bias: still.gyro_bias,
+        accel_bias: Vector3::zeros(),
+    };
+    // Yaw 0 defines the filter's world frame, so it is known exactly; roll
+    // and pitch from the accelerometer carry its bias.
+    let covariance = diagonal([
+        (ATTITUDE, [0.02, 0.02, 1e-3]),
+        (VELOCITY, [0.01; 3]),
+        (POSITION, [1e-3; 3]),
+        (GYRO_BIAS, [0.002; 3]),
+        (ACCEL_BIAS, [0.2; 3]),
+    ]);
+    Ok(Start {
+        state,
+        covariance,
+        accel_bias_from_still: false,
+        gyro_bias: GyroBiasStart::StillStart,
+        measured: None,
+    })
+}
+
+/// `--init auto`: the network's first velocity and the first second's
+/// gravity (see [`auto_start`]), with the gyro bias `gyro`.
+fn network_start<S: ImuSeries + ?Sized>(
+    series: &S,
+    first: usize,
+    first_update: usize,
+    rate_hz: u32,
+    (gyro_bias, gyro_sigma, gyro_source): (Vector3<f64>, f64, GyroBiasStart),
+    source: &mut VelocitySource,
+) -> Result<Start> {
+    let (attitude, velocity, measured) =
+        auto_start(series, first, first_update, rate_hz, &gyro_bias, source)?;
+    let state = NominalState {
+        attitude,
+        velocity,
+        position: Vector3::zeros(),
+        gyro_bias,
+        accel_bias: Vector3::zeros(),
+    };
+    // Roll and pitch to about 3 degrees (the network's acceleration error
+    // over a second, and the accelerometer's bias), yaw 0 by definition;
+    // the network's velocity to its own error.
+    let covariance = diagonal([
+        (ATTITUDE, [0.05, 0.05, 1e-3]),
+        (VELOCITY, [0.3; 3]),
+        (POSITION, [1e-3; 3]),
+        (GYRO_BIAS, [gyro_sigma; 3]),
+        (ACCEL_BIAS, [0.2; 3]),
+    ]);
+    Ok(Start {
+        state,
+        covariance,
+        accel_bias_from_still: false,
+        gyro_bias: gyro_source,
+        measured: Some(measured),
+    })
 }
 
 /// Where a run of the filter from sample `first` of `series` starts: from
