@@ -400,6 +400,51 @@ pub fn train(
     options: &TrainOptions,
     on_epoch: &mut dyn FnMut(&EpochProgress),
 ) -> Result<TrainReport> {
+    let columns = checked_columns(model, &data, options)?;
+    let (x_train, y_train) = network_inputs_and_targets(data.train, data.scalers, data.base)?;
+    let x_train = network_columns(x_train, columns);
+    let validation = match data.val {
+        Some(val) => {
+            let (x_val, y_val) = network_inputs_and_targets(val, data.scalers, data.base)?;
+            ensure!(!val.is_empty(), "need at least 1 validation window");
+            Some((network_columns(x_val, columns), y_val))
+        }
+        None => None,
+    };
+    ensure!(x_train.nrows() >= 2, "need at least 2 training windows");
+
+    if let Some(lambda) = options.sparsity {
+        model.set_sparsity(lambda)?;
+    }
+    let started = Instant::now();
+    let validation_view = validation.as_ref().map(|(x, y)| (x.view(), y.view()));
+    let run = run_epochs(model, (x_train.view(), y_train.view()), validation_view, options, on_epoch);
+    if validation.is_some() {
+        model.load_tensors(&run.best_state)?;
+    }
+    Ok(TrainReport {
+        epochs_run: run.history.len(),
+        best_epoch: run.best_epoch,
+        best_val_mse: run.best_val,
+        seconds: started.elapsed().as_secs_f64(),
+        stop_reason: run.stop_reason,
+        history: run.history,
+        val_velocity_mse: None,
+        val_velocity_inflation: None,
+        training_gyro_bias: None,
+        val_sigma_scale: None,
+        selection: None,
+        gyro_calibration: None,
+    })
+}
+
+/// Refuses options no run can use and windows the network cannot take;
+/// returns the feature columns the network reads (all when `None`).
+fn checked_columns<'o>(
+    model: &dyn Model<f32>,
+    data: &TrainingSet<'_>,
+    options: &'o TrainOptions,
+) -> Result<Option<&'o [usize]>> {
     ensure!(
         options.batch_size >= MIN_BATCH_SIZE,
         "--batch-size must be at least {MIN_BATCH_SIZE}, got {}",
@@ -421,86 +466,77 @@ pub fn train(
         data.train.features.ncols(),
         data.window
     );
-    let (x_train, y_train) = network_inputs_and_targets(data.train, data.scalers, data.base)?;
-    let x_train = network_columns(x_train, columns);
-    let validation = match data.val {
-        Some(val) => {
-            let (x_val, y_val) = network_inputs_and_targets(val, data.scalers, data.base)?;
-            ensure!(!val.is_empty(), "need at least 1 validation window");
-            Some((network_columns(x_val, columns), y_val))
-        }
-        None => None,
-    };
-    ensure!(x_train.nrows() >= 2, "need at least 2 training windows");
+    Ok(columns)
+}
 
-    if let Some(lambda) = options.sparsity {
-        model.set_sparsity(lambda)?;
-    }
-    let started = Instant::now();
+/// What the epochs left: their records, the best validation MSE, its epoch
+/// and weights, and why they stopped.
+struct EpochsRun {
+    history: Vec<EpochRecord>,
+    best_val: f64,
+    best_epoch: usize,
+    best_state: Vec<NamedTensor>,
+    stop_reason: StopReason,
+}
 
+/// Adam over shuffled mini-batches of `train` (inputs, targets), epoch after
+/// epoch until `options.max_epochs`, early stopping or an interrupt; the
+/// learning rate halves on validation plateaus.
+fn run_epochs(
+    model: &mut dyn Model<f32>,
+    (x_train, y_train): (ArrayView2<f32>, ArrayView2<f32>),
+    validation: Option<(ArrayView2<f32>, ArrayView2<f32>)>,
+    options: &TrainOptions,
+    on_epoch: &mut dyn FnMut(&EpochProgress),
+) -> EpochsRun {
     let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
     let mut adam = Adam::new(model, options);
     let mut plateau = Plateau { best: f64::INFINITY, bad_epochs: 0 };
     let mut learning_rate = options.learning_rate;
     let mut order: Vec<usize> = (0..x_train.nrows()).collect();
-    let mut history = Vec::new();
-    let (mut best_val, mut best_epoch, mut best_state): (f64, usize, Vec<NamedTensor>) =
-        (f64::INFINITY, 0, model.tensors());
-    let mut stop_reason = StopReason::MaxEpochs;
-
+    let mut run = EpochsRun {
+        history: Vec::new(),
+        best_val: f64::INFINITY,
+        best_epoch: 0,
+        best_state: model.tensors(),
+        stop_reason: StopReason::MaxEpochs,
+    };
     for epoch in 1..=options.max_epochs {
         if crate::interrupt::requested() {
-            stop_reason = StopReason::Interrupted;
+            run.stop_reason = StopReason::Interrupted;
             break;
         }
         order.shuffle(&mut rng);
-        let train_mse =
-            run_epoch(model, &mut adam, x_train.view(), y_train.view(), &order, options, learning_rate);
-        let val_mse = validation.as_ref().map(|(x, y)| evaluate_mse(model, x.view(), y.view()));
-        history.push(EpochRecord { epoch, train_mse, val_mse, learning_rate });
+        let train_mse = run_epoch(model, &mut adam, x_train, y_train, &order, options, learning_rate);
+        let val_mse = validation.map(|(x, y)| evaluate_mse(model, x, y));
+        run.history.push(EpochRecord { epoch, train_mse, val_mse, learning_rate });
         match val_mse {
             Some(val) => {
-                if val < best_val - options.early_stop_min_delta {
-                    best_val = val;
-                    best_epoch = epoch;
-                    best_state = model.tensors();
+                if val < run.best_val - options.early_stop_min_delta {
+                    run.best_val = val;
+                    run.best_epoch = epoch;
+                    run.best_state = model.tensors();
                 }
                 plateau.step(val, &mut learning_rate, options);
             }
             // A refit keeps its last weights, taken once the loop ends.
-            None => best_epoch = epoch,
+            None => run.best_epoch = epoch,
         }
         on_epoch(&EpochProgress {
             epoch,
             max_epochs: options.max_epochs,
             train_mse,
             val_mse,
-            best_val_mse: best_val,
-            best_epoch,
+            best_val_mse: run.best_val,
+            best_epoch: run.best_epoch,
             learning_rate,
         });
-        if epoch - best_epoch >= options.early_stop_patience {
-            stop_reason = StopReason::EarlyStop;
+        if epoch - run.best_epoch >= options.early_stop_patience {
+            run.stop_reason = StopReason::EarlyStop;
             break;
         }
     }
-    if validation.is_some() {
-        model.load_tensors(&best_state)?;
-    }
-    Ok(TrainReport {
-        epochs_run: history.len(),
-        best_epoch,
-        best_val_mse: best_val,
-        seconds: started.elapsed().as_secs_f64(),
-        stop_reason,
-        history,
-        val_velocity_mse: None,
-        val_velocity_inflation: None,
-        training_gyro_bias: None,
-        val_sigma_scale: None,
-        selection: None,
-        gyro_calibration: None,
-    })
+    run
 }
 
 /// The standardized features of `windows` in f32 and what the network
