@@ -499,7 +499,40 @@ fn read_foreign_recording(
 ) -> Result<LoggedRecording> {
     let mut file = McapFile::open(path)?;
     let display = path.display().to_string();
-    let (mut imu_candidates, truth_candidates) = candidates(&file, ignored);
+    let chosen = chosen_topics(&file, path, asked, ignored, need)?;
+    let mut read = read_messages(&mut file, &display, &chosen, asked)?;
+    let (body_frame, rows) = match &chosen.truth {
+        Some(truth_topic) => pick_frame(&display, truth_topic, asked.truth_frame.as_deref(), read.poses)?,
+        None => (None, Vec::new()),
+    };
+    check_orientations(&display, chosen.truth.as_ref(), &rows)?;
+    let mut ground_truth: Vec<GroundTruthSample> = rows.into_iter().map(|r| r.sample).collect();
+    // Poses sorted by stamp, as a converted file's ground truth is.
+    ground_truth.sort_by_key(|s| s.t_ns);
+    let imu_to_body = asked.imu_to_body.unwrap_or_else(|| {
+        static_imu_to_body(&read.fixed, read.imu_frame.as_deref().unwrap_or_default(), body_frame.as_deref())
+    });
+    imu_to_body.apply(&mut read.imu);
+    Ok(LoggedRecording { imu: read.imu, ground_truth, sequence: None, metadata_names: file.metadata_names() })
+}
+
+/// The topics a foreign file is read from: its IMU, its ground truth (none
+/// where it has none and may go without), and `/tf_static` when it holds
+/// oriented transforms.
+struct ChosenTopics {
+    imu: Candidate<ImuType>,
+    truth: Option<Candidate<PoseType>>,
+    fixed: Option<PoseType>,
+}
+
+fn chosen_topics(
+    file: &McapFile,
+    path: &Path,
+    asked: &InputTopics,
+    ignored: &str,
+    need: TruthNeed,
+) -> Result<ChosenTopics> {
+    let (mut imu_candidates, truth_candidates) = candidates(file, ignored);
     // A JSON channel without a schema (what the Foxglove SDK's `log` of a
     // plain dict writes) says nothing of its fields: an IMU only when named.
     if let Some(named) = file.summary.channels.values().find(|c| {
@@ -515,56 +548,74 @@ fn read_foreign_recording(
             json: true,
         });
     }
-    let imu_topic = choose(path, "IMU", "--imu", asked.imu.as_deref(), &imu_candidates)?;
+    let imu = choose(path, "IMU", "--imu", asked.imu.as_deref(), &imu_candidates)?;
     let without_truth = need == TruthNeed::IfPresent && asked.truth.is_none() && truth_candidates.is_empty();
-    let truth_topic = match without_truth {
+    let truth = match without_truth {
         true => None,
         false => Some(choose(path, "ground-truth", "--truth", asked.truth.as_deref(), &truth_candidates)?),
     };
-    if let Some(truth_topic) = &truth_topic {
+    if let Some(truth_topic) = &truth {
         ensure!(
             truth_topic.kind.has_orientation(),
-            "{display}: the ground truth on {truth_topic} has positions only; kanodo needs its orientation \
-             (the body-* features and targets rotate by it, dead reckoning starts from it)"
+            "{}: the ground truth on {truth_topic} has positions only; kanodo needs its orientation \
+             (the body-* features and targets rotate by it, dead reckoning starts from it)",
+            path.display()
         );
     }
-    let fixed_topic = file.summary.channels.values().find(|c| c.topic == topics::TF_STATIC).and_then(|c| {
+    let fixed = file.summary.channels.values().find(|c| c.topic == topics::TF_STATIC).and_then(|c| {
         match role_of(c) {
             Some(Role::Truth(kind)) if kind.has_orientation() => Some(kind),
             _ => None,
         }
     });
+    Ok(ChosenTopics { imu, truth, fixed })
+}
+
+/// What the chosen topics' messages hold: the IMU in order, the frame its
+/// messages name, the truth's poses by child frame, and the fixed
+/// transforms (child -> parent and the child's pose in it).
+struct ReadMessages {
+    imu: Vec<ImuSample>,
+    imu_frame: Option<String>,
+    poses: BTreeMap<Option<String>, Vec<TruthRow>>,
+    fixed: BTreeMap<String, (String, ImuToBody)>,
+}
+
+fn read_messages(
+    file: &mut McapFile,
+    display: &str,
+    chosen: &ChosenTopics,
+    asked: &InputTopics,
+) -> Result<ReadMessages> {
+    let (imu_topic, truth_topic) = (&chosen.imu, chosen.truth.as_ref());
     let mut wanted = vec![imu_topic.topic.as_str()];
-    wanted.extend(truth_topic.as_ref().map(|t| t.topic.as_str()));
-    if fixed_topic.is_some() && asked.imu_to_body.is_none() {
+    wanted.extend(truth_topic.map(|t| t.topic.as_str()));
+    if chosen.fixed.is_some() && asked.imu_to_body.is_none() {
         wanted.push(topics::TF_STATIC);
     }
-    let mut imu: Vec<ImuSample> = Vec::new();
-    let mut imu_frame = None;
-    let mut poses: BTreeMap<Option<String>, Vec<TruthRow>> = BTreeMap::new();
+    let mut read =
+        ReadMessages { imu: Vec::new(), imu_frame: None, poses: BTreeMap::new(), fixed: BTreeMap::new() };
     let mut truth_messages = 0;
-    // child -> (parent, the child's pose in the parent)
-    let mut fixed: BTreeMap<String, (String, ImuToBody)> = BTreeMap::new();
     file.for_each_message(Some(&wanted), |channel, header, data, _| {
         let context = || format!("{display}: decoding the message on {} at {} ns", channel.topic, header.log_time);
         let log_time = i64::try_from(header.log_time).with_context(|| format!("{}: log time beyond i64", context()))?;
         if channel.topic == imu_topic.topic {
             let (sample, frame) = imu_sample(imu_topic.kind, data, log_time).with_context(context)?;
-            if let Some(previous) = imu.last().map(|s| s.t_ns).filter(|p| sample.t_ns < *p) {
+            if let Some(previous) = read.imu.last().map(|s| s.t_ns).filter(|p| sample.t_ns < *p) {
                 bail!(
                     "{display}: IMU stamps go backwards: message {} of {} (log time {} ns) is stamped {} ns, before the {previous} ns of the one before it",
-                    imu.len(),
+                    read.imu.len(),
                     channel.topic,
                     header.log_time,
                     sample.t_ns
                 );
             }
-            imu_frame.get_or_insert(frame);
-            imu.push(sample);
-        } else if let Some(truth_topic) = truth_topic.as_ref().filter(|t| t.topic == channel.topic) {
+            read.imu_frame.get_or_insert(frame);
+            read.imu.push(sample);
+        } else if let Some(truth_topic) = truth_topic.filter(|t| t.topic == channel.topic) {
             for t in transforms(truth_topic.kind, data, log_time).with_context(context)? {
                 if asked.truth_frame.is_some() && t.child != asked.truth_frame {
-                    poses.entry(t.child).or_default();
+                    read.poses.entry(t.child).or_default();
                     continue;
                 }
                 let sample = GroundTruthSample {
@@ -576,24 +627,30 @@ fn read_foreign_recording(
                     accel_bias: None,
                 };
                 let row = TruthRow { sample, message: truth_messages, log_time: header.log_time };
-                poses.entry(t.child).or_default().push(row);
+                read.poses.entry(t.child).or_default().push(row);
             }
             truth_messages += 1;
-        } else if let Some(kind) = fixed_topic {
+        } else if let Some(kind) = chosen.fixed {
             for t in transforms(kind, data, log_time).with_context(context)? {
                 if let Some(child) = t.child {
                     let step = ImuToBody::new(t.translation, t.rotation_xyzw)
                         .with_context(|| format!("{}: the transform of {child}", context()))?;
-                    fixed.insert(child, (t.parent, step));
+                    read.fixed.insert(child, (t.parent, step));
                 }
             }
         }
         Ok(())
     })?;
-    let (body_frame, rows) = match &truth_topic {
-        Some(truth_topic) => pick_frame(&display, truth_topic, asked.truth_frame.as_deref(), poses)?,
-        None => (None, Vec::new()),
-    };
+    Ok(read)
+}
+
+/// Refuses ground truth whose quaternion is zero or not finite, naming the
+/// first such message.
+fn check_orientations(
+    display: &str,
+    truth_topic: Option<&Candidate<PoseType>>,
+    rows: &[TruthRow],
+) -> Result<()> {
     if let Some(bad) = rows.iter().find(|r| {
         let norm = r.sample.orientation_wxyz.iter().map(|v| v * v).sum::<f64>().sqrt();
         !(norm > 1e-6 && norm.is_finite())
@@ -601,19 +658,12 @@ fn read_foreign_recording(
         let [w, x, y, z] = bad.sample.orientation_wxyz;
         bail!(
             "{display}: the ground truth on {} has no orientation: message {} (log time {} ns) has the quaternion ({x}, {y}, {z}, {w}); kanodo needs it (the body-* features and targets rotate by it, dead reckoning starts from it)",
-            truth_topic.as_ref().map_or("", |t| t.topic.as_str()),
+            truth_topic.map_or("", |t| t.topic.as_str()),
             bad.message,
             bad.log_time
         );
     }
-    let mut ground_truth: Vec<GroundTruthSample> = rows.into_iter().map(|r| r.sample).collect();
-    // Poses sorted by stamp, as a converted file's ground truth is.
-    ground_truth.sort_by_key(|s| s.t_ns);
-    let imu_to_body = asked.imu_to_body.unwrap_or_else(|| {
-        static_imu_to_body(&fixed, imu_frame.as_deref().unwrap_or_default(), body_frame.as_deref())
-    });
-    imu_to_body.apply(&mut imu);
-    Ok(LoggedRecording { imu, ground_truth, sequence: None, metadata_names: file.metadata_names() })
+    Ok(())
 }
 
 /// The poses of the frame asked for, or of the only frame the topic holds;
