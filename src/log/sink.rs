@@ -268,6 +268,59 @@ impl OpenChunk {
         self.spliced_length = 0;
         self.bounds = None;
     }
+
+    /// The records in write order, each buffer range with its CRC, and the
+    /// CRC of them all (the splices' checked CRCs combined, not re-read).
+    fn pieces(&self) -> (Vec<Piece<'_>>, u32) {
+        let mut pieces = Vec::with_capacity(2 * self.splices.len() + 1);
+        let mut piece_start = 0;
+        for splice in &self.splices {
+            pieces.push(Piece::Buffer(piece_start..splice.at, crc32fast::Hasher::new()));
+            pieces.push(Piece::Splice(&splice.span));
+            piece_start = splice.at;
+        }
+        pieces.push(Piece::Buffer(piece_start..self.records.len(), crc32fast::Hasher::new()));
+        let mut records_crc = crc32fast::Hasher::new();
+        for piece in &mut pieces {
+            match piece {
+                Piece::Buffer(range, hasher) => {
+                    hasher.update(&self.records[range.clone()]);
+                    records_crc.combine(hasher);
+                }
+                Piece::Splice(span) => {
+                    records_crc.combine(&crc32fast::Hasher::new_with_initial_len(span.crc, span.length))
+                }
+            }
+        }
+        (pieces, records_crc.finalize())
+    }
+}
+
+/// One MessageIndex per channel in the chunk just written, in channel id
+/// order, each channel's index emptied for the next chunk (its allocation
+/// kept); returns where each starts.
+fn write_message_indexes<W: SinkTarget>(
+    out: &mut Output<W>,
+    scratch: &mut Vec<u8>,
+    channels: &mut [ChannelSlot],
+) -> Result<BTreeMap<u16, u64>> {
+    let mut in_chunk: Vec<usize> =
+        (0..channels.len()).filter(|&slot| !channels[slot].index.is_empty()).collect();
+    in_chunk.sort_by_key(|&slot| channels[slot].record.id);
+    let mut message_index_offsets = BTreeMap::new();
+    for slot in in_chunk {
+        let channel = &mut channels[slot];
+        let index = records::MessageIndex {
+            channel_id: channel.record.id,
+            records: std::mem::take(&mut channel.index),
+        };
+        message_index_offsets.insert(index.channel_id, out.position);
+        encode_body(scratch, &index)?;
+        out.record(op::MESSAGE_INDEX, scratch)?;
+        channel.index = index.records;
+        channel.index.clear();
+    }
+    Ok(message_index_offsets)
 }
 
 pub struct McapSink<W: SinkTarget = File> {
@@ -748,27 +801,7 @@ impl<W: SinkTarget> McapSink<W> {
         let chunk_start = self.out.position;
         let chunk = &self.chunk;
         let records = &chunk.records;
-        // The records CRC, from the buffer's pieces and the splices' checked CRCs.
-        let mut pieces = Vec::with_capacity(2 * chunk.splices.len() + 1);
-        let mut piece_start = 0;
-        for splice in &chunk.splices {
-            pieces.push(Piece::Buffer(piece_start..splice.at, crc32fast::Hasher::new()));
-            pieces.push(Piece::Splice(&splice.span));
-            piece_start = splice.at;
-        }
-        pieces.push(Piece::Buffer(piece_start..records.len(), crc32fast::Hasher::new()));
-        let mut records_crc = crc32fast::Hasher::new();
-        for piece in &mut pieces {
-            match piece {
-                Piece::Buffer(range, hasher) => {
-                    hasher.update(&records[range.clone()]);
-                    records_crc.combine(hasher);
-                }
-                Piece::Splice(span) => {
-                    records_crc.combine(&crc32fast::Hasher::new_with_initial_len(span.crc, span.length))
-                }
-            }
-        }
+        let (pieces, records_crc) = chunk.pieces();
         let compression = chunk.compression;
         let payload: &[u8] = match compression {
             ChunkCompression::Stored => records,
@@ -789,7 +822,7 @@ impl<W: SinkTarget> McapSink<W> {
             message_start_time: start_time,
             message_end_time: end_time,
             uncompressed_size: chunk.len(),
-            uncompressed_crc: records_crc.finalize(),
+            uncompressed_crc: records_crc,
             compression: compression.name().to_string(),
             compressed_size: payload_length,
         };
@@ -810,32 +843,15 @@ impl<W: SinkTarget> McapSink<W> {
             ChunkCompression::Zstd => out.write(payload)?,
         }
         let chunk_length = out.position - chunk_start;
-
-        // One MessageIndex per channel in the chunk, in channel id order.
         let index_start = out.position;
-        let mut in_chunk: Vec<usize> =
-            (0..self.channels.len()).filter(|&slot| !self.channels[slot].index.is_empty()).collect();
-        in_chunk.sort_by_key(|&slot| self.channels[slot].record.id);
-        let mut message_index_offsets = BTreeMap::new();
-        for slot in in_chunk {
-            let channel = &mut self.channels[slot];
-            let index = records::MessageIndex {
-                channel_id: channel.record.id,
-                records: std::mem::take(&mut channel.index),
-            };
-            message_index_offsets.insert(index.channel_id, out.position);
-            encode_body(&mut self.scratch, &index)?;
-            out.record(op::MESSAGE_INDEX, &self.scratch)?;
-            channel.index = index.records;
-            channel.index.clear();
-        }
+        let message_index_offsets = write_message_indexes(out, &mut self.scratch, &mut self.channels)?;
         self.chunk_indexes.push(records::ChunkIndex {
             message_start_time: start_time,
             message_end_time: end_time,
             chunk_start_offset: chunk_start,
             chunk_length,
             message_index_offsets,
-            message_index_length: out.position - index_start,
+            message_index_length: self.out.position - index_start,
             compression: header.compression,
             compressed_size: header.compressed_size,
             uncompressed_size: header.uncompressed_size,
