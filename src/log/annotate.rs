@@ -264,13 +264,23 @@ pub fn annotate(
     let destination = AtomicOutput::new(output)?;
     let mut sink = McapSink::create(destination.temp_path())?;
     let replaced = |topic: &str| replace_prefixes.iter().any(|prefix| topic.starts_with(prefix.as_str()));
+    copy_channels(&source, &mut sink, &replaced)?;
+    copy_records(&mut source, &mut sink, annotations)?;
+    copy_messages(&mut source, &mut sink, &replaced)?;
+    write_annotations(&mut sink, annotations)?;
+    interrupt::check()?;
+    drop(sink.finish()?);
+    destination.commit()
+}
 
-    // Original schemas and channels under their original ids.
+/// The source's schemas and channels not `replaced`, under their original
+/// ids; copied image channels stay stored, everything else zstd.
+fn copy_channels(source: &McapFile, sink: &mut McapSink, replaced: &dyn Fn(&str) -> bool) -> Result<()> {
+    let input = &source.path;
     let mut kept_channels: Vec<_> =
         source.summary.channels.values().filter(|c| !replaced(&c.topic)).cloned().collect();
     kept_channels.sort_by_key(|c| c.id);
     for channel in &kept_channels {
-        // Copied image channels stay stored, everything else zstd.
         let (schema_id, compression) = match &channel.schema {
             Some(schema) => (
                 sink.add_schema_with_id(schema.id, &schema.name, &schema.encoding, &schema.data)
@@ -289,7 +299,12 @@ pub fn annotate(
         )
         .with_context(|| format!("copying channel {} of {}", channel.topic, input.display()))?;
     }
+    Ok(())
+}
 
+/// The source's metadata records and attachments, in file order, but those
+/// the annotations write anew or drop.
+fn copy_records(source: &mut McapFile, sink: &mut McapSink, annotations: &Annotations) -> Result<()> {
     let dropped = annotations.dropped_records.iter().map(String::as_str);
     let new_metadata: BTreeSet<&str> =
         annotations.metadata.iter().map(|m| m.name.as_str()).chain(dropped.clone()).collect();
@@ -305,7 +320,13 @@ pub fn annotate(
         let attachment = source.attachment(index)?;
         sink.attach(&attachment).with_context(|| format!("copying attachment {}", index.name))?;
     }
+    Ok(())
+}
 
+/// Every message not `replaced`, byte for byte in the source's chunk
+/// grouping (so streams stay in separate chunks); refuses a file whose
+/// chunk indexes reach fewer messages than its statistics count.
+fn copy_messages(source: &mut McapFile, sink: &mut McapSink, replaced: &dyn Fn(&str) -> bool) -> Result<()> {
     let mut seen_messages = 0u64;
     let mut current_chunk = 0;
     source.for_each_message(None, |channel, header, data, chunk| {
@@ -314,7 +335,6 @@ pub fn annotate(
         if replaced(&channel.topic) {
             return Ok(());
         }
-        // Keep the source's chunk grouping, so streams stay in separate chunks.
         if chunk != current_chunk {
             sink.end_chunk()?;
             current_chunk = chunk;
@@ -324,11 +344,14 @@ pub fn annotate(
     })?;
     let indexed_messages = source.summary.stats.as_ref().map_or(0, |stats| stats.message_count);
     if seen_messages != indexed_messages {
-        bail!("{}: its statistics count {indexed_messages} messages but its chunk indexes reach {seen_messages}; annotate needs a fully indexed file", input.display());
+        bail!("{}: its statistics count {indexed_messages} messages but its chunk indexes reach {seen_messages}; annotate needs a fully indexed file", source.path.display());
     }
-    sink.end_chunk()?;
+    sink.end_chunk()
+}
 
-    annotations.write_messages(&mut sink)?;
+/// The annotations' messages, metadata records and attachments.
+fn write_annotations(sink: &mut McapSink, annotations: &Annotations) -> Result<()> {
+    annotations.write_messages(sink)?;
     for metadata in &annotations.metadata {
         sink.write_metadata(metadata).with_context(|| format!("writing metadata {}", metadata.name))?;
     }
@@ -343,7 +366,5 @@ pub fn annotate(
         };
         sink.attach(&record).with_context(|| format!("writing attachment {}", attachment.name))?;
     }
-    interrupt::check()?;
-    drop(sink.finish()?);
-    destination.commit()
+    Ok(())
 }
