@@ -265,6 +265,14 @@ struct BagReader {
     imu_messages: usize,
 }
 
+/// Where a record starts, where its data starts, and the data's length.
+#[derive(Clone, Copy)]
+struct RecordAt {
+    start: u64,
+    data_at: u64,
+    data_length: u64,
+}
+
 impl BagReader {
     /// Reads the record at the cursor, which must end by `end` (the file's
     /// end, or its chunk's).
@@ -306,46 +314,10 @@ impl BagReader {
                 }
             }
             Op::Connection => {
-                let (Some(id), Some(topic)) = (fields.u32("conn"), fields.text("topic")) else {
-                    return cursor
-                        .corrupt(start, format_args!("a connection record without `conn` and `topic`"));
-                };
-                if data_length > u64::from(MAX_SMALL_RECORD) {
-                    return cursor
-                        .corrupt(data_at, format_args!("a connection header of {data_length} bytes"));
-                }
-                data.resize(data_length as usize, 0);
-                cursor.read_exact(data)?;
-                let Some(kind) = Header::parse(data).and_then(|h| h.text("type")) else {
-                    return cursor.corrupt(data_at, format_args!("a connection on {topic} without a `type`"));
-                };
-                let stream = match TOPICS.iter().find(|(t, _, _)| *t == topic) {
-                    Some((_, stream, expected)) if expected.name() == kind => Some((*stream, *expected)),
-                    Some((_, _, expected)) => bail!(
-                        "{}: {topic} is {kind}, but EuRoC's {topic} is {} (connection record at offset {start})",
-                        cursor.label,
-                        expected.name()
-                    ),
-                    None => None,
-                };
-                self.connections.insert(id, Connection { topic, stream });
+                self.connection(cursor, &fields, RecordAt { start, data_at, data_length }, data)?
             }
             Op::MessageData => {
-                let Some(id) = fields.u32("conn") else {
-                    return cursor.corrupt(start, format_args!("a message record without `conn`"));
-                };
-                let Some(connection) = self.connections.get(&id) else {
-                    return cursor.corrupt(
-                        start,
-                        format_args!("a message on connection {id}, which no record before it defines"),
-                    );
-                };
-                if let Some((stream, kind)) = connection.stream {
-                    let topic = connection.topic.clone();
-                    self.message(cursor, data_length, stream, kind, &topic, data).with_context(|| {
-                        format!("{}: the {topic} message at offset {start}", cursor.label)
-                    })?;
-                }
+                self.message_data(cursor, &fields, RecordAt { start, data_at, data_length }, data)?
             }
             Op::BagHeader | Op::IndexData | Op::ChunkInfo => {}
         }
@@ -353,6 +325,67 @@ impl BagReader {
             return cursor.corrupt(start, format_args!("a record whose contents run past its data length"));
         }
         cursor.skip(data_end - cursor.position)
+    }
+
+    /// A connection record: a topic and its message type, checked against
+    /// EuRoC's where kanodo reads the topic.
+    fn connection(
+        &mut self,
+        cursor: &mut Cursor,
+        fields: &Header,
+        at: RecordAt,
+        data: &mut Vec<u8>,
+    ) -> Result<()> {
+        let RecordAt { start, data_at, data_length } = at;
+        let (Some(id), Some(topic)) = (fields.u32("conn"), fields.text("topic")) else {
+            return cursor.corrupt(start, format_args!("a connection record without `conn` and `topic`"));
+        };
+        if data_length > u64::from(MAX_SMALL_RECORD) {
+            return cursor.corrupt(data_at, format_args!("a connection header of {data_length} bytes"));
+        }
+        data.resize(data_length as usize, 0);
+        cursor.read_exact(data)?;
+        let Some(kind) = Header::parse(data).and_then(|h| h.text("type")) else {
+            return cursor.corrupt(data_at, format_args!("a connection on {topic} without a `type`"));
+        };
+        let stream = match TOPICS.iter().find(|(t, _, _)| *t == topic) {
+            Some((_, stream, expected)) if expected.name() == kind => Some((*stream, *expected)),
+            Some((_, _, expected)) => bail!(
+                "{}: {topic} is {kind}, but EuRoC's {topic} is {} (connection record at offset {start})",
+                cursor.label,
+                expected.name()
+            ),
+            None => None,
+        };
+        self.connections.insert(id, Connection { topic, stream });
+        Ok(())
+    }
+
+    /// A message record: decoded where its connection's topic is one kanodo
+    /// reads, skipped otherwise.
+    fn message_data(
+        &mut self,
+        cursor: &mut Cursor,
+        fields: &Header,
+        at: RecordAt,
+        data: &mut Vec<u8>,
+    ) -> Result<()> {
+        let RecordAt { start, data_length, .. } = at;
+        let Some(id) = fields.u32("conn") else {
+            return cursor.corrupt(start, format_args!("a message record without `conn`"));
+        };
+        let Some(connection) = self.connections.get(&id) else {
+            return cursor.corrupt(
+                start,
+                format_args!("a message on connection {id}, which no record before it defines"),
+            );
+        };
+        if let Some((stream, kind)) = connection.stream {
+            let topic = connection.topic.clone();
+            self.message(cursor, data_length, stream, kind, &topic, data)
+                .with_context(|| format!("{}: the {topic} message at offset {start}", cursor.label))?;
+        }
+        Ok(())
     }
 
     /// Decodes one message of a topic kanodo reads; leaves the cursor
@@ -366,46 +399,8 @@ impl BagReader {
         topic: &str,
         data: &mut Vec<u8>,
     ) -> Result<()> {
-        let message_at = cursor.position;
         if kind == MessageType::Image {
-            // Everything before the pixels: a header (with its frame id) and
-            // an encoding, which are short; the pixels are skipped.
-            let prefix = length.min(4096) as usize;
-            data.resize(prefix, 0);
-            cursor.read_exact(data)?;
-            let mut fields = Ros1 { bytes: data, at: 0 };
-            let image = fields.image_prefix()?;
-            let pixel_bytes = u64::from(image.height) * u64::from(image.step);
-            if u64::from(image.data_length) != pixel_bytes || image.step < image.width {
-                bail!(
-                    "{} pixel bytes for {}x{} with a row step of {}",
-                    image.data_length,
-                    image.width,
-                    image.height,
-                    image.step
-                );
-            }
-            if image.encoding != "mono8" {
-                bail!("encoding `{}`; kanodo reads EuRoC's mono8 images", image.encoding);
-            }
-            if fields.at as u64 + pixel_bytes != length {
-                bail!("{length} bytes, but its fields and pixels take {}", fields.at as u64 + pixel_bytes);
-            }
-            let pixels = BagPixels {
-                offset: message_at + fields.at as u64,
-                width: image.width,
-                height: image.height,
-                step: image.step,
-            };
-            let index = match self.streams.images.iter().position(|(s, _)| *s == stream) {
-                Some(index) => index,
-                None => {
-                    self.streams.images.push((stream, Vec::new()));
-                    self.streams.images.len() - 1
-                }
-            };
-            self.streams.images[index].1.push(BagImage { t_ns: image.t_ns, pixels });
-            return Ok(());
+            return self.image(cursor, length, stream, data);
         }
         if length > u64::from(MAX_SMALL_RECORD) {
             bail!("{length} bytes, more than a {} has", kind.name());
@@ -445,8 +440,53 @@ impl BagReader {
                 self.streams.leica.push(PositionSample { t_ns, position });
             }
             // Returned above, before the pixels were read.
-            MessageType::Image => unreachable!("images are read above"),
+            MessageType::Image => unreachable!("images are read by `image`"),
         }
+        Ok(())
+    }
+
+    /// An image message: its header and encoding read and checked (mono8,
+    /// the pixel count its size and step give), its pixels only located in
+    /// the bag, for the frames to be encoded later.
+    fn image(&mut self, cursor: &mut Cursor, length: u64, stream: Stream, data: &mut Vec<u8>) -> Result<()> {
+        let message_at = cursor.position;
+        // Everything before the pixels: a header (with its frame id) and an
+        // encoding, which are short; the pixels are skipped.
+        let prefix = length.min(4096) as usize;
+        data.resize(prefix, 0);
+        cursor.read_exact(data)?;
+        let mut fields = Ros1 { bytes: data, at: 0 };
+        let image = fields.image_prefix()?;
+        let pixel_bytes = u64::from(image.height) * u64::from(image.step);
+        if u64::from(image.data_length) != pixel_bytes || image.step < image.width {
+            bail!(
+                "{} pixel bytes for {}x{} with a row step of {}",
+                image.data_length,
+                image.width,
+                image.height,
+                image.step
+            );
+        }
+        if image.encoding != "mono8" {
+            bail!("encoding `{}`; kanodo reads EuRoC's mono8 images", image.encoding);
+        }
+        if fields.at as u64 + pixel_bytes != length {
+            bail!("{length} bytes, but its fields and pixels take {}", fields.at as u64 + pixel_bytes);
+        }
+        let pixels = BagPixels {
+            offset: message_at + fields.at as u64,
+            width: image.width,
+            height: image.height,
+            step: image.step,
+        };
+        let index = match self.streams.images.iter().position(|(s, _)| *s == stream) {
+            Some(index) => index,
+            None => {
+                self.streams.images.push((stream, Vec::new()));
+                self.streams.images.len() - 1
+            }
+        };
+        self.streams.images[index].1.push(BagImage { t_ns: image.t_ns, pixels });
         Ok(())
     }
 }
