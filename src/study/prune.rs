@@ -9,7 +9,7 @@
 use super::models::record_validation_errors;
 use super::pooled::{pooled_windows, training_files};
 use crate::dataset::SplitWindows;
-use crate::models::{Architecture, Kan, Model, ModelKind};
+use crate::models::{Architecture, Kan, KanConfig, Model, ModelKind};
 use crate::results::input_labels;
 use crate::results::training::{KeptInput, PruneOutcome};
 use crate::train::{self, Design, TrainedModel, TrainingSet};
@@ -76,21 +76,89 @@ pub fn prune(opts: &Pruning) -> Result<(TrainedModel, PruneOutcome)> {
     check_thresholds(opts, inputs_before)?;
     let (_, parts, _) = training_files(&opts.inputs, &opts.val, &model.dataset, 0)?;
     let (train_windows, val_windows) = pooled_windows(&parts)?;
+    let cut = cut_network(&model, config, &train_windows, opts)?;
+
+    let val_mse_before = standardized_mse(&mut model, &val_windows)?;
+    let mut training = model.training.clone();
+    training.input_columns = Some(cut.keep.iter().map(|&k| cut.columns[k]).collect());
+    training.max_epochs = opts.epochs;
+    let mut pruned = TrainedModel {
+        model: Box::new(cut.network),
+        scalers: model.scalers.clone(),
+        dataset: model.dataset.clone(),
+        training,
+        report: model.report.clone(),
+        baselines: model.baselines.clone(),
+        provenance: model.provenance.clone(),
+    };
+    let val_mse_pruned = standardized_mse(&mut pruned, &val_windows)?;
+    let (val_mse_after, retraining_kept) =
+        retrain(&mut pruned, &model, (&train_windows, &val_windows), val_mse_pruned, opts.quiet)?;
+
+    let labels = input_labels(model.dataset.features, model.dataset.window);
+    let kept = cut
+        .keep
+        .iter()
+        .map(|&k| KeptInput {
+            column: cut.columns[k],
+            label: labels.get(cut.columns[k]).map(|l| l.to_string()).unwrap_or_default(),
+            score: cut.scores[k],
+        })
+        .collect();
+    let highest_dropped_score =
+        (0..cut.scores.len()).filter(|i| !cut.keep.contains(i)).map(|i| cut.scores[i]).max_by(f64::total_cmp);
+    let outcome = PruneOutcome {
+        kept,
+        highest_dropped_score,
+        inputs_before,
+        edges_before: cut.edges_before,
+        edges_kept: cut.edges_kept,
+        val_mse_before,
+        val_mse_pruned,
+        val_mse_after,
+        epochs: pruned.report.epochs_run,
+        retraining_kept,
+    };
+    Ok((pruned, outcome))
+}
+
+/// A KAN cut down to its best-scored inputs (and, with a threshold, its
+/// best-scored edges), before retraining.
+struct CutNetwork {
+    network: Kan<f32>,
+    /// The positions (among the network's inputs) kept, highest score first.
+    keep: Vec<usize>,
+    /// The feature column of each of the network's inputs.
+    columns: Vec<usize>,
+    /// Each input's attribution score.
+    scores: Vec<f64>,
+    edges_before: usize,
+    edges_kept: usize,
+}
+
+/// Scores `model`'s inputs and edges (pykan's attribution, in f64, on
+/// evenly spaced training windows as the network sees them) and cuts the
+/// network to what `opts` keep.
+fn cut_network(
+    model: &TrainedModel,
+    config: KanConfig,
+    train_windows: &SplitWindows,
+    opts: &Pruning,
+) -> Result<CutNetwork> {
+    let inputs = config.width[0];
     // The network as it runs (f32), and in f64 for its scores.
     let tensors = model.model.tensors();
     let mut kan = Kan::<f32>::new(config.clone(), 0)?;
-    kan.load_tensors(&tensors).with_context(|| format!("{origin}: reading the KAN's weights"))?;
+    kan.load_tensors(&tensors)
+        .with_context(|| format!("{}: reading the KAN's weights", opts.model.display()))?;
     let mut scorer = Kan::<f64>::new(config, 0)?;
     scorer.load_tensors(&tensors)?;
-
-    // Scores on evenly spaced training windows, as the network sees them.
-    let columns: Vec<usize> =
-        model.training.input_columns.clone().unwrap_or_else(|| (0..inputs_before).collect());
+    let columns: Vec<usize> = model.training.input_columns.clone().unwrap_or_else(|| (0..inputs).collect());
     let step = (train_windows.len() / SCORE_WINDOWS).max(1);
     let x = model.scalers.feature.transform(train_windows.features.slice(ndarray::s![..;step, ..]));
     let attribution = scorer.attribution(train::network_columns(x, Some(&columns)).view());
-    let scores = &attribution.inputs;
-    let keep = kept_inputs(scores, opts.keep)?;
+    let scores = attribution.inputs.clone();
+    let keep = kept_inputs(&scores, opts.keep)?;
     let (edges_before, _) = kan.edge_counts();
     let mut network = kan.keep_inputs(&keep)?;
     if let Some(threshold) = opts.edge_threshold {
@@ -100,72 +168,46 @@ pub fn prune(opts: &Pruning) -> Result<(TrainedModel, PruneOutcome)> {
         network.prune_edges(&edge_scores, threshold)?;
     }
     let (_, edges_kept) = network.edge_counts();
+    Ok(CutNetwork { network, keep, columns, scores, edges_before, edges_kept })
+}
 
-    let val_mse_before = standardized_mse(&mut model, &val_windows)?;
-    let mut training = model.training.clone();
-    training.input_columns = Some(keep.iter().map(|&k| columns[k]).collect());
-    training.max_epochs = opts.epochs;
-    let mut pruned = TrainedModel {
-        model: Box::new(network),
-        scalers: model.scalers.clone(),
-        dataset: model.dataset.clone(),
-        training,
-        report: model.report.clone(),
-        baselines: model.baselines.clone(),
-        provenance: model.provenance.clone(),
-    };
-    let val_mse_pruned = standardized_mse(&mut pruned, &val_windows)?;
+/// Retrains the cut network on the training windows, selected on the
+/// validation ones; epoch 0 is a candidate too, so retraining that makes
+/// validation worse than `val_mse_pruned` is undone. Returns the validation
+/// MSE after, and whether the retrained weights were kept.
+fn retrain(
+    pruned: &mut TrainedModel,
+    model: &TrainedModel,
+    (train_windows, val_windows): (&SplitWindows, &SplitWindows),
+    val_mse_pruned: f64,
+    quiet: bool,
+) -> Result<(f64, bool)> {
     let base = match pruned.training.design {
         Design::Direct => None,
         Design::LinearResidual => pruned.baselines.as_ref().map(|b| &b.linear),
     };
     let data = TrainingSet {
-        train: &train_windows,
-        val: Some(&val_windows),
+        train: train_windows,
+        val: Some(val_windows),
         scalers: &model.scalers,
         window: model.dataset.window,
         base,
     };
-    let bar = crate::progress::EpochBar::new(&format!("pruned {}", ModelKind::Kan), opts.quiet);
+    let bar = crate::progress::EpochBar::new(&format!("pruned {}", ModelKind::Kan), quiet);
     let options = pruned.training.clone();
     let untrained = pruned.model.tensors();
     let mut report = train::train(pruned.model.as_mut(), data, &options, &mut |p| bar.show(p))?;
     crate::interrupt::check()?;
-    let mut val_mse_after = standardized_mse(&mut pruned, &val_windows)?;
-    // Epoch 0 is a candidate too: retraining that makes validation worse is undone.
+    let mut val_mse_after = standardized_mse(pruned, val_windows)?;
     let retraining_kept = val_mse_after <= val_mse_pruned;
     if !retraining_kept {
         pruned.model.load_tensors(&untrained)?;
-        val_mse_after = standardized_mse(&mut pruned, &val_windows)?;
+        val_mse_after = standardized_mse(pruned, val_windows)?;
     }
     report.training_gyro_bias = model.report.training_gyro_bias;
     pruned.report = report;
-    record_validation_errors(&mut pruned, Some(&val_windows))?;
-
-    let labels = input_labels(model.dataset.features, model.dataset.window);
-    let kept = keep
-        .iter()
-        .map(|&k| KeptInput {
-            column: columns[k],
-            label: labels.get(columns[k]).map(|l| l.to_string()).unwrap_or_default(),
-            score: scores[k],
-        })
-        .collect();
-    let highest_dropped_score =
-        (0..scores.len()).filter(|i| !keep.contains(i)).map(|i| scores[i]).max_by(f64::total_cmp);
-    let outcome = PruneOutcome {
-        kept,
-        highest_dropped_score,
-        inputs_before,
-        edges_before,
-        edges_kept,
-        val_mse_before,
-        val_mse_pruned,
-        val_mse_after,
-        epochs: pruned.report.epochs_run,
-        retraining_kept,
-    };
-    Ok((pruned, outcome))
+    record_validation_errors(pruned, Some(val_windows))?;
+    Ok((val_mse_after, retraining_kept))
 }
 
 /// `--inputs` within the model's inputs, thresholds positive.
