@@ -387,6 +387,30 @@ pub(crate) mod tests {
         );
     }
 
+    /// Over one interval the velocity and the position are pushed by the
+    /// same accelerometer sample (variance σ²/dt, through dt and dt²/2), so
+    /// per axis their noise block is g gᵀ σ²/dt with g = (dt, dt²/2): rank 1.
+    #[test]
+    fn velocity_and_position_noise_come_from_one_accelerometer_sample() {
+        let dt = 0.005;
+        let q = process_noise(&EUROC_NOISE, dt);
+        let sample_variance = EUROC_NOISE.accel_noise_density.powi(2) / dt;
+        for axis in 0..3 {
+            let (v, p) = (VELOCITY + axis, POSITION + axis);
+            let expected = [[dt * dt, dt.powi(3) / 2.0], [dt.powi(3) / 2.0, dt.powi(4) / 4.0]];
+            for (i, row) in [v, p].into_iter().enumerate() {
+                for (j, col) in [v, p].into_iter().enumerate() {
+                    let want = expected[i][j] * sample_variance;
+                    assert!(
+                        (q[(row, col)] - want).abs() <= 1e-12 * want,
+                        "({row}, {col}): {} vs {want}",
+                        q[(row, col)]
+                    );
+                }
+            }
+        }
+    }
+
     #[test]
     fn minus_undoes_inject() {
         let state = some_state();
