@@ -91,6 +91,13 @@ pub fn right_jacobian(phi: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::identity() - k * ((1.0 - angle.cos()) / a2) + k * k * ((angle - angle.sin()) / (a2 * angle))
 }
 
+/// How an attitude error moves when `dtheta` is injected into the nominal
+/// attitude: δθ⁺ = Log(Exp(dθ)⁻¹ Exp(δθ)), whose Jacobian at δθ = dθ is
+/// I - [dθ/2]× to first order (Solà's ESKF reset).
+fn attitude_reset(dtheta: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::identity() - skew(&(dtheta * 0.5))
+}
+
 fn exp(phi: &Vector3<f64>) -> UnitQuaternion<f64> {
     UnitQuaternion::from_scaled_axis(*phi)
 }
@@ -277,10 +284,8 @@ impl ErrorStateEkf {
         self.covariance = keep * self.covariance * keep.transpose() + gain * noise * gain.transpose();
         self.state = self.state.inject(&dx);
         let mut reset = Covariance::identity();
-        let dtheta = Vector3::new(dx[ATTITUDE], dx[ATTITUDE + 1], dx[ATTITUDE + 2]);
-        reset
-            .fixed_view_mut::<3, 3>(ATTITUDE, ATTITUDE)
-            .copy_from(&(Matrix3::identity() - skew(&(dtheta * 0.5))));
+        let dtheta: Vector3<f64> = dx.fixed_rows::<3>(ATTITUDE).into();
+        reset.fixed_view_mut::<3, 3>(ATTITUDE, ATTITUDE).copy_from(&attitude_reset(&dtheta));
         self.covariance = reset * self.covariance * reset.transpose();
         self.symmetrize();
         Ok(VelocityInnovation {
@@ -409,6 +414,21 @@ pub(crate) mod tests {
                 }
             }
         }
+    }
+
+    /// The reset against the numerical Jacobian of δθ ↦ Log(Exp(dθ)⁻¹ Exp(δθ))
+    /// at δθ = dθ, which it matches to second order in dθ.
+    #[test]
+    fn the_attitude_reset_is_the_jacobian_of_the_injected_error() {
+        let dtheta = Vector3::new(0.012, -0.007, 0.009);
+        let after = |error: Vector3<f64>| (exp(&dtheta).inverse() * exp(&error)).scaled_axis();
+        let h = 1e-7;
+        let numeric = Matrix3::from_fn(|row, col| {
+            let step = Vector3::from_fn(|i, _| if i == col { h } else { 0.0 });
+            (after(dtheta + step)[row] - after(dtheta - step)[row]) / (2.0 * h)
+        });
+        let worst = (numeric - attitude_reset(&dtheta)).abs().max();
+        assert!(worst < 1e-4, "largest difference {worst}:\n{numeric}\n{}", attitude_reset(&dtheta));
     }
 
     #[test]
