@@ -432,6 +432,18 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn the_position_sigma_is_read_from_the_position_rows() {
+        let sigmas = ErrorState::from_fn(|i, _| 1.0 + i as f64);
+        let filter = ErrorStateEkf::new(
+            some_state(),
+            Covariance::from_diagonal(&sigmas.component_mul(&sigmas)),
+            EUROC_NOISE,
+        );
+        let expected: [f64; 3] = std::array::from_fn(|axis| 1.0 + (POSITION + axis) as f64);
+        assert_eq!(filter.position_sigma(), expected);
+    }
+
+    #[test]
     fn minus_undoes_inject() {
         let state = some_state();
         let dx = ErrorState::from_fn(|i, _| 0.01 * (i as f64 - 7.0));
