@@ -446,6 +446,29 @@ mod tests {
     /// The means' gradient is that of their squared error alone (the
     /// likelihood sees them detached) and the log-variances' that of the
     /// likelihood: both checked against central differences of those terms.
+    /// The point loss against the mean of the squared errors summed by
+    /// hand, and its gradient against finite differences.
+    #[test]
+    fn mse_loss_is_the_mean_squared_error_and_its_gradient() {
+        let (n, k) = (4, 3);
+        let target = gradcheck::inputs(n, k, 1.5);
+        let prediction =
+            Array2::from_shape_fn((n, k), |(r, c)| target[[r, c]] + 0.25 * ((r * 3 + c) % 5) as f64 - 0.4);
+        let (loss, grad) = mse_loss(prediction.view(), target.view());
+        let mut squares = 0.0;
+        for (p, y) in prediction.iter().zip(target.iter()) {
+            squares += (p - y) * (p - y);
+        }
+        assert!((loss - squares / (n * k) as f64).abs() < 1e-15, "{loss}");
+        let objective = |values: &[f64]| {
+            let p = Array2::from_shape_vec((n, k), values.to_vec()).unwrap();
+            p.iter().zip(target.iter()).map(|(p, y)| (p - y) * (p - y)).sum::<f64>() / (n * k) as f64
+        };
+        let mut values: Vec<f64> = prediction.iter().copied().collect();
+        let worst = gradcheck::check(&mut values, grad.as_slice().unwrap(), objective);
+        assert!(worst < 1e-6, "worst relative error {worst}");
+    }
+
     #[test]
     fn mse_and_nll_gradients_match_finite_differences() {
         let (n, k) = (5, 3);
