@@ -408,10 +408,7 @@ impl Summary {
             self.windowing.alignment,
             self.windowing.window,
             self.windowing.rate_hz,
-            serde_json::to_value(self.windowing.features)
-                .ok()
-                .and_then(|v| v.as_str().map(str::to_string))
-                .unwrap_or_default(),
+            self.windowing.features,
             self.splits.train_windows,
             self.splits.val_windows,
             self.splits.test_windows
