@@ -184,14 +184,22 @@ impl ImuNoiseModel {
         if IMU_NOISE_FIELDS.iter().all(|name| field(name).is_none()) {
             return Ok(None);
         }
-        let [gyro, accel, gyro_walk, accel_walk] = IMU_NOISE_FIELDS;
-        let value = |name: &str| positive_sensor_field(field(name), name, origin);
-        Ok(Some(ImuNoiseModel {
-            gyro_noise_density: value(gyro)?,
-            accel_noise_density: value(accel)?,
-            gyro_random_walk: value(gyro_walk)?,
-            accel_random_walk: value(accel_walk)?,
-        }))
+        let mut values = [0.0; 4];
+        for (value, name) in values.iter_mut().zip(IMU_NOISE_FIELDS) {
+            *value = positive_sensor_field(field(name), name, origin)?;
+        }
+        Ok(Some(ImuNoiseModel::in_field_order(values)))
+    }
+
+    /// The model of four values in [`IMU_NOISE_FIELDS`]' order (that of
+    /// `sensor.yaml` and `--imu-noise`).
+    pub fn in_field_order([gyro, accel, gyro_walk, accel_walk]: [f64; 4]) -> Self {
+        ImuNoiseModel {
+            gyro_noise_density: gyro,
+            accel_noise_density: accel,
+            gyro_random_walk: gyro_walk,
+            accel_random_walk: accel_walk,
+        }
     }
 
     /// Refuses a density that is not a finite number above zero.

@@ -134,16 +134,10 @@ pub fn parse_imu_noise(text: &str) -> Result<ImuNoiseModel> {
         .split(',')
         .map(|v| v.trim().parse::<f64>().with_context(|| format!("--imu-noise: {v:?} is not a number")))
         .collect::<Result<_>>()?;
-    let [gyro, accel, gyro_walk, accel_walk] = values[..] else {
+    let Ok(values) = <[f64; 4]>::try_from(values.as_slice()) else {
         bail!("--imu-noise takes four numbers, {}; got {}", IMU_NOISE_FIELDS.join(","), values.len());
     };
-    ImuNoiseModel {
-        gyro_noise_density: gyro,
-        accel_noise_density: accel,
-        gyro_random_walk: gyro_walk,
-        accel_random_walk: accel_walk,
-    }
-    .checked()
+    ImuNoiseModel::in_field_order(values).checked()
 }
 
 /// The IMU noise model: `--imu-noise`, else the `imu0/sensor.yaml` that
@@ -156,14 +150,13 @@ pub fn imu_noise(path: &Path, given: Option<ImuNoiseModel>) -> Result<ImuNoiseMo
     let fields = log::read_metadata(path, &record)?.unwrap_or_default();
     let origin = format!("{}: metadata record {record}", path.display());
     let noise = ImuNoiseModel::from_sensor_fields(|name| fields.get(name).map(String::as_str), &origin)?;
-    let noise = noise.with_context(|| {
+    noise.with_context(|| {
         format!(
             "{} has no imu0/sensor.yaml noise values (metadata record {record}); give the four with --imu-noise {}",
             path.display(),
             IMU_NOISE_FIELDS.join(",")
         )
-    })?;
-    noise.checked().with_context(|| origin.clone())
+    })
 }
 
 /// Refuses what `--fuse` cannot do, before anything is trained or read.
