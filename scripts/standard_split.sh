@@ -11,8 +11,10 @@
 # Selection keeps every training flight: by default one fold per training
 # flight present, each early-stopped on the flight it leaves out, then each
 # seed refit on every training flight for the median of its folds' selected
-# epochs (the rule `refit_median_epoch`, fixed before measuring), the folds'
-# held-out errors its noise model and 1σ calibration. With FOLDS="" it holds
+# epochs (the rule `refit-median-epoch`, fixed before measuring), the folds'
+# held-out errors its noise model and 1σ calibration; FOLD_RULE=ensemble
+# keeps each seed's fold models as one ensemble instead (every flight is
+# trained on by all members but one, and nothing trains again). With FOLDS="" it holds
 # out whole flights instead, never trained on (VAL: one flight per room type
 # that has more than one training flight), which select each seed's epoch and
 # calibrate the 1σ and are evaluated like the test flights, as (val) rows.
@@ -30,6 +32,7 @@
 #      FOLDS (K: select on K folds of whole training flights, `kanodo train --cross-validate K
 #             --model-out`; VAL is then ignored and no (val) rows are printed; default: one fold per
 #             training flight present, where there are at least two; FOLDS="" selects on VAL),
+#      FOLD_RULE (what the folds make: refit-median-epoch or ensemble, default refit-median-epoch),
 #      OUT (work folder, default standard-split), KANODO (the binary).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -44,6 +47,7 @@ FUSE=${FUSE:-1}
 VAL=${VAL-MH_05_difficult V2_03_difficult}
 VARIANCE=${VARIANCE:-1}
 FOLDS=${FOLDS-every}
+FOLD_RULE=${FOLD_RULE:-refit-median-epoch}
 KANODO=${KANODO:-target/release/kanodo}
 TRAIN=(MH_01_easy MH_03_medium MH_05_difficult V1_02_medium V2_01_easy V2_03_difficult)
 TEST=(MH_02_easy MH_04_difficult V1_01_easy V1_03_difficult V2_02_medium)
@@ -105,7 +109,7 @@ for s in "${TEST[@]}"; do f=$(converted "$s"); [[ -n "$f" ]] && test_names+=("$s
 (( ${#test_names[@]} > 0 )) || { echo "no test sequence of the standard split in $DATA" >&2; exit 1; }
 VALIDATION=()
 if [[ -n "$FOLDS" ]]; then
-  echo "training on every flight, selecting on $FOLDS folds of them: ${all_train_files[*]}" >&2
+  echo "training on every flight, selecting on $FOLDS folds of them ($FOLD_RULE): ${all_train_files[*]}" >&2
 else
   echo "training on: ${train_files[*]}" >&2
 fi
@@ -118,7 +122,8 @@ if [[ -n "$FOLDS" ]]; then
   val_names=()
   for m in $MODELS; do
     "$KANODO" --quiet train --model "$m" "${BODY[@]}" --seeds "$SEEDS" --max-epochs "$MAX_EPOCHS" --patience "$PATIENCE" \
-      --design "$DESIGN" "${HEAD[@]}" --cross-validate "$FOLDS" --model-out "$OUT/$m.json" "${all_train_files[@]}" >&2
+      --design "$DESIGN" "${HEAD[@]}" --cross-validate "$FOLDS" --fold-rule "$FOLD_RULE" \
+      --model-out "$OUT/$m.json" "${all_train_files[@]}" >&2
   done
 else
   for m in $MODELS; do

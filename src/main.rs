@@ -21,6 +21,7 @@ use kanodo::results::evaluated_summary;
 use kanodo::study::fuse::{self, FuseOptions};
 use kanodo::study::models::ModelSource;
 use kanodo::study::prune::{KeepInputs, Pruning};
+use kanodo::train::SelectionRule;
 use std::io::Write as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -252,10 +253,13 @@ struct TrainArgs {
     val: Vec<PathBuf>,
     /// Select on K folds of whole training flights: each fold is held out in turn, trained on the
     /// others and early-stopped on it (K = the number of files: leave one flight out). Prints each
-    /// fold's held-out MSE beside the ridge's; with --model-out, then trains on every flight for
-    /// the median of the folds' selected epochs, so selection costs no training flight.
+    /// fold's held-out MSE beside the ridge's; with --model-out, the folds then make the model
+    /// (--fold-rule), so selection costs no training flight.
     #[arg(long, value_name = "K", conflicts_with = "val", value_parser = at_least(2))]
     cross_validate: Option<usize>,
+    /// What the folds make of --model-out.
+    #[arg(long, value_name = "RULE", default_value_t, requires = "cross_validate")]
+    fold_rule: SelectionRule,
     #[command(flatten)]
     wait: WaitArgs,
     #[command(flatten)]
@@ -637,6 +641,7 @@ fn run_train(args: TrainArgs, matches: &clap::ArgMatches, quiet: bool) -> anyhow
         protocol: args.protocol.requested(matches).protocol,
         // Absent only with --cross-validate (clap enforces it).
         out: args.model_out,
+        fold_rule: args.fold_rule,
         quiet,
     };
     match args.cross_validate {

@@ -452,7 +452,7 @@ fn folds_with_a_model_file_refit_on_every_flight_for_the_median_of_their_epochs(
         assert_eq!(common::schema_check::violations(&schema, &model), Vec::<String>::new());
         let report = &model["report"];
         let selection = &report["selection"];
-        assert_eq!(selection["rule"], "refit_median_epoch");
+        assert_eq!(selection["rule"], "refit-median-epoch");
         let folds = selection["folds"].as_array().unwrap();
         assert_eq!(folds[0]["held_out"], serde_json::json!(["V1_02_medium"]));
         assert_eq!(folds[1]["held_out"], serde_json::json!(["V1_01_easy"]));
@@ -494,6 +494,88 @@ fn folds_with_a_model_file_refit_on_every_flight_for_the_median_of_their_epochs(
         assert_eq!(trained_on, ["V1_02_medium", "V1_01_easy"]);
         assert!(model["provenance"].get("validated_on").is_none());
     }
+}
+
+#[test]
+fn folds_as_an_ensemble_keep_each_fold_model_and_predict_their_mixture() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (converted(dir.path(), "V1_02_medium"), converted(dir.path(), "V1_01_easy"));
+    let out = dir.path().join("ensemble.json");
+    let quick = ["--max-epochs", "3", "--patience", "1", "--batch-size", "256", "--quiet"];
+    let mut args = vec!["train", "--model", "kan", "--cross-validate", "2", "--fold-rule", "ensemble"];
+    args.extend(["--variance-head", "--seeds", "1", "--model-out", s(&out)]);
+    args.extend(BODY);
+    args.extend(quick);
+    args.extend([s(&a), s(&b)]);
+    let table = ok(&args);
+    assert!(table.contains("kan seed 1: the ensemble of the 2 fold models"), "{table}");
+    let file = json(&out);
+    let schema = common::schema_check::validator("model.schema.json");
+    assert_eq!(common::schema_check::violations(&schema, &file), Vec::<String>::new());
+    let report = &file["report"];
+    assert_eq!(report["selection"]["rule"], "ensemble");
+    assert!(report["history"].as_array().unwrap().is_empty(), "the members trained on different flights");
+    assert!(report["val_sigma_scale"].is_array(), "{report}");
+    // Fold 1 held out the first flight and trained on the second: the first
+    // member's scalers are the second flight's, the other member's the first's.
+    let members = file["members"].as_array().unwrap();
+    assert_eq!(members.len(), 1);
+    let only = |f: &Path| expected_scalers(&[f], SplitPlan::TrainOnly).feature.mean;
+    assert_close(&numbers(&file["feature_scaler"]["mean"]), &only(&b), "first member");
+    assert_close(&numbers(&members[0]["feature_scaler"]["mean"]), &only(&a), "second member");
+
+    // Each member alone, as a one-network file with the same calibration:
+    // the ensemble predicts their mean, its σ² their scaled σ² averaged
+    // plus their spread.
+    let alone = |k: usize| {
+        let mut single = file.clone();
+        let object = single.as_object_mut().unwrap();
+        object.remove("members");
+        if k == 1 {
+            for key in ["tensors", "feature_scaler", "target_scaler"] {
+                object.insert(key.to_string(), members[0][key].clone());
+            }
+        }
+        single["report"].as_object_mut().unwrap().remove("selection");
+        kanodo::train::TrainedModel::from_json(&single.to_string(), "member").unwrap()
+    };
+    let r = read_recording(&b).unwrap();
+    let windows = build_split(&r.imu, &r.ground_truth, &body_options(), SplitPlan::TrainOnly).unwrap().train;
+    let features = windows.features.view();
+    let mut ensemble = kanodo::train::TrainedModel::load(&out).unwrap();
+    let (mean, sigma) = ensemble.predict_with_sigma(features).unwrap();
+    let (sigma, [(m0, s0), (m1, s1)]) = (
+        sigma.unwrap(),
+        [0, 1].map(|k| {
+            let (m, s) = alone(k).predict_with_sigma(features).unwrap();
+            (m, s.unwrap())
+        }),
+    );
+    assert!(m0 != m1, "two different members");
+    for ((w, axis), &got) in mean.indexed_iter() {
+        let mu = (m0[[w, axis]] + m1[[w, axis]]) / 2.0;
+        common::assert_near(got, mu, 1e-12, "ensemble mean");
+        let spread = ((m0[[w, axis]] - mu).powi(2) + (m1[[w, axis]] - mu).powi(2)) / 2.0;
+        let variance = (s0[[w, axis]].powi(2) + s1[[w, axis]].powi(2)) / 2.0 + spread;
+        common::assert_near(sigma[[w, axis]], variance.sqrt(), 1e-12, "ensemble 1σ");
+    }
+
+    // It evaluates like any model file, its parameters counted for both members.
+    let summary = evaluated_with(&out, &b);
+    let kan = kan_row(&summary);
+    let single = alone(0).parameter_counts().trainable as u64;
+    assert_eq!(kan["params"]["trainable"].as_u64(), Some(2 * single), "{kan}");
+    assert!(kan["metrics"]["velocity_within_1sigma"].is_array(), "{kan}");
+
+    // One network's tools refuse it; linear-residual networks do not ensemble.
+    let err = fails(&["prune", s(&out), s(&a), s(&b), "--model-out", s(&dir.path().join("p.json"))]);
+    assert!(err.contains("ensemble of 2 fold models"), "{err}");
+    let mut args = vec!["train", "--model", "kan", "--cross-validate", "2", "--fold-rule", "ensemble"];
+    args.extend(["--design", "linear-residual", "--model-out", s(&out), s(&a), s(&b)]);
+    let err = fails(&args);
+    assert!(err.contains("--fold-rule ensemble") && err.contains("linear-residual"), "{err}");
+    let err = fails(&["train", "--model", "kan", "--fold-rule", "ensemble", "--model-out", s(&out), s(&a)]);
+    assert!(err.contains("--cross-validate"), "{err}");
 }
 
 #[test]

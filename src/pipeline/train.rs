@@ -7,9 +7,9 @@
 
 use crate::atomic::{check_output, OutputKind};
 use crate::protocol::{seeded_path, Protocol};
-use crate::results::training::{CrossValidation, RefitOutcome, SeedOutcome, TrainOutcome};
+use crate::results::training::{ChosenOutcome, CrossValidation, SeedOutcome, TrainOutcome};
 use crate::study::{folds, pooled};
-use crate::train::TrainedModel;
+use crate::train::{SelectionRule, TrainedModel};
 use anyhow::{ensure, Context, Result};
 use std::path::{Path, PathBuf};
 
@@ -23,6 +23,8 @@ pub struct TrainCommandOptions {
     /// The model file; optional only with `--cross-validate`, which then
     /// reports the folds alone.
     pub out: Option<PathBuf>,
+    /// With `--cross-validate` and a model file: what the folds make of it.
+    pub fold_rule: SelectionRule,
     pub quiet: bool,
 }
 
@@ -78,8 +80,8 @@ fn save_models(models: &[(u64, TrainedModel)], out: &Path, protocol: &Protocol) 
 /// `kanodo train --cross-validate K`: for each of K folds of whole flights
 /// (K = the number of files: leave one flight out), trains every seed on the
 /// other flights and selects and judges it on the held-out ones. With a
-/// model file to write, each seed is then trained on every flight for the
-/// median of its folds' selected epochs (see `study::folds`).
+/// model file to write, each seed's folds then make its model by
+/// `fold_rule` (see `study::folds`).
 pub fn cross_validate(opts: &TrainCommandOptions, folds: usize) -> Result<CrossValidation> {
     ensure!(
         opts.val.is_empty(),
@@ -89,16 +91,18 @@ pub fn cross_validate(opts: &TrainCommandOptions, folds: usize) -> Result<CrossV
     if let Some(out) = &opts.out {
         check_outputs(out, &opts.protocol, &inputs)?;
     }
-    let trained = folds::cross_validate(&opts.inputs, &opts.protocol, folds, opts.out.is_some(), opts.quiet)?;
+    let rule = opts.out.is_some().then_some(opts.fold_rule);
+    let trained = folds::cross_validate(&opts.inputs, &opts.protocol, folds, rule, opts.quiet)?;
     let mut report = trained.report;
-    if let (Some(out), Some(refit)) = (&opts.out, &trained.refit) {
-        let paths = save_models(&refit.models, out, &opts.protocol)?;
-        report.refits = paths
+    if let (Some(out), Some(chosen)) = (&opts.out, &trained.chosen) {
+        let paths = save_models(&chosen.models, out, &opts.protocol)?;
+        report.chosen = paths
             .into_iter()
-            .zip(&refit.models)
-            .map(|(path, (seed, model))| RefitOutcome {
+            .zip(&chosen.models)
+            .map(|(path, (seed, model))| ChosenOutcome {
                 seed: *seed,
                 path,
+                rule: opts.fold_rule,
                 epochs: model.report.epochs_run,
                 fold_epochs: model
                     .report

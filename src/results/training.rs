@@ -3,6 +3,7 @@
 //! beside the ridge's and the training mean's; and what `kanodo prune` kept.
 
 use super::names::ModelKind;
+use crate::train::SelectionRule;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
@@ -64,21 +65,24 @@ impl TrainOutcome {
 
 /// What `train --cross-validate K` measured: for each fold of whole flights,
 /// the models trained on the other flights, judged on the held-out ones;
-/// and with `--model-out`, each seed's refit on every flight.
+/// and with `--model-out`, each seed's model the folds chose.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct CrossValidation {
     pub model: ModelKind,
     pub folds: Vec<FoldOutcome>,
     #[serde(skip_serializing_if = "Vec::is_empty")]
-    pub refits: Vec<RefitOutcome>,
+    pub chosen: Vec<ChosenOutcome>,
 }
 
-/// One seed's model trained on every flight for the epochs its folds chose.
+/// One seed's model made of its folds by `rule`: trained on every flight
+/// for the epochs its folds chose, or the ensemble of the fold models.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct RefitOutcome {
+pub struct ChosenOutcome {
     pub seed: u64,
     pub path: PathBuf,
-    /// The median of `fold_epochs`.
+    pub rule: SelectionRule,
+    /// The epochs its networks trained, in all: a refit's run (the median
+    /// of `fold_epochs`), an ensemble's members' summed.
     pub epochs: usize,
     /// The epoch each fold's early stopping kept, in fold order.
     pub fold_epochs: Vec<usize>,
@@ -153,15 +157,25 @@ impl CrossValidation {
             self.folds.len(),
             self.model
         );
-        for r in &self.refits {
+        for r in &self.chosen {
             let epochs: Vec<String> = r.fold_epochs.iter().map(usize::to_string).collect();
+            let made = match r.rule {
+                SelectionRule::RefitMedianEpoch => format!(
+                    "refit on every flight for {} epochs (the median of the folds' {})",
+                    r.epochs,
+                    epochs.join(",")
+                ),
+                SelectionRule::Ensemble => format!(
+                    "the ensemble of the {} fold models (their selected epochs {})",
+                    r.fold_epochs.len(),
+                    epochs.join(",")
+                ),
+            };
             let _ = writeln!(
                 out,
-                "{} seed {}: refit on every flight for {} epochs (the median of the folds' {}), held-out MSE {:.4} over the folds, {:.1} s -> {}",
+                "{} seed {}: {made}, held-out MSE {:.4} over the folds, {:.1} s -> {}",
                 self.model,
                 r.seed,
-                r.epochs,
-                epochs.join(","),
                 r.held_out_mse,
                 r.seconds,
                 r.path.display()

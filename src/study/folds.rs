@@ -1,14 +1,18 @@
 //! K folds of whole training flights (`train --cross-validate K`): each
 //! fold's model trains on the other flights and is early-stopped on the
 //! ones it leaves out, so every flight is judged once by a model that never
-//! saw it. Asked for a model file, the folds then choose a refit on every
-//! flight, so that honest selection costs no training data:
-//! - the epoch count is the median of the folds' selected epochs (per seed);
-//! - the filter's measurement noise and the variance head's 1σ scale come
-//!   from the folds' errors on their held-out flights, pooled;
-//! - the ridge baseline takes the median of the folds' chosen penalties.
+//! saw it. Asked for a model file, the folds then make one that honest
+//! selection costs no training data, by one of two rules
+//! ([`SelectionRule`], fixed before anything is measured):
+//! - a refit on every flight for the median of the folds' selected epochs
+//!   (per seed);
+//! - or the ensemble of the K fold models themselves, which predicts their
+//!   mean: every flight is trained on by K - 1 of them, and nothing trains
+//!   again.
 //!
-//! The rule is fixed before anything is measured ([`SelectionRule`]), and
+//! Either way the filter's measurement noise and the variance head's 1σ
+//! scale come from the folds' errors on their held-out flights, pooled,
+//! the ridge baseline takes the median of the folds' chosen penalties, and
 //! the model file records each fold's choice.
 
 use super::models::{train_model, HeldOutErrors};
@@ -19,8 +23,11 @@ use crate::models::Ridge;
 use crate::protocol::Protocol;
 use crate::recording::RecordingId;
 use crate::results::training::{CrossValidation, FileWindows, FoldOutcome, FoldRun};
-use crate::train::{FoldChoice, FoldSelection, Provenance, SelectionRule, StoredBaselines, TrainingSet};
-use anyhow::{ensure, Result};
+use crate::train::{
+    EnsembleMember, FoldChoice, FoldSelection, Provenance, SelectionRule, StopReason, StoredBaselines,
+    TrainReport, TrainedModel, TrainingSet,
+};
+use anyhow::{ensure, Context, Result};
 use rayon::prelude::*;
 use std::path::PathBuf;
 
@@ -72,9 +79,8 @@ impl Flight {
 /// What one fold gave one seed.
 struct FoldSeed {
     seed: u64,
-    epochs_run: usize,
-    best_epoch: usize,
-    val_mse: f64,
+    /// Trained on the fold's other flights, early-stopped on its own.
+    model: TrainedModel,
     /// Its velocity errors on the held-out flights (velocity targets only).
     errors: Option<HeldOutErrors>,
 }
@@ -90,21 +96,21 @@ struct Fold {
 }
 
 /// What `train --cross-validate K` gave: each fold's figures and, asked
-/// for, the refit on every flight (one model per seed).
+/// for, the model the folds chose (one per seed).
 pub(crate) struct FoldedTraining {
     pub(crate) report: CrossValidation,
-    pub(crate) refit: Option<PooledTraining>,
+    pub(crate) chosen: Option<PooledTraining>,
 }
 
 /// K folds of whole flights (`inputs` in order, see [`fold_members`]): for
 /// each, every seed trained on the other flights, selected and judged on
-/// the held-out ones; with `refit`, then one model per seed trained on
-/// every flight as the folds chose. Folds train in parallel.
+/// the held-out ones; with a `rule`, then one model per seed made of them
+/// by it. Folds train in parallel.
 pub(crate) fn cross_validate(
     inputs: &[PathBuf],
     protocol: &Protocol,
     folds: usize,
-    refit: bool,
+    rule: Option<SelectionRule>,
     quiet: bool,
 ) -> Result<FoldedTraining> {
     ensure!(
@@ -115,6 +121,14 @@ pub(crate) fn cross_validate(
     );
     let kind = protocol.one_model("train")?;
     ensure!(!protocol.seeds.is_empty(), "no seed given");
+    ensure!(
+        rule != Some(SelectionRule::Ensemble) || protocol.training.design.is_direct(),
+        "--fold-rule {}: each fold's linear-residual network adds its own fold's ridge; ensemble \
+         direct networks (--design {}) or refit (--fold-rule {})",
+        SelectionRule::Ensemble,
+        crate::train::Design::Direct,
+        SelectionRule::RefitMedianEpoch
+    );
     let mut rate = None;
     let augment = protocol.training.augment;
     let mut flights = Vec::new();
@@ -142,23 +156,25 @@ pub(crate) fn cross_validate(
                     .iter()
                     .map(|s| FoldRun {
                         seed: s.seed,
-                        epochs: s.epochs_run,
-                        best_epoch: s.best_epoch,
-                        val_mse: s.val_mse,
+                        epochs: s.model.report.epochs_run,
+                        best_epoch: s.model.report.best_epoch,
+                        val_mse: s.model.report.best_val_mse,
                     })
                     .collect(),
                 linear_val_mse: f.baselines.linear.val_mse,
                 mean_val_mse: f.mean_val_mse,
             })
             .collect(),
-        refits: Vec::new(),
+        chosen: Vec::new(),
     };
-    let refit = if refit {
-        Some(refit_on_every_flight(inputs, &flights, &ids, trained, protocol, quiet)?)
-    } else {
-        None
+    let chosen = match rule {
+        None => None,
+        Some(SelectionRule::RefitMedianEpoch) => {
+            Some(refit_on_every_flight(inputs, &flights, &ids, trained, protocol, quiet)?)
+        }
+        Some(SelectionRule::Ensemble) => Some(ensemble_of_folds(inputs, &flights, &ids, trained, protocol)?),
     };
-    Ok(FoldedTraining { report, refit })
+    Ok(FoldedTraining { report, chosen })
 }
 
 /// Trains every seed on the flights outside `held_out`, selected on those in it.
@@ -191,14 +207,7 @@ fn train_fold(flights: &[Flight], held_out: Vec<usize>, protocol: &Protocol, qui
             } else {
                 Some(HeldOutErrors::of(&mut model, &val_windows)?)
             };
-            let r = &model.report;
-            Ok(FoldSeed {
-                seed,
-                epochs_run: r.epochs_run,
-                best_epoch: r.best_epoch,
-                val_mse: r.best_val_mse,
-                errors,
-            })
+            Ok(FoldSeed { seed, model, errors })
         })
         .collect::<Result<_>>()?;
     let y_val = scalers.target.transform(val_windows.target.view());
@@ -225,55 +234,182 @@ fn refit_on_every_flight(
 ) -> Result<PooledTraining> {
     let kind = protocol.one_model("train")?;
     let dataset = &protocol.dataset;
-    let every: Vec<(&AlignedSeries, &SplitWindows)> =
-        flights.iter().map(|f| (&f.parts.0, &f.training)).collect();
+    let every = every_flight(flights);
     let scalers = Scalers::fit(&every, dataset)?;
     let windows = SplitWindows::concatenate(&every.iter().map(|f| f.1).collect::<Vec<_>>())?;
     let data =
         TrainingSet { train: &windows, val: None, scalers: &scalers, window: dataset.window, base: None };
     let baselines = refit_baselines(data, &folds)?;
-    let series: Vec<&AlignedSeries> = flights.iter().map(|f| &f.parts.0).collect();
-    let names: Vec<String> = ids.iter().map(|id| id.name.clone()).collect();
-    let priors = FilterPriors::of(&series, &names, dataset)?;
-    let provenance = Provenance::new(ids.to_vec(), Vec::new());
-    let names = |held_out: &[usize]| held_out.iter().map(|&i| ids[i].name.clone()).collect::<Vec<_>>();
-    let mut models = protocol
+    let figures = FoldFigures::of(flights, ids, &folds, protocol)?;
+    let models = protocol
         .seeds
         .par_iter()
         .enumerate()
         .map(|(k, &seed)| {
-            let choices: Vec<FoldChoice> = folds
-                .iter()
-                .map(|f| {
-                    // Every fold trained every seed, in the protocol's order.
-                    let s = &f.seeds[k];
-                    FoldChoice { held_out: names(&f.held_out), best_epoch: s.best_epoch, val_mse: s.val_mse }
-                })
-                .collect();
+            let choices = &figures.choices[k];
             let epochs = median_epoch(&choices.iter().map(|c| c.best_epoch).collect::<Vec<_>>());
             let mut overrides = protocol.training;
             overrides.max_epochs = Some(epochs);
             let mut model = train_model(kind, data, dataset, overrides, &baselines, seed, quiet || k > 0)?;
-            let report = &mut model.report;
-            report.best_val_mse = choices.iter().map(|c| c.val_mse).sum::<f64>() / choices.len() as f64;
-            priors.record(report);
-            let errors: Vec<&HeldOutErrors> =
-                folds.iter().filter_map(|f| f.seeds[k].errors.as_ref()).collect();
-            if !errors.is_empty() {
-                HeldOutErrors::pooled(&errors).record(report, dataset.rate_hz);
-            }
-            report.selection = Some(FoldSelection { rule: SelectionRule::RefitMedianEpoch, folds: choices });
-            model.provenance = Some(provenance.clone());
+            figures.record(&mut model, k, SelectionRule::RefitMedianEpoch);
             Ok((seed, model))
         })
         .collect::<Result<Vec<_>>>()?;
-    models.sort_by_key(|(seed, _)| protocol.seeds.iter().position(|s| s == seed));
-    let files = inputs
+    Ok(PooledTraining { files: every_flight_files(inputs, flights), baselines, models })
+}
+
+/// Each seed's K fold models as one ensemble, with the folds' held-out
+/// errors as its validation figures (see the module doc). Its first member
+/// is the first fold's; the stored ridge is the refit's, fitted on every
+/// flight in that member's standardization.
+fn ensemble_of_folds(
+    inputs: &[PathBuf],
+    flights: &[Flight],
+    ids: &[RecordingId],
+    mut folds: Vec<Fold>,
+    protocol: &Protocol,
+) -> Result<PooledTraining> {
+    let dataset = &protocol.dataset;
+    let figures = FoldFigures::of(flights, ids, &folds, protocol)?;
+    let mut per_seed: Vec<Vec<TrainedModel>> = protocol.seeds.iter().map(|_| Vec::new()).collect();
+    for fold in &mut folds {
+        for (k, run) in fold.seeds.drain(..).enumerate() {
+            per_seed[k].push(run.model);
+        }
+    }
+    let every = every_flight(flights);
+    let windows = SplitWindows::concatenate(&every.iter().map(|f| f.1).collect::<Vec<_>>())?;
+    let mut baselines = None;
+    let mut models = Vec::new();
+    for (k, (members, &seed)) in per_seed.into_iter().zip(&protocol.seeds).enumerate() {
+        let mut members = members.into_iter();
+        let mut first = members.next().context("no fold trained")?;
+        if baselines.is_none() {
+            let data = TrainingSet {
+                train: &windows,
+                val: None,
+                scalers: &first.scalers,
+                window: dataset.window,
+                base: None,
+            };
+            baselines = Some(refit_baselines(data, &folds)?);
+        }
+        let members: Vec<TrainedModel> = members.collect();
+        first.report = ensemble_report(&first.report, &members, &figures.choices[k]);
+        first.members =
+            members.into_iter().map(|m| EnsembleMember { model: m.model, scalers: m.scalers }).collect();
+        first.baselines = baselines.clone();
+        figures.record(&mut first, k, SelectionRule::Ensemble);
+        models.push((seed, first));
+    }
+    let baselines = baselines.context("no seed given")?;
+    Ok(PooledTraining { files: every_flight_files(inputs, flights), baselines, models })
+}
+
+/// An ensemble's training report: its first member's, with the epochs and
+/// seconds of every member summed, the median of their kept epochs, and no
+/// history (the members trained on different flights); it stopped early
+/// only if every member did.
+fn ensemble_report(first: &TrainReport, rest: &[TrainedModel], choices: &[FoldChoice]) -> TrainReport {
+    let reports = || std::iter::once(first).chain(rest.iter().map(|m| &m.report));
+    let epochs: Vec<usize> = choices.iter().map(|c| c.best_epoch).collect();
+    let early = reports().all(|r| r.stop_reason == StopReason::EarlyStop);
+    TrainReport {
+        epochs_run: reports().map(|r| r.epochs_run).sum(),
+        best_epoch: median_epoch(&epochs),
+        seconds: reports().map(|r| r.seconds).sum(),
+        history: Vec::new(),
+        stop_reason: if early { StopReason::EarlyStop } else { StopReason::MaxEpochs },
+        ..first.clone()
+    }
+}
+
+/// Every flight with the windows a fold trains on.
+fn every_flight(flights: &[Flight]) -> Vec<(&AlignedSeries, &SplitWindows)> {
+    flights.iter().map(|f| (&f.parts.0, &f.training)).collect()
+}
+
+/// The windows of every flight, all trained on.
+fn every_flight_files(inputs: &[PathBuf], flights: &[Flight]) -> Vec<FileWindows> {
+    inputs
         .iter()
         .zip(flights)
         .map(|(path, f)| FileWindows { path: path.clone(), train_windows: f.training.len(), val_windows: 0 })
-        .collect();
-    Ok(PooledTraining { files, baselines, models })
+        .collect()
+}
+
+/// What the folds tell the model they make, whichever the rule: each
+/// fold's choice and the pooled held-out errors per seed, and the filter's
+/// priors from every flight.
+struct FoldFigures {
+    /// Per seed, in the protocol's order: each fold's choice.
+    choices: Vec<Vec<FoldChoice>>,
+    /// Per seed: every fold's errors on its held-out flights, pooled
+    /// (velocity targets only).
+    errors: Vec<Option<HeldOutErrors>>,
+    ids: Vec<RecordingId>,
+    priors: FilterPriors,
+    rate_hz: u32,
+}
+
+impl FoldFigures {
+    fn of(
+        flights: &[Flight],
+        ids: &[RecordingId],
+        folds: &[Fold],
+        protocol: &Protocol,
+    ) -> Result<FoldFigures> {
+        let series: Vec<&AlignedSeries> = flights.iter().map(|f| &f.parts.0).collect();
+        let names: Vec<String> = ids.iter().map(|id| id.name.clone()).collect();
+        let priors = FilterPriors::of(&series, &names, &protocol.dataset)?;
+        // Every fold trained every seed, in the protocol's order.
+        let seeds = 0..protocol.seeds.len();
+        let choices = seeds
+            .clone()
+            .map(|k| {
+                folds
+                    .iter()
+                    .map(|f| {
+                        let r = &f.seeds[k].model.report;
+                        FoldChoice {
+                            held_out: names_of(&f.held_out, ids),
+                            best_epoch: r.best_epoch,
+                            val_mse: r.best_val_mse,
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        let errors = seeds
+            .map(|k| {
+                let parts: Vec<&HeldOutErrors> =
+                    folds.iter().filter_map(|f| f.seeds[k].errors.as_ref()).collect();
+                (!parts.is_empty()).then(|| HeldOutErrors::pooled(&parts))
+            })
+            .collect();
+        Ok(FoldFigures { choices, errors, ids: ids.to_vec(), priors, rate_hz: protocol.dataset.rate_hz })
+    }
+
+    /// Writes into the `k`-th seed's model what the folds measured: their
+    /// mean held-out MSE, the pooled held-out errors' noise model and 1σ
+    /// scale, the filter's priors, the choices and `rule`; every flight is
+    /// its training data.
+    fn record(&self, model: &mut TrainedModel, k: usize, rule: SelectionRule) {
+        let choices = self.choices[k].clone();
+        let report = &mut model.report;
+        report.best_val_mse = choices.iter().map(|c| c.val_mse).sum::<f64>() / choices.len() as f64;
+        self.priors.record(report);
+        if let Some(errors) = &self.errors[k] {
+            errors.record(report, self.rate_hz);
+        }
+        report.selection = Some(FoldSelection { rule, folds: choices });
+        model.provenance = Some(Provenance::new(self.ids.clone(), Vec::new()));
+    }
+}
+
+/// The names of the flights `indices` picks.
+fn names_of(indices: &[usize], ids: &[RecordingId]) -> Vec<String> {
+    indices.iter().map(|&i| ids[i].name.clone()).collect()
 }
 
 /// The refit's baselines: the ridge on every flight with the median of the

@@ -76,6 +76,7 @@ pub fn train_model(
         report,
         baselines: Some(baselines.clone()),
         provenance: None,
+        members: Vec::new(),
     };
     record_validation_errors(&mut trained, data.val)?;
     Ok(trained)

@@ -69,6 +69,13 @@ pub fn prune(opts: &Pruning) -> Result<(TrainedModel, PruneOutcome)> {
         );
     };
     ensure!(
+        model.members.is_empty(),
+        "{origin}: holds an ensemble of {} fold models; prune cuts the inputs of one network (train it \
+         with --fold-rule {}, or without --cross-validate)",
+        model.members.len() + 1,
+        crate::train::SelectionRule::RefitMedianEpoch
+    );
+    ensure!(
         !opts.inputs.is_empty(),
         "no training recording given: prune retrains on the model's training files"
     );
@@ -90,6 +97,7 @@ pub fn prune(opts: &Pruning) -> Result<(TrainedModel, PruneOutcome)> {
         report: model.report.clone(),
         baselines: model.baselines.clone(),
         provenance: model.provenance.clone(),
+        members: Vec::new(),
     };
     let val_mse_pruned = standardized_mse(&mut pruned, &val_windows)?;
     let (val_mse_after, retraining_kept) =

@@ -13,7 +13,9 @@
 pub mod gyro;
 mod model_file;
 
-pub use model_file::{ParameterCounts, Provenance, StoredBaselines, TrainedModel, MODEL_FORMAT_VERSION};
+pub use model_file::{
+    EnsembleMember, ParameterCounts, Provenance, StoredBaselines, TrainedModel, MODEL_FORMAT_VERSION,
+};
 
 use crate::dataset::{Dataset, Scalers, SplitWindows};
 use crate::models::{mse_and_nll_loss, mse_loss, Architecture, Mode, Model, NamedTensor, Ridge};
@@ -243,10 +245,10 @@ pub struct TrainReport {
     /// scaled on held-out flights, the σ means what it says there).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub val_sigma_scale: Option<[f64; 3]>,
-    /// For a refit on every flight (`train --cross-validate K --model-out`):
-    /// what each fold chose and the rule that made the epoch count of it.
-    /// The validation figures above then come from the folds' held-out
-    /// flights, `best_val_mse` being their mean.
+    /// For a model chosen by folds of whole flights (`train --cross-validate
+    /// K --model-out`): what each fold chose and the rule that made the
+    /// model of it. The validation figures above then come from the folds'
+    /// held-out flights, `best_val_mse` being their mean.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub selection: Option<FoldSelection>,
     /// For velocity targets trained by `kanodo train`: the gyro
@@ -264,13 +266,44 @@ pub struct FoldSelection {
 }
 
 /// The rule that turns the folds' choices into the model, fixed before
-/// anything is measured.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
+/// anything is measured (`train --cross-validate K --fold-rule`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum SelectionRule {
     /// Train on every flight for the median of the folds' selected epochs.
+    #[default]
     RefitMedianEpoch,
+    /// Keep the K fold models, each early-stopped on the flights it left
+    /// out, and predict their mean (a deep ensemble).
+    Ensemble,
 }
+
+impl SelectionRule {
+    pub const ALL: [SelectionRule; 2] = [SelectionRule::RefitMedianEpoch, SelectionRule::Ensemble];
+
+    /// The name on the command line and in model files.
+    pub fn name(&self) -> &'static str {
+        match self {
+            SelectionRule::RefitMedianEpoch => "refit-median-epoch",
+            SelectionRule::Ensemble => "ensemble",
+        }
+    }
+
+    /// What `--help` says of it.
+    pub fn description(&self) -> &'static str {
+        match self {
+            SelectionRule::RefitMedianEpoch => {
+                "Train each seed again on every flight for the median of its folds' selected epochs"
+            }
+            SelectionRule::Ensemble => {
+                "Keep each seed's K fold models as one model file that predicts their mean, its 1σ \
+                 the members' spread beside their calibrated variance heads"
+            }
+        }
+    }
+}
+
+// Model files written before the ensemble say `refit_median_epoch`; they still load.
+crate::named::spelled_by_name!(SelectionRule, "fold rule", described, formerly ["refit_median_epoch" => SelectionRule::RefitMedianEpoch]);
 
 /// One fold's choice: the flights it held out, the epoch its early
 /// stopping kept and its held-out MSE there (standardized).

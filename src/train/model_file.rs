@@ -2,7 +2,7 @@
 //! knots, running statistics), scalers, window settings, training options
 //! and the training report. Schema: `schemas/model.schema.json`.
 
-use super::{predict_with_sigma, Design, TrainOptions, TrainReport};
+use super::{predict_with_sigma, Design, SelectionRule, TrainOptions, TrainReport};
 use crate::atomic;
 use crate::dataset::{DatasetOptions, Scaler, Scalers, SplitPrediction, SplitWindows, CHANNELS};
 use crate::models::{Architecture, Model, ModelKind, NamedTensor, Ridge};
@@ -45,6 +45,18 @@ struct ModelFile {
     baselines: Option<StoredBaselines>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     provenance: Option<Provenance>,
+    /// An ensemble's members after the first (see [`TrainedModel::members`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    members: Vec<MemberFile>,
+}
+
+/// One more member of an ensemble: the file's architecture with its own
+/// weights and the scalers of the flights it trained on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct MemberFile {
+    tensors: Vec<NamedTensor>,
+    feature_scaler: Scaler,
+    target_scaler: Scaler,
 }
 
 /// Where a model came from: the recordings it was trained and validated
@@ -86,6 +98,13 @@ pub struct StoredBaselines {
     pub training_mean_dp: [f64; 3],
 }
 
+/// One network of an ensemble beside the first, with the scalers of the
+/// flights its fold trained on.
+pub struct EnsembleMember {
+    pub model: Box<dyn Model<f32>>,
+    pub scalers: Scalers,
+}
+
 /// A model with everything needed to apply it to new windows.
 pub struct TrainedModel {
     pub model: Box<dyn Model<f32>>,
@@ -96,13 +115,19 @@ pub struct TrainedModel {
     pub baselines: Option<StoredBaselines>,
     /// The recordings it learned from (absent in files of older kanodos).
     pub provenance: Option<Provenance>,
+    /// An ensemble of fold models (`SelectionRule::Ensemble`): its members
+    /// after the first, which is `model` with `scalers`. It predicts their
+    /// mean. Empty for one network.
+    pub members: Vec<EnsembleMember>,
 }
 
 impl TrainedModel {
+    /// An ensemble's counts are its members' summed: all of them run.
     pub fn parameter_counts(&self) -> ParameterCounts {
+        let networks = 1 + self.members.len();
         ParameterCounts {
-            trainable: self.model.trainable_parameters(),
-            pykan_equivalent: self.model.pykan_equivalent_parameters(),
+            trainable: networks * self.model.trainable_parameters(),
+            pykan_equivalent: self.model.pykan_equivalent_parameters().map(|n| networks * n),
         }
     }
 
@@ -120,13 +145,14 @@ impl TrainedModel {
     }
 
     /// The physical targets and, with a variance head, their calibrated 1σ
-    /// (see [`TrainReport::val_sigma_scale`]) for raw feature rows.
+    /// (see [`TrainReport::val_sigma_scale`]) for raw feature rows; for an
+    /// ensemble, the members' mean and [`ensemble_mean`]'s 1σ.
     pub fn predict_with_sigma(
         &mut self,
         features: ArrayView2<f64>,
     ) -> Result<(Array2<f64>, Option<Array2<f64>>)> {
-        let (targets, sigma) = self.predict_with_head_sigma(features)?;
-        Ok((targets, sigma.map(|s| calibrated(s, self.report.val_sigma_scale))))
+        let scale = self.report.val_sigma_scale;
+        Ok(ensemble_mean(self.member_predictions(features)?, scale))
     }
 
     /// [`Self::predict_with_sigma`] with the variance head's own 1σ, before
@@ -135,10 +161,28 @@ impl TrainedModel {
         &mut self,
         features: ArrayView2<f64>,
     ) -> Result<(Array2<f64>, Option<Array2<f64>>)> {
+        Ok(ensemble_mean(self.member_predictions(features)?, None))
+    }
+
+    /// Each network's targets and head 1σ: one for a single model, every
+    /// member's for an ensemble.
+    fn member_predictions(&mut self, features: ArrayView2<f64>) -> Result<Vec<TargetsAndSigma>> {
         self.check_feature_count(features.ncols())?;
         let base = linear_base(&self.training, &self.baselines)?;
         let columns = self.training.input_columns.as_deref();
-        predict_with_sigma(self.model.as_mut(), features, &self.scalers, base, columns)
+        let mut predictions =
+            vec![predict_with_sigma(self.model.as_mut(), features, &self.scalers, base, columns)?];
+        for member in &mut self.members {
+            // Only direct networks form ensembles (from_json and the folds check it).
+            predictions.push(predict_with_sigma(
+                member.model.as_mut(),
+                features,
+                &member.scalers,
+                None,
+                columns,
+            )?);
+        }
+        Ok(predictions)
     }
 
     /// The physical targets this model predicts for raw feature rows.
@@ -172,6 +216,15 @@ impl TrainedModel {
             report: self.report.clone(),
             baselines: self.baselines.clone(),
             provenance: self.provenance.clone(),
+            members: self
+                .members
+                .iter()
+                .map(|m| MemberFile {
+                    tensors: m.model.tensors(),
+                    feature_scaler: m.scalers.feature.clone(),
+                    target_scaler: m.scalers.target.clone(),
+                })
+                .collect(),
         };
         Ok(serde_json::to_string(&file)?)
     }
@@ -238,6 +291,7 @@ impl TrainedModel {
                 b.linear.inputs
             );
         }
+        let members = members_of(&file, origin)?;
         Ok(TrainedModel {
             model,
             scalers: Scalers { feature: file.feature_scaler, target: file.target_scaler },
@@ -246,6 +300,7 @@ impl TrainedModel {
             report: file.report,
             baselines: file.baselines,
             provenance: file.provenance,
+            members,
         })
     }
 
@@ -282,17 +337,86 @@ impl TrainedModel {
     }
 }
 
-/// The head's 1σ times the per-axis scale that calibrated it on validation
-/// (none for a model not yet calibrated).
-fn calibrated(mut sigma: Array2<f64>, scale: Option<[f64; 3]>) -> Array2<f64> {
-    if let Some(scale) = scale {
-        for mut row in sigma.rows_mut() {
-            for (v, k) in row.iter_mut().zip(scale) {
-                *v *= k;
+/// A network's physical targets and, with a variance head, their 1σ.
+type TargetsAndSigma = (Array2<f64>, Option<Array2<f64>>);
+
+/// The members' mean and, where every member has a variance head, the 1σ
+/// of the equal mixture of their Gaussians (Lakshminarayanan et al. 2017):
+/// σ² = mean(kσᵢ²) + mean((μᵢ - μ)²), each head's σ times the per-axis
+/// scale `k` that calibrated the heads on the folds' held-out flights (none
+/// before calibration), the second term the members' spread. One member
+/// gives its own targets and kσ.
+fn ensemble_mean(mut members: Vec<TargetsAndSigma>, scale: Option<[f64; 3]>) -> TargetsAndSigma {
+    let scale_of = |sigma: &mut Array2<f64>| {
+        if let Some(scale) = scale {
+            for mut row in sigma.rows_mut() {
+                for (v, k) in row.iter_mut().zip(scale) {
+                    *v *= k;
+                }
             }
         }
+    };
+    for (_, sigma) in &mut members {
+        if let Some(sigma) = sigma {
+            scale_of(sigma);
+        }
     }
-    sigma
+    if members.len() == 1 {
+        // A single network, unchanged (its σ already scaled).
+        return members.pop().expect("one member");
+    }
+    let n = members.len() as f64;
+    let mean =
+        members.iter().map(|(t, _)| t).fold(Array2::zeros(members[0].0.raw_dim()), |acc, t| acc + t) / n;
+    let sigma = members.iter().map(|(_, s)| s.as_ref()).collect::<Option<Vec<_>>>().map(|sigmas| {
+        let mut variance = Array2::<f64>::zeros(mean.raw_dim());
+        for ((targets, _), sigma) in members.iter().zip(sigmas) {
+            variance += &(sigma.mapv(|s| s * s) + (targets - &mean).mapv(|d| d * d));
+        }
+        (variance / n).mapv(f64::sqrt)
+    });
+    (mean, sigma)
+}
+
+/// An ensemble's members after the first, each checked against the file's
+/// own network (`origin` names the file in errors).
+fn members_of(file: &ModelFile, origin: &str) -> Result<Vec<EnsembleMember>> {
+    let ensemble = file.report.selection.as_ref().is_some_and(|s| s.rule == SelectionRule::Ensemble);
+    ensure!(
+        ensemble != file.members.is_empty(),
+        "{origin}: {}",
+        if ensemble {
+            "report.selection says ensemble but the file holds no members"
+        } else {
+            "the file holds ensemble members but report.selection does not say ensemble"
+        }
+    );
+    ensure!(
+        file.members.is_empty() || file.training.design.is_direct(),
+        "{origin}: an ensemble's members are direct networks, not {}",
+        file.training.design
+    );
+    file.members
+        .iter()
+        .enumerate()
+        .map(|(k, member)| {
+            let which = || format!("{origin}: ensemble member {}", k + 2);
+            check_before_building(&file.architecture, &member.tensors, origin)?;
+            let mut model = file.architecture.build::<f32>(0).with_context(which)?;
+            model.load_tensors(&member.tensors).with_context(which)?;
+            let (feature, target) = (&member.feature_scaler, &member.target_scaler);
+            ensure!(
+                feature.mean.len() == file.feature_scaler.mean.len() && target.mean.len() == 3,
+                "{}: its scalers must have the first member's {} feature and 3 target columns",
+                which(),
+                file.feature_scaler.mean.len()
+            );
+            Ok(EnsembleMember {
+                model,
+                scalers: Scalers { feature: feature.clone(), target: target.clone() },
+            })
+        })
+        .collect()
 }
 
 /// The ridge a linear-residual model adds its network's output to.
@@ -342,7 +466,7 @@ fn check_before_building(architecture: &Architecture, tensors: &[NamedTensor], o
 mod tests {
     use super::*;
     use crate::models::{Kan, KanConfig, Mlp, MlpConfig};
-    use crate::train::{tests::learnable_dataset, train, TrainingSet};
+    use crate::train::{tests::learnable_dataset, train, FoldChoice, FoldSelection, TrainingSet};
 
     fn trained(model: Box<dyn Model<f32>>) -> (TrainedModel, crate::dataset::Dataset) {
         let data = learnable_dataset(600, 4);
@@ -355,6 +479,7 @@ mod tests {
         let report = train(model.as_mut(), TrainingSet::of(&data).unwrap(), &training, &mut |_| ()).unwrap();
         let t = TrainedModel {
             provenance: None,
+            members: Vec::new(),
             model,
             scalers: data.scalers.clone().unwrap(),
             dataset: data.options.clone(),
@@ -384,6 +509,78 @@ mod tests {
             let err = TrainedModel::load_kind(&path, other).err().unwrap().to_string();
             assert!(err.contains("expected"), "{err}");
         }
+    }
+
+    #[test]
+    fn an_ensemble_predicts_the_mixture_of_its_members() {
+        let member = |mean: [f64; 2], sigma: Option<[f64; 2]>| {
+            let targets = Array2::from_shape_vec((1, 3), vec![mean[0], mean[1], 0.0]).unwrap();
+            (targets, sigma.map(|s| Array2::from_shape_vec((1, 3), vec![s[0], s[1], 1.0]).unwrap()))
+        };
+        // One member: its own targets and σ times the scale.
+        let (t, sigma) = ensemble_mean(vec![member([1.0, 2.0], Some([0.5, 0.25]))], Some([2.0, 4.0, 1.0]));
+        assert_eq!(t.row(0).to_vec(), [1.0, 2.0, 0.0]);
+        assert_eq!(sigma.unwrap().row(0).to_vec(), [1.0, 1.0, 1.0]);
+        // Two: the mean, and σ² = mean of the scaled σ² plus the spread,
+        // by hand: axis 0 (1 + 3)/2 = 2, ((1² + 3²)/2 = 5) + ((1² + 1²)/2 = 1);
+        // axis 1 with scale 2: (2² + 4²)/2 = 10 plus the spread of 0 and 4, 4.
+        let (t, sigma) = ensemble_mean(
+            vec![member([1.0, 0.0], Some([1.0, 1.0])), member([3.0, 4.0], Some([3.0, 2.0]))],
+            Some([1.0, 2.0, 1.0]),
+        );
+        assert_eq!(t.row(0).to_vec(), [2.0, 2.0, 0.0]);
+        let sigma = sigma.unwrap();
+        assert!((sigma[[0, 0]] - 6f64.sqrt()).abs() < 1e-15, "{sigma}");
+        assert!((sigma[[0, 1]] - 14f64.sqrt()).abs() < 1e-15, "{sigma}");
+        assert_eq!(sigma[[0, 2]], 1.0);
+        // A member without a head: no σ at all.
+        let (_, sigma) =
+            ensemble_mean(vec![member([1.0, 0.0], Some([1.0, 1.0])), member([3.0, 4.0], None)], None);
+        assert!(sigma.is_none());
+    }
+
+    #[test]
+    fn an_ensemble_file_round_trips_and_must_say_what_it_is() {
+        let kan = |seed| {
+            Kan::<f32>::new(KanConfig { width: vec![24, 3, 3], ..KanConfig::default() }, seed).unwrap()
+        };
+        let (mut first, data) = trained(Box::new(kan(1)));
+        let (mut second, _) = trained(Box::new(kan(2)));
+        second.scalers.feature.mean.iter_mut().for_each(|m| *m += 0.01);
+        let alone = [first.predict_dp(&data.test).unwrap(), second.predict_dp(&data.test).unwrap()];
+        let single = first.parameter_counts();
+        first.report.selection = Some(FoldSelection {
+            rule: SelectionRule::Ensemble,
+            folds: (0..2)
+                .map(|k| FoldChoice { held_out: vec![format!("f{k}")], best_epoch: 1, val_mse: 1.0 })
+                .collect(),
+        });
+        first.members = vec![EnsembleMember { model: second.model, scalers: second.scalers }];
+        let ensemble = first.predict_dp(&data.test).unwrap();
+        assert_eq!(ensemble, (&alone[0] + &alone[1]) / 2.0);
+        assert_ne!(alone[0], alone[1], "two different members");
+        assert_eq!(first.parameter_counts().trainable, 2 * single.trainable);
+        assert_eq!(first.parameter_counts().pykan_equivalent, single.pykan_equivalent.map(|n| 2 * n));
+        let json = first.to_json().unwrap();
+        let mut back = TrainedModel::from_json(&json, "e.json").unwrap();
+        assert_eq!(back.predict_dp(&data.test).unwrap(), ensemble);
+        let value: serde_json::Value = serde_json::from_str(&json).unwrap();
+        crate::schema_check::validate(&value, "model.schema.json").unwrap();
+        let refused = |edit: &dyn Fn(&mut serde_json::Value)| {
+            let mut v = value.clone();
+            edit(&mut v);
+            format!("{:#}", TrainedModel::from_json(&v.to_string(), "e.json").err().unwrap())
+        };
+        let err = refused(&|v| v["report"]["selection"]["rule"] = serde_json::json!("refit-median-epoch"));
+        assert!(err.contains("e.json") && err.contains("does not say ensemble"), "{err}");
+        let err = refused(&|v| drop(v.as_object_mut().unwrap().remove("members")));
+        assert!(err.contains("e.json") && err.contains("holds no members"), "{err}");
+        let err = refused(&|v| v["training"]["design"] = serde_json::json!("linear-residual"));
+        assert!(err.contains("e.json"), "{err}");
+        let err = refused(&|v| v["members"][0]["feature_scaler"]["mean"] = serde_json::json!([0.0]));
+        assert!(err.contains("e.json: ensemble member 2") && err.contains("scalers"), "{err}");
+        let err = refused(&|v| v["members"][0]["tensors"][0]["shape"] = serde_json::json!([1]));
+        assert!(err.contains("e.json: ensemble member 2"), "{err}");
     }
 
     #[test]
