@@ -920,6 +920,18 @@ pub(crate) mod tests {
         let mut p = Plateau { best: 1.0, bad_epochs: 21 };
         p.step(2.0, &mut lr, &opts);
         assert_eq!(lr, 1e-5, "clamped at min lr");
+        // PyTorch's rules at their edges: a value exactly at the relative
+        // threshold is no improvement (`a < best * (1 - threshold)`), and a
+        // reduction of at most its eps (1e-8) is not made.
+        let mut p = Plateau { best: 2.0, bad_epochs: 0 };
+        let mut lr = 1e-3;
+        p.step(2.0 * (1.0 - opts.plateau_threshold), &mut lr, &opts);
+        assert_eq!((p.best, p.bad_epochs), (2.0, 1), "on the threshold");
+        let mut lr = opts.min_learning_rate + 5e-9;
+        let mut p = Plateau { best: 1.0, bad_epochs: opts.plateau_patience };
+        p.step(2.0, &mut lr, &opts);
+        assert_eq!(lr, opts.min_learning_rate + 5e-9, "a step under eps is not taken");
+        assert_eq!(p.bad_epochs, 0, "patience starts again either way");
 
         // A model that cannot improve stops after `early_stop_patience` epochs.
         let data = learnable_dataset(600, 4);
