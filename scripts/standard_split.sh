@@ -9,12 +9,13 @@
 # in the same filter (imu_ekf); FUSE=0 leaves the filter out.
 #
 # Selection keeps every training flight: by default one fold per training
-# flight present, each early-stopped on the flight it leaves out, then each
-# seed refit on every training flight for the median of its folds' selected
-# epochs (the rule `refit-median-epoch`, fixed before measuring), the folds'
-# held-out errors its noise model and 1σ calibration; FOLD_RULE=ensemble
-# keeps each seed's fold models as one ensemble instead (every flight is
-# trained on by all members but one, and nothing trains again). With FOLDS="" it holds
+# flight present, each early-stopped on the flight it leaves out, the folds'
+# held-out errors its noise model and 1σ calibration. The folds then make
+# each seed's model by the rule scripts/fold_rule_folds.sh chose for that
+# model on folds inside the training folds: the KAN keeps its fold models as
+# one ensemble (`ensemble`: every flight is trained on by all members but one,
+# and nothing trains again), the MLP is refit on every training flight for
+# the median of its folds' selected epochs (`refit-median-epoch`). With FOLDS="" it holds
 # out whole flights instead, never trained on (VAL: one flight per room type
 # that has more than one training flight), which select each seed's epoch and
 # calibrate the 1σ and are evaluated like the test flights, as (val) rows.
@@ -32,7 +33,8 @@
 #      FOLDS (K: select on K folds of whole training flights, `kanodo train --cross-validate K
 #             --model-out`; VAL is then ignored and no (val) rows are printed; default: one fold per
 #             training flight present, where there are at least two; FOLDS="" selects on VAL),
-#      FOLD_RULE (what the folds make: refit-median-epoch or ensemble, default refit-median-epoch),
+#      FOLD_RULE (what the folds make of every model: refit-median-epoch or ensemble; default: the
+#                 rule chosen per model, see above),
 #      OUT (work folder, default standard-split), KANODO (the binary).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -47,7 +49,13 @@ FUSE=${FUSE:-1}
 VAL=${VAL-MH_05_difficult V2_03_difficult}
 VARIANCE=${VARIANCE:-1}
 FOLDS=${FOLDS-every}
-FOLD_RULE=${FOLD_RULE:-refit-median-epoch}
+FOLD_RULE=${FOLD_RULE:-}
+# The rule scripts/fold_rule_folds.sh chose for each model (FOLD_RULE overrides it).
+fold_rule() {
+  if [[ -n "$FOLD_RULE" ]]; then echo "$FOLD_RULE"
+  elif [[ "$1" == kan ]]; then echo ensemble
+  else echo refit-median-epoch; fi
+}
 KANODO=${KANODO:-target/release/kanodo}
 TRAIN=(MH_01_easy MH_03_medium MH_05_difficult V1_02_medium V2_01_easy V2_03_difficult)
 TEST=(MH_02_easy MH_04_difficult V1_01_easy V1_03_difficult V2_02_medium)
@@ -109,7 +117,7 @@ for s in "${TEST[@]}"; do f=$(converted "$s"); [[ -n "$f" ]] && test_names+=("$s
 (( ${#test_names[@]} > 0 )) || { echo "no test sequence of the standard split in $DATA" >&2; exit 1; }
 VALIDATION=()
 if [[ -n "$FOLDS" ]]; then
-  echo "training on every flight, selecting on $FOLDS folds of them ($FOLD_RULE): ${all_train_files[*]}" >&2
+  echo "training on every flight, selecting on $FOLDS folds of them: ${all_train_files[*]}" >&2
 else
   echo "training on: ${train_files[*]}" >&2
 fi
@@ -122,7 +130,7 @@ if [[ -n "$FOLDS" ]]; then
   val_names=()
   for m in $MODELS; do
     "$KANODO" --quiet train --model "$m" "${BODY[@]}" --seeds "$SEEDS" --max-epochs "$MAX_EPOCHS" --patience "$PATIENCE" \
-      --design "$DESIGN" "${HEAD[@]}" --cross-validate "$FOLDS" --fold-rule "$FOLD_RULE" \
+      --design "$DESIGN" "${HEAD[@]}" --cross-validate "$FOLDS" --fold-rule "$(fold_rule "$m")" \
       --model-out "$OUT/$m.json" "${all_train_files[@]}" >&2
   done
 else
@@ -169,14 +177,20 @@ for name in names:
     summary = json.load(open(f"{out}/{name}.summary.json"))
     label = f"{name} (val)" if name in held_out else name
     for entry in summary["models"] + [b for b in summary["baselines"] if b["name"] != "dead_reckoning"]:
-        print(f"{label:<22} {entry['name']:<15}" + "".join(f" {cell(entry, p):>16}" for _, p in cols) + coverage(entry))
+        params = f"  {entry['params']['trainable']} parameters" if entry.get("params") else ""
+        print(f"{label:<22} {entry['name']:<15}" + "".join(f" {cell(entry, p):>16}" for _, p in cols) + coverage(entry) + params)
     for entry in summary.get("fused", []):
-        tilt = [r["attitude"]["roll_pitch_rmse_deg"] for r in (entry.get("seeds") or [entry])]
-        yaw = [r["attitude"]["yaw_drift_deg_per_min"] for r in (entry.get("seeds") or [entry])]
-        extra = f"  tilt {statistics.mean(tilt):.2f} deg, yaw drift {statistics.mean(yaw):+.1f} deg/min"
+        runs = entry.get("seeds") or [entry]
+        attitude = lambda key: statistics.mean(r["attitude"][key] for r in runs)
+        nis = [r["mean_nis"] for r in runs if r.get("mean_nis") is not None]
+        extra = (f"  tilt {attitude('roll_pitch_rmse_deg'):.2f} deg, yaw drift {attitude('yaw_drift_deg_per_min'):+.1f} deg/min,"
+                 f" orientation {attitude('orientation_rmse_deg'):.2f} deg")
+        if nis:
+            extra += f", mean NIS {statistics.mean(nis):.3f}"
         print(f"{label:<22} {entry['name']:<15}" + "".join(f" {cell(entry, p):>16}" for _, p in cols) + extra)
 print("model and baseline rows: mean±std over seeds; zero-shot on each whole test sequence; ground-truth attitude used (network-only, as AirIO's figures).")
 if held_out:
     print("(val) rows: the held-out training flights that selected each seed's epoch and calibrated the 1σ; never trained on.")
 print("*_ekf rows: the error-state EKF from the true state at the first sample, no ground truth after it (imu_ekf: the IMU alone in the same filter).")
+print("mean NIS: the normalised innovation squared of the velocity updates, mean over the flight; a consistent filter averages 3 (95% band 3 ± 1.96·sqrt(6/N) for N updates: 2.9-3.1 at 20 updates a second over 2 minutes).")
 PY

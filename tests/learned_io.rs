@@ -371,7 +371,10 @@ fn the_standard_split_script_trains_on_the_training_sequences_present_and_prints
     for predictor in ["mlp", "kan", "zero", "linear"] {
         assert!(rows.iter().any(|r| r.split_whitespace().nth(1) == Some(predictor)), "{predictor}: {stdout}");
     }
-    assert!(rows.iter().find(|r| r.contains(" kan ")).unwrap().contains('±'), "{stdout}");
+    let kan = rows.iter().find(|r| r.contains(" kan ")).unwrap();
+    assert!(kan.contains('±') && kan.ends_with(" parameters"), "{stdout}");
+    let fused = rows.iter().find(|r| r.contains(" kan_ekf ")).unwrap();
+    assert!(fused.contains("orientation") && fused.contains("mean NIS"), "{stdout}");
     assert!(!stdout.contains("MH_04_difficult"), "absent sequences are skipped: {stdout}");
 }
 
