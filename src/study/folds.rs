@@ -279,30 +279,23 @@ fn ensemble_of_folds(
     }
     let every = every_flight(flights);
     let windows = SplitWindows::concatenate(&every.iter().map(|f| f.1).collect::<Vec<_>>())?;
-    let mut baselines = None;
+    // The first fold's scalers, every seed's first member's (they depend on
+    // the fold's flights only).
+    let scalers = &per_seed.first().and_then(|s| s.first()).context("no fold trained")?.scalers;
+    let data = TrainingSet { train: &windows, val: None, scalers, window: dataset.window, base: None };
+    let baselines = refit_baselines(data, &folds)?;
     let mut models = Vec::new();
     for (k, (members, &seed)) in per_seed.into_iter().zip(&protocol.seeds).enumerate() {
         let mut members = members.into_iter();
         let mut first = members.next().context("no fold trained")?;
-        if baselines.is_none() {
-            let data = TrainingSet {
-                train: &windows,
-                val: None,
-                scalers: &first.scalers,
-                window: dataset.window,
-                base: None,
-            };
-            baselines = Some(refit_baselines(data, &folds)?);
-        }
-        let members: Vec<TrainedModel> = members.collect();
-        first.report = ensemble_report(&first.report, &members, &figures.choices[k]);
+        let rest: Vec<TrainedModel> = members.collect();
+        first.report = ensemble_report(&first.report, &rest, &figures.choices[k]);
         first.members =
-            members.into_iter().map(|m| EnsembleMember { model: m.model, scalers: m.scalers }).collect();
-        first.baselines = baselines.clone();
+            rest.into_iter().map(|m| EnsembleMember { model: m.model, scalers: m.scalers }).collect();
+        first.baselines = Some(baselines.clone());
         figures.record(&mut first, k, SelectionRule::Ensemble);
         models.push((seed, first));
     }
-    let baselines = baselines.context("no seed given")?;
     Ok(PooledTraining { files: every_flight_files(inputs, flights), baselines, models })
 }
 

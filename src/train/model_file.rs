@@ -146,7 +146,7 @@ impl TrainedModel {
 
     /// The physical targets and, with a variance head, their calibrated 1σ
     /// (see [`TrainReport::val_sigma_scale`]) for raw feature rows; for an
-    /// ensemble, the members' mean and [`ensemble_mean`]'s 1σ.
+    /// ensemble, the members' mean and the 1σ of their mixture (see `ensemble_mean`).
     pub fn predict_with_sigma(
         &mut self,
         features: ArrayView2<f64>,
