@@ -257,8 +257,8 @@ struct TrainArgs {
     /// (--fold-rule), so selection costs no training flight.
     #[arg(long, value_name = "K", conflicts_with = "val", value_parser = at_least(2))]
     cross_validate: Option<usize>,
-    /// What the folds make of --model-out.
-    #[arg(long, value_name = "RULE", default_value_t, requires = "cross_validate")]
+    /// What the folds of --cross-validate make of --model-out.
+    #[arg(long, value_name = "RULE", default_value_t)]
     fold_rule: SelectionRule,
     #[command(flatten)]
     wait: WaitArgs,

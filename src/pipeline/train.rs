@@ -29,6 +29,11 @@ pub struct TrainCommandOptions {
 }
 
 pub fn train_command(opts: &TrainCommandOptions) -> Result<TrainOutcome> {
+    ensure!(
+        opts.fold_rule == SelectionRule::RefitMedianEpoch,
+        "--fold-rule {}: an ensemble is made of the folds' models; give --cross-validate K",
+        opts.fold_rule
+    );
     let kind = opts.protocol.one_model("train")?;
     let out = opts.out.as_deref().context("train writes a model file: give --model-out")?;
     let inputs: Vec<&Path> = opts.inputs.iter().chain(&opts.val).map(PathBuf::as_path).collect();
