@@ -1502,7 +1502,8 @@ mod tests {
         let x = inputs(5, 4, 1.0);
         let proj = projection(5, 2);
         kan.forward(x.view(), Mode::Train);
-        kan.backward(proj.view(), false);
+        // Not asked for, no input gradient comes back: the first layer computes none.
+        assert!(kan.backward(proj.view(), false).is_none());
         let once: Vec<f64> = kan.parameters()[0].grad.to_vec();
         kan.forward(x.view(), Mode::Train);
         kan.backward(proj.view(), false);
