@@ -1204,7 +1204,12 @@ mod tests {
     }
 
     fn small_kan() -> Kan<f64> {
-        let config = KanConfig { width: vec![4, 3, 2], ..KanConfig::default() };
+        kan_of(vec![4, 3, 2])
+    }
+
+    /// A KAN of these widths with the test's knots and coefficients.
+    fn kan_of(width: Vec<usize>) -> Kan<f64> {
+        let config = KanConfig { width, ..KanConfig::default() };
         let mut kan = Kan::<f64>::new(config, 5).unwrap();
         // Non-uniform knots on one node, so the general recursion is exercised.
         kan.set_knots(0, 1, &[-2.5, -1.9, -1.0, -0.6, -0.1, 0.3, 0.45, 1.2, 1.6, 2.0, 2.9, 3.1]).unwrap();
@@ -1281,6 +1286,18 @@ mod tests {
         let (input_err, param_errs) = check_model(&small_kan(), &inputs(37, 4, 3.0), 2);
         assert!(input_err < 1e-5, "input grad {input_err}");
         assert_eq!(param_errs.len(), 6, "coef, scale_base, scale_sp per layer");
+        for (k, (err, largest)) in param_errs.iter().enumerate() {
+            assert!(*largest > 1e-3, "parameter {k} got no gradient");
+            assert!(*err < 1e-6, "parameter {k} grad {err}");
+        }
+    }
+
+    #[test]
+    fn a_layer_wider_than_one_vector_matches_finite_differences_too() {
+        // 11 outputs fill two vectors of LANES per row: backward_rows' `Vectors`
+        // path, where each row's vectors interleave.
+        let (input_err, param_errs) = check_model(&kan_of(vec![3, 11, 2]), &inputs(23, 3, 3.0), 2);
+        assert!(input_err < 1e-5, "input grad {input_err}");
         for (k, (err, largest)) in param_errs.iter().enumerate() {
             assert!(*largest > 1e-3, "parameter {k} got no gradient");
             assert!(*err < 1e-6, "parameter {k} grad {err}");
@@ -1511,6 +1528,22 @@ mod tests {
         assert!(once.iter().zip(&twice).all(|(a, b)| (2.0 * a - b).abs() < 1e-12));
         kan.zero_grad();
         assert!(kan.parameters()[0].grad.iter().all(|&g| g == 0.0));
+    }
+
+    #[test]
+    fn parameter_gradients_do_not_depend_on_asking_for_the_inputs() {
+        // Training asks for no input gradient: every layer's parameters must
+        // still get theirs, through the layers after them.
+        let (x, proj) = (inputs(5, 4, 1.0), projection(5, 2));
+        let grads = |want_input_grad: bool| {
+            let mut kan = small_kan();
+            kan.forward(x.view(), Mode::Train);
+            kan.backward(proj.view(), want_input_grad);
+            kan.parameters().iter().map(|p| p.grad.to_vec()).collect::<Vec<_>>()
+        };
+        let (without, with) = (grads(false), grads(true));
+        assert_eq!(without, with);
+        assert!(without.iter().all(|g| g.iter().any(|&v| v != 0.0)), "every tensor has a gradient");
     }
 
     #[test]

@@ -932,6 +932,11 @@ pub(crate) mod tests {
         p.step(2.0, &mut lr, &opts);
         assert_eq!(lr, opts.min_learning_rate + 5e-9, "a step under eps is not taken");
         assert_eq!(p.bad_epochs, 0, "patience starts again either way");
+        // Nor one of exactly eps: 2e-8 halved is 1e-8 and the step 1e-8, exactly.
+        let floorless = TrainOptions { min_learning_rate: 0.0, ..opts.clone() };
+        let (mut lr, mut p) = (2e-8, Plateau { best: 1.0, bad_epochs: opts.plateau_patience });
+        p.step(2.0, &mut lr, &floorless);
+        assert_eq!(lr, 2e-8, "a step of exactly eps is not taken");
 
         // A model that cannot improve stops after `early_stop_patience` epochs.
         let data = learnable_dataset(600, 4);
@@ -971,6 +976,22 @@ pub(crate) mod tests {
         let err =
             train(&mut model, TrainingSet::of(&data).unwrap(), &opts, &mut |_| ()).unwrap_err().to_string();
         assert!(err.contains("takes 60 features") && err.contains("have 24"), "{err}");
+    }
+
+    #[test]
+    fn adams_eps_is_added_to_the_root_of_the_second_moment() {
+        // At the first step m̂ = g and √v̂ = |g|, so the update is lr g / (|g| + eps):
+        // for gradients far below eps, a tenth and a half of lr.
+        let options = TrainOptions::for_architecture(&Architecture::Mlp(MlpConfig::default()));
+        assert_eq!(options.adam_eps, 1e-8);
+        let mut adam = Adam::for_sizes(&[2], &options);
+        let mut values = [0.0f32; 2];
+        let grads = [1e-9f32, -1e-8];
+        adam.step_tensors(std::iter::once((&mut values[..], &grads[..])), 1.0);
+        for (w, want) in values.iter().zip([-1.0 / 11.0, 0.5]) {
+            // f32 arithmetic: a few parts in a million.
+            assert!((f64::from(*w) - want).abs() < 1e-5, "{w} vs {want}");
+        }
     }
 
     #[test]
