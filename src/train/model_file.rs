@@ -346,21 +346,9 @@ type TargetsAndSigma = (Array2<f64>, Option<Array2<f64>>);
 /// scale `k` that calibrated the heads on the folds' held-out flights (none
 /// before calibration), the second term the members' spread. One member
 /// gives its own targets and kσ.
-fn ensemble_mean(mut members: Vec<TargetsAndSigma>, scale: Option<[f64; 3]>) -> TargetsAndSigma {
-    let scale_of = |sigma: &mut Array2<f64>| {
-        if let Some(scale) = scale {
-            for mut row in sigma.rows_mut() {
-                for (v, k) in row.iter_mut().zip(scale) {
-                    *v *= k;
-                }
-            }
-        }
-    };
-    for (_, sigma) in &mut members {
-        if let Some(sigma) = sigma {
-            scale_of(sigma);
-        }
-    }
+fn ensemble_mean(members: Vec<TargetsAndSigma>, scale: Option<[f64; 3]>) -> TargetsAndSigma {
+    let mut members: Vec<TargetsAndSigma> =
+        members.into_iter().map(|(targets, sigma)| (targets, sigma.map(|s| calibrated(s, scale)))).collect();
     if members.len() == 1 {
         // A single network, unchanged (its σ already scaled).
         return members.pop().expect("one member");
@@ -376,6 +364,19 @@ fn ensemble_mean(mut members: Vec<TargetsAndSigma>, scale: Option<[f64; 3]>) -> 
         (variance / n).mapv(f64::sqrt)
     });
     (mean, sigma)
+}
+
+/// The head's 1σ times the per-axis scale that calibrated it on held-out
+/// windows (none for a model not yet calibrated).
+fn calibrated(mut sigma: Array2<f64>, scale: Option<[f64; 3]>) -> Array2<f64> {
+    if let Some(scale) = scale {
+        for mut row in sigma.rows_mut() {
+            for (v, k) in row.iter_mut().zip(scale) {
+                *v *= k;
+            }
+        }
+    }
+    sigma
 }
 
 /// An ensemble's members after the first, each checked against the file's
